@@ -1,0 +1,1 @@
+"""Flight-controller emulator: pure cores and the thin processes around them."""

@@ -1,0 +1,1 @@
+"""Pure flight-controller algorithms: no clocks, no I/O."""

@@ -1,0 +1,146 @@
+"""What every controller takes and returns, and the guard that keeps non-finite values out.
+
+A controller has two loops (PX4's split): ``position_update`` at the position rate turns the
+trajectory sample into an :class:`AttitudeTarget` (thrust vector, desired attitude and body
+rates), held until the next update; ``attitude_update`` at the attitude rate turns it into a
+:class:`Wrench` for the mixer. All values are floats (one vehicle) or (N,) arrays (N vehicles,
+``ops=BATCH``); gains may be arrays too (a population in the tuner).
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Any, NamedTuple
+
+from fcu.core.trajectory import TrajectorySample
+from quadrotor.backend import SCALAR, Backend
+from quadrotor.params import VehicleParams
+from quadrotor.rotation import EulerZXY, euler_zxy_from_rotation, rotation_from_quat
+from quadrotor.state import VehicleState
+from quadrotor.vec import IDENTITY3, ZERO3, Mat3, Vec3
+
+
+class AttitudeTarget(NamedTuple):
+    """Position-loop output, world frame unless said otherwise."""
+
+    thrust_vector_n: Vec3  # h_vec (Eq. 22); u1 is its projection on the current body z (Eq. 23)
+    attitude: Mat3  # R_des, body to world (Eq. 25)
+    euler_zxy: EulerZXY  # R_des as the paper's angles [rad]
+    body_rate_rad_s: Vec3  # omega_des, in the desired body frame
+    body_acceleration_rad_s2: Vec3  # omega_dot_des, in the desired body frame
+    valid: Any  # False (or a per-vehicle mask) where the safe target replaced the law's
+
+
+class Wrench(NamedTuple):
+    """Attitude-loop output: collective thrust u1 [N] along body z and torques U2 [N m] (body)."""
+
+    thrust_n: Any
+    torque_nm: Vec3
+    valid: Any
+
+
+class SlidingDiagnostics(NamedTuple):
+    """Sliding surfaces S and boundary layers phi (Eq. 13, 19) for logs; phi is inf without a layer."""
+
+    position_surface: Vec3
+    position_layer: Vec3
+    attitude_surface: Vec3
+    attitude_layer: Vec3
+
+
+# Fraction of the weight commanded when the state cannot be trusted: a slow, level descent
+# (the attitude loop still levels the vehicle if only the position is bad; on the ground it stays).
+SAFE_THRUST_FRACTION = 0.9
+
+
+def _finite_inputs(ops: Backend, state: VehicleState, *more: tuple) -> Any:
+    values = [v for part in state for v in part]
+    for part in more:
+        values.extend(part)
+    return ops.all_finite(*values)
+
+
+class Controller(abc.ABC):
+    """Template for the four laws: subclasses write ``_position_law`` and ``_attitude_law``."""
+
+    name: str = ""
+
+    def __init__(self, vehicle: VehicleParams, gains: Any, ops: Backend = SCALAR) -> None:
+        self.vehicle = vehicle  # the controller's model of the vehicle (nominal parameters)
+        self.gains = gains
+        self.ops = ops
+        self.mass_kg = vehicle.mass_kg
+        self.inertia = Vec3(*vehicle.inertia_kg_m2)
+        self.gravity = vehicle.gravity_m_s2
+        self.faults = 0  # updates where the safe output replaced the law's (vehicles x updates)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget integrators and boundary layers (before a new flight)."""
+
+    def diagnostics(self) -> SlidingDiagnostics | None:
+        return None
+
+    # -- the laws ---------------------------------------------------------------------------
+    @abc.abstractmethod
+    def _position_law(self, state: VehicleState, rotation: Mat3, ref: TrajectorySample, dt_s: float) -> AttitudeTarget:
+        ...
+
+    @abc.abstractmethod
+    def _attitude_law(self, state: VehicleState, rotation: Mat3, target: AttitudeTarget, dt_s: float) -> Wrench:
+        ...
+
+    # -- guarded entry points ---------------------------------------------------------------
+    def position_update(self, state: VehicleState, ref: TrajectorySample, dt_s: float) -> AttitudeTarget:
+        ops = self.ops
+        ok = _finite_inputs(ops, state, ref.position, ref.velocity, ref.acceleration, ref.jerk, ref.snap,
+                            (ref.yaw_rad, ref.yaw_rate_rad_s, ref.yaw_acceleration_rad_s2))
+        if ops is SCALAR and not ok:
+            self.faults += 1
+            return self.safe_target()
+        target = self._position_law(state, rotation_from_quat(state.attitude), ref, dt_s)
+        ok = ops.logical_and(ok, ops.all_finite(*target.thrust_vector_n, *target.attitude,
+                                                *target.body_rate_rad_s, *target.body_acceleration_rad_s2))
+        return self._keep_valid(ok, target, self.safe_target())
+
+    def attitude_update(self, state: VehicleState, target: AttitudeTarget, dt_s: float) -> Wrench:
+        ops = self.ops
+        ok = _finite_inputs(ops, state)
+        if ops is SCALAR and not ok:
+            self.faults += 1
+            return self.safe_wrench()
+        wrench = self._attitude_law(state, rotation_from_quat(state.attitude), target, dt_s)
+        ok = ops.logical_and(ok, ops.all_finite(wrench.thrust_n, *wrench.torque_nm))
+        return self._keep_valid(ok, wrench._replace(valid=ops.logical_and(ok, target.valid)), self.safe_wrench())
+
+    def safe_target(self) -> AttitudeTarget:
+        """Level attitude (yaw 0), SAFE_THRUST_FRACTION of the weight, no rates."""
+        thrust = SAFE_THRUST_FRACTION * self.mass_kg * self.gravity
+        return AttitudeTarget(Vec3(0.0, 0.0, thrust), IDENTITY3, EulerZXY(0.0, 0.0, 0.0), ZERO3, ZERO3, False)
+
+    def safe_wrench(self) -> Wrench:
+        """Equal rotors at SAFE_THRUST_FRACTION of the weight."""
+        return Wrench(SAFE_THRUST_FRACTION * self.mass_kg * self.gravity, ZERO3, False)
+
+    def _keep_valid(self, ok: Any, output: NamedTuple, safe: NamedTuple) -> Any:
+        ops = self.ops
+        if ops is SCALAR:
+            if ok:
+                return output
+            self.faults += 1
+            return safe
+        if bool(ok.all()):
+            return output
+        self.faults += int((~ok).sum())
+        return _select_tree(ops, ok, output, safe)
+
+
+def _select_tree(ops: Backend, ok: Any, a: Any, b: Any) -> Any:
+    """Per-vehicle choice between two NamedTuples of (nested) components."""
+    if isinstance(a, tuple):
+        return type(a)(*(_select_tree(ops, ok, x, y) for x, y in zip(a, b)))
+    return ops.select(ok, a, b)
+
+
+def desired_euler(rotation_des: Mat3, ops: Backend) -> EulerZXY:
+    return euler_zxy_from_rotation(rotation_des, ops)

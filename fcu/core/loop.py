@@ -1,0 +1,83 @@
+"""The autopilot's inner loops at fixed rates: position every n-th attitude tick, then mix.
+
+Pure and clock-free: the caller (the in-process runner, later the autopilot process) calls
+``tick`` at the attitude rate with the vehicle time; everything else follows from the tick count.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+from fcu.core.controllers.base import AttitudeTarget, Controller, Wrench
+from fcu.core.mixer import Mixer, RotorCommand
+from fcu.core.trajectory import TrajectorySample
+from quadrotor.state import VehicleState
+
+
+@dataclass(frozen=True)
+class LoopRates:
+    """Physics 1 kHz, attitude 500 Hz, position 100 Hz (PX4-like); each an integer multiple of the next."""
+
+    physics_hz: float = 1000.0
+    attitude_hz: float = 500.0
+    position_hz: float = 100.0
+
+    def __post_init__(self) -> None:
+        for name in ("physics_hz", "attitude_hz", "position_hz"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be positive")
+        for fast, slow in (("physics_hz", "attitude_hz"), ("attitude_hz", "position_hz")):
+            ratio = getattr(self, fast) / getattr(self, slow)
+            if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+                raise ValueError(f"{fast} must be an integer multiple of {slow} (got ratio {ratio:g})")
+
+    @property
+    def physics_steps_per_attitude(self) -> int:
+        return round(self.physics_hz / self.attitude_hz)
+
+    @property
+    def attitude_ticks_per_position(self) -> int:
+        return round(self.attitude_hz / self.position_hz)
+
+    @property
+    def physics_dt_s(self) -> float:
+        return 1.0 / self.physics_hz
+
+    @property
+    def attitude_dt_s(self) -> float:
+        return 1.0 / self.attitude_hz
+
+    @property
+    def position_dt_s(self) -> float:
+        return 1.0 / self.position_hz
+
+
+class Reference(Protocol):
+    def sample(self, t_s: float) -> TrajectorySample: ...
+
+
+class ControlLoop:
+    """Runs a controller's two loops at their rates and the mixer; holds the attitude target."""
+
+    def __init__(self, controller: Controller, mixer: Mixer, rates: LoopRates = LoopRates()) -> None:
+        self.controller = controller
+        self.mixer = mixer
+        self.rates = rates
+        self.reset()
+
+    def reset(self) -> None:
+        self.controller.reset()
+        self.ticks = 0
+        self.target: AttitudeTarget | None = None
+        self.reference: TrajectorySample | None = None
+        self.wrench: Wrench | None = None
+
+    def tick(self, state: VehicleState, reference: Reference, t_s: float) -> RotorCommand:
+        """One attitude-rate tick at vehicle time ``t_s``: the position loop first when it is due."""
+        if self.ticks % self.rates.attitude_ticks_per_position == 0:
+            self.reference = reference.sample(t_s)
+            self.target = self.controller.position_update(state, self.reference, self.rates.position_dt_s)
+        self.ticks += 1
+        self.wrench = self.controller.attitude_update(state, self.target, self.rates.attitude_dt_s)
+        return self.mixer.mix(self.wrench)
