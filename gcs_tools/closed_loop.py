@@ -137,13 +137,16 @@ def fly(
             t = k * dt_att
             v = state.vehicle
             command = loop.tick(v, reference, t)
-            ref = loop.reference.position
+            # The error against r_des(t) now, not the sample the position loop holds (up to
+            # one position period old: v * 10 ms is the size of the convergence threshold).
+            desired = reference.sample(t)
+            ref = desired.position
             p = v.position_m
             ex, ey, ez = ref.x - p.x, ref.y - p.y, ref.z - p.z
             metrics.update(t, sqrt(ex * ex + ey * ey + ez * ez), command.requested_rad_s, command.speed_rad_s,
                            command.saturated, v.body_rate_rad_s)
             if rec is not None:
-                rec.add(k, t, v, loop, command, scenario.disturbance.linear(t))
+                rec.add(t, v, desired.position, loop, command, scenario.disturbance.linear(t))
             for j in range(substeps):
                 state = model.step(state, command.speed_rad_s, t + j * dt_phys, dt_phys)
     wall = time.perf_counter() - started
@@ -155,13 +158,13 @@ class _Recorder:
         self.rows: list[tuple] = []
         self.ticks = ticks
 
-    def add(self, k: int, t: float, v: VehicleState, loop: ControlLoop, command, disturbance: Vec3) -> None:
+    def add(self, t: float, v: VehicleState, desired_m: Vec3, loop: ControlLoop, command, disturbance: Vec3) -> None:
         target, wrench = loop.target, loop.wrench
         diag = loop.controller.diagnostics()
         euler = euler_zxy_from_rotation(rotation_from_quat(v.attitude))
         zero, inf = (0.0, 0.0, 0.0), (math.inf, math.inf, math.inf)
         self.rows.append((
-            t, *v.position_m, *loop.reference.position, *v.velocity_m_s, *euler, *target.euler_zxy,
+            t, *v.position_m, *desired_m, *v.velocity_m_s, *euler, *target.euler_zxy,
             *v.body_rate_rad_s, *target.body_rate_rad_s, *command.speed_rad_s, *command.requested_rad_s,
             float(bool(command.saturated)), wrench.thrust_n, *wrench.torque_nm,
             *(diag.position_surface if diag else zero), *(diag.position_layer if diag else inf),

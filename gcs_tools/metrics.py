@@ -33,6 +33,7 @@ class FlightMetrics:
     rotor_speed_change_rad_s_per_ms: Any  # chattering: mean |delta Omega| per ms over rotors and ticks
     body_rate_variation_rad_s: Any  # chattering: total variation of p, q, r summed
     faults: Any = 0  # controller updates replaced by the safe command
+    bad_samples: Any = 0  # ticks whose tracking error was not finite (left out of the figures)
 
     def as_dict(self) -> dict[str, Any]:
         return {f.name: _plain(getattr(self, f.name)) for f in fields(self)}
@@ -54,7 +55,6 @@ class MetricsAccumulator:
         self.duration = duration_s
         self.steady_from = 0.5 * duration_s
         self.last_above = 0.0 * 0.0  # time of the last sample above the threshold
-        self.ever_above = False
         self.sum_sq_after = 0.0
         self.time_after = 0.0
         self.max_after = 0.0
@@ -67,44 +67,51 @@ class MetricsAccumulator:
         self.rotor_change = 0.0
         self.rate_variation = 0.0
         self.samples = 0
+        self.bad_samples = 0
         self._last_rotors = None
         self._last_rates = None
 
     def update(self, t_s: float, error_m, requested_rad_s: tuple, sent_rad_s: tuple, saturated, body_rate: tuple) -> None:
+        """One attitude tick: position error norm [m], rotor speeds asked and sent [rad/s], body rates."""
         ops, dt = self.ops, self.dt
-        above = error_m > CONVERGENCE_THRESHOLD_M
-        self.last_above = ops.select(above, t_s + dt, self.last_above)
-        self.ever_above = ops.logical_or(self.ever_above, above)
-        self.sum_sq_after = ops.select(above, 0.0, self.sum_sq_after + error_m * error_m * dt)
-        self.time_after = ops.select(above, 0.0, self.time_after + dt)
-        self.max_after = ops.select(above, 0.0, ops.maximum(self.max_after, error_m))
-        self.max_error = ops.maximum(self.max_error, error_m)
+        select, maximum, fabs = ops.select, ops.maximum, ops.fabs
+        # A non-finite error (a glitched sample) counts as not converged and adds nothing.
+        bad = ops.logical_not(ops.all_finite(error_m))
+        if ops.any(bad):
+            self.bad_samples = self.bad_samples + select(bad, 1, 0)
+            error_m = select(bad, 0.0, error_m)
+            above = ops.logical_or(bad, error_m > CONVERGENCE_THRESHOLD_M)
+        else:
+            above = error_m > CONVERGENCE_THRESHOLD_M
+        self.last_above = select(above, t_s + dt, self.last_above)
+        self.sum_sq_after = select(above, 0.0, self.sum_sq_after + error_m * error_m * dt)
+        self.time_after = select(above, 0.0, self.time_after + dt)
+        self.max_after = select(above, 0.0, maximum(self.max_after, error_m))
+        self.max_error = maximum(self.max_error, error_m)
         if t_s >= self.steady_from:
-            self.steady_max = ops.maximum(self.steady_max, error_m)
+            self.steady_max = maximum(self.steady_max, error_m)
         self.itae = self.itae + t_s * error_m * dt
-        for w in requested_rad_s:
-            self.w_max = ops.maximum(self.w_max, w)
-            self.w_min = ops.minimum(self.w_min, w)
-        self.clipped = self.clipped + ops.select(saturated, dt, 0.0)
-        if self._last_rotors is not None:
-            change = 0.0
-            for w, w0 in zip(sent_rad_s, self._last_rotors):
-                change = change + ops.fabs(w - w0)
-            self.rotor_change = self.rotor_change + 0.25 * change
-            variation = 0.0
-            for w, w0 in zip(body_rate, self._last_rates):
-                variation = variation + ops.fabs(w - w0)
-            self.rate_variation = self.rate_variation + variation
+        self.w_max = ops.max_of(self.w_max, *requested_rad_s)
+        self.w_min = ops.min_of(self.w_min, *requested_rad_s)
+        self.clipped = self.clipped + select(saturated, dt, 0.0)
+        last_rotors, last_rates = self._last_rotors, self._last_rates
+        if last_rotors is not None:
+            w1, w2, w3, w4 = sent_rad_s
+            v1, v2, v3, v4 = last_rotors
+            self.rotor_change = self.rotor_change + 0.25 * (fabs(w1 - v1) + fabs(w2 - v2) + fabs(w3 - v3) + fabs(w4 - v4))
+            p, q, r = body_rate
+            p0, q0, r0 = last_rates
+            self.rate_variation = self.rate_variation + fabs(p - p0) + fabs(q - q0) + fabs(r - r0)
             self.samples += 1
         self._last_rotors = sent_rad_s
         self._last_rates = body_rate
 
     def result(self, faults: int = 0) -> FlightMetrics:
         ops = self.ops
-        converged = ops.logical_not(ops.select(self.last_above >= self.duration, True, False))
+        converged = self.last_above < self.duration
         t_conv = ops.select(converged, self.last_above, math.inf)
         nan = math.nan
-        rms = ops.select(converged & (self.time_after > 0) if ops is not SCALAR else converged and self.time_after > 0,
+        rms = ops.select(ops.logical_and(converged, self.time_after > 0),
                          ops.sqrt(self.sum_sq_after / ops.maximum(self.time_after, 1e-12)), nan)
         return FlightMetrics(
             convergence_time_s=t_conv,
@@ -119,4 +126,5 @@ class MetricsAccumulator:
             rotor_speed_change_rad_s_per_ms=self.rotor_change / max(self.samples, 1) / (self.dt * 1000.0),
             body_rate_variation_rad_s=self.rate_variation,
             faults=faults,
+            bad_samples=self.bad_samples,
         )

@@ -7,6 +7,7 @@ conditionals (fast for one vehicle); ``BATCH`` uses numpy (fast for many).
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -27,18 +28,13 @@ def _sign(x: float) -> float:
 
 
 def _all_finite(*values: float) -> bool:
-    isfinite = math.isfinite
-    for v in values:
-        if not isfinite(v):
-            return False
-    return True
+    # A sum is finite exactly when every term is (inf - inf is nan), barring an overflow of
+    # terms near 1e308, which is no usable state either. One C-level sum beats a Python loop.
+    return math.isfinite(sum(values))
 
 
 def _all_finite_batch(*values: np.ndarray) -> np.ndarray:
-    ok = np.isfinite(values[0])
-    for v in values[1:]:
-        ok = ok & np.isfinite(v)
-    return ok
+    return np.isfinite(sum(values))
 
 
 @dataclass(frozen=True)
@@ -64,6 +60,9 @@ class Backend:
     logical_or: Callable
     logical_not: Callable
     any: Callable  # any(mask) -> bool: does the condition hold for any vehicle
+    signed_sqrt: Callable  # sign(x) sqrt(|x|)
+    max_of: Callable  # element-wise maximum of several values
+    min_of: Callable
 
 
 SCALAR = Backend(
@@ -86,6 +85,9 @@ SCALAR = Backend(
     logical_or=lambda a, b: a or b,
     logical_not=lambda a: not a,
     any=bool,
+    signed_sqrt=lambda x: math.copysign(math.sqrt(math.fabs(x)), x),
+    max_of=max,
+    min_of=min,
 )
 
 BATCH = Backend(
@@ -108,4 +110,7 @@ BATCH = Backend(
     logical_or=np.logical_or,
     logical_not=np.logical_not,
     any=lambda mask: bool(np.any(mask)),
+    signed_sqrt=lambda x: np.sign(x) * np.sqrt(np.abs(x)),
+    max_of=lambda *values: functools.reduce(np.maximum, values),
+    min_of=lambda *values: functools.reduce(np.minimum, values),
 )

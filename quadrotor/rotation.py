@@ -69,24 +69,27 @@ def rotation_from_quat(q: Quat) -> Mat3:
 
 
 def quat_from_rotation(r: Mat3, ops: Backend = SCALAR) -> Quat:
-    """Shepperd's method, branch-free form: w taken non-negative, signs from the skew part.
-
-    Valid for any rotation away from angle pi exactly (then w = 0 and the axis sign is free).
-    """
-    w = 0.5 * ops.sqrt(ops.maximum(0.0, 1.0 + r.m11 + r.m22 + r.m33))
-    x = 0.5 * ops.sqrt(ops.maximum(0.0, 1.0 + r.m11 - r.m22 - r.m33))
-    y = 0.5 * ops.sqrt(ops.maximum(0.0, 1.0 - r.m11 + r.m22 - r.m33))
-    z = 0.5 * ops.sqrt(ops.maximum(0.0, 1.0 - r.m11 - r.m22 + r.m33))
-    return Quat(
-        w,
-        x * _sign_or_one(r.m32 - r.m23, ops),
-        y * _sign_or_one(r.m13 - r.m31, ops),
-        z * _sign_or_one(r.m21 - r.m12, ops),
+    """Shepperd's method: pivot on the largest of 4w^2, 4x^2, 4y^2, 4z^2; result has w >= 0."""
+    t = (1.0 + r.m11 + r.m22 + r.m33, 1.0 + r.m11 - r.m22 - r.m33,
+         1.0 - r.m11 + r.m22 - r.m33, 1.0 - r.m11 - r.m22 + r.m33)  # fmt: skip
+    d32, d13, d21 = r.m32 - r.m23, r.m13 - r.m31, r.m21 - r.m12
+    s12, s13, s23 = r.m12 + r.m21, r.m13 + r.m31, r.m23 + r.m32
+    roots = [0.5 * ops.sqrt(ops.maximum(ti, 1e-300)) for ti in t]
+    k = [0.25 / ri for ri in roots]
+    candidates = (
+        (roots[0], d32 * k[0], d13 * k[0], d21 * k[0]),
+        (d32 * k[1], roots[1], s12 * k[1], s13 * k[1]),
+        (d13 * k[2], s12 * k[2], roots[2], s23 * k[2]),
+        (d21 * k[3], s13 * k[3], s23 * k[3], roots[3]),
     )
-
-
-def _sign_or_one(v, ops: Backend):
-    return ops.select(v < 0.0, -1.0, 1.0)
+    best = candidates[3]
+    best_t = t[3]
+    for i in (2, 1, 0):
+        better = t[i] >= best_t
+        best = tuple(ops.select(better, c, b) for c, b in zip(candidates[i], best))
+        best_t = ops.select(better, t[i], best_t)
+    flip = ops.select(best[0] < 0.0, -1.0, 1.0)
+    return Quat(*(flip * c for c in best))
 
 
 def quat_from_euler_zxy(e: EulerZXY, ops: Backend = SCALAR) -> Quat:
@@ -98,22 +101,34 @@ def vee(m: Mat3) -> Vec3:
     return Vec3(0.5 * (m.m32 - m.m23), 0.5 * (m.m13 - m.m31), 0.5 * (m.m21 - m.m12))
 
 
-# Below this angle [rad] the log map uses its series; sin(a)/a = 1 - a^2/6 to 1e-12 there.
-_SMALL_ANGLE_RAD = 1e-6
-
-
 def log_map(dr: Mat3, ops: Backend = SCALAR) -> Vec3:
     """Rotation vector (axis times angle [rad]) of the rotation dR (Eq. 26, Rodrigues).
 
-    angle = acos((tr dR - 1) / 2), axis = vee(dR - dR^T) / (2 sin angle). Near angle pi the
-    axis direction from the skew part degrades; the error magnitude stays right.
+    angle = atan2(|v|, (tr dR - 1) / 2) with v = vee(dR - dR^T) / 2 = sin(angle) axis, which
+    keeps the angle accurate near 0 and pi. Within 1e-4 of pi, where v no longer gives the
+    axis, the axis comes from the symmetric part (dR + dR^T)/2 - cos(angle) I = (1 - cos) a a^T.
     """
+    v = vee(dr)
     cos_angle = ops.clip(0.5 * (dr.m11 + dr.m22 + dr.m33 - 1.0), -1.0, 1.0)
-    angle = ops.acos(cos_angle)
-    sin_angle = ops.sin(angle)
-    skew = vee(dr)  # = sin(angle) * axis
-    factor = ops.select(angle < _SMALL_ANGLE_RAD, 1.0, angle / ops.maximum(sin_angle, 1e-12))
-    return Vec3(factor * skew.x, factor * skew.y, factor * skew.z)
+    sin_angle = ops.sqrt(v.x * v.x + v.y * v.y + v.z * v.z)
+    angle = ops.atan2(sin_angle, cos_angle)
+    factor = ops.select(sin_angle < 1e-300, 1.0, angle / ops.maximum(sin_angle, 1e-300))
+    result = Vec3(factor * v.x, factor * v.y, factor * v.z)
+    near_pi = ops.logical_and(cos_angle < 0.0, sin_angle < 1e-4)
+    if not ops.any(near_pi):
+        return result
+    b11, b22, b33 = dr.m11 - cos_angle, dr.m22 - cos_angle, dr.m33 - cos_angle
+    b12, b13, b23 = 0.5 * (dr.m12 + dr.m21), 0.5 * (dr.m13 + dr.m31), 0.5 * (dr.m23 + dr.m32)
+    first = ops.logical_and(b11 >= b22, b11 >= b33)
+    second = b22 >= b33
+    column = tuple(ops.select(first, c1, ops.select(second, c2, c3))
+                   for c1, c2, c3 in zip((b11, b12, b13), (b12, b22, b23), (b13, b23, b33)))
+    diagonal = ops.select(first, b11, ops.select(second, b22, b33))
+    scale = 1.0 / ops.sqrt(ops.maximum(diagonal * (1.0 - cos_angle), 1e-300))
+    axis = Vec3(column[0] * scale, column[1] * scale, column[2] * scale)
+    sign = ops.select(axis.x * v.x + axis.y * v.y + axis.z * v.z < 0.0, -1.0, 1.0)
+    near = Vec3(sign * angle * axis.x, sign * angle * axis.y, sign * angle * axis.z)
+    return Vec3(*(ops.select(near_pi, n, r) for n, r in zip(near, result)))
 
 
 def is_rotation(r: Mat3, tolerance: float = 1e-9) -> bool:

@@ -25,14 +25,18 @@ class Disturbance:
     phase_rad: float = 0.0
 
     def linear(self, t_s, ops: Backend = SCALAR) -> Vec3:
-        s = ops.sin(self.frequency_rad_s * t_s + self.phase_rad)
-        a = self.linear_amplitude_m_s2
-        return Vec3(a.x * s, a.y * s, a.z * s)
+        """Delta_1(t) [m/s^2], world frame."""
+        return Vec3(*self.accelerations(t_s, ops)[:3])
 
     def angular(self, t_s, ops: Backend = SCALAR) -> Vec3:
+        """Delta_2(t) [rad/s^2], body frame."""
+        return Vec3(*self.accelerations(t_s, ops)[3:])
+
+    def accelerations(self, t_s, ops: Backend = SCALAR) -> tuple:
+        """(Delta_1, Delta_2) at ``t_s`` as six components: linear x, y, z then angular x, y, z."""
         s = ops.sin(self.frequency_rad_s * t_s + self.phase_rad)
-        a = self.angular_amplitude_rad_s2
-        return Vec3(a.x * s, a.y * s, a.z * s)
+        a, b = self.linear_amplitude_m_s2, self.angular_amplitude_rad_s2
+        return (a.x * s, a.y * s, a.z * s, b.x * s, b.y * s, b.z * s)
 
     @property
     def is_zero(self) -> bool:

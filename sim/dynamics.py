@@ -28,42 +28,57 @@ class SimState(NamedTuple):
     on_ground: bool  # resting on the ground plane (per vehicle in a batch)
 
 
-def _derivative(
-    px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz,
-    thrust_per_mass, ax_body, ay_body, az_body, gravity, dlin: Vec3, dang: Vec3, ixx_c, iyy_c, izz_c,
-):  # fmt: skip
-    """Time derivative of the 13 states for a constant wrench over the step.
+def _stage(y: tuple, k: tuple, h, forcing: tuple) -> tuple:
+    """Time derivative of the 13 states at y + h k (one RK4 stage), for a wrench held over the step.
 
-    ``a*_body`` are U2 / I per axis [rad/s^2]; ``i*_c`` the gyroscopic coefficients
-    (Iyy - Izz)/Ixx etc., so that (omega x I omega) / I needs no division here.
+    ``forcing`` = (u1/m, U2x/Ixx, U2y/Iyy, U2z/Izz, g, Delta_1 (3), Delta_2 (3), gyroscopic
+    coefficients (Iyy - Izz)/Ixx, (Izz - Ixx)/Iyy, (Ixx - Iyy)/Izz). Unrolled on purpose: this
+    is the hot path of a single-vehicle run.
     """
-    # Eq. 1 / 11: r_dd = -g e3 + (u1/m) R e3 + Delta_1; R e3 from the quaternion.
-    bx = 2.0 * (qx * qz + qw * qy)
-    by = 2.0 * (qy * qz - qw * qx)
-    bz = 1.0 - 2.0 * (qx * qx + qy * qy)
-    dvx = thrust_per_mass * bx + dlin.x
-    dvy = thrust_per_mass * by + dlin.y
-    dvz = thrust_per_mass * bz - gravity + dlin.z
-    # q_dot = q (x) (0, omega) / 2
-    dqw = -0.5 * (qx * wx + qy * wy + qz * wz)
-    dqx = 0.5 * (qw * wx + qy * wz - qz * wy)
-    dqy = 0.5 * (qw * wy + qz * wx - qx * wz)
-    dqz = 0.5 * (qw * wz + qx * wy - qy * wx)
-    # Eq. 4 / 12 with diagonal I: omega_dot = I^-1 (U2 - omega x I omega) + Delta_2.
-    dwx = ax_body + ixx_c * wy * wz + dang.x
-    dwy = ay_body + iyy_c * wz * wx + dang.y
-    dwz = az_body + izz_c * wx * wy + dang.z
-    return (vx, vy, vz, dvx, dvy, dvz, dqw, dqx, dqy, dqz, dwx, dwy, dwz)
-
-
-def _axpy(y: tuple, k: tuple, h) -> tuple:
-    """y + h k for the 13 states (unrolled: this is the hot path of a single-vehicle run)."""
-    y0, y1, y2, y3, y4, y5, y6, y7, y8, y9, y10, y11, y12 = y
-    k0, k1, k2, k3, k4, k5, k6, k7, k8, k9, k10, k11, k12 = k
+    _, _, _, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = y
+    _, _, _, kvx, kvy, kvz, kqw, kqx, kqy, kqz, kwx, kwy, kwz = k
+    vx, vy, vz = vx + h * kvx, vy + h * kvy, vz + h * kvz
+    qw, qx, qy, qz = qw + h * kqw, qx + h * kqx, qy + h * kqy, qz + h * kqz
+    wx, wy, wz = wx + h * kwx, wy + h * kwy, wz + h * kwz
+    f, ax, ay, az, g, dlx, dly, dlz, dax, day, daz, gx, gy, gz = forcing
+    # Eq. 1 / 11: r_dd = -g e3 + (u1/m) R e3 + Delta_1, with R e3 from the quaternion.
     return (
-        y0 + h * k0, y1 + h * k1, y2 + h * k2, y3 + h * k3, y4 + h * k4, y5 + h * k5, y6 + h * k6,
-        y7 + h * k7, y8 + h * k8, y9 + h * k9, y10 + h * k10, y11 + h * k11, y12 + h * k12,
+        vx, vy, vz,
+        f * 2.0 * (qx * qz + qw * qy) + dlx,
+        f * 2.0 * (qy * qz - qw * qx) + dly,
+        f * (1.0 - 2.0 * (qx * qx + qy * qy)) - g + dlz,
+        # q_dot = q (x) (0, omega) / 2
+        -0.5 * (qx * wx + qy * wy + qz * wz),
+        0.5 * (qw * wx + qy * wz - qz * wy),
+        0.5 * (qw * wy + qz * wx - qx * wz),
+        0.5 * (qw * wz + qx * wy - qy * wx),
+        # Eq. 4 / 12 with diagonal I: omega_dot = I^-1 (U2 - omega x I omega) + Delta_2.
+        ax + gx * wy * wz + dax,
+        ay + gy * wz * wx + day,
+        az + gz * wx * wy + daz,
     )  # fmt: skip
+
+
+def _rk4_sum(y: tuple, k1: tuple, k2: tuple, k3: tuple, k4: tuple, h) -> tuple:
+    """y + h/6 (k1 + 2 k2 + 2 k3 + k4), unrolled."""
+    h6, h3 = h / 6.0, h / 3.0
+    a0, a1, a2, a3, a4, a5, a6, a7, a8, a9, a10, a11, a12 = y
+    b0, b1, b2, b3, b4, b5, b6, b7, b8, b9, b10, b11, b12 = k1
+    c0, c1, c2, c3, c4, c5, c6, c7, c8, c9, c10, c11, c12 = k2
+    d0, d1, d2, d3, d4, d5, d6, d7, d8, d9, d10, d11, d12 = k3
+    e0, e1, e2, e3, e4, e5, e6, e7, e8, e9, e10, e11, e12 = k4
+    return (
+        a0 + h6 * (b0 + e0) + h3 * (c0 + d0), a1 + h6 * (b1 + e1) + h3 * (c1 + d1),
+        a2 + h6 * (b2 + e2) + h3 * (c2 + d2), a3 + h6 * (b3 + e3) + h3 * (c3 + d3),
+        a4 + h6 * (b4 + e4) + h3 * (c4 + d4), a5 + h6 * (b5 + e5) + h3 * (c5 + d5),
+        a6 + h6 * (b6 + e6) + h3 * (c6 + d6), a7 + h6 * (b7 + e7) + h3 * (c7 + d7),
+        a8 + h6 * (b8 + e8) + h3 * (c8 + d8), a9 + h6 * (b9 + e9) + h3 * (c9 + d9),
+        a10 + h6 * (b10 + e10) + h3 * (c10 + d10), a11 + h6 * (b11 + e11) + h3 * (c11 + d11),
+        a12 + h6 * (b12 + e12) + h3 * (c12 + d12),
+    )  # fmt: skip
+
+
+_ZERO13 = (0.0,) * 13
 
 
 def _level_at_heading(q: Quat, ops: Backend) -> Quat:
@@ -106,42 +121,46 @@ class QuadrotorModel:
 
     def wrench(self, rotor_speed_rad_s: RotorSpeeds) -> tuple:
         """Eq. 6, 7: (u1 [N], U2 [N m]) from rotor speeds."""
-        s1, s2, s3, s4 = (w * w for w in rotor_speed_rad_s)
-        return tuple(a * s1 + b * s2 + c * s3 + d * s4 for a, b, c, d in self._allocation)
+        w1, w2, w3, w4 = rotor_speed_rad_s
+        s1, s2, s3, s4 = w1 * w1, w2 * w2, w3 * w3, w4 * w4
+        (a1, b1, c1, d1), (a2, b2, c2, d2), (a3, b3, c3, d3), (a4, b4, c4, d4) = self._allocation
+        return (
+            a1 * s1 + b1 * s2 + c1 * s3 + d1 * s4,
+            a2 * s1 + b2 * s2 + c2 * s3 + d2 * s4,
+            a3 * s1 + b3 * s2 + c3 * s3 + d3 * s4,
+            a4 * s1 + b4 * s2 + c4 * s3 + d4 * s4,
+        )
 
     def step(self, state: SimState, rotor_command_rad_s: RotorSpeeds, t_s: float, dt_s: float) -> SimState:
         """Advance by ``dt_s`` with the rotor command held (zero-order hold), RK4."""
         ops = self.ops
-        lo, hi = self._omega_min, self._omega_max
-        command = tuple(ops.clip(w, lo, hi) for w in rotor_command_rad_s)
+        lo, hi, clip = self._omega_min, self._omega_max, ops.clip
+        c1, c2, c3, c4 = rotor_command_rad_s
+        rotors = (clip(c1, lo, hi), clip(c2, lo, hi), clip(c3, lo, hi), clip(c4, lo, hi))
         if self._tau > 0.0:  # first-order motor lag, exact for a held command
             alpha = 1.0 - float(np.exp(-dt_s / self._tau))
-            rotors = tuple(w + alpha * (c - w) for w, c in zip(state.rotor_speed_rad_s, command))
-        else:
-            rotors = command
+            rotors = tuple(w + alpha * (c - w) for w, c in zip(state.rotor_speed_rad_s, rotors))
         u1, tx, ty, tz = self.wrench(rotors)
         inv_ixx, inv_iyy, inv_izz = self._inv_inertia
-        gx, gy, gz = self._gyro
         f = u1 * self._inv_mass
-        ax, ay, az = tx * inv_ixx, ty * inv_iyy, tz * inv_izz
-        g = self.params.gravity_m_s2
-        dist = self.disturbance
-        if self._disturbed:
-            lin0, ang0 = dist.linear(t_s, ops), dist.angular(t_s, ops)
-            lin1, ang1 = dist.linear(t_s + 0.5 * dt_s, ops), dist.angular(t_s + 0.5 * dt_s, ops)
-            lin2, ang2 = dist.linear(t_s + dt_s, ops), dist.angular(t_s + dt_s, ops)
+        held = (f, tx * inv_ixx, ty * inv_iyy, tz * inv_izz, self.params.gravity_m_s2)
+        gyro = self._gyro
+        if self._disturbed:  # Eq. 30 at the start, middle and end of the step
+            dist = self.disturbance
+            forcing0 = held + dist.accelerations(t_s, ops) + gyro
+            forcing1 = held + dist.accelerations(t_s + 0.5 * dt_s, ops) + gyro
+            forcing2 = held + dist.accelerations(t_s + dt_s, ops) + gyro
         else:
-            lin0 = ang0 = lin1 = ang1 = lin2 = ang2 = Vec3(0.0, 0.0, 0.0)
+            forcing0 = forcing1 = forcing2 = held + (0.0,) * 6 + gyro
 
         v = state.vehicle
         y0 = (*v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s)
         h = dt_s
-        k1 = _derivative(*y0, f, ax, ay, az, g, lin0, ang0, gx, gy, gz)
-        k2 = _derivative(*_axpy(y0, k1, 0.5 * h), f, ax, ay, az, g, lin1, ang1, gx, gy, gz)
-        k3 = _derivative(*_axpy(y0, k2, 0.5 * h), f, ax, ay, az, g, lin1, ang1, gx, gy, gz)
-        k4 = _derivative(*_axpy(y0, k3, h), f, ax, ay, az, g, lin2, ang2, gx, gy, gz)
-        px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = _axpy(
-            y0, _axpy(_axpy(k1, k2, 2.0), _axpy(k4, k3, 2.0), 1.0), h / 6.0)
+        k1 = _stage(y0, _ZERO13, 0.0, forcing0)
+        k2 = _stage(y0, k1, 0.5 * h, forcing1)
+        k3 = _stage(y0, k2, 0.5 * h, forcing1)
+        k4 = _stage(y0, k3, h, forcing2)
+        px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = _rk4_sum(y0, k1, k2, k3, k4, h)
         inv_norm = 1.0 / ops.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         qw, qx, qy, qz = qw * inv_norm, qx * inv_norm, qy * inv_norm, qz * inv_norm
 
@@ -152,7 +171,7 @@ class QuadrotorModel:
         position, velocity = Vec3(px, py, pz), Vec3(vx, vy, vz)
         attitude, rates = Quat(qw, qx, qy, qz), Vec3(wx, wy, wz)
         body_z_up = 1.0 - 2.0 * (v.attitude.x * v.attitude.x + v.attitude.y * v.attitude.y)
-        resting = ops.logical_and(state.on_ground, f * body_z_up - g + lin0.z <= 0.0)
+        resting = ops.logical_and(state.on_ground, f * body_z_up - held[4] + forcing0[7] <= 0.0)
         touching = ops.logical_or(resting, pz <= 0.0)
         if ops.any(touching):
             sel = ops.select

@@ -31,12 +31,16 @@ class Mixer:
         u1 = wrench.thrust_n
         tx, ty, tz = wrench.torque_nm
         lo, hi = self._sq_min, self._sq_max
-        squares = [a * u1 + b * tx + c * ty + d * tz for a, b, c, d in self._inverse]
-        sqrt, fabs, sign, clip = ops.sqrt, ops.fabs, ops.sign, ops.clip
-        requested = tuple(sign(w2) * sqrt(fabs(w2)) for w2 in squares)
-        clipped = tuple(clip(w2, lo, hi) for w2 in squares)
-        saturated = ops.logical_or(
-            ops.logical_or(squares[0] != clipped[0], squares[1] != clipped[1]),
-            ops.logical_or(squares[2] != clipped[2], squares[3] != clipped[3]),
-        )
-        return RotorCommand(tuple(sqrt(w2) for w2 in clipped), requested, saturated)
+        (a1, b1, c1, d1), (a2, b2, c2, d2), (a3, b3, c3, d3), (a4, b4, c4, d4) = self._inverse
+        s1 = a1 * u1 + b1 * tx + c1 * ty + d1 * tz
+        s2 = a2 * u1 + b2 * tx + c2 * ty + d2 * tz
+        s3 = a3 * u1 + b3 * tx + c3 * ty + d3 * tz
+        s4 = a4 * u1 + b4 * tx + c4 * ty + d4 * tz
+        sqrt, clip = ops.sqrt, ops.clip
+        k1, k2, k3, k4 = clip(s1, lo, hi), clip(s2, lo, hi), clip(s3, lo, hi), clip(s4, lo, hi)
+        signed_sqrt = ops.signed_sqrt  # the speed Eq. 7 asks for: negative where it asks for negative thrust
+        requested = (signed_sqrt(s1), signed_sqrt(s2), signed_sqrt(s3), signed_sqrt(s4))
+        either = ops.logical_or
+        saturated = either(either(s1 != k1, s2 != k2), either(s3 != k3, s4 != k4))
+        return RotorCommand((sqrt(k1), sqrt(k2), sqrt(k3), sqrt(k4)), requested, saturated)
+

@@ -55,20 +55,28 @@ class BodyRates(NamedTuple):
 def body_rates_from_flatness(rotation_des: Mat3, thrust_per_mass, ref: TrajectorySample, ops: Backend) -> BodyRates:
     """Mellinger & Kumar (2011), from jerk and snap of the reference (feedback terms ignored).
 
-    h_w = (j - (z_B . j) z_B) / u, p = -h_w . y_B, q = h_w . x_B, r = psi_dot z_W . z_B; the
-    derivative of the same relation with snap gives omega_dot_des (z-component from psi_ddot).
+    h_w = (j - (z_B . j) z_B) / u, p = -h_w . y_B, q = h_w . x_B; the derivative of the same
+    relation with snap gives p_dot, q_dot. Deviation: Mellinger's r = psi_dot z_W . z_B drops
+    the phi_dot s_theta term of Eq. 3; here r = (s_theta p + c_phi psi_dot) / c_theta, the exact
+    Eq. 3 with the Z-X-Y angles of R_des, and r_dot its time derivative.
     ``thrust_per_mass`` u = |h| / m [m/s^2].
     """
     xb = Vec3(rotation_des.m11, rotation_des.m21, rotation_des.m31)
     yb = Vec3(rotation_des.m12, rotation_des.m22, rotation_des.m32)
     zb = Vec3(rotation_des.m13, rotation_des.m23, rotation_des.m33)
+    # Z-X-Y angles of R_des from its entries (Eq. 2): s_phi = R32, c_phi s_theta = -R31, c_phi c_theta = R33.
+    s_phi = rotation_des.m32
+    c_phi = ops.sqrt(ops.maximum(1.0 - s_phi * s_phi, 1e-12))
+    s_theta, c_theta = -rotation_des.m31 / c_phi, rotation_des.m33 / c_phi
+    psi_dot, psi_ddot = ref.yaw_rate_rad_s, ref.yaw_acceleration_rad_s2
+
     u = ops.maximum(thrust_per_mass, 1e-6)
     j, s = ref.jerk, ref.snap
     u_dot = dot(zb, j)
     hw = Vec3((j.x - u_dot * zb.x) / u, (j.y - u_dot * zb.y) / u, (j.z - u_dot * zb.z) / u)
     p = -dot(hw, yb)
     q = dot(hw, xb)
-    r = ref.yaw_rate_rad_s * zb.z
+    r = (s_theta * p + c_phi * psi_dot) / c_theta  # Eq. 3 solved for r
     omega_w = Vec3(p * xb.x + q * yb.x + r * zb.x, p * xb.y + q * yb.y + r * zb.y, p * xb.z + q * yb.z + r * zb.z)
     w_x_z = cross(omega_w, zb)
     w_x_w_x_z = cross(omega_w, w_x_z)
@@ -78,4 +86,10 @@ def body_rates_from_flatness(rotation_des: Mat3, thrust_per_mass, ref: Trajector
         (s.y - u_ddot * zb.y - 2.0 * u_dot * w_x_z.y - u * w_x_w_x_z.y) / u,
         (s.z - u_ddot * zb.z - 2.0 * u_dot * w_x_z.z - u * w_x_w_x_z.z) / u,
     )
-    return BodyRates(Vec3(p, q, r), Vec3(-dot(ha, yb), dot(ha, xb), ref.yaw_acceleration_rad_s2 * zb.z))
+    p_dot, q_dot = -dot(ha, yb), dot(ha, xb)
+    phi_dot = (p + c_phi * s_theta * psi_dot) / c_theta  # Eq. 3
+    theta_dot = q - s_phi * psi_dot
+    r_dot = (c_theta * theta_dot * p + s_theta * p_dot - s_phi * phi_dot * psi_dot + c_phi * psi_ddot) / c_theta + (
+        s_theta * p + c_phi * psi_dot
+    ) * s_theta * theta_dot / (c_theta * c_theta)
+    return BodyRates(Vec3(p, q, r), Vec3(p_dot, q_dot, r_dot))

@@ -31,7 +31,10 @@ class PidController(Controller):
         i = self._integral
         i = Vec3(ops.clip(i.x + e.x * dt_s, -lim, lim), ops.clip(i.y + e.y * dt_s, -lim, lim),
                  ops.clip(i.z + e.z * dt_s, -lim, lim))
-        self._integral = i
+        # Keep the last good integral where the error is not finite (a batch vehicle whose input
+        # the guard rejects still passes through here; one vehicle never does).
+        ok = ops.all_finite(e.x, e.y, e.z)
+        self._integral = Vec3(*(ops.select(ok, new, old) for new, old in zip(i, self._integral)))
         a = ref.acceleration
         ax = a.x + g.kp_xy * e.x + g.kd_xy * e_dot.x + g.ki_xy * i.x
         ay = a.y + g.kp_xy * e.y + g.kd_xy * e_dot.y + g.ki_xy * i.y

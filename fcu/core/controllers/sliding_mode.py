@@ -121,16 +121,21 @@ class BoundaryLayer:
         """(eta - phi_dot + gamma_1) sat(S / phi) with gamma_1 = F, then advance phi by dt."""
         ops = self.ops
         if self.phi is None:
-            self.phi = Vec3(*(ops.maximum(ops.fabs(si), self.steady) for si in s))
-        phi = self.phi
-        out = []
-        for si, phi_i in zip(s, phi):
-            phi_dot = -self.rate * phi_i + self.drive  # Eq. 19
-            # sat (Eq. 10, missing in the text): z for |z| <= 1, sign(z) otherwise.
-            out.append((self.drive - phi_dot) * ops.clip(si / phi_i, -1.0, 1.0))
-        decay = ops.exp(-self.rate * dt_s)
-        self.phi = Vec3(*(self.steady + (phi_i - self.steady) * decay for phi_i in phi))
-        return Vec3(*out)
+            # A non-finite first S (a batch vehicle the guard rejects) must not poison phi for good.
+            self.phi = Vec3(*(ops.maximum(ops.select(ops.all_finite(si), ops.fabs(si), 0.0), self.steady) for si in s))
+        px, py, pz = self.phi
+        rate, drive, steady, clip = self.rate, self.drive, self.steady, ops.clip
+        # Eq. 19: phi_dot = (K - C) phi + (F + eta); the switching gain (eta - phi_dot + gamma_1)
+        # with gamma_1 = F. sat (Eq. 10, missing in the text): z for |z| <= 1, sign(z) otherwise.
+        dx, dy, dz = drive - rate * px, drive - rate * py, drive - rate * pz
+        out = Vec3(
+            (drive - dx) * clip(s.x / px, -1.0, 1.0),
+            (drive - dy) * clip(s.y / py, -1.0, 1.0),
+            (drive - dz) * clip(s.z / pz, -1.0, 1.0),
+        )
+        decay = ops.exp(-rate * dt_s)
+        self.phi = Vec3(steady + (px - steady) * decay, steady + (py - steady) * decay, steady + (pz - steady) * decay)
+        return out
 
 
 class HybridController(SlidingModeController):
