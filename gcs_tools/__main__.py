@@ -19,11 +19,15 @@ COMMANDS = {
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m gcs_tools", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    argv = sys.argv[1:] if argv is None else argv
+    # Import only the command asked for (each pulls in its own heavy libraries); all for help.
+    wanted = [argv[0]] if argv and argv[0] in COMMANDS else list(COMMANDS)
     modules = {}
     for name, (module_name, help_text) in COMMANDS.items():
-        module = importlib.import_module(module_name)
-        modules[name] = module
-        module.add_arguments(sub.add_parser(name, help=help_text, description=help_text))
+        sub_parser = sub.add_parser(name, help=help_text, description=help_text)
+        if name in wanted:
+            modules[name] = importlib.import_module(module_name)
+            modules[name].add_arguments(sub_parser)
     args = parser.parse_args(argv)
     try:
         return int(modules[args.command].run(args) or 0)

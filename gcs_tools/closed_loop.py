@@ -139,14 +139,13 @@ def fly(
             command = loop.tick(v, reference, t)
             # The error against r_des(t) now, not the sample the position loop holds (up to
             # one position period old: v * 10 ms is the size of the convergence threshold).
-            desired = reference.sample(t)
-            ref = desired.position
+            ref = reference.position_at(t)
             p = v.position_m
             ex, ey, ez = ref.x - p.x, ref.y - p.y, ref.z - p.z
             metrics.update(t, sqrt(ex * ex + ey * ey + ez * ez), command.requested_rad_s, command.speed_rad_s,
                            command.saturated, v.body_rate_rad_s)
             if rec is not None:
-                rec.add(t, v, desired.position, loop, command, scenario.disturbance.linear(t))
+                rec.add(t, v, ref, loop, command, scenario.disturbance.linear(t))
             for j in range(substeps):
                 state = model.step(state, command.speed_rad_s, t + j * dt_phys, dt_phys)
     wall = time.perf_counter() - started

@@ -27,7 +27,7 @@ from fcu.core import paper_mission
 from fcu.core.controllers import CONTROLLER_NAMES
 from fcu.core.trajectory import FeasibilityReport, MinimumSnapTrajectory, TimeAllocation, feasibility
 from gcs_tools.closed_loop import CASE_II_AMPLITUDE, Flight, FlightRecord, fly, paper_scenario
-from gcs_tools.metrics import CONVERGENCE_THRESHOLD_M, FlightMetrics, MetricsAccumulator
+from gcs_tools.metrics import CONVERGENCE_THRESHOLD_M, FlightMetrics
 from gcs_tools.montecarlo import DEFAULT_CHUNK_SIZE
 from quadrotor.params import RPM_PER_RAD_S, VehicleParams, load_vehicle
 
@@ -82,10 +82,8 @@ class RotorRange:
 class ControllerFigures:
     """One controller in one case: the flight's metrics and figures read off its record.
 
-    The record-derived figures measure the error against the reference sampled at every
-    attitude tick (``trajectory.sample_many(t)``), not the record's ``position_des_m``, which is
-    the position loop's 100 Hz sample held between updates (see :func:`exact_reference_metrics`).
-    NaN where the window has no sample after ``TRANSIENT_S``.
+    The record-derived figures measure the error against the reference at every attitude tick,
+    as the metrics do. NaN where the window has no sample after ``TRANSIENT_S``.
     """
 
     metrics: FlightMetrics
@@ -96,7 +94,6 @@ class ControllerFigures:
     max_error_between_turns_m: float = math.nan  # max |e| farther than TURN_HALF_WINDOW_S from r2..r8, m
     rotor_speed_max_after_transient_rad_s: float = math.nan  # highest requested Omega for t >= TRANSIENT_S
     rotor_speed_min_after_transient_rad_s: float = math.nan
-    exact_metrics: FlightMetrics | None = None  # the same metrics, error against the per-tick reference
     wall_time_s: float = 0.0
 
 
@@ -128,26 +125,6 @@ class Claim:
         return {"case": self.case, "claim": self.claim, "verdict": self.verdict.value, "reason": self.reason}
 
 
-def exact_reference_metrics(record: FlightRecord, trajectory: MinimumSnapTrajectory, window_s: float) -> FlightMetrics:
-    """:class:`FlightMetrics` of a recorded flight with the error taken against the reference at each tick.
-
-    ``fly()`` measures the error at every 500 Hz attitude tick against ``loop.reference``, the
-    100 Hz position-loop sample held until the next position update, so up to 4 ticks (8 ms)
-    stale: at the mission's 12 m/s that alone is about 0.1 m, the convergence threshold. This
-    replays the record through the same :class:`MetricsAccumulator` (one implementation) with
-    ``trajectory.sample_many(t)`` instead, to show what the held reference costs.
-    """
-    t = record.t_s
-    dt = float(t[1] - t[0]) if len(t) > 1 else window_s
-    error = np.linalg.norm(trajectory.sample_many(t).position - record.position_m, axis=1)
-    acc = MetricsAccumulator(window_s, dt)
-    requested, sent = record.rotor_speed_requested_rad_s.tolist(), record.rotor_speed_rad_s.tolist()
-    rates, saturated = record.body_rate_rad_s.tolist(), record.saturated.tolist()
-    for k, (tk, ek) in enumerate(zip(t.tolist(), error.tolist())):
-        acc.update(tk, ek, tuple(requested[k]), tuple(sent[k]), saturated[k], tuple(rates[k]))
-    return acc.result()
-
-
 def figures_of(flight: Flight, trajectory: MinimumSnapTrajectory, window_s: float) -> ControllerFigures:
     """Metrics plus the record-derived figures of a recorded scalar flight (NaN without a record)."""
     rec = flight.record
@@ -174,8 +151,7 @@ def figures_of(flight: Flight, trajectory: MinimumSnapTrajectory, window_s: floa
         w = rec.rotor_speed_requested_rad_s[late]
         extra["rotor_speed_max_after_transient_rad_s"] = float(np.max(w))
         extra["rotor_speed_min_after_transient_rad_s"] = float(np.min(w))
-    return ControllerFigures(flight.metrics, exact_metrics=exact_reference_metrics(rec, trajectory, window_s),
-                             wall_time_s=flight.wall_time_s, **extra)
+    return ControllerFigures(flight.metrics, wall_time_s=flight.wall_time_s, **extra)
 
 
 # ----- the claims (pure) ----------------------------------------------------------------------
@@ -508,41 +484,8 @@ def format_case(case: CaseResult, rotor_range: RotorRange, amplitude: float = CA
     lines.append(f"  % |A|: of |A| = {amplitude:g} m/s^2" + (" (case (i) is undisturbed: the same |A| serves only as a scale)."
                                                             if not case.disturbed else "."))
     lines.append(f"  'max after {tr}' and 'at turns' (within {TURN_HALF_WINDOW_S:g} s of r2..r8) are read off the record "
-                 "against the reference at every tick; the other tracking columns are fly()'s metrics.")
-    check = _format_reference_check(case)
-    if check:
-        lines += ["", check]
+                 "against the reference at every tick, like the other columns.")
     return "\n".join(lines)
-
-
-def _differs(a: float, b: float) -> bool:
-    if math.isnan(a) and math.isnan(b):
-        return False
-    if math.isinf(a) or math.isinf(b) or math.isnan(a) or math.isnan(b):
-        return a != b
-    return abs(a - b) > max(1e-3, 0.05 * max(abs(a), abs(b)))
-
-
-def _format_reference_check(case: CaseResult) -> str:
-    """The tracking figures replayed against the per-tick reference, where they differ from fly()'s."""
-    keys = ("convergence_time_s", "rms_error_after_convergence_m", "steady_state_error_m", "itae_m_s2")
-    rows = []
-    for name, fig in case.controllers.items():
-        if fig.exact_metrics is None:
-            continue
-        a, b = fig.metrics, fig.exact_metrics
-        if any(_differs(float(getattr(a, k)), float(getattr(b, k))) for k in keys):
-            rows.append(
-                f"  {name:<10} conv. {_f(a.convergence_time_s, 2, 6)} -> {_f(b.convergence_time_s, 2, 6)} s   "
-                f"RMS {_f(a.rms_error_after_convergence_m, 4, 6)} -> {_f(b.rms_error_after_convergence_m, 4, 6)} m   "
-                f"steady {_f(a.steady_state_error_m, 4, 6)} -> {_f(b.steady_state_error_m, 4, 6)} m   "
-                f"ITAE {_f(a.itae_m_s2, 2, 6)} -> {_f(b.itae_m_s2, 2, 6)} m s^2")
-    if not rows:
-        return ""
-    head = ("  Check: fly() measures the error against the 100 Hz position-loop reference held between updates (up to "
-            "8 ms stale,\n  ~0.1 m at 12 m/s). Against the reference at each 500 Hz tick (same accumulator, replayed "
-            "from the record):")
-    return "\n".join([head, *rows])
 
 
 def format_claims(claims: list[Claim]) -> str:
@@ -590,7 +533,6 @@ def case_as_dict(case: CaseResult, amplitude: float = CASE_II_AMPLITUDE) -> dict
                 "metrics": fig.metrics.as_dict(),
                 "converged": bool(math.isfinite(float(fig.metrics.convergence_time_s))),
                 "steady_state_percent_of_A": float(fig.metrics.steady_state_percent_of(amplitude)),
-                "metrics_exact_reference": fig.exact_metrics.as_dict() if fig.exact_metrics else None,
                 "max_error_after_transient_m": fig.max_error_after_transient_m,
                 "max_error_after_transient_time_s": fig.max_error_after_transient_time_s,
                 "max_error_at_turns_m": fig.max_error_at_turns_m,

@@ -112,9 +112,9 @@ def log_map(dr: Mat3, ops: Backend = SCALAR) -> Vec3:
     cos_angle = ops.clip(0.5 * (dr.m11 + dr.m22 + dr.m33 - 1.0), -1.0, 1.0)
     sin_angle = ops.sqrt(v.x * v.x + v.y * v.y + v.z * v.z)
     angle = ops.atan2(sin_angle, cos_angle)
-    factor = ops.select(sin_angle < 1e-300, 1.0, angle / ops.maximum(sin_angle, 1e-300))
+    factor = angle / ops.maximum(sin_angle, 1e-300)  # -> 1 as the angle -> 0 (atan2(s, 1) = s)
     result = Vec3(factor * v.x, factor * v.y, factor * v.z)
-    near_pi = ops.logical_and(cos_angle < 0.0, sin_angle < 1e-4)
+    near_pi = (cos_angle < 0.0) & (sin_angle < 1e-4)  # element-wise on bools and masks
     if not ops.any(near_pi):
         return result
     b11, b22, b33 = dr.m11 - cos_angle, dr.m22 - cos_angle, dr.m33 - cos_angle

@@ -112,6 +112,7 @@ class QuadrotorModel:
         self._omega_min = params.rotor_speed_min_rad_s
         self._omega_max = params.rotor_speed_max_rad_s
         self._tau = params.motor_time_constant_s
+        self._calm_tail = (0.0,) * 6 + self._gyro  # forcing terms without a disturbance
 
     def initial_state(self, vehicle: VehicleState) -> SimState:
         """A vehicle placed at ``vehicle``; on the ground when at z <= 0, rotors stopped."""
@@ -151,7 +152,7 @@ class QuadrotorModel:
             forcing1 = held + dist.accelerations(t_s + 0.5 * dt_s, ops) + gyro
             forcing2 = held + dist.accelerations(t_s + dt_s, ops) + gyro
         else:
-            forcing0 = forcing1 = forcing2 = held + (0.0,) * 6 + gyro
+            forcing0 = forcing1 = forcing2 = held + self._calm_tail
 
         v = state.vehicle
         y0 = (*v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s)
@@ -171,8 +172,9 @@ class QuadrotorModel:
         position, velocity = Vec3(px, py, pz), Vec3(vx, vy, vz)
         attitude, rates = Quat(qw, qx, qy, qz), Vec3(wx, wy, wz)
         body_z_up = 1.0 - 2.0 * (v.attitude.x * v.attitude.x + v.attitude.y * v.attitude.y)
-        resting = ops.logical_and(state.on_ground, f * body_z_up - held[4] + forcing0[7] <= 0.0)
-        touching = ops.logical_or(resting, pz <= 0.0)
+        # & and | work element-wise on bools and on numpy masks alike.
+        resting = state.on_ground & (f * body_z_up - held[4] + forcing0[7] <= 0.0)
+        touching = resting | (pz <= 0.0)
         if ops.any(touching):
             sel = ops.select
             zero = 0.0 * px

@@ -138,6 +138,7 @@ class GlitchyReference:
         self.trajectory = trajectory
         self.t_bad_s = t_bad_s
         self.glitches = 0
+        self.glitch_tick_s: float | None = None
 
     @property
     def duration_s(self) -> float:
@@ -149,6 +150,13 @@ class GlitchyReference:
             self.glitches += 1
             return s._replace(position=s.position._replace(x=math.nan))
         return s
+
+    def position_at(self, t_s: float):
+        # The metrics see the glitch too (at the tick the controller first got it), without using it up.
+        p = self.trajectory.position_at(t_s)
+        if self.glitches == 1 and self.glitch_tick_s is None:
+            self.glitch_tick_s = t_s
+        return p._replace(x=math.nan) if t_s == self.glitch_tick_s else p
 
 
 class GlitchySensorHybrid(HybridController):
@@ -209,5 +217,6 @@ def test_a_nan_sensor_sample_mid_flight_is_survived() -> None:
 def test_a_nan_reference_sample_leaves_the_metrics_finite() -> None:
     # GIVEN the hybrid flying through a NaN reference sample at 1.5 s
     f = glitch_flight("hybrid")
-    # THEN its figures are still numbers
+    # THEN its figures are still numbers, and the one bad tick is counted and left out
     assert_sane(f)
+    assert f.metrics.bad_samples == 1

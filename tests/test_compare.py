@@ -15,10 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fcu.core import paper_mission
 from fcu.core.controllers import CONTROLLER_NAMES
 from gcs_tools import compare, montecarlo
-from gcs_tools.closed_loop import FlightRecord
 from gcs_tools.compare import CaseResult, ControllerFigures, RotorRange, Verdict, judge_claims
 from gcs_tools.metrics import FlightMetrics
 
@@ -187,31 +185,6 @@ def test_hybrid_convergence_tolerance():
     assert verdict(3.3) is Verdict.HOLDS
     assert verdict(9.7) is Verdict.HOLDS
     assert verdict(9.8) is Verdict.FAILS
-
-
-# ----- record-derived figures -----------------------------------------------------------------
-
-
-def _record_on_reference(t: np.ndarray) -> FlightRecord:
-    """A record that flies exactly on the paper's trajectory, with the held reference 0.05 m off."""
-    traj = paper_mission.paper_trajectory()
-    pos = traj.sample_many(t).position
-    n = len(t)
-    z3, z4 = np.zeros((n, 3)), np.full((n, 4), 300.0)
-    return FlightRecord(t, pos, pos + 0.05, z3, z3, z3, z3, z3, z4, z4, np.zeros(n, bool), np.zeros(n), z3, z3, z3,
-                        z3, z3, z3)
-
-
-def test_exact_reference_metrics_measure_against_the_trajectory():
-    # GIVEN a record exactly on the trajectory whose held reference is off by 0.05 m per axis
-    t = np.arange(0.0, 5.0, 0.002)
-    rec = _record_on_reference(t)
-    # WHEN replayed against the per-tick reference
-    m = compare.exact_reference_metrics(rec, paper_mission.paper_trajectory(), 5.0)
-    # THEN the error is zero from the start: converged at once, no ITAE
-    assert m.convergence_time_s == 0.0
-    assert m.itae_m_s2 == pytest.approx(0.0, abs=1e-9)
-    assert m.rotor_speed_max_rad_s == 300.0
 
 
 # ----- end to end -----------------------------------------------------------------------------

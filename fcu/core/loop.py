@@ -13,6 +13,7 @@ from fcu.core.controllers.base import AttitudeTarget, Controller, Wrench
 from fcu.core.mixer import Mixer, RotorCommand
 from fcu.core.trajectory import TrajectorySample
 from quadrotor.state import VehicleState
+from quadrotor.vec import Vec3
 
 
 @dataclass(frozen=True)
@@ -54,7 +55,11 @@ class LoopRates:
 
 
 class Reference(Protocol):
+    """Where the vehicle should be: a trajectory, later a flight mode's setpoint source."""
+
     def sample(self, t_s: float) -> TrajectorySample: ...
+
+    def position_at(self, t_s: float) -> Vec3: ...
 
 
 class ControlLoop:

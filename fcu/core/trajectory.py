@@ -130,6 +130,7 @@ class MinimumSnapTrajectory:
         "_end",
         "_knots",
         "_knots_list",
+        "_position_coeffs",
         "_sampling",
         "_start",
         "_waypoints",
@@ -163,6 +164,8 @@ class MinimumSnapTrajectory:
         # bisect on a list is several times faster than np.searchsorted for one float.
         setattr_(self, "_knots_list", knots.tolist())
         setattr_(self, "_coeffs", coeffs)
+        # Highest power first, as Python floats, for Horner's rule in position_at.
+        setattr_(self, "_position_coeffs", [[axis[::-1] for axis in seg[:3].tolist()] for seg in coeffs])
         setattr_(self, "_sampling", sampling)
         setattr_(self, "_duration", float(knots[-1]))
         setattr_(self, "_start", _rest_sample(waypoints_m[0], yaws_rad[0]))
@@ -257,6 +260,22 @@ class MinimumSnapTrajectory:
             v[16],
             v[17],
         )
+
+    def position_at(self, t_s: float) -> Vec3:
+        """Desired position only, m: cheaper than :meth:`sample` (for errors at a high rate)."""
+        if not 0.0 <= t_s <= self._duration:
+            return self.sample(t_s).position
+        knots = self._knots_list
+        i = min(bisect.bisect_right(knots, t_s) - 1, len(knots) - 2)
+        t0 = knots[i]
+        tau = (t_s - t0) / (knots[i + 1] - t0)
+        out = []
+        for c in self._position_coeffs[i]:
+            acc = c[0]
+            for ck in c[1:]:
+                acc = acc * tau + ck
+            out.append(acc)
+        return Vec3(out[0], out[1], out[2])
 
     def sample_many(self, t_s: ArrayLike) -> TrajectorySamples:
         """Vectorised :meth:`sample` over a 1-D array of times, s."""

@@ -53,11 +53,9 @@ class SlidingDiagnostics(NamedTuple):
 SAFE_THRUST_FRACTION = 0.9
 
 
-def _finite_inputs(ops: Backend, state: VehicleState, *more: tuple) -> Any:
-    values = [v for part in state for v in part]
-    for part in more:
-        values.extend(part)
-    return ops.all_finite(*values)
+def _finite_state(ops: Backend, state: VehicleState, *more) -> Any:
+    p, v, q, w = state
+    return ops.all_finite(*p, *v, *q, *w, *more)
 
 
 class Controller(abc.ABC):
@@ -93,8 +91,8 @@ class Controller(abc.ABC):
     # -- guarded entry points ---------------------------------------------------------------
     def position_update(self, state: VehicleState, ref: TrajectorySample, dt_s: float) -> AttitudeTarget:
         ops = self.ops
-        ok = _finite_inputs(ops, state, ref.position, ref.velocity, ref.acceleration, ref.jerk, ref.snap,
-                            (ref.yaw_rad, ref.yaw_rate_rad_s, ref.yaw_acceleration_rad_s2))
+        ok = _finite_state(ops, state, *ref.position, *ref.velocity, *ref.acceleration, *ref.jerk, *ref.snap,
+                           ref.yaw_rad, ref.yaw_rate_rad_s, ref.yaw_acceleration_rad_s2)
         if ops is SCALAR and not ok:
             self.faults += 1
             return self.safe_target()
@@ -105,13 +103,14 @@ class Controller(abc.ABC):
 
     def attitude_update(self, state: VehicleState, target: AttitudeTarget, dt_s: float) -> Wrench:
         ops = self.ops
-        ok = _finite_inputs(ops, state)
+        ok = _finite_state(ops, state)
         if ops is SCALAR and not ok:
             self.faults += 1
             return self.safe_wrench()
         wrench = self._attitude_law(state, rotation_from_quat(state.attitude), target, dt_s)
         ok = ops.logical_and(ok, ops.all_finite(wrench.thrust_n, *wrench.torque_nm))
-        return self._keep_valid(ok, wrench._replace(valid=ops.logical_and(ok, target.valid)), self.safe_wrench())
+        wrench = Wrench(wrench.thrust_n, wrench.torque_nm, ops.logical_and(ok, target.valid))
+        return self._keep_valid(ok, wrench, self.safe_wrench())
 
     def safe_target(self) -> AttitudeTarget:
         """Level attitude (yaw 0), SAFE_THRUST_FRACTION of the weight, no rates."""

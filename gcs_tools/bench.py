@@ -1,0 +1,108 @@
+"""``python -m gcs_tools bench core``: figures of the pure core, printed, never asserted.
+
+- single: one vehicle in-process, the 25 s paper mission (case ii) at 1 kHz physics, 500 Hz
+  attitude, 100 Hz position; wall time and times faster than real time, best of ``--repeat``.
+  Baseline measured in the same run: the same flight on the numpy backend with N = 1.
+- batch: vehicle-steps per second (one physics step plus the controllers at their rates) for
+  N vehicles on the numpy backend.
+- memory: peak resident memory of a process flying 10,000 vehicles (the batch path keeps no
+  per-tick history).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import resource
+import statistics
+import subprocess
+import sys
+import time
+
+from gcs_tools.closed_loop import fly, paper_scenario
+from quadrotor.backend import BATCH
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("suite", choices=["core"], help="what to measure")
+    parser.add_argument("--controller", default="hybrid")
+    parser.add_argument("--repeat", type=int, default=3, help="single-vehicle runs (best is reported)")
+    parser.add_argument("--batch-sizes", default="1000,10000", help="comma-separated N for the batch figure")
+    parser.add_argument("--batch-seconds", type=float, default=2.0, help="simulated seconds per batch run")
+    parser.add_argument("--memory-vehicles", type=int, default=10_000)
+    parser.add_argument("--json", action="store_true", help="print one JSON document")
+
+
+def single_vehicle(controller: str, repeat: int) -> dict:
+    scenario = paper_scenario(disturbed=True)
+    flight_s = scenario.flight_time_s
+    walls = [fly(controller, scenario).wall_time_s for _ in range(max(1, repeat))]
+    baseline = fly(controller, dataclasses.replace(scenario, duration_s=2.0), ops=BATCH, batch_size=1).wall_time_s
+    baseline_full = baseline * flight_s / 2.0
+    best = min(walls)
+    return {
+        "mission_s": flight_s,
+        "wall_s_best": best,
+        "wall_s_median": statistics.median(walls),
+        "realtime_factor_best": flight_s / best,
+        "realtime_factor_median": flight_s / statistics.median(walls),
+        "numpy_n1_wall_s_extrapolated": baseline_full,
+        "speedup_over_numpy_n1": baseline_full / best,
+    }
+
+
+def batch(controller: str, sizes: list[int], seconds: float) -> list[dict]:
+    scenario = dataclasses.replace(paper_scenario(disturbed=True), duration_s=seconds)
+    rows = []
+    for n in sizes:
+        wall = fly(controller, scenario, ops=BATCH, batch_size=n).wall_time_s
+        steps = round(seconds * 1000.0)
+        rows.append({"vehicles": n, "simulated_s": seconds, "wall_s": wall, "vehicle_steps_per_s": n * steps / wall})
+    return rows
+
+
+def memory(controller: str, vehicles: int) -> dict:
+    """Peak RSS of a child process that flies ``vehicles`` for 0.5 s (its own ru_maxrss)."""
+    code = (
+        "import dataclasses, resource, sys\n"
+        "from gcs_tools.closed_loop import fly, paper_scenario\n"
+        "from quadrotor.backend import BATCH\n"
+        "s = dataclasses.replace(paper_scenario(True), duration_s=0.5)\n"
+        f"fly({controller!r}, s, ops=BATCH, batch_size={vehicles})\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
+    )
+    idle = "import gcs_tools.closed_loop, resource; print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)"
+    peak = int(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=600).stdout)
+    base = int(subprocess.run([sys.executable, "-c", idle], capture_output=True, text=True, check=True, timeout=120).stdout)
+    return {"vehicles": vehicles, "peak_rss_mb": peak / 1024.0, "idle_interpreter_rss_mb": base / 1024.0}
+
+
+def run(args: argparse.Namespace) -> int:
+    sizes = [int(v) for v in args.batch_sizes.split(",") if v]
+    started = time.perf_counter()
+    result = {
+        "controller": args.controller,
+        "single": single_vehicle(args.controller, args.repeat),
+        "batch": batch(args.controller, sizes, args.batch_seconds),
+        "memory": memory(args.controller, args.memory_vehicles),
+    }
+    result["bench_wall_s"] = time.perf_counter() - started
+    result["own_peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    s = result["single"]
+    print(f"core benchmark, controller {args.controller}, paper mission case (ii), physics 1 kHz / attitude 500 Hz / position 100 Hz")
+    print(f"  single vehicle: {s['mission_s']:.0f} s mission in {s['wall_s_best']:.3f} s wall (best of {args.repeat}; "
+          f"median {s['wall_s_median']:.3f} s) = {s['realtime_factor_best']:.1f}x real time "
+          f"(median {s['realtime_factor_median']:.1f}x; target >= 50x)")
+    print(f"    baseline, same run: numpy backend with N = 1 takes {s['numpy_n1_wall_s_extrapolated']:.2f} s "
+          f"-> the float path is {s['speedup_over_numpy_n1']:.1f}x faster")
+    for row in result["batch"]:
+        print(f"  batch N = {row['vehicles']:>6}: {row['vehicle_steps_per_s'] / 1e6:.2f} M vehicle-steps/s "
+              f"({row['simulated_s']:.1f} s simulated in {row['wall_s']:.2f} s; target >= 1 M at N = 1000)")
+    m = result["memory"]
+    print(f"  memory: {m['vehicles']} vehicles peak RSS {m['peak_rss_mb']:.0f} MB "
+          f"(bare interpreter with the package: {m['idle_interpreter_rss_mb']:.0f} MB; target < 1024 MB)")
+    return 0
