@@ -8,7 +8,7 @@ n-th tick). With ``ops=BATCH`` the components are (N,) arrays: N vehicles at onc
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -87,7 +87,7 @@ class Flight:
     metrics: FlightMetrics
     record: FlightRecord | None
     wall_time_s: float = 0.0
-    extra: dict[str, Any] = field(default_factory=dict)
+    final_state: VehicleState | None = None
 
 
 def build_loop(controller: Controller, vehicle: VehicleParams, rates: LoopRates, ops: Backend) -> ControlLoop:
@@ -146,10 +146,10 @@ def fly(
                            command.saturated, v.body_rate_rad_s)
             if rec is not None:
                 rec.add(t, v, ref, loop, command, scenario.disturbance.linear(t))
-            for j in range(substeps):
-                state = model.step(state, command.speed_rad_s, t + j * dt_phys, dt_phys)
+            state = model.advance(state, command.speed_rad_s, t, substeps, dt_phys)
     wall = time.perf_counter() - started
-    return Flight(controller.name, metrics.result(controller.faults), rec.finish() if rec else None, wall)
+    return Flight(controller.name, metrics.result(controller.faults), rec.finish() if rec else None, wall,
+                  final_state=state.vehicle)
 
 
 class _Recorder:

@@ -100,9 +100,8 @@ class QuadrotorModel:
         ops: Backend = SCALAR,
     ) -> None:
         self.params = params
-        self.disturbance = disturbance
         self.ops = ops
-        self._disturbed = not disturbance.is_zero
+        self.set_disturbance(disturbance)
         mass = params.mass_kg * uncertainty.mass_factor
         ixx, iyy, izz = (i * uncertainty.inertia_factor for i in params.inertia_kg_m2)
         self._inv_mass = 1.0 / mass
@@ -113,6 +112,11 @@ class QuadrotorModel:
         self._omega_max = params.rotor_speed_max_rad_s
         self._tau = params.motor_time_constant_s
         self._calm_tail = (0.0,) * 6 + self._gyro  # forcing terms without a disturbance
+
+    def set_disturbance(self, disturbance: Disturbance) -> None:
+        """Change Eq. 30's disturbance from the next step on (a ground station may set it in flight)."""
+        self.disturbance = disturbance
+        self._disturbed = not disturbance.is_zero
 
     def initial_state(self, vehicle: VehicleState) -> SimState:
         """A vehicle placed at ``vehicle``; on the ground when at z <= 0, rotors stopped."""
@@ -184,3 +188,13 @@ class QuadrotorModel:
             attitude = Quat(*(sel(resting, old, new) for old, new in zip(level, attitude)))
             rates = Vec3(sel(touching, zero, wx), sel(touching, zero, wy), sel(touching, zero, wz))
         return SimState(VehicleState(position, velocity, attitude, rates), rotors, touching)
+
+    def advance(self, state: SimState, rotor_command_rad_s: RotorSpeeds, t_s: float, steps: int, dt_s: float) -> SimState:
+        """``steps`` physics steps from vehicle time ``t_s`` with the command held: one autopilot tick.
+
+        The in-process runner and the vehicle process both advance through here, so that a
+        lockstep flight over the bus gives the in-process numbers bit for bit.
+        """
+        for j in range(steps):
+            state = self.step(state, rotor_command_rad_s, t_s + j * dt_s, dt_s)
+        return state

@@ -1,0 +1,142 @@
+"""Zenoh sessions of the two processes: keys per vehicle and a loopback-only default config.
+
+Default topology per vehicle instance i: the vehicle (sim) listens on
+``tcp/127.0.0.1:(ZENOH_BASE_PORT + i)``, the autopilot connects there and listens nowhere.
+Multicast and gossip scouting are off, so nothing leaves the machine; the connecting side
+retries every 50-100 ms, so either process may start first and a restarted peer is found again.
+A deployment across hosts passes its own json5 file instead (``--zenoh-config``, README).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import zenoh
+
+ZENOH_BASE_PORT = 17447
+
+
+@dataclass(frozen=True)
+class VehicleKeys:
+    """Key expressions of vehicle ``instance``: ``quad/<instance>/...``."""
+
+    instance: int
+
+    @property
+    def prefix(self) -> str:
+        return f"quad/{self.instance}"
+
+    @property
+    def state(self) -> str:
+        return f"{self.prefix}/state"
+
+    @property
+    def rotors(self) -> str:
+        return f"{self.prefix}/rotors"
+
+    @property
+    def disturbance(self) -> str:
+        return f"{self.prefix}/sim/disturbance"
+
+
+def zenoh_port(instance: int) -> int:
+    return ZENOH_BASE_PORT + instance
+
+
+def loopback_config(listen: list[str], connect: list[str]) -> dict:
+    """Peer mode, no scouting, only the given endpoints (all on 127.0.0.1)."""
+    return {
+        "mode": "peer",
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "listen": {"endpoints": listen},
+        "connect": {
+            "endpoints": connect,
+            # The zenoh default backs off to seconds; a restarted peer must be found at once.
+            "retry": {"period_init_ms": 50, "period_max_ms": 100, "period_increase_factor": 1.0},
+        },
+    }
+
+
+def vehicle_config(instance: int, port: int | None = None) -> dict:
+    return loopback_config([f"tcp/127.0.0.1:{port or zenoh_port(instance)}"], [])
+
+
+def autopilot_config(instance: int, port: int | None = None) -> dict:
+    return loopback_config([], [f"tcp/127.0.0.1:{port or zenoh_port(instance)}"])
+
+
+def open_session(default: dict, config_file: str | Path | None = None) -> zenoh.Session:
+    """Open a session with ``default`` or, when given, the user's json5 ``config_file``."""
+    if config_file is not None:
+        path = Path(config_file)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such zenoh config file")
+        return zenoh.open(zenoh.Config.from_file(str(path)))
+    return zenoh.open(zenoh.Config.from_json5(json.dumps(default)))
+
+
+class Receiver:
+    """A subscriber read from the calling thread, with a timeout.
+
+    Zenoh's blocking ``recv()`` on a FIFO channel wakes the reader fastest (a callback handing
+    over to a queue costs several times the round trip, measured here), but it has no timeout.
+    A watchdog thread gives it one: when a read has waited past its deadline it puts an empty
+    sample on the key, visible to this session only, which ends the wait.
+    """
+
+    _WATCH_PERIOD_S = 0.005
+
+    def __init__(self, session: zenoh.Session, key: str, capacity: int = 1024) -> None:
+        self._subscriber = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+        self._wake = session.declare_publisher(key, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        self._deadline: float | None = None
+        self._closed = False
+        self._watch = threading.Thread(target=self._watchdog, name=f"recv-timeout {key}", daemon=True)
+        self._watch.start()
+
+    def recv(self, timeout_s: float) -> bytes | None:
+        """The next sample's payload, or None once ``timeout_s`` has passed."""
+        payload = self.try_recv()
+        if payload is not None:
+            return payload
+        deadline = time.monotonic() + timeout_s
+        self._deadline = deadline
+        try:
+            while True:
+                payload = self._subscriber.recv().payload.to_bytes()
+                if payload:
+                    return payload
+                if time.monotonic() >= deadline or self._closed:
+                    return None
+        finally:
+            self._deadline = None
+
+    def try_recv(self) -> bytes | None:
+        """A waiting sample's payload without blocking (wake-ups skipped), or None."""
+        while True:
+            sample = self._subscriber.try_recv()
+            if sample is None:
+                return None
+            payload = sample.payload.to_bytes()
+            if payload:
+                return payload
+
+    def _watchdog(self) -> None:
+        while not self._closed:
+            time.sleep(self._WATCH_PERIOD_S)
+            deadline = self._deadline
+            if deadline is not None and time.monotonic() >= deadline:
+                try:
+                    self._wake.put(b"")
+                except Exception:  # the session is closing
+                    return
+
+    def close(self) -> None:
+        self._closed = True
+        deadline = self._deadline
+        if deadline is not None:
+            self._deadline = time.monotonic()

@@ -1,0 +1,131 @@
+"""Wire format of the samples on the bus (little-endian, fixed size, version 1).
+
+Every sample starts with the same 16-byte header::
+
+    u8  magic    0x51 ('Q')
+    u8  version  WIRE_VERSION
+    u8  kind     Kind
+    u8  flags    per kind (below)
+    u32 seq      the sender's sequence number (a state's tick; a command echoes the state's)
+    f64 time_s   vehicle time [s]
+
+then the body of its kind, all f64 (SI units, world ENU / body FLU, as in the pure core):
+
+    STATE    (sim -> fcu, quad/<id>/state)     position (3), velocity (3), attitude quaternion
+             w x y z (4), body rates (3), rotor speeds (4) [rad/s];
+             flags: 1 on the ground, 2 lockstep (the sim waits for a command to this tick)
+    ROTORS   (fcu -> sim, quad/<id>/rotors)    rotor speed commands (4) [rad/s];
+             flags: 1 the autopilot's safe output replaced the law's
+    DISTURB  (-> sim, quad/<id>/sim/disturbance) Eq. 30: linear amplitude (3) [m/s^2],
+             angular amplitude (3) [rad/s^2], frequency [rad/s], phase [rad]
+
+A sample that is too short, has another magic or version, or a non-finite number where the
+kind forbids it is rejected with :class:`WireError` (the receiver counts it and keeps its last
+good value).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import struct
+from typing import NamedTuple
+
+from quadrotor.rotation import Quat
+from quadrotor.state import VehicleState
+from quadrotor.vec import Vec3
+
+MAGIC = 0x51
+WIRE_VERSION = 1
+
+_HEADER = struct.Struct("<BBBBId")
+_STATE = struct.Struct("<BBBBId17d")
+_ROTORS = struct.Struct("<BBBBId4d")
+_DISTURB = struct.Struct("<BBBBId8d")
+
+
+class Kind(enum.IntEnum):
+    STATE = 1
+    ROTORS = 2
+    DISTURB = 3
+
+
+STATE_ON_GROUND = 1
+STATE_LOCKSTEP = 2
+ROTORS_SAFE_OUTPUT = 1
+
+
+class WireError(ValueError):
+    """A sample that cannot be decoded."""
+
+
+class StateSample(NamedTuple):
+    seq: int
+    time_s: float
+    vehicle: VehicleState
+    rotor_speed_rad_s: tuple
+    on_ground: bool
+    lockstep: bool
+
+
+class RotorSample(NamedTuple):
+    seq: int
+    time_s: float
+    rotor_speed_rad_s: tuple
+    safe_output: bool
+
+
+class DisturbanceSample(NamedTuple):
+    seq: int
+    time_s: float
+    linear_amplitude_m_s2: Vec3
+    angular_amplitude_rad_s2: Vec3
+    frequency_rad_s: float
+    phase_rad: float
+
+
+def encode_state(seq: int, time_s: float, vehicle: VehicleState, rotors: tuple, on_ground: bool, lockstep: bool) -> bytes:
+    p, v, q, w = vehicle
+    flags = (STATE_ON_GROUND if on_ground else 0) | (STATE_LOCKSTEP if lockstep else 0)
+    return _STATE.pack(MAGIC, WIRE_VERSION, Kind.STATE, flags, seq & 0xFFFFFFFF, time_s, *p, *v, *q, *w, *rotors)
+
+
+def encode_rotors(seq: int, time_s: float, rotors: tuple, safe_output: bool = False) -> bytes:
+    return _ROTORS.pack(MAGIC, WIRE_VERSION, Kind.ROTORS, ROTORS_SAFE_OUTPUT if safe_output else 0,
+                        seq & 0xFFFFFFFF, time_s, *rotors)
+
+
+def encode_disturbance(seq: int, time_s: float, linear: Vec3, angular: Vec3, frequency_rad_s: float, phase_rad: float) -> bytes:
+    return _DISTURB.pack(MAGIC, WIRE_VERSION, Kind.DISTURB, 0, seq & 0xFFFFFFFF, time_s, *linear, *angular,
+                         frequency_rad_s, phase_rad)
+
+
+def _unpack(layout: struct.Struct, kind: Kind, data: bytes) -> tuple:
+    if len(data) != layout.size:
+        raise WireError(f"{kind.name} sample of {len(data)} bytes, expected {layout.size}")
+    values = layout.unpack(data)
+    if values[0] != MAGIC or values[1] != WIRE_VERSION:
+        raise WireError(f"not a version-{WIRE_VERSION} sample (magic {values[0]:#x}, version {values[1]})")
+    if values[2] != kind:
+        raise WireError(f"expected a {kind.name} sample, got kind {values[2]}")
+    if not math.isfinite(sum(values[5:])):
+        raise WireError(f"{kind.name} sample with a non-finite value")
+    return values
+
+
+def decode_state(data: bytes) -> StateSample:
+    _, _, _, flags, seq, t, *f = _unpack(_STATE, Kind.STATE, data)
+    vehicle = VehicleState(Vec3(f[0], f[1], f[2]), Vec3(f[3], f[4], f[5]), Quat(f[6], f[7], f[8], f[9]),
+                           Vec3(f[10], f[11], f[12]))
+    return StateSample(seq, t, vehicle, (f[13], f[14], f[15], f[16]), bool(flags & STATE_ON_GROUND),
+                       bool(flags & STATE_LOCKSTEP))
+
+
+def decode_rotors(data: bytes) -> RotorSample:
+    _, _, _, flags, seq, t, w1, w2, w3, w4 = _unpack(_ROTORS, Kind.ROTORS, data)
+    return RotorSample(seq, t, (w1, w2, w3, w4), bool(flags & ROTORS_SAFE_OUTPUT))
+
+
+def decode_disturbance(data: bytes) -> DisturbanceSample:
+    _, _, _, _, seq, t, *f = _unpack(_DISTURB, Kind.DISTURB, data)
+    return DisturbanceSample(seq, t, Vec3(f[0], f[1], f[2]), Vec3(f[3], f[4], f[5]), f[6], f[7])

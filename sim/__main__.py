@@ -1,0 +1,95 @@
+"""``python -m sim``: the vehicle process (the paper's quadrotor) on the zenoh bus."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import sys
+import threading
+from pathlib import Path
+
+from bus.process import announce_ready, die_with_parent, setup_logging, stop_on_signals
+from bus.session import VehicleKeys, open_session, vehicle_config, zenoh_port
+from fcu.core import paper_mission
+from fcu.core.loop import LoopRates
+from quadrotor.config import ConfigError
+from quadrotor.params import load_vehicle
+from quadrotor.rotation import EulerZXY, quat_from_euler_zxy
+from quadrotor.state import at_rest
+from quadrotor.vec import Vec3
+from sim.disturbance import NO_DISTURBANCE, Uncertainty, uniform_disturbance
+from sim.dynamics import QuadrotorModel
+from sim.node import VehicleNode, VehicleNodeSettings
+
+log = logging.getLogger("sim")
+
+
+def parse_start(text: str) -> tuple[Vec3, float]:
+    """'paper' (r1 + (2, 2, 0), the paper's start) or 'x,y,z[,yaw_deg]' in metres, ENU."""
+    if text == "paper":
+        return Vec3(*paper_mission.START_POSITION_M), 0.0
+    parts = [float(v) for v in text.split(",")]
+    if len(parts) not in (3, 4) or not all(math.isfinite(v) for v in parts):
+        raise argparse.ArgumentTypeError(f"--start wants 'paper' or x,y,z[,yaw_deg], got {text!r}")
+    return Vec3(*parts[:3]), math.radians(parts[3]) if len(parts) == 4 else 0.0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m sim", description=__doc__)
+    p.add_argument("--instance", type=int, default=0, help="vehicle instance: zenoh keys quad/<i>/..., port base + i")
+    p.add_argument("--zenoh-port", type=int, default=None, help="listen port (default 17447 + instance)")
+    p.add_argument("--zenoh-config", type=Path, default=None, help="json5 zenoh config instead of the loopback default")
+    p.add_argument("--vehicle", type=Path, default=None, help="vehicle TOML (default: the paper's)")
+    p.add_argument("--start", type=parse_start, default=parse_start("paper"), help="'paper' or x,y,z[,yaw_deg]")
+    p.add_argument("--disturbance", choices=["none", "case-ii"], default="none",
+                   help="case-ii: |Delta| = --amplitude along (1,1,1)/sqrt(3), Eq. 30")
+    p.add_argument("--amplitude", type=float, default=3.0, help="|A| of Eq. 30 [m/s^2, rad/s^2]")
+    p.add_argument("--frequency", type=float, default=1.0, help="w of Eq. 30 [rad/s]")
+    p.add_argument("--mass-factor", type=float, default=1.0, help="true mass / nominal")
+    p.add_argument("--inertia-factor", type=float, default=1.0, help="true inertia / nominal")
+    p.add_argument("--physics-hz", type=float, default=1000.0)
+    p.add_argument("--attitude-hz", type=float, default=500.0, help="autopilot tick rate (state published per tick)")
+    p.add_argument("--lockstep", action="store_true", help="advance only when the autopilot has answered the tick")
+    p.add_argument("--speed", type=float, default=0.0, help="lockstep pace, x real time (0: as fast as possible)")
+    p.add_argument("--command-timeout", type=float, default=0.05, help="vehicle seconds without a command before rotors stop")
+    p.add_argument("--duration", type=float, default=None, help="exit at this vehicle time [s]")
+    p.add_argument("--trace", type=Path, default=None, help="write the state at every tick to this .npz on exit")
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    setup_logging("sim", args.instance, args.verbose)
+    die_with_parent()
+    stop = stop_on_signals()
+    try:
+        params = load_vehicle(args.vehicle)
+        rates = LoopRates(physics_hz=args.physics_hz, attitude_hz=args.attitude_hz, position_hz=args.attitude_hz)
+    except (ConfigError, ValueError) as exc:
+        log.error("%s", exc)
+        return 2
+    disturbance = uniform_disturbance(args.amplitude, args.frequency) if args.disturbance == "case-ii" else NO_DISTURBANCE
+    model = QuadrotorModel(params, disturbance, Uncertainty(args.mass_factor, args.inertia_factor))
+    position, yaw = args.start
+    start = model.initial_state(at_rest(position, quat_from_euler_zxy(EulerZXY(0.0, 0.0, yaw))))
+    keys = VehicleKeys(args.instance)
+    port = args.zenoh_port or zenoh_port(args.instance)
+    settings = VehicleNodeSettings(rates, args.lockstep, args.speed, args.command_timeout, duration_s=args.duration,
+                                   trace_path=args.trace)
+    with open_session(vehicle_config(args.instance, port), args.zenoh_config) as session:
+        node = VehicleNode(model, start, session, keys, settings, stop)
+        runner = threading.Thread(target=node.run, name="vehicle", daemon=True)
+        runner.start()
+        node.ready.wait(5.0)
+        mode = "lockstep" + (f" x{args.speed:g}" if args.speed else " unpaced") if args.lockstep else "real time"
+        announce_ready(f"sim instance={args.instance} zenoh=tcp/127.0.0.1:{port} keys={keys.prefix}/* mode={mode}")
+        while runner.is_alive():
+            runner.join(0.1)
+    log.info("stopped at t = %.3f s (%d ticks, %d samples rejected)", node.time_s, node.tick, node.rejected)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
