@@ -136,7 +136,9 @@ class Receiver:
                     return
 
     def close(self) -> None:
+        """End a blocked :meth:`recv` now (it returns None) and stop the watchdog."""
         self._closed = True
-        deadline = self._deadline
-        if deadline is not None:
-            self._deadline = time.monotonic()
+        try:
+            self._wake.put(b"")
+        except Exception:  # the session is already closed: nothing is blocked on it
+            pass

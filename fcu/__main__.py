@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 import threading
@@ -34,6 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--attitude-hz", type=float, default=500.0)
     p.add_argument("--position-hz", type=float, default=100.0)
     p.add_argument("--state-timeout", type=float, default=0.05, help="real time: state age before commands stop [s]")
+    p.add_argument("--stats", type=Path, default=None, help="write loop figures (ticks, jitter) as JSON here on exit")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -61,11 +63,17 @@ def main(argv: list[str] | None = None) -> int:
         runner.start()
         announced = False
         while runner.is_alive():
+            if stop.is_set():
+                node.interrupt()
             runner.join(0.05)
             if not announced and node.ready.is_set():
                 announced = True
                 announce_ready(f"fcu instance={args.instance} controller={args.controller} vehicle=tcp/127.0.0.1:{port}")
     log.info("stopped after %d ticks (%d samples rejected)", node.ticks, node.rejected)
+    if node.scheduler is not None:
+        log.info("real-time loop: %s", node.scheduler.report().line())
+    if args.stats is not None:
+        args.stats.write_text(json.dumps(node.stats(), indent=2))
     return 0
 
 

@@ -13,6 +13,7 @@ starts again from its beginning.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
 import time
@@ -48,6 +49,10 @@ class AutopilotNode:
         self.last_received = 0.0  # monotonic time of the latest state
         self.state_lost = False
         self.scheduler: DeadlineScheduler | None = None
+
+    def interrupt(self) -> None:
+        """Wake a blocked read at once (on SIGINT/SIGTERM): the loop then sees ``stop`` and ends."""
+        self._states.close()
 
     def run(self) -> None:
         try:
@@ -123,3 +128,10 @@ class AutopilotNode:
             self._answer(sample)
             if scheduler.ticks % report_every == 0:
                 log.info("real-time loop: %s", scheduler.report().line())
+
+    def stats(self) -> dict:
+        """Figures for a benchmark or a status report."""
+        out = {"ticks": self.ticks, "rejected": self.rejected}
+        if self.scheduler is not None:
+            out["realtime"] = dataclasses.asdict(self.scheduler.report())
+        return out

@@ -13,6 +13,7 @@ COMMANDS = {
     "compare": ("gcs_tools.compare", "fly the four controllers on the paper's mission and compare them"),
     "tune": ("gcs_tools.tune", "tune each controller's gains by differential evolution (ITAE)"),
     "bench": ("gcs_tools.bench", "benchmarks that print their figures"),
+    "sitl": ("gcs_tools.sitl", "start emulated vehicles (vehicle + autopilot processes) until Ctrl-C"),
 }
 
 

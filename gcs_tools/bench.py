@@ -18,14 +18,17 @@ import resource
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 from gcs_tools.closed_loop import fly, paper_scenario
 from quadrotor.backend import BATCH
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("suite", choices=["core"], help="what to measure")
+    parser.add_argument("suite", choices=["core", "loop"], help="core: the pure core; loop: the two processes")
+    parser.add_argument("--realtime-seconds", type=float, default=60.0, help="loop: length of the real-time run")
     parser.add_argument("--controller", default="hybrid")
     parser.add_argument("--repeat", type=int, default=3, help="single-vehicle runs (best is reported)")
     parser.add_argument("--batch-sizes", default="1000,10000", help="comma-separated N for the batch figure")
@@ -79,6 +82,8 @@ def memory(controller: str, vehicles: int) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.suite == "loop":
+        return run_loop(args)
     sizes = [int(v) for v in args.batch_sizes.split(",") if v]
     started = time.perf_counter()
     result = {
@@ -105,4 +110,120 @@ def run(args: argparse.Namespace) -> int:
     m = result["memory"]
     print(f"  memory: {m['vehicles']} vehicles peak RSS {m['peak_rss_mb']:.0f} MB "
           f"(bare interpreter with the package: {m['idle_interpreter_rss_mb']:.0f} MB; target < 1024 MB)")
+    return 0
+
+
+# ----- bench loop: the two processes over zenoh -----------------------------------------------
+
+PONG = """
+import json, sys, zenoh
+from bus.session import loopback_config
+port, n = int(sys.argv[1]), int(sys.argv[2])
+with zenoh.open(zenoh.Config.from_json5(json.dumps(loopback_config([f"tcp/127.0.0.1:{port}"], [])))) as s:
+    pub = s.declare_publisher("bench/pong", express=True)
+    sub = s.declare_subscriber("bench/ping")
+    print("READY", flush=True)
+    for _ in range(n):
+        pub.put(sub.recv().payload.to_bytes())
+"""
+
+
+def zenoh_round_trip(rounds: int = 3000) -> dict:
+    """Ping-pong of a state-sized sample between this process and a child, loopback TCP."""
+    import json as _json
+
+    import zenoh
+
+    from bus.session import loopback_config
+
+    port = _free_port()
+    child = subprocess.Popen([sys.executable, "-c", PONG, str(port), str(rounds + 200)], stdout=subprocess.PIPE,
+                             text=True, start_new_session=True)
+    try:
+        child.stdout.readline()
+        config = zenoh.Config.from_json5(_json.dumps(loopback_config([], [f"tcp/127.0.0.1:{port}"])))
+        with zenoh.open(config) as session:
+            pub = session.declare_publisher("bench/ping", express=True)
+            sub = session.declare_subscriber("bench/pong")
+            time.sleep(0.3)
+            payload = bytes(152)
+            times = []
+            for i in range(rounds + 200):
+                t0 = time.perf_counter()
+                pub.put(payload)
+                sub.recv()
+                if i >= 200:
+                    times.append(time.perf_counter() - t0)
+        times.sort()
+        return {"rounds": rounds, "median_us": 1e6 * times[len(times) // 2], "p99_us": 1e6 * times[int(0.99 * len(times))]}
+    finally:
+        child.kill()
+        child.wait()
+
+
+def lockstep_flight(controller: str, duration_s: float) -> dict:
+    """The mission flown by the two processes in unpaced lockstep, against the in-process runner."""
+    from gcs_tools.launcher import Emulator, EmulatorOptions
+
+    scenario = dataclasses.replace(paper_scenario(disturbed=True), duration_s=duration_s)
+    in_process = fly(controller, scenario).wall_time_s
+    with tempfile.TemporaryDirectory() as tmp:
+        stats = Path(tmp) / "sim.json"
+        options = EmulatorOptions(lockstep=True, controller=controller, disturbance="case-ii", duration_s=duration_s,
+                                  zenoh_base_port=_free_port(), sim_args=("--stats", str(stats)), log_dir=Path(tmp))
+        with Emulator(options) as emulator:
+            emulator.wait_ready(30.0)
+            next(c for c in emulator.children if c.name == "sim").process.wait(600)
+        # From the autopilot's first answer (the vehicle waits at t = 0 until then) to the end.
+        wall = json.loads(stats.read_text())["lockstep_wall_s"]
+    ticks = round(duration_s * 500.0)
+    return {"mission_s": duration_s, "wall_s": wall, "realtime_factor": duration_s / wall,
+            "in_process_wall_s": in_process, "in_process_realtime_factor": duration_s / in_process,
+            "bus_cost_ratio": wall / in_process, "bus_overhead_per_tick_us": 1e6 * (wall - in_process) / ticks}
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def realtime_flight(controller: str, seconds: float) -> dict:
+    """Both processes in real time for ``seconds``: the autopilot's period error and lateness."""
+    from gcs_tools.launcher import Emulator, EmulatorOptions
+
+    with tempfile.TemporaryDirectory() as tmp:
+        stats = Path(tmp) / "fcu.json"
+        options = EmulatorOptions(controller=controller, zenoh_base_port=_free_port(), duration_s=seconds,
+                                  fcu_args=("--stats", str(stats)), log_dir=Path(tmp))
+        with Emulator(options) as emulator:
+            emulator.wait_ready(30.0)
+            next(c for c in emulator.children if c.name == "sim").process.wait(seconds + 60)
+        return json.loads(stats.read_text()).get("realtime", {})
+
+
+def run_loop(args: argparse.Namespace) -> int:
+    result = {
+        "controller": args.controller,
+        "lockstep": lockstep_flight(args.controller, 25.0),
+        "zenoh_round_trip": zenoh_round_trip(),
+        "realtime": realtime_flight(args.controller, args.realtime_seconds),
+    }
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    ls, rt, rtt = result["lockstep"], result["realtime"], result["zenoh_round_trip"]
+    print(f"loop benchmark, controller {args.controller}: vehicle and autopilot processes over zenoh (loopback TCP)")
+    print(f"  lockstep, unpaced: {ls['mission_s']:.0f} s mission in {ls['wall_s']:.2f} s = {ls['realtime_factor']:.1f}x "
+          f"real time (target >= 20x; PX4 SITL documents 6-10x)")
+    print(f"    same mission in-process, same run: {ls['in_process_wall_s']:.2f} s = {ls['in_process_realtime_factor']:.1f}x;"
+          f" the bus costs {ls['bus_cost_ratio']:.2f}x, {ls['bus_overhead_per_tick_us']:.0f} us per tick")
+    print(f"    zenoh round trip (152 B, two processes): median {rtt['median_us']:.0f} us, p99 {rtt['p99_us']:.0f} us")
+    if rt:
+        print(f"  real time, {args.realtime_seconds:g} s at 500 Hz (autopilot loop): period error p50 "
+              f"{rt['period_error_p50_ms']:.3f} ms, p99 {rt['period_error_p99_ms']:.3f} ms (target < 0.5), max "
+              f"{rt['period_error_max_ms']:.3f} ms; latest start {rt['late_max_ms']:.3f} ms (target < 2); "
+              f"{rt['overruns']} overruns in {rt['ticks']} ticks")
     return 0

@@ -23,8 +23,9 @@ Objective (one candidate gain set, smaller is better)::
 * excess_above = max(0, max requested Omega - Omega_max), excess_below = max(0, Omega_min - min
   requested Omega) (a negative requested Omega stands for a negative Omega^2) [rad/s]; W_RANGE =
   100 per Omega_max of excess. It grades how far out of range a candidate asks to go.
-* A flight that is not finite, or whose tracking error ever exceeds DIVERGED_ERROR_M = 50 m (the
-  mission spans about 35 m: the vehicle is lost), costs DIVERGED_COST = 1e6 for that case.
+* A flight that is not finite (any non-finite tracking error sample, which the metrics leave
+  out of the ITAE), or whose tracking error ever exceeds DIVERGED_ERROR_M = 50 m (the mission
+  spans about 35 m: the vehicle is lost), costs DIVERGED_COST = 1e6 for that case.
 
 So the minimum is the smallest ITAE among the candidates that stay inside the design range,
 which is the paper's criterion written as a penalty.
@@ -46,6 +47,10 @@ default 2 m s (the integral authority is tuned through ki).
 
 Ctrl-C stops the search cleanly: the best candidate found so far is kept for the controller in
 progress, and the files are written for what has finished (the record says which).
+
+The record also holds a SHA-256 of every source file the objective runs (the loaded modules of
+quadrotor, sim, fcu and gcs_tools, and the vehicle file), taken when the run starts: tuned gains
+are only optimal for that code, and the fingerprint tells when a record has gone stale.
 """
 
 from __future__ import annotations
@@ -72,7 +77,7 @@ from gcs_tools.closed_loop import CASE_II_AMPLITUDE, Scenario, fly, paper_scenar
 from gcs_tools.metrics import FlightMetrics
 from quadrotor import config
 from quadrotor.backend import BATCH
-from quadrotor.params import VehicleParams, load_vehicle
+from quadrotor.params import DEFAULT_VEHICLE_FILE, VehicleParams, load_vehicle
 from quadrotor.vec import Vec3
 from sim.disturbance import Disturbance, Uncertainty
 
@@ -224,9 +229,11 @@ def case_cost(metrics: FlightMetrics, vehicle: VehicleParams) -> tuple[np.ndarra
     excess = (np.maximum(0.0, np.asarray(metrics.rotor_speed_max_rad_s, dtype=float) - w_hi)
               + np.maximum(0.0, w_lo - np.asarray(metrics.rotor_speed_min_rad_s, dtype=float)))
     max_error = np.asarray(metrics.max_error_m, dtype=float)
+    bad_samples = np.asarray(getattr(metrics, "bad_samples", 0))  # non-finite errors, left out of the ITAE
     cost = itae + W_CLIP_PER_S * clipped + W_RANGE * excess / w_hi
     with np.errstate(invalid="ignore"):
-        diverged = ~np.isfinite(cost) | ~np.isfinite(max_error) | (max_error > DIVERGED_ERROR_M)
+        diverged = (~np.isfinite(cost) | ~np.isfinite(max_error) | (max_error > DIVERGED_ERROR_M)
+                    | (bad_samples > 0))
     return np.where(diverged, DIVERGED_COST, cost), clipped, excess, diverged
 
 
@@ -399,6 +406,8 @@ class TuningRun:
     started_utc: str
     wall_time_s: float = 0.0
     interrupted: bool = False
+    source: dict[str, str] = field(default_factory=dict)
+    source_changed: list[str] = field(default_factory=list)
 
     def record(self) -> dict[str, Any]:
         import scipy
@@ -426,6 +435,8 @@ class TuningRun:
             "wall_time_s": {"total": round(self.wall_time_s, 1),
                             **{r.controller: round(r.wall_time_s, 1) for r in self.results}},
             "interrupted": self.interrupted,
+            "source_sha256": self.source,
+            "source_changed_during_run": self.source_changed,
             "versions": {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__},
         }
 
@@ -450,6 +461,7 @@ def tune(controllers: Sequence[str], *, popsize: int, generations: int, seed: in
     vehicle = load_vehicle()
     run_ = TuningRun([], popsize, generations, seed, cases, command,
                      datetime.now(UTC).isoformat(timespec="seconds"))
+    run_.source = source_fingerprint()
     started = time.perf_counter()
     for name in controllers:
         if run_.interrupted:
@@ -463,7 +475,31 @@ def tune(controllers: Sequence[str], *, popsize: int, generations: int, seed: in
             print(f"{name}: {result.status}, best cost {result.cost:.4g} after {result.generations} generations, "
                   f"{result.evaluations} evaluations, {result.wall_time_s:.0f} s", file=sys.stderr)
     run_.wall_time_s = time.perf_counter() - started
+    now = source_fingerprint()
+    run_.source_changed = sorted(f for f in set(now) | set(run_.source) if now.get(f) != run_.source.get(f))
+    if run_.source_changed and progress:
+        print("warning: source files changed during the run (the run used the code as loaded at its start): "
+              + ", ".join(run_.source_changed), file=sys.stderr)
     return run_
+
+
+_SOURCE_PACKAGES = ("quadrotor", "sim", "fcu", "gcs_tools")
+
+
+def source_fingerprint() -> dict[str, str]:
+    """SHA-256 of the loaded modules of the objective's packages and of the vehicle file."""
+    import hashlib
+
+    root = Path(__file__).resolve().parent.parent
+    files = {Path(m.__file__).resolve() for name, m in list(sys.modules.items())
+             if name.split(".")[0] in _SOURCE_PACKAGES and getattr(m, "__file__", None)}
+    files.add(Path(sys.modules["quadrotor"].__file__).resolve().parent / DEFAULT_VEHICLE_FILE)
+    out = {}
+    for path in sorted(files):
+        if path.is_file():
+            key = str(path.relative_to(root)) if path.is_relative_to(root) else str(path)
+            out[key] = hashlib.sha256(path.read_bytes()).hexdigest()
+    return out
 
 
 # -- output ----------------------------------------------------------------------------------

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import sys
@@ -55,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--command-timeout", type=float, default=0.05, help="vehicle seconds without a command before rotors stop")
     p.add_argument("--duration", type=float, default=None, help="exit at this vehicle time [s]")
     p.add_argument("--trace", type=Path, default=None, help="write the state at every tick to this .npz on exit")
+    p.add_argument("--stats", type=Path, default=None, help="write loop figures as JSON here on exit")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -86,8 +88,12 @@ def main(argv: list[str] | None = None) -> int:
         mode = "lockstep" + (f" x{args.speed:g}" if args.speed else " unpaced") if args.lockstep else "real time"
         announce_ready(f"sim instance={args.instance} zenoh=tcp/127.0.0.1:{port} keys={keys.prefix}/* mode={mode}")
         while runner.is_alive():
+            if stop.is_set():
+                node.interrupt()
             runner.join(0.1)
     log.info("stopped at t = %.3f s (%d ticks, %d samples rejected)", node.time_s, node.tick, node.rejected)
+    if args.stats is not None:
+        args.stats.write_text(json.dumps(node.stats(), indent=2))
     return 0
 
 

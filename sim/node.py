@@ -12,8 +12,10 @@ the physics by ``physics_steps_per_attitude`` steps:
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -57,16 +59,25 @@ class VehicleNode:
         self.rejected = 0
         self.ready = threading.Event()
         self._trace: list[tuple] = []
+        self.scheduler: DeadlineScheduler | None = None
+        self.lockstep_started: float | None = None  # monotonic time of the autopilot's first answer
+        self.finished: float | None = None
 
     @property
     def time_s(self) -> float:
         return self.tick * self.settings.rates.attitude_dt_s
 
     # -- the two loops -----------------------------------------------------------------------
+    def interrupt(self) -> None:
+        """Wake a blocked read at once (on SIGINT/SIGTERM): the loop then sees ``stop`` and ends."""
+        self._rotors.close()
+        self._disturbances.close()
+
     def run(self) -> None:
         try:
             (self._run_lockstep if self.settings.lockstep else self._run_realtime)()
         finally:
+            self.finished = time.monotonic()
             self._rotors.close()
             self._disturbances.close()
             self._write_trace()
@@ -76,7 +87,7 @@ class VehicleNode:
         return self.stop.is_set() or (d is not None and self.time_s >= d - 1e-12)
 
     def _run_realtime(self) -> None:
-        scheduler = DeadlineScheduler(self.settings.rates.attitude_dt_s)
+        scheduler = self.scheduler = DeadlineScheduler(self.settings.rates.attitude_dt_s)
         while not self._done():
             scheduler.wait()
             self._publish_state()
@@ -99,8 +110,11 @@ class VehicleNode:
                 while not answered and not seen and not self.stop.is_set():
                     self._publish_state()  # nobody there yet: wait at this tick
                     answered = self._await_command(self.tick, s.lockstep_wait_s)
+                if self.stop.is_set():
+                    break
                 if answered and not seen:
                     seen = present = True
+                    self.lockstep_started = time.monotonic()
                     log.info("autopilot answered at t = %.3f s: lockstep running", t)
                     pacer.restart(t)
                 elif not answered and present:
@@ -182,6 +196,14 @@ class VehicleNode:
             self._trace.append((t, *v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s, *command))
         self.state = self.model.advance(self.state, command, t, rates.physics_steps_per_attitude, rates.physics_dt_s)
         self.tick += 1
+
+    def stats(self) -> dict:
+        out = {"ticks": self.tick, "time_s": self.time_s, "rejected": self.rejected}
+        if self.lockstep_started is not None and self.finished is not None:
+            out["lockstep_wall_s"] = self.finished - self.lockstep_started
+        if self.scheduler is not None:
+            out["realtime"] = dataclasses.asdict(self.scheduler.report())
+        return out
 
     def _write_trace(self) -> None:
         path = self.settings.trace_path

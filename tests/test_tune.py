@@ -13,7 +13,9 @@ import pytest
 from fcu.core.controllers import CONTROLLER_NAMES, GAIN_TYPES, load_gains
 from gcs_tools import tune
 from gcs_tools.closed_loop import CASE_II_AMPLITUDE, CASE_II_UNCERTAINTY
+from gcs_tools.metrics import FlightMetrics
 from quadrotor import config
+from quadrotor.params import load_vehicle
 
 SHORT_S = 2.0  # flight time of these tests: the take-off transient, where rotors saturate first
 
@@ -82,6 +84,26 @@ def test_objective_penalises_out_of_range_rotor_speeds(name):
     assert parts[1]["cost"] > parts[0]["cost"]
 
 
+def test_lost_or_non_finite_flights_get_a_large_finite_cost():
+    # GIVEN four flights: fine, a non-finite error sample (left out of the ITAE), lost (60 m), NaN ITAE
+    vehicle = load_vehicle()
+    n = 4
+    metrics = FlightMetrics(
+        convergence_time_s=np.full(n, 3.0), rms_error_after_convergence_m=np.full(n, 0.05),
+        max_error_after_convergence_m=np.full(n, 0.1), steady_state_error_m=np.full(n, 0.1),
+        max_error_m=np.array([2.8, 2.8, 60.0, 2.8]), itae_m_s2=np.array([10.0, 10.0, 500.0, np.nan]),
+        rotor_speed_max_rad_s=np.full(n, 300.0), rotor_speed_min_rad_s=np.full(n, 200.0),
+        time_clipped_s=np.zeros(n), rotor_speed_change_rad_s_per_ms=np.zeros(n),
+        body_rate_variation_rad_s=np.zeros(n), bad_samples=np.array([0, 3, 0, 0]),
+    )
+    # WHEN costed
+    cost, clipped, excess, diverged = tune.case_cost(metrics, vehicle)
+    # THEN only the first is costed by its ITAE; the others are diverged, at the finite diverged cost
+    np.testing.assert_array_equal(diverged, [False, True, True, True])
+    np.testing.assert_allclose(cost, [10.0, tune.DIVERGED_COST, tune.DIVERGED_COST, tune.DIVERGED_COST])
+    np.testing.assert_array_equal(excess, 0.0)
+
+
 def _args(tmp_path, *extra: str) -> argparse.Namespace:
     parser = argparse.ArgumentParser()
     tune.add_arguments(parser)
@@ -113,6 +135,7 @@ def test_tune_end_to_end_writes_loadable_gains_and_record(tmp_path):
     assert {"numpy", "scipy"} <= set(record["versions"]) and record["date_utc"]
     assert record["wall_time_s"]["total"] > 0.0
     assert "--seed 7" in record["command"]
+    assert "gcs_tools/closed_loop.py" in record["source_sha256"] and record["source_changed_during_run"] == []
 
 
 def test_interrupt_keeps_best_so_far_and_writes_what_finished(tmp_path, monkeypatch):

@@ -1,0 +1,145 @@
+"""Start and stop emulated vehicles: a vehicle process and an autopilot process per instance.
+
+Each child runs in its own process group and gets SIGTERM if this process dies (prctl in the
+child), so none is orphaned; :meth:`Emulator.stop` ends the groups (SIGTERM, then SIGKILL after
+a grace period). Used by ``python -m gcs_tools sitl`` and by tests.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+@dataclass(frozen=True)
+class EmulatorOptions:
+    vehicles: int = 1
+    first_instance: int = 0
+    lockstep: bool = False
+    speed: float = 0.0
+    controller: str = "hybrid"
+    disturbance: str = "none"
+    duration_s: float | None = None
+    zenoh_base_port: int | None = None  # default: bus.session.ZENOH_BASE_PORT
+    sim_args: tuple[str, ...] = ()  # extra arguments; "{instance}" is replaced by the instance
+    fcu_args: tuple[str, ...] = ()
+    log_dir: Path | None = None  # children's stderr to files here (default: this process's stderr)
+
+
+@dataclass
+class Child:
+    name: str
+    instance: int
+    process: subprocess.Popen
+    ready_line: str | None = None
+    ready: threading.Event = field(default_factory=threading.Event)
+    lines: list[str] = field(default_factory=list)
+
+
+class Emulator:
+    def __init__(self, options: EmulatorOptions) -> None:
+        self.options = options
+        self.children: list[Child] = []
+
+    def __enter__(self) -> Emulator:
+        self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def port(self, instance: int) -> int:
+        from bus.session import ZENOH_BASE_PORT
+
+        return (self.options.zenoh_base_port or ZENOH_BASE_PORT) + instance
+
+    def command(self, module: str, instance: int) -> list[str]:
+        o = self.options
+        cmd = [sys.executable, "-m", module, "--instance", str(instance), "--zenoh-port", str(self.port(instance))]
+        if module == "sim":
+            if o.lockstep:
+                cmd += ["--lockstep", "--speed", str(o.speed)]
+            cmd += ["--disturbance", o.disturbance]
+            if o.disturbance == "case-ii":
+                cmd += ["--mass-factor", "1.1", "--inertia-factor", "1.1"]
+            if o.duration_s is not None:
+                cmd += ["--duration", str(o.duration_s)]
+            cmd += [a.format(instance=instance) for a in o.sim_args]
+        else:
+            cmd += ["--controller", o.controller, *(a.format(instance=instance) for a in o.fcu_args)]
+        return cmd
+
+    def spawn(self, module: str, instance: int) -> Child:
+        """Start one process (also to restart one that was killed)."""
+        stderr = None
+        if self.options.log_dir is not None:
+            self.options.log_dir.mkdir(parents=True, exist_ok=True)
+            stderr = open(self.options.log_dir / f"{module}-{instance}.log", "ab")  # noqa: SIM115 (kept by Popen)
+        process = subprocess.Popen(self.command(module, instance), stdout=subprocess.PIPE, stderr=stderr,
+                                   stdin=subprocess.DEVNULL, start_new_session=True, text=True, bufsize=1)
+        child = Child(module, instance, process)
+        threading.Thread(target=self._read, args=(child,), daemon=True).start()
+        self.children.append(child)
+        return child
+
+    def start(self) -> None:
+        for i in range(self.options.first_instance, self.options.first_instance + self.options.vehicles):
+            self.spawn("sim", i)
+            self.spawn("fcu", i)
+
+    def wait_ready(self, timeout_s: float = 10.0) -> float:
+        """Seconds until every child said READY; raises TimeoutError naming those that did not."""
+        started = time.monotonic()
+        for child in self.live():
+            left = timeout_s - (time.monotonic() - started)
+            if not child.ready.wait(max(left, 0.0)):
+                raise TimeoutError(f"{child.name}[{child.instance}] not ready within {timeout_s:g} s "
+                                   f"(exit code {child.process.poll()})")
+        return time.monotonic() - started
+
+    def live(self) -> list[Child]:
+        return [c for c in self.children if c.process.poll() is None]
+
+    def kill(self, module: str, instance: int, sig: int = signal.SIGKILL) -> None:
+        for c in self.live():
+            if c.name == module and c.instance == instance:
+                _signal_group(c.process, sig)
+                c.process.wait(5.0)
+
+    def stop(self, grace_s: float = 1.0) -> dict[str, float]:
+        """End every child: SIGTERM to each group, SIGKILL after ``grace_s``. Returns exit times."""
+        started = time.monotonic()
+        for c in self.live():
+            _signal_group(c.process, signal.SIGTERM)
+        exits: dict[str, float] = {}
+        for c in self.children:
+            left = grace_s - (time.monotonic() - started)
+            try:
+                c.process.wait(max(left, 0.01))
+            except subprocess.TimeoutExpired:
+                _signal_group(c.process, signal.SIGKILL)
+                c.process.wait(5.0)
+            exits[f"{c.name}[{c.instance}]"] = time.monotonic() - started
+            _signal_group(c.process, signal.SIGKILL)  # anything left in its group
+        return exits
+
+    def _read(self, child: Child) -> None:
+        for line in child.process.stdout:
+            line = line.rstrip("\n")
+            child.lines.append(line)
+            if line.startswith("READY "):
+                child.ready_line = line[len("READY "):]
+                child.ready.set()
+
+
+def _signal_group(process: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(process.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass

@@ -1,0 +1,52 @@
+"""``python -m gcs_tools sitl``: start vehicle and autopilot processes, say where they listen, stop on Ctrl-C."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+
+from fcu.core.controllers import CONTROLLER_NAMES
+from gcs_tools.launcher import Emulator, EmulatorOptions
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--vehicles", type=int, default=1, help="instances 0..N-1 (zenoh port 17447 + i)")
+    parser.add_argument("--lockstep", action="store_true", help="vehicles advance only when the autopilot answered")
+    parser.add_argument("--speed", type=float, default=0.0, help="lockstep pace, x real time (0: as fast as possible)")
+    parser.add_argument("--controller", choices=CONTROLLER_NAMES, default="hybrid")
+    parser.add_argument("--disturbance", choices=["none", "case-ii"], default="none")
+    parser.add_argument("--duration", type=float, default=None, help="stop after this much vehicle time [s]")
+    parser.add_argument("--ready-timeout", type=float, default=10.0)
+
+
+def run(args: argparse.Namespace) -> int:
+    options = EmulatorOptions(vehicles=args.vehicles, lockstep=args.lockstep, speed=args.speed,
+                              controller=args.controller, disturbance=args.disturbance, duration_s=args.duration)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    emulator = Emulator(options)
+    started = time.monotonic()
+    emulator.start()
+    try:
+        try:
+            emulator.wait_ready(args.ready_timeout)
+        except TimeoutError as exc:
+            print(f"sitl: {exc}", file=sys.stderr)
+            return 1
+        print(f"sitl: {args.vehicles} vehicle(s) ready in {time.monotonic() - started:.2f} s")
+        for child in emulator.children:
+            print(f"  {child.name}[{child.instance}] pid {child.process.pid}: {child.ready_line}")
+        print("Ctrl-C stops everything.", flush=True)
+        while not stop.is_set():
+            if any(c.name == "sim" and c.process.poll() is not None for c in emulator.children):
+                print("sitl: a vehicle process ended; stopping", file=sys.stderr)
+                break
+            stop.wait(0.1)
+        return 0
+    finally:
+        exits = emulator.stop()
+        print(f"sitl: stopped {len(exits)} processes in {max(exits.values(), default=0.0):.2f} s", flush=True)
