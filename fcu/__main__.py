@@ -15,7 +15,7 @@ from fcu.core import paper_mission
 from fcu.core.controllers import CONTROLLER_NAMES, load_gains, make_controller
 from fcu.core.loop import ControlLoop, LoopRates
 from fcu.core.mixer import Mixer
-from fcu.core.trajectory import TimeAllocation
+from fcu.core.trajectory import MAX_TILT_DEG, TimeAllocation, feasibility
 from fcu.node import AutopilotNode, AutopilotNodeSettings
 from quadrotor.config import ConfigError
 from quadrotor.params import load_vehicle
@@ -54,6 +54,10 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", exc)
         return 2
     trajectory = paper_mission.paper_trajectory(TimeAllocation(args.allocation))
+    # A mission beyond the rotor range is flown anyway, but said so before the vehicle moves.
+    report = feasibility(trajectory, vehicle.gravity_m_s2)
+    for warning in report.violations(vehicle.max_thrust_to_weight, MAX_TILT_DEG):
+        log.warning("mission: %s", warning)
     loop = ControlLoop(controller, Mixer(vehicle), rates)
     keys = VehicleKeys(args.instance)
     port = args.zenoh_port or zenoh_port(args.instance)

@@ -25,7 +25,7 @@ import numpy as np
 
 from fcu.core import paper_mission
 from fcu.core.controllers import CONTROLLER_NAMES
-from fcu.core.trajectory import FeasibilityReport, MinimumSnapTrajectory, TimeAllocation, feasibility
+from fcu.core.trajectory import MAX_TILT_DEG, FeasibilityReport, MinimumSnapTrajectory, TimeAllocation, feasibility
 from gcs_tools.closed_loop import CASE_II_AMPLITUDE, Flight, FlightRecord, fly, paper_scenario
 from gcs_tools.metrics import CONVERGENCE_THRESHOLD_M, FlightMetrics
 from gcs_tools.montecarlo import DEFAULT_CHUNK_SIZE
@@ -35,7 +35,6 @@ from quadrotor.params import RPM_PER_RAD_S, VehicleParams, load_vehicle
 
 TRANSIENT_S = 3.0  # figures "after the transient" ignore the first 3 s (initial error 2.83 m)
 TURN_HALF_WINDOW_S = 1.0  # "at a turn": within 1 s of an interior waypoint r2..r8
-MAX_TILT_DEG = 60.0  # feasibility limit on the tilt the trajectory asks for
 PAPER_HYBRID_CONVERGENCE_S = 6.5  # case (i), section 5
 PAPER_GTC_CONVERGENCE_S = 12.5
 CONVERGENCE_TOLERANCE = 0.5  # "about T": within [0.5 T, 1.5 T] (for the hybrid: at most 1.5 T)

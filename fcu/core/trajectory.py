@@ -538,6 +538,10 @@ class FeasibilityReport:
         return out
 
 
+# The tilt beyond which a trajectory is reported as not flyable (the attitude loops are tuned well below it).
+MAX_TILT_DEG = 60.0
+
+
 def feasibility(
     trajectory: MinimumSnapTrajectory, gravity_m_s2: float = 9.81, samples: int = 10_001
 ) -> FeasibilityReport:
