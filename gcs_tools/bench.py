@@ -41,6 +41,7 @@ def single_vehicle(controller: str, repeat: int) -> dict:
     scenario = paper_scenario(disturbed=True)
     flight_s = scenario.flight_time_s
     walls = [fly(controller, scenario).wall_time_s for _ in range(max(1, repeat))]
+    loop_only = min(fly(controller, scenario, measure=False).wall_time_s for _ in range(max(1, repeat)))
     baseline = fly(controller, dataclasses.replace(scenario, duration_s=2.0), ops=BATCH, batch_size=1).wall_time_s
     baseline_full = baseline * flight_s / 2.0
     best = min(walls)
@@ -50,6 +51,8 @@ def single_vehicle(controller: str, repeat: int) -> dict:
         "wall_s_median": statistics.median(walls),
         "realtime_factor_best": flight_s / best,
         "realtime_factor_median": flight_s / statistics.median(walls),
+        "closed_loop_only_wall_s_best": loop_only,
+        "closed_loop_only_realtime_factor": flight_s / loop_only,
         "numpy_n1_wall_s_extrapolated": baseline_full,
         "speedup_over_numpy_n1": baseline_full / best,
     }
@@ -101,7 +104,9 @@ def run(args: argparse.Namespace) -> int:
     print(f"core benchmark, controller {args.controller}, paper mission case (ii), physics 1 kHz / attitude 500 Hz / position 100 Hz")
     print(f"  single vehicle: {s['mission_s']:.0f} s mission in {s['wall_s_best']:.3f} s wall (best of {args.repeat}; "
           f"median {s['wall_s_median']:.3f} s) = {s['realtime_factor_best']:.1f}x real time "
-          f"(median {s['realtime_factor_median']:.1f}x; target >= 50x)")
+          f"(median {s['realtime_factor_median']:.1f}x; target >= 50x), with the online metrics of compare")
+    print(f"    closed loop alone (autopilot + vehicle, no metrics): {s['closed_loop_only_wall_s_best']:.3f} s = "
+          f"{s['closed_loop_only_realtime_factor']:.1f}x real time")
     print(f"    baseline, same run: numpy backend with N = 1 takes {s['numpy_n1_wall_s_extrapolated']:.2f} s "
           f"-> the float path is {s['speedup_over_numpy_n1']:.1f}x faster")
     for row in result["batch"]:

@@ -84,7 +84,7 @@ class FlightRecord(NamedTuple):
 @dataclass
 class Flight:
     controller: str
-    metrics: FlightMetrics
+    metrics: FlightMetrics | None  # None when flown with measure=False
     record: FlightRecord | None
     wall_time_s: float = 0.0
     final_state: VehicleState | None = None
@@ -104,8 +104,12 @@ def fly(
     ops: Backend = SCALAR,
     batch_size: int | None = None,
     record: bool = False,
+    measure: bool = True,
 ) -> Flight:
     """Fly ``scenario`` with ``controller`` and return its metrics (and its record if asked).
+
+    ``measure=False`` flies the closed loop alone (no metrics: ``Flight.metrics`` is None), as
+    the autopilot and the vehicle would, for benchmarks.
 
     For a batch (``ops=BATCH``) every component is an (N,) array: pass ``batch_size`` N (the
     start state is broadcast), and disturbances, uncertainty or gains as (N,) arrays where they
@@ -128,7 +132,7 @@ def fly(
     ticks = int(round(duration * rates.attitude_hz))
     substeps = rates.physics_steps_per_attitude
     dt_att, dt_phys = rates.attitude_dt_s, rates.physics_dt_s
-    metrics = MetricsAccumulator(duration, dt_att, ops)
+    metrics = MetricsAccumulator(duration, dt_att, ops) if measure or record else None
     rec = _Recorder(ticks) if record and ops is SCALAR else None
     sqrt = ops.sqrt
     started = time.perf_counter()
@@ -137,18 +141,20 @@ def fly(
             t = k * dt_att
             v = state.vehicle
             command = loop.tick(v, reference, t)
-            # The error against r_des(t) now, not the sample the position loop holds (up to
-            # one position period old: v * 10 ms is the size of the convergence threshold).
-            ref = reference.position_at(t)
-            p = v.position_m
-            ex, ey, ez = ref.x - p.x, ref.y - p.y, ref.z - p.z
-            metrics.update(t, sqrt(ex * ex + ey * ey + ez * ez), command.requested_rad_s, command.speed_rad_s,
-                           command.saturated, v.body_rate_rad_s)
-            if rec is not None:
-                rec.add(t, v, ref, loop, command, scenario.disturbance.linear(t))
+            if metrics is not None:
+                # The error against r_des(t) now, not the sample the position loop holds (up to
+                # one position period old: v * 10 ms is the size of the convergence threshold).
+                ref = reference.position_at(t)
+                p = v.position_m
+                ex, ey, ez = ref.x - p.x, ref.y - p.y, ref.z - p.z
+                metrics.update(t, sqrt(ex * ex + ey * ey + ez * ez), command.requested_rad_s, command.speed_rad_s,
+                               command.saturated, v.body_rate_rad_s)
+                if rec is not None:
+                    rec.add(t, v, ref, loop, command, scenario.disturbance.linear(t))
             state = model.advance(state, command.speed_rad_s, t, substeps, dt_phys)
     wall = time.perf_counter() - started
-    return Flight(controller.name, metrics.result(controller.faults), rec.finish() if rec else None, wall,
+    result = metrics.result(controller.faults) if metrics is not None else None
+    return Flight(controller.name, result, rec.finish() if rec else None, wall,
                   final_state=state.vehicle)
 
 

@@ -138,63 +138,78 @@ class QuadrotorModel:
 
     def step(self, state: SimState, rotor_command_rad_s: RotorSpeeds, t_s: float, dt_s: float) -> SimState:
         """Advance by ``dt_s`` with the rotor command held (zero-order hold), RK4."""
+        return self.advance(state, rotor_command_rad_s, t_s, 1, dt_s)
+
+    def advance(self, state: SimState, rotor_command_rad_s: RotorSpeeds, t_s: float, steps: int, dt_s: float) -> SimState:
+        """``steps`` RK4 steps of ``dt_s`` from vehicle time ``t_s`` with the command held (one autopilot tick).
+
+        The in-process runner and the vehicle process both advance through here, so that a
+        lockstep flight over the bus gives the in-process numbers bit for bit. The state stays
+        a flat tuple between the steps (the single-vehicle hot path).
+        """
         ops = self.ops
         lo, hi, clip = self._omega_min, self._omega_max, ops.clip
         c1, c2, c3, c4 = rotor_command_rad_s
-        rotors = (clip(c1, lo, hi), clip(c2, lo, hi), clip(c3, lo, hi), clip(c4, lo, hi))
-        if self._tau > 0.0:  # first-order motor lag, exact for a held command
-            alpha = 1.0 - float(np.exp(-dt_s / self._tau))
-            rotors = tuple(w + alpha * (c - w) for w, c in zip(state.rotor_speed_rad_s, rotors))
-        u1, tx, ty, tz = self.wrench(rotors)
-        inv_ixx, inv_iyy, inv_izz = self._inv_inertia
-        f = u1 * self._inv_mass
-        held = (f, tx * inv_ixx, ty * inv_iyy, tz * inv_izz, self.params.gravity_m_s2)
-        gyro = self._gyro
-        if self._disturbed:  # Eq. 30 at the start, middle and end of the step
-            dist = self.disturbance
-            forcing0 = held + dist.accelerations(t_s, ops) + gyro
-            forcing1 = held + dist.accelerations(t_s + 0.5 * dt_s, ops) + gyro
-            forcing2 = held + dist.accelerations(t_s + dt_s, ops) + gyro
-        else:
-            forcing0 = forcing1 = forcing2 = held + self._calm_tail
-
+        command = (clip(c1, lo, hi), clip(c2, lo, hi), clip(c3, lo, hi), clip(c4, lo, hi))
+        lag = self._tau > 0.0
+        alpha = 1.0 - float(np.exp(-dt_s / self._tau)) if lag else 1.0  # first-order motor lag, exact when held
+        rotors = state.rotor_speed_rad_s
         v = state.vehicle
-        y0 = (*v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s)
-        h = dt_s
-        k1 = _stage(y0, _ZERO13, 0.0, forcing0)
-        k2 = _stage(y0, k1, 0.5 * h, forcing1)
-        k3 = _stage(y0, k2, 0.5 * h, forcing1)
-        k4 = _stage(y0, k3, h, forcing2)
-        px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = _rk4_sum(y0, k1, k2, k3, k4, h)
+        y = (*v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s)
+        on_ground = state.on_ground
+        inv_ixx, inv_iyy, inv_izz = self._inv_inertia
+        gravity, gyro, h = self.params.gravity_m_s2, self._gyro, dt_s
+        held = None
+        for j in range(steps):
+            if lag:
+                rotors = tuple(w + alpha * (c - w) for w, c in zip(rotors, command))
+            elif held is None:
+                rotors = command
+            if lag or held is None:
+                u1, tx, ty, tz = self.wrench(rotors)
+                held = (u1 * self._inv_mass, tx * inv_ixx, ty * inv_iyy, tz * inv_izz, gravity)
+            if self._disturbed:  # Eq. 30 at the start, middle and end of the step
+                t = t_s + j * dt_s
+                dist = self.disturbance
+                forcing0 = held + dist.accelerations(t, ops) + gyro
+                forcing1 = held + dist.accelerations(t + 0.5 * h, ops) + gyro
+                forcing2 = held + dist.accelerations(t + h, ops) + gyro
+            else:
+                forcing0 = forcing1 = forcing2 = held + self._calm_tail
+            k1 = _stage(y, _ZERO13, 0.0, forcing0)
+            k2 = _stage(y, k1, 0.5 * h, forcing1)
+            k3 = _stage(y, k2, 0.5 * h, forcing1)
+            k4 = _stage(y, k3, h, forcing2)
+            new = _rk4_sum(y, k1, k2, k3, k4, h)
+            y, on_ground = self._ground(y, new, forcing0, on_ground)
+        px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = y
+        vehicle = VehicleState(Vec3(px, py, pz), Vec3(vx, vy, vz), Quat(qw, qx, qy, qz), Vec3(wx, wy, wz))
+        return SimState(vehicle, rotors, on_ground)
+
+    def _ground(self, old: tuple, new: tuple, forcing: tuple, on_ground):
+        """Normalise the quaternion, then the ground plane z = 0 (flat states, before and after a step).
+
+        A vehicle resting there stays at rest while its net vertical force points down (thrust
+        below weight), its landing gear holding it level at its heading (no tip-over modelled);
+        one that reaches it stops (inelastic, with friction). Skipped while every vehicle is airborne.
+        """
+        ops = self.ops
+        px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = new
         inv_norm = 1.0 / ops.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         qw, qx, qy, qz = qw * inv_norm, qx * inv_norm, qy * inv_norm, qz * inv_norm
-
-        # Ground plane z = 0: a vehicle resting there stays at rest while its net vertical
-        # force points down (thrust below weight), its landing gear holding it level at its
-        # heading (no tip-over modelled); one that reaches it stops (inelastic, with friction).
-        # Skipped entirely while every vehicle is airborne.
-        position, velocity = Vec3(px, py, pz), Vec3(vx, vy, vz)
-        attitude, rates = Quat(qw, qx, qy, qz), Vec3(wx, wy, wz)
-        body_z_up = 1.0 - 2.0 * (v.attitude.x * v.attitude.x + v.attitude.y * v.attitude.y)
+        ox, oy, _, _, _, _, ow, oqx, oqy, oqz, _, _, _ = old
+        body_z_up = 1.0 - 2.0 * (oqx * oqx + oqy * oqy)
         # & and | work element-wise on bools and on numpy masks alike.
-        resting = state.on_ground & (f * body_z_up - held[4] + forcing0[7] <= 0.0)
+        resting = on_ground & (forcing[0] * body_z_up - forcing[4] + forcing[7] <= 0.0)
         touching = resting | (pz <= 0.0)
-        if ops.any(touching):
-            sel = ops.select
-            zero = 0.0 * px
-            position = Vec3(sel(resting, v.position_m.x, px), sel(resting, v.position_m.y, py), sel(touching, zero, pz))
-            velocity = Vec3(sel(touching, zero, vx), sel(touching, zero, vy), sel(touching, zero, vz))
-            level = _level_at_heading(v.attitude, ops)
-            attitude = Quat(*(sel(resting, old, new) for old, new in zip(level, attitude)))
-            rates = Vec3(sel(touching, zero, wx), sel(touching, zero, wy), sel(touching, zero, wz))
-        return SimState(VehicleState(position, velocity, attitude, rates), rotors, touching)
-
-    def advance(self, state: SimState, rotor_command_rad_s: RotorSpeeds, t_s: float, steps: int, dt_s: float) -> SimState:
-        """``steps`` physics steps from vehicle time ``t_s`` with the command held: one autopilot tick.
-
-        The in-process runner and the vehicle process both advance through here, so that a
-        lockstep flight over the bus gives the in-process numbers bit for bit.
-        """
-        for j in range(steps):
-            state = self.step(state, rotor_command_rad_s, t_s + j * dt_s, dt_s)
-        return state
+        if not ops.any(touching):
+            return (px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz), touching
+        sel = ops.select
+        zero = 0.0 * px
+        lw, lx, ly, lz = _level_at_heading(Quat(ow, oqx, oqy, oqz), ops)
+        return (
+            sel(resting, ox, px), sel(resting, oy, py), sel(touching, zero, pz),
+            sel(touching, zero, vx), sel(touching, zero, vy), sel(touching, zero, vz),
+            sel(resting, lw, qw), sel(resting, lx, qx), sel(resting, ly, qy), sel(resting, lz, qz),
+            sel(touching, zero, wx), sel(touching, zero, wy), sel(touching, zero, wz),
+        ), touching  # fmt: skip
