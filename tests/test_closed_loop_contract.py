@@ -18,6 +18,7 @@ from fcu.core.controllers.sliding_mode import HybridController
 from fcu.core.loop import LoopRates
 from fcu.core.trajectory import TrajectorySample
 from gcs_tools.closed_loop import Flight, Scenario, fly, paper_scenario
+from gcs_tools.metrics import CONVERGENCE_THRESHOLD_M
 from quadrotor.backend import BATCH
 from quadrotor.params import load_vehicle
 from quadrotor.state import VehicleState
@@ -29,18 +30,16 @@ SHORT_DURATION_S = 3.0
 VEHICLE_ATTITUDE_HZ = LoopRates().attitude_hz  # fly() default rates: one record row per attitude tick
 
 # Largest tracking error |r_des(t) - r(t)| allowed over the last second of the first 6 s of the
-# paper mission, case (i) (no disturbance), from |e0| = 2.83 m. What the shipped gains achieve
-# (against the reference sampled at t, measured when this was written) and why the bound:
-# - geometric 0.0009 m: Lee et al. with flatness feed-forward converges in 2-3 s (paper.md's numpy
-#   study; the paper's 12.5 s implies very low GTC gains). Bound 0.05 m.
-# - hybrid 0.020 m: inside the boundary layer it is the critically damped PD with C_P = 4
-#   (e'' + 2 C e' + C^2 e = 0), still settling after the rotor clip of the take-off (the paper
-#   quotes convergence after ~6.5 s). Bound 0.05 m.
-# - smc 0.18 m: sign(S) with the 100 Hz position loop chatters, and its linear part is the softer
-#   PD K C e + (C + K) e_dot; it tracks but does not settle. Bound 0.3 m.
-# - pid 0.32 m: near-hover small-angle inversion on a trajectory tilting to ~40 deg; the paper
-#   says its error is large at sharp turns. Bound 0.5 m.
-FINAL_ERROR_BOUND_M = {"geometric": 0.05, "hybrid": 0.05, "smc": 0.3, "pid": 0.5}
+# paper mission, case (i) (no disturbance), from |e0| = 2.83 m, with the shipped (tuned) gains.
+# The tuner keeps the rotors inside their range at take-off, which makes every controller softer
+# than hand-set gains that clip; measured when the tuned gains were shipped, and why the bound:
+# - geometric 0.053 m, hybrid 0.056 m: converged in the paper's sense (error below the 0.1 m
+#   convergence threshold of the comparison) by 3.3-3.4 s. Bound: that threshold.
+# - smc 0.12 m: sign(S) with the 100 Hz position loop chatters; it tracks but does not settle.
+#   Bound 0.3 m.
+# - pid 0.08 m: near-hover small-angle inversion on a trajectory tilting to ~40 deg; the paper
+#   says its error is large at sharp turns (over the whole mission it is). Bound 0.5 m.
+FINAL_ERROR_BOUND_M = {"geometric": CONVERGENCE_THRESHOLD_M, "hybrid": CONVERGENCE_THRESHOLD_M, "smc": 0.3, "pid": 0.5}
 
 
 @cache
