@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ctypes
+import gc
 import logging
 import signal
 import sys
@@ -38,3 +39,21 @@ def die_with_parent() -> None:
 def announce_ready(what: str) -> None:
     """One line on stdout that a launcher waits for."""
     print(f"READY {what}", flush=True)
+
+
+def settle_memory() -> None:
+    """Before the loops start: freeze everything allocated so far (modules, the trajectory,
+    numpy) out of the cyclic garbage collector's reach, and stop its automatic runs. Its full
+    collections walk hundreds of thousands of objects and stalled the 2 ms loop for up to 30 ms
+    (measured); the loops allocate no reference cycles. :func:`collect_young` keeps whatever
+    cycles other code makes from piling up, in small steps."""
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+
+
+def collect_young() -> None:
+    """A short collection of the youngest generation (call every few tens of ms: what a loop
+    thread allocated in that time is a few thousand objects, well under a millisecond)."""
+    gc.collect(0)
+
