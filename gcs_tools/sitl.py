@@ -41,9 +41,15 @@ def run(args: argparse.Namespace) -> int:
         for child in emulator.children:
             print(f"  {child.name}[{child.instance}] pid {child.process.pid}: {child.ready_line}")
         print("Ctrl-C stops everything.", flush=True)
+        sims = [c for c in emulator.children if c.name == "sim"]
         while not stop.is_set():
-            if any(c.name == "sim" and c.process.poll() is not None for c in emulator.children):
-                print("sitl: a vehicle process ended; stopping", file=sys.stderr)
+            failed = [c for c in emulator.children if c.process.poll() not in (None, 0)]
+            if failed:
+                names = ", ".join(f"{c.name}[{c.instance}] (exit {c.process.returncode})" for c in failed)
+                print(f"sitl: {names} failed; stopping", file=sys.stderr)
+                return 1
+            if all(c.process.poll() is not None for c in sims):
+                print("sitl: every vehicle finished its flight")
                 break
             stop.wait(0.1)
         return 0
