@@ -163,3 +163,34 @@ def test_real_time_flight_and_clean_shutdown(emulator_factory, tmp_path: Path) -
     assert len(ticks) > 500
     assert np.all(ticks[-100:, 14:18] > 0.0)
     assert ticks[-1, 3] > 0.05  # z [m]: it took off (the mission climbs from r1)
+
+
+def test_the_disturbance_can_be_set_over_the_bus(emulator_factory, tmp_path: Path) -> None:
+    import json
+
+    import zenoh
+
+    from bus import wire
+    from bus.session import VehicleKeys, loopback_config
+    from quadrotor.vec import Vec3
+
+    # GIVEN a vehicle flying in lockstep paced at real time, and a third session on its port
+    trace = tmp_path / "trace.npz"
+    emu = emulator_factory(lockstep=True, speed=1.0, duration_s=2.0, sim_args=("--trace", str(trace)))
+    emu.start()
+    emu.wait_ready()
+    config = loopback_config([], [f"tcp/127.0.0.1:{emu.port(0)}"])
+    with zenoh.open(zenoh.Config.from_json5(json.dumps(config))) as session:
+        # WHEN a ground tool publishes a disturbance sample (Eq. 30), and then a malformed one
+        pub = session.declare_publisher(VehicleKeys(0).disturbance)
+        time.sleep(0.3)
+        pub.put(wire.encode_disturbance(1, 0.0, Vec3(0.0, 0.0, -3.0), Vec3(0.0, 0.0, 0.0), 1.0, 0.0))
+        pub.put(b"\x51\x01\x03garbage")
+        wait_exit(emu, "sim")
+    # THEN the vehicle took the first, said so, and rejected the second keeping the first
+    log = (tmp_path / "logs" / "sim-0.log").read_text()
+    assert "disturbance set at t = " in log
+    assert "rejected a disturbance sample" in log
+    # AND its flight is no longer the undisturbed one
+    clean = in_process("hybrid", False, 2.0)
+    assert not np.array_equal(np.load(trace)["final"][1:4], np.array(clean.final_state.position_m))
