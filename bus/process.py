@@ -8,6 +8,8 @@ import logging
 import signal
 import sys
 import threading
+import time
+from collections.abc import Callable
 
 
 def setup_logging(name: str, instance: int, verbose: bool = False) -> None:
@@ -57,3 +59,28 @@ def collect_young() -> None:
     thread allocated in that time is a few thousand objects, well under a millisecond)."""
     gc.collect(0)
 
+
+
+def run_node(run: Callable[[], None], interrupt: Callable[[], None], ready: threading.Event, stop: threading.Event,
+             ready_line: Callable[[], str]) -> None:
+    """Run a process's loop (``run``) on its own thread until it returns.
+
+    The main thread stays free for the signal handlers: on ``stop`` it wakes the loop
+    (``interrupt``), it prints the ready line once ``ready`` is set, and it runs the young
+    garbage collections (see :func:`settle_memory`).
+    """
+    settle_memory()
+    runner = threading.Thread(target=run, name="loop", daemon=True)
+    runner.start()
+    announced = False
+    last_collect = time.monotonic()
+    while runner.is_alive():
+        if stop.is_set():
+            interrupt()
+        if not announced and ready.is_set():
+            announced = True
+            announce_ready(ready_line())
+        if time.monotonic() - last_collect > 0.05:
+            collect_young()
+            last_collect = time.monotonic()
+        runner.join(0.02)

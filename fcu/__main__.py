@@ -6,20 +6,19 @@ import argparse
 import json
 import logging
 import sys
-import threading
-import time
 from pathlib import Path
 
-from bus.process import announce_ready, collect_young, die_with_parent, settle_memory, setup_logging, stop_on_signals
+from bus.process import die_with_parent, run_node, setup_logging, stop_on_signals
 from bus.session import VehicleKeys, autopilot_config, open_session, zenoh_port
 from fcu.core import paper_mission
 from fcu.core.controllers import CONTROLLER_NAMES, load_gains, make_controller
-from fcu.core.loop import ControlLoop, LoopRates
+from fcu.core.loop import ControlLoop
 from fcu.core.mixer import Mixer
 from fcu.core.trajectory import MAX_TILT_DEG, TimeAllocation, feasibility
 from fcu.node import AutopilotNode, AutopilotNodeSettings
 from quadrotor.config import ConfigError
 from quadrotor.params import load_vehicle
+from quadrotor.rates import LoopRates
 
 log = logging.getLogger("fcu")
 
@@ -64,21 +63,8 @@ def main(argv: list[str] | None = None) -> int:
     port = args.zenoh_port or zenoh_port(args.instance)
     with open_session(autopilot_config(args.instance, port), args.zenoh_config) as session:
         node = AutopilotNode(loop, trajectory, session, keys, AutopilotNodeSettings(args.state_timeout), stop)
-        settle_memory()
-        runner = threading.Thread(target=node.run, name="autopilot", daemon=True)
-        runner.start()
-        announced = False
-        last_collect = time.monotonic()
-        while runner.is_alive():
-            if stop.is_set():
-                node.interrupt()
-            if time.monotonic() - last_collect > 0.05:
-                collect_young()
-                last_collect = time.monotonic()
-            runner.join(0.05)
-            if not announced and node.ready.is_set():
-                announced = True
-                announce_ready(f"fcu instance={args.instance} controller={args.controller} vehicle=tcp/127.0.0.1:{port}")
+        run_node(node.run, node.interrupt, node.ready, stop,
+                 lambda: f"fcu instance={args.instance} controller={args.controller} vehicle=tcp/127.0.0.1:{port}")
     log.info("stopped after %d ticks (%d samples rejected)", node.ticks, node.rejected)
     if node.scheduler is not None:
         log.info("real-time loop: %s", node.scheduler.report().line())

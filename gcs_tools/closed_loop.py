@@ -15,12 +15,13 @@ import numpy as np
 
 from fcu.core import paper_mission
 from fcu.core.controllers import Controller, make_controller
-from fcu.core.loop import ControlLoop, LoopRates, Reference
+from fcu.core.loop import ControlLoop, Reference
 from fcu.core.mixer import Mixer
 from fcu.core.trajectory import MinimumSnapTrajectory
 from gcs_tools.metrics import FlightMetrics, MetricsAccumulator
 from quadrotor.backend import BATCH, SCALAR, Backend
 from quadrotor.params import VehicleParams, load_vehicle
+from quadrotor.rates import LoopRates
 from quadrotor.rotation import euler_zxy_from_rotation, rotation_from_quat
 from quadrotor.state import VehicleState, at_rest
 from quadrotor.vec import Vec3

@@ -7,16 +7,14 @@ import json
 import logging
 import math
 import sys
-import threading
-import time
 from pathlib import Path
 
-from bus.process import announce_ready, collect_young, die_with_parent, settle_memory, setup_logging, stop_on_signals
+from bus.process import die_with_parent, run_node, setup_logging, stop_on_signals
 from bus.session import VehicleKeys, open_session, vehicle_config, zenoh_port
 from fcu.core import paper_mission
-from fcu.core.loop import LoopRates
 from quadrotor.config import ConfigError
 from quadrotor.params import load_vehicle
+from quadrotor.rates import LoopRates
 from quadrotor.rotation import EulerZXY, quat_from_euler_zxy
 from quadrotor.state import at_rest
 from quadrotor.vec import Vec3
@@ -83,20 +81,9 @@ def main(argv: list[str] | None = None) -> int:
                                    trace_path=args.trace)
     with open_session(vehicle_config(args.instance, port), args.zenoh_config) as session:
         node = VehicleNode(model, start, session, keys, settings, stop)
-        settle_memory()
-        runner = threading.Thread(target=node.run, name="vehicle", daemon=True)
-        runner.start()
-        node.ready.wait(5.0)
         mode = "lockstep" + (f" x{args.speed:g}" if args.speed else " unpaced") if args.lockstep else "real time"
-        announce_ready(f"sim instance={args.instance} zenoh=tcp/127.0.0.1:{port} keys={keys.prefix}/* mode={mode}")
-        last_collect = time.monotonic()
-        while runner.is_alive():
-            if stop.is_set():
-                node.interrupt()
-            if time.monotonic() - last_collect > 0.05:
-                collect_young()
-                last_collect = time.monotonic()
-            runner.join(0.1)
+        run_node(node.run, node.interrupt, node.ready, stop,
+                 lambda: f"sim instance={args.instance} zenoh=tcp/127.0.0.1:{port} keys={keys.prefix}/* mode={mode}")
     log.info("stopped at t = %.3f s (%d ticks, %d samples rejected)", node.time_s, node.tick, node.rejected)
     if args.stats is not None:
         args.stats.write_text(json.dumps(node.stats(), indent=2))

@@ -15,12 +15,12 @@ import pytest
 
 from fcu.core.controllers import CONTROLLER_NAMES, load_gains
 from fcu.core.controllers.sliding_mode import HybridController
-from fcu.core.loop import LoopRates
 from fcu.core.trajectory import TrajectorySample
 from gcs_tools.closed_loop import Flight, Scenario, fly, paper_scenario
 from gcs_tools.metrics import CONVERGENCE_THRESHOLD_M
 from quadrotor.backend import BATCH
 from quadrotor.params import load_vehicle
+from quadrotor.rates import LoopRates
 from quadrotor.state import VehicleState
 from quadrotor.vec import Vec3
 
