@@ -8,7 +8,7 @@ import logging
 import sys
 from pathlib import Path
 
-from bus.process import die_with_parent, run_node, setup_logging, stop_on_signals
+from bus.process import die_with_parent, pin_to_cpu, run_node, setup_logging, stop_on_signals
 from bus.session import VehicleKeys, autopilot_config, open_session, zenoh_port
 from fcu.core import paper_mission
 from fcu.core.controllers import CONTROLLER_NAMES, load_gains, make_controller
@@ -36,6 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--position-hz", type=float, default=100.0)
     p.add_argument("--state-timeout", type=float, default=0.05, help="real time: state age before commands stop [s]")
     p.add_argument("--stats", type=Path, default=None, help="write loop figures (ticks, jitter) as JSON here on exit")
+    p.add_argument("--cpu", type=int, default=None, help="run on this core only (sitl pins a lockstep pair together)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -44,6 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging("fcu", args.instance, args.verbose)
     die_with_parent()
+    pin_to_cpu(args.cpu)
     stop = stop_on_signals()
     try:
         vehicle = load_vehicle(args.vehicle)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import resource
 import statistics
 import subprocess
@@ -133,8 +134,19 @@ with zenoh.open(zenoh.Config.from_json5(json.dumps(loopback_config([f"tcp/127.0.
 """
 
 
-def zenoh_round_trip(rounds: int = 3000) -> dict:
-    """Ping-pong of a state-sized sample between this process and a child, loopback TCP."""
+def zenoh_round_trip(rounds: int = 3000, same_core: bool = True) -> dict:
+    """Ping-pong of a state-sized sample between this process and a child, loopback TCP;
+    both on core 0 when ``same_core`` (as sitl pins a lockstep pair), else where the OS puts them."""
+    previous = os.sched_getaffinity(0)
+    if same_core:
+        os.sched_setaffinity(0, {0})  # the child inherits it
+    try:
+        return _round_trip(rounds)
+    finally:
+        os.sched_setaffinity(0, previous)
+
+
+def _round_trip(rounds: int) -> dict:
     import json as _json
 
     import zenoh
@@ -213,19 +225,22 @@ def run_loop(args: argparse.Namespace) -> int:
     result = {
         "controller": args.controller,
         "lockstep": lockstep_flight(args.controller, 25.0),
-        "zenoh_round_trip": zenoh_round_trip(),
+        "zenoh_round_trip_same_core": zenoh_round_trip(same_core=True),
+        "zenoh_round_trip_any_core": zenoh_round_trip(same_core=False),
         "realtime": realtime_flight(args.controller, args.realtime_seconds),
     }
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
-    ls, rt, rtt = result["lockstep"], result["realtime"], result["zenoh_round_trip"]
+    ls, rt = result["lockstep"], result["realtime"]
+    rtt, rtt_any = result["zenoh_round_trip_same_core"], result["zenoh_round_trip_any_core"]
     print(f"loop benchmark, controller {args.controller}: vehicle and autopilot processes over zenoh (loopback TCP)")
-    print(f"  lockstep, unpaced: {ls['mission_s']:.0f} s mission in {ls['wall_s']:.2f} s = {ls['realtime_factor']:.1f}x "
+    print(f"  lockstep, unpaced, the pair pinned to one core: {ls['mission_s']:.0f} s mission in {ls['wall_s']:.2f} s = {ls['realtime_factor']:.1f}x "
           f"real time (target >= 20x; PX4 SITL documents 6-10x)")
     print(f"    same mission in-process, same run: {ls['in_process_wall_s']:.2f} s = {ls['in_process_realtime_factor']:.1f}x;"
           f" the bus costs {ls['bus_cost_ratio']:.2f}x, {ls['bus_overhead_per_tick_us']:.0f} us per tick")
-    print(f"    zenoh round trip (152 B, two processes): median {rtt['median_us']:.0f} us, p99 {rtt['p99_us']:.0f} us")
+    print(f"    zenoh round trip (152 B, two processes): median {rtt['median_us']:.0f} us, p99 {rtt['p99_us']:.0f} us on "
+          f"one core (as sitl pins a lockstep pair); {rtt_any['median_us']:.0f} us / {rtt_any['p99_us']:.0f} us unpinned")
     if rt:
         print(f"  real time, {args.realtime_seconds:g} s at 500 Hz (autopilot loop): period error p50 "
               f"{rt['period_error_p50_ms']:.3f} ms, p99 {rt['period_error_p99_ms']:.3f} ms (target < 0.5), max "

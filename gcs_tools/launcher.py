@@ -30,6 +30,7 @@ class EmulatorOptions:
     sim_args: tuple[str, ...] = ()  # extra arguments; "{instance}" is replaced by the instance
     fcu_args: tuple[str, ...] = ()
     log_dir: Path | None = None  # children's stderr to files here (default: this process's stderr)
+    pin_lockstep_pairs: bool = True  # lockstep: a vehicle and its autopilot share one core (instance mod cores)
 
 
 @dataclass
@@ -62,6 +63,8 @@ class Emulator:
     def command(self, module: str, instance: int) -> list[str]:
         o = self.options
         cmd = [sys.executable, "-m", module, "--instance", str(instance), "--zenoh-port", str(self.port(instance))]
+        if o.lockstep and o.pin_lockstep_pairs:
+            cmd += ["--cpu", str(instance % (os.cpu_count() or 1))]
         if module == "sim":
             if o.lockstep:
                 cmd += ["--lockstep", "--speed", str(o.speed)]

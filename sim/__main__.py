@@ -9,7 +9,7 @@ import math
 import sys
 from pathlib import Path
 
-from bus.process import die_with_parent, run_node, setup_logging, stop_on_signals
+from bus.process import die_with_parent, pin_to_cpu, run_node, setup_logging, stop_on_signals
 from bus.session import VehicleKeys, open_session, vehicle_config, zenoh_port
 from fcu.core import paper_mission
 from quadrotor.config import ConfigError
@@ -56,6 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=None, help="exit at this vehicle time [s]")
     p.add_argument("--trace", type=Path, default=None, help="write the state at every tick to this .npz on exit")
     p.add_argument("--stats", type=Path, default=None, help="write loop figures as JSON here on exit")
+    p.add_argument("--cpu", type=int, default=None, help="run on this core only (sitl pins a lockstep pair together)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -64,6 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging("sim", args.instance, args.verbose)
     die_with_parent()
+    pin_to_cpu(args.cpu)
     stop = stop_on_signals()
     try:
         params = load_vehicle(args.vehicle)
