@@ -70,19 +70,19 @@ def batch(controller: str, sizes: list[int], seconds: float) -> list[dict]:
 
 
 def memory(controller: str, vehicles: int) -> dict:
-    """Peak RSS of a child process that flies ``vehicles`` for 0.5 s (its own ru_maxrss)."""
+    """Peak RSS of a child process before and after flying ``vehicles`` for 0.5 s (its own ru_maxrss)."""
     code = (
-        "import dataclasses, resource, sys\n"
+        "import dataclasses, resource\n"
         "from gcs_tools.closed_loop import fly, paper_scenario\n"
         "from quadrotor.backend import BATCH\n"
         "s = dataclasses.replace(paper_scenario(True), duration_s=0.5)\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
         f"fly({controller!r}, s, ops=BATCH, batch_size={vehicles})\n"
         "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
     )
-    idle = "import gcs_tools.closed_loop, resource; print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)"
-    peak = int(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=600).stdout)
-    base = int(subprocess.run([sys.executable, "-c", idle], capture_output=True, text=True, check=True, timeout=120).stdout)
-    return {"vehicles": vehicles, "peak_rss_mb": peak / 1024.0, "idle_interpreter_rss_mb": base / 1024.0}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=600).stdout
+    before, after = (int(v) for v in out.split())
+    return {"vehicles": vehicles, "peak_rss_mb": after / 1024.0, "before_flight_rss_mb": before / 1024.0}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -114,8 +114,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"  batch N = {row['vehicles']:>6}: {row['vehicle_steps_per_s'] / 1e6:.2f} M vehicle-steps/s "
               f"({row['simulated_s']:.1f} s simulated in {row['wall_s']:.2f} s; target >= 1 M at N = 1000)")
     m = result["memory"]
-    print(f"  memory: {m['vehicles']} vehicles peak RSS {m['peak_rss_mb']:.0f} MB "
-          f"(bare interpreter with the package: {m['idle_interpreter_rss_mb']:.0f} MB; target < 1024 MB)")
+    print(f"  memory: {m['vehicles']} vehicles peak RSS {m['peak_rss_mb']:.0f} MB, of which "
+          f"{m['peak_rss_mb'] - m['before_flight_rss_mb']:.0f} MB for the flight (target < 1024 MB)")
     return 0
 
 
