@@ -50,6 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         vehicle = load_vehicle(args.vehicle)
         gains = load_gains(args.controller, args.gains)
+        # The physics rate is the vehicle's business; the autopilot only needs its own two.
         rates = LoopRates(physics_hz=args.attitude_hz, attitude_hz=args.attitude_hz, position_hz=args.position_hz)
         controller = make_controller(args.controller, vehicle, gains)
     except (ConfigError, ValueError) as exc:

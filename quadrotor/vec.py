@@ -67,15 +67,6 @@ def mat_vec(m: Mat3, v: Vec3) -> Vec3:
     )
 
 
-def mat_t_vec(m: Mat3, v: Vec3) -> Vec3:
-    """``m.T @ v``."""
-    return Vec3(
-        m.m11 * v.x + m.m21 * v.y + m.m31 * v.z,
-        m.m12 * v.x + m.m22 * v.y + m.m32 * v.z,
-        m.m13 * v.x + m.m23 * v.y + m.m33 * v.z,
-    )
-
-
 def mat_t_mat(a: Mat3, b: Mat3) -> Mat3:
     """``a.T @ b``."""
     return Mat3(

@@ -69,6 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = stop_on_signals()
     try:
         params = load_vehicle(args.vehicle)
+        # The vehicle ticks at the autopilot's attitude rate; the position rate is not its business.
         rates = LoopRates(physics_hz=args.physics_hz, attitude_hz=args.attitude_hz, position_hz=args.attitude_hz)
     except (ConfigError, ValueError) as exc:
         log.error("%s", exc)

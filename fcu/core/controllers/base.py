@@ -15,7 +15,7 @@ from typing import Any, NamedTuple
 from fcu.core.trajectory import TrajectorySample
 from quadrotor.backend import SCALAR, Backend
 from quadrotor.params import VehicleParams
-from quadrotor.rotation import EulerZXY, euler_zxy_from_rotation, rotation_from_quat
+from quadrotor.rotation import EulerZXY, rotation_from_quat
 from quadrotor.state import VehicleState
 from quadrotor.vec import IDENTITY3, ZERO3, Mat3, Vec3
 
@@ -140,6 +140,3 @@ def _select_tree(ops: Backend, ok: Any, a: Any, b: Any) -> Any:
         return type(a)(*(_select_tree(ops, ok, x, y) for x, y in zip(a, b)))
     return ops.select(ok, a, b)
 
-
-def desired_euler(rotation_des: Mat3, ops: Backend) -> EulerZXY:
-    return euler_zxy_from_rotation(rotation_des, ops)

@@ -5,7 +5,7 @@ Fields are floats, or (N,) arrays when a tuner flies a population at once.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
@@ -71,6 +71,3 @@ def load_gains(name: str, path: str | Path | None = None):
             return config.load(cls, p, table=name)
     return config.load(cls, path, table=name)
 
-
-def gain_names(cls: type) -> list[str]:
-    return [f.name for f in fields(cls)]
