@@ -102,41 +102,36 @@ def plot_positions(
     flights: Mapping[str, FlightRecord], trajectory: MinimumSnapTrajectory | None, title: str, path: Path
 ) -> Path:
     """x, y, z against time, all controllers overlaid, desired dashed (position scale: tens of m)."""
-    fig = Figure(figsize=(11.0, 8.0), layout="constrained")
-    axes = fig.subplots(3, 1, sharex=True)
     first = next(iter(flights.values()))
-    desired = _reference_m(first, trajectory)
-    for j, axis in enumerate("xyz"):
-        ax = axes[j]
-        for name, rec in flights.items():
-            ax.plot(rec.t_s, rec.position_m[:, j], color=_color(name), linewidth=1.1, label=_label(name))
-        ax.plot(first.t_s, desired[:, j], label="desired", **DESIRED_STYLE)
-        ax.set_ylabel(f"{axis} [m]")
-        ax.grid(alpha=0.3)
-    axes[0].legend(ncol=5, fontsize=8, loc="upper left")
-    axes[-1].set_xlabel("time [s]")
-    fig.suptitle(f"{title}: position")
-    return _save(fig, path)
+    return _plot_xyz(flights, lambda rec: rec.position_m, _reference_m(first, trajectory), "{axis} [m]",
+                     f"{title}: position", path, linewidth=1.1)
 
 
 def plot_velocities(
     flights: Mapping[str, FlightRecord], trajectory: MinimumSnapTrajectory, title: str, path: Path
 ) -> Path:
     """Velocity components against time, overlaid, desired (from the trajectory) dashed."""
+    first = next(iter(flights.values()))
+    return _plot_xyz(flights, lambda rec: rec.velocity_m_s, trajectory.sample_many(first.t_s).velocity,
+                     "v_{axis} [m/s]", f"{title}: linear velocity", path, linewidth=1.0)
+
+
+def _plot_xyz(flights: Mapping[str, FlightRecord], values, desired: np.ndarray, ylabel: str, title: str, path: Path,
+              linewidth: float) -> Path:
+    """Three stacked axes (x, y, z), every controller overlaid, the desired value dashed."""
     fig = Figure(figsize=(11.0, 8.0), layout="constrained")
     axes = fig.subplots(3, 1, sharex=True)
     first = next(iter(flights.values()))
-    desired = trajectory.sample_many(first.t_s).velocity
     for j, axis in enumerate("xyz"):
         ax = axes[j]
         for name, rec in flights.items():
-            ax.plot(rec.t_s, rec.velocity_m_s[:, j], color=_color(name), linewidth=1.0, label=_label(name))
+            ax.plot(rec.t_s, values(rec)[:, j], color=_color(name), linewidth=linewidth, label=_label(name))
         ax.plot(first.t_s, desired[:, j], label="desired", **DESIRED_STYLE)
-        ax.set_ylabel(f"v_{axis} [m/s]")
+        ax.set_ylabel(ylabel.format(axis=axis))
         ax.grid(alpha=0.3)
     axes[0].legend(ncol=5, fontsize=8, loc="upper left")
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle(f"{title}: linear velocity")
+    fig.suptitle(title)
     return _save(fig, path)
 
 
