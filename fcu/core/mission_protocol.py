@@ -1,0 +1,479 @@
+"""Vehicle side of the MAVLink mission protocol, as a pure state machine (PX4's MavlinkMissionManager).
+
+No sockets, clocks, pymavlink or logging: the MAVLink edge decodes a message, calls the matching
+``on_*`` method with the vehicle time ``now_s`` [s] and the sender's ``Peer``, and packs the returned
+``Send*`` values; the ``MissionReplaced`` / ``MissionCleared`` / ``CurrentChanged`` / ``Rejected`` /
+``Ignored`` values are events for the flying side, the STATUSTEXT stream and a debug log. The caller
+ticks ``poll(now_s)`` for the upload timeouts (vehicle time, so lockstep speed-ups scale them).
+
+Protocol (field.md "Mission protocol (MAVLink spec)"):
+- Upload: MISSION_COUNT -> MISSION_REQUEST_INT(0) -> ITEM 0 -> REQUEST(1) ... -> MISSION_ACK. The new
+  mission replaces the stored one only when complete and accepted by ``validate``; an error, a
+  timeout or a cancel leaves it intact. COUNT 0 clears. A request is re-sent every
+  ``item_timeout_s`` (250 ms) without progress, at most ``max_retries`` (5) times; after
+  ``transaction_timeout_s`` (1500 ms) without progress the upload is cancelled.
+- Download: MISSION_REQUEST_LIST -> MISSION_COUNT; each MISSION_REQUEST(_INT) is answered with the
+  item in the form asked; any number of requests in any order; the GCS's ACK (or nothing) ends it.
+- MISSION_CLEAR_ALL, MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT (answered with MISSION_CURRENT).
+
+Target filtering (target_system / target_component of the incoming message) is the edge's job.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from enum import IntEnum
+from typing import NamedTuple
+
+
+class MissionResult(IntEnum):
+    """MAV_MISSION_RESULT."""
+
+    ACCEPTED = 0
+    ERROR = 1
+    UNSUPPORTED_FRAME = 2
+    UNSUPPORTED = 3
+    NO_SPACE = 4
+    INVALID = 5
+    INVALID_PARAM1 = 6
+    INVALID_PARAM2 = 7
+    INVALID_PARAM3 = 8
+    INVALID_PARAM4 = 9
+    INVALID_PARAM5_X = 10
+    INVALID_PARAM6_Y = 11
+    INVALID_PARAM7 = 12
+    INVALID_SEQUENCE = 13
+    DENIED = 14
+    OPERATION_CANCELLED = 15
+
+
+class MissionType(IntEnum):
+    """MAV_MISSION_TYPE."""
+
+    MISSION = 0
+    FENCE = 1
+    RALLY = 2
+    ALL = 255  # only meaningful in MISSION_CLEAR_ALL
+
+
+class Peer(NamedTuple):
+    """The sender of a message (its MAVLink system and component ids); also the target of replies."""
+
+    system: int
+    component: int
+
+
+# MAV_FRAME values whose x / y are latitude / longitude, and those whose x / y are local metres.
+GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
+LOCAL_FRAMES = frozenset({1, 4, 7, 8, 9, 20, 21})
+_GLOBAL_SCALE = 1e7  # *_INT lat/lon: degrees x 1e7
+_LOCAL_SCALE = 1e4  # *_INT local x/y: metres x 1e4
+_INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
+
+
+@dataclass(frozen=True)
+class MissionItem:
+    """One MISSION_ITEM_INT (``int_form``) or legacy MISSION_ITEM, stored as received.
+
+    x, y: int in the *_INT form (global frames: degrees x 1e7; local frames: metres x 1e4; other
+    frames: raw), float in the legacy form (degrees or metres). z: float (m, frame-dependent).
+    """
+
+    seq: int
+    frame: int
+    command: int
+    current: int = 0
+    autocontinue: int = 1
+    param1: float = 0.0
+    param2: float = 0.0
+    param3: float = 0.0
+    param4: float = 0.0
+    x: int | float = 0
+    y: int | float = 0
+    z: float = 0.0
+    mission_type: int = MissionType.MISSION
+    int_form: bool = True
+
+    def in_form(self, int_form: bool) -> MissionItem:
+        """This item with x / y converted to the *_INT (``True``) or legacy float form.
+
+        int32 has no NaN: a non-finite x / y becomes 0 and the value is clamped to int32
+        (a validator that cares rejects such items at upload).
+        """
+        if int_form == self.int_form:
+            return self
+        scale = _scale(self.frame)
+        if int_form:
+            return replace(self, x=_to_int32(self.x, scale), y=_to_int32(self.y, scale), int_form=True)
+        return replace(self, x=self.x / scale, y=self.y / scale, int_form=False)
+
+
+def _scale(frame: int) -> float:
+    if frame in GLOBAL_FRAMES:
+        return _GLOBAL_SCALE
+    if frame in LOCAL_FRAMES:
+        return _LOCAL_SCALE
+    return 1.0
+
+
+def _to_int32(v: float, scale: float) -> int:
+    if not math.isfinite(v):
+        return 0
+    return max(_INT32_MIN, min(_INT32_MAX, round(v * scale)))
+
+
+class ItemError(NamedTuple):
+    """Why ``validate`` refused a mission: the item index, the MAV_MISSION_RESULT to ACK, a message."""
+
+    index: int
+    result: MissionResult
+    message: str
+
+
+Validator = Callable[[tuple[MissionItem, ...]], ItemError | None]
+
+
+def accept_all(items: tuple[MissionItem, ...]) -> ItemError | None:
+    """The default validator: the protocol layer accepts anything; the flying side should pass its own."""
+    return None
+
+
+# ---- outputs ---------------------------------------------------------------------------------------
+
+
+class SendRequest(NamedTuple):
+    """Send MISSION_REQUEST_INT (``int_form``) or legacy MISSION_REQUEST."""
+
+    seq: int
+    target_system: int
+    target_component: int
+    mission_type: int
+    int_form: bool
+
+
+class SendAck(NamedTuple):
+    """Send MISSION_ACK."""
+
+    result: MissionResult
+    target_system: int
+    target_component: int
+    mission_type: int
+
+
+class SendCount(NamedTuple):
+    """Send MISSION_COUNT."""
+
+    count: int
+    target_system: int
+    target_component: int
+    mission_type: int
+
+
+class SendItem(NamedTuple):
+    """Send MISSION_ITEM_INT (``int_form``) or MISSION_ITEM; ``item`` is already in that form."""
+
+    item: MissionItem
+    target_system: int
+    target_component: int
+    int_form: bool
+
+
+class SendCurrent(NamedTuple):
+    """Send MISSION_CURRENT (seq, and total = number of mission items)."""
+
+    seq: int
+    total: int
+
+
+class MissionReplaced(NamedTuple):
+    """Event: a complete, validated mission of ``mission_type`` is now stored (current reset to 0)."""
+
+    items: tuple[MissionItem, ...]
+    mission_type: int = MissionType.MISSION
+
+
+class MissionCleared(NamedTuple):
+    """Event: the stored mission of ``mission_type`` is now empty."""
+
+    mission_type: int = MissionType.MISSION
+
+
+class CurrentChanged(NamedTuple):
+    """Event: the current mission item is now ``seq``."""
+
+    seq: int
+
+
+class Rejected(NamedTuple):
+    """Event: something a person should see (a STATUSTEXT)."""
+
+    reason: str
+
+
+class Ignored(NamedTuple):
+    """Event: a stray or malformed message was dropped (debug log only)."""
+
+    reason: str
+
+
+Output = (
+    SendRequest | SendAck | SendCount | SendItem | SendCurrent
+    | MissionReplaced | MissionCleared | CurrentChanged | Rejected | Ignored
+)
+Outputs = tuple[Output, ...]
+
+
+@dataclass(frozen=True)
+class ProtocolTiming:
+    """Timeouts, vehicle time [s] (field.md: 1500 ms overall, 250 ms per item, at most 5 retries)."""
+
+    item_timeout_s: float = 0.25
+    transaction_timeout_s: float = 1.5
+    max_retries: int = 5
+    download_idle_s: float = 5.0  # a download snapshot is forgotten after this long without a request
+
+
+# ---- internal transaction state -------------------------------------------------------------------
+
+
+@dataclass
+class _Upload:
+    peer: Peer
+    mission_type: int
+    count: int
+    int_form: bool
+    last_progress_s: float
+    last_request_s: float
+    received: list[MissionItem] = field(default_factory=list)
+    retries: int = 0
+
+
+class _Finished(NamedTuple):
+    """The last finished upload, to re-send its ACK if the peer re-sends the last item (ACK lost)."""
+
+    peer: Peer
+    mission_type: int
+    count: int
+    result: MissionResult
+
+
+class _Download(NamedTuple):
+    snapshot: tuple[MissionItem, ...]
+    last_activity_s: float
+
+
+def _is_index(v: object) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+
+class MissionProtocol:
+    """The vehicle's mission protocol state machine. Every method returns the outputs to act on."""
+
+    def __init__(
+        self,
+        validate: Validator = accept_all,
+        *,
+        max_items: int = 1000,
+        supported_types: frozenset[int] = frozenset({MissionType.MISSION}),
+        timing: ProtocolTiming = ProtocolTiming(),
+    ) -> None:
+        self._validate = validate
+        self._max_items = max_items
+        self._supported = frozenset(int(t) for t in supported_types) | {int(MissionType.MISSION)}
+        self._timing = timing
+        self._stored: dict[int, tuple[MissionItem, ...]] = {t: () for t in self._supported}
+        self._current = 0
+        self._upload: _Upload | None = None
+        self._finished: _Finished | None = None
+        self._downloads: dict[tuple[Peer, int], _Download] = {}
+        self._peer_int_form: dict[Peer, bool] = {}
+
+    # ---- read-only state ---------------------------------------------------------------------------
+
+    def items(self, mission_type: int = MissionType.MISSION) -> tuple[MissionItem, ...]:
+        """The stored mission of ``mission_type`` (empty if unsupported)."""
+        return self._stored.get(int(mission_type), ())
+
+    @property
+    def current_seq(self) -> int:
+        """The current mission item (0 when the mission is empty)."""
+        return self._current
+
+    @property
+    def upload_in_progress(self) -> bool:
+        return self._upload is not None
+
+    # ---- upload ------------------------------------------------------------------------------------
+
+    def on_count(self, now_s: float, peer: Peer, count: int, mission_type: int = MissionType.MISSION) -> Outputs:
+        """MISSION_COUNT: start (or restart, same peer) an upload of ``count`` items."""
+        ack = _acker(peer, mission_type)
+        if mission_type not in self._supported:
+            return (ack(MissionResult.UNSUPPORTED), Rejected(f"mission type {mission_type} not supported"))
+        up = self._upload
+        if up is not None and up.peer != peer:
+            return (ack(MissionResult.DENIED), Rejected("mission upload refused: another upload in progress"))
+        if not _is_index(count):
+            return (ack(MissionResult.ERROR), Rejected(f"mission upload refused: invalid count {count!r}"))
+        if count > self._max_items:
+            return (ack(MissionResult.NO_SPACE), Rejected(f"mission too long: {count} > {self._max_items} items"))
+        self._upload = None  # a new COUNT from the same peer restarts its upload
+        if count == 0:
+            self._finished = _Finished(peer, mission_type, 0, MissionResult.ACCEPTED)
+            return (*self._store(mission_type, ()), ack(MissionResult.ACCEPTED))
+        int_form = self._peer_int_form.get(peer, True)
+        self._upload = _Upload(peer, mission_type, count, int_form, last_progress_s=now_s, last_request_s=now_s)
+        self._finished = None
+        return (SendRequest(0, peer.system, peer.component, mission_type, int_form),)
+
+    def on_item(self, now_s: float, peer: Peer, item: MissionItem) -> Outputs:
+        """MISSION_ITEM_INT (``item.int_form``) or legacy MISSION_ITEM."""
+        self._peer_int_form[peer] = item.int_form
+        up = self._upload
+        if up is None or up.peer != peer or item.mission_type != up.mission_type:
+            fin = self._finished
+            if (up is None and fin is not None and fin.peer == peer and fin.mission_type == item.mission_type
+                    and item.seq == fin.count - 1):
+                # The peer re-sent the last item: our ACK was lost. Re-send it.
+                return (_acker(peer, fin.mission_type)(fin.result),)
+            return (Ignored(f"mission item {item.seq!r} from {peer} outside an upload"),)
+        up.int_form = item.int_form  # answer in the form the peer uses
+        expected = len(up.received)
+        if item.seq != expected:
+            what = "duplicate" if _is_index(item.seq) and item.seq < expected else "out-of-order"
+            return (Ignored(f"{what} mission item {item.seq!r}, expected {expected}"), self._request(now_s, up))
+        up.received.append(replace(item, seq=expected))
+        up.last_progress_s = now_s
+        up.retries = 0
+        if len(up.received) < up.count:
+            return (self._request(now_s, up),)
+        return self._complete(up)
+
+    def _request(self, now_s: float, up: _Upload) -> SendRequest:
+        up.last_request_s = now_s
+        return SendRequest(len(up.received), up.peer.system, up.peer.component, up.mission_type, up.int_form)
+
+    def _complete(self, up: _Upload) -> Outputs:
+        self._upload = None
+        items = tuple(up.received)
+        ack = _acker(up.peer, up.mission_type)
+        error = self._validate(items)
+        if error is not None:
+            result = MissionResult(error.result)
+            if result == MissionResult.ACCEPTED:
+                result = MissionResult.ERROR
+            self._finished = _Finished(up.peer, up.mission_type, up.count, result)
+            return (ack(result), Rejected(f"mission rejected, item {error.index}: {error.message}"))
+        self._finished = _Finished(up.peer, up.mission_type, up.count, MissionResult.ACCEPTED)
+        return (*self._store(up.mission_type, items), ack(MissionResult.ACCEPTED))
+
+    def _store(self, mission_type: int, items: tuple[MissionItem, ...]) -> Outputs:
+        """Replace the stored mission atomically; the current item goes back to 0."""
+        self._stored[mission_type] = items
+        event = MissionReplaced(items, mission_type) if items else MissionCleared(mission_type)
+        if mission_type != MissionType.MISSION:
+            return (event,)
+        self._current = 0
+        return (event, SendCurrent(0, len(items)))
+
+    def poll(self, now_s: float) -> Outputs:
+        """Tick: re-request a missing item, cancel a stalled upload, forget idle download snapshots."""
+        t = self._timing
+        for key, dl in list(self._downloads.items()):
+            if now_s - dl.last_activity_s >= t.download_idle_s:
+                del self._downloads[key]
+        up = self._upload
+        if up is None:
+            return ()
+        stalled = now_s - up.last_progress_s >= t.transaction_timeout_s
+        if stalled or (now_s - up.last_request_s >= t.item_timeout_s and up.retries >= t.max_retries):
+            self._upload = None
+            self._finished = None
+            return (
+                _acker(up.peer, up.mission_type)(MissionResult.OPERATION_CANCELLED),
+                Rejected(f"mission upload timed out at item {len(up.received)} of {up.count}"),
+            )
+        if now_s - up.last_request_s >= t.item_timeout_s:
+            up.retries += 1
+            return (self._request(now_s, up),)
+        return ()
+
+    # ---- download ----------------------------------------------------------------------------------
+
+    def on_request_list(self, now_s: float, peer: Peer, mission_type: int = MissionType.MISSION) -> Outputs:
+        """MISSION_REQUEST_LIST: answer the count and keep a snapshot for this peer's requests."""
+        if mission_type not in self._supported:
+            return (_acker(peer, mission_type)(MissionResult.UNSUPPORTED),)
+        snapshot = self._stored[mission_type]
+        self._downloads[(peer, mission_type)] = _Download(snapshot, now_s)
+        return (SendCount(len(snapshot), peer.system, peer.component, mission_type),)
+
+    def on_request(
+        self, now_s: float, peer: Peer, seq: int, mission_type: int = MissionType.MISSION, int_form: bool = True
+    ) -> Outputs:
+        """MISSION_REQUEST_INT (``int_form``) or legacy MISSION_REQUEST: send item ``seq`` in that form."""
+        self._peer_int_form[peer] = int_form
+        ack = _acker(peer, mission_type)
+        if mission_type not in self._supported:
+            return (ack(MissionResult.UNSUPPORTED),)
+        key = (peer, mission_type)
+        dl = self._downloads.get(key)
+        items = dl.snapshot if dl is not None else self._stored[mission_type]
+        if not _is_index(seq) or seq >= len(items):
+            return (ack(MissionResult.INVALID_SEQUENCE), Ignored(f"mission request {seq!r} out of 0..{len(items)}"))
+        if dl is not None:
+            self._downloads[key] = dl._replace(last_activity_s=now_s)
+        item = items[seq]
+        if mission_type == MissionType.MISSION:
+            item = replace(item, current=int(seq == self._current))
+        return (SendItem(item.in_form(int_form), peer.system, peer.component, int_form),)
+
+    def on_ack(self, now_s: float, peer: Peer, result: int, mission_type: int = MissionType.MISSION) -> Outputs:
+        """MISSION_ACK from a peer: ends its download, or cancels its own upload."""
+        up = self._upload
+        if up is not None and up.peer == peer and up.mission_type == mission_type:
+            self._upload = None
+            return (Rejected(f"mission upload cancelled by the ground station (result {result!r})"),)
+        if self._downloads.pop((peer, mission_type), None) is not None:
+            return ()
+        return (Ignored(f"mission ack {result!r} from {peer} outside a transaction"),)
+
+    # ---- clear / current ---------------------------------------------------------------------------
+
+    def on_clear_all(self, now_s: float, peer: Peer, mission_type: int = MissionType.MISSION) -> Outputs:
+        """MISSION_CLEAR_ALL (mission_type ALL clears every supported type)."""
+        ack = _acker(peer, mission_type)
+        types = sorted(self._supported) if mission_type == MissionType.ALL else [mission_type]
+        if mission_type != MissionType.ALL and mission_type not in self._supported:
+            return (ack(MissionResult.UNSUPPORTED),)
+        up = self._upload
+        if up is not None and up.peer != peer:
+            return (ack(MissionResult.DENIED), Rejected("mission clear refused: an upload is in progress"))
+        self._upload = None
+        self._finished = None
+        out: list[Output] = []
+        for t in types:
+            out.extend(self._store(t, ()))
+        return (*out, ack(MissionResult.ACCEPTED))
+
+    def on_set_current(self, now_s: float, seq: int) -> Outputs:
+        """MISSION_SET_CURRENT."""
+        return self.set_current(now_s, seq)
+
+    def set_current(self, now_s: float, seq: int) -> Outputs:
+        """MISSION_SET_CURRENT or DO_SET_MISSION_CURRENT: the caller's COMMAND_ACK is ACCEPTED iff the
+        outputs hold a ``CurrentChanged``."""
+        n = len(self._stored[MissionType.MISSION])
+        if not _is_index(seq) or seq >= n:
+            return (Rejected(f"cannot set current mission item {seq!r}: mission has {n} items"),)
+        self._current = seq
+        return (CurrentChanged(seq), SendCurrent(seq, n))
+
+
+def _acker(peer: Peer, mission_type: int) -> Callable[[MissionResult], SendAck]:
+    def ack(result: MissionResult) -> SendAck:
+        return SendAck(result, peer.system, peer.component, mission_type)
+
+    return ack
