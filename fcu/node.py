@@ -48,6 +48,7 @@ class AutopilotNode:
         self.last: wire.StateSample | None = None
         self.last_received = 0.0  # monotonic time of the latest state
         self.state_lost = False
+        self.safe_output = False
         self.scheduler: DeadlineScheduler | None = None
 
     def interrupt(self) -> None:
@@ -100,6 +101,12 @@ class AutopilotNode:
     def _answer(self, sample: wire.StateSample) -> None:
         command = self.loop.tick(sample.vehicle, self.reference, sample.time_s)
         safe = not bool(self.loop.wrench.valid)
+        if safe != self.safe_output:  # say it once when it starts and once when it ends
+            self.safe_output = safe
+            if safe:
+                log.warning("non-finite value in the control loop at t = %.3f s: flying the safe output", sample.time_s)
+            else:
+                log.info("control loop finite again at t = %.3f s", sample.time_s)
         self._rotors_pub.put(wire.encode_rotors(sample.seq, sample.time_s, command.speed_rad_s, safe))
         self.ticks += 1
         if not self.ready.is_set():
