@@ -1,0 +1,360 @@
+"""The autopilot's typed parameter table: what PARAM_REQUEST_LIST / PARAM_READ / PARAM_SET serve.
+
+Pure: no file I/O, no clock, no pymavlink. The MAVLink edge turns PARAM_SET into
+:meth:`ParameterTable.set` and answers with PARAM_VALUE (``index_of``, ``len``) and, when a set is
+refused, a STATUSTEXT carrying :attr:`SetResult.reason`; :mod:`fcu.param_store` saves and loads
+:meth:`ParameterTable.snapshot`.
+
+Names follow PX4 (upper case, <= 16 characters, the MAVLink ``param_id`` size). Gains are generated
+from the fields of the gain dataclasses of :mod:`fcu.core.controllers.gains` and keep their spec
+ranges; the name is the controller prefix plus a fixed abbreviation of the field
+(``PID_KP_XY``, ``GTC_K_POS``, ``SMC_C_POS``, ``HYB_K_ATT``), see :data:`GAIN_PREFIX` and
+:data:`FIELD_ABBREVIATION`.
+
+Values: INT32 parameters hold Python ints, REAL32 parameters Python floats. What goes on the wire
+is float32, so a value arriving through :meth:`~ParameterTable.set` is rounded to float32 and the
+range check is done at float32 precision (a ground station that sends the lower bound 0.01 sends
+float32(0.01) < 0.01, and must not be refused; the value in force is then clamped into the range
+so the gains dataclasses always stay within their specs). Starting values (the shipped tuned gains)
+and values restored from the store are kept at full precision, so the vehicle flies exactly the
+tuned gains until somebody changes them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+import re
+import struct
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass
+from numbers import Integral, Real
+from typing import Any
+
+from fcu.core.controllers.gains import GAIN_TYPES, load_gains
+
+MAX_NAME_LENGTH = 16  # MAVLink param_id: char[16], no terminator when full
+_NAME_RE = re.compile(r"^[A-Z][A-Z0-9_]*$")
+
+
+class ParamType(enum.IntEnum):
+    """MAV_PARAM_TYPE values used by this table."""
+
+    INT32 = 6
+    REAL32 = 9
+
+
+def to_float32(value: float) -> float:
+    """``value`` rounded to the nearest float32 (what a PARAM_VALUE carries), as a Python float."""
+    try:
+        return struct.unpack("<f", struct.pack("<f", value))[0]
+    except OverflowError:  # beyond float32's range: what a float32 cast gives
+        return math.copysign(math.inf, value)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ParamSpec:
+    """One parameter: its name, MAVLink type, default, inclusive range [low, high] and unit.
+
+    ``choices`` labels the values 0..n-1 of an enumerated INT32 parameter. ``on_ground_only``
+    parameters are refused while in the air; ``to_vehicle`` parameters are forwarded to the
+    simulated vehicle (not used by the autopilot itself).
+    """
+
+    name: str
+    type: ParamType
+    default: float
+    low: float
+    high: float
+    unit: str = ""
+    description: str = ""
+    on_ground_only: bool = False
+    to_vehicle: bool = False
+    choices: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if len(self.name) > MAX_NAME_LENGTH or not _NAME_RE.match(self.name):
+            raise ValueError(f"parameter name {self.name!r}: must be upper case A-Z, 0-9, _ and <= 16 characters")
+        if not self.low <= self.default <= self.high:
+            raise ValueError(f"{self.name}: default {self.default!r} outside [{self.low:g}, {self.high:g}]")
+        if self.choices and (self.type is not ParamType.INT32 or (self.low, self.high) != (0, len(self.choices) - 1)):
+            raise ValueError(f"{self.name}: choices need an INT32 parameter with range 0..{len(self.choices) - 1}")
+
+    def describe_range(self) -> str:
+        if self.choices:
+            return ", ".join(f"{i} {label}" for i, label in enumerate(self.choices))
+        unit = f" {self.unit}" if self.unit else ""
+        kind = "an integer" if self.type is ParamType.INT32 else "a number"
+        return f"{kind} in [{self.low:g}, {self.high:g}]{unit}"
+
+
+@dataclass(frozen=True)
+class SetResult:
+    """The answer to a set: ``value`` is the value now in force (the old one when refused);
+    ``reason`` is empty when accepted, else one line for a STATUSTEXT."""
+
+    name: str
+    accepted: bool
+    value: float
+    reason: str = ""
+
+
+class ParamError(ValueError):
+    """A value that cannot be used for a parameter (wrong type, not finite, out of range...)."""
+
+
+# ---------------------------------------------------------------------------------------------
+# The table's contents
+
+CONTROLLERS = ("pid", "geometric", "smc", "hybrid")  # FCU_CONTROLLER value = index
+CONTROLLER_PARAM = "FCU_CONTROLLER"
+GAIN_PREFIX = {"pid": "PID", "geometric": "GTC", "smc": "SMC", "hybrid": "HYB"}
+FIELD_ABBREVIATION = {
+    # PidGains
+    "kp_xy": "KP_XY", "kd_xy": "KD_XY", "ki_xy": "KI_XY",
+    "kp_z": "KP_Z", "kd_z": "KD_Z", "ki_z": "KI_Z",
+    "kp_attitude": "KP_ATT", "kd_attitude": "KD_ATT",
+    "kp_yaw": "KP_YAW", "kd_yaw": "KD_YAW",
+    "integral_limit_m_s": "I_LIM", "max_tilt_rad": "TILT_MAX",
+    # GeometricGains
+    "k_position": "K_POS", "k_velocity": "K_VEL", "k_rotation": "K_ROT", "k_angular_velocity": "K_ANGVEL",
+    # SlidingModeGains (k_position shared with GeometricGains)
+    "c_position": "C_POS", "eta_position": "ETA_POS", "bound_position": "F_POS",
+    "c_attitude": "C_ATT", "k_attitude": "K_ATT", "eta_attitude": "ETA_ATT", "bound_attitude": "F_ATT",
+}
+# The hybrid's C > K (both loops): the boundary layer of Eq. 19 settles at (F + eta)/(C - K).
+HYBRID_C_GT_K = (("HYB_C_POS", "HYB_K_POS"), ("HYB_C_ATT", "HYB_K_ATT"))
+LINK_LOSS_ACTIONS = ("continue", "hold", "rtl", "land")
+
+
+def gain_param_name(controller: str, field_name: str) -> str:
+    """The parameter name of gain ``field_name`` of ``controller`` (e.g. ``GTC_K_POS``)."""
+    return f"{GAIN_PREFIX[controller]}_{FIELD_ABBREVIATION.get(field_name, field_name.upper())}"
+
+
+def _gain_specs(controller: str, gains: Any) -> list[ParamSpec]:
+    cls = GAIN_TYPES[controller]
+    if not isinstance(gains, cls):
+        raise TypeError(f"starting gains of {controller!r} must be {cls.__name__}, got {type(gains).__name__}")
+    specs = []
+    for f in dataclasses.fields(cls):
+        low, high = f.metadata.get("low"), f.metadata.get("high")
+        if low is None or high is None:
+            raise ValueError(f"{cls.__name__}.{f.name}: a parameter needs a bounded spec range")
+        specs.append(ParamSpec(
+            name=gain_param_name(controller, f.name), type=ParamType.REAL32, default=float(getattr(gains, f.name)),
+            low=float(low), high=float(high), unit=f.metadata.get("unit", ""),
+            description=f"{controller} gain {f.name}"))
+    return specs
+
+
+def _other_specs() -> list[ParamSpec]:
+    R, I = ParamType.REAL32, ParamType.INT32
+    return [
+        ParamSpec(name="MIS_TAKEOFF_ALT", type=R, default=2.5, low=0.5, high=100.0, unit="m",
+                  description="Takeoff altitude above home (also MAV_CMD_NAV_TAKEOFF with NaN altitude)"),
+        ParamSpec(name="MPC_XY_CRUISE", type=R, default=5.0, low=0.5, high=20.0, unit="m/s",
+                  description="Horizontal cruise speed between mission items"),
+        ParamSpec(name="MIS_DURATION", type=R, default=25.0, low=0.0, high=3600.0, unit="s",
+                  description="Duration of the mission trajectory; 0 = from the cruise speed (25 s: the paper)"),
+        ParamSpec(name="NAV_ACC_RAD", type=R, default=2.0, low=0.05, high=200.0, unit="m",
+                  description="Acceptance radius of a mission item"),
+        ParamSpec(name="COM_DL_LOSS_T", type=R, default=10.0, low=1.0, high=300.0, unit="s",
+                  description="Ground-station link loss timeout (no HEARTBEAT for this long)"),
+        ParamSpec(name="NAV_DLL_ACT", type=I, default=0, low=0, high=len(LINK_LOSS_ACTIONS) - 1,
+                  choices=LINK_LOSS_ACTIONS, description="Action on ground-station link loss"),
+        ParamSpec(name="COM_DISARM_LAND", type=R, default=2.0, low=-1.0, high=20.0, unit="s",
+                  description="Auto-disarm this long after landing; <= 0 disables it"),
+        ParamSpec(name="SIM_DIST_AMP", type=R, default=0.0, low=0.0, high=20.0, unit="m/s^2, rad/s^2",
+                  to_vehicle=True,
+                  description="Disturbance |A| of Eq. 30 on every state (sim.disturbance.uniform_disturbance)"),
+        ParamSpec(name="SIM_DIST_FREQ", type=R, default=1.0, low=0.0, high=20.0, unit="rad/s", to_vehicle=True,
+                  description="Disturbance frequency w of Eq. 30"),
+    ]
+
+
+def default_specs(gains: Mapping[str, Any] | None = None, controller: str = "hybrid") -> list[ParamSpec]:
+    """Every parameter, in table order: the controller selector, the gains of the four controllers
+    (``gains[name]`` or the shipped defaults), then mission, failsafe and simulation settings."""
+    gains = dict(gains or {})
+    unknown = sorted(set(gains) - set(CONTROLLERS))
+    if unknown:
+        raise ValueError(f"unknown controller(s) {', '.join(unknown)}; known: {', '.join(CONTROLLERS)}")
+    if controller not in CONTROLLERS:
+        raise ValueError(f"unknown controller {controller!r}; known: {', '.join(CONTROLLERS)}")
+    specs = [ParamSpec(name=CONTROLLER_PARAM, type=ParamType.INT32, default=CONTROLLERS.index(controller), low=0,
+                       high=len(CONTROLLERS) - 1, choices=CONTROLLERS, on_ground_only=True,
+                       description="Controller in use (switch on the ground only)")]
+    for name in CONTROLLERS:
+        specs += _gain_specs(name, gains[name] if name in gains else load_gains(name))
+    return specs + _other_specs()
+
+
+# ---------------------------------------------------------------------------------------------
+# The table
+
+
+class ParameterTable:
+    """An ordered, typed parameter table with range-checked sets.
+
+    GIVEN a table, WHEN ``set(name, value, on_ground=...)``, THEN either the value is in force and
+    ``accepted``, or nothing changed and ``reason`` says why.
+    """
+
+    def __init__(self, specs: Iterable[ParamSpec]) -> None:
+        self._specs: dict[str, ParamSpec] = {}
+        for s in specs:
+            if s.name in self._specs:
+                raise ValueError(f"duplicate parameter {s.name}")
+            self._specs[s.name] = s
+        self._names = tuple(self._specs)
+        self._index = {n: i for i, n in enumerate(self._names)}
+        self._values: dict[str, float] = {n: self._typed(s, s.default) for n, s in self._specs.items()}
+        problems = self._constraint_problems(self._values)
+        if problems:
+            raise ValueError("; ".join(problems))
+
+    @classmethod
+    def with_gains(cls, gains: Mapping[str, Any] | None = None, controller: str = "hybrid") -> ParameterTable:
+        """The full table starting from ``gains`` (controller name -> gains dataclass; the shipped
+        defaults of :func:`load_gains` for the ones not given) and ``controller`` in use."""
+        return cls(default_specs(gains, controller))
+
+    # --- index and lookup (PARAM_VALUE param_index / param_count) ---
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self._names
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._names)
+
+    def __contains__(self, name: object) -> bool:
+        return name in self._specs
+
+    def index_of(self, name: str) -> int:
+        return self._index[name]
+
+    def name_at(self, index: int) -> str:
+        if not 0 <= index < len(self._names):
+            raise IndexError(f"parameter index {index} outside 0..{len(self._names) - 1}")
+        return self._names[index]
+
+    def spec(self, name: str) -> ParamSpec:
+        return self._specs[name]
+
+    def get(self, name: str) -> float:
+        """The value in force (int for INT32, float for REAL32); KeyError for an unknown name."""
+        return self._values[name]
+
+    # --- setting ---
+    def check(self, name: str, value: Any) -> float:
+        """``value`` as it would be stored for ``name`` (typed, float32 for REAL32), or ParamError.
+        Checks the parameter alone (not the air/ground state nor constraints across parameters)."""
+        spec = self._specs.get(name)
+        if spec is None:
+            raise ParamError(f"unknown parameter {name!r}")
+        return self._checked(spec, value, wire=True)
+
+    def set(self, name: str, value: Any, *, on_ground: bool) -> SetResult:
+        """Set ``name`` to ``value``; refused (old value kept) when unknown, wrong type, not finite,
+        out of range, ground-only while in the air, or breaking a constraint between parameters."""
+        spec = self._specs.get(name)
+        if spec is None:
+            return SetResult(name, False, math.nan, f"{name}: unknown parameter")
+        old = self._values[name]
+        try:
+            new = self._checked(spec, value, wire=True)
+        except ParamError as exc:
+            return SetResult(name, False, old, str(exc))
+        if spec.on_ground_only and not on_ground and new != old:
+            return SetResult(name, False, old, f"{name}: can only be changed on the ground")
+        candidate = {**self._values, name: new}
+        problems = self._constraint_problems(candidate)
+        if problems:
+            return SetResult(name, False, old, f"{name}: refused, {problems[0]}")
+        self._values[name] = new
+        return SetResult(name, True, new)
+
+    # --- typed views ---
+    @property
+    def controller_name(self) -> str:
+        """The controller in use: one of :data:`CONTROLLERS`."""
+        return CONTROLLERS[int(self._values[CONTROLLER_PARAM])]
+
+    def gains_for(self, controller: str | None = None) -> Any:
+        """The gains dataclass of ``controller`` (the one in use when None) from the current values."""
+        controller = self.controller_name if controller is None else controller
+        cls = GAIN_TYPES[controller]
+        return cls(**{f.name: float(self._values[gain_param_name(controller, f.name)]) for f in dataclasses.fields(cls)})
+
+    def forwarded_to_vehicle(self) -> dict[str, float]:
+        """The parameters the vehicle (simulator) needs, name -> value (``SIM_DIST_*``)."""
+        return {n: self._values[n] for n, s in self._specs.items() if s.to_vehicle}
+
+    # --- store ---
+    def snapshot(self) -> dict[str, float]:
+        """All values, name -> value, in table order (what :func:`fcu.param_store.save_atomic` writes)."""
+        return dict(self._values)
+
+    def restore(self, values: Mapping[str, Any]) -> list[str]:
+        """Apply stored ``values`` (at start, on the ground). Unknown names and invalid values are
+        skipped, so those parameters keep their current values; values that together break a
+        constraint (hybrid C > K) are all skipped. Returns one warning per skipped entry."""
+        warnings: list[str] = []
+        candidate = dict(self._values)
+        loaded: set[str] = set()
+        for name, value in values.items():
+            spec = self._specs.get(name)
+            if spec is None:
+                warnings.append(f"{name}: unknown parameter, ignored")
+                continue
+            try:
+                candidate[name] = self._checked(spec, value, wire=False)
+            except ParamError as exc:
+                warnings.append(f"{exc}; keeping {self._values[name]!r}")
+                continue
+            loaded.add(name)
+        for group in HYBRID_C_GT_K:
+            if self._constraint_problems({**self._values, **{n: candidate[n] for n in group}}, [group]):
+                for n in group:
+                    if n in loaded:
+                        warnings.append(f"{n}: stored {candidate[n]!r} breaks {group[0]} > {group[1]}; "
+                                        f"keeping {self._values[n]!r}")
+                    candidate[n] = self._values[n]
+        self._values = candidate
+        return warnings
+
+    # --- internals ---
+    @staticmethod
+    def _typed(spec: ParamSpec, value: float) -> float:
+        return int(value) if spec.type is ParamType.INT32 else float(value)
+
+    @staticmethod
+    def _checked(spec: ParamSpec, value: Any, *, wire: bool) -> float:
+        name = spec.name
+        if isinstance(value, bool) or not isinstance(value, Real):
+            raise ParamError(f"{name}: must be {spec.describe_range()}, got {type(value).__name__} {value!r}")
+        if not math.isfinite(value):
+            raise ParamError(f"{name}: must be {spec.describe_range()}, got {value!r}")
+        if spec.type is ParamType.INT32:
+            if not isinstance(value, Integral) and not float(value).is_integer():
+                raise ParamError(f"{name}: must be {spec.describe_range()}, got {value!r} (not an integer)")
+            number: float = int(value)
+            low, high = spec.low, spec.high
+        elif wire:  # compare at float32 precision, then clamp into the range (module docstring)
+            number = to_float32(float(value))
+            low, high = to_float32(spec.low), to_float32(spec.high)
+        else:
+            number, low, high = float(value), spec.low, spec.high
+        if not low <= number <= high:
+            raise ParamError(f"{name}: must be {spec.describe_range()}, got {value!r}")
+        return min(max(number, spec.low), spec.high) if spec.type is ParamType.REAL32 else number
+
+    @staticmethod
+    def _constraint_problems(values: Mapping[str, float], groups=HYBRID_C_GT_K) -> list[str]:
+        return [f"hybrid needs {c} > {k} (got {values[c]:g} <= {values[k]:g}): the boundary layer of Eq. 19 "
+                f"grows without bound" for c, k in groups if c in values and k in values and values[c] <= values[k]]
