@@ -1,0 +1,806 @@
+"""Flight modes and arming as a pure supervisor (Crazyflie's ``supervisor.c``; PX4 commander/navigator modes).
+
+No sockets, clocks, pymavlink or logging. The node calls, once per tick, with the vehicle time ``now_s`` [s]::
+
+    step = next_state(state, conditions, now_s, requests, settings)
+
+``requests`` are the commands decoded by the MAVLink edge since the last tick (COMMAND_LONG / COMMAND_INT
+-> ``Arm``, ``Disarm``, ``Takeoff``, ``Land``, ``ReturnToLaunch``, ``StartMission``, ``SetMode``, ``Hold``).
+They are handled in order against the tick's ``Conditions``, then the conditions advance the mode
+(``tick``). ``step.replies`` holds one ``Reply`` per request (``CommandResult`` = MAV_RESULT for the
+COMMAND_ACK, ``reason`` for a STATUSTEXT); ``step.events`` the ``ModeChanged`` values.
+
+Every (mode, request type) pair has an entry in ``TRANSITIONS`` and every mode one in ``TICKS``, so the
+tables can be tested exhaustively.
+
+Modes (``Mode``) and their PX4 HEARTBEAT custom mode:
+
+==========  ==============================  ============================================
+Mode        meaning                         PX4 (main, sub) = HEARTBEAT custom_mode
+==========  ==============================  ============================================
+DISARMED    landed, motors off              AUTO.READY (4, 1), SAFETY_ARMED flag clear
+IDLE        armed on the ground, idle       AUTO.READY (4, 1), SAFETY_ARMED flag set
+TAKEOFF     climb to the takeoff altitude   AUTO.TAKEOFF (4, 2)
+MISSION     fly the uploaded mission        AUTO.MISSION (4, 4)
+HOLD        hold position (loiter)          AUTO.LOITER (4, 3); POSCTL (3, -) decodes here
+LAND        descend and land in place       AUTO.LAND (4, 6)
+RTL         climb, return home, land        AUTO.RTL (4, 5)
+==========  ==============================  ============================================
+
+PX4 packs ``custom_mode = (main_mode << 16) | (sub_mode << 24)`` (``px4_custom_mode.h``: a union of
+``uint16 reserved, uint8 main_mode, uint8 sub_mode`` over a little-endian ``uint32``). DO_SET_MODE carries
+param1 = base mode (``MAV_MODE_FLAG_CUSTOM_MODE_ENABLED`` = 1, MAVSDK also sets SAFETY_ARMED when armed),
+param2 = main mode, param3 = sub mode: MAVSDK sends (1, 4, 4) for AUTO.MISSION (``start_mission``) and
+(1, 4, 3) for AUTO.LOITER (``pause_mission`` / ``hold``). Use
+``mode_from_px4(base, px4_custom_mode_from_parts(param2, param3))`` and send ``SetMode(mode)``; ``None``
+(MANUAL, ALTCTL, OFFBOARD, ...) is answered UNSUPPORTED by the edge.
+
+Rules (PX4 behaviour unless noted):
+- Arm: pre-arm checks, each with its own reason: state estimate valid (fresh, finite), on the ground.
+  A failure is TEMPORARILY_REJECTED (PX4 answers arming denials so). Arming when armed is ACCEPTED
+  (idempotent: a retried COMMAND_LONG after a lost ACK must not fail). Arming sets home to the position.
+- Disarm: on the ground ACCEPTED; in the air DENIED ("in air") unless ``force`` (MAVLink param2 21196).
+- Takeoff: needs armed, on the ground (IDLE) or in HOLD (or TAKEOFF: new target). Altitude [m] above home
+  from the request (the edge converts PX4's AMSL param7), ``None``/NaN -> ``takeoff_alt_m``
+  (MIS_TAKEOFF_ALT, 2.5 m). Complete at ``target - altitude_acceptance_m`` -> HOLD (PX4 loiters).
+- StartMission / SetMode(MISSION): needs armed and a mission (count > 0), from the ground or the air.
+  From the ground the mission flyer starts the first segment at the current position, so a mission
+  without NAV_TAKEOFF takes off along its first segment. Mission finished -> what the caller says the
+  last item asks for (``Conditions.mission_end``): HOLD (default, PX4 loiters), LAND or RTL. A mission
+  cleared in flight -> HOLD.
+- Land -> LAND; landing detected (``Conditions.on_ground``, see ``detect_landed``) -> IDLE, then
+  auto-disarm after ``disarm_land_delay_s`` (COM_DISARM_LAND, 2 s) on the ground; after arming without a
+  takeoff after ``disarm_preflight_s`` (COM_DISARM_PRFLT, 10 s). A negative or ``None`` delay disables it.
+- RTL: CLIMB to ``home z + rtl_return_alt_m`` if lower (else keep the altitude), RETURN above home,
+  then LAND at home (mode stays RTL, as PX4 reports AUTO.RTL until landed), landed -> IDLE.
+- Hold / SetMode(HOLD): hold the current position; on the ground (e.g. a takeoff not yet lifted off) -> IDLE.
+- Failsafe: state estimate not valid in TAKEOFF / MISSION / HOLD / RTL -> LAND with a reason; commands
+  that need a position (takeoff, mission, hold, RTL) are TEMPORARILY_REJECTED meanwhile; Land never is.
+- Requests wrong for the mode are DENIED with the reason; SetMode(DISARMED / IDLE) is UNSUPPORTED.
+
+Frames and units: ENU [m], [m/s]; time is vehicle time [s].
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from enum import Enum, IntEnum
+
+Vec3 = tuple[float, float, float]
+
+
+class Mode(Enum):
+    DISARMED = "DISARMED"
+    IDLE = "IDLE"
+    TAKEOFF = "TAKEOFF"
+    MISSION = "MISSION"
+    HOLD = "HOLD"
+    LAND = "LAND"
+    RTL = "RTL"
+
+
+AIRBORNE_MODES = frozenset({Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.LAND, Mode.RTL})
+
+
+class CommandResult(IntEnum):
+    """MAV_RESULT (the values of COMMAND_ACK.result)."""
+
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+
+
+class LandedState(IntEnum):
+    """MAV_LANDED_STATE (EXTENDED_SYS_STATE.landed_state)."""
+
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+class RtlPhase(Enum):
+    CLIMB = "CLIMB"
+    RETURN = "RETURN"
+    LAND = "LAND"
+
+
+class MissionEnd(Enum):
+    """What the mission's last item asks for once the mission is finished (the mission flyer knows)."""
+
+    HOLD = "HOLD"
+    LAND = "LAND"
+    RTL = "RTL"
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Requests, conditions, settings, state
+# ---------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Arm:
+    """MAV_CMD_COMPONENT_ARM_DISARM (400), param1 = 1."""
+
+
+@dataclass(frozen=True)
+class Disarm:
+    """MAV_CMD_COMPONENT_ARM_DISARM (400), param1 = 0; ``force`` when param2 = 21196."""
+
+    force: bool = False
+
+
+@dataclass(frozen=True)
+class Takeoff:
+    """MAV_CMD_NAV_TAKEOFF (22). ``altitude_m`` [m] above home; ``None`` or NaN -> settings.takeoff_alt_m."""
+
+    altitude_m: float | None = None
+
+
+@dataclass(frozen=True)
+class Land:
+    """MAV_CMD_NAV_LAND (21)."""
+
+
+@dataclass(frozen=True)
+class ReturnToLaunch:
+    """MAV_CMD_NAV_RETURN_TO_LAUNCH (20)."""
+
+
+@dataclass(frozen=True)
+class StartMission:
+    """MAV_CMD_MISSION_START (300)."""
+
+
+@dataclass(frozen=True)
+class SetMode:
+    """MAV_CMD_DO_SET_MODE (176), decoded with ``mode_from_px4``."""
+
+    mode: Mode
+
+
+@dataclass(frozen=True)
+class Hold:
+    """Hold position (MAV_CMD_DO_PAUSE_CONTINUE (193) param1 = 0; DO_SET_MODE AUTO.LOITER is ``SetMode``)."""
+
+
+Request = Arm | Disarm | Takeoff | Land | ReturnToLaunch | StartMission | SetMode | Hold
+REQUEST_TYPES: tuple[type, ...] = (Arm, Disarm, Takeoff, Land, ReturnToLaunch, StartMission, SetMode, Hold)
+
+
+@dataclass(frozen=True)
+class Conditions:
+    """What the node knows at this tick.
+
+    position_m, velocity_mps: vehicle state, ENU [m], [m/s].
+    on_ground: the land detector's verdict (``detect_landed``).
+    state_valid: the state estimate is fresh and finite; position and velocity are meaningless otherwise.
+    mission_count: items in the stored mission; mission_finished: the mission flyer passed the last item;
+    mission_end: what that last item asks for.
+    target_reached: the flying side reports the current target reached (takeoff altitude, RTL phase
+    waypoint); OR'ed with the supervisor's own geometric check. At most one phase advances per tick.
+    """
+
+    position_m: Vec3 = (0.0, 0.0, 0.0)
+    velocity_mps: Vec3 = (0.0, 0.0, 0.0)
+    on_ground: bool = True
+    state_valid: bool = True
+    mission_count: int = 0
+    mission_finished: bool = False
+    mission_end: MissionEnd = MissionEnd.HOLD
+    target_reached: bool = False
+
+
+@dataclass(frozen=True)
+class SupervisorSettings:
+    """Parameters; PX4 names in the comments."""
+
+    takeoff_alt_m: float = 2.5  # MIS_TAKEOFF_ALT [m above home]
+    takeoff_alt_min_m: float = 0.5  # [m] below this a takeoff is DENIED
+    takeoff_alt_max_m: float = 120.0  # [m] above this a takeoff is DENIED
+    rtl_return_alt_m: float = 30.0  # RTL_RETURN_ALT [m above home] (PX4 default 60 m; a small sim area here)
+    altitude_acceptance_m: float = 0.3  # [m] takeoff / RTL climb done at target - this
+    acceptance_radius_m: float = 1.0  # NAV_ACC_RAD [m] horizontal, RTL return done inside this
+    disarm_land_delay_s: float | None = 2.0  # COM_DISARM_LAND [s]; negative / None: never
+    disarm_preflight_s: float | None = 10.0  # COM_DISARM_PRFLT [s]; negative / None: never
+
+
+DEFAULT_SETTINGS = SupervisorSettings()
+
+
+@dataclass(frozen=True)
+class SupervisorState:
+    """The supervisor's whole state.
+
+    mode; armed (False exactly when mode is DISARMED); landed (last land detector verdict);
+    entered_s: vehicle time the mode was entered [s]; home_m: set at arming, ENU [m];
+    takeoff_z_m: takeoff target, ENU z [m] (home z + requested altitude);
+    target_position_m: the position the current mode holds or flies to, ENU [m] (HOLD: where the hold
+    began; TAKEOFF: above the takeoff point at takeoff_z_m; RTL: the current phase's waypoint; LAND: the
+    point to descend at, its z is where the descent began);
+    rtl_phase, rtl_z_m: RTL progress and return altitude, ENU z [m]; mission_available: count > 0;
+    last_reason: the last human-readable reason (STATUSTEXT);
+    landed_since_s, auto_disarm_after_s: the auto-disarm timer in IDLE (vehicle time [s], delay [s]).
+    """
+
+    mode: Mode = Mode.DISARMED
+    armed: bool = False
+    landed: bool = True
+    entered_s: float = 0.0
+    home_m: Vec3 = (0.0, 0.0, 0.0)
+    takeoff_z_m: float | None = None
+    target_position_m: Vec3 | None = None
+    rtl_phase: RtlPhase | None = None
+    rtl_z_m: float | None = None
+    mission_available: bool = False
+    last_reason: str = ""
+    landed_since_s: float | None = None
+    auto_disarm_after_s: float | None = None
+
+
+@dataclass(frozen=True)
+class Reply:
+    request: Request
+    result: CommandResult
+    reason: str
+
+
+@dataclass(frozen=True)
+class ModeChanged:
+    previous: Mode
+    mode: Mode
+    reason: str
+    time_s: float
+
+
+@dataclass(frozen=True)
+class Step:
+    state: SupervisorState
+    replies: tuple[Reply, ...] = ()
+    events: tuple[ModeChanged, ...] = ()
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Helpers
+# ---------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Outcome:
+    result: CommandResult
+    reason: str
+    state: SupervisorState
+
+
+def _enter(state: SupervisorState, mode: Mode, now_s: float, reason: str, **changes: object) -> SupervisorState:
+    """The one place a mode is entered: keeps ``armed`` consistent and clears mode-local fields."""
+    base = {
+        "mode": mode,
+        "armed": mode is not Mode.DISARMED,
+        "entered_s": now_s,
+        "last_reason": reason,
+        "rtl_phase": None,
+        "rtl_z_m": None,
+        "landed_since_s": None,
+        "auto_disarm_after_s": None,
+        "takeoff_z_m": None,
+        "target_position_m": None,
+    }
+    base.update(changes)
+    return replace(state, **base)  # type: ignore[arg-type]
+
+
+def _enter_idle(state: SupervisorState, cond: Conditions, now_s: float, reason: str, delay_s: float | None):
+    return _enter(
+        state, Mode.IDLE, now_s, reason, landed_since_s=now_s if cond.on_ground else None, auto_disarm_after_s=delay_s
+    )
+
+
+def _accept(state: SupervisorState, reason: str) -> _Outcome:
+    return _Outcome(CommandResult.ACCEPTED, reason, replace(state, last_reason=reason))
+
+
+def _refuse(state: SupervisorState, result: CommandResult, reason: str) -> _Outcome:
+    return _Outcome(result, reason, replace(state, last_reason=reason))
+
+
+def _horizontal_distance(a: Vec3, b: Vec3) -> float:
+    return math.hypot(a[0] - b[0], a[1] - b[1])
+
+
+def _enter_rtl(state: SupervisorState, cond: Conditions, now_s: float, s: SupervisorSettings, reason: str):
+    x, y, z = cond.position_m
+    rtl_z = max(z, state.home_m[2] + s.rtl_return_alt_m)
+    if z < rtl_z - s.altitude_acceptance_m:
+        return _enter(
+            state, Mode.RTL, now_s, reason, rtl_phase=RtlPhase.CLIMB, rtl_z_m=rtl_z, target_position_m=(x, y, rtl_z)
+        )
+    return _enter(
+        state,
+        Mode.RTL,
+        now_s,
+        reason,
+        rtl_phase=RtlPhase.RETURN,
+        rtl_z_m=rtl_z,
+        target_position_m=(state.home_m[0], state.home_m[1], rtl_z),
+    )
+
+
+def _enter_hold(state: SupervisorState, cond: Conditions, now_s: float, reason: str) -> SupervisorState:
+    return _enter(state, Mode.HOLD, now_s, reason, target_position_m=cond.position_m)
+
+
+def _enter_land(state: SupervisorState, cond: Conditions, now_s: float, reason: str) -> SupervisorState:
+    # Without a valid estimate the position is meaningless: keep the last target's xy (blind descent).
+    target = cond.position_m if cond.state_valid else state.target_position_m
+    return _enter(state, Mode.LAND, now_s, reason, target_position_m=target)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Request handlers: (state, request, conditions, now_s, settings) -> _Outcome
+# ---------------------------------------------------------------------------------------------------------
+
+Handler = Callable[[SupervisorState, Request, Conditions, float, SupervisorSettings], _Outcome]
+
+_NO_STATE = "state estimate not valid"
+
+
+def _noop(reason: str) -> Handler:
+    def handler(state, request, cond, now_s, s):
+        return _accept(state, reason)
+
+    return handler
+
+
+def _deny(reason: str, result: CommandResult = CommandResult.DENIED) -> Handler:
+    def handler(state, request, cond, now_s, s):
+        return _refuse(state, result, f"{_request_name(request)} denied: {reason}")
+
+    return handler
+
+
+def _arm(state, request, cond, now_s, s):
+    failed = []
+    if not cond.state_valid:
+        failed.append(_NO_STATE)
+    if not cond.on_ground:
+        failed.append("not on the ground")
+    if failed:
+        return _refuse(state, CommandResult.TEMPORARILY_REJECTED, "Arming denied: " + ", ".join(failed))
+    new = _enter_idle(replace(state, home_m=cond.position_m), cond, now_s, "Armed", s.disarm_preflight_s)
+    return _Outcome(CommandResult.ACCEPTED, "Armed", new)
+
+
+def _disarm(state, request, cond, now_s, s):
+    if cond.on_ground:
+        reason = "Disarmed"
+    elif request.force:
+        reason = "Disarmed (forced) in air"
+    else:
+        return _refuse(state, CommandResult.DENIED, "Disarm denied: in air (force to override)")
+    return _Outcome(CommandResult.ACCEPTED, reason, _enter(state, Mode.DISARMED, now_s, reason))
+
+
+def _takeoff(state, request, cond, now_s, s):
+    alt = request.altitude_m
+    if alt is None or not math.isfinite(alt):
+        alt = s.takeoff_alt_m
+    if not s.takeoff_alt_min_m <= alt <= s.takeoff_alt_max_m:
+        return _refuse(
+            state,
+            CommandResult.DENIED,
+            f"Takeoff denied: altitude {alt:.1f} m outside [{s.takeoff_alt_min_m:.1f}, {s.takeoff_alt_max_m:.1f}] m",
+        )
+    if not cond.state_valid:
+        return _refuse(state, CommandResult.TEMPORARILY_REJECTED, f"Takeoff denied: {_NO_STATE}")
+    z = state.home_m[2] + alt
+    reason = f"Taking off to {alt:.1f} m"
+    target = (cond.position_m[0], cond.position_m[1], z)
+    if state.mode is Mode.TAKEOFF:
+        return _accept(replace(state, takeoff_z_m=z, target_position_m=target), reason)
+    return _Outcome(
+        CommandResult.ACCEPTED,
+        reason,
+        _enter(state, Mode.TAKEOFF, now_s, reason, takeoff_z_m=z, target_position_m=target),
+    )
+
+
+def _land(state, request, cond, now_s, s):
+    return _Outcome(CommandResult.ACCEPTED, "Landing", _enter_land(state, cond, now_s, "Landing"))
+
+
+def _rtl(state, request, cond, now_s, s):
+    if not cond.state_valid:
+        return _refuse(state, CommandResult.TEMPORARILY_REJECTED, f"Return denied: {_NO_STATE}")
+    if cond.on_ground:
+        return _refuse(state, CommandResult.DENIED, "Return denied: on the ground")
+    return _Outcome(
+        CommandResult.ACCEPTED, "Returning to launch", _enter_rtl(state, cond, now_s, s, "Returning to launch")
+    )
+
+
+def _start_mission(state, request, cond, now_s, s):
+    if cond.mission_count <= 0:
+        return _refuse(state, CommandResult.DENIED, "Mission denied: no mission")
+    if not cond.state_valid:
+        return _refuse(state, CommandResult.TEMPORARILY_REJECTED, f"Mission denied: {_NO_STATE}")
+    if state.mode is Mode.MISSION:
+        return _accept(state, "Mission running")
+    reason = "Mission started" + (" from the ground" if cond.on_ground else "")
+    return _Outcome(CommandResult.ACCEPTED, reason, _enter(state, Mode.MISSION, now_s, reason))
+
+
+def _hold(state, request, cond, now_s, s):
+    if not cond.state_valid:
+        return _refuse(state, CommandResult.TEMPORARILY_REJECTED, f"Hold denied: {_NO_STATE}")
+    if cond.on_ground:
+        reason = "Holding on the ground (idle)"
+        return _Outcome(CommandResult.ACCEPTED, reason, _enter_idle(state, cond, now_s, reason, s.disarm_land_delay_s))
+    return _Outcome(CommandResult.ACCEPTED, "Holding position", _enter_hold(state, cond, now_s, "Holding position"))
+
+
+_SET_MODE_AS_REQUEST: dict[Mode, Request] = {
+    Mode.TAKEOFF: Takeoff(None),
+    Mode.MISSION: StartMission(),
+    Mode.HOLD: Hold(),
+    Mode.LAND: Land(),
+    Mode.RTL: ReturnToLaunch(),
+}
+
+
+def _set_mode(state, request, cond, now_s, s):
+    equivalent = _SET_MODE_AS_REQUEST.get(request.mode)
+    if equivalent is None:
+        return _refuse(state, CommandResult.UNSUPPORTED, f"Mode {request.mode.value} cannot be set: use arm / disarm")
+    return TRANSITIONS[(state.mode, type(equivalent))](state, equivalent, cond, now_s, s)
+
+
+def _request_name(request: Request) -> str:
+    return {
+        Arm: "Arming",
+        Disarm: "Disarm",
+        Takeoff: "Takeoff",
+        Land: "Land",
+        ReturnToLaunch: "Return",
+        StartMission: "Mission",
+        SetMode: "Mode change",
+        Hold: "Hold",
+    }[type(request)]
+
+
+_FLYING = (Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.RTL)
+
+TRANSITIONS: dict[tuple[Mode, type], Handler] = {
+    # --- DISARMED: only Arm does something
+    (Mode.DISARMED, Arm): _arm,
+    (Mode.DISARMED, Disarm): _noop("Already disarmed"),
+    (Mode.DISARMED, Takeoff): _deny("not armed"),
+    (Mode.DISARMED, Land): _deny("not armed"),
+    (Mode.DISARMED, ReturnToLaunch): _deny("not armed"),
+    (Mode.DISARMED, StartMission): _deny("not armed"),
+    (Mode.DISARMED, Hold): _deny("not armed"),
+    # --- IDLE: armed on the ground
+    (Mode.IDLE, Arm): _noop("Already armed"),
+    (Mode.IDLE, Disarm): _disarm,
+    (Mode.IDLE, Takeoff): _takeoff,
+    (Mode.IDLE, Land): _noop("Already landed"),
+    (Mode.IDLE, ReturnToLaunch): _deny("on the ground"),
+    (Mode.IDLE, StartMission): _start_mission,
+    (Mode.IDLE, Hold): _noop("On the ground"),
+    # --- LAND
+    (Mode.LAND, Arm): _noop("Already armed"),
+    (Mode.LAND, Disarm): _disarm,
+    (Mode.LAND, Takeoff): _deny("landing; switch to hold first"),
+    (Mode.LAND, Land): _noop("Already landing"),
+    (Mode.LAND, ReturnToLaunch): _rtl,
+    (Mode.LAND, StartMission): _start_mission,
+    (Mode.LAND, Hold): _hold,
+    # --- TAKEOFF
+    (Mode.TAKEOFF, Takeoff): _takeoff,
+    (Mode.TAKEOFF, ReturnToLaunch): _rtl,
+    (Mode.TAKEOFF, StartMission): _start_mission,
+    (Mode.TAKEOFF, Hold): _hold,
+    # --- MISSION
+    (Mode.MISSION, Takeoff): _deny("flying a mission; switch to hold first"),
+    (Mode.MISSION, ReturnToLaunch): _rtl,
+    (Mode.MISSION, StartMission): _start_mission,
+    (Mode.MISSION, Hold): _hold,
+    # --- HOLD
+    (Mode.HOLD, Takeoff): _takeoff,
+    (Mode.HOLD, ReturnToLaunch): _rtl,
+    (Mode.HOLD, StartMission): _start_mission,
+    (Mode.HOLD, Hold): _noop("Already holding"),
+    # --- RTL
+    (Mode.RTL, Takeoff): _deny("returning; switch to hold first"),
+    (Mode.RTL, ReturnToLaunch): _noop("Already returning"),
+    (Mode.RTL, StartMission): _start_mission,
+    (Mode.RTL, Hold): _hold,
+}
+for _mode in _FLYING:  # the same in every flying mode
+    TRANSITIONS[(_mode, Arm)] = _noop("Already armed")
+    TRANSITIONS[(_mode, Disarm)] = _disarm
+    TRANSITIONS[(_mode, Land)] = _land
+for _mode in Mode:  # DO_SET_MODE maps onto the request of the same meaning
+    TRANSITIONS[(_mode, SetMode)] = _set_mode
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Tick handlers: (state, conditions, now_s, settings) -> new state (the conditions advance the mode)
+# ---------------------------------------------------------------------------------------------------------
+
+TickHandler = Callable[[SupervisorState, Conditions, float, SupervisorSettings], SupervisorState]
+
+
+def _tick_disarmed(state, cond, now_s, s):
+    return state
+
+
+def _tick_idle(state, cond, now_s, s):
+    if not cond.on_ground:
+        return replace(state, landed_since_s=None)
+    since = state.landed_since_s if state.landed_since_s is not None else now_s
+    delay = state.auto_disarm_after_s
+    if delay is not None and delay >= 0.0 and now_s - since >= delay:
+        reason = f"Auto-disarmed after {delay:.1f} s on the ground"
+        return _enter(state, Mode.DISARMED, now_s, reason)
+    return replace(state, landed_since_s=since)
+
+
+def _tick_takeoff(state, cond, now_s, s):
+    if cond.target_reached or cond.position_m[2] >= state.takeoff_z_m - s.altitude_acceptance_m:
+        return _enter_hold(state, cond, now_s, "Takeoff complete")
+    return state
+
+
+def _tick_mission(state, cond, now_s, s):
+    if cond.mission_count <= 0 or cond.mission_finished:
+        end = MissionEnd.HOLD if cond.mission_count <= 0 else cond.mission_end
+        what = "Mission cleared" if cond.mission_count <= 0 else "Mission finished"
+        if end is MissionEnd.LAND:
+            return _enter_land(state, cond, now_s, f"{what}: landing")
+        if cond.on_ground:
+            return _enter_idle(state, cond, now_s, f"{what} on the ground", s.disarm_land_delay_s)
+        if end is MissionEnd.RTL:
+            return _enter_rtl(state, cond, now_s, s, f"{what}: returning to launch")
+        return _enter_hold(state, cond, now_s, f"{what}: holding")
+    return state
+
+
+def _tick_hold(state, cond, now_s, s):
+    return state
+
+
+def _tick_land(state, cond, now_s, s):
+    if cond.on_ground:
+        return _enter_idle(state, cond, now_s, "Landed", s.disarm_land_delay_s)
+    return state
+
+
+def _tick_rtl(state, cond, now_s, s):
+    home = state.home_m
+    if state.rtl_phase is RtlPhase.CLIMB:
+        if cond.target_reached or cond.position_m[2] >= state.rtl_z_m - s.altitude_acceptance_m:
+            reason = "Return: climbed, returning home"
+            return replace(
+                state,
+                rtl_phase=RtlPhase.RETURN,
+                target_position_m=(home[0], home[1], state.rtl_z_m),
+                last_reason=reason,
+            )
+    elif state.rtl_phase is RtlPhase.RETURN:
+        if cond.target_reached or _horizontal_distance(cond.position_m, home) <= s.acceptance_radius_m:
+            return replace(
+                state, rtl_phase=RtlPhase.LAND, target_position_m=home, last_reason="Return: above home, landing"
+            )
+    elif cond.on_ground:
+        return _enter_idle(state, cond, now_s, "Landed at home", s.disarm_land_delay_s)
+    return state
+
+
+TICKS: dict[Mode, TickHandler] = {
+    Mode.DISARMED: _tick_disarmed,
+    Mode.IDLE: _tick_idle,
+    Mode.TAKEOFF: _tick_takeoff,
+    Mode.MISSION: _tick_mission,
+    Mode.HOLD: _tick_hold,
+    Mode.LAND: _tick_land,
+    Mode.RTL: _tick_rtl,
+}
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Public API
+# ---------------------------------------------------------------------------------------------------------
+
+
+def initial_state(now_s: float = 0.0, home_m: Vec3 = (0.0, 0.0, 0.0)) -> SupervisorState:
+    """Disarmed and landed at ``home_m`` (ENU [m]) at vehicle time ``now_s`` [s]."""
+    return SupervisorState(entered_s=now_s, home_m=home_m)
+
+
+def _event(before: SupervisorState, after: SupervisorState, now_s: float) -> tuple[ModeChanged, ...]:
+    if before.mode is after.mode:
+        return ()
+    return (ModeChanged(before.mode, after.mode, after.last_reason, now_s),)
+
+
+def handle(
+    state: SupervisorState,
+    request: Request,
+    cond: Conditions,
+    now_s: float,
+    settings: SupervisorSettings = DEFAULT_SETTINGS,
+) -> Step:
+    """One request against the current conditions: the new state, its ``Reply`` and any ``ModeChanged``."""
+    out = TRANSITIONS[(state.mode, type(request))](state, request, cond, now_s, settings)
+    return Step(out.state, (Reply(request, out.result, out.reason),), _event(state, out.state, now_s))
+
+
+def tick(
+    state: SupervisorState, cond: Conditions, now_s: float, settings: SupervisorSettings = DEFAULT_SETTINGS
+) -> Step:
+    """Advance the mode from the conditions alone (failsafe, targets reached, landing, auto-disarm)."""
+    new = replace(state, landed=cond.on_ground, mission_available=cond.mission_count > 0)
+    if new.mode in _FLYING and not cond.state_valid:
+        new = _enter_land(new, cond, now_s, f"Failsafe: {_NO_STATE}, landing")
+    else:
+        new = TICKS[new.mode](new, cond, now_s, settings)
+    return Step(new, (), _event(state, new, now_s))
+
+
+def next_state(
+    state: SupervisorState,
+    cond: Conditions,
+    now_s: float,
+    requests: Sequence[Request] = (),
+    settings: SupervisorSettings = DEFAULT_SETTINGS,
+) -> Step:
+    """The supervisor: handle ``requests`` in order, then ``tick``; all replies and events of the tick."""
+    replies: list[Reply] = []
+    events: list[ModeChanged] = []
+    for request in requests:
+        step = handle(state, request, cond, now_s, settings)
+        state = step.state
+        replies.extend(step.replies)
+        events.extend(step.events)
+    step = tick(state, cond, now_s, settings)
+    events.extend(step.events)
+    return Step(step.state, tuple(replies), tuple(events))
+
+
+def landed_state(state: SupervisorState) -> LandedState:
+    """EXTENDED_SYS_STATE.landed_state for the supervisor state."""
+    if state.mode is Mode.TAKEOFF:
+        return LandedState.TAKEOFF
+    if state.mode is Mode.LAND or (state.mode is Mode.RTL and state.rtl_phase is RtlPhase.LAND):
+        return LandedState.LANDING
+    return LandedState.ON_GROUND if state.landed else LandedState.IN_AIR
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Landing detection (pure; a much simplified PX4 MulticopterLandDetector)
+# ---------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class LandDetectorSettings:
+    max_speed_mps: float = 0.5  # [m/s] |v| below this (PX4 LNDMC_Z_VEL_MAX 0.5 m/s)
+    low_thrust_fraction: float = 0.3  # collective thrust below this fraction of hover thrust
+    trigger_time_s: float = 1.0  # [s] both held this long -> landed
+
+
+@dataclass(frozen=True)
+class LandDetectorState:
+    landed: bool = True
+    candidate_since_s: float | None = None  # vehicle time [s] the "slow and low thrust" condition began
+
+
+def detect_landed(
+    prev: LandDetectorState,
+    now_s: float,
+    *,
+    on_ground: bool,
+    velocity_mps: Vec3,
+    thrust_fraction_of_hover: float,
+    settings: LandDetectorSettings = LandDetectorSettings(),
+) -> LandDetectorState:
+    """Landed when ``on_ground`` (contact reported by the model), or when the speed |v| [m/s] stays below
+    ``max_speed_mps`` and the thrust below ``low_thrust_fraction`` of hover for ``trigger_time_s`` of
+    vehicle time (a vehicle sitting on the ground needs no thrust and does not move). Otherwise in air.
+    Non-finite inputs count as "not a landing candidate"."""
+    speed = math.sqrt(sum(v * v for v in velocity_mps))
+    candidate = speed < settings.max_speed_mps and thrust_fraction_of_hover < settings.low_thrust_fraction
+    since = (prev.candidate_since_s if prev.candidate_since_s is not None else now_s) if candidate else None
+    landed = on_ground or (since is not None and now_s - since >= settings.trigger_time_s)
+    return LandDetectorState(landed=landed, candidate_since_s=since)
+
+
+# ---------------------------------------------------------------------------------------------------------
+# PX4 custom modes (HEARTBEAT.custom_mode, DO_SET_MODE)
+# ---------------------------------------------------------------------------------------------------------
+
+
+class Px4MainMode(IntEnum):
+    MANUAL = 1
+    ALTCTL = 2
+    POSCTL = 3
+    AUTO = 4
+    ACRO = 5
+    OFFBOARD = 6
+    STABILIZED = 7
+
+
+class Px4AutoSubMode(IntEnum):
+    READY = 1
+    TAKEOFF = 2
+    LOITER = 3
+    MISSION = 4
+    RTL = 5
+    LAND = 6
+
+
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_AUTO_ENABLED = 4
+MAV_MODE_FLAG_GUIDED_ENABLED = 8
+MAV_MODE_FLAG_STABILIZE_ENABLED = 16
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+
+_PX4_AUTO_SUB: dict[Mode, Px4AutoSubMode] = {
+    Mode.DISARMED: Px4AutoSubMode.READY,
+    Mode.IDLE: Px4AutoSubMode.READY,
+    Mode.TAKEOFF: Px4AutoSubMode.TAKEOFF,
+    Mode.MISSION: Px4AutoSubMode.MISSION,
+    Mode.HOLD: Px4AutoSubMode.LOITER,
+    Mode.LAND: Px4AutoSubMode.LAND,
+    Mode.RTL: Px4AutoSubMode.RTL,
+}
+
+
+def px4_custom_mode_from_parts(main_mode: int, sub_mode: int = 0) -> int:
+    """PX4 ``custom_mode = (main << 16) | (sub << 24)``; DO_SET_MODE param2, param3 -> custom_mode."""
+    return ((int(main_mode) & 0xFF) << 16) | ((int(sub_mode) & 0xFF) << 24)
+
+
+def px4_mode_parts(custom_mode: int) -> tuple[int, int]:
+    """(main_mode, sub_mode) of a PX4 custom_mode."""
+    return (int(custom_mode) >> 16) & 0xFF, (int(custom_mode) >> 24) & 0xFF
+
+
+def px4_custom_mode(mode: Mode) -> int:
+    """HEARTBEAT.custom_mode for ``mode`` (all are PX4 AUTO sub modes, see the module table)."""
+    return px4_custom_mode_from_parts(Px4MainMode.AUTO, _PX4_AUTO_SUB[mode])
+
+
+def px4_base_mode(mode: Mode) -> int:
+    """HEARTBEAT.base_mode as PX4 sets it for an AUTO mode, with SAFETY_ARMED when armed."""
+    flags = (
+        MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        | MAV_MODE_FLAG_AUTO_ENABLED
+        | MAV_MODE_FLAG_GUIDED_ENABLED
+        | MAV_MODE_FLAG_STABILIZE_ENABLED
+    )
+    return flags | (MAV_MODE_FLAG_SAFETY_ARMED if mode is not Mode.DISARMED else 0)
+
+
+def mode_from_px4(base_mode: int, custom_mode: int) -> Mode | None:
+    """The ``Mode`` a PX4 (base_mode, custom_mode) names; ``None`` if not a custom mode or not one of ours.
+
+    AUTO.READY is DISARMED or IDLE after the SAFETY_ARMED flag; POSCTL (any sub mode) is HOLD."""
+    if not int(base_mode) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        return None
+    main, sub = px4_mode_parts(custom_mode)
+    if main == Px4MainMode.POSCTL:
+        return Mode.HOLD
+    if main != Px4MainMode.AUTO:
+        return None
+    if sub == Px4AutoSubMode.READY:
+        return Mode.IDLE if int(base_mode) & MAV_MODE_FLAG_SAFETY_ARMED else Mode.DISARMED
+    for mode, px4_sub in _PX4_AUTO_SUB.items():
+        if px4_sub == sub and mode not in (Mode.DISARMED, Mode.IDLE):
+            return mode
+    return None

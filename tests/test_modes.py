@@ -1,0 +1,410 @@
+"""Unit tests of the pure mode / arming supervisor (fcu.core.modes), GIVEN / WHEN / THEN."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fcu.core.modes import (
+    REQUEST_TYPES,
+    TICKS,
+    TRANSITIONS,
+    Arm,
+    CommandResult,
+    Conditions,
+    Disarm,
+    Hold,
+    Land,
+    LandDetectorState,
+    LandedState,
+    MissionEnd,
+    Mode,
+    Px4AutoSubMode,
+    Px4MainMode,
+    ReturnToLaunch,
+    RtlPhase,
+    SetMode,
+    StartMission,
+    SupervisorSettings,
+    SupervisorState,
+    Takeoff,
+    detect_landed,
+    initial_state,
+    landed_state,
+    mode_from_px4,
+    next_state,
+    px4_base_mode,
+    px4_custom_mode,
+    px4_custom_mode_from_parts,
+    px4_mode_parts,
+)
+
+GROUND = Conditions(position_m=(0.0, 0.0, 0.0), on_ground=True, mission_count=3)
+
+
+def air(z: float = 5.0, x: float = 0.0, y: float = 0.0, **kw) -> Conditions:
+    return Conditions(position_m=(x, y, z), on_ground=False, mission_count=kw.pop("mission_count", 3), **kw)
+
+
+def run(state, cond, now_s, *requests, s=SupervisorSettings()):
+    return next_state(state, cond, now_s, requests, s)
+
+
+def armed_idle(now_s: float = 0.0) -> SupervisorState:
+    step = run(initial_state(), GROUND, now_s, Arm())
+    assert step.state.mode is Mode.IDLE
+    return step.state
+
+
+def state_in(mode: Mode) -> SupervisorState:
+    """A reachable state in each mode (driven through the supervisor itself)."""
+    s = armed_idle()
+    if mode is Mode.DISARMED:
+        return initial_state()
+    if mode is Mode.IDLE:
+        return s
+    s = run(s, GROUND, 0.1, Takeoff(5.0)).state
+    if mode is Mode.TAKEOFF:
+        return run(s, air(1.0), 0.2).state
+    s = run(s, air(5.0), 0.3).state
+    assert s.mode is Mode.HOLD
+    if mode is Mode.HOLD:
+        return s
+    request = {Mode.MISSION: StartMission(), Mode.LAND: Land(), Mode.RTL: ReturnToLaunch()}[mode]
+    s = run(s, air(5.0), 0.4, request).state
+    assert s.mode is mode
+    return s
+
+
+ALL_REQUESTS = [
+    Arm(),
+    Disarm(),
+    Disarm(force=True),
+    Takeoff(None),
+    Takeoff(3.0),
+    Takeoff(math.nan),
+    Takeoff(-1.0),
+    Land(),
+    ReturnToLaunch(),
+    StartMission(),
+    Hold(),
+] + [SetMode(m) for m in Mode]
+CONDITIONS = [
+    GROUND,
+    air(5.0),
+    air(5.0, state_valid=False),
+    Conditions(on_ground=True, state_valid=False),
+    air(5.0, mission_count=0),
+]
+
+
+# --- the tables ---------------------------------------------------------------------------------------------
+
+
+def test_transition_table_is_complete():
+    assert set(TRANSITIONS) == set(itertools.product(Mode, REQUEST_TYPES))
+    assert set(TICKS) == set(Mode)
+
+
+@pytest.mark.parametrize("mode", list(Mode))
+def test_every_mode_times_every_request_gives_a_defined_result(mode):
+    # GIVEN a vehicle in each mode, WHEN any request arrives under any conditions
+    for request, cond in itertools.product(ALL_REQUESTS, CONDITIONS):
+        step = run(state_in(mode), cond, 1.0, request)
+        # THEN exactly one reply, a MAV_RESULT and a reason, and a consistent state
+        (reply,) = step.replies
+        assert reply.result in CommandResult
+        assert reply.result is not CommandResult.FAILED
+        assert isinstance(reply.reason, str) and reply.reason
+        assert step.state.armed == (step.state.mode is not Mode.DISARMED)
+
+
+def test_mav_result_values():
+    assert [
+        CommandResult.ACCEPTED,
+        CommandResult.TEMPORARILY_REJECTED,
+        CommandResult.DENIED,
+        CommandResult.UNSUPPORTED,
+        CommandResult.FAILED,
+    ] == [0, 1, 2, 3, 4]
+
+
+# --- arming ---------------------------------------------------------------------------------------------------
+
+
+def test_prearm_failures_name_what_failed():
+    # GIVEN a disarmed vehicle WHEN arming with a bad estimate in the air THEN both checks are named
+    step = run(initial_state(), Conditions(on_ground=False, state_valid=False), 0.0, Arm())
+    (reply,) = step.replies
+    assert reply.result is CommandResult.TEMPORARILY_REJECTED
+    assert "state estimate not valid" in reply.reason and "not on the ground" in reply.reason
+    assert step.state.mode is Mode.DISARMED and not step.state.armed
+    reply = run(initial_state(), Conditions(on_ground=True, state_valid=False), 0.0, Arm()).replies[0]
+    assert "state estimate not valid" in reply.reason and "ground" not in reply.reason
+    reply = run(initial_state(), Conditions(on_ground=False), 0.0, Arm()).replies[0]
+    assert reply.reason == "Arming denied: not on the ground"
+
+
+def test_arm_sets_home_and_arming_twice_is_accepted():
+    step = run(initial_state(), Conditions(position_m=(1.0, 2.0, 0.5)), 0.0, Arm(), Arm())
+    assert [r.result for r in step.replies] == [CommandResult.ACCEPTED] * 2
+    assert step.replies[1].reason == "Already armed"
+    assert step.state.home_m == (1.0, 2.0, 0.5) and step.state.armed
+    assert [(e.previous, e.mode) for e in step.events] == [(Mode.DISARMED, Mode.IDLE)]
+
+
+def test_takeoff_requires_armed():
+    (reply,) = run(initial_state(), GROUND, 0.0, Takeoff()).replies
+    assert reply.result is CommandResult.DENIED and "not armed" in reply.reason
+
+
+def test_takeoff_default_altitude_from_settings_and_bad_altitude_denied():
+    s = SupervisorSettings(takeoff_alt_m=4.0)
+    for request in (Takeoff(None), Takeoff(math.nan), SetMode(Mode.TAKEOFF)):
+        state = run(armed_idle(), GROUND, 0.0, request, s=s).state
+        assert state.mode is Mode.TAKEOFF and state.takeoff_z_m == 4.0
+    (reply,) = run(armed_idle(), GROUND, 0.0, Takeoff(500.0)).replies
+    assert reply.result is CommandResult.DENIED and "500.0 m" in reply.reason
+
+
+def test_unarmed_auto_disarm_after_preflight_timeout():
+    s = SupervisorSettings(disarm_preflight_s=10.0)
+    state = armed_idle(0.0)
+    assert run(state, GROUND, 9.9, s=s).state.mode is Mode.IDLE
+    assert run(state, GROUND, 10.0, s=s).state.mode is Mode.DISARMED
+
+
+# --- disarm in the air ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("mode", [Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.LAND, Mode.RTL])
+def test_disarm_in_air_refused_unless_forced(mode):
+    state = state_in(mode)
+    step = run(state, air(2.0), 1.0, Disarm())  # 2 m: below the 5 m takeoff target
+    assert step.replies[0].result is CommandResult.DENIED and "in air" in step.replies[0].reason
+    assert step.state.mode is mode and step.state.armed
+    step = run(state, air(2.0), 1.0, Disarm(force=True))
+    assert step.replies[0].result is CommandResult.ACCEPTED
+    assert step.state.mode is Mode.DISARMED and not step.state.armed
+
+
+# --- flights ----------------------------------------------------------------------------------------------
+
+
+def test_full_flight_arm_takeoff_mission_hold_land_auto_disarm():
+    # GIVEN a vehicle on the ground with a 3-item mission
+    t, state = 0.0, initial_state()
+    state = run(state, GROUND, t, Arm()).state
+    # WHEN it takes off (MAVSDK: NaN altitude -> MIS_TAKEOFF_ALT 2.5 m)
+    step = run(state, GROUND, t, Takeoff(math.nan))
+    state = step.state
+    assert step.replies[0].result is CommandResult.ACCEPTED and state.mode is Mode.TAKEOFF
+    assert landed_state(state) is LandedState.TAKEOFF
+    for z in (0.5, 1.5, 2.0):
+        t += 0.5
+        state = run(state, air(z), t).state
+        assert state.mode is Mode.TAKEOFF
+    t += 0.5
+    state = run(state, air(2.3), t).state
+    assert state.mode is Mode.HOLD and state.target_position_m == (0.0, 0.0, 2.3)
+    # AND starts the mission with DO_SET_MODE (1, 4, 4)
+    mode = mode_from_px4(1, px4_custom_mode_from_parts(4, 4))
+    state = run(state, air(2.5), t, SetMode(mode)).state
+    assert state.mode is Mode.MISSION
+    t += 10.0
+    state = run(state, air(3.0, x=10.0), t).state
+    assert state.mode is Mode.MISSION
+    # THEN the finished mission holds
+    state = run(state, air(3.0, x=20.0, mission_finished=True), t).state
+    assert state.mode is Mode.HOLD and state.target_position_m == (20.0, 0.0, 3.0)
+    # WHEN it lands
+    state = run(state, air(3.0, x=20.0), t, Land()).state
+    assert state.mode is Mode.LAND and landed_state(state) is LandedState.LANDING
+    t += 3.0
+    state = run(state, air(0.5, x=20.0), t).state
+    assert state.mode is Mode.LAND
+    t += 1.0
+    landed = Conditions(position_m=(20.0, 0.0, 0.0), on_ground=True, mission_count=3)
+    step = run(state, landed, t)
+    state = step.state
+    assert state.mode is Mode.IDLE and state.armed and step.events[0].reason == "Landed"
+    # THEN it auto-disarms 2 s of vehicle time later, not before
+    assert run(state, landed, t + 1.99).state.mode is Mode.IDLE
+    step = run(run(state, landed, t + 1.0).state, landed, t + 2.0)
+    assert step.state.mode is Mode.DISARMED and not step.state.armed
+    assert "Auto-disarmed" in step.events[0].reason
+
+
+def test_mission_from_the_ground_without_takeoff_item():
+    # GIVEN armed on the ground WHEN the mission starts THEN MISSION at once (the flyer climbs the first leg)
+    step = run(armed_idle(), GROUND, 0.0, StartMission())
+    assert step.replies[0].reason == "Mission started from the ground"
+    state = step.state
+    assert state.mode is Mode.MISSION
+    state = run(state, GROUND, 0.5).state  # still on the ground, rotors spinning up: stays in MISSION
+    assert state.mode is Mode.MISSION
+
+
+def test_mission_without_items_denied_and_cleared_mission_holds():
+    (reply,) = run(armed_idle(), Conditions(mission_count=0), 0.0, StartMission()).replies
+    assert reply.result is CommandResult.DENIED and "no mission" in reply.reason
+    state = state_in(Mode.MISSION)
+    assert run(state, air(5.0, mission_count=0), 2.0).state.mode is Mode.HOLD
+
+
+@pytest.mark.parametrize(
+    ("end", "mode"), [(MissionEnd.HOLD, Mode.HOLD), (MissionEnd.LAND, Mode.LAND), (MissionEnd.RTL, Mode.RTL)]
+)
+def test_mission_end_follows_last_item(end, mode):
+    state = state_in(Mode.MISSION)
+    assert run(state, air(5.0, mission_finished=True, mission_end=end), 2.0).state.mode is mode
+
+
+def test_rtl_climbs_returns_and_lands():
+    s = SupervisorSettings(rtl_return_alt_m=10.0)
+    state = run(state_in(Mode.HOLD), air(5.0, x=30.0, y=40.0), 1.0, ReturnToLaunch(), s=s).state
+    assert state.mode is Mode.RTL and state.rtl_phase is RtlPhase.CLIMB
+    assert state.target_position_m == (30.0, 40.0, 10.0)
+    state = run(state, air(8.0, x=30.0, y=40.0), 2.0, s=s).state
+    assert state.rtl_phase is RtlPhase.CLIMB
+    state = run(state, air(9.8, x=30.0, y=40.0), 3.0, s=s).state
+    assert state.rtl_phase is RtlPhase.RETURN and state.target_position_m == (0.0, 0.0, 10.0)
+    state = run(state, air(10.0, x=3.0, y=4.0), 4.0, s=s).state
+    assert state.rtl_phase is RtlPhase.RETURN
+    state = run(state, air(10.0, x=0.3, y=0.4), 5.0, s=s).state
+    assert state.rtl_phase is RtlPhase.LAND and state.mode is Mode.RTL
+    assert landed_state(state) is LandedState.LANDING
+    state = run(state, air(2.0), 6.0, s=s).state
+    assert state.mode is Mode.RTL
+    state = run(state, GROUND, 7.0, s=s).state
+    assert state.mode is Mode.IDLE
+    assert run(state, GROUND, 9.0, s=s).state.mode is Mode.DISARMED
+
+
+def test_rtl_above_return_altitude_keeps_altitude():
+    s = SupervisorSettings(rtl_return_alt_m=10.0)
+    state = run(state_in(Mode.HOLD), air(25.0, x=50.0), 1.0, ReturnToLaunch(), s=s).state
+    assert state.rtl_phase is RtlPhase.RETURN and state.rtl_z_m == 25.0
+
+
+def test_rtl_on_the_ground_denied():
+    (reply,) = run(armed_idle(), GROUND, 0.0, ReturnToLaunch()).replies
+    assert reply.result is CommandResult.DENIED and "on the ground" in reply.reason
+
+
+# --- failsafe -----------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("mode", [Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.RTL])
+def test_state_loss_in_air_lands(mode):
+    state = state_in(mode)
+    step = run(state, air(5.0, state_valid=False), 2.0)
+    assert step.state.mode is Mode.LAND
+    assert "Failsafe" in step.events[0].reason and "state estimate" in step.events[0].reason
+    # AND position commands are temporarily rejected meanwhile, land is still accepted
+    (reply,) = run(step.state, air(5.0, state_valid=False), 2.1, StartMission()).replies
+    assert reply.result is CommandResult.TEMPORARILY_REJECTED
+    (reply,) = run(step.state, air(5.0, state_valid=False), 2.1, Hold()).replies
+    assert reply.result is CommandResult.TEMPORARILY_REJECTED
+    assert run(step.state, air(5.0, state_valid=False), 2.1, Land()).replies[0].result is CommandResult.ACCEPTED
+
+
+def test_set_mode_to_ground_modes_unsupported():
+    for mode in (Mode.DISARMED, Mode.IDLE):
+        (reply,) = run(state_in(Mode.HOLD), air(), 1.0, SetMode(mode)).replies
+        assert reply.result is CommandResult.UNSUPPORTED
+
+
+# --- PX4 custom modes ----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("mode", list(Mode))
+def test_px4_custom_mode_round_trip(mode):
+    assert mode_from_px4(px4_base_mode(mode), px4_custom_mode(mode)) is mode
+
+
+def test_px4_encoding():
+    assert px4_custom_mode(Mode.MISSION) == (4 << 16) | (4 << 24)
+    assert px4_mode_parts(px4_custom_mode(Mode.HOLD)) == (Px4MainMode.AUTO, Px4AutoSubMode.LOITER)
+    assert mode_from_px4(1, px4_custom_mode_from_parts(4, 4)) is Mode.MISSION  # MAVSDK start_mission
+    assert mode_from_px4(1, px4_custom_mode_from_parts(4, 3)) is Mode.HOLD  # MAVSDK pause / hold
+    assert mode_from_px4(1, px4_custom_mode_from_parts(3, 0)) is Mode.HOLD  # POSCTL
+    assert mode_from_px4(1, px4_custom_mode_from_parts(1, 0)) is None  # MANUAL
+    assert mode_from_px4(1, px4_custom_mode_from_parts(4, 9)) is None  # PRECLAND
+    assert mode_from_px4(0, px4_custom_mode(Mode.LAND)) is None  # no custom mode flag
+    assert mode_from_px4(1 | 128, px4_custom_mode_from_parts(4, 1)) is Mode.IDLE
+
+
+# --- landing detection ---------------------------------------------------------------------------------------
+
+
+def test_land_detector():
+    d = LandDetectorState(landed=False)
+    d = detect_landed(d, 0.0, on_ground=False, velocity_mps=(0.0, 0.0, -1.0), thrust_fraction_of_hover=0.8)
+    assert not d.landed and d.candidate_since_s is None
+    d = detect_landed(d, 1.0, on_ground=False, velocity_mps=(0.0, 0.0, -0.1), thrust_fraction_of_hover=0.1)
+    assert not d.landed and d.candidate_since_s == 1.0
+    d = detect_landed(d, 1.9, on_ground=False, velocity_mps=(0.0, 0.0, 0.0), thrust_fraction_of_hover=0.1)
+    assert not d.landed
+    d = detect_landed(d, 2.0, on_ground=False, velocity_mps=(0.0, 0.0, 0.0), thrust_fraction_of_hover=0.1)
+    assert d.landed
+    d = detect_landed(d, 2.1, on_ground=False, velocity_mps=(0.0, 0.0, 0.0), thrust_fraction_of_hover=1.0)
+    assert not d.landed
+    assert detect_landed(d, 2.2, on_ground=True, velocity_mps=(math.nan,) * 3, thrust_fraction_of_hover=1.0).landed
+
+
+# --- property: random request / condition sequences ---------------------------------------------------------
+
+requests_st = st.one_of(
+    st.just(Arm()),
+    st.builds(Disarm, st.booleans()),
+    st.builds(Takeoff, st.one_of(st.none(), st.floats(allow_nan=True, allow_infinity=True))),
+    st.just(Land()),
+    st.just(ReturnToLaunch()),
+    st.just(StartMission()),
+    st.just(Hold()),
+    st.builds(SetMode, st.sampled_from(list(Mode))),
+)
+finite = st.floats(-100.0, 100.0)
+conditions_st = st.builds(
+    Conditions,
+    position_m=st.tuples(finite, finite, finite),
+    velocity_mps=st.tuples(finite, finite, finite),
+    on_ground=st.booleans(),
+    state_valid=st.booleans(),
+    mission_count=st.integers(0, 3),
+    mission_finished=st.booleans(),
+    mission_end=st.sampled_from(list(MissionEnd)),
+    target_reached=st.booleans(),
+)
+ticks_st = st.lists(st.tuples(st.floats(0.0, 3.0), conditions_st, st.lists(requests_st, max_size=3)), max_size=30)
+
+
+@settings(max_examples=300, deadline=None)
+@given(ticks_st)
+def test_random_sequences_keep_the_invariants(ticks):
+    state, t = initial_state(), 0.0
+    for dt, cond, requests in ticks:
+        t += dt
+        before = state
+        step = next_state(state, cond, t, requests)
+        state = step.state
+        assert len(step.replies) == len(requests)
+        assert all(r.result in CommandResult and r.reason for r in step.replies)
+        assert state.armed == (state.mode is not Mode.DISARMED)
+        if state.mode is Mode.TAKEOFF:
+            assert state.takeoff_z_m is not None and math.isfinite(state.takeoff_z_m)
+        if state.mode is Mode.RTL:
+            assert state.rtl_phase is not None and state.rtl_z_m is not None
+        # never disarmed while airborne unless a forced disarm was accepted in this very tick
+        if state.mode is Mode.DISARMED and before.mode is not Mode.DISARMED and not cond.on_ground:
+            assert any(
+                isinstance(r.request, Disarm) and r.request.force and r.result is CommandResult.ACCEPTED
+                for r in step.replies
+            )
+        for event in step.events:
+            assert event.previous is not event.mode and event.reason
