@@ -53,6 +53,9 @@ def loopback_config(listen: list[str], connect: list[str]) -> dict:
         "mode": "peer",
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
         "listen": {"endpoints": listen},
+        # Low-latency transport: no batching or priority queues between the two processes.
+        # Both sides must agree on it (a json5 config of a deployment must say the same).
+        "transport": {"unicast": {"lowlatency": True, "qos": {"enabled": False}}},
         "connect": {
             "endpoints": connect,
             # The zenoh default backs off to seconds; a restarted peer must be found at once.
