@@ -221,6 +221,17 @@ def realtime_flight(controller: str, seconds: float) -> dict:
         return json.loads(stats.read_text()).get("realtime", {})
 
 
+def bare_scheduler(seconds: float) -> dict:
+    """Baseline: the same deadline scheduler at 500 Hz doing nothing, in this process: what the
+    machine itself allows (sleep overshoot, the hypervisor's own stalls)."""
+    from bus.timing import DeadlineScheduler
+
+    scheduler = DeadlineScheduler(0.002)
+    for _ in range(round(seconds * 500)):
+        scheduler.wait()
+    return dataclasses.asdict(scheduler.report())
+
+
 def run_loop(args: argparse.Namespace) -> int:
     result = {
         "controller": args.controller,
@@ -228,6 +239,7 @@ def run_loop(args: argparse.Namespace) -> int:
         "zenoh_round_trip_same_core": zenoh_round_trip(same_core=True),
         "zenoh_round_trip_any_core": zenoh_round_trip(same_core=False),
         "realtime": realtime_flight(args.controller, args.realtime_seconds),
+        "realtime_baseline_idle_loop": bare_scheduler(min(args.realtime_seconds, 20.0)),
     }
     if args.json:
         print(json.dumps(result, indent=2))
@@ -246,4 +258,8 @@ def run_loop(args: argparse.Namespace) -> int:
               f"{rt['period_error_p50_ms']:.3f} ms, p99 {rt['period_error_p99_ms']:.3f} ms (target < 0.5), max "
               f"{rt['period_error_max_ms']:.3f} ms; latest start {rt['late_max_ms']:.3f} ms (target < 2); "
               f"{rt['overruns']} overruns in {rt['ticks']} ticks")
+        base = result["realtime_baseline_idle_loop"]
+        print(f"    baseline, same run: the scheduler alone, doing nothing: p99 {base['period_error_p99_ms']:.3f} ms, "
+              f"max {base['period_error_max_ms']:.3f} ms, latest start {base['late_max_ms']:.3f} ms, "
+              f"{base['overruns']} overruns in {base['ticks']} ticks")
     return 0
