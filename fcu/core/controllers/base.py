@@ -10,6 +10,7 @@ rates), held until the next update; ``attitude_update`` at the attitude rate tur
 from __future__ import annotations
 
 import abc
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 from fcu.core.trajectory import TrajectorySample
@@ -99,7 +100,7 @@ class Controller(abc.ABC):
         target = self._position_law(state, rotation_from_quat(state.attitude), ref, dt_s)
         ok = ops.logical_and(ok, ops.all_finite(*target.thrust_vector_n, *target.attitude,
                                                 *target.body_rate_rad_s, *target.body_acceleration_rad_s2))
-        return self._keep_valid(ok, target, self.safe_target())
+        return self._keep_valid(ok, target, self.safe_target)
 
     def attitude_update(self, state: VehicleState, target: AttitudeTarget, dt_s: float) -> Wrench:
         ops = self.ops
@@ -109,8 +110,10 @@ class Controller(abc.ABC):
             return self.safe_wrench()
         wrench = self._attitude_law(state, rotation_from_quat(state.attitude), target, dt_s)
         ok = ops.logical_and(ok, ops.all_finite(wrench.thrust_n, *wrench.torque_nm))
-        wrench = Wrench(wrench.thrust_n, wrench.torque_nm, ops.logical_and(ok, target.valid))
-        return self._keep_valid(ok, wrench, self.safe_wrench())
+        valid = ops.logical_and(ok, target.valid)  # a safe target makes the wrench count as safe too
+        if valid is not wrench.valid:
+            wrench = Wrench(wrench.thrust_n, wrench.torque_nm, valid)
+        return self._keep_valid(ok, wrench, self.safe_wrench)
 
     def safe_target(self) -> AttitudeTarget:
         """Level attitude (yaw 0), SAFE_THRUST_FRACTION of the weight, no rates."""
@@ -121,17 +124,18 @@ class Controller(abc.ABC):
         """Equal rotors at SAFE_THRUST_FRACTION of the weight."""
         return Wrench(SAFE_THRUST_FRACTION * self.mass_kg * self.gravity, ZERO3, False)
 
-    def _keep_valid(self, ok: Any, output: NamedTuple, safe: NamedTuple) -> Any:
+    def _keep_valid(self, ok: Any, output: NamedTuple, safe: Callable[[], NamedTuple]) -> Any:
+        """``output`` where ``ok``, else the safe output (made only when needed), counting faults."""
         ops = self.ops
         if ops is SCALAR:
             if ok:
                 return output
             self.faults += 1
-            return safe
+            return safe()
         if bool(ok.all()):
             return output
         self.faults += int((~ok).sum())
-        return _select_tree(ops, ok, output, safe)
+        return _select_tree(ops, ok, output, safe())
 
 
 def _select_tree(ops: Backend, ok: Any, a: Any, b: Any) -> Any:
