@@ -25,7 +25,7 @@ from quadrotor.rates import LoopRates
 from quadrotor.rotation import euler_zxy_from_rotation, rotation_from_quat
 from quadrotor.state import VehicleState, at_rest
 from quadrotor.vec import Vec3
-from sim.disturbance import EXACT_MODEL, NO_DISTURBANCE, Disturbance, Uncertainty
+from sim.disturbance import EXACT_MODEL, NO_DISTURBANCE, Disturbance, Uncertainty, uniform_disturbance
 from sim.dynamics import QuadrotorModel
 
 
@@ -46,8 +46,6 @@ class Scenario:
 
 def paper_scenario(disturbed: bool = False, trajectory: MinimumSnapTrajectory | None = None) -> Scenario:
     """Section 5: start at rest at r1 + (2, 2, 0); case (i) clean, case (ii) |Delta| <= 3 with uncertainty."""
-    from sim.disturbance import uniform_disturbance
-
     trajectory = trajectory or paper_mission.paper_trajectory()
     start = at_rest(Vec3(*paper_mission.START_POSITION_M))
     if not disturbed:
@@ -91,10 +89,6 @@ class Flight:
     final_state: VehicleState | None = None
 
 
-def build_loop(controller: Controller, vehicle: VehicleParams, rates: LoopRates, ops: Backend) -> ControlLoop:
-    return ControlLoop(controller, Mixer(vehicle, ops), rates)
-
-
 def fly(
     controller: str | Controller,
     scenario: Scenario,
@@ -121,7 +115,7 @@ def fly(
     vehicle = vehicle or load_vehicle()
     if isinstance(controller, str):
         controller = make_controller(controller, vehicle, gains, ops)
-    loop = build_loop(controller, vehicle, rates, ops)
+    loop = ControlLoop(controller, Mixer(vehicle, ops), rates)
     model = QuadrotorModel(vehicle, scenario.disturbance, scenario.uncertainty, ops)
     start = scenario.start
     if ops is BATCH:
@@ -134,7 +128,7 @@ def fly(
     substeps = rates.physics_steps_per_attitude
     dt_att, dt_phys = rates.attitude_dt_s, rates.physics_dt_s
     metrics = MetricsAccumulator(duration, dt_att, ops) if measure or record else None
-    rec = _Recorder(ticks) if record and ops is SCALAR else None
+    rec = _Recorder() if record and ops is SCALAR else None
     sqrt = ops.sqrt
     started = time.perf_counter()
     with np.errstate(all="ignore"):
@@ -160,9 +154,8 @@ def fly(
 
 
 class _Recorder:
-    def __init__(self, ticks: int) -> None:
+    def __init__(self) -> None:
         self.rows: list[tuple] = []
-        self.ticks = ticks
 
     def add(self, t: float, v: VehicleState, desired_m: Vec3, loop: ControlLoop, command, disturbance: Vec3) -> None:
         target, wrench = loop.target, loop.wrench

@@ -16,10 +16,6 @@ class VehicleState(NamedTuple):
     attitude: Quat
     body_rate_rad_s: Vec3
 
-    def is_finite(self) -> bool:
-        import math
-
-        return all(math.isfinite(v) for part in self for v in part)
 
 
 def at_rest(position_m: Vec3, attitude: Quat = QUAT_IDENTITY) -> VehicleState:

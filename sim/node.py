@@ -124,7 +124,7 @@ class VehicleNode:
                     log.warning("autopilot did not answer tick %d within %.2f s: free-running", self.tick, s.lockstep_wait_s)
             else:
                 while (payload := self._rotors.try_recv()) is not None:
-                    if self._take_command(payload, newer_than=self.tick - 2):
+                    if self._take_command(payload, newer_than=self.tick - 2) is not None:
                         present = True
                 if present:
                     log.info("autopilot answering again at t = %.3f s: lockstep resumed", t)
@@ -147,22 +147,20 @@ class VehicleNode:
             payload = self._rotors.recv(timeout_s)
             if payload is None:
                 return False
-            sample = self._decode_command(payload)
-            if sample is None:
-                continue
-            self.watchdog.received(sample.rotor_speed_rad_s, self.time_s)
-            if sample.seq == seq:
+            sample = self._take_command(payload)
+            if sample is not None and sample.seq == seq:
                 return True
         return False
 
-    def _take_command(self, payload: bytes, newer_than: int | None = None) -> bool:
+    def _take_command(self, payload: bytes, newer_than: int | None = None) -> wire.RotorSample | None:
+        """Decode a command and hand it to the watchdog; None if rejected or older than ``newer_than``."""
         sample = self._decode_command(payload)
         if sample is None or (newer_than is not None and sample.seq < newer_than):
-            return False
+            return None
         event = self.watchdog.received(sample.rotor_speed_rad_s, self.time_s)
         if event:
             log.info("%s at t = %.3f s", event, self.time_s)
-        return True
+        return sample
 
     def _decode_command(self, payload: bytes) -> wire.RotorSample | None:
         try:
