@@ -1,44 +1,75 @@
-"""``python -m fcu``: the autopilot process, flying the paper's mission against the vehicle on the bus."""
+"""``python -m fcu``: the autopilot process, against the vehicle on the bus, spoken to over MAVLink."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import logging
+import os
 import sys
 from pathlib import Path
 
 from bus.process import die_with_parent, pin_to_cpu, run_node, setup_logging, stop_on_signals
 from bus.session import VehicleKeys, autopilot_config, open_session, zenoh_port
 from fcu.core import paper_mission
-from fcu.core.controllers import CONTROLLER_NAMES, load_gains, make_controller
-from fcu.core.loop import ControlLoop
-from fcu.core.mixer import Mixer
+from fcu.core.autopilot import Autopilot
+from fcu.core.controllers import CONTROLLER_NAMES, load_gains
+from fcu.core.parameters import CONTROLLER_PARAM, CONTROLLERS, ParameterTable
 from fcu.core.trajectory import MAX_TILT_DEG, TimeAllocation, feasibility
+from fcu.mavlink.edge import MavlinkEdge
+from fcu.mavlink.link import Endpoint, LinkError, UdpLinks, parse_endpoint
 from fcu.node import AutopilotNode, AutopilotNodeSettings
 from quadrotor.config import ConfigError
+from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame, parse_geo_point
 from quadrotor.params import load_vehicle
 from quadrotor.rates import LoopRates
 
 log = logging.getLogger("fcu")
 
 
+def default_state_dir(instance: int) -> Path:
+    base = os.environ.get("XDG_STATE_HOME") or Path.home() / ".local" / "state"
+    return Path(base) / "quadsitl" / str(instance)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m fcu", description=__doc__)
-    p.add_argument("--instance", type=int, default=0)
+    p.add_argument("--instance", type=int, default=0, help="vehicle i: MAVLink system id 1 + i, zenoh port 17447 + i")
     p.add_argument("--zenoh-port", type=int, default=None, help="the vehicle's port (default 17447 + instance)")
     p.add_argument("--zenoh-config", type=Path, default=None, help="json5 zenoh config instead of the loopback default")
     p.add_argument("--vehicle", type=Path, default=None, help="the vehicle the controller assumes (TOML)")
-    p.add_argument("--controller", choices=CONTROLLER_NAMES, default="hybrid")
+    p.add_argument("--controller", choices=CONTROLLER_NAMES, default=None,
+                   help="controller at start (default: the stored FCU_CONTROLLER, else hybrid)")
     p.add_argument("--gains", type=Path, default=None, help="gains TOML (table per controller; default: shipped)")
     p.add_argument("--allocation", choices=[a.value for a in TimeAllocation], default=TimeAllocation.SNAP_OPTIMAL.value)
     p.add_argument("--attitude-hz", type=float, default=500.0)
     p.add_argument("--position-hz", type=float, default=100.0)
     p.add_argument("--state-timeout", type=float, default=0.05, help="real time: state age before commands stop [s]")
+    p.add_argument("--gcs-port", type=int, default=14550, help="send to the ground station at 127.0.0.1:PORT (0: off)")
+    p.add_argument("--api-port", type=int, default=None, help="send to an API (MAVSDK) at 127.0.0.1:PORT "
+                   "(default 14540 + instance; 0: off)")
+    p.add_argument("--mavlink", action="append", default=[], metavar="URL",
+                   help="a further endpoint: udpin:127.0.0.1:PORT (listen) or udpout:127.0.0.1:PORT; repeatable")
+    p.add_argument("--origin", type=parse_geo_point, default=DEFAULT_ORIGIN, metavar="LAT,LON,ALT",
+                   help="geodetic point of the local frame's origin (default: PX4 SITL's, Zurich)")
+    p.add_argument("--state-dir", type=Path, default=None,
+                   help="parameters are kept here (default $XDG_STATE_HOME/quadsitl/<instance>)")
+    p.add_argument("--fly", choices=["paper"], default=None,
+                   help="fly the paper's reference from vehicle time 0 at once, no arming (benchmarks, comparisons)")
     p.add_argument("--stats", type=Path, default=None, help="write loop figures (ticks, jitter) as JSON here on exit")
     p.add_argument("--cpu", type=int, default=None, help="run on this core only (sitl pins a lockstep pair together)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
+
+
+def endpoints(args: argparse.Namespace) -> list[Endpoint]:
+    out = []
+    api_port = 14540 + args.instance if args.api_port is None else args.api_port
+    for port in (args.gcs_port, api_port):
+        if port:
+            out.append(Endpoint("udpout", port))
+    out += [parse_endpoint(url) for url in args.mavlink]
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,27 +78,45 @@ def main(argv: list[str] | None = None) -> int:
     die_with_parent()
     pin_to_cpu(args.cpu)
     stop = stop_on_signals()
+    state_dir = args.state_dir or default_state_dir(args.instance)
+    params_path = state_dir / "params.json"
     try:
         vehicle = load_vehicle(args.vehicle)
-        gains = load_gains(args.controller, args.gains)
+        start_controller = args.controller or "hybrid"
+        gains = {start_controller: load_gains(start_controller, args.gains)} if args.gains else None
+        params = ParameterTable.with_gains(gains, start_controller)
         # The physics rate is the vehicle's business; the autopilot only needs its own two.
         rates = LoopRates(physics_hz=args.attitude_hz, attitude_hz=args.attitude_hz, position_hz=args.position_hz)
-        controller = make_controller(args.controller, vehicle, gains)
-    except (ConfigError, ValueError) as exc:
+        links = UdpLinks(endpoints(args), system_id=1 + args.instance)
+    except (ConfigError, ValueError, LinkError, OSError) as exc:
         log.error("%s", exc)
         return 2
-    trajectory = paper_mission.paper_trajectory(TimeAllocation(args.allocation))
-    # A mission beyond the rotor range is flown anyway, but said so before the vehicle moves.
-    report = feasibility(trajectory, vehicle.gravity_m_s2)
-    for warning in report.violations(vehicle.max_thrust_to_weight, MAX_TILT_DEG):
-        log.warning("mission: %s", warning)
-    loop = ControlLoop(controller, Mixer(vehicle), rates)
+    autopilot = Autopilot(vehicle, params, rates, TimeAllocation(args.allocation))
+    if args.fly == "paper":
+        trajectory = paper_mission.paper_trajectory(TimeAllocation(args.allocation))
+        # A mission beyond the rotor range is flown anyway, but said so before the vehicle moves.
+        for warning in feasibility(trajectory, vehicle.gravity_m_s2).violations(vehicle.max_thrust_to_weight,
+                                                                                 MAX_TILT_DEG):
+            log.warning("mission: %s", warning)
+        autopilot.fly_scripted(trajectory)
     keys = VehicleKeys(args.instance)
     port = args.zenoh_port or zenoh_port(args.instance)
+    frame = LocalFrame(args.origin)
     with open_session(autopilot_config(args.instance, port), args.zenoh_config) as session:
-        node = AutopilotNode(loop, trajectory, session, keys, AutopilotNodeSettings(args.state_timeout), stop)
-        run_node(node.run, node.interrupt, node.ready, stop,
-                 lambda: f"fcu instance={args.instance} controller={args.controller} vehicle=tcp/127.0.0.1:{port}")
+        edge = MavlinkEdge(links, autopilot, frame, params_path=params_path)
+        node = AutopilotNode(autopilot, edge, session, keys, AutopilotNodeSettings(args.state_timeout), stop)
+        edge.forward_to_vehicle = node.forward_to_vehicle
+        edge.load_parameters()
+        if args.controller is not None and params.controller_name != args.controller:  # the flag wins
+            params.set(CONTROLLER_PARAM, CONTROLLERS.index(args.controller), on_ground=True)
+            autopilot.apply_parameters()
+        links.start()
+        try:
+            run_node(node.run, node.interrupt, node.ready, stop,
+                     lambda: f"fcu instance={args.instance} controller={params.controller_name} "
+                             f"vehicle=tcp/127.0.0.1:{port} mavlink={links.describe()} sysid={1 + args.instance}")
+        finally:
+            links.close()
     log.info("stopped after %d ticks (%d samples rejected)", node.ticks, node.rejected)
     if node.scheduler is not None:
         log.info("real-time loop: %s", node.scheduler.report().line())

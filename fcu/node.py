@@ -1,4 +1,4 @@
-"""The autopilot process: the control loop against the vehicle's state over zenoh.
+"""The autopilot process: the autopilot core against the vehicle's state over zenoh, MAVLink around it.
 
 It follows the vehicle's clock mode, which every state sample carries:
 
@@ -7,14 +7,20 @@ It follows the vehicle's clock mode, which every state sample carries:
 - real time: its own deadline scheduler at the attitude rate runs the loop on the latest state;
   a state older than ``state_timeout_s`` stops the commands (reported) until fresh state returns.
 
-Vehicle time going backwards means the vehicle restarted: the loop is reset and the mission
-starts again from its beginning.
+Each tick: MAVLink input (bounded) -> the autopilot's tick (supervisor, navigator, loop) -> rotor
+command on the bus -> MAVLink output (acknowledgements, events, telemetry on vehicle time). With no
+vehicle state the MAVLink side keeps going every ``idle_service_s`` of wall time: heartbeats say
+CRITICAL, commands are answered TEMPORARILY_REJECTED, the supervisor runs its failsafe.
+
+Vehicle time going backwards means the vehicle restarted: the autopilot goes back to landed and
+disarmed (a scripted flight starts again from its beginning).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -22,7 +28,8 @@ from dataclasses import dataclass
 from bus import wire
 from bus.session import Receiver, VehicleKeys
 from bus.timing import DeadlineScheduler
-from fcu.core.loop import ControlLoop, Reference
+from fcu.core.autopilot import Autopilot, TickResult
+from fcu.mavlink.edge import MavlinkEdge
 
 log = logging.getLogger("fcu")
 
@@ -31,17 +38,24 @@ log = logging.getLogger("fcu")
 class AutopilotNodeSettings:
     state_timeout_s: float = 0.05  # real time: wall age of the latest state before commands stop
     lockstep_silence_s: float = 1.0  # lockstep: wall time without a tick before it is reported
+    idle_service_s: float = 0.1  # without vehicle state: MAVLink serviced this often (wall) [s]
+
+
+def _finite(sample: wire.StateSample) -> bool:
+    v = sample.vehicle
+    return all(math.isfinite(x) for x in (*v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s))
 
 
 class AutopilotNode:
-    def __init__(self, loop: ControlLoop, reference: Reference, session, keys: VehicleKeys,
+    def __init__(self, autopilot: Autopilot, edge: MavlinkEdge | None, session, keys: VehicleKeys,
                  settings: AutopilotNodeSettings, stop: threading.Event) -> None:
-        self.loop = loop
-        self.reference = reference
+        self.autopilot = autopilot
+        self.edge = edge
         self.settings = settings
         self.stop = stop
         self._states = Receiver(session, keys.state)
         self._rotors_pub = session.declare_publisher(keys.rotors, express=True)
+        self._disturbance_pub = session.declare_publisher(keys.disturbance)
         self.ready = threading.Event()
         self.ticks = 0
         self.rejected = 0
@@ -50,16 +64,21 @@ class AutopilotNode:
         self.state_lost = False
         self.safe_output = False
         self.scheduler: DeadlineScheduler | None = None
+        self.loop_load = 0.0  # compute time per tick / tick period, smoothed
+        self._silent_since: float | None = None
+        self._disturbance_seq = 0
 
     def interrupt(self) -> None:
         """Wake a blocked read at once (on SIGINT/SIGTERM): the loop then sees ``stop`` and ends."""
         self._states.close()
 
     def run(self) -> None:
+        self.ready.set()  # MAVLink is up before the vehicle: a ground station sees the autopilot at once
         try:
             while not self.stop.is_set():
-                sample = self._next_state(self.settings.lockstep_silence_s)
+                sample = self._next_state(self.settings.idle_service_s)
                 if sample is None:
+                    self._service_without_state()
                     continue
                 if sample.lockstep:
                     self._answer(sample)
@@ -68,13 +87,19 @@ class AutopilotNode:
         finally:
             self._states.close()
 
+    # ---- vehicle state -------------------------------------------------------------------------
+
     def _next_state(self, timeout_s: float) -> wire.StateSample | None:
         payload = self._states.recv(timeout_s)
         if payload is None:
-            if not self.state_lost and self.last is not None:
+            now = time.monotonic()
+            self._silent_since = self._silent_since or now
+            if (not self.state_lost and self.last is not None
+                    and now - self._silent_since >= self.settings.lockstep_silence_s):
                 self.state_lost = True
-                log.warning("no vehicle state for %.2f s: not commanding", timeout_s)
+                log.warning("no vehicle state for %.2f s: not commanding", now - self._silent_since)
             return None
+        self._silent_since = None
         return self._accept(payload)
 
     def _accept(self, payload: bytes) -> wire.StateSample | None:
@@ -86,37 +111,72 @@ class AutopilotNode:
             return None
         previous = self.last
         if previous is not None and sample.time_s < previous.time_s:
-            log.warning("vehicle time went back from %.3f s to %.3f s: vehicle restarted, loop reset",
+            log.warning("vehicle time went back from %.3f s to %.3f s: vehicle restarted, autopilot reset",
                         previous.time_s, sample.time_s)
-            self.loop.reset()
+            self.autopilot.vehicle_restarted()
+            if self.edge is not None:
+                self.edge.streams.restart()
         elif previous is not None and sample.time_s - previous.time_s > self.settings.state_timeout_s:
             log.warning("vehicle state resumed after a gap of %.3f s of vehicle time", sample.time_s - previous.time_s)
         if self.state_lost:
             self.state_lost = False
             log.info("vehicle state back at t = %.3f s: commanding", sample.time_s)
+        if self.last is None and self.edge is not None:
+            self.edge.load_parameters()  # and forward the vehicle's share (disturbance) now that it listens
         self.last = sample
         self.last_received = time.monotonic()
         return sample
 
+    # ---- one tick ------------------------------------------------------------------------------
+
     def _answer(self, sample: wire.StateSample) -> None:
-        command = self.loop.tick(sample.vehicle, self.reference, sample.time_s)
-        safe = not bool(self.loop.wrench.valid)
-        if safe != self.safe_output:  # say it once when it starts and once when it ends
-            self.safe_output = safe
-            if safe:
-                log.warning("non-finite value in the control loop at t = %.3f s: flying the safe output", sample.time_s)
-            else:
-                log.info("control loop finite again at t = %.3f s", sample.time_s)
-        self._rotors_pub.put(wire.encode_rotors(sample.seq, sample.time_s, command.speed_rad_s, safe))
+        started = time.perf_counter()
+        edge = self.edge
+        wall = time.monotonic()
+        requests = edge.handle_input(sample.time_s, wall) if edge is not None else []
+        valid = _finite(sample)
+        result = self.autopilot.tick(sample.vehicle, sample.time_s, contact=sample.on_ground, state_valid=valid,
+                                     requests=requests)
+        self._report_safe_output(result, sample.time_s)
+        self._rotors_pub.put(wire.encode_rotors(sample.seq, sample.time_s, result.rotor_speed_rad_s,
+                                                result.safe_output))
         self.ticks += 1
-        if not self.ready.is_set():
-            self.ready.set()
+        if edge is not None:
+            edge.handle_output(sample.time_s, wall, result, sample.vehicle, valid, self.loop_load)
+        busy = (time.perf_counter() - started) / self.autopilot.rates.attitude_dt_s
+        self.loop_load += 0.01 * (busy - self.loop_load)
+
+    def _report_safe_output(self, result: TickResult, t_s: float) -> None:
+        if result.safe_output != self.safe_output:  # say it once when it starts and once when it ends
+            self.safe_output = result.safe_output
+            if result.safe_output:
+                log.warning("non-finite value in the control loop at t = %.3f s: flying the safe output", t_s)
+            else:
+                log.info("control loop finite again at t = %.3f s", t_s)
+
+    def _service_without_state(self) -> None:
+        """MAVLink without a vehicle: answer commands, run the failsafe, keep the heartbeat (CRITICAL)."""
+        edge = self.edge
+        if edge is None:
+            return
+        wall = time.monotonic()
+        if self.last is None:
+            edge.handle_input(0.0, wall)
+            edge.reject_requests("No vehicle state yet")
+            edge.service_without_vehicle(wall)
+            return
+        t = self.last.time_s
+        requests = edge.handle_input(t, wall)
+        result = self.autopilot.tick_without_state(self.last.vehicle, t, requests)
+        edge.handle_output(t, wall, result, self.last.vehicle, False, self.loop_load)
+        edge.service_without_vehicle(wall)
 
     def _run_realtime(self) -> None:
         """Own deadline scheduler; back to the event loop if the vehicle switches to lockstep."""
-        period = self.loop.rates.attitude_dt_s
+        period = self.autopilot.rates.attitude_dt_s
         scheduler = self.scheduler = DeadlineScheduler(period)
-        report_every = round(10 * self.loop.rates.attitude_hz)
+        report_every = round(10 * self.autopilot.rates.attitude_hz)
+        idle_every = max(1, round(self.settings.idle_service_s / period))
         while not self.stop.is_set():
             scheduler.wait()
             while (payload := self._states.try_recv()) is not None:
@@ -131,14 +191,32 @@ class AutopilotNode:
                 if not self.state_lost:
                     self.state_lost = True
                     log.warning("vehicle state %.0f ms old: not commanding", 1000 * age)
+                if scheduler.ticks % idle_every == 0:
+                    self._service_without_state()
                 continue
             self._answer(sample)
             if scheduler.ticks % report_every == 0:
                 log.info("real-time loop: %s", scheduler.report().line())
 
+    # ---- to the vehicle ------------------------------------------------------------------------
+
+    def forward_to_vehicle(self, values: dict[str, float]) -> None:
+        """SIM_DIST_AMP / SIM_DIST_FREQ -> the vehicle's disturbance (Eq. 30, the same |A| on every axis
+        of Delta_1 and Delta_2 along (1, 1, 1) / sqrt(3), as sim.disturbance.uniform_disturbance)."""
+        amplitude = values.get("SIM_DIST_AMP", 0.0)
+        frequency = values.get("SIM_DIST_FREQ", 0.0)
+        component = amplitude / math.sqrt(3.0)
+        axes = (component, component, component)
+        self._disturbance_seq += 1
+        t = self.last.time_s if self.last is not None else 0.0
+        self._disturbance_pub.put(wire.encode_disturbance(self._disturbance_seq, t, axes, axes, frequency, 0.0))
+        log.info("disturbance sent to the vehicle: |A| = %.3g, w = %.3g rad/s", amplitude, frequency)
+
     def stats(self) -> dict:
         """Figures for a benchmark or a status report."""
-        out = {"ticks": self.ticks, "rejected": self.rejected}
+        out = {"ticks": self.ticks, "rejected": self.rejected, "loop_load": self.loop_load}
+        if self.edge is not None:
+            out["mavlink"] = dataclasses.asdict(self.edge.links.stats)
         if self.scheduler is not None:
             out["realtime"] = dataclasses.asdict(self.scheduler.report())
         return out

@@ -187,7 +187,8 @@ def lockstep_flight(controller: str, duration_s: float) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         stats = Path(tmp) / "sim.json"
         options = EmulatorOptions(lockstep=True, controller=controller, disturbance="case-ii", duration_s=duration_s,
-                                  zenoh_base_port=_free_port(), sim_args=("--stats", str(stats)), log_dir=Path(tmp))
+                                  zenoh_base_port=_free_port(), sim_args=("--stats", str(stats)), log_dir=Path(tmp),
+                                  scripted="paper", gcs_base_port=0, api_base_port=0, state_dir=Path(tmp))
         with Emulator(options) as emulator:
             emulator.wait_ready(30.0)
             next(c for c in emulator.children if c.name == "sim").process.wait(600)
@@ -214,7 +215,8 @@ def realtime_flight(controller: str, seconds: float) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         stats = Path(tmp) / "fcu.json"
         options = EmulatorOptions(controller=controller, zenoh_base_port=_free_port(), duration_s=seconds,
-                                  fcu_args=("--stats", str(stats)), log_dir=Path(tmp))
+                                  fcu_args=("--stats", str(stats)), log_dir=Path(tmp), scripted="paper",
+                                  gcs_base_port=0, api_base_port=0, state_dir=Path(tmp))
         with Emulator(options) as emulator:
             emulator.wait_ready(30.0)
             next(c for c in emulator.children if c.name == "sim").process.wait(seconds + 60)

@@ -31,6 +31,13 @@ class EmulatorOptions:
     fcu_args: tuple[str, ...] = ()
     log_dir: Path | None = None  # children's stderr to files here (default: this process's stderr)
     pin_lockstep_pairs: bool = True  # lockstep: a vehicle and its autopilot share one core (instance mod cores)
+    # MAVLink: the autopilot sends to 127.0.0.1:<gcs port> and :<api port> (PX4 SITL: 14550 and 14540 + i)
+    # from its own port and answers whoever replies. None: those defaults; 0: that link off.
+    gcs_base_port: int | None = None
+    api_base_port: int | None = None
+    state_dir: Path | None = None  # the autopilot's parameters etc. live in <state_dir>/<instance>
+    start: str | None = None  # the vehicle's start ('paper' or x,y,z[,yaw_deg]); None: the sim's default
+    scripted: str | None = None  # "paper": the autopilot flies the paper's reference from t = 0, no arming
 
 
 @dataclass
@@ -60,6 +67,26 @@ class Emulator:
 
         return (self.options.zenoh_base_port or ZENOH_BASE_PORT) + instance
 
+    def gcs_port(self, instance: int) -> int:
+        base = self.options.gcs_base_port
+        return 14550 if base is None else (base + instance if base else 0)
+
+    def api_port(self, instance: int) -> int:
+        base = self.options.api_base_port
+        return 14540 + instance if base is None else (base + instance if base else 0)
+
+    def mavlink_url(self, instance: int | None = None) -> str:
+        """pymavlink connection string for a client on the API link (it listens, the autopilot sends)."""
+        return f"udpin:127.0.0.1:{self.api_port(self.options.first_instance if instance is None else instance)}"
+
+    def mavsdk_url(self, instance: int | None = None) -> str:
+        """MAVSDK connection URL for the API link."""
+        return f"udpin://127.0.0.1:{self.api_port(self.options.first_instance if instance is None else instance)}"
+
+    @staticmethod
+    def system_id(instance: int) -> int:
+        return 1 + instance
+
     def command(self, module: str, instance: int) -> list[str]:
         o = self.options
         cmd = [sys.executable, "-m", module, "--instance", str(instance), "--zenoh-port", str(self.port(instance))]
@@ -69,13 +96,21 @@ class Emulator:
             if o.lockstep:
                 cmd += ["--lockstep", "--speed", str(o.speed)]
             cmd += ["--disturbance", o.disturbance]
+            if o.start is not None:
+                cmd += [f"--start={o.start}"]  # '=': a start like -5,0,0 is not an option
             if o.disturbance == "case-ii":
                 cmd += ["--mass-factor", "1.1", "--inertia-factor", "1.1"]
             if o.duration_s is not None:
                 cmd += ["--duration", str(o.duration_s)]
             cmd += [a.format(instance=instance) for a in o.sim_args]
         else:
-            cmd += ["--controller", o.controller, *(a.format(instance=instance) for a in o.fcu_args)]
+            cmd += ["--controller", o.controller, "--gcs-port", str(self.gcs_port(instance)),
+                    "--api-port", str(self.api_port(instance))]
+            if o.scripted is not None:
+                cmd += ["--fly", o.scripted]
+            if o.state_dir is not None:
+                cmd += ["--state-dir", str(o.state_dir / str(instance))]
+            cmd += [a.format(instance=instance) for a in o.fcu_args]
         return cmd
 
     def spawn(self, module: str, instance: int) -> Child:

@@ -210,7 +210,7 @@ def test_full_flight_arm_takeoff_mission_hold_land_auto_disarm():
         assert state.mode is Mode.TAKEOFF
     t += 0.5
     state = run(state, air(2.3), t).state
-    assert state.mode is Mode.HOLD and state.target_position_m == (0.0, 0.0, 2.3)
+    assert state.mode is Mode.HOLD and state.target_position_m == (0.0, 0.0, 2.5)  # the takeoff target
     # AND starts the mission with DO_SET_MODE (1, 4, 4)
     mode = mode_from_px4(1, px4_custom_mode_from_parts(4, 4))
     state = run(state, air(2.5), t, SetMode(mode)).state

@@ -32,6 +32,8 @@ def emulator_factory(tmp_path: Path):
 
     def make(**kwargs) -> Emulator:
         port = free_port() if kwargs.get("vehicles", 1) == 1 else free_port()
+        kwargs = {"scripted": "paper", "gcs_base_port": 0, "api_base_port": 0, "state_dir": tmp_path / "state",
+                  **kwargs}
         options = EmulatorOptions(zenoh_base_port=port - kwargs.get("first_instance", 0), log_dir=tmp_path / "logs",
                                   **kwargs)
         emulator = Emulator(options)
@@ -142,7 +144,7 @@ def test_the_autopilot_survives_a_vehicle_restart(emulator_factory, tmp_path: Pa
     # mission's start again, as an autopilot started fresh would (the loop was reset)
     assert fcu.process.poll() is None
     log = (tmp_path / "logs" / "fcu-0.log").read_text()
-    assert "vehicle restarted, loop reset" in log
+    assert "vehicle restarted, autopilot reset" in log
     ticks = np.load(trace)["ticks"]
     assert len(ticks) == 500 and np.all(ticks[5:, 14:18] > 0.0)  # commanded throughout
 

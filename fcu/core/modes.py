@@ -42,7 +42,7 @@ Rules (PX4 behaviour unless noted):
 - Disarm: on the ground ACCEPTED; in the air DENIED ("in air") unless ``force`` (MAVLink param2 21196).
 - Takeoff: needs armed, on the ground (IDLE) or in HOLD (or TAKEOFF: new target). Altitude [m] above home
   from the request (the edge converts PX4's AMSL param7), ``None``/NaN -> ``takeoff_alt_m``
-  (MIS_TAKEOFF_ALT, 2.5 m). Complete at ``target - altitude_acceptance_m`` -> HOLD (PX4 loiters).
+  (MIS_TAKEOFF_ALT, 2.5 m). Complete at ``target - altitude_acceptance_m`` -> HOLD at the target (PX4 loiters).
 - StartMission / SetMode(MISSION): needs armed and a mission (count > 0), from the ground or the air.
   From the ground the mission flyer starts the first segment at the current position, so a mission
   without NAV_TAKEOFF takes off along its first segment. Mission finished -> what the caller says the
@@ -53,6 +53,7 @@ Rules (PX4 behaviour unless noted):
   takeoff after ``disarm_preflight_s`` (COM_DISARM_PRFLT, 10 s). A negative or ``None`` delay disables it.
 - RTL: CLIMB to ``home z + rtl_return_alt_m`` if lower (else keep the altitude), RETURN above home,
   then LAND at home (mode stays RTL, as PX4 reports AUTO.RTL until landed), landed -> IDLE.
+- GoTo (DO_REPOSITION): in the air -> HOLD at the given point (flown to); on the ground DENIED.
 - Hold / SetMode(HOLD): hold the current position; on the ground (e.g. a takeoff not yet lifted off) -> IDLE.
 - Failsafe: state estimate not valid in TAKEOFF / MISSION / HOLD / RTL -> LAND with a reason; commands
   that need a position (takeoff, mission, hold, RTL) are TEMPORARILY_REJECTED meanwhile; Land never is.
@@ -169,8 +170,17 @@ class Hold:
     """Hold position (MAV_CMD_DO_PAUSE_CONTINUE (193) param1 = 0; DO_SET_MODE AUTO.LOITER is ``SetMode``)."""
 
 
-Request = Arm | Disarm | Takeoff | Land | ReturnToLaunch | StartMission | SetMode | Hold
-REQUEST_TYPES: tuple[type, ...] = (Arm, Disarm, Takeoff, Land, ReturnToLaunch, StartMission, SetMode, Hold)
+@dataclass(frozen=True)
+class GoTo:
+    """MAV_CMD_DO_REPOSITION (192): fly to ``position_m`` (ENU [m]) and hold there, as PX4's LOITER does.
+    ``yaw_rad`` [rad, ENU] to face there; ``None`` keeps the heading."""
+
+    position_m: Vec3
+    yaw_rad: float | None = None
+
+
+Request = Arm | Disarm | Takeoff | Land | ReturnToLaunch | StartMission | SetMode | Hold | GoTo
+REQUEST_TYPES: tuple[type, ...] = (Arm, Disarm, Takeoff, Land, ReturnToLaunch, StartMission, SetMode, Hold, GoTo)
 
 
 @dataclass(frozen=True)
@@ -203,7 +213,7 @@ class SupervisorSettings:
     takeoff_alt_m: float = 2.5  # MIS_TAKEOFF_ALT [m above home]
     takeoff_alt_min_m: float = 0.5  # [m] below this a takeoff is DENIED
     takeoff_alt_max_m: float = 120.0  # [m] above this a takeoff is DENIED
-    rtl_return_alt_m: float = 30.0  # RTL_RETURN_ALT [m above home] (PX4 default 60 m; a small sim area here)
+    rtl_return_alt_m: float = 10.0  # RTL_RETURN_ALT [m above home] (PX4 default 60 m; a small sim area here)
     altitude_acceptance_m: float = 0.3  # [m] takeoff / RTL climb done at target - this
     acceptance_radius_m: float = 1.0  # NAV_ACC_RAD [m] horizontal, RTL return done inside this
     disarm_land_delay_s: float | None = 2.0  # COM_DISARM_LAND [s]; negative / None: never
@@ -223,6 +233,7 @@ class SupervisorState:
     target_position_m: the position the current mode holds or flies to, ENU [m] (HOLD: where the hold
     began; TAKEOFF: above the takeoff point at takeoff_z_m; RTL: the current phase's waypoint; LAND: the
     point to descend at, its z is where the descent began);
+    target_yaw_rad: the heading HOLD turns to after a GoTo [rad, ENU], ``None`` = keep;
     rtl_phase, rtl_z_m: RTL progress and return altitude, ENU z [m]; mission_available: count > 0;
     last_reason: the last human-readable reason (STATUSTEXT);
     landed_since_s, auto_disarm_after_s: the auto-disarm timer in IDLE (vehicle time [s], delay [s]).
@@ -235,6 +246,7 @@ class SupervisorState:
     home_m: Vec3 = (0.0, 0.0, 0.0)
     takeoff_z_m: float | None = None
     target_position_m: Vec3 | None = None
+    target_yaw_rad: float | None = None
     rtl_phase: RtlPhase | None = None
     rtl_z_m: float | None = None
     mission_available: bool = False
@@ -290,6 +302,7 @@ def _enter(state: SupervisorState, mode: Mode, now_s: float, reason: str, **chan
         "auto_disarm_after_s": None,
         "takeoff_z_m": None,
         "target_position_m": None,
+        "target_yaw_rad": None,
     }
     base.update(changes)
     return replace(state, **base)  # type: ignore[arg-type]
@@ -444,6 +457,17 @@ def _hold(state, request, cond, now_s, s):
     return _Outcome(CommandResult.ACCEPTED, "Holding position", _enter_hold(state, cond, now_s, "Holding position"))
 
 
+def _goto(state, request, cond, now_s, s):
+    if not cond.state_valid:
+        return _refuse(state, CommandResult.TEMPORARILY_REJECTED, f"Reposition denied: {_NO_STATE}")
+    if not all(math.isfinite(v) for v in request.position_m):
+        return _refuse(state, CommandResult.DENIED, "Reposition denied: position not finite")
+    reason = "Repositioning"
+    return _Outcome(CommandResult.ACCEPTED, reason, _enter(state, Mode.HOLD, now_s, reason,
+                                                           target_position_m=tuple(request.position_m),
+                                                           target_yaw_rad=request.yaw_rad))
+
+
 _SET_MODE_AS_REQUEST: dict[Mode, Request] = {
     Mode.TAKEOFF: Takeoff(None),
     Mode.MISSION: StartMission(),
@@ -470,6 +494,7 @@ def _request_name(request: Request) -> str:
         StartMission: "Mission",
         SetMode: "Mode change",
         Hold: "Hold",
+        GoTo: "Reposition",
     }[type(request)]
 
 
@@ -484,6 +509,7 @@ TRANSITIONS: dict[tuple[Mode, type], Handler] = {
     (Mode.DISARMED, ReturnToLaunch): _deny("not armed"),
     (Mode.DISARMED, StartMission): _deny("not armed"),
     (Mode.DISARMED, Hold): _deny("not armed"),
+    (Mode.DISARMED, GoTo): _deny("not armed"),
     # --- IDLE: armed on the ground
     (Mode.IDLE, Arm): _noop("Already armed"),
     (Mode.IDLE, Disarm): _disarm,
@@ -492,6 +518,7 @@ TRANSITIONS: dict[tuple[Mode, type], Handler] = {
     (Mode.IDLE, ReturnToLaunch): _deny("on the ground"),
     (Mode.IDLE, StartMission): _start_mission,
     (Mode.IDLE, Hold): _noop("On the ground"),
+    (Mode.IDLE, GoTo): _deny("on the ground; take off first"),
     # --- LAND
     (Mode.LAND, Arm): _noop("Already armed"),
     (Mode.LAND, Disarm): _disarm,
@@ -500,6 +527,7 @@ TRANSITIONS: dict[tuple[Mode, type], Handler] = {
     (Mode.LAND, ReturnToLaunch): _rtl,
     (Mode.LAND, StartMission): _start_mission,
     (Mode.LAND, Hold): _hold,
+    (Mode.LAND, GoTo): _goto,
     # --- TAKEOFF
     (Mode.TAKEOFF, Takeoff): _takeoff,
     (Mode.TAKEOFF, ReturnToLaunch): _rtl,
@@ -522,6 +550,7 @@ TRANSITIONS: dict[tuple[Mode, type], Handler] = {
     (Mode.RTL, Hold): _hold,
 }
 for _mode in _FLYING:  # the same in every flying mode
+    TRANSITIONS[(_mode, GoTo)] = _goto
     TRANSITIONS[(_mode, Arm)] = _noop("Already armed")
     TRANSITIONS[(_mode, Disarm)] = _disarm
     TRANSITIONS[(_mode, Land)] = _land
@@ -553,7 +582,8 @@ def _tick_idle(state, cond, now_s, s):
 
 def _tick_takeoff(state, cond, now_s, s):
     if cond.target_reached or cond.position_m[2] >= state.takeoff_z_m - s.altitude_acceptance_m:
-        return _enter_hold(state, cond, now_s, "Takeoff complete")
+        # hold at the takeoff target, not where the acceptance band was entered (PX4 loiters there)
+        return _enter(state, Mode.HOLD, now_s, "Takeoff complete", target_position_m=state.target_position_m)
     return state
 
 

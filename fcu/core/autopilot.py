@@ -1,0 +1,186 @@
+"""The autopilot's core, one attitude-rate tick at a time: land detector, supervisor, navigator, loop.
+
+Pure and clock-free (the node passes vehicle time). Each tick::
+
+    result = autopilot.tick(state, now_s, contact=..., state_valid=..., requests=...)
+
+At the position rate (and at once when requests arrive, so a command is answered within a tick)
+the land detector, the mode supervisor (:mod:`fcu.core.modes`) and the navigator
+(:mod:`fcu.core.navigator`) advance; then the control loop runs when the mode flies. On the ground
+the loop is idle: DISARMED stops the rotors, IDLE (armed) spins them at idle, and the controller is
+reset before each take-off so no integrator carries over from the last flight.
+
+Parameters (:class:`~fcu.core.parameters.ParameterTable`) reach the core through
+:meth:`Autopilot.apply_parameters`: gains in flight (the same controller, new gains), the controller
+itself on the ground (the table refuses that in the air), mission and landing settings.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import NamedTuple
+
+from fcu.core.controllers import make_controller
+from fcu.core.loop import ControlLoop, Reference
+from fcu.core.mission import Mission, PathSettings
+from fcu.core.mixer import Mixer
+from fcu.core.modes import (
+    CommandResult,
+    Conditions,
+    LandDetectorState,
+    Mode,
+    ModeChanged,
+    Reply,
+    Request,
+    SupervisorSettings,
+    SupervisorState,
+    detect_landed,
+    initial_state,
+    next_state,
+)
+from fcu.core.navigator import Navigator, NavigatorEvent
+from fcu.core.parameters import ParameterTable
+from fcu.core.trajectory import TimeAllocation
+from quadrotor.params import VehicleParams
+from quadrotor.rates import LoopRates
+from quadrotor.state import VehicleState
+
+IDLE_SPEED_FRACTION = 0.1  # armed on the ground: rotors at this fraction of their top speed (PX4 spins idle)
+
+
+class TickResult(NamedTuple):
+    rotor_speed_rad_s: tuple[float, float, float, float]
+    safe_output: bool  # the guard's safe output replaced the law's (non-finite value in the loop)
+    replies: tuple[Reply, ...]  # one per request, in order
+    events: tuple[ModeChanged | NavigatorEvent, ...]
+
+
+class Autopilot:
+    def __init__(self, vehicle: VehicleParams, params: ParameterTable, rates: LoopRates = LoopRates(),
+                 allocation: TimeAllocation = TimeAllocation.SNAP_OPTIMAL) -> None:
+        self.vehicle = vehicle
+        self.params = params
+        self.rates = rates
+        self.allocation = allocation
+        self.supervisor: SupervisorState = initial_state()
+        self.land_detector = LandDetectorState()
+        self.navigator = Navigator()
+        self.loop = ControlLoop(make_controller(params.controller_name, vehicle, params.gains_for()), Mixer(vehicle),
+                                rates)
+        self.supervisor_settings = SupervisorSettings()
+        self.scripted = False
+        self._ticks = 0
+        self._loop_running = False
+        self._stopped = (0.0, 0.0, 0.0, 0.0)
+        idle = max(vehicle.rotor_speed_min_rad_s, IDLE_SPEED_FRACTION * vehicle.rotor_speed_max_rad_s)
+        self._idle = (idle, idle, idle, idle)
+        self.apply_parameters()
+
+    # ---- inputs besides the state ----------------------------------------------------------------
+
+    def apply_parameters(self) -> None:
+        """Take the parameter table's current values (after a PARAM_SET or a load)."""
+        p = self.params
+        delay = p.get("COM_DISARM_LAND")
+        self.supervisor_settings = dataclasses.replace(
+            self.supervisor_settings, takeoff_alt_m=p.get("MIS_TAKEOFF_ALT"), acceptance_radius_m=p.get("NAV_ACC_RAD"),
+            disarm_land_delay_s=delay if delay > 0.0 else None)
+        path = PathSettings(cruise_m_s=p.get("MPC_XY_CRUISE"), total_duration_s=p.get("MIS_DURATION"),
+                            acceptance_radius_m=p.get("NAV_ACC_RAD"), allocation=self.allocation)
+        self.navigator.settings = dataclasses.replace(self.navigator.settings, path=path)
+        name = p.controller_name
+        if name != self.loop.controller.name:
+            self.loop = ControlLoop(make_controller(name, self.vehicle, p.gains_for()), Mixer(self.vehicle), self.rates)
+            self._loop_running = False
+        else:
+            self.loop.controller.gains = p.gains_for()
+
+    def set_mission(self, mission: Mission) -> None:
+        self.navigator.set_mission(mission)
+
+    def set_current(self, seq: int) -> None:
+        self.navigator.set_current(seq)
+
+    def fly_scripted(self, reference: Reference) -> None:
+        """Fly ``reference`` from vehicle time 0 at once, outside the modes and commands (benchmarks and the
+        bit-for-bit comparison with the in-process runner)."""
+        self.scripted = True
+        self.supervisor = SupervisorState(mode=Mode.MISSION, armed=True, landed=False, mission_available=True,
+                                          last_reason="Scripted flight")
+        self.navigator.fly_reference(reference, 0.0)
+        self._loop_running = True
+
+    def vehicle_restarted(self) -> None:
+        """The vehicle process started again (its time went back): it is on the ground at its start, so the
+        autopilot is too: disarmed, landed, loop reset. Mission and parameters stay."""
+        self.supervisor = initial_state()
+        self.land_detector = LandDetectorState()
+        self.navigator.restart()
+        self.loop.reset()
+        self._ticks = 0
+        self._loop_running = self.scripted
+        if self.scripted:
+            self.fly_scripted(self.navigator.scripted_reference)
+
+    @property
+    def on_ground(self) -> bool:
+        return self.land_detector.landed
+
+    @property
+    def thrust_fraction_of_hover(self) -> float:
+        wrench = self.loop.wrench
+        if not self._loop_running or wrench is None:
+            return 0.0
+        return float(wrench.thrust_n) / self.vehicle.weight_n
+
+    # ---- the tick --------------------------------------------------------------------------------
+
+    def tick(self, state: VehicleState, now_s: float, *, contact: bool, state_valid: bool,
+             requests: Sequence[Request] = ()) -> TickResult:
+        """One attitude-rate tick at vehicle time ``now_s`` [s]; ``contact``: the vehicle reports ground
+        contact; ``state_valid``: the state is fresh and finite."""
+        replies: tuple[Reply, ...] = ()
+        events: tuple = ()
+        if self.scripted:
+            replies = self._scripted_replies(requests)
+        elif requests or self._ticks % self.rates.attitude_ticks_per_position == 0:
+            replies, events = self._supervise(state, now_s, contact, state_valid, requests)
+        self._ticks += 1
+        mode = self.supervisor.mode
+        if mode is Mode.DISARMED or mode is Mode.IDLE:
+            self._loop_running = False
+            return TickResult(self._stopped if mode is Mode.DISARMED else self._idle, False, replies, events)
+        if not self._loop_running:  # take-off: start the loop afresh
+            self.loop.reset()
+            self._loop_running = True
+        command = self.loop.tick(state, self.navigator, now_s)
+        return TickResult(command.speed_rad_s, not bool(self.loop.wrench.valid), replies, events)
+
+    def tick_without_state(self, last_state: VehicleState, now_s: float, requests: Sequence[Request] = ()) -> TickResult:
+        """No fresh vehicle state: the supervisor alone (failsafe, replies); nothing to command the rotors with."""
+        if self.scripted:
+            return TickResult(self._stopped, True, self._scripted_replies(requests), ())
+        replies, events = self._supervise(last_state, now_s, self.land_detector.landed, False, requests)
+        return TickResult(self._stopped, True, replies, events)
+
+    @staticmethod
+    def _scripted_replies(requests: Sequence[Request]) -> tuple[Reply, ...]:
+        return tuple(Reply(r, CommandResult.TEMPORARILY_REJECTED, "Scripted flight: commands are off")
+                     for r in requests)
+
+    def _supervise(self, state: VehicleState, now_s: float, contact: bool, state_valid: bool,
+                   requests: Sequence[Request]) -> tuple[tuple[Reply, ...], tuple]:
+        self.land_detector = detect_landed(self.land_detector, now_s, on_ground=contact,
+                                           velocity_mps=state.velocity_m_s,
+                                           thrust_fraction_of_hover=self.thrust_fraction_of_hover)
+        nav = self.navigator
+        cond = Conditions(position_m=tuple(state.position_m), velocity_mps=tuple(state.velocity_m_s),
+                          on_ground=self.land_detector.landed, state_valid=state_valid,
+                          mission_count=len(nav.mission.legs), mission_finished=nav.mission_finished,
+                          mission_end=nav.mission_end(self.supervisor.home_m))
+        step = next_state(self.supervisor, cond, now_s, requests, self.supervisor_settings)
+        self.supervisor = step.state
+        if not state_valid:  # plan nothing from a meaningless position; re-planned when it is valid again
+            return step.replies, step.events
+        return step.replies, step.events + nav.update(self.supervisor, state, now_s)

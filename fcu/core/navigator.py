@@ -1,0 +1,331 @@
+"""The navigator: the reference the control loop tracks in each flight mode (PX4's navigator).
+
+Pure and clock-free. The supervisor (:mod:`fcu.core.modes`) decides the mode; the navigator turns
+the mode and its target into a smooth reference and follows the mission's progress::
+
+    events = navigator.update(supervisor_state, vehicle_state, now_s)   # each position tick
+    sample = navigator.sample(now_s)                                    # the loop's Reference
+
+Each mode has an activation (PX4's ``on_activation``) that plans a new reference from where the
+vehicle is, whenever the supervisor enters a mode or moves its target, and an active step
+(``on_active``): only MISSION has one, which checks the acceptance radius of the item being flown
+to, and says when the mission is finished and what its end asks for.
+
+- DISARMED / IDLE: hold where the vehicle is (the autopilot does not run the loop on the ground).
+- TAKEOFF: rest-to-rest climb to the supervisor's target at ``vertical_speed_m_s``.
+- HOLD: the supervisor's target (where the hold began, or a GoTo's point, flown to smoothly).
+- LAND and RTL's LAND phase: descend at ``land_speed_m_s`` to just below home's altitude, so the
+  vehicle keeps pushing onto the ground until the land detector says landed.
+- RTL's CLIMB and RETURN phases: rest-to-rest to the phase's waypoint.
+- MISSION: :func:`fcu.core.mission.plan_path` from the current item, starting at the vehicle.
+
+Frames and units: ENU [m], yaw [rad] counter-clockwise from east, vehicle time [s].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+from fcu.core.loop import Reference
+from fcu.core.mission import LegKind, Mission, PathSettings, plan_path
+from fcu.core.modes import MissionEnd, Mode, RtlPhase, SupervisorState
+from fcu.core.trajectory import TimeAllocation, TrajectorySample, plan_minimum_snap
+from quadrotor.rotation import euler_zxy_from_rotation, rotation_from_quat
+from quadrotor.state import VehicleState
+from quadrotor.vec import Vec3
+
+# A single rest-to-rest minimum-snap segment peaks at 35/16 = 2.19 times its mean speed: stretch
+# point-to-point segments by this so the peak stays at the speed asked for.
+_PEAK_TO_MEAN = 35.0 / 16.0
+_SAME_POINT_M = 0.01
+
+
+@dataclass(frozen=True)
+class NavigatorSettings:
+    path: PathSettings = PathSettings()  # cruise speed, mission duration, climb speed, yaw rate, NAV_ACC_RAD
+    land_speed_m_s: float = 0.7  # MPC_LAND_SPEED
+    below_ground_m: float = 0.3  # the descent aims this far below home so it ends on the ground
+    item_timeout_s: float = 10.0  # an item not reached this long after the reference passed it is missed
+    ground_height_m: float = 0.3  # a mission whose last point is this low above home ends by landing
+
+
+class ItemReached(NamedTuple):
+    """MISSION_ITEM_REACHED: the vehicle came within the item's acceptance radius."""
+
+    seq: int
+
+
+class ItemMissed(NamedTuple):
+    """The reference passed an item long ago and the vehicle never came within its radius."""
+
+    seq: int
+    closest_m: float
+
+
+class MissionTracking(NamedTuple):
+    """How well the mission's reference was tracked: position error |r - r_ref| over position ticks."""
+
+    rms_error_m: float
+    max_error_m: float
+    duration_s: float
+
+
+NavigatorEvent = ItemReached | ItemMissed | MissionTracking
+
+
+class _Rest:
+    """A reference at rest at one point."""
+
+    def __init__(self, position_m: Vec3, yaw_rad: float) -> None:
+        zero = Vec3(0.0, 0.0, 0.0)
+        self.position_m = Vec3(*position_m)
+        self._sample = TrajectorySample(self.position_m, zero, zero, zero, zero, float(yaw_rad), 0.0, 0.0)
+        self.duration_s = 0.0
+
+    def sample(self, t_s: float) -> TrajectorySample:
+        return self._sample
+
+    def position_at(self, t_s: float) -> Vec3:
+        return self.position_m
+
+
+class _Descent:
+    """Straight down at ``speed_m_s`` after a smooth ramp of ``ramp_s`` (velocity 3 tau^2 - 2 tau^3), to
+    ``goal_z_m`` and then at rest: a landing reaches the ground at the land speed, as PX4's does."""
+
+    def __init__(self, start_m: Vec3, yaw_rad: float, goal_z_m: float, speed_m_s: float, ramp_s: float = 1.0) -> None:
+        self.x, self.y, self.z0 = start_m
+        self.yaw = float(yaw_rad)
+        self.v, self.ramp = speed_m_s, ramp_s
+        drop = max(self.z0 - goal_z_m, 0.0)
+        ramp_drop = 0.5 * speed_m_s * ramp_s
+        self.duration_s = ramp_s + max(drop - ramp_drop, 0.0) / speed_m_s
+        self.goal_z = self.z0 - drop if drop > ramp_drop else self.z0 - ramp_drop
+
+    def sample(self, t_s: float) -> TrajectorySample:
+        zero = Vec3(0.0, 0.0, 0.0)
+        v, ramp = self.v, self.ramp
+        if t_s <= 0.0:
+            z, vz, az, jz = self.z0, 0.0, 0.0, 0.0
+        elif t_s < ramp:
+            tau = t_s / ramp
+            z = self.z0 - v * ramp * (tau**3 - 0.5 * tau**4)
+            vz = -v * (3 * tau**2 - 2 * tau**3)
+            az = -v * (6 * tau - 6 * tau**2) / ramp
+            jz = -v * (6 - 12 * tau) / ramp**2
+        elif t_s < self.duration_s:
+            z, vz, az, jz = self.z0 - v * (0.5 * ramp + t_s - ramp), -v, 0.0, 0.0
+        else:
+            z, vz, az, jz = self.goal_z, 0.0, 0.0, 0.0
+        return TrajectorySample(Vec3(self.x, self.y, z), Vec3(0.0, 0.0, vz), Vec3(0.0, 0.0, az), Vec3(0.0, 0.0, jz),
+                                zero, self.yaw, 0.0, 0.0)
+
+    def position_at(self, t_s: float) -> Vec3:
+        return self.sample(t_s).position
+
+
+def point_to_point(start_m: Vec3, start_yaw_rad: float, goal_m: Vec3, goal_yaw_rad: float,
+                   horizontal_m_s: float, vertical_m_s: float, yaw_rate_rad_s: float):
+    """A rest-to-rest reference from ``start_m`` to ``goal_m`` whose peak speeds stay at the given ones."""
+    horizontal = math.hypot(goal_m[0] - start_m[0], goal_m[1] - start_m[1])
+    vertical = abs(goal_m[2] - start_m[2])
+    turn = abs(goal_yaw_rad - start_yaw_rad)
+    if horizontal < _SAME_POINT_M and vertical < _SAME_POINT_M and turn < 1e-3:
+        return _Rest(goal_m, goal_yaw_rad)
+    duration = _PEAK_TO_MEAN * max(horizontal / horizontal_m_s, vertical / vertical_m_s, turn / yaw_rate_rad_s)
+    return plan_minimum_snap([start_m, goal_m], [start_yaw_rad, goal_yaw_rad], max(duration, 1.0),
+                             TimeAllocation.EQUAL)
+
+
+def heading_rad(state: VehicleState) -> float:
+    """The vehicle's yaw psi (Z-X-Y, Eq. 2) [rad]."""
+    return euler_zxy_from_rotation(rotation_from_quat(state.attitude)).yaw
+
+
+def _near(angle_rad: float, reference_rad: float) -> float:
+    """``angle_rad`` shifted by whole turns to lie within pi of ``reference_rad`` (a continuous yaw)."""
+    return angle_rad + 2.0 * math.pi * round((reference_rad - angle_rad) / (2.0 * math.pi))
+
+
+def _distance(a: Vec3, b: Vec3) -> float:
+    return math.sqrt((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2)
+
+
+@dataclass
+class _MissionRun:
+    """The mission being flown: its path (started at ``start_s``) and the next pass to reach."""
+
+    path: object
+    start_s: float
+    next_pass: int = 0
+    finished: bool = False
+    closest_m: float = math.inf
+    error_sq_sum: float = 0.0
+    error_max_m: float = 0.0
+    samples: int = 0
+    reported: bool = False
+    passes: tuple = field(default_factory=tuple)
+
+
+class Navigator:
+    """The loop's :class:`~fcu.core.loop.Reference`, planned per mode; mission progress."""
+
+    def __init__(self, settings: NavigatorSettings = NavigatorSettings()) -> None:
+        self.settings = settings
+        self.mission = Mission()
+        self.current_seq = 0  # the mission item flown to (MISSION_CURRENT)
+        self._source: Reference = _Rest((0.0, 0.0, 0.0), 0.0)
+        self._t0_s = 0.0
+        self._activation: tuple | None = None
+        self._run: _MissionRun | None = None
+        self._yaw_ref_rad = 0.0  # the last reference yaw, to keep yaw continuous across plans
+        self.scripted_reference: Reference | None = None
+
+    # ---- the Reference protocol ----------------------------------------------------------------
+
+    def sample(self, t_s: float) -> TrajectorySample:
+        sample = self._source.sample(t_s - self._t0_s)
+        self._yaw_ref_rad = sample.yaw_rad
+        return sample
+
+    def position_at(self, t_s: float) -> Vec3:
+        return self._source.position_at(t_s - self._t0_s)
+
+    # ---- mission -------------------------------------------------------------------------------
+
+    def set_mission(self, mission: Mission) -> None:
+        """A new mission is stored: fly it from its first item (re-planned at the next update if flying one)."""
+        self.mission = mission
+        self.current_seq = 0
+        self._activation = None if self._run is not None else self._activation
+
+    def set_current(self, seq: int) -> None:
+        """The ground station chose the item to fly to next (re-planned at the next update if flying)."""
+        self.current_seq = seq
+        if self._run is not None:
+            self._activation = None
+
+    @property
+    def mission_finished(self) -> bool:
+        return self._run is not None and self._run.finished
+
+    def fly_reference(self, reference: Reference, start_s: float = 0.0) -> None:
+        """Fly a given reference from vehicle time ``start_s``, outside the modes (scripted flights)."""
+        self._source, self._t0_s, self._run = reference, start_s, None
+        self.scripted_reference = reference
+        self._activation = ("scripted",)
+
+    def restart(self) -> None:
+        """Forget the flight (the vehicle restarted); the mission stays, flown from its start next time."""
+        self._run = None
+        self._activation = None
+        self.current_seq = 0
+        self._source = _Rest((0.0, 0.0, 0.0), 0.0)
+
+    # ---- per position tick ---------------------------------------------------------------------
+
+    def update(self, sup: SupervisorState, state: VehicleState, now_s: float) -> tuple[NavigatorEvent, ...]:
+        """Plan a new reference if the supervisor's mode or target changed; follow the mission."""
+        if self._activation == ("scripted",):
+            return ()
+        key = (sup.mode, sup.entered_s, sup.target_position_m, sup.target_yaw_rad, sup.rtl_phase, sup.takeoff_z_m)
+        events: tuple[NavigatorEvent, ...] = ()
+        if key != self._activation:
+            if self._run is not None and sup.mode is not Mode.MISSION:
+                events = self._mission_tracking(now_s)
+                self._run = None
+            self._activation = key
+            self._activate(sup, state, now_s)
+        if self._run is not None and not self._run.finished:
+            events += self._follow_mission(state, now_s)
+        return events
+
+    def _activate(self, sup: SupervisorState, state: VehicleState, now_s: float) -> None:
+        position = Vec3(*state.position_m)
+        yaw = _near(heading_rad(state), self._yaw_ref_rad)
+        s, p = self.settings, self.settings.path
+        self._t0_s = now_s
+        mode = sup.mode
+        if mode is Mode.MISSION:
+            self._start_mission(sup, position, yaw, now_s)
+            return
+        if mode is Mode.LAND or (mode is Mode.RTL and sup.rtl_phase is RtlPhase.LAND):
+            x, y, _ = sup.target_position_m if sup.target_position_m is not None else position
+            self._source = _Descent(Vec3(x, y, position[2]), yaw, sup.home_m[2] - s.below_ground_m, s.land_speed_m_s)
+            return
+        target = sup.target_position_m
+        if target is None or mode in (Mode.DISARMED, Mode.IDLE):
+            self._source = _Rest(position, yaw)
+            return
+        goal_yaw = yaw if sup.target_yaw_rad is None else _near(sup.target_yaw_rad, yaw)
+        self._source = point_to_point(position, yaw, Vec3(*target), goal_yaw, p.cruise_m_s, p.vertical_speed_m_s,
+                                      p.yaw_rate_rad_s)
+
+    def _start_mission(self, sup: SupervisorState, position: Vec3, yaw: float, now_s: float) -> None:
+        legs = [leg for leg in self.mission.legs if leg.seq >= self.current_seq]
+        if not legs:  # finished before (or set past the end): fly it again from the start
+            legs = list(self.mission.legs)
+        if not legs:
+            self._source = _Rest(position, yaw)
+            self._run = _MissionRun(_Rest(position, yaw), now_s, finished=True)
+            return
+        settings = self.settings.path
+        if legs[0].seq != self.mission.legs[0].seq:  # resumed: the mission's duration was for all of it
+            settings = PathSettings(**{**settings.__dict__, "total_duration_s": 0.0})
+        path = plan_path(legs, position, yaw, sup.home_m, settings)
+        self._source = path
+        self._run = _MissionRun(path, now_s, passes=tuple(path.passes))
+        self.current_seq = path.passes[0].seq
+
+    def _follow_mission(self, state: VehicleState, now_s: float) -> tuple[NavigatorEvent, ...]:
+        run = self._run
+        t = now_s - run.start_s
+        position = state.position_m
+        error = _distance(position, run.path.position_at(t))
+        run.error_sq_sum += error * error
+        run.error_max_m = max(run.error_max_m, error)
+        run.samples += 1
+        events: list[NavigatorEvent] = []
+        if run.next_pass < len(run.passes):
+            target = run.passes[run.next_pass]
+            distance = _distance(position, target.position_m)
+            run.closest_m = min(run.closest_m, distance)
+            if distance <= target.acceptance_radius_m:
+                events.append(ItemReached(target.seq))
+                self._advance(run)
+            elif t > target.time_s + self.settings.item_timeout_s:
+                events.append(ItemMissed(target.seq, run.closest_m))
+                self._advance(run)
+        if run.next_pass >= len(run.passes) and t >= run.path.duration_s:
+            run.finished = True
+            events.extend(self._mission_tracking(now_s))
+        return tuple(events)
+
+    def _advance(self, run: _MissionRun) -> None:
+        run.next_pass += 1
+        run.closest_m = math.inf
+        if run.next_pass < len(run.passes):
+            self.current_seq = run.passes[run.next_pass].seq
+
+    def _mission_tracking(self, now_s: float) -> tuple[MissionTracking, ...]:
+        run = self._run
+        if run is None or run.samples == 0 or run.reported:
+            return ()
+        run.reported = True
+        return (MissionTracking(math.sqrt(run.error_sq_sum / run.samples), run.error_max_m, now_s - run.start_s),)
+
+    def mission_end(self, home_m: Vec3) -> MissionEnd:
+        """What the finished mission asks for: its last item's LAND or RTL; a landing when it ended on
+        the ground (the paper's mission ends at r9 = r1 on the ground); else HOLD (PX4 loiters)."""
+        run = self._run
+        if run is None or not run.passes:
+            return MissionEnd.HOLD
+        if run.path.end_kind is LegKind.LAND:
+            return MissionEnd.LAND
+        if run.path.end_kind is LegKind.RETURN:
+            return MissionEnd.RTL
+        if run.path.end_position_m[2] <= home_m[2] + self.settings.ground_height_m:
+            return MissionEnd.LAND
+        return MissionEnd.HOLD

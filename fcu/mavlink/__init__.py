@@ -1,0 +1,1 @@
+"""The autopilot's MAVLink edge: the only place where MAVLink messages, frames, degrees and NED meet the typed core."""

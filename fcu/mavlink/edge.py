@@ -1,0 +1,579 @@
+"""The autopilot's MAVLink edge: inbound messages to the core, the core's answers and telemetry out.
+
+One inbound switch (PX4's ``MavlinkReceiver``): COMMAND_LONG and COMMAND_INT become one
+:class:`Command` and go through one table; PARAM_* drive the typed parameter table; MISSION_*
+drive the pure mission protocol machine; supervisor requests (arm, takeoff, modes, ...) are
+queued for the autopilot's next tick and acknowledged with its replies. Everything a person should
+see becomes a STATUSTEXT (and a log line). Called on the control thread only::
+
+    requests = edge.handle_input(now_s, wall_s)       # before the autopilot's tick
+    edge.handle_output(now_s, wall_s, result, ...)    # after it: ACKs, events, telemetry
+
+MAVLink's frames and units (NED, FRD, degrees, 1e7, AMSL altitudes) exist only here and in
+:mod:`fcu.mavlink.telemetry` / :mod:`fcu.mavlink.mission_items`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, NamedTuple
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from fcu import param_store
+from fcu.core import mission_protocol as mp
+from fcu.core.autopilot import Autopilot, TickResult
+from fcu.core.mission import Mission
+from fcu.core.modes import (
+    Arm,
+    CommandResult,
+    Disarm,
+    GoTo,
+    Hold,
+    Land,
+    Mode,
+    ModeChanged,
+    Request,
+    ReturnToLaunch,
+    SetMode,
+    StartMission,
+    Takeoff,
+    landed_state,
+    mode_from_px4,
+    px4_custom_mode_from_parts,
+)
+from fcu.core.navigator import ItemMissed, ItemReached, MissionTracking
+from fcu.core.parameters import ParamType
+from fcu.mavlink.link import UdpLinks
+from fcu.mavlink.mission_items import make_validator, parse_mission
+from fcu.mavlink.telemetry import Builders, StreamTable, VehicleView
+from quadrotor.geodesy import GeoPoint, LocalFrame, yaw_enu_from_heading_ned_rad
+from quadrotor.state import VehicleState, at_rest
+
+log = logging.getLogger("fcu.mavlink")
+
+STATUSTEXT_CHARS = 50
+FORCE_DISARM_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: disarm even in the air
+MAX_MESSAGES_PER_TICK = 32  # inbound work per tick is bounded (a flood waits in the link's queue)
+GLOBAL_AMSL_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT})
+GLOBAL_RELATIVE_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
+
+
+class Command(NamedTuple):
+    """COMMAND_LONG or COMMAND_INT, as one value. For COMMAND_INT, x / y are the int fields (1e7 degrees in
+    global frames) and z is param7; for COMMAND_LONG, ``frame`` is None and x, y, z are param5..7."""
+
+    command: int
+    params: tuple[float, float, float, float]  # param1..4
+    x: float
+    y: float
+    z: float
+    frame: int | None
+    sender: mp.Peer
+
+
+@dataclass
+class EdgeStats:
+    commands: int = 0
+    unsupported_commands: int = 0
+    ignored: int = 0  # messages for other systems, or of types we do not handle
+
+
+def float_bits_of_int32(value: int) -> float:
+    """PX4's bytewise parameter encoding: the int32's bytes read as a float32."""
+    return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+
+
+def int32_of_float_bits(value: float) -> int:
+    return struct.unpack("<i", struct.pack("<f", value))[0]
+
+
+def _text(field: Any) -> str:
+    if isinstance(field, bytes):
+        field = field.decode("ascii", "replace")
+    return str(field).split("\x00", 1)[0]
+
+
+class MavlinkEdge:
+    def __init__(self, links: UdpLinks, autopilot: Autopilot, frame: LocalFrame, *,
+                 params_path: Path | None = None,
+                 forward_to_vehicle: Callable[[dict[str, float]], None] | None = None) -> None:
+        self.links = links
+        self.autopilot = autopilot
+        self.frame = frame
+        self.params = autopilot.params
+        self.params_path = params_path
+        self.forward_to_vehicle = forward_to_vehicle or (lambda values: None)
+        self.system_id, self.component_id = links.system_id, links.component_id
+        self.streams = StreamTable()
+        self.build = Builders(frame)
+        self.mission = mp.MissionProtocol(make_validator(frame))
+        self.stats = EdgeStats()
+        self.last_gcs_heartbeat_s: float | None = None  # vehicle time of the last ground-station HEARTBEAT
+        self._pending: list[tuple[Command, Request]] = []  # handed to the autopilot, waiting for its reply
+        self._pending_requests: list[Request] = []  # the requests of this tick's input
+        self._statustext_id = 0
+        self._last_heartbeat_wall_s = -math.inf
+        self._view: VehicleView | None = None
+        self._handlers: dict[str, Callable[[Any, float], None]] = {
+            "HEARTBEAT": self._on_heartbeat,
+            "COMMAND_LONG": self._on_command_long,
+            "COMMAND_INT": self._on_command_int,
+            "PARAM_REQUEST_LIST": self._on_param_request_list,
+            "PARAM_REQUEST_READ": self._on_param_request_read,
+            "PARAM_SET": self._on_param_set,
+            "MISSION_COUNT": self._on_mission_count,
+            "MISSION_ITEM_INT": self._on_mission_item,
+            "MISSION_ITEM": self._on_mission_item,
+            "MISSION_REQUEST_LIST": self._on_mission_request_list,
+            "MISSION_REQUEST_INT": self._on_mission_request,
+            "MISSION_REQUEST": self._on_mission_request,
+            "MISSION_ACK": self._on_mission_ack,
+            "MISSION_CLEAR_ALL": self._on_mission_clear_all,
+            "MISSION_SET_CURRENT": self._on_mission_set_current,
+        }
+        self._commands: dict[int, Callable[[Command, float], CommandResult | None]] = {
+            mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
+            mavlink.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
+            mavlink.MAV_CMD_NAV_LAND: lambda c, t: self._queue(c, Land()),
+            mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: lambda c, t: self._queue(c, ReturnToLaunch()),
+            mavlink.MAV_CMD_MISSION_START: self._cmd_mission_start,
+            mavlink.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
+            mavlink.MAV_CMD_DO_PAUSE_CONTINUE: self._cmd_pause_continue,
+            mavlink.MAV_CMD_DO_REPOSITION: self._cmd_reposition,
+            mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: self._cmd_set_mission_current,
+            mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_set_message_interval,
+            mavlink.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
+            mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
+            mavlink.MAV_CMD_GET_HOME_POSITION: self._cmd_get_home_position,
+            mavlink.MAV_CMD_PREFLIGHT_STORAGE: self._cmd_preflight_storage,
+        }
+
+    # ==== per tick ================================================================================
+
+    def handle_input(self, now_s: float, wall_s: float) -> list[Request]:
+        """Handle what arrived (at most ``MAX_MESSAGES_PER_TICK``); the supervisor requests among it."""
+        self._pending_requests = []
+        for received in self.links.receive(MAX_MESSAGES_PER_TICK):
+            message = received.message
+            handler = self._handlers.get(message.get_type())
+            if handler is None or not self._for_us(message):
+                self.stats.ignored += 1
+                continue
+            try:
+                handler(message, now_s)
+            except Exception:  # a message we mishandle must never stop the autopilot
+                log.exception("error handling %s; ignored", message.get_type())
+        self._mission_outputs(self.mission.poll(now_s))
+        return self._pending_requests
+
+    def handle_output(self, now_s: float, wall_s: float, result: TickResult, state: VehicleState,
+                      state_valid: bool, loop_load: float) -> None:
+        """The tick's replies and events out, the mission's current item in step, telemetry when due."""
+        pending, self._pending = self._pending, []
+        for (command, _), reply in zip(pending, result.replies):
+            self._ack(command, reply.result)
+            if reply.result != CommandResult.ACCEPTED:
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, reply.reason)
+        for event in result.events:
+            self._on_event(event)
+        navigator_seq = self.autopilot.navigator.current_seq
+        if navigator_seq != self.mission.current_seq and navigator_seq < len(self.mission.items()):
+            for out in self.mission.set_current(now_s, navigator_seq):
+                if isinstance(out, mp.SendCurrent):
+                    self._send_mission_current()
+        streams = self.streams.due(now_s, wall_s)
+        heartbeat_late = wall_s - self._last_heartbeat_wall_s > 1.0
+        if streams or heartbeat_late:
+            view = self._view = self.view(now_s, state, state_valid, result, loop_load)
+            for spec in streams:
+                self._send_stream(spec.build, view, wall_s)
+            if heartbeat_late and not any(s.build == "heartbeat" for s in streams):
+                self._send_stream("heartbeat", view, wall_s)
+
+    def service_without_vehicle(self, wall_s: float) -> None:
+        """No vehicle state (the vehicle process is gone, silent or not yet there): keep the heartbeat going at
+        1 Hz wall, reporting CRITICAL, so a ground station sees the autopilot and why it cannot fly."""
+        if wall_s - self._last_heartbeat_wall_s <= 1.0:
+            return
+        if self._view is None:
+            self._view = self.view(0.0, at_rest(tuple(self.autopilot.supervisor.home_m)), False,
+                                   TickResult((0.0, 0.0, 0.0, 0.0), False, (), ()), 0.0)
+        else:
+            self._view = dataclasses.replace(self._view, state_valid=False)
+        self._send_stream("heartbeat", self._view, wall_s)
+
+    # ==== telemetry ===============================================================================
+
+    def view(self, now_s: float, state: VehicleState, state_valid: bool, result: TickResult,
+             loop_load: float) -> VehicleView:
+        ap = self.autopilot
+        sup = ap.supervisor
+        items = self.mission.items()
+        if not items:
+            mission_state = mavlink.MISSION_STATE_NO_MISSION
+        elif sup.mode is Mode.MISSION:
+            mission_state = mavlink.MISSION_STATE_ACTIVE
+        elif ap.navigator.mission_finished:
+            mission_state = mavlink.MISSION_STATE_COMPLETE
+        else:
+            mission_state = mavlink.MISSION_STATE_NOT_STARTED
+        flying = sup.mode not in (Mode.DISARMED, Mode.IDLE)
+        return VehicleView(
+            time_s=now_s, state=state, state_valid=state_valid,
+            reference=ap.loop.reference if flying else None, mode=sup.mode, landed_state=landed_state(sup),
+            failsafe=sup.last_reason.startswith("Failsafe") and flying, home_m=tuple(sup.home_m),
+            rotor_speed_rad_s=tuple(result.rotor_speed_rad_s), rotor_speed_max_rad_s=ap.vehicle.rotor_speed_max_rad_s,
+            mission_seq=self.mission.current_seq, mission_total=len(items), mission_state=mission_state,
+            loop_load=loop_load)
+
+    def _send_stream(self, build: str, view: VehicleView, wall_s: float) -> None:
+        self.links.send(getattr(self.build, build)(view))
+        if build == "heartbeat":
+            self._last_heartbeat_wall_s = wall_s
+
+    def _can_send_once(self, message_id: int) -> bool:
+        if message_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            return True
+        return self.streams.knows(message_id) and self._view is not None
+
+    def _send_once(self, message_id: int) -> bool:
+        """REQUEST_MESSAGE and friends: one message now (streams need a first vehicle state)."""
+        if not self._can_send_once(message_id):
+            return False
+        if message_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            self.links.send(self.build.autopilot_version(self.system_id))
+        else:
+            self.links.send(getattr(self.build, self.streams.specs[message_id].build)(self._view))
+        return True
+
+    def reject_requests(self, reason: str) -> None:
+        """No vehicle state to tick the autopilot with: every queued request is answered at once."""
+        for command, _ in self._pending:
+            self._ack(command, CommandResult.TEMPORARILY_REJECTED)
+        if self._pending:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, reason)
+        self._pending = []
+
+    # ==== STATUSTEXT ==============================================================================
+
+    def statustext(self, severity: int, text: str) -> None:
+        """STATUSTEXT, in 50-character chunks sharing an id when longer (MAVLink 2), and a log line."""
+        log.log(logging.WARNING if severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO, "%s", text)
+        data = text.encode("ascii", "replace")
+        if len(data) <= STATUSTEXT_CHARS:
+            self.links.send(mavlink.MAVLink_statustext_message(severity, data))
+            return
+        self._statustext_id = self._statustext_id % 65535 + 1
+        for chunk_seq, start in enumerate(range(0, len(data), STATUSTEXT_CHARS)):
+            chunk = data[start:start + STATUSTEXT_CHARS]
+            self.links.send(mavlink.MAVLink_statustext_message(severity, chunk, self._statustext_id, chunk_seq))
+
+    def _on_event(self, event: Any) -> None:
+        if isinstance(event, ModeChanged):
+            failsafe = event.reason.startswith("Failsafe")
+            self.statustext(mavlink.MAV_SEVERITY_CRITICAL if failsafe else mavlink.MAV_SEVERITY_INFO, event.reason)
+        elif isinstance(event, ItemReached):
+            self.links.send(mavlink.MAVLink_mission_item_reached_message(event.seq))
+            log.info("mission item %d reached", event.seq)
+        elif isinstance(event, ItemMissed):
+            self.statustext(mavlink.MAV_SEVERITY_WARNING,
+                            f"Mission item {event.seq} missed (closest {event.closest_m:.1f} m)")
+        elif isinstance(event, MissionTracking):
+            self.statustext(mavlink.MAV_SEVERITY_INFO, f"Mission tracking: RMS {event.rms_error_m:.3f} m, "
+                            f"max {event.max_error_m:.3f} m over {event.duration_s:.1f} s")
+
+    # ==== inbound helpers =========================================================================
+
+    def _for_us(self, message: Any) -> bool:
+        system = getattr(message, "target_system", 0)
+        component = getattr(message, "target_component", 0)
+        return system in (0, self.system_id) and component in (0, self.component_id)
+
+    @staticmethod
+    def _peer(message: Any) -> mp.Peer:
+        return mp.Peer(message.get_srcSystem(), message.get_srcComponent())
+
+    def _on_heartbeat(self, message: Any, now_s: float) -> None:
+        if message.type == mavlink.MAV_TYPE_GCS:
+            self.last_gcs_heartbeat_s = now_s
+
+    # ==== commands ================================================================================
+
+    def _on_command_long(self, m: Any, now_s: float) -> None:
+        self._command(Command(m.command, (m.param1, m.param2, m.param3, m.param4), m.param5, m.param6, m.param7, None,
+                              self._peer(m)), now_s)
+
+    def _on_command_int(self, m: Any, now_s: float) -> None:
+        self._command(Command(m.command, (m.param1, m.param2, m.param3, m.param4), m.x, m.y, m.z, m.frame,
+                              self._peer(m)), now_s)
+
+    def _command(self, command: Command, now_s: float) -> None:
+        self.stats.commands += 1
+        handler = self._commands.get(command.command)
+        if handler is None:
+            self.stats.unsupported_commands += 1
+            self._ack(command, CommandResult.UNSUPPORTED)
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Command {command.command} not supported")
+            return
+        result = handler(command, now_s)
+        if result is not None:  # None: queued for the autopilot, acknowledged with its reply
+            self._ack(command, result)
+
+    def _ack(self, command: Command, result: CommandResult) -> None:
+        self.links.send(mavlink.MAVLink_command_ack_message(command.command, int(result), 0, 0, command.sender.system,
+                                                            command.sender.component))
+
+    def _queue(self, command: Command, request: Request) -> None:
+        self._pending.append((command, request))
+        self._pending_requests.append(request)
+
+    def _refuse(self, command: Command, result: CommandResult, reason: str) -> CommandResult:
+        self.statustext(mavlink.MAV_SEVERITY_WARNING, reason)
+        return result
+
+    def _cmd_arm_disarm(self, c: Command, now_s: float) -> CommandResult | None:
+        arm = c.params[0]
+        if arm == 1.0:
+            return self._queue(c, Arm())
+        if arm == 0.0:
+            return self._queue(c, Disarm(force=c.params[1] == FORCE_DISARM_MAGIC))
+        return self._refuse(c, CommandResult.DENIED, f"Arm/disarm: param1 must be 0 or 1, got {arm!r}")
+
+    def _home_amsl_m(self) -> float:
+        return self.frame.geodetic_from_enu(tuple(self.autopilot.supervisor.home_m)).alt_amsl_m
+
+    def _altitude_above_home_m(self, c: Command, value: float) -> float | None:
+        """A command's altitude: AMSL for COMMAND_LONG and global frames, relative in relative frames."""
+        if not math.isfinite(value):
+            return None
+        if c.frame in GLOBAL_RELATIVE_FRAMES:
+            return value
+        return value - self._home_amsl_m()
+
+    def _cmd_takeoff(self, c: Command, now_s: float) -> CommandResult | None:
+        return self._queue(c, Takeoff(self._altitude_above_home_m(c, c.z)))
+
+    def _cmd_mission_start(self, c: Command, now_s: float) -> CommandResult | None:
+        first = c.params[0]
+        if math.isfinite(first) and first > 0:
+            if not self._set_mission_current(int(first), now_s):
+                return self._refuse(c, CommandResult.DENIED, f"Mission start: no item {int(first)}")
+        return self._queue(c, StartMission())
+
+    def _cmd_set_mode(self, c: Command, now_s: float) -> CommandResult | None:
+        base, main, sub = c.params[0], c.params[1], c.params[2]
+        if not all(math.isfinite(v) for v in (base, main, sub)):
+            return self._refuse(c, CommandResult.DENIED, "Mode change: mode not finite")
+        mode = mode_from_px4(int(base), px4_custom_mode_from_parts(int(main), int(sub)))
+        if mode is None:
+            return self._refuse(c, CommandResult.UNSUPPORTED, f"Mode {int(main)}.{int(sub)} not supported")
+        return self._queue(c, SetMode(mode))
+
+    def _cmd_pause_continue(self, c: Command, now_s: float) -> CommandResult | None:
+        return self._queue(c, StartMission() if c.params[0] == 1.0 else Hold())
+
+    def _cmd_reposition(self, c: Command, now_s: float) -> CommandResult | None:
+        here = self.autopilot.supervisor.target_position_m or (0.0, 0.0, 0.0)
+        position = self._view.state.position_m if self._view is not None else here
+        if c.frame is None:
+            lat, lon = c.x, c.y
+        else:
+            lat, lon = c.x * 1e-7, c.y * 1e-7
+        east, north = position[0], position[1]
+        if math.isfinite(lat) and math.isfinite(lon) and not (lat == 0 and lon == 0):
+            if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+                return self._refuse(c, CommandResult.DENIED, "Reposition: latitude/longitude out of range")
+            east, north, _ = self.frame.enu_from_geodetic(GeoPoint(lat, lon, self.frame.origin.alt_amsl_m))
+        altitude = self._altitude_above_home_m(c, c.z)
+        up = position[2] if altitude is None else self.autopilot.supervisor.home_m[2] + altitude
+        yaw_deg = c.params[3]
+        yaw = yaw_enu_from_heading_ned_rad(math.radians(yaw_deg)) if math.isfinite(yaw_deg) else None
+        return self._queue(c, GoTo((east, north, up), yaw))
+
+    def _set_mission_current(self, seq: int, now_s: float) -> bool:
+        outputs = self.mission.set_current(now_s, seq)
+        self._mission_outputs(outputs)
+        return any(isinstance(o, mp.CurrentChanged) for o in outputs)
+
+    def _cmd_set_mission_current(self, c: Command, now_s: float) -> CommandResult:
+        seq = c.params[0]
+        if not math.isfinite(seq) or not self._set_mission_current(int(seq), now_s):
+            return CommandResult.DENIED
+        return CommandResult.ACCEPTED
+
+    def _cmd_set_message_interval(self, c: Command, now_s: float) -> CommandResult:
+        message_id, interval_us = c.params[0], c.params[1]
+        if not (math.isfinite(message_id) and self.streams.knows(int(message_id))):
+            return CommandResult.UNSUPPORTED
+        return CommandResult.ACCEPTED if self.streams.set_interval(int(message_id), interval_us) else CommandResult.DENIED
+
+    def _cmd_request_message(self, c: Command, now_s: float) -> CommandResult | None:
+        message_id = int(c.params[0]) if math.isfinite(c.params[0]) else -1
+        if not self._can_send_once(message_id):
+            return CommandResult.UNSUPPORTED
+        self._ack(c, CommandResult.ACCEPTED)  # PX4 acknowledges first, then sends
+        self._send_once(message_id)
+        return None
+
+    def _cmd_request_capabilities(self, c: Command, now_s: float) -> CommandResult:
+        self._send_once(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        return CommandResult.ACCEPTED
+
+    def _cmd_get_home_position(self, c: Command, now_s: float) -> CommandResult:
+        return CommandResult.ACCEPTED if self._send_once(mavlink.MAVLINK_MSG_ID_HOME_POSITION) else \
+            CommandResult.TEMPORARILY_REJECTED
+
+    def _cmd_preflight_storage(self, c: Command, now_s: float) -> CommandResult:
+        action = c.params[0]
+        if action == 1.0:  # write: every accepted set is saved already
+            return CommandResult.ACCEPTED
+        if action == 0.0:  # read back what is stored
+            self.load_parameters()
+            return CommandResult.ACCEPTED
+        return CommandResult.UNSUPPORTED
+
+    # ==== parameters ==============================================================================
+
+    def load_parameters(self) -> None:
+        """Load the stored parameters, if any (at start, and for PREFLIGHT_STORAGE read)."""
+        if self.params_path is None or not self.params_path.exists():
+            return
+        try:
+            problems = param_store.load_into(self.params, self.params_path)
+        except param_store.ParamStoreError as exc:
+            log.warning("parameters not loaded: %s", exc)
+            return
+        for problem in problems:
+            log.warning("parameter store: %s", problem)
+        self.autopilot.apply_parameters()
+        if self.params.get("SIM_DIST_AMP") > 0.0:  # a stored disturbance; else the vehicle keeps its own
+            self.forward_to_vehicle(self.params.forwarded_to_vehicle())
+
+    def _param_value(self, name: str) -> Any:
+        spec = self.params.spec(name)
+        value = self.params.get(name)
+        wire = float_bits_of_int32(int(value)) if spec.type is ParamType.INT32 else float(value)
+        return mavlink.MAVLink_param_value_message(name.encode("ascii"), wire, int(spec.type), len(self.params),
+                                                   self.params.index_of(name))
+
+    def _on_param_request_list(self, m: Any, now_s: float) -> None:
+        for name in self.params.names:
+            self.links.send(self._param_value(name))
+
+    def _on_param_request_read(self, m: Any, now_s: float) -> None:
+        name = _text(m.param_id)
+        if m.param_index >= 0:
+            if m.param_index >= len(self.params):
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, f"No parameter with index {m.param_index}")
+                return
+            name = self.params.name_at(m.param_index)
+        elif name not in self.params:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Unknown parameter {name}")
+            return
+        self.links.send(self._param_value(name))
+
+    def _on_param_set(self, m: Any, now_s: float) -> None:
+        name = _text(m.param_id)
+        if name not in self.params:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Unknown parameter {name}")
+            return
+        spec = self.params.spec(name)
+        if m.param_type != spec.type:
+            reason = f"{name}: wrong type {m.param_type}, is {spec.type.name}"
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, reason)
+            self.links.send(self._param_value(name))
+            return
+        value: float = int32_of_float_bits(m.param_value) if spec.type is ParamType.INT32 else m.param_value
+        result = self.params.set(name, value, on_ground=self.autopilot.supervisor.mode in (Mode.DISARMED, Mode.IDLE))
+        if result.accepted:
+            self.autopilot.apply_parameters()
+            if spec.to_vehicle:
+                self.forward_to_vehicle(self.params.forwarded_to_vehicle())
+            self._save_parameters()
+        else:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, result.reason)
+        self.links.send(self._param_value(name))
+
+    def _save_parameters(self) -> None:
+        if self.params_path is None:
+            return
+        try:
+            param_store.save_atomic(self.params_path, self.params.snapshot())
+        except OSError as exc:
+            self.statustext(mavlink.MAV_SEVERITY_ERROR, f"Parameters not saved: {exc.strerror}")
+
+    # ==== missions ================================================================================
+
+    def _on_mission_count(self, m: Any, now_s: float) -> None:
+        self._mission_outputs(self.mission.on_count(now_s, self._peer(m), m.count, m.mission_type))
+
+    def _on_mission_item(self, m: Any, now_s: float) -> None:
+        int_form = m.get_type() == "MISSION_ITEM_INT"
+        item = mp.MissionItem(seq=m.seq, frame=m.frame, command=m.command, current=m.current,
+                              autocontinue=m.autocontinue, param1=m.param1, param2=m.param2, param3=m.param3,
+                              param4=m.param4, x=m.x, y=m.y, z=m.z, mission_type=m.mission_type, int_form=int_form)
+        self._mission_outputs(self.mission.on_item(now_s, self._peer(m), item))
+
+    def _on_mission_request_list(self, m: Any, now_s: float) -> None:
+        self._mission_outputs(self.mission.on_request_list(now_s, self._peer(m), m.mission_type))
+
+    def _on_mission_request(self, m: Any, now_s: float) -> None:
+        int_form = m.get_type() == "MISSION_REQUEST_INT"
+        self._mission_outputs(self.mission.on_request(now_s, self._peer(m), m.seq, m.mission_type, int_form))
+
+    def _on_mission_ack(self, m: Any, now_s: float) -> None:
+        self._mission_outputs(self.mission.on_ack(now_s, self._peer(m), m.type, m.mission_type))
+
+    def _on_mission_clear_all(self, m: Any, now_s: float) -> None:
+        self._mission_outputs(self.mission.on_clear_all(now_s, self._peer(m), m.mission_type))
+
+    def _on_mission_set_current(self, m: Any, now_s: float) -> None:
+        self._mission_outputs(self.mission.on_set_current(now_s, m.seq))
+
+    def _send_mission_current(self) -> None:
+        if self._view is not None:
+            self.links.send(self.build.mission_current(self._view))
+        else:
+            self.links.send(mavlink.MAVLink_mission_current_message(self.mission.current_seq, len(self.mission.items())))
+
+    def _mission_outputs(self, outputs: mp.Outputs) -> None:
+        for out in outputs:
+            if isinstance(out, mp.SendRequest):
+                cls = mavlink.MAVLink_mission_request_int_message if out.int_form else mavlink.MAVLink_mission_request_message
+                self.links.send(cls(out.target_system, out.target_component, out.seq, out.mission_type))
+            elif isinstance(out, mp.SendAck):
+                self.links.send(mavlink.MAVLink_mission_ack_message(out.target_system, out.target_component,
+                                                                    int(out.result), out.mission_type))
+            elif isinstance(out, mp.SendCount):
+                self.links.send(mavlink.MAVLink_mission_count_message(out.target_system, out.target_component,
+                                                                      out.count, out.mission_type))
+            elif isinstance(out, mp.SendItem):
+                i = out.item
+                cls = mavlink.MAVLink_mission_item_int_message if out.int_form else mavlink.MAVLink_mission_item_message
+                self.links.send(cls(out.target_system, out.target_component, i.seq, i.frame, i.command, i.current,
+                                    i.autocontinue, i.param1, i.param2, i.param3, i.param4, i.x, i.y, i.z,
+                                    i.mission_type))
+            elif isinstance(out, mp.SendCurrent):
+                self._send_mission_current()
+            elif isinstance(out, mp.MissionReplaced):
+                if out.mission_type == mp.MissionType.MISSION:
+                    mission = parse_mission(out.items, self.frame)
+                    self.autopilot.set_mission(mission)
+                    self.statustext(mavlink.MAV_SEVERITY_INFO, f"Mission accepted: {len(out.items)} items")
+            elif isinstance(out, mp.MissionCleared):
+                if out.mission_type == mp.MissionType.MISSION:
+                    self.autopilot.set_mission(Mission())
+                    log.info("mission cleared")
+            elif isinstance(out, mp.CurrentChanged):
+                self.autopilot.set_current(out.seq)
+            elif isinstance(out, mp.Rejected):
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, out.reason)
+            elif isinstance(out, mp.Ignored):
+                log.debug("mission protocol: %s", out.reason)

@@ -1,0 +1,207 @@
+"""The autopilot's UDP links: sockets on 127.0.0.1, a receiver thread, MAVLink 2 framing.
+
+Like PX4 SITL, an ``udpout`` endpoint sends from the autopilot's own (ephemeral) port to a ground
+station's port (14550) or an API's (14540 + instance) and answers whoever replies; an ``udpin``
+endpoint listens on a port and answers whoever sends to it. Every outgoing message goes to every
+known peer of every link (MAVLink messages carry their targets).
+
+The receiver thread only parses (pymavlink, one parser per sender address so interleaved senders
+never mix their bytes) and appends to a bounded queue; the control thread takes at most a given
+number of messages per tick (:meth:`UdpLinks.receive`), so a flood costs bounded time per tick and
+drops the oldest, counted. Frames that fail their CRC or do not parse are counted and dropped.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import select
+import socket
+import threading
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+from pymavlink.dialects.v20 import common as mavlink
+
+log = logging.getLogger("fcu.mavlink")
+
+LOOPBACK = "127.0.0.1"
+_LOOPBACK_NAMES = {"127.0.0.1", "localhost"}
+MAX_PEERS_PER_LINK = 8  # peers answered per link (the most recent senders)
+MAX_DATAGRAM = 65535
+
+
+class LinkError(ValueError):
+    """An endpoint that cannot be used (not loopback, bad port, malformed URL)."""
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    """``udpin:127.0.0.1:PORT`` (listen there) or ``udpout:127.0.0.1:PORT`` (send there from our own port)."""
+
+    mode: str
+    port: int
+    host: str = LOOPBACK
+
+    def url(self) -> str:
+        return f"{self.mode}:{self.host}:{self.port}"
+
+
+def parse_endpoint(url: str) -> Endpoint:
+    """``udpin:HOST:PORT`` / ``udpout:HOST:PORT`` (also ``udpin://HOST:PORT``); HOST must be loopback."""
+    text = url.strip().replace("://", ":")
+    parts = text.split(":")
+    if len(parts) != 3 or parts[0] not in ("udpin", "udpout"):
+        raise LinkError(f"MAVLink endpoint {url!r}: expected udpin:127.0.0.1:PORT or udpout:127.0.0.1:PORT")
+    mode, host, port_text = parts
+    if host not in _LOOPBACK_NAMES:
+        raise LinkError(f"MAVLink endpoint {url!r}: only 127.0.0.1 is allowed (loopback only)")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise LinkError(f"MAVLink endpoint {url!r}: port {port_text!r} is not a number") from None
+    if not 1 <= port <= 65535:
+        raise LinkError(f"MAVLink endpoint {url!r}: port {port} outside 1..65535")
+    return Endpoint(mode, port)
+
+
+class Received(NamedTuple):
+    link: int  # index of the link it came in on
+    message: Any  # a pymavlink message
+
+
+@dataclass
+class LinkStats:
+    received: int = 0
+    bad_frames: int = 0  # CRC errors and unparsable bytes
+    dropped: int = 0  # queue full (flood): the oldest went
+    sent: int = 0
+    send_errors: int = 0
+
+
+class _Link:
+    def __init__(self, endpoint: Endpoint) -> None:
+        self.endpoint = endpoint
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setblocking(False)
+        if endpoint.mode == "udpin":
+            self.sock.bind((LOOPBACK, endpoint.port))
+            self.peers: list[tuple[str, int]] = []
+        else:
+            self.sock.bind((LOOPBACK, 0))
+            self.peers = [(LOOPBACK, endpoint.port)]
+        self.parsers: dict[tuple[str, int], mavlink.MAVLink] = {}
+
+    @property
+    def local_port(self) -> int:
+        return self.sock.getsockname()[1]
+
+    def heard_from(self, address: tuple[str, int]) -> None:
+        if address in self.peers:
+            return
+        self.peers.append(address)
+        if len(self.peers) > MAX_PEERS_PER_LINK:
+            keep_target = self.endpoint.mode == "udpout"
+            del self.peers[1 if keep_target else 0]
+
+
+class UdpLinks:
+    """All MAVLink endpoints of one autopilot, sending as (``system_id``, ``component_id``)."""
+
+    def __init__(self, endpoints: list[Endpoint], system_id: int, component_id: int = 1,
+                 queue_capacity: int = 4096) -> None:
+        self.system_id = system_id
+        self.component_id = component_id
+        self.stats = LinkStats()
+        self._links = [_Link(e) for e in endpoints]
+        self._encoder = mavlink.MAVLink(None, system_id, component_id)
+        self._queue: collections.deque[Received] = collections.deque(maxlen=queue_capacity)
+        self._send_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._receive_loop, name="mavlink-rx", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(1.0)
+        for link in self._links:
+            link.sock.close()
+
+    def describe(self) -> str:
+        return " ".join(f"{link.endpoint.url()}(from :{link.local_port})" for link in self._links)
+
+    # ---- sending (control thread) -------------------------------------------------------------
+
+    def send(self, message: Any) -> None:
+        """Pack once (next sequence number) and send to every peer of every link."""
+        with self._send_lock:
+            frame = message.pack(self._encoder)
+            for link in self._links:
+                for peer in link.peers:
+                    try:
+                        link.sock.sendto(frame, peer)
+                        self.stats.sent += 1
+                    except OSError:  # a peer that went away (ICMP unreachable) or a full buffer
+                        self.stats.send_errors += 1
+
+    # ---- receiving -----------------------------------------------------------------------------
+
+    def receive(self, max_messages: int) -> list[Received]:
+        """Up to ``max_messages`` received messages, oldest first."""
+        queue = self._queue
+        out = []
+        while queue and len(out) < max_messages:
+            out.append(queue.popleft())
+        return out
+
+    def pending(self) -> int:
+        return len(self._queue)
+
+    def _receive_loop(self) -> None:
+        socks = {link.sock: i for i, link in enumerate(self._links)}
+        while not self._stop.is_set():
+            try:
+                readable, _, _ = select.select(list(socks), [], [], 0.2)
+            except (OSError, ValueError):  # closed under us at shutdown
+                return
+            for sock in readable:
+                index = socks[sock]
+                while True:
+                    try:
+                        data, address = sock.recvfrom(MAX_DATAGRAM)
+                    except (BlockingIOError, InterruptedError):
+                        break
+                    except OSError:  # ICMP port unreachable from a peer that left
+                        break
+                    self._parse(index, data, address)
+
+    def _parse(self, index: int, data: bytes, address: tuple[str, int]) -> None:
+        link = self._links[index]
+        parser = link.parsers.get(address)
+        if parser is None:
+            if len(link.parsers) >= 64:  # do not let spoofed source ports grow this without bound
+                link.parsers.clear()
+            parser = link.parsers[address] = mavlink.MAVLink(None, self.system_id, self.component_id)
+            parser.robust_parsing = True
+        try:
+            messages = parser.parse_buffer(data) or []
+        except Exception:  # pymavlink raises on some malformed payloads despite robust parsing
+            self.stats.bad_frames += 1
+            parser.buf = bytearray()
+            parser.buf_index = 0
+            return
+        good = False
+        for message in messages:
+            if message.get_type() == "BAD_DATA":
+                self.stats.bad_frames += 1
+                continue
+            good = True
+            self.stats.received += 1
+            if len(self._queue) == self._queue.maxlen:
+                self.stats.dropped += 1
+            self._queue.append(Received(index, message))
+        if good:
+            link.heard_from(address)

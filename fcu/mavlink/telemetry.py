@@ -1,0 +1,250 @@
+"""Outbound telemetry: what the vehicle looks like to a ground station, one builder per message.
+
+The node fills a :class:`VehicleView` (ENU/FLU, SI, as the core knows it); the builders here are
+the only place that turns it into MAVLink's NED/FRD frames, degrees x 1e7, millimetres and
+centidegrees. :class:`StreamTable` keeps each stream's interval on vehicle time (changed by
+MAV_CMD_SET_MESSAGE_INTERVAL) and, so a lockstep run far faster than real time does not flood a
+ground station, never sends a stream faster than its interval in wall time either.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from fcu.core.modes import LandedState, Mode, px4_base_mode, px4_custom_mode
+from fcu.core.trajectory import TrajectorySample
+from quadrotor.geodesy import LocalFrame, heading_ned_from_yaw_enu_rad, ned_from_enu
+from quadrotor.rotation import quat_from_rotation, rotation_from_quat
+from quadrotor.state import VehicleState
+from quadrotor.vec import Mat3
+
+# Capabilities we really have (AUTOPILOT_VERSION): no fence, no rally, no FTP, no offboard setpoints.
+CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE  # INT32 values travel bit for bit, as PX4's
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+)
+FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255  # 0.1.0, release (PX4's packing)
+
+
+@dataclass(frozen=True)
+class VehicleView:
+    """One instant of the vehicle for telemetry. ENU [m], [m/s]; attitude body FLU -> world ENU."""
+
+    time_s: float  # vehicle time since the vehicle started
+    state: VehicleState
+    state_valid: bool
+    reference: TrajectorySample | None  # what the loop tracks now (None on the ground)
+    mode: Mode
+    landed_state: LandedState
+    failsafe: bool  # a failsafe is acting (system status CRITICAL)
+    home_m: tuple[float, float, float]
+    rotor_speed_rad_s: tuple[float, float, float, float]
+    rotor_speed_max_rad_s: float
+    mission_seq: int
+    mission_total: int
+    mission_state: int  # MISSION_STATE
+    loop_load: float  # share of the tick budget the loop used [0, 1]
+
+
+# FLU body -> FRD body and ENU world -> NED world are both axis flips: R_ned_frd = T R_enu_flu B.
+def _ned_frd(r: Mat3) -> Mat3:
+    a, b, c, d, e, f, g, h, i = r
+    # rows of ENU->NED: (0 1 0), (1 0 0), (0 0 -1); columns of FRD->FLU: diag(1, -1, -1)
+    return Mat3(d, -e, -f, a, -b, -c, -g, h, i)
+
+
+def attitude_ned(state: VehicleState) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """(roll, pitch, yaw) Z-Y-X [rad] and quaternion (w, x, y, z) of the FRD body in NED, MAVLink's convention."""
+    r = _ned_frd(rotation_from_quat(state.attitude))
+    roll = math.atan2(r.m32, r.m33)
+    pitch = -math.asin(max(-1.0, min(1.0, r.m31)))
+    yaw = math.atan2(r.m21, r.m11)
+    return (roll, pitch, yaw), tuple(quat_from_rotation(r))
+
+
+def rates_frd(state: VehicleState) -> tuple[float, float, float]:
+    p, q, r = state.body_rate_rad_s
+    return p, -q, -r
+
+
+def _ms(view: VehicleView) -> int:
+    return int(view.time_s * 1000.0) & 0xFFFFFFFF
+
+
+def _us(view: VehicleView) -> int:
+    return int(view.time_s * 1e6)
+
+
+class Builders:
+    """One method per streamed message; ``frame`` links ENU to geodetic coordinates."""
+
+    def __init__(self, frame: LocalFrame) -> None:
+        self.frame = frame
+
+    def heartbeat(self, v: VehicleView) -> Any:
+        if v.failsafe or not v.state_valid:
+            status = mavlink.MAV_STATE_CRITICAL
+        elif v.mode in (Mode.DISARMED, Mode.IDLE):
+            status = mavlink.MAV_STATE_STANDBY
+        else:
+            status = mavlink.MAV_STATE_ACTIVE
+        return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                                                 px4_base_mode(v.mode), px4_custom_mode(v.mode), status, 3)
+
+    def attitude(self, v: VehicleView) -> Any:
+        (roll, pitch, yaw), _ = attitude_ned(v.state)
+        return mavlink.MAVLink_attitude_message(_ms(v), roll, pitch, yaw, *rates_frd(v.state))
+
+    def attitude_quaternion(self, v: VehicleView) -> Any:
+        _, q = attitude_ned(v.state)
+        return mavlink.MAVLink_attitude_quaternion_message(_ms(v), *q, *rates_frd(v.state))
+
+    def local_position_ned(self, v: VehicleView) -> Any:
+        return mavlink.MAVLink_local_position_ned_message(_ms(v), *ned_from_enu(v.state.position_m),
+                                                          *ned_from_enu(v.state.velocity_m_s))
+
+    def _global(self, v: VehicleView):
+        point = self.frame.geodetic_from_enu(tuple(v.state.position_m))
+        return round(point.lat_deg * 1e7), round(point.lon_deg * 1e7), round(point.alt_amsl_m * 1000.0)
+
+    def global_position_int(self, v: VehicleView) -> Any:
+        lat, lon, alt = self._global(v)
+        relative_mm = round((v.state.position_m[2] - v.home_m[2]) * 1000.0)
+        vn, ve, vd = ned_from_enu(v.state.velocity_m_s)
+        heading = math.degrees(attitude_ned(v.state)[0][2]) % 360.0
+        return mavlink.MAVLink_global_position_int_message(_ms(v), lat, lon, alt, relative_mm, round(vn * 100),
+                                                           round(ve * 100), round(vd * 100), round(heading * 100) % 36000)
+
+    def gps_raw_int(self, v: VehicleView) -> Any:
+        lat, lon, alt = self._global(v)
+        vn, ve, _ = ned_from_enu(v.state.velocity_m_s)
+        speed = math.hypot(vn, ve)
+        course = math.degrees(math.atan2(ve, vn)) % 360.0 if speed > 0.1 else 0.0
+        return mavlink.MAVLink_gps_raw_int_message(_us(v), mavlink.GPS_FIX_TYPE_3D_FIX, lat, lon, alt, 70, 100,
+                                                   round(speed * 100), round(course * 100) % 36000, 16)
+
+    def home_position(self, v: VehicleView) -> Any:
+        home = self.frame.geodetic_from_enu(v.home_m)
+        x, y, z = ned_from_enu(v.home_m)
+        return mavlink.MAVLink_home_position_message(round(home.lat_deg * 1e7), round(home.lon_deg * 1e7),
+                                                     round(home.alt_amsl_m * 1000.0), x, y, z, (1.0, 0.0, 0.0, 0.0),
+                                                     0.0, 0.0, 0.0, _us(v))
+
+    def sys_status(self, v: VehicleView) -> Any:
+        sensors = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                   | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+                   | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+                   | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+        health = sensors if v.state_valid else 0
+        load = max(0, min(1000, round(v.loop_load * 1000)))
+        return mavlink.MAVLink_sys_status_message(sensors, sensors, health, load, 16800, -1, -1, 0, 0, 0, 0, 0, 0)
+
+    def extended_sys_state(self, v: VehicleView) -> Any:
+        return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, int(v.landed_state))
+
+    def mission_current(self, v: VehicleView) -> Any:
+        return mavlink.MAVLink_mission_current_message(v.mission_seq, v.mission_total, v.mission_state)
+
+    def position_target_local_ned(self, v: VehicleView) -> Any:
+        ref = v.reference
+        if ref is None:  # on the ground: the target is where the vehicle is
+            p, vel, acc, yaw_enu, rate = v.state.position_m, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None, 0.0
+        else:
+            p, vel, acc, yaw_enu, rate = ref.position, ref.velocity, ref.acceleration, ref.yaw_rad, ref.yaw_rate_rad_s
+        yaw = attitude_ned(v.state)[0][2] if yaw_enu is None else heading_ned_from_yaw_enu_rad(yaw_enu)
+        return mavlink.MAVLink_position_target_local_ned_message(_ms(v), mavlink.MAV_FRAME_LOCAL_NED, 0,
+                                                                 *ned_from_enu(p), *ned_from_enu(vel),
+                                                                 *ned_from_enu(acc), yaw, -rate)
+
+    def servo_output_raw(self, v: VehicleView) -> Any:
+        top = v.rotor_speed_max_rad_s
+        pwm = [1000 + round(1000.0 * max(0.0, min(1.0, w / top))) for w in v.rotor_speed_rad_s]
+        return mavlink.MAVLink_servo_output_raw_message(_us(v) & 0xFFFFFFFF, 0, *pwm, 0, 0, 0, 0)
+
+    def actuator_output_status(self, v: VehicleView) -> Any:
+        return mavlink.MAVLink_actuator_output_status_message(_us(v), 4, [*v.rotor_speed_rad_s] + [0.0] * 28)
+
+    def autopilot_version(self, system_id: int) -> Any:
+        return mavlink.MAVLink_autopilot_version_message(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8,
+                                                         [0] * 8, 0, 0, 0x5153_0000 + system_id)
+
+
+@dataclass(frozen=True)
+class StreamSpec:
+    message_id: int
+    default_hz: float
+    build: str  # the Builders method
+
+
+STREAMS: tuple[StreamSpec, ...] = (
+    StreamSpec(mavlink.MAVLINK_MSG_ID_HEARTBEAT, 1.0, "heartbeat"),
+    StreamSpec(mavlink.MAVLINK_MSG_ID_ATTITUDE, 50.0, "attitude"),
+    StreamSpec(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50.0, "local_position_ned"),
+    StreamSpec(mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 10.0, "attitude_quaternion"),
+    StreamSpec(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 10.0, "global_position_int"),
+    StreamSpec(mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 5.0, "gps_raw_int"),
+    StreamSpec(mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0.5, "home_position"),
+    StreamSpec(mavlink.MAVLINK_MSG_ID_SYS_STATUS, 1.0, "sys_status"),
+    StreamSpec(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0, "extended_sys_state"),
+    StreamSpec(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 1.0, "mission_current"),
+    StreamSpec(mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, 10.0, "position_target_local_ned"),
+    StreamSpec(mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 10.0, "servo_output_raw"),
+    StreamSpec(mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, 10.0, "actuator_output_status"),
+)
+MAX_STREAM_HZ = 100.0  # streams are served at the position-loop rate at most
+
+
+class StreamTable:
+    """Intervals and due times of the streams; vehicle time [s] and wall time [s] passed in."""
+
+    def __init__(self, streams: tuple[StreamSpec, ...] = STREAMS) -> None:
+        self.specs = {s.message_id: s for s in streams}
+        self.interval_s: dict[int, float | None] = {s.message_id: 1.0 / s.default_hz for s in streams}
+        self._next_s = {s.message_id: 0.0 for s in streams}
+        self._next_wall_s = {s.message_id: 0.0 for s in streams}
+
+    def knows(self, message_id: int) -> bool:
+        return message_id in self.specs
+
+    def set_interval(self, message_id: int, interval_us: float) -> bool:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: -1 stops the stream, 0 restores its default, else the interval [us]
+        (capped at ``MAX_STREAM_HZ``). False for a message that is not a stream here."""
+        spec = self.specs.get(message_id)
+        if spec is None or not math.isfinite(interval_us):
+            return False
+        if interval_us == -1:
+            self.interval_s[message_id] = None
+        elif interval_us == 0:
+            self.interval_s[message_id] = 1.0 / spec.default_hz
+        elif interval_us > 0:
+            self.interval_s[message_id] = max(interval_us * 1e-6, 1.0 / MAX_STREAM_HZ)
+        else:
+            return False
+        self._next_s[message_id] = 0.0
+        return True
+
+    def due(self, now_s: float, wall_s: float) -> list[StreamSpec]:
+        """The streams to send now; each is then scheduled one interval later on both clocks."""
+        out = []
+        for message_id, interval in self.interval_s.items():
+            if interval is None or now_s < self._next_s[message_id] or wall_s < self._next_wall_s[message_id]:
+                continue
+            next_s = self._next_s[message_id] + interval
+            self._next_s[message_id] = next_s if next_s > now_s else now_s + interval
+            self._next_wall_s[message_id] = wall_s + 0.9 * interval  # a little slack for real-time jitter
+            out.append(self.specs[message_id])
+        return out
+
+    def restart(self) -> None:
+        """Vehicle time went back (the vehicle restarted): every stream is due again."""
+        for message_id in self._next_s:
+            self._next_s[message_id] = 0.0
+

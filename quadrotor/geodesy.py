@@ -1,0 +1,116 @@
+"""The local ENU frame and geodetic coordinates (WGS84 through pymap3d), NED/ENU and heading helpers.
+
+Pure: no clock, no I/O. The autopilot flies in one local frame, ENU [m] around an origin (home at
+boot); latitude / longitude / altitude and NED / heading exist only at the MAVLink edges
+(autopilot and ground tools), which convert with the functions here so that both agree.
+
+ENU z is pymap3d's ellipsoidal "up" from the origin: within a few km it equals altitude AMSL minus
+the origin's altitude to within the Earth's curvature (d**2 / 2R, 8 cm at 1 km). Altitudes AMSL
+are handed to pymap3d as heights above the ellipsoid (no geoid model): the offset cancels in
+every difference, and both edges convert here, so they agree.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import pymap3d
+
+from quadrotor.vec import Vec3
+
+
+@dataclass(frozen=True)
+class GeoPoint:
+    """A WGS84 position: latitude, longitude [deg], altitude above mean sea level [m].
+
+    Validated on construction: a GeoPoint is always finite and in range.
+    """
+
+    lat_deg: float
+    lon_deg: float
+    alt_amsl_m: float
+
+    def __post_init__(self) -> None:
+        problem = geo_point_problem(self.lat_deg, self.lon_deg, self.alt_amsl_m)
+        if problem is not None:
+            raise ValueError(problem)
+
+
+def geo_point_problem(lat_deg: float, lon_deg: float, alt_amsl_m: float) -> str | None:
+    """Why these values are not a geodetic point, or ``None`` if they are (for callers that must not raise)."""
+    if not all(math.isfinite(v) for v in (lat_deg, lon_deg, alt_amsl_m)):
+        return f"latitude, longitude and altitude must be finite, got {lat_deg!r}, {lon_deg!r}, {alt_amsl_m!r}"
+    if not -90.0 <= lat_deg <= 90.0:
+        return f"latitude must be in [-90, 90] deg, got {lat_deg!r}"
+    if not -180.0 <= lon_deg <= 180.0:
+        return f"longitude must be in [-180, 180] deg, got {lon_deg!r}"
+    return None
+
+
+# PX4 SITL's default home (Zurich): PX4_HOME_LAT / PX4_HOME_LON / PX4_HOME_ALT.
+DEFAULT_ORIGIN = GeoPoint(47.397742, 8.545594, 488.0)
+
+
+def parse_geo_point(text: str) -> GeoPoint:
+    """``"lat,lon,alt"`` (deg, deg, m AMSL) as typed on a command line; ValueError says what to fix."""
+    example = f"{DEFAULT_ORIGIN.lat_deg},{DEFAULT_ORIGIN.lon_deg},{DEFAULT_ORIGIN.alt_amsl_m:g}"
+    parts = text.split(",")
+    if len(parts) != 3:
+        raise ValueError(
+            f"expected 'lat,lon,alt' (deg, deg, m above sea level), e.g. '{example}', got {text!r}"
+        )
+    try:
+        lat, lon, alt = (float(p) for p in parts)
+    except ValueError:
+        raise ValueError(f"'lat,lon,alt' must be three numbers, e.g. '{example}', got {text!r}") from None
+    problem = geo_point_problem(lat, lon, alt)
+    if problem is not None:
+        raise ValueError(f"{problem} (in {text!r})")
+    return GeoPoint(lat, lon, alt)
+
+
+@dataclass(frozen=True)
+class LocalFrame:
+    """The local ENU frame [m] whose origin is ``origin`` (WGS84 ellipsoid)."""
+
+    origin: GeoPoint
+
+    def enu_from_geodetic(self, point: GeoPoint) -> Vec3:
+        """East, north, up [m] of ``point`` from the origin."""
+        o = self.origin
+        e, n, u = pymap3d.geodetic2enu(point.lat_deg, point.lon_deg, point.alt_amsl_m, o.lat_deg, o.lon_deg,
+                                       o.alt_amsl_m)
+        return Vec3(float(e), float(n), float(u))
+
+    def geodetic_from_enu(self, enu_m: tuple[float, float, float]) -> GeoPoint:
+        """The geodetic point at east, north, up ``enu_m`` [m] from the origin."""
+        o = self.origin
+        lat, lon, alt = pymap3d.enu2geodetic(*enu_m, o.lat_deg, o.lon_deg, o.alt_amsl_m)
+        return GeoPoint(float(lat), float(lon), float(alt))
+
+
+def ned_from_enu(v: tuple[float, float, float]) -> Vec3:
+    """(north, east, down) of an ENU vector (east, north, up): any unit."""
+    return Vec3(v[1], v[0], -v[2])
+
+
+def enu_from_ned(v: tuple[float, float, float]) -> Vec3:
+    """(east, north, up) of a NED vector (north, east, down): the same swap, its own inverse."""
+    return Vec3(v[1], v[0], -v[2])
+
+
+def wrap_pi(angle_rad: float) -> float:
+    """``angle_rad`` wrapped to (-pi, pi]."""
+    a = math.remainder(angle_rad, math.tau)
+    return math.pi if a == -math.pi else a
+
+
+def yaw_enu_from_heading_ned_rad(heading_rad: float) -> float:
+    """ENU yaw (0 = east, counter-clockwise) [rad] of a NED heading (0 = north, clockwise) [rad], in (-pi, pi]."""
+    return wrap_pi(math.pi / 2.0 - heading_rad)
+
+
+def heading_ned_from_yaw_enu_rad(yaw_rad: float) -> float:
+    """NED heading (0 = north, clockwise) [rad] of an ENU yaw (0 = east, counter-clockwise) [rad], in (-pi, pi]."""
+    return wrap_pi(math.pi / 2.0 - yaw_rad)

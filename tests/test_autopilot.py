@@ -1,0 +1,168 @@
+"""The autopilot core closed around the vehicle model in-process: modes, missions, landing.
+
+GIVEN the pure autopilot (supervisor, navigator, loop) and the pure vehicle model, WHEN requests
+arrive as the MAVLink edge would hand them over, THEN the vehicle flies what the modes say, on
+vehicle time, with no process, socket or clock involved.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from fcu.core import paper_mission
+from fcu.core.autopilot import Autopilot
+from fcu.core.mission import LegKind, Mission, MissionLeg
+from fcu.core.modes import (
+    Arm,
+    CommandResult,
+    Disarm,
+    GoTo,
+    Hold,
+    Land,
+    Mode,
+    ModeChanged,
+    ReturnToLaunch,
+    StartMission,
+    Takeoff,
+)
+from fcu.core.navigator import ItemReached, MissionTracking
+from fcu.core.parameters import ParameterTable
+from quadrotor.params import load_vehicle
+from quadrotor.rates import LoopRates
+from quadrotor.state import at_rest
+from quadrotor.vec import Vec3
+from sim.dynamics import QuadrotorModel
+
+RATES = LoopRates()
+
+
+class Flight:
+    """The autopilot and the model stepped together at the attitude rate, physics at its own."""
+
+    def __init__(self, start_m=(0.0, 0.0, 0.0), **params: float) -> None:
+        vehicle = load_vehicle()
+        table = ParameterTable.with_gains()
+        for name, value in params.items():
+            assert table.set(name, value, on_ground=True).accepted
+        self.autopilot = Autopilot(vehicle, table, RATES)
+        self.model = QuadrotorModel(vehicle)
+        self.sim = self.model.initial_state(at_rest(Vec3(*start_m)))
+        self.t_s = 0.0
+        self.events: list = []
+        self.replies: list = []
+        self.max_speed_m_s = 0.0
+
+    @property
+    def mode(self) -> Mode:
+        return self.autopilot.supervisor.mode
+
+    @property
+    def position(self) -> Vec3:
+        return self.sim.vehicle.position_m
+
+    def step(self, requests=()) -> None:
+        result = self.autopilot.tick(self.sim.vehicle, self.t_s, contact=bool(self.sim.on_ground), state_valid=True,
+                                     requests=requests)
+        self.replies += result.replies
+        self.events += result.events
+        steps = RATES.physics_steps_per_attitude
+        self.sim = self.model.advance(self.sim, result.rotor_speed_rad_s, self.t_s, steps, RATES.physics_dt_s)
+        self.t_s += RATES.attitude_dt_s
+        self.max_speed_m_s = max(self.max_speed_m_s, math.hypot(*self.sim.vehicle.velocity_m_s))
+
+    def request(self, request) -> CommandResult:
+        before = len(self.replies)
+        self.step([request])
+        return self.replies[before].result
+
+    def run_until(self, done, timeout_s: float) -> None:
+        end = self.t_s + timeout_s
+        while not done() and self.t_s < end:
+            self.step()
+        assert done(), f"not done after {timeout_s} s of vehicle time: mode {self.mode}, at {self.position}"
+
+    def run_for(self, seconds: float) -> None:
+        end = self.t_s + seconds
+        while self.t_s < end:
+            self.step()
+
+    def modes(self) -> list[Mode]:
+        return [e.mode for e in self.events if isinstance(e, ModeChanged)]
+
+
+def paper_legs() -> Mission:
+    legs = tuple(MissionLeg(i, LegKind.WAYPOINT, p, yaw_rad=math.radians(y))
+                 for i, (p, y) in enumerate(zip(paper_mission.WAYPOINTS_M, paper_mission.YAWS_DEG)))
+    return Mission(legs, len(legs))
+
+
+def test_arm_takeoff_hold_land_and_auto_disarm():
+    f = Flight()
+    assert f.request(Arm()) == CommandResult.ACCEPTED
+    assert f.request(Takeoff(3.0)) == CommandResult.ACCEPTED
+    f.run_until(lambda: f.mode is Mode.HOLD, 15.0)
+    assert f.position.z == pytest.approx(3.0, abs=0.35)
+    f.run_for(5.0)
+    assert f.position.z == pytest.approx(3.0, abs=0.1) and math.hypot(f.position.x, f.position.y) < 0.1
+    assert f.request(Land()) == CommandResult.ACCEPTED
+    f.run_until(lambda: f.mode is Mode.DISARMED, 20.0)
+    assert f.modes() == [Mode.IDLE, Mode.TAKEOFF, Mode.HOLD, Mode.LAND, Mode.IDLE, Mode.DISARMED]
+    assert f.position.z == pytest.approx(0.0, abs=0.01)
+    stopped = f.autopilot.tick(f.sim.vehicle, f.t_s, contact=True, state_valid=True).rotor_speed_rad_s
+    assert stopped == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_disarm_in_air_is_denied_and_the_vehicle_keeps_flying():
+    f = Flight()
+    f.request(Arm())
+    f.request(Takeoff(2.0))
+    f.run_until(lambda: f.mode is Mode.HOLD, 15.0)
+    assert f.request(Disarm()) == CommandResult.DENIED
+    f.run_for(1.0)
+    assert f.mode is Mode.HOLD and f.position.z > 1.5
+
+
+def test_the_paper_mission_from_the_ground_reaches_every_item_in_order_and_lands():
+    f = Flight(start_m=paper_mission.WAYPOINTS_M[0])
+    f.autopilot.set_mission(paper_legs())
+    f.request(Arm())
+    assert f.request(StartMission()) == CommandResult.ACCEPTED
+    f.run_until(lambda: f.mode is Mode.DISARMED, 40.0)
+    reached = [e.seq for e in f.events if isinstance(e, ItemReached)]
+    assert reached == list(range(9))
+    tracking = [e for e in f.events if isinstance(e, MissionTracking)]
+    assert len(tracking) == 1
+    # the paper's 25 s flown as the paper flies it (from r1, no initial offset): centimetres of error
+    assert tracking[0].duration_s == pytest.approx(25.0, abs=0.05)
+    assert tracking[0].rms_error_m < 0.05
+    assert f.modes()[:2] == [Mode.IDLE, Mode.MISSION] and f.modes()[-2:] == [Mode.IDLE, Mode.DISARMED]
+
+
+def test_rtl_climbs_returns_home_and_lands_there():
+    f = Flight(start_m=(1.0, 2.0, 0.0), MPC_XY_CRUISE=3.0)
+    f.request(Arm())
+    f.request(Takeoff(2.0))
+    f.run_until(lambda: f.mode is Mode.HOLD, 15.0)
+    assert f.request(GoTo((8.0, 6.0, 4.0))) == CommandResult.ACCEPTED
+    f.run_until(lambda: math.dist(f.position, (8.0, 6.0, 4.0)) < 0.2, 20.0)
+    assert f.request(ReturnToLaunch()) == CommandResult.ACCEPTED
+    f.run_until(lambda: f.mode is Mode.DISARMED, 90.0)
+    assert math.hypot(f.position.x - 1.0, f.position.y - 2.0) < 0.3
+    assert Mode.RTL in f.modes()
+
+
+def test_a_mission_paused_and_resumed_goes_on_from_its_current_item():
+    f = Flight(start_m=paper_mission.WAYPOINTS_M[0], MIS_DURATION=0.0, MPC_XY_CRUISE=4.0)
+    f.autopilot.set_mission(paper_legs())
+    f.request(Arm())
+    f.request(StartMission())
+    f.run_until(lambda: any(isinstance(e, ItemReached) and e.seq == 3 for e in f.events), 60.0)
+    assert f.request(Hold()) == CommandResult.ACCEPTED
+    f.run_until(lambda: math.hypot(*f.sim.vehicle.velocity_m_s) < 0.2, 10.0)
+    assert f.request(StartMission()) == CommandResult.ACCEPTED
+    f.run_until(lambda: f.mode is Mode.DISARMED, 120.0)
+    reached = [e.seq for e in f.events if isinstance(e, ItemReached)]
+    assert reached == list(range(9))
+    assert f.max_speed_m_s < 4.0 * 2.0
