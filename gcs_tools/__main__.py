@@ -10,6 +10,7 @@ import importlib
 import sys
 
 COMMANDS = {
+    "demo": ("gcs_tools.demo", "fly the paper's mission over MAVLink end to end (upload, arm, fly, land) and report"),
     "compare": ("gcs_tools.compare", "fly the four controllers on the paper's mission and compare them"),
     "tune": ("gcs_tools.tune", "tune each controller's gains by differential evolution (ITAE)"),
     "bench": ("gcs_tools.bench", "benchmarks that print their figures"),

@@ -181,15 +181,19 @@ class MavlinkEdge:
             self._ack(command, reply.result)
             if reply.result != CommandResult.ACCEPTED:
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, reply.reason)
+        mode_changed = False
         for event in result.events:
             self._on_event(event)
+            mode_changed |= isinstance(event, ModeChanged)
         navigator_seq = self.autopilot.navigator.current_seq
         if navigator_seq != self.mission.current_seq and navigator_seq < len(self.mission.items()):
             for out in self.mission.set_current(now_s, navigator_seq):
                 if isinstance(out, mp.SendCurrent):
                     self._send_mission_current()
         streams = self.streams.due(now_s, wall_s)
-        heartbeat_late = wall_s - self._last_heartbeat_wall_s > 1.0
+        # A mode or arming change goes out at once, not at the next 1 Hz heartbeat (which a fast lockstep
+        # run may skip: each stream is capped per wall second).
+        heartbeat_late = mode_changed or wall_s - self._last_heartbeat_wall_s > 1.0
         if streams or heartbeat_late:
             view = self._view = self.view(now_s, state, state_valid, result, loop_load)
             for spec in streams:
@@ -227,7 +231,7 @@ class MavlinkEdge:
         flying = sup.mode not in (Mode.DISARMED, Mode.IDLE)
         return VehicleView(
             time_s=now_s, state=state, state_valid=state_valid,
-            reference=ap.loop.reference if flying else None, mode=sup.mode, landed_state=landed_state(sup),
+            reference=ap.navigator.sample(now_s) if flying else None, mode=sup.mode, landed_state=landed_state(sup),
             failsafe=sup.last_reason.startswith("Failsafe") and flying, home_m=tuple(sup.home_m),
             rotor_speed_rad_s=tuple(result.rotor_speed_rad_s), rotor_speed_max_rad_s=ap.vehicle.rotor_speed_max_rad_s,
             mission_seq=self.mission.current_seq, mission_total=len(items), mission_state=mission_state,
