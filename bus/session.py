@@ -98,6 +98,7 @@ class Receiver:
         self._wake = session.declare_publisher(key, allowed_destination=zenoh.Locality.SESSION_LOCAL)
         self._deadline: float | None = None
         self._closed = False
+        self._woken = False
         self._watch = threading.Thread(target=self._watchdog, name=f"recv-timeout {key}", daemon=True)
         self._watch.start()
 
@@ -107,13 +108,15 @@ class Receiver:
         if payload is not None:
             return payload
         deadline = time.monotonic() + timeout_s
+        self._woken = False  # a wake before this read was for input the caller has served since
         self._deadline = deadline
         try:
             while True:
                 payload = self._subscriber.recv().payload.to_bytes()
                 if payload:
                     return payload
-                if time.monotonic() >= deadline or self._closed:
+                if time.monotonic() >= deadline or self._closed or self._woken:
+                    self._woken = False
                     return None
         finally:
             self._deadline = None
@@ -137,6 +140,14 @@ class Receiver:
                     self._wake.put(b"")
                 except Exception:  # the session is closing
                     return
+
+    def wake(self) -> None:
+        """End a blocked :meth:`recv` now (it returns None), e.g. because other input needs the reader."""
+        self._woken = True
+        try:
+            self._wake.put(b"")
+        except Exception:  # the session is closing
+            pass
 
     def close(self) -> None:
         """End a blocked :meth:`recv` now (it returns None) and stop the watchdog."""

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -37,14 +38,19 @@ class DeadlineScheduler:
         self._period_errors: deque[float] = deque(maxlen=history)
         self._lateness: deque[float] = deque(maxlen=history)
 
-    def wait(self) -> float:
-        """Sleep until the next deadline; return the monotonic time the tick starts."""
+    def wait(self, wake: threading.Event | None = None) -> float | None:
+        """Sleep until the next deadline; return the monotonic time the tick starts. With ``wake``, return
+        None at once when it is set before the deadline (cleared; the tick is still to come)."""
         now = time.monotonic()
         if self.next_deadline is None:
             self.next_deadline = now
         delay = self.next_deadline - now
         if delay > 0.0:
-            time.sleep(delay)
+            if wake is None:
+                time.sleep(delay)
+            elif wake.wait(delay):
+                wake.clear()
+                return None
             now = time.monotonic()
         late = now - self.next_deadline
         if late > self.period:

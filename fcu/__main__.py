@@ -106,6 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         edge = MavlinkEdge(links, autopilot, frame, params_path=params_path)
         node = AutopilotNode(autopilot, edge, session, keys, AutopilotNodeSettings(args.state_timeout), stop)
         edge.forward_to_vehicle = node.forward_to_vehicle
+        links.on_receive = node.wake
         edge.load_parameters()
         if args.controller is not None and params.controller_name != args.controller:  # the flag wins
             params.set(CONTROLLER_PARAM, CONTROLLERS.index(args.controller), on_ground=True)

@@ -67,6 +67,15 @@ class AutopilotNode:
         self.loop_load = 0.0  # compute time per tick / tick period, smoothed
         self._silent_since: float | None = None
         self._disturbance_seq = 0
+        self._mavlink_input = threading.Event()  # set by the receiver thread, cleared when served
+
+    def wake(self) -> None:
+        """MAVLink input arrived (receiver thread): serve it now rather than at the next tick. Edge-triggered,
+        so a flood wakes the loop once per service, not once per datagram."""
+        if not self._mavlink_input.is_set():
+            self._mavlink_input.set()
+            if self.last is None or self.last.lockstep:
+                self._states.wake()
 
     def interrupt(self) -> None:
         """Wake a blocked read at once (on SIGINT/SIGTERM): the loop then sees ``stop`` and ends."""
@@ -78,7 +87,10 @@ class AutopilotNode:
             while not self.stop.is_set():
                 sample = self._next_state(self.settings.idle_service_s)
                 if sample is None:
-                    self._service_without_state()
+                    if self.state_lost or self.last is None:  # silent for lockstep_silence_s, or never heard
+                        self._service_without_state()
+                    else:  # woken for MAVLink input, or a short pause: no failsafe for that
+                        self._serve_between_ticks()
                     continue
                 if sample.lockstep:
                     self._answer(sample)
@@ -91,6 +103,8 @@ class AutopilotNode:
 
     def _next_state(self, timeout_s: float) -> wire.StateSample | None:
         payload = self._states.recv(timeout_s)
+        if payload is None and self._mavlink_input.is_set():
+            return None  # woken for MAVLink input, not silence
         if payload is None:
             now = time.monotonic()
             self._silent_since = self._silent_since or now
@@ -131,6 +145,7 @@ class AutopilotNode:
 
     def _answer(self, sample: wire.StateSample) -> None:
         started = time.perf_counter()
+        self._mavlink_input.clear()  # served in this tick
         edge = self.edge
         wall = time.monotonic()
         requests = edge.handle_input(sample.time_s, wall) if edge is not None else []
@@ -153,6 +168,11 @@ class AutopilotNode:
                 log.warning("non-finite value in the control loop at t = %.3f s: flying the safe output", t_s)
             else:
                 log.info("control loop finite again at t = %.3f s", t_s)
+
+    def _serve_between_ticks(self) -> None:
+        self._mavlink_input.clear()
+        if self.edge is not None and self.last is not None:
+            self.edge.service_input(self.last.time_s)
 
     def _service_without_state(self) -> None:
         """MAVLink without a vehicle: answer commands, run the failsafe, keep the heartbeat (CRITICAL)."""
@@ -178,7 +198,9 @@ class AutopilotNode:
         report_every = round(10 * self.autopilot.rates.attitude_hz)
         idle_every = max(1, round(self.settings.idle_service_s / period))
         while not self.stop.is_set():
-            scheduler.wait()
+            if scheduler.wait(self._mavlink_input) is None:  # MAVLink input before the deadline
+                self._serve_between_ticks()
+                continue
             while (payload := self._states.try_recv()) is not None:
                 self._accept(payload)
             sample = self.last

@@ -158,8 +158,16 @@ class MavlinkEdge:
     # ==== per tick ================================================================================
 
     def handle_input(self, now_s: float, wall_s: float) -> list[Request]:
-        """Handle what arrived (at most ``MAX_MESSAGES_PER_TICK``); the supervisor requests among it."""
-        self._pending_requests = []
+        """Handle what arrived (at most ``MAX_MESSAGES_PER_TICK``) and the mission timeouts; the supervisor
+        requests that arrived since the last tick, for this tick."""
+        self.service_input(now_s)
+        self._mission_outputs(self.mission.poll(now_s))
+        requests, self._pending_requests = self._pending_requests, []
+        return requests
+
+    def service_input(self, now_s: float) -> None:
+        """Handle what arrived (at most ``MAX_MESSAGES_PER_TICK``) between ticks too, so a mission upload or a
+        parameter read is not paced by the loop; supervisor requests wait for the next tick."""
         for received in self.links.receive(MAX_MESSAGES_PER_TICK):
             message = received.message
             handler = self._handlers.get(message.get_type())
@@ -170,8 +178,6 @@ class MavlinkEdge:
                 handler(message, now_s)
             except Exception:  # a message we mishandle must never stop the autopilot
                 log.exception("error handling %s; ignored", message.get_type())
-        self._mission_outputs(self.mission.poll(now_s))
-        return self._pending_requests
 
     def handle_output(self, now_s: float, wall_s: float, result: TickResult, state: VehicleState,
                       state_valid: bool, loop_load: float) -> None:
@@ -263,7 +269,7 @@ class MavlinkEdge:
             self._ack(command, CommandResult.TEMPORARILY_REJECTED)
         if self._pending:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, reason)
-        self._pending = []
+        self._pending, self._pending_requests = [], []
 
     # ==== STATUSTEXT ==============================================================================
 

@@ -18,6 +18,7 @@ import logging
 import select
 import socket
 import threading
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -110,6 +111,7 @@ class UdpLinks:
 
     def __init__(self, endpoints: list[Endpoint], system_id: int, component_id: int = 1,
                  queue_capacity: int = 4096) -> None:
+        self.on_receive: Callable[[], None] = lambda: None  # called (rx thread) after messages were queued
         self.system_id = system_id
         self.component_id = component_id
         self.stats = LinkStats()
@@ -205,3 +207,4 @@ class UdpLinks:
             self._queue.append(Received(index, message))
         if good:
             link.heard_from(address)
+            self.on_receive()
