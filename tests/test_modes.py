@@ -17,6 +17,7 @@ from fcu.core.modes import (
     CommandResult,
     Conditions,
     Disarm,
+    GoTo,
     Hold,
     Land,
     LandDetectorState,
@@ -408,3 +409,23 @@ def test_random_sequences_keep_the_invariants(ticks):
             )
         for event in step.events:
             assert event.previous is not event.mode and event.reason
+
+
+def test_goto_in_the_air_holds_at_the_new_point_and_is_denied_on_the_ground():
+    # GIVEN an armed vehicle on the ground
+    state = run(initial_state(), GROUND, 0.0, Arm()).state
+    # WHEN a reposition arrives on the ground THEN it is denied (take off first)
+    step = run(state, GROUND, 0.1, GoTo((5.0, 5.0, 3.0)))
+    assert step.replies[0].result is CommandResult.DENIED and step.state.mode is Mode.IDLE
+    # GIVEN it is holding in the air
+    state = run(step.state, GROUND, 0.2, Takeoff(3.0)).state
+    state = run(state, air(3.0), 5.0).state
+    assert state.mode is Mode.HOLD
+    # WHEN a reposition arrives THEN HOLD is entered again at the new point with the new heading
+    step = run(state, air(3.0), 6.0, GoTo((5.0, 6.0, 4.0), 1.0))
+    assert step.replies[0].result is CommandResult.ACCEPTED
+    assert step.state.mode is Mode.HOLD and step.state.target_position_m == (5.0, 6.0, 4.0)
+    assert step.state.target_yaw_rad == 1.0 and step.state.entered_s == 6.0
+    # a non-finite point is refused and changes nothing
+    bad = run(step.state, air(3.0), 7.0, GoTo((math.nan, 0.0, 4.0)))
+    assert bad.replies[0].result is CommandResult.DENIED and bad.state.target_position_m == (5.0, 6.0, 4.0)

@@ -1,0 +1,122 @@
+"""The autopilot's MAVLink edge in pieces: frames of the telemetry, stream pacing, endpoints, text chunks.
+
+The black-box tests (test_mavlink_*.py) fly the real processes; these pin the conversions that a
+ground station cannot tell apart from a wrong sign until the vehicle flies the wrong way.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from fcu.core.modes import Mode, px4_mode_parts
+from fcu.mavlink.edge import float_bits_of_int32, int32_of_float_bits
+from fcu.mavlink.link import Endpoint, LinkError, parse_endpoint
+from fcu.mavlink.telemetry import Builders, StreamTable, attitude_ned, rates_frd
+from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame
+from quadrotor.rotation import EulerZXY, quat_from_euler_zxy
+from quadrotor.state import VehicleState
+from quadrotor.vec import Vec3
+
+ZERO = Vec3(0.0, 0.0, 0.0)
+
+
+def state_with(roll=0.0, pitch=0.0, yaw=0.0, rates=ZERO, position=ZERO, velocity=ZERO) -> VehicleState:
+    return VehicleState(position, velocity, quat_from_euler_zxy(EulerZXY(roll, pitch, yaw)), rates)
+
+
+@pytest.mark.parametrize(("yaw_enu_deg", "heading_ned_deg"), [(0, 90), (90, 0), (180, -90), (-90, 180)])
+def test_the_heading_in_ned_is_measured_from_north_clockwise(yaw_enu_deg, heading_ned_deg):
+    (roll, pitch, yaw), _ = attitude_ned(state_with(yaw=math.radians(yaw_enu_deg)))
+    assert roll == pytest.approx(0.0, abs=1e-12) and pitch == pytest.approx(0.0, abs=1e-12)
+    assert math.degrees(yaw) % 360 == pytest.approx(heading_ned_deg % 360, abs=1e-9)
+
+
+def test_roll_keeps_its_sign_and_pitch_flips_between_flu_and_frd():
+    # GIVEN a right-wing-down roll (FLU +x) and a nose-down pitch (FLU +y points left, so +pitch is nose down)
+    (roll, _, _), _ = attitude_ned(state_with(roll=0.2))
+    (_, pitch, _), _ = attitude_ned(state_with(pitch=0.2))
+    # THEN in FRD the roll is +0.2 (right wing down) and the pitch -0.2 (FRD +pitch is nose up)
+    assert roll == pytest.approx(0.2, abs=1e-12)
+    assert pitch == pytest.approx(-0.2, abs=1e-12)
+    assert rates_frd(state_with(rates=Vec3(0.1, 0.2, 0.3))) == (0.1, -0.2, -0.3)
+
+
+def test_the_quaternion_and_the_euler_angles_describe_the_same_attitude():
+    (roll, pitch, yaw), q = attitude_ned(state_with(roll=0.1, pitch=-0.3, yaw=2.0))
+    w, x, y, z = q
+    assert math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)) == pytest.approx(roll, abs=1e-9)
+    assert math.asin(2 * (w * y - z * x)) == pytest.approx(pitch, abs=1e-9)
+    assert math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)) == pytest.approx(yaw, abs=1e-9)
+
+
+def test_positions_go_out_in_ned_and_geodetic_around_the_origin():
+    view_state = state_with(position=Vec3(10.0, 20.0, 5.0), velocity=Vec3(1.0, 2.0, 3.0))
+    builders = Builders(LocalFrame(DEFAULT_ORIGIN))
+
+    class View:  # only the fields these builders read
+        time_s, state, home_m = 1.5, view_state, (0.0, 0.0, 0.0)
+
+    local = builders.local_position_ned(View)
+    assert (local.x, local.y, local.z) == pytest.approx((20.0, 10.0, -5.0))
+    assert (local.vx, local.vy, local.vz) == pytest.approx((2.0, 1.0, -3.0))
+    glob = builders.global_position_int(View)
+    assert glob.relative_alt == 5000 and glob.alt == round((DEFAULT_ORIGIN.alt_amsl_m + 5.0) * 1000)
+    assert glob.lat > DEFAULT_ORIGIN.lat_deg * 1e7 and glob.lon > DEFAULT_ORIGIN.lon_deg * 1e7  # north-east
+    assert glob.time_boot_ms == 1500
+
+
+@pytest.mark.parametrize("mode", list(Mode))
+def test_heartbeats_carry_the_px4_mode_and_the_armed_flag(mode):
+    class View:
+        failsafe, state_valid = False, True
+
+    View.mode = mode
+    hb = Builders(LocalFrame(DEFAULT_ORIGIN)).heartbeat(View)
+    assert hb.type == mavlink.MAV_TYPE_QUADROTOR and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
+    assert bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == (mode is not Mode.DISARMED)
+    assert px4_mode_parts(hb.custom_mode)[0] == 4  # AUTO
+    expected = mavlink.MAV_STATE_STANDBY if mode in (Mode.DISARMED, Mode.IDLE) else mavlink.MAV_STATE_ACTIVE
+    assert hb.system_status == expected
+
+
+def test_streams_run_on_vehicle_time_and_never_faster_than_their_rate_in_wall_time():
+    table = StreamTable()
+    attitude = mavlink.MAVLINK_MSG_ID_ATTITUDE
+
+    def sends(vehicle_s: float, wall_s: float, step_s: float = 0.002) -> int:
+        count, t = 0, 0.0
+        while t < vehicle_s:
+            count += sum(s.message_id == attitude for s in table.due(t, t * wall_s / vehicle_s))
+            t += step_s
+        return count
+
+    # real time: 50 Hz for 2 s -> about 100
+    assert 95 <= sends(2.0, 2.0) <= 101
+    # lockstep 10x faster than the wall: 20 s of vehicle time in 2 s of wall -> still about 100 (capped)
+    table = StreamTable()
+    assert 95 <= sends(20.0, 2.0) <= 115
+    # a stream stopped with -1, back to default with 0; an unknown message is refused
+    assert table.set_interval(attitude, -1) and table.interval_s[attitude] is None
+    assert table.set_interval(attitude, 0) and table.interval_s[attitude] == pytest.approx(0.02)
+    assert table.set_interval(attitude, 1000) and table.interval_s[attitude] == pytest.approx(0.01)  # capped 100 Hz
+    assert not table.set_interval(999_999, 1000) and not table.set_interval(attitude, math.nan)
+
+
+@pytest.mark.parametrize("url", ["udpin:0.0.0.0:14550", "udpout:192.168.1.2:14550", "tcp:127.0.0.1:5760",
+                                 "udpin:127.0.0.1:0", "udpin:127.0.0.1:http", "udpin:127.0.0.1"])
+def test_endpoints_are_loopback_udp_only(url):
+    with pytest.raises(LinkError):
+        parse_endpoint(url)
+
+
+def test_endpoint_forms():
+    assert parse_endpoint("udpin:127.0.0.1:14600") == Endpoint("udpin", 14600)
+    assert parse_endpoint("udpout://localhost:14550") == Endpoint("udpout", 14550)
+
+
+@pytest.mark.parametrize("value", [0, 1, 3, -1, 2**31 - 1, -(2**31)])
+def test_int32_parameters_travel_bit_for_bit(value):
+    assert int32_of_float_bits(float_bits_of_int32(value)) == value
