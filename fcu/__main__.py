@@ -88,6 +88,7 @@ def main(argv: list[str] | None = None) -> int:
         # The physics rate is the vehicle's business; the autopilot only needs its own two.
         rates = LoopRates(physics_hz=args.attitude_hz, attitude_hz=args.attitude_hz, position_hz=args.position_hz)
         links = UdpLinks(endpoints(args), system_id=1 + args.instance)
+        state_dir.mkdir(parents=True, exist_ok=True)
     except (ConfigError, ValueError, LinkError, OSError) as exc:
         log.error("%s", exc)
         return 2
