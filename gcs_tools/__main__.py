@@ -1,6 +1,7 @@
 """``python -m gcs_tools COMMAND``: the ground-station tools and studies.
 
-Each command lives in its own module with ``add_arguments(parser)`` and ``run(args) -> int``.
+Each command lives in a module with ``add_arguments(parser)`` and ``run(args) -> int``, or, where
+several share one (``module:name``), ``add_<name>_arguments`` and ``run_<name>``.
 """
 
 from __future__ import annotations
@@ -15,6 +16,13 @@ COMMANDS = {
     "tune": ("gcs_tools.tune", "tune each controller's gains by differential evolution (ITAE)"),
     "bench": ("gcs_tools.bench", "benchmarks that print their figures"),
     "sitl": ("gcs_tools.sitl", "start emulated vehicles (vehicle + autopilot processes) until Ctrl-C"),
+    "upload": ("gcs_tools.vehicle_cli:upload", "upload a mission (.plan, WPL 110 or local x y z [yaw] lines)"),
+    "download": ("gcs_tools.vehicle_cli:download", "download the vehicle's mission (print it, or to .plan / WPL)"),
+    "clear": ("gcs_tools.vehicle_cli:clear", "clear the vehicle's mission"),
+    "fly": ("gcs_tools.vehicle_cli:fly", "upload, arm, fly the mission to its landing, print a summary"),
+    "monitor": ("gcs_tools.vehicle_cli:monitor", "a live terminal view of mode, position, attitude, errors, rotors"),
+    "param": ("gcs_tools.vehicle_cli:param", "parameters: list, get, set, save, load"),
+    "paper-mission": ("gcs_tools.vehicle_cli:paper_mission", "write the paper's mission as .plan and WPL"),
 }
 
 
@@ -24,15 +32,17 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     # Import only the command asked for (each pulls in its own heavy libraries); all for help.
     wanted = [argv[0]] if argv and argv[0] in COMMANDS else list(COMMANDS)
-    modules = {}
-    for name, (module_name, help_text) in COMMANDS.items():
+    runners = {}
+    for name, (target, help_text) in COMMANDS.items():
         sub_parser = sub.add_parser(name, help=help_text, description=help_text)
         if name in wanted:
-            modules[name] = importlib.import_module(module_name)
-            modules[name].add_arguments(sub_parser)
+            module_name, _, function = target.partition(":")
+            module = importlib.import_module(module_name)
+            getattr(module, f"add_{function}_arguments" if function else "add_arguments")(sub_parser)
+            runners[name] = getattr(module, f"run_{function}" if function else "run")
     args = parser.parse_args(argv)
     try:
-        return int(modules[args.command].run(args) or 0)
+        return int(runners[args.command](args) or 0)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

@@ -12,23 +12,18 @@ pairs of LOCAL_POSITION_NED and POSITION_TARGET_LOCAL_NED). A figure of the flig
 from __future__ import annotations
 
 import argparse
-import math
-import re
 import socket
 import sys
 import tempfile
-import time
 from pathlib import Path
-
-from pymavlink.dialects.v20 import common as mavlink
 
 from fcu.core import paper_mission
 from fcu.core.controllers import CONTROLLER_NAMES
 from gcs_tools.launcher import Emulator, EmulatorOptions
 from gcs_tools.mavlink_client import MavlinkClientError, connect, paper_mission_items
+from gcs_tools.vehicle_cli import CommandFailedError, fly_mission
 
 R1 = paper_mission.WAYPOINTS_M[0]
-TELEMETRY_HZ = 100.0  # asked for, on vehicle time; the autopilot still caps each stream per wall second
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -57,7 +52,7 @@ def run(args: argparse.Namespace) -> int:
             try:
                 emulator.wait_ready(15.0)
                 return _fly(emulator, args)
-            except (MavlinkClientError, TimeoutError) as exc:
+            except (MavlinkClientError, CommandFailedError, TimeoutError) as exc:
                 print(f"demo: {exc}", file=sys.stderr)
                 for log in sorted((Path(tmp) / "logs").glob("*.log")):
                     print(f"--- {log.name} (last lines)", file=sys.stderr)
@@ -66,55 +61,20 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _fly(emulator: Emulator, args: argparse.Namespace) -> int:
-    started = time.monotonic()
     with connect(emulator.mavlink_url(), system_id=Emulator.system_id(0), timeout_s=10.0) as link:
-        # A CRITICAL heartbeat means no vehicle state yet: wait for STANDBY before arming.
-        link.wait_for("HEARTBEAT", lambda m: m.system_status == mavlink.MAV_STATE_STANDBY, 10.0,
-                      what="a STANDBY heartbeat (the vehicle's state)")
         items = paper_mission_items(home_enu_m=R1)
-        t0 = time.monotonic()
-        link.upload_mission(items)
-        print(f"uploaded the paper's mission: {len(items)} waypoints in {1000 * (time.monotonic() - t0):.0f} ms")
-        for message_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED):
-            link.set_message_interval(message_id, 1e6 / TELEMETRY_HZ)
-        track = link.subscribe(["LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED", "MISSION_ITEM_REACHED",
-                                "SERVO_OUTPUT_RAW"])
-        link.arm()
-        link.wait_armed(True, timeout_s=5.0)
-        link.start_mission()
-        print("armed, mission started (AUTO.MISSION); flying in lockstep ...")
-        link.wait_armed(False, timeout_s=args.timeout)  # landed and auto-disarmed
-        wall_s = time.monotonic() - started
-        messages = [s.msg for s in track.drain()]
-        track.close()
-        texts = [t.text for t in link.statustexts()]
-    return _report(messages, texts, wall_s, args.out)
-
-
-def _report(messages: list, texts: list[str], wall_s: float, out: Path) -> int:
-    reached = [m.seq for m in messages if m.get_type() == "MISSION_ITEM_REACHED"]
+        print(f"uploading the paper's mission ({len(items)} waypoints, as QGroundControl plans it), arming, "
+              "starting it (AUTO.MISSION); flying in lockstep ...")
+        summary, messages = fly_mission(link, items, timeout_s=args.timeout, progress=False)
+    print("\n".join(summary.lines()))
     actual = {m.time_boot_ms: m for m in messages if m.get_type() == "LOCAL_POSITION_NED"}
     target = {m.time_boot_ms: m for m in messages if m.get_type() == "POSITION_TARGET_LOCAL_NED"}
     pairs = [(actual[t], target[t]) for t in sorted(set(actual) & set(target))]
-    errors = [math.dist((a.x, a.y, a.z), (r.x, r.y, r.z)) for a, r in pairs]
-    servo_max = max((max(m.servo1_raw, m.servo2_raw, m.servo3_raw, m.servo4_raw)
-                     for m in messages if m.get_type() == "SERVO_OUTPUT_RAW"), default=0)
-    flight_s = max(actual) / 1000.0 if actual else 0.0
-    print(f"\nflight: {flight_s:.1f} s of vehicle time in {wall_s:.1f} s wall ({flight_s / wall_s:.1f}x real time)")
-    print(f"mission items reached: {reached} ({len(reached)} of 9)")
-    tracking = next((t for t in texts if t.startswith("Mission tracking")), None)
-    print(f"autopilot (every position tick): {tracking or 'no tracking report'}")
-    if errors:
-        rms = math.sqrt(sum(e * e for e in errors) / len(errors))
-        print(f"ground station ({len(errors)} telemetry pairs): RMS {rms:.3f} m, max {max(errors):.3f} m")
-    print(f"highest rotor output: {servo_max} us of 1000-2000 (2000 = the rotor's top speed)")
-    print("events: " + " | ".join(t for t in texts if not t.startswith("Mission tracking")))
     if pairs:
-        out.mkdir(parents=True, exist_ok=True)
-        _plot(pairs, out / "mavlink_mission.png")
-        print(f"figure: {out / 'mavlink_mission.png'}")
-    match = re.search(r"RMS ([0-9.]+) m", tracking or "")
-    return 0 if len(reached) == 9 and match else 1
+        args.out.mkdir(parents=True, exist_ok=True)
+        _plot(pairs, args.out / "mavlink_mission.png")
+        print(f"figure: {args.out / 'mavlink_mission.png'}")
+    return 0 if len(summary.reached) == summary.item_count and summary.tracking else 1
 
 
 def _plot(pairs: list, path: Path) -> None:
