@@ -57,6 +57,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--fly", choices=["paper"], default=None,
                    help="fly the paper's reference from vehicle time 0 at once, no arming (benchmarks, comparisons)")
     p.add_argument("--stats", type=Path, default=None, help="write loop figures (ticks, jitter) as JSON here on exit")
+    p.add_argument("--rerun", default="off", metavar="SPEC",
+                   help="live telemetry: off, save:FILE.rrd, connect:URL (a viewer's gRPC URL on 127.0.0.1), or serve "
+                        "(start a web viewer on 127.0.0.1 and print its page's URL; serve:GRPC_PORT:WEB_PORT)")
+    p.add_argument("--rerun-recording-id", default=None, metavar="ID",
+                   help="share one Rerun recording with other autopilots (sitl gives all vehicles one id)")
+    p.add_argument("--rerun-instances", default=None, metavar="I,J,...",
+                   help="the vehicles of that shared recording, for its layout (default: this instance)")
     p.add_argument("--cpu", type=int, default=None, help="run on this core only (sitl pins a lockstep pair together)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
@@ -72,6 +79,32 @@ def endpoints(args: argparse.Namespace) -> list[Endpoint]:
     return out
 
 
+def _rerun_spec(args: argparse.Namespace):
+    """The parsed ``--rerun`` (None when off: rerun is then not even imported, it costs 0.3 s at start)."""
+    if args.rerun == "off":
+        return None
+    from fcu import rerun_log
+
+    instances = None
+    if args.rerun_instances:
+        instances = tuple(int(i) for i in args.rerun_instances.split(","))
+    args.rerun_instances = instances
+    return rerun_log.parse_spec(args.rerun)
+
+
+def _start_recorder(args: argparse.Namespace, spec, autopilot: Autopilot, state_dir: Path):
+    """The running Rerun recorder of ``--rerun`` (a ``serve`` viewer's page URL printed), or None."""
+    if spec is None:
+        return None
+    from fcu import rerun_log
+
+    recorder, viewer = rerun_log.make_recorder(spec, args.instance, autopilot, recording_id=args.rerun_recording_id,
+                                               home=state_dir / "rerun", instances=args.rerun_instances or ())
+    if viewer is not None:
+        log.info("rerun web viewer: open %s", viewer.url)
+    return recorder.start()
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging("fcu", args.instance, args.verbose)
@@ -81,6 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     state_dir = args.state_dir or default_state_dir(args.instance)
     params_path = state_dir / "params.json"
     try:
+        rerun_spec = _rerun_spec(args)
         vehicle = load_vehicle(args.vehicle)
         start_controller = args.controller or "hybrid"
         gains = {start_controller: load_gains(start_controller, args.gains)} if args.gains else None
@@ -108,6 +142,15 @@ def main(argv: list[str] | None = None) -> int:
         node = AutopilotNode(autopilot, edge, session, keys, AutopilotNodeSettings(args.state_timeout), stop)
         edge.forward_to_vehicle = node.forward_to_vehicle
         links.on_receive = node.wake
+        try:
+            recorder = _start_recorder(args, rerun_spec, autopilot, state_dir)
+        except (RuntimeError, OSError, ValueError) as exc:
+            log.error("--rerun %s: %s", args.rerun, exc)
+            links.close()
+            return 2
+        if recorder is not None:
+            edge.text_sink = recorder.text
+            node.recorder = recorder
         edge.load_parameters()
         if args.controller is not None and params.controller_name != args.controller:  # the flag wins
             params.set(CONTROLLER_PARAM, CONTROLLERS.index(args.controller), on_ground=True)
@@ -116,9 +159,12 @@ def main(argv: list[str] | None = None) -> int:
         try:
             run_node(node.run, node.interrupt, node.ready, stop,
                      lambda: f"fcu instance={args.instance} controller={params.controller_name} "
-                             f"vehicle=tcp/127.0.0.1:{port} mavlink={links.describe()} sysid={1 + args.instance}")
+                             f"vehicle=tcp/127.0.0.1:{port} mavlink={links.describe()} sysid={1 + args.instance}"
+                             + (f" rerun={recorder.where}" if recorder is not None else ""))
         finally:
             links.close()
+            if recorder is not None:
+                recorder.close()
     log.info("stopped after %d ticks (%d samples rejected)", node.ticks, node.rejected)
     if node.scheduler is not None:
         log.info("real-time loop: %s", node.scheduler.report().line())

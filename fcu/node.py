@@ -24,12 +24,16 @@ import math
 import threading
 import time
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from bus import wire
 from bus.session import Receiver, VehicleKeys
 from bus.timing import DeadlineScheduler
 from fcu.core.autopilot import Autopilot, TickResult
 from fcu.mavlink.edge import MavlinkEdge
+
+if TYPE_CHECKING:
+    from fcu.rerun_log import FlightRecorder
 
 log = logging.getLogger("fcu")
 
@@ -68,6 +72,7 @@ class AutopilotNode:
         self._silent_since: float | None = None
         self._disturbance_seq = 0
         self._mavlink_input = threading.Event()  # set by the receiver thread, cleared when served
+        self.recorder: FlightRecorder | None = None  # Rerun telemetry (--rerun), fed at the position rate
 
     def wake(self) -> None:
         """MAVLink input arrived (receiver thread): serve it now rather than at the next tick. Edge-triggered,
@@ -158,6 +163,13 @@ class AutopilotNode:
         self.ticks += 1
         if edge is not None:
             edge.handle_output(sample.time_s, wall, result, sample.vehicle, valid, self.loop_load)
+        recorder = self.recorder
+        if recorder is not None:
+            if result.events:
+                recorder.events(sample.time_s, result.events)
+            if self.ticks % self.autopilot.rates.attitude_ticks_per_position == 0:
+                recorder.record(sample.time_s, sample.vehicle, result.rotor_speed_rad_s,
+                                self.scheduler.overruns if self.scheduler is not None else 0)
         busy = (time.perf_counter() - started) / self.autopilot.rates.attitude_dt_s
         self.loop_load += 0.01 * (busy - self.loop_load)
 
@@ -165,14 +177,18 @@ class AutopilotNode:
         if result.safe_output != self.safe_output:  # say it once when it starts and once when it ends
             self.safe_output = result.safe_output
             if result.safe_output:
-                log.warning("non-finite value in the control loop at t = %.3f s: flying the safe output", t_s)
+                text = f"Failsafe: non-finite value in the loop at {t_s:.2f} s, safe output"
             else:
-                log.info("control loop finite again at t = %.3f s", t_s)
+                text = f"Control loop finite again at {t_s:.2f} s"
+            if self.edge is not None:  # a STATUSTEXT for the ground station, and the log line
+                self.edge.statustext(2 if result.safe_output else 6, text)  # MAV_SEVERITY_CRITICAL / INFO
+            else:
+                log.warning("%s", text)
 
     def _serve_between_ticks(self) -> None:
         self._mavlink_input.clear()
         if self.edge is not None and self.last is not None:
-            self.edge.service_input(self.last.time_s)
+            self.edge.service_input(self.last.time_s, time.monotonic())
 
     def _service_without_state(self) -> None:
         """MAVLink without a vehicle: answer commands, run the failsafe, keep the heartbeat (CRITICAL)."""

@@ -22,6 +22,7 @@ from fcu.core.modes import (
     Land,
     LandDetectorState,
     LandedState,
+    LinkLossAction,
     MissionEnd,
     Mode,
     Px4AutoSubMode,
@@ -429,3 +430,32 @@ def test_goto_in_the_air_holds_at_the_new_point_and_is_denied_on_the_ground():
     # a non-finite point is refused and changes nothing
     bad = run(step.state, air(3.0), 7.0, GoTo((math.nan, 0.0, 4.0)))
     assert bad.replies[0].result is CommandResult.DENIED and bad.state.target_position_m == (5.0, 6.0, 4.0)
+
+
+@pytest.mark.parametrize(("action", "mode"), [(LinkLossAction.CONTINUE, Mode.MISSION), (LinkLossAction.HOLD, Mode.HOLD),
+                                              (LinkLossAction.RTL, Mode.RTL), (LinkLossAction.LAND, Mode.LAND)])
+def test_a_lost_ground_station_link_acts_once_per_loss_as_nav_dll_act_says(action, mode):
+    s = SupervisorSettings(link_loss_action=action)
+    state = run(initial_state(), GROUND, 0.0, Arm(), s=s).state
+    state = run(state, air(5.0), 1.0, StartMission(), s=s).state
+    assert state.mode is Mode.MISSION
+    # WHEN the link is lost in flight THEN the action is taken once
+    lost = air(5.0, gcs_link_lost=True)
+    step = run(state, lost, 2.0, s=s)
+    assert step.state.mode is mode and step.state.gcs_link_lost
+    if mode is not Mode.MISSION:
+        assert step.events[0].reason.startswith("Failsafe: ground-station link lost")
+    # the ground station's own command afterwards is obeyed (no second failsafe while still lost)
+    after = run(step.state, lost, 3.0, StartMission(), s=s)
+    assert after.state.mode is Mode.MISSION
+    assert run(after.state, lost, 4.0, s=s).state.mode is Mode.MISSION
+    # WHEN the link comes back THEN the flag clears and the mode stays
+    back = run(after.state, air(5.0), 5.0, s=s).state
+    assert not back.gcs_link_lost and back.mode is Mode.MISSION
+
+
+def test_a_lost_link_on_the_ground_does_nothing():
+    s = SupervisorSettings(link_loss_action=LinkLossAction.LAND)
+    state = run(initial_state(), GROUND, 0.0, Arm(), s=s).state
+    step = run(state, Conditions(on_ground=True, mission_count=3, gcs_link_lost=True), 1.0, s=s)
+    assert step.state.mode is Mode.IDLE and step.events == ()

@@ -29,6 +29,7 @@ from fcu.core.modes import (
     CommandResult,
     Conditions,
     LandDetectorState,
+    LinkLossAction,
     Mode,
     ModeChanged,
     Reply,
@@ -40,7 +41,7 @@ from fcu.core.modes import (
     next_state,
 )
 from fcu.core.navigator import Navigator, NavigatorEvent
-from fcu.core.parameters import ParameterTable
+from fcu.core.parameters import LINK_LOSS_ACTIONS, ParameterTable
 from fcu.core.trajectory import TimeAllocation
 from quadrotor.params import VehicleParams
 from quadrotor.rates import LoopRates
@@ -70,6 +71,7 @@ class Autopilot:
                                 rates)
         self.supervisor_settings = SupervisorSettings()
         self.scripted = False
+        self.gcs_link_lost = False  # set by the MAVLink edge (COM_DL_LOSS_T on vehicle and wall time)
         self._ticks = 0
         self._loop_running = False
         self._stopped = (0.0, 0.0, 0.0, 0.0)
@@ -85,7 +87,8 @@ class Autopilot:
         delay = p.get("COM_DISARM_LAND")
         self.supervisor_settings = dataclasses.replace(
             self.supervisor_settings, takeoff_alt_m=p.get("MIS_TAKEOFF_ALT"), acceptance_radius_m=p.get("NAV_ACC_RAD"),
-            disarm_land_delay_s=delay if delay > 0.0 else None)
+            disarm_land_delay_s=delay if delay > 0.0 else None,
+            link_loss_action=LinkLossAction(LINK_LOSS_ACTIONS[int(p.get("NAV_DLL_ACT"))]))
         path = PathSettings(cruise_m_s=p.get("MPC_XY_CRUISE"), total_duration_s=p.get("MIS_DURATION"),
                             acceptance_radius_m=p.get("NAV_ACC_RAD"), allocation=self.allocation)
         self.navigator.settings = dataclasses.replace(self.navigator.settings, path=path)
@@ -178,7 +181,7 @@ class Autopilot:
         cond = Conditions(position_m=tuple(state.position_m), velocity_mps=tuple(state.velocity_m_s),
                           on_ground=self.land_detector.landed, state_valid=state_valid,
                           mission_count=len(nav.mission.legs), mission_finished=nav.mission_finished,
-                          mission_end=nav.mission_end(self.supervisor.home_m))
+                          mission_end=nav.mission_end(self.supervisor.home_m), gcs_link_lost=self.gcs_link_lost)
         step = next_state(self.supervisor, cond, now_s, requests, self.supervisor_settings)
         self.supervisor = step.state
         if not state_valid:  # plan nothing from a meaningless position; re-planned when it is valid again

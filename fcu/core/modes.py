@@ -57,6 +57,8 @@ Rules (PX4 behaviour unless noted):
 - Hold / SetMode(HOLD): hold the current position; on the ground (e.g. a takeoff not yet lifted off) -> IDLE.
 - Failsafe: state estimate not valid in TAKEOFF / MISSION / HOLD / RTL -> LAND with a reason; commands
   that need a position (takeoff, mission, hold, RTL) are TEMPORARILY_REJECTED meanwhile; Land never is.
+- Ground-station link lost (``Conditions.gcs_link_lost``, decided by the edge on COM_DL_LOSS_T): in the
+  air, once per loss, NAV_DLL_ACT: continue, HOLD, RTL or LAND ("Failsafe: ground-station link lost, ...").
 - Requests wrong for the mode are DENIED with the reason; SetMode(DISARMED / IDLE) is UNSUPPORTED.
 
 Frames and units: ENU [m], [m/s]; time is vehicle time [s].
@@ -204,6 +206,16 @@ class Conditions:
     mission_finished: bool = False
     mission_end: MissionEnd = MissionEnd.HOLD
     target_reached: bool = False
+    gcs_link_lost: bool = False  # a ground station was heard and then not for COM_DL_LOSS_T (the edge decides)
+
+
+class LinkLossAction(Enum):
+    """NAV_DLL_ACT: what a lost ground-station link does in flight."""
+
+    CONTINUE = "continue"
+    HOLD = "hold"
+    RTL = "rtl"
+    LAND = "land"
 
 
 @dataclass(frozen=True)
@@ -218,6 +230,7 @@ class SupervisorSettings:
     acceptance_radius_m: float = 1.0  # NAV_ACC_RAD [m] horizontal, RTL return done inside this
     disarm_land_delay_s: float | None = 2.0  # COM_DISARM_LAND [s]; negative / None: never
     disarm_preflight_s: float | None = 10.0  # COM_DISARM_PRFLT [s]; negative / None: never
+    link_loss_action: LinkLossAction = LinkLossAction.CONTINUE  # NAV_DLL_ACT
 
 
 DEFAULT_SETTINGS = SupervisorSettings()
@@ -253,6 +266,7 @@ class SupervisorState:
     last_reason: str = ""
     landed_since_s: float | None = None
     auto_disarm_after_s: float | None = None
+    gcs_link_lost: bool = False  # the link-loss failsafe acted (once per loss; the ground station may override)
 
 
 @dataclass(frozen=True)
@@ -678,9 +692,30 @@ def tick(
     new = replace(state, landed=cond.on_ground, mission_available=cond.mission_count > 0)
     if new.mode in _FLYING and not cond.state_valid:
         new = _enter_land(new, cond, now_s, f"Failsafe: {_NO_STATE}, landing")
+    elif cond.gcs_link_lost != new.gcs_link_lost:
+        new = _link_loss(new, cond, now_s, settings)
     else:
         new = TICKS[new.mode](new, cond, now_s, settings)
     return Step(new, (), _event(state, new, now_s))
+
+
+def _link_loss(state: SupervisorState, cond: Conditions, now_s: float, s: SupervisorSettings) -> SupervisorState:
+    """The ground-station link was lost or came back: act once per loss (NAV_DLL_ACT) when in the air; a
+    ground station that reconnects can then take over. On the ground nothing happens (PX4 likewise)."""
+    if not cond.gcs_link_lost:
+        return replace(state, gcs_link_lost=False, last_reason="Ground-station link regained")
+    state = replace(state, gcs_link_lost=True)
+    action = s.link_loss_action
+    if state.mode not in _FLYING and state.mode is not Mode.LAND or action is LinkLossAction.CONTINUE:
+        return replace(state, last_reason="Ground-station link lost")
+    reason = f"Failsafe: ground-station link lost, {action.value}"
+    if action is LinkLossAction.HOLD:
+        return _enter_hold(state, cond, now_s, reason)
+    if action is LinkLossAction.RTL and state.mode is not Mode.LAND:
+        return _enter_rtl(state, cond, now_s, s, reason)
+    if state.mode is Mode.LAND:
+        return replace(state, last_reason="Ground-station link lost (already landing)")
+    return _enter_land(state, cond, now_s, reason)
 
 
 def next_state(

@@ -208,6 +208,12 @@ class Navigator:
             self._activation = None
 
     @property
+    def planned_reference(self) -> tuple[Reference, float]:
+        """The reference being flown and the vehicle time it started at [s]: read-only, for logs (a
+        mission's is a :class:`~fcu.core.mission.MissionPath` with its ``passes``)."""
+        return self._source, self._t0_s
+
+    @property
     def mission_finished(self) -> bool:
         return self._run is not None and self._run.finished
 

@@ -116,9 +116,14 @@ class MavlinkEdge:
         self.mission = mp.MissionProtocol(make_validator(frame))
         self.stats = EdgeStats()
         self.last_gcs_heartbeat_s: float | None = None  # vehicle time of the last ground-station HEARTBEAT
+        self._last_gcs_heartbeat_wall_s = 0.0
+        self._wall_s = 0.0  # the wall time of the input being served
         self._pending: list[tuple[Command, Request]] = []  # handed to the autopilot, waiting for its reply
         self._pending_requests: list[Request] = []  # the requests of this tick's input
         self._statustext_id = 0
+        # Also given every STATUSTEXT as (vehicle time [s], MAV_SEVERITY, text), e.g. the Rerun log.
+        self.text_sink: Callable[[float, int, str], None] | None = None
+        self._now_s = 0.0  # vehicle time of the input or output being handled, for the text sink
         self._last_heartbeat_wall_s = -math.inf
         self._view: VehicleView | None = None
         self._handlers: dict[str, Callable[[Any, float], None]] = {
@@ -160,14 +165,17 @@ class MavlinkEdge:
     def handle_input(self, now_s: float, wall_s: float) -> list[Request]:
         """Handle what arrived (at most ``MAX_MESSAGES_PER_TICK``) and the mission timeouts; the supervisor
         requests that arrived since the last tick, for this tick."""
-        self.service_input(now_s)
+        self.service_input(now_s, wall_s)
+        self._update_link(now_s, wall_s)
         self._mission_outputs(self.mission.poll(now_s))
         requests, self._pending_requests = self._pending_requests, []
         return requests
 
-    def service_input(self, now_s: float) -> None:
+    def service_input(self, now_s: float, wall_s: float) -> None:
         """Handle what arrived (at most ``MAX_MESSAGES_PER_TICK``) between ticks too, so a mission upload or a
         parameter read is not paced by the loop; supervisor requests wait for the next tick."""
+        self._wall_s = wall_s
+        self._now_s = now_s
         for received in self.links.receive(MAX_MESSAGES_PER_TICK):
             message = received.message
             handler = self._handlers.get(message.get_type())
@@ -182,6 +190,7 @@ class MavlinkEdge:
     def handle_output(self, now_s: float, wall_s: float, result: TickResult, state: VehicleState,
                       state_valid: bool, loop_load: float) -> None:
         """The tick's replies and events out, the mission's current item in step, telemetry when due."""
+        self._now_s = now_s
         pending, self._pending = self._pending, []
         for (command, _), reply in zip(pending, result.replies):
             self._ack(command, reply.result)
@@ -276,6 +285,8 @@ class MavlinkEdge:
     def statustext(self, severity: int, text: str) -> None:
         """STATUSTEXT, in 50-character chunks sharing an id when longer (MAVLink 2), and a log line."""
         log.log(logging.WARNING if severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO, "%s", text)
+        if self.text_sink is not None:
+            self.text_sink(self._now_s, severity, text)
         data = text.encode("ascii", "replace")
         if len(data) <= STATUSTEXT_CHARS:
             self.links.send(mavlink.MAVLink_statustext_message(severity, data))
@@ -313,6 +324,22 @@ class MavlinkEdge:
     def _on_heartbeat(self, message: Any, now_s: float) -> None:
         if message.type == mavlink.MAV_TYPE_GCS:
             self.last_gcs_heartbeat_s = now_s
+            self._last_gcs_heartbeat_wall_s = self._wall_s
+
+    def _update_link(self, now_s: float, wall_s: float) -> None:
+        """COM_DL_LOSS_T without a ground-station HEARTBEAT, once one was heard: link lost. It must pass in
+        vehicle time and in wall time both, so a lockstep run far faster than real time does not see a
+        ground station's 1 Hz wall-clock heartbeats as lost (a known field complaint), nor a slow one late."""
+        if self.last_gcs_heartbeat_s is None:
+            return
+        timeout = self.params.get("COM_DL_LOSS_T")
+        lost = (now_s - self.last_gcs_heartbeat_s >= timeout and wall_s - self._last_gcs_heartbeat_wall_s >= timeout)
+        if lost != self.autopilot.gcs_link_lost:
+            self.autopilot.gcs_link_lost = lost
+            if lost:
+                self.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Ground-station link lost ({timeout:g} s)")
+            else:
+                self.statustext(mavlink.MAV_SEVERITY_INFO, "Ground-station link regained")
 
     # ==== commands ================================================================================
 
