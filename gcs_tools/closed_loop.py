@@ -100,8 +100,12 @@ def fly(
     batch_size: int | None = None,
     record: bool = False,
     measure: bool = True,
+    mixer_mode: str = "desaturate",
 ) -> Flight:
     """Fly ``scenario`` with ``controller`` and return its metrics (and its record if asked).
+
+    ``mixer_mode``: how the rotor range is met, ``desaturate`` (as the autopilot) or ``clip`` (see
+    :mod:`fcu.core.mixer`).
 
     ``measure=False`` flies the closed loop alone (no metrics: ``Flight.metrics`` is None), as
     the autopilot and the vehicle would, for benchmarks.
@@ -115,7 +119,7 @@ def fly(
     vehicle = vehicle or load_vehicle()
     if isinstance(controller, str):
         controller = make_controller(controller, vehicle, gains, ops)
-    loop = ControlLoop(controller, Mixer(vehicle, ops), rates)
+    loop = ControlLoop(controller, Mixer(vehicle, ops, mixer_mode), rates)
     model = QuadrotorModel(vehicle, scenario.disturbance, scenario.uncertainty, ops)
     start = scenario.start
     if ops is BATCH:

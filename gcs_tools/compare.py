@@ -25,6 +25,7 @@ import numpy as np
 
 from fcu.core import paper_mission
 from fcu.core.controllers import CONTROLLER_NAMES
+from fcu.core.mixer import MIXER_MODES
 from fcu.core.trajectory import MAX_TILT_DEG, FeasibilityReport, MinimumSnapTrajectory, TimeAllocation, feasibility
 from gcs_tools.closed_loop import CASE_II_AMPLITUDE, Flight, FlightRecord, fly, paper_scenario
 from gcs_tools.metrics import CONVERGENCE_THRESHOLD_M, FlightMetrics
@@ -409,7 +410,7 @@ class CaseRun:
 
 def fly_case(
     key: str, title: str, disturbed: bool, trajectory: MinimumSnapTrajectory, duration_s: float | None,
-    *, log: Any = None,
+    *, log: Any = None, mixer_mode: str = "desaturate",
 ) -> CaseRun:
     """Fly every controller in one case, recorded (scalar, one vehicle each)."""
     scenario = paper_scenario(disturbed, trajectory)
@@ -418,7 +419,7 @@ def fly_case(
     figures: dict[str, ControllerFigures] = {}
     records: dict[str, FlightRecord] = {}
     for name in CONTROLLER_NAMES:
-        flight = fly(name, scenario, record=True)
+        flight = fly(name, scenario, record=True, mixer_mode=mixer_mode)
         figures[name] = figures_of(flight, trajectory, scenario.flight_time_s)
         if flight.record is not None:
             records[name] = flight.record
@@ -562,6 +563,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="fly only the first S seconds of the mission (quick checks; claims that need the whole "
                              "mission then say 'cannot be judged')")
+    parser.add_argument("--mixer", choices=MIXER_MODES, default="desaturate",
+                        help="meet the rotor range by desaturating (thrust and roll/pitch before yaw, as PX4 and the "
+                             "autopilot) or by clipping each rotor (default desaturate)")
+    parser.add_argument("--mission-duration", type=float, default=paper_mission.DURATION_S, metavar="S",
+                        help="fly the paper's waypoints in S seconds instead of 25 (shorter: harder, the rotors saturate)")
     parser.add_argument("--allocation", choices=[a.value for a in TimeAllocation], default=TimeAllocation.SNAP_OPTIMAL.value,
                         help="time allocation of the minimum-snap reference (default snap_optimal)")
     parser.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
@@ -583,7 +589,10 @@ def run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     vehicle = load_vehicle()
     rotor_range = RotorRange.of(vehicle)
-    trajectory = paper_mission.paper_trajectory(args.allocation)
+    if not (math.isfinite(args.mission_duration) and args.mission_duration > 0):
+        log(f"compare: --mission-duration must be a positive number of seconds, got {args.mission_duration}")
+        return 2
+    trajectory = paper_mission.paper_trajectory(args.allocation, args.mission_duration)
     duration = None if args.duration is None or args.duration >= trajectory.duration_s else float(args.duration)
 
     report = feasibility(trajectory, vehicle.gravity_m_s2)
@@ -596,7 +605,7 @@ def run(args: argparse.Namespace) -> int:
     runs: dict[str, CaseRun] = {}
     t0 = time.perf_counter()
     for key, title, disturbed, _ in CASES:
-        runs[key] = fly_case(key, title, disturbed, trajectory, duration, log=log)
+        runs[key] = fly_case(key, title, disturbed, trajectory, duration, log=log, mixer_mode=args.mixer)
     flights_wall = time.perf_counter() - t0
     case_i, case_ii = runs["case_i"].result, runs["case_ii"].result
     claims = judge_claims(case_i, case_ii, rotor_range, CASE_II_AMPLITUDE)

@@ -96,7 +96,7 @@ def test_mixer_inverts_eq7_when_unsaturated(configuration: str) -> None:
 def test_mixer_clips_and_reports_when_saturated(configuration: str) -> None:
     # GIVEN the mixer of a plus or cross vehicle
     p = dataclasses.replace(VEHICLE, configuration=configuration)
-    mixer = Mixer(p)
+    mixer = Mixer(p, mode="clip")
     lo, hi = p.rotor_speed_min_rad_s, p.rotor_speed_max_rad_s
     cases = [
         Wrench(3.0 * p.max_thrust_n, Vec3(0.0, 0.0, 0.0), True),  # more thrust than the rotors have
@@ -663,3 +663,48 @@ def test_shipped_gains_and_vehicle_load() -> None:
     for name in CONTROLLER_NAMES:
         assert make_controller(name, VEHICLE).name == name
     assert isinstance(VEHICLE, VehicleParams)
+
+
+def _produced(p, speeds) -> tuple:
+    """The wrench (u1, tx, ty, tz) the rotor speeds give (Eq. 7 forward)."""
+    from quadrotor.params import allocation_matrix
+
+    return tuple(float(v) for v in allocation_matrix(p) @ np.square(np.asarray(speeds, dtype=float)))
+
+
+@pytest.mark.parametrize("configuration", ["plus", "cross"])
+def test_desaturation_keeps_thrust_and_roll_pitch_ahead_of_yaw(configuration: str) -> None:
+    p = dataclasses.replace(VEHICLE, configuration=configuration)
+    mixer, clip = Mixer(p), Mixer(p, mode="clip")
+    lo, hi = p.rotor_speed_min_rad_s, p.rotor_speed_max_rad_s
+    # GIVEN nothing out of range THEN desaturation is Eq. 7 itself, bit for bit
+    easy = Wrench(p.weight_n, Vec3(0.001, -0.002, 0.0005), True)
+    assert mixer.mix(easy).speed_rad_s == clip.mix(easy).speed_rad_s and not mixer.mix(easy).saturated
+    # GIVEN near-full thrust with a roll torque and a yaw torque that do not all fit
+    w = Wrench(0.95 * p.max_thrust_n, Vec3(0.02, 0.0, 0.002), True)
+    cmd = mixer.mix(w)
+    u1, tx, ty, tz = _produced(p, cmd.speed_rad_s)
+    assert cmd.saturated and all(lo <= s <= hi for s in cmd.speed_rad_s)
+    # THEN the roll torque is delivered in full (thrust gave way), yaw only in part
+    assert tx == pytest.approx(0.02, rel=1e-9) and ty == pytest.approx(0.0, abs=1e-12)
+    assert u1 < w.thrust_n and 0.0 <= tz < 0.002
+    # while clipping each rotor alone loses roll torque too
+    assert _produced(p, clip.mix(w).speed_rad_s)[1] < 0.0199
+    # GIVEN more roll and pitch than the range can hold THEN both are scaled alike (the direction is kept)
+    big = Wrench(p.weight_n, Vec3(0.2, -0.1, 0.0), True)
+    _, bx, by, _ = _produced(p, mixer.mix(big).speed_rad_s)
+    assert by / bx == pytest.approx(-0.5, rel=1e-9) and abs(bx) < 0.2
+
+
+def test_desaturation_gives_the_same_numbers_for_one_vehicle_and_a_batch() -> None:
+    from quadrotor.backend import BATCH
+
+    wrenches = [Wrench(0.95 * VEHICLE.max_thrust_n, Vec3(0.01, 0.002, 0.004), True),
+                Wrench(VEHICLE.weight_n, Vec3(0.2, -0.1, 0.01), True),
+                Wrench(VEHICLE.weight_n, Vec3(0.001, 0.0, 0.0), True),
+                Wrench(-1.0, Vec3(0.0, 0.0, 0.0), True)]
+    scalar = [Mixer(VEHICLE).mix(w).speed_rad_s for w in wrenches]
+    batch = Mixer(VEHICLE, BATCH).mix(Wrench(np.array([w.thrust_n for w in wrenches]),
+                                             Vec3(*(np.array([w.torque_nm[i] for w in wrenches]) for i in range(3))),
+                                             np.ones(4, dtype=bool)))
+    assert np.allclose(np.array(batch.speed_rad_s).T, np.array(scalar), rtol=1e-12, atol=1e-9)

@@ -32,7 +32,7 @@ PATH_LENGTH_M = 167.9
 
 
 def paper_trajectory(
-    allocation: TimeAllocation | str = TimeAllocation.SNAP_OPTIMAL,
+    allocation: TimeAllocation | str = TimeAllocation.SNAP_OPTIMAL, duration_s: float = DURATION_S,
 ) -> MinimumSnapTrajectory:
-    """The paper's minimum-snap reference over ``DURATION_S`` with the given time allocation."""
-    return plan_minimum_snap(WAYPOINTS_M, [math.radians(y) for y in YAWS_DEG], DURATION_S, allocation)
+    """The paper's minimum-snap reference over ``duration_s`` (the paper's 25 s) with the given time allocation."""
+    return plan_minimum_snap(WAYPOINTS_M, [math.radians(y) for y in YAWS_DEG], duration_s, allocation)
