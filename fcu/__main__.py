@@ -7,6 +7,7 @@ import json
 import logging
 import os
 import sys
+import time
 from pathlib import Path
 
 from bus.process import die_with_parent, pin_to_cpu, run_node, setup_logging, stop_on_signals
@@ -54,6 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="geodetic point of the local frame's origin (default: PX4 SITL's, Zurich)")
     p.add_argument("--state-dir", type=Path, default=None,
                    help="parameters are kept here (default $XDG_STATE_HOME/quadsitl/<instance>)")
+    p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
+                   help="MAVLink 2 signing: the 32-byte key as 64 hex digits (default <state dir>/signing.key if "
+                        "present, e.g. set by SETUP_SIGNING); unsigned messages but HEARTBEAT/RADIO_STATUS are dropped")
     p.add_argument("--fly", choices=["paper"], default=None,
                    help="fly the paper's reference from vehicle time 0 at once, no arming (benchmarks, comparisons)")
     p.add_argument("--stats", type=Path, default=None, help="write loop figures (ticks, jitter) as JSON here on exit")
@@ -112,7 +116,6 @@ def main(argv: list[str] | None = None) -> int:
     pin_to_cpu(args.cpu)
     stop = stop_on_signals()
     state_dir = args.state_dir or default_state_dir(args.instance)
-    params_path = state_dir / "params.json"
     try:
         rerun_spec = _rerun_spec(args)
         vehicle = load_vehicle(args.vehicle)
@@ -138,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     port = args.zenoh_port or zenoh_port(args.instance)
     frame = LocalFrame(args.origin)
     with open_session(autopilot_config(args.instance, port), args.zenoh_config) as session:
-        edge = MavlinkEdge(links, autopilot, frame, params_path=params_path)
+        edge = MavlinkEdge(links, autopilot, frame, state_dir=state_dir, signing_key_path=args.signing_key)
         node = AutopilotNode(autopilot, edge, session, keys, AutopilotNodeSettings(args.state_timeout), stop)
         edge.forward_to_vehicle = node.forward_to_vehicle
         links.on_receive = node.wake
@@ -152,6 +155,11 @@ def main(argv: list[str] | None = None) -> int:
             edge.text_sink = recorder.text
             node.recorder = recorder
         edge.load_parameters()
+        try:
+            edge.load_stored(time.time())
+        except ValueError as exc:
+            log.error("%s", exc)
+            return 2
         if args.controller is not None and params.controller_name != args.controller:  # the flag wins
             params.set(CONTROLLER_PARAM, CONTROLLERS.index(args.controller), on_ground=True)
             autopilot.apply_parameters()
@@ -162,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
                              f"vehicle=tcp/127.0.0.1:{port} mavlink={links.describe()} sysid={1 + args.instance}"
                              + (f" rerun={recorder.where}" if recorder is not None else ""))
         finally:
+            edge.save_signing_state(time.monotonic())
             links.close()
             if recorder is not None:
                 recorder.close()

@@ -1,10 +1,8 @@
 """The parameter file: atomic saves, and loads that name the file when it is unusable.
 
-The I/O edge of :mod:`fcu.core.parameters` (standard library only, cheap to import). A save writes
-a temporary file next to the target, fsyncs it, renames it over the target (``os.replace``, atomic
-on POSIX and Windows) and fsyncs the directory, so a kill -9 or a power cut at any moment leaves
-either the previous complete file or the new complete file, never a mix. A killed save may leave
-its temporary file (``.NAME.*.tmp``) behind; :func:`load` never reads those.
+The I/O edge of :mod:`fcu.core.parameters` (standard library only, cheap to import). Saves are
+atomic (:func:`fcu.storage.write_atomic`): a kill -9 or a power cut at any moment leaves either
+the previous complete file or the new complete file, never a mix.
 
 File format (JSON, one parameter a line, readable and diffable)::
 
@@ -13,14 +11,13 @@ File format (JSON, one parameter a line, readable and diffable)::
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
-import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
+
+from fcu.storage import write_atomic
 
 FORMAT = "quadsitl-params"
 VERSION = 1
@@ -42,37 +39,9 @@ def _encode(values: Mapping[str, float]) -> str:
     return f'{{\n  "format": "{FORMAT}",\n  "version": {VERSION},\n  "values": {{\n{body}\n  }}\n}}\n'
 
 
-def _fsync_directory(directory: Path) -> None:
-    """Make the rename durable. Not possible on Windows (directories cannot be opened): skipped."""
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass  # some file systems refuse fsync on a directory; the rename itself is still atomic
-    finally:
-        os.close(fd)
-
-
 def save_atomic(path: str | Path, values: Mapping[str, float]) -> None:
     """Write ``values`` (name -> int/float) to ``path`` atomically: temp file, fsync, rename, fsync dir."""
-    path = Path(path)
-    text = _encode(values)  # before touching the disk: a bad value never replaces a good file
-    directory = path.parent if str(path.parent) else Path(".")
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp_name, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp_name)
-        raise
-    _fsync_directory(directory)
+    write_atomic(path, _encode(values))  # encoded first: a bad value never replaces a good file
 
 
 def load(path: str | Path) -> dict[str, Any]:

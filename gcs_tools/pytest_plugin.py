@@ -23,6 +23,7 @@ passed or failed, so tests run in parallel (pytest-xdist: each worker starts its
 from __future__ import annotations
 
 import math
+import signal
 import socket
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -76,8 +77,9 @@ class EmulatedVehicle:
         """Start the vehicle again (after ``kill_vehicle``): it begins on the ground at its start."""
         self.process.spawn("sim", 0)
 
-    def kill_autopilot(self) -> None:
-        self.process.kill("fcu", 0)
+    def kill_autopilot(self, sig: int = signal.SIGKILL) -> None:
+        """End the autopilot process (SIGKILL: no chance to save anything; SIGTERM: a clean stop)."""
+        self.process.kill("fcu", 0, sig)
 
     def restart_autopilot(self) -> None:
         self.process.spawn("fcu", 0)

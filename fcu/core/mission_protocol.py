@@ -400,6 +400,15 @@ class MissionProtocol:
             return (self._request(now_s, up),)
         return ()
 
+    def restore(self, items: tuple[MissionItem, ...], mission_type: int = MissionType.MISSION) -> Outputs:
+        """A mission kept from before a restart: stored if it validates (as an upload would be), else refused."""
+        if mission_type not in self._supported or len(items) > self._max_items:
+            return (Rejected(f"stored mission of type {mission_type} with {len(items)} items not usable"),)
+        error = self._validate(items)
+        if error is not None:
+            return (Rejected(f"stored mission refused, item {error.index}: {error.message}"),)
+        return self._store(mission_type, tuple(replace(item, seq=i) for i, item in enumerate(items)))
+
     # ---- download ----------------------------------------------------------------------------------
 
     def on_request_list(self, now_s: float, peer: Peer, mission_type: int = MissionType.MISSION) -> Outputs:

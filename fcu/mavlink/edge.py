@@ -26,7 +26,7 @@ from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from fcu import param_store
+from fcu import param_store, storage
 from fcu.core import mission_protocol as mp
 from fcu.core.autopilot import Autopilot, TickResult
 from fcu.core.mission import Mission
@@ -50,6 +50,7 @@ from fcu.core.modes import (
 )
 from fcu.core.navigator import ItemMissed, ItemReached, MissionTracking
 from fcu.core.parameters import ParamType
+from fcu.mavlink import signing
 from fcu.mavlink.link import UdpLinks
 from fcu.mavlink.mission_items import make_validator, parse_mission
 from fcu.mavlink.telemetry import Builders, StreamTable, VehicleView
@@ -60,6 +61,7 @@ log = logging.getLogger("fcu.mavlink")
 
 STATUSTEXT_CHARS = 50
 FORCE_DISARM_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: disarm even in the air
+SIGNING_SAVE_PERIOD_S = 10.0  # wall time between saves of the newest signing timestamp (and one at exit)
 MAX_MESSAGES_PER_TICK = 32  # inbound work per tick is bounded (a flood waits in the link's queue)
 GLOBAL_AMSL_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT})
 GLOBAL_RELATIVE_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
@@ -102,13 +104,18 @@ def _text(field: Any) -> str:
 
 class MavlinkEdge:
     def __init__(self, links: UdpLinks, autopilot: Autopilot, frame: LocalFrame, *,
-                 params_path: Path | None = None,
+                 state_dir: Path | None = None, signing_key_path: Path | None = None,
                  forward_to_vehicle: Callable[[dict[str, float]], None] | None = None) -> None:
         self.links = links
         self.autopilot = autopilot
         self.frame = frame
         self.params = autopilot.params
-        self.params_path = params_path
+        # On disk (atomic writes): parameters, the mission, the signing key and its newest timestamp.
+        self.params_path = state_dir / "params.json" if state_dir else None
+        self.mission_path = state_dir / "mission.json" if state_dir else None
+        self.signing_state_path = state_dir / "signing.json" if state_dir else None
+        self.signing_key_path = signing_key_path or (state_dir / "signing.key" if state_dir else None)
+        self._signing_saved_wall_s = -math.inf
         self.forward_to_vehicle = forward_to_vehicle or (lambda values: None)
         self.system_id, self.component_id = links.system_id, links.component_id
         self.streams = StreamTable()
@@ -142,6 +149,7 @@ class MavlinkEdge:
             "MISSION_ACK": self._on_mission_ack,
             "MISSION_CLEAR_ALL": self._on_mission_clear_all,
             "MISSION_SET_CURRENT": self._on_mission_set_current,
+            "SETUP_SIGNING": self._on_setup_signing,
         }
         self._commands: dict[int, Callable[[Command, float], CommandResult | None]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
@@ -205,6 +213,8 @@ class MavlinkEdge:
             for out in self.mission.set_current(now_s, navigator_seq):
                 if isinstance(out, mp.SendCurrent):
                     self._send_mission_current()
+        if self.links.signing is not None and wall_s - self._signing_saved_wall_s > SIGNING_SAVE_PERIOD_S:
+            self.save_signing_state(wall_s)
         streams = self.streams.due(now_s, wall_s)
         # A mode or arming change goes out at once, not at the next 1 Hz heartbeat (which a fast lockstep
         # run may skip: each stream is capped per wall second).
@@ -476,6 +486,72 @@ class MavlinkEdge:
             return CommandResult.ACCEPTED
         return CommandResult.UNSUPPORTED
 
+    # ==== what is kept on disk ====================================================================
+
+    def load_stored(self, unix_s: float) -> None:
+        """At start: the mission and the signing key kept from the last run (parameters: load_parameters)."""
+        if self.mission_path is not None:
+            try:
+                items = storage.load_mission(self.mission_path)
+            except storage.StoreError as exc:
+                log.warning("mission not loaded: %s", exc)
+                items = ()
+            if items:
+                self._mission_outputs(self.mission.restore(items))
+        if self.signing_key_path is not None and self.signing_key_path.exists():
+            try:
+                key = signing.parse_key(self.signing_key_path.read_bytes())
+                last, streams = (storage.load_signing_state(self.signing_state_path) if self.signing_state_path
+                                 else (0, {}))
+            except (OSError, ValueError) as exc:  # StoreError is a ValueError
+                raise ValueError(f"signing key {self.signing_key_path}: {exc}") from None
+            # Seeded with the clock too: a frame from more than a minute before now is old whatever was saved.
+            now = signing.timestamp_now(unix_s)
+            self.links.set_signing(signing.SigningState(key, max(last, now), streams), now)
+            log.info("MAVLink signing on (key %s)", self.signing_key_path)
+
+    def save_signing_state(self, wall_s: float) -> None:
+        self._signing_saved_wall_s = wall_s
+        if self.signing_state_path is None or self.links.signing is None:
+            return
+        try:
+            storage.save_signing_state(self.signing_state_path, self.links.newest_signing_timestamp(),
+                                       dict(self.links.signing.streams))
+        except OSError as exc:
+            log.warning("signing timestamp not saved: %s", exc)
+
+    def _on_setup_signing(self, m: Any, now_s: float) -> None:
+        """SETUP_SIGNING as PX4: refused while armed; an all-zero key switches signing off. With signing on,
+        only a message signed with the current key gets here (the link drops the others)."""
+        if self.autopilot.supervisor.armed:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, "Signing key change refused: armed")
+            return
+        key = bytes(m.secret_key)
+        if self.signing_key_path is None:
+            self.statustext(mavlink.MAV_SEVERITY_WARNING, "Signing: no place to keep a key (no state dir)")
+            return
+        try:
+            if not any(key):
+                self.signing_key_path.unlink(missing_ok=True)
+                self.links.set_signing(None)
+                self.statustext(mavlink.MAV_SEVERITY_NOTICE, "Signing disabled")
+                return
+            storage.save_signing_key(self.signing_key_path, key)
+        except OSError as exc:
+            self.statustext(mavlink.MAV_SEVERITY_ERROR, f"Signing key not saved: {exc.strerror}")
+            return
+        self.links.set_signing(signing.SigningState(key, int(m.initial_timestamp)), int(m.initial_timestamp))
+        self.save_signing_state(self._wall_s)
+        self.statustext(mavlink.MAV_SEVERITY_NOTICE, "Signing key set")
+
+    def _save_mission(self) -> None:
+        if self.mission_path is None:
+            return
+        try:
+            storage.save_mission(self.mission_path, self.mission.items())
+        except OSError as exc:
+            self.statustext(mavlink.MAV_SEVERITY_ERROR, f"Mission not saved: {exc.strerror}")
+
     # ==== parameters ==============================================================================
 
     def load_parameters(self) -> None:
@@ -603,10 +679,12 @@ class MavlinkEdge:
                 if out.mission_type == mp.MissionType.MISSION:
                     mission = parse_mission(out.items, self.frame)
                     self.autopilot.set_mission(mission)
+                    self._save_mission()
                     self.statustext(mavlink.MAV_SEVERITY_INFO, f"Mission accepted: {len(out.items)} items")
             elif isinstance(out, mp.MissionCleared):
                 if out.mission_type == mp.MissionType.MISSION:
                     self.autopilot.set_mission(Mission())
+                    self._save_mission()
                     log.info("mission cleared")
             elif isinstance(out, mp.CurrentChanged):
                 self.autopilot.set_current(out.seq)

@@ -24,6 +24,8 @@ from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from fcu.mavlink.signing import SigningState, Verdict
+
 log = logging.getLogger("fcu.mavlink")
 
 LOOPBACK = "127.0.0.1"
@@ -76,6 +78,7 @@ class LinkStats:
     received: int = 0
     bad_frames: int = 0  # CRC errors and unparsable bytes
     dropped: int = 0  # queue full (flood): the oldest went
+    rejected_unsigned: int = 0  # signing on: unsigned (but HEARTBEAT, RADIO_STATUS), badly signed, replayed
     sent: int = 0
     send_errors: int = 0
 
@@ -112,6 +115,7 @@ class UdpLinks:
     def __init__(self, endpoints: list[Endpoint], system_id: int, component_id: int = 1,
                  queue_capacity: int = 4096) -> None:
         self.on_receive: Callable[[], None] = lambda: None  # called (rx thread) after messages were queued
+        self.signing: SigningState | None = None  # see set_signing
         self.system_id = system_id
         self.component_id = component_id
         self.stats = LinkStats()
@@ -134,6 +138,23 @@ class UdpLinks:
 
     def describe(self) -> str:
         return " ".join(f"{link.endpoint.url()}(from :{link.local_port})" for link in self._links)
+
+    def set_signing(self, state: SigningState | None, send_timestamp: int = 0) -> None:
+        """Sign everything sent from now on and accept only what :mod:`fcu.mavlink.signing` accepts; None:
+        signing off. ``send_timestamp`` starts our own timestamps (never below the newest known)."""
+        with self._send_lock:
+            signing = self._encoder.signing
+            if state is None:
+                signing.secret_key, signing.sign_outgoing = None, False
+            else:
+                signing.secret_key, signing.sign_outgoing = state.key, True
+                signing.timestamp = max(signing.timestamp, state.timestamp, send_timestamp)
+            self.signing = state
+
+    def newest_signing_timestamp(self) -> int:
+        """The newest timestamp seen or sent (what must survive a restart so old frames cannot be replayed)."""
+        state = self.signing
+        return max(self._encoder.signing.timestamp, state.timestamp if state is not None else 0)
 
     # ---- sending (control thread) -------------------------------------------------------------
 
@@ -196,9 +217,15 @@ class UdpLinks:
             parser.buf_index = 0
             return
         good = False
+        signing = self.signing
         for message in messages:
             if message.get_type() == "BAD_DATA":
                 self.stats.bad_frames += 1
+                continue
+            if signing is not None and signing.check(message.get_msgbuf(), message.get_msgId(),
+                                                     message.get_srcSystem(), message.get_srcComponent()) \
+                    not in (Verdict.ACCEPTED, Verdict.UNSIGNED_ALLOWED):
+                self.stats.rejected_unsigned += 1
                 continue
             good = True
             self.stats.received += 1
