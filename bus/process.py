@@ -62,6 +62,9 @@ def collect_young() -> None:
 
 
 
+GIL_SWITCH_INTERVAL_S = 0.0005
+
+
 def run_node(run: Callable[[], None], interrupt: Callable[[], None], ready: threading.Event, stop: threading.Event,
              ready_line: Callable[[], str]) -> None:
     """Run a process's loop (``run``) on its own thread until it returns.
@@ -71,6 +74,9 @@ def run_node(run: Callable[[], None], interrupt: Callable[[], None], ready: thre
     garbage collections (see :func:`settle_memory`).
     """
     settle_memory()
+    # A thread holding the GIL (the MAVLink receiver under a flood) can delay the loop thread's wake-up
+    # by one switch interval: 5 ms by default, more than two attitude periods. 0.5 ms bounds that.
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     runner = threading.Thread(target=run, name="loop", daemon=True)
     runner.start()
     announced = False

@@ -38,15 +38,16 @@ class DeadlineScheduler:
         self._period_errors: deque[float] = deque(maxlen=history)
         self._lateness: deque[float] = deque(maxlen=history)
 
-    def wait(self, wake: threading.Event | None = None) -> float | None:
+    def wait(self, wake: threading.Event | None = None, wake_margin_s: float = 0.0007) -> float | None:
         """Sleep until the next deadline; return the monotonic time the tick starts. With ``wake``, return
-        None at once when it is set before the deadline (cleared; the tick is still to come)."""
+        None at once when it is set before the deadline (cleared; the tick is still to come), unless the
+        deadline is less than ``wake_margin_s`` away: work done then would make the tick late."""
         now = time.monotonic()
         if self.next_deadline is None:
             self.next_deadline = now
         delay = self.next_deadline - now
         if delay > 0.0:
-            if wake is None:
+            if wake is None or delay < wake_margin_s:
                 time.sleep(delay)
             elif wake.wait(delay):
                 wake.clear()

@@ -30,7 +30,7 @@ from bus import wire
 from bus.session import Receiver, VehicleKeys
 from bus.timing import DeadlineScheduler
 from fcu.core.autopilot import Autopilot, TickResult
-from fcu.mavlink.edge import MavlinkEdge
+from fcu.mavlink.edge import MAX_MESSAGES_BETWEEN_TICKS, MavlinkEdge
 
 if TYPE_CHECKING:
     from fcu.rerun_log import FlightRecorder
@@ -188,7 +188,7 @@ class AutopilotNode:
     def _serve_between_ticks(self) -> None:
         self._mavlink_input.clear()
         if self.edge is not None and self.last is not None:
-            self.edge.service_input(self.last.time_s, time.monotonic())
+            self.edge.service_input(self.last.time_s, time.monotonic(), MAX_MESSAGES_BETWEEN_TICKS)
 
     def _service_without_state(self) -> None:
         """MAVLink without a vehicle: answer commands, run the failsafe, keep the heartbeat (CRITICAL)."""

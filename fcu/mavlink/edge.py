@@ -63,6 +63,7 @@ STATUSTEXT_CHARS = 50
 FORCE_DISARM_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: disarm even in the air
 SIGNING_SAVE_PERIOD_S = 10.0  # wall time between saves of the newest signing timestamp (and one at exit)
 MAX_MESSAGES_PER_TICK = 32  # inbound work per tick is bounded (a flood waits in the link's queue)
+MAX_MESSAGES_BETWEEN_TICKS = 8  # per wake-up between ticks (about 0.3 ms of work)
 GLOBAL_AMSL_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT})
 GLOBAL_RELATIVE_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
 
@@ -179,12 +180,13 @@ class MavlinkEdge:
         requests, self._pending_requests = self._pending_requests, []
         return requests
 
-    def service_input(self, now_s: float, wall_s: float) -> None:
-        """Handle what arrived (at most ``MAX_MESSAGES_PER_TICK``) between ticks too, so a mission upload or a
-        parameter read is not paced by the loop; supervisor requests wait for the next tick."""
+    def service_input(self, now_s: float, wall_s: float, max_messages: int = MAX_MESSAGES_PER_TICK) -> None:
+        """Handle at most ``max_messages`` of what arrived; also between ticks (a few at a time, so the next
+        tick is not late), so a mission upload or a parameter read is not paced by the loop. Supervisor
+        requests wait for the next tick."""
         self._wall_s = wall_s
         self._now_s = now_s
-        for received in self.links.receive(MAX_MESSAGES_PER_TICK):
+        for received in self.links.receive(max_messages):
             message = received.message
             handler = self._handlers.get(message.get_type())
             if handler is None or not self._for_us(message):
