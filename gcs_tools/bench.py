@@ -208,19 +208,30 @@ def _free_port() -> int:
         return sock.getsockname()[1]
 
 
-def realtime_flight(controller: str, seconds: float) -> dict:
-    """Both processes in real time for ``seconds``: the autopilot's period error and lateness."""
+def realtime_flight(controller: str, seconds: float, rerun: bool = False) -> dict:
+    """Both processes in real time for ``seconds``: the autopilot's period error and lateness; with
+    ``rerun`` the autopilot also records its telemetry (``--rerun save:...``), and the recording's size
+    and the recorder's flush cost (from its log line) come back too."""
     from gcs_tools.launcher import Emulator, EmulatorOptions
 
     with tempfile.TemporaryDirectory() as tmp:
         stats = Path(tmp) / "fcu.json"
+        rrd = Path(tmp) / "bench.rrd"
         options = EmulatorOptions(controller=controller, zenoh_base_port=_free_port(), duration_s=seconds,
                                   fcu_args=("--stats", str(stats)), log_dir=Path(tmp), scripted="paper",
-                                  gcs_base_port=0, api_base_port=0, state_dir=Path(tmp))
+                                  gcs_base_port=0, api_base_port=0, state_dir=Path(tmp),
+                                  rerun=f"save:{rrd}" if rerun else None)
         with Emulator(options) as emulator:
             emulator.wait_ready(30.0)
             next(c for c in emulator.children if c.name == "sim").process.wait(seconds + 60)
-        return json.loads(stats.read_text()).get("realtime", {})
+            emulator.stop(grace_s=20.0)  # the autopilot writes its figures after its recorder has closed
+        result = json.loads(stats.read_text()).get("realtime", {})
+        if rerun and result:
+            result["rrd_bytes"] = rrd.stat().st_size if rrd.exists() else 0
+            result["rrd_bytes_per_flight_s"] = result["rrd_bytes"] / seconds
+            lines = (Path(tmp) / "fcu-0.log").read_text().splitlines()
+            result["recorder"] = [ln.split(" INFO ", 1)[-1] for ln in lines if " INFO rerun " in ln]
+        return result
 
 
 def bare_scheduler(seconds: float) -> dict:
@@ -241,6 +252,7 @@ def run_loop(args: argparse.Namespace) -> int:
         "zenoh_round_trip_same_core": zenoh_round_trip(same_core=True),
         "zenoh_round_trip_any_core": zenoh_round_trip(same_core=False),
         "realtime": realtime_flight(args.controller, args.realtime_seconds),
+        "realtime_rerun": realtime_flight(args.controller, args.realtime_seconds, rerun=True),
         "realtime_baseline_idle_loop": bare_scheduler(min(args.realtime_seconds, 20.0)),
     }
     if args.json:
@@ -260,6 +272,15 @@ def run_loop(args: argparse.Namespace) -> int:
               f"{rt['period_error_p50_ms']:.3f} ms, p99 {rt['period_error_p99_ms']:.3f} ms (target < 0.5), max "
               f"{rt['period_error_max_ms']:.3f} ms; latest start {rt['late_max_ms']:.3f} ms (target < 2); "
               f"{rt['overruns']} overruns in {rt['ticks']} ticks")
+        on = result["realtime_rerun"]
+        if on:
+            print(f"    with Rerun logging on (--rerun save:...), same run: p50 {on['period_error_p50_ms']:.3f} ms, "
+                  f"p99 {on['period_error_p99_ms']:.3f} ms, max {on['period_error_max_ms']:.3f} ms; latest start "
+                  f"{on['late_max_ms']:.3f} ms; {on['overruns']} overruns in {on['ticks']} ticks")
+            print(f"      recording {on['rrd_bytes'] / 1024:.0f} KiB = {on['rrd_bytes_per_flight_s'] / 1024:.1f} KiB per "
+                  f"flight second")
+            for line in on["recorder"]:
+                print(f"      {line}")
         base = result["realtime_baseline_idle_loop"]
         print(f"    baseline, same run: the scheduler alone, doing nothing: p99 {base['period_error_p99_ms']:.3f} ms, "
               f"max {base['period_error_max_ms']:.3f} ms, latest start {base['late_max_ms']:.3f} ms, "

@@ -24,6 +24,7 @@ from gcs_tools.mavlink_client import MavlinkClientError, connect, paper_mission_
 from gcs_tools.vehicle_cli import CommandFailedError, fly_mission
 
 R1 = paper_mission.WAYPOINTS_M[0]
+RECORDING = "mavlink_mission.rrd"  # the autopilot's own telemetry (--rerun save:...), under --out
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -47,11 +48,18 @@ def run(args: argparse.Namespace) -> int:
         options = EmulatorOptions(lockstep=True, speed=args.speed, controller=args.controller,
                                   disturbance=args.disturbance, start=",".join(str(c) for c in R1),
                                   zenoh_base_port=_free_port(socket.SOCK_STREAM), api_base_port=api_port,
-                                  state_dir=Path(tmp) / "state", log_dir=Path(tmp) / "logs")
+                                  state_dir=Path(tmp) / "state", log_dir=Path(tmp) / "logs",
+                                  rerun=f"save:{args.out / RECORDING}")
         with Emulator(options) as emulator:
             try:
-                emulator.wait_ready(15.0)
-                return _fly(emulator, args)
+                emulator.wait_ready(30.0)
+                code = _fly(emulator, args)
+                emulator.stop(grace_s=20.0)  # the autopilot's recorder flushes the recording as it stops
+                rrd = args.out / RECORDING
+                if rrd.exists():
+                    print(f"Rerun recording of the autopilot's telemetry: {rrd} "
+                          f"(open it with: .venv/bin/rerun {rrd})")
+                return code
             except (MavlinkClientError, CommandFailedError, TimeoutError) as exc:
                 print(f"demo: {exc}", file=sys.stderr)
                 for log in sorted((Path(tmp) / "logs").glob("*.log")):

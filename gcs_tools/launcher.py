@@ -13,6 +13,7 @@ import subprocess
 import sys
 import threading
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -38,6 +39,10 @@ class EmulatorOptions:
     state_dir: Path | None = None  # the autopilot's parameters etc. live in <state_dir>/<instance>
     start: str | None = None  # the vehicle's start ('paper' or x,y,z[,yaw_deg]); None: the sim's default
     scripted: str | None = None  # "paper": the autopilot flies the paper's reference from t = 0, no arming
+    # The autopilots' --rerun (save:FILE.rrd with "{instance}" for one file each, connect:URL, serve); None: off.
+    # All share one recording (rerun_recording_id, default: a fresh one per emulator), one subtree per vehicle.
+    rerun: str | None = None
+    rerun_recording_id: str | None = None
 
 
 @dataclass
@@ -54,6 +59,7 @@ class Emulator:
     def __init__(self, options: EmulatorOptions) -> None:
         self.options = options
         self.children: list[Child] = []
+        self.rerun_recording_id = options.rerun_recording_id or str(uuid.uuid4())
 
     def __enter__(self) -> Emulator:
         self.start()
@@ -110,6 +116,10 @@ class Emulator:
                 cmd += ["--fly", o.scripted]
             if o.state_dir is not None:
                 cmd += ["--state-dir", str(o.state_dir / str(instance))]
+            if o.rerun is not None:
+                instances = range(o.first_instance, o.first_instance + o.vehicles)
+                cmd += [f"--rerun={o.rerun.format(instance=instance)}", "--rerun-recording-id", self.rerun_recording_id,
+                        "--rerun-instances", ",".join(str(i) for i in instances)]
             cmd += [a.format(instance=instance) for a in o.fcu_args]
         return cmd
 
