@@ -217,7 +217,7 @@ class MavlinkEdge:
                     self._send_mission_current()
         if self.links.signing is not None and wall_s - self._signing_saved_wall_s > SIGNING_SAVE_PERIOD_S:
             self.save_signing_state(wall_s)
-        streams = self.streams.due(now_s, wall_s)
+        streams = self.streams.due(now_s, wall_s) if self.links.has_peers else ()
         # A mode or arming change goes out at once, not at the next 1 Hz heartbeat (which a fast lockstep
         # run may skip: each stream is capped per wall second).
         heartbeat_late = mode_changed or wall_s - self._last_heartbeat_wall_s > 1.0

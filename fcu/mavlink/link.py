@@ -158,8 +158,15 @@ class UdpLinks:
 
     # ---- sending (control thread) -------------------------------------------------------------
 
+    @property
+    def has_peers(self) -> bool:
+        """Anybody to send to (an udpout target, or somebody heard on an udpin port)."""
+        return any(link.peers for link in self._links)
+
     def send(self, message: Any) -> None:
         """Pack once (next sequence number) and send to every peer of every link."""
+        if not self.has_peers:  # nobody to tell (yet): skip the packing
+            return
         with self._send_lock:
             frame = message.pack(self._encoder)
             for link in self._links:

@@ -210,6 +210,7 @@ class StreamTable:
         self.interval_s: dict[int, float | None] = {s.message_id: 1.0 / s.default_hz for s in streams}
         self._next_s = {s.message_id: 0.0 for s in streams}
         self._next_wall_s = {s.message_id: 0.0 for s in streams}
+        self._earliest_s = 0.0  # no stream is due before this vehicle time (most ticks stop here)
 
     def knows(self, message_id: int) -> bool:
         return message_id in self.specs
@@ -229,22 +230,30 @@ class StreamTable:
         else:
             return False
         self._next_s[message_id] = 0.0
+        self._earliest_s = 0.0
         return True
 
     def due(self, now_s: float, wall_s: float) -> list[StreamSpec]:
         """The streams to send now; each is then scheduled one interval later on both clocks."""
+        if now_s < self._earliest_s:
+            return []
         out = []
+        earliest = float("inf")
         for message_id, interval in self.interval_s.items():
-            if interval is None or now_s < self._next_s[message_id] or wall_s < self._next_wall_s[message_id]:
+            if interval is None:
                 continue
-            next_s = self._next_s[message_id] + interval
-            self._next_s[message_id] = next_s if next_s > now_s else now_s + interval
-            self._next_wall_s[message_id] = wall_s + 0.9 * interval  # a little slack for real-time jitter
-            out.append(self.specs[message_id])
+            if now_s >= self._next_s[message_id] and wall_s >= self._next_wall_s[message_id]:
+                next_s = self._next_s[message_id] + interval
+                self._next_s[message_id] = next_s if next_s > now_s else now_s + interval
+                self._next_wall_s[message_id] = wall_s + 0.9 * interval  # a little slack for real-time jitter
+                out.append(self.specs[message_id])
+            earliest = min(earliest, self._next_s[message_id])
+        self._earliest_s = earliest
         return out
 
     def restart(self) -> None:
         """Vehicle time went back (the vehicle restarted): every stream is due again."""
         for message_id in self._next_s:
             self._next_s[message_id] = 0.0
+        self._earliest_s = 0.0
 
