@@ -16,6 +16,7 @@ COMMANDS = {
     "tune": ("gcs_tools.tune", "tune each controller's gains by differential evolution (ITAE)"),
     "bench": ("gcs_tools.bench", "benchmarks that print their figures"),
     "sitl": ("gcs_tools.sitl", "start emulated vehicles (vehicle + autopilot processes) until Ctrl-C"),
+    "bench-mavlink": ("gcs_tools.bench_mavlink", "time the autopilot's MAVLink answers in real time (prints figures)"),
     "upload": ("gcs_tools.vehicle_cli:upload", "upload a mission (.plan, WPL 110 or local x y z [yaw] lines)"),
     "download": ("gcs_tools.vehicle_cli:download", "download the vehicle's mission (print it, or to .plan / WPL)"),
     "clear": ("gcs_tools.vehicle_cli:clear", "clear the vehicle's mission"),

@@ -38,7 +38,8 @@ from typing import Any, NamedTuple
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from fcu.core.mission_protocol import MissionResult, MissionType
+from fcu.core.mission_protocol import MissionResult, MissionType, to_int32, xy_scale
+from fcu.core.modes import LandedState
 from quadrotor.geodesy import DEFAULT_ORIGIN, GeoPoint, LocalFrame, heading_ned_from_yaw_enu_rad
 
 __all__ = [
@@ -53,13 +54,8 @@ GCS_SYSTEM_ID = 255  # QGroundControl's default
 GCS_COMPONENT_ID = 190  # MAV_COMP_ID_MISSIONPLANNER
 AUTOPILOT_COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1
 FORCE_MAGIC = 21196.0  # MAV_CMD_COMPONENT_ARM_DISARM param2: force arm / disarm (PX4)
-_INT32_MAX = 2**31 - 1
-_INT32_MIN = -(2**31)
+_INT32_MAX = 2**31 - 1  # COMMAND_INT x / y: "not set"
 # MAV_FRAME values whose x / y are latitude / longitude [deg], and those whose x / y are local metres.
-GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
-LOCAL_FRAMES = frozenset({1, 4, 7, 8, 9, 20, 21})
-_GLOBAL_SCALE = 1e7  # *_INT x / y: degrees x 1e7
-_LOCAL_SCALE = 1e4  # *_INT x / y: metres x 1e4
 
 
 # ---- errors -----------------------------------------------------------------------------------------
@@ -121,16 +117,6 @@ class MavResult(IntEnum):
     UNSUPPORTED_MAV_FRAME = 9
 
 
-class LandedState(IntEnum):
-    """MAV_LANDED_STATE (EXTENDED_SYS_STATE.landed_state)."""
-
-    UNDEFINED = 0
-    ON_GROUND = 1
-    IN_AIR = 2
-    TAKEOFF = 3
-    LANDING = 4
-
-
 _PX4_MAIN = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
 _PX4_AUTO_SUB = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW_TARGET",
                  9: "PRECLAND"}
@@ -178,11 +164,13 @@ class Stamped(NamedTuple):
 
 @dataclass(frozen=True)
 class StatusText:
-    """One STATUSTEXT (chunks joined): MAV_SEVERITY, text, wall arrival time [s, time.monotonic]."""
+    """One STATUSTEXT (chunks joined): MAV_SEVERITY, text, wall arrival time [s, time.monotonic] and
+    the vehicle time [s] then (None before any timestamped message)."""
 
     severity: int
     text: str
     wall_s: float
+    vehicle_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -257,18 +245,8 @@ def _same_float(a: float, b: float) -> bool:
     return a == b or (math.isnan(a) and math.isnan(b))
 
 
-def _xy_scale(frame: int) -> float:
-    if frame in GLOBAL_FRAMES:
-        return _GLOBAL_SCALE
-    if frame in LOCAL_FRAMES:
-        return _LOCAL_SCALE
-    return 1.0
-
-
-def _to_int32(value: float, scale: float, nan_as: int = 0) -> int:
-    if not math.isfinite(value):
-        return nan_as
-    return max(_INT32_MIN, min(_INT32_MAX, round(value * scale)))
+def _int_or_unset(value: float, scale: float) -> int:
+    return _INT32_MAX if not math.isfinite(value) else to_int32(value, scale)
 
 
 # ---- mission items ----------------------------------------------------------------------------------
@@ -327,8 +305,8 @@ class PlanItem:
     # -- wire forms --
     def int_xy(self) -> tuple[int, int]:
         """x / y as MISSION_ITEM_INT carries them (deg x 1e7, m x 1e4, or raw; NaN -> 0)."""
-        scale = _xy_scale(self.frame)
-        return _to_int32(self.x, scale), _to_int32(self.y, scale)
+        scale = xy_scale(self.frame)
+        return to_int32(self.x, scale), to_int32(self.y, scale)
 
     def to_message(self, seq: int, target_system: int, target_component: int, *,
                    mission_type: int = MissionType.MISSION, int_form: bool = True, current: bool = False):
@@ -347,7 +325,7 @@ class PlanItem:
         """A MISSION_ITEM_INT or MISSION_ITEM back as a plan item (x / y in degrees or metres)."""
         x, y = float(msg.x), float(msg.y)
         if msg.get_type() == "MISSION_ITEM_INT":
-            scale = _xy_scale(msg.frame)
+            scale = xy_scale(msg.frame)
             x, y = x / scale, y / scale
         return cls(msg.command, msg.frame, msg.param1, msg.param2, msg.param3, msg.param4, x, y, msg.z,
                    bool(msg.autocontinue))
@@ -357,7 +335,7 @@ class PlanItem:
         the 1e-7 deg / 1e-4 m grid of the *_INT form)."""
         p = [float32(v) for v in (self.p1, self.p2, self.p3, self.p4, self.z)]
         if int_form:
-            scale = _xy_scale(self.frame)
+            scale = xy_scale(self.frame)
             xi, yi = self.int_xy()
             x, y = xi / scale, yi / scale
         else:
@@ -442,8 +420,8 @@ class Subscription:
         """The next matching message with its stamps; LinkTimeoutError naming ``what`` after ``timeout_s``."""
         got = self.poll(timeout_s)
         if got is None:
-            raise LinkTimeoutError(f"no {what or '/'.join(sorted(self.types))} from system {self._link.target_system} "
-                              f"within {timeout_s:g} s")
+            raise LinkTimeoutError(f"no {what or '/'.join(sorted(self.types))} from system "
+                                   f"{self._link.target_system} within {timeout_s:g} s")
         return got
 
     def get(self, timeout_s: float, what: str | None = None):
@@ -533,7 +511,7 @@ class VehicleLink:
                 hb = sub.get(timeout_s)
             except LinkTimeoutError:
                 raise LinkTimeoutError(f"no HEARTBEAT from {which} (component 1) on {self._conn.address} "
-                                  f"within {timeout_s:g} s") from None
+                                       f"within {timeout_s:g} s") from None
         with self._state_lock:
             self.target_system = hb.get_srcSystem()
             self._latest = {k: v for k, v in self._latest.items() if v.msg.get_srcSystem() == self.target_system}
@@ -621,12 +599,12 @@ class VehicleLink:
         text = msg.text if isinstance(msg.text, str) else msg.text.decode("utf-8", "replace")
         chunk_id = getattr(msg, "id", 0)
         if chunk_id == 0:
-            self._statustexts.append(StatusText(msg.severity, text, now))
+            self._statustexts.append(StatusText(msg.severity, text, now, self._vehicle_s))
             return
         parts = self._chunks.setdefault(chunk_id, [])
         parts.append(text)
         if len(text) < 50:  # the last chunk of a long text is shorter than the field
-            self._statustexts.append(StatusText(msg.severity, "".join(parts), now))
+            self._statustexts.append(StatusText(msg.severity, "".join(parts), now, self._vehicle_s))
             del self._chunks[chunk_id]
 
     def _heartbeat_loop(self) -> None:
@@ -726,7 +704,7 @@ class VehicleLink:
         except LinkTimeoutError:
             now = self.mode()
             raise LinkTimeoutError(f"mode {want.name} not reported within {timeout_s:g} s "
-                              f"(HEARTBEAT says {now.name if now else 'nothing'})") from None
+                                   f"(HEARTBEAT says {now.name if now else 'nothing'})") from None
 
     def wait_armed(self, armed: bool = True, timeout_s: float = 5.0):
         """The first HEARTBEAT (the latest counts) saying armed == ``armed``."""
@@ -766,10 +744,10 @@ class VehicleLink:
         with self.subscribe("COMMAND_ACK", lambda m: m.command == cmd and self._addressed_to_us(m)) as sub:
             for attempt in range(retries + 1):
                 if use_int:
-                    scale = _xy_scale(frame)
+                    scale = xy_scale(frame)
                     self.send(mavlink.MAVLink_command_int_message(
                         self.target_system, self.target_component, frame, cmd, 0, 0, *p[:4],
-                        _to_int32(p[4], scale, _INT32_MAX), _to_int32(p[5], scale, _INT32_MAX), p[6]))
+                        _int_or_unset(p[4], scale), _int_or_unset(p[5], scale), p[6]))
                 else:
                     self.send(mavlink.MAVLink_command_long_message(
                         self.target_system, self.target_component, cmd, min(attempt, 255), *p))
@@ -787,7 +765,7 @@ class VehicleLink:
                         raise ProtocolError(f"COMMAND_ACK for {_cmd_name(cmd)} with unknown result "
                                             f"{got.msg.result}") from None
         raise LinkTimeoutError(f"no COMMAND_ACK for {_cmd_name(cmd)} ({cmd}) after {retries + 1} tries "
-                          f"over {(retries + 1) * timeout_s:g} s")
+                               f"over {(retries + 1) * timeout_s:g} s")
 
     def arm(self, force: bool = False) -> MavResult:
         """MAV_CMD_COMPONENT_ARM_DISARM(1); ``force`` skips the checks (PX4's 21196)."""

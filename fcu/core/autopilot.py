@@ -73,6 +73,7 @@ class Autopilot:
         self.scripted = False
         self.gcs_link_lost = False  # set by the MAVLink edge (COM_DL_LOSS_T on vehicle and wall time)
         self._ticks = 0
+        self._home_set = False
         self._loop_running = False
         self._stopped = (0.0, 0.0, 0.0, 0.0)
         idle = max(vehicle.rotor_speed_min_rad_s, IDLE_SPEED_FRACTION * vehicle.rotor_speed_max_rad_s)
@@ -119,6 +120,7 @@ class Autopilot:
         autopilot is too: disarmed, landed, loop reset. Mission and parameters stay."""
         self.supervisor = initial_state()
         self.land_detector = LandDetectorState()
+        self._home_set = False
         self.navigator.restart()
         self.loop.reset()
         self._ticks = 0
@@ -182,6 +184,10 @@ class Autopilot:
                           on_ground=self.land_detector.landed, state_valid=state_valid,
                           mission_count=len(nav.mission.legs), mission_finished=nav.mission_finished,
                           mission_end=nav.mission_end(self.supervisor.home_m), gcs_link_lost=self.gcs_link_lost)
+        if not self._home_set and state_valid and self.land_detector.landed:
+            # PX4 sets home where the vehicle is once its position is valid; arming sets it again.
+            self.supervisor = dataclasses.replace(self.supervisor, home_m=tuple(state.position_m))
+            self._home_set = True
         step = next_state(self.supervisor, cond, now_s, requests, self.supervisor_settings)
         self.supervisor = step.state
         if not state_valid:  # plan nothing from a meaningless position; re-planned when it is valid again

@@ -104,13 +104,14 @@ class MissionItem:
         """
         if int_form == self.int_form:
             return self
-        scale = _scale(self.frame)
+        scale = xy_scale(self.frame)
         if int_form:
-            return replace(self, x=_to_int32(self.x, scale), y=_to_int32(self.y, scale), int_form=True)
+            return replace(self, x=to_int32(self.x, scale), y=to_int32(self.y, scale), int_form=True)
         return replace(self, x=self.x / scale, y=self.y / scale, int_form=False)
 
 
-def _scale(frame: int) -> float:
+def xy_scale(frame: int) -> float:
+    """How MISSION_ITEM_INT scales x / y in ``frame`` (1e7 for degrees, 1e4 for local metres, else 1)."""
     if frame in GLOBAL_FRAMES:
         return _GLOBAL_SCALE
     if frame in LOCAL_FRAMES:
@@ -118,7 +119,8 @@ def _scale(frame: int) -> float:
     return 1.0
 
 
-def _to_int32(v: float, scale: float) -> int:
+def to_int32(v: float, scale: float) -> int:
+    """``v * scale`` as the int32 field carries it (rounded, clamped; non-finite -> 0)."""
     if not math.isfinite(v):
         return 0
     return max(_INT32_MIN, min(_INT32_MAX, round(v * scale)))

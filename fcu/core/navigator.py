@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from enum import Enum
 from typing import NamedTuple
 
 from fcu.core.loop import Reference
@@ -49,6 +50,15 @@ class NavigatorSettings:
     below_ground_m: float = 0.3  # the descent aims this far below home so it ends on the ground
     item_timeout_s: float = 10.0  # an item not reached this long after the reference passed it is missed
     ground_height_m: float = 0.3  # a mission whose last point is this low above home ends by landing
+
+
+class MissionProgress(Enum):
+    """Where the stored mission stands (MISSION_CURRENT.mission_state)."""
+
+    NOT_STARTED = "NOT_STARTED"
+    ACTIVE = "ACTIVE"
+    PAUSED = "PAUSED"  # left for another mode before its end
+    COMPLETE = "COMPLETE"
 
 
 class ItemReached(NamedTuple):
@@ -166,6 +176,7 @@ class _MissionRun:
     error_max_m: float = 0.0
     samples: int = 0
     reported: bool = False
+    pending_events: list = field(default_factory=list)  # commands before the first leg, reported at the first update
     passes: tuple = field(default_factory=tuple)
 
 
@@ -181,6 +192,7 @@ class Navigator:
         self._activation: tuple | None = None
         self._run: _MissionRun | None = None
         self._yaw_ref_rad = 0.0  # the last reference yaw, to keep yaw continuous across plans
+        self.progress = MissionProgress.NOT_STARTED
         self.scripted_reference: Reference | None = None
 
     # ---- the Reference protocol ----------------------------------------------------------------
@@ -199,6 +211,7 @@ class Navigator:
         """A new mission is stored: fly it from its first item (re-planned at the next update if flying one)."""
         self.mission = mission
         self.current_seq = 0
+        self.progress = MissionProgress.NOT_STARTED
         self._activation = None if self._run is not None else self._activation
 
     def set_current(self, seq: int) -> None:
@@ -226,6 +239,7 @@ class Navigator:
     def restart(self) -> None:
         """Forget the flight (the vehicle restarted); the mission stays, flown from its start next time."""
         self._run = None
+        self.progress = MissionProgress.NOT_STARTED
         self._activation = None
         self.current_seq = 0
         self._source = _Rest((0.0, 0.0, 0.0), 0.0)
@@ -241,6 +255,8 @@ class Navigator:
         if key != self._activation:
             if self._run is not None and sup.mode is not Mode.MISSION:
                 events = self._mission_tracking(now_s)
+                if not self._run.finished:
+                    self.progress = MissionProgress.PAUSED
                 self._run = None
             self._activation = key
             self._activate(sup, state, now_s)
@@ -284,30 +300,45 @@ class Navigator:
         self._source = path
         self._run = _MissionRun(path, now_s, passes=tuple(path.passes))
         self.current_seq = path.passes[0].seq
+        self.progress = MissionProgress.ACTIVE
+        first = legs[0].seq
+        before = [leg.seq for leg in self.mission.legs if leg.seq < first]
+        self._run.pending_events = [ItemReached(s) for s in range((max(before) + 1) if before else 0, first)]
 
     def _follow_mission(self, state: VehicleState, now_s: float) -> tuple[NavigatorEvent, ...]:
         run = self._run
         t = now_s - run.start_s
         position = state.position_m
+        events: list[NavigatorEvent] = run.pending_events
+        run.pending_events = []
         error = _distance(position, run.path.position_at(t))
         run.error_sq_sum += error * error
         run.error_max_m = max(run.error_max_m, error)
         run.samples += 1
-        events: list[NavigatorEvent] = []
         if run.next_pass < len(run.passes):
             target = run.passes[run.next_pass]
             distance = _distance(position, target.position_m)
             run.closest_m = min(run.closest_m, distance)
             if distance <= target.acceptance_radius_m:
                 events.append(ItemReached(target.seq))
+                events.extend(self._commands_after(target.seq))
                 self._advance(run)
             elif t > target.time_s + self.settings.item_timeout_s:
                 events.append(ItemMissed(target.seq, run.closest_m))
+                events.extend(self._commands_after(target.seq))
                 self._advance(run)
         if run.next_pass >= len(run.passes) and t >= run.path.duration_s:
             run.finished = True
+            self.progress = MissionProgress.COMPLETE
             events.extend(self._mission_tracking(now_s))
         return tuple(events)
+
+    def _commands_after(self, seq: int) -> list[ItemReached]:
+        """The items after navigation item ``seq`` up to the next one are commands (DO_CHANGE_SPEED): they take
+        effect from here (the path already flies them), so they count as reached here, in order."""
+        later = [leg.seq for leg in self.mission.legs if leg.seq > seq]
+        end = min(later) if later else self.mission.item_count
+        return [ItemReached(s) for s in range(seq + 1, end)]
 
     def _advance(self, run: _MissionRun) -> None:
         run.next_pass += 1

@@ -48,7 +48,7 @@ from fcu.core.modes import (
     mode_from_px4,
     px4_custom_mode_from_parts,
 )
-from fcu.core.navigator import ItemMissed, ItemReached, MissionTracking
+from fcu.core.navigator import ItemMissed, ItemReached, MissionProgress, MissionTracking
 from fcu.core.parameters import ParamType
 from fcu.mavlink import signing
 from fcu.mavlink.link import UdpLinks
@@ -66,6 +66,14 @@ MAX_MESSAGES_PER_TICK = 32  # inbound work per tick is bounded (a flood waits in
 MAX_MESSAGES_BETWEEN_TICKS = 8  # per wake-up between ticks (about 0.3 ms of work)
 GLOBAL_AMSL_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT})
 GLOBAL_RELATIVE_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
+
+
+MISSION_STATES = {
+    MissionProgress.NOT_STARTED: mavlink.MISSION_STATE_NOT_STARTED,
+    MissionProgress.ACTIVE: mavlink.MISSION_STATE_ACTIVE,
+    MissionProgress.PAUSED: mavlink.MISSION_STATE_PAUSED,
+    MissionProgress.COMPLETE: mavlink.MISSION_STATE_COMPLETE,
+}
 
 
 class Command(NamedTuple):
@@ -134,6 +142,7 @@ class MavlinkEdge:
         self._now_s = 0.0  # vehicle time of the input or output being handled, for the text sink
         self._last_heartbeat_wall_s = -math.inf
         self._view: VehicleView | None = None
+        self._last_progress = autopilot.navigator.progress
         self._handlers: dict[str, Callable[[Any, float], None]] = {
             "HEARTBEAT": self._on_heartbeat,
             "COMMAND_LONG": self._on_command_long,
@@ -217,6 +226,9 @@ class MavlinkEdge:
                     self._send_mission_current()
         if self.links.signing is not None and wall_s - self._signing_saved_wall_s > SIGNING_SAVE_PERIOD_S:
             self.save_signing_state(wall_s)
+        progress = self.autopilot.navigator.progress
+        progress_changed = progress is not self._last_progress
+        self._last_progress = progress
         streams = self.streams.due(now_s, wall_s) if self.links.has_peers else ()
         # A mode or arming change goes out at once, not at the next 1 Hz heartbeat (which a fast lockstep
         # run may skip: each stream is capped per wall second).
@@ -227,6 +239,9 @@ class MavlinkEdge:
                 self._send_stream(spec.build, view, wall_s)
             if heartbeat_late and not any(s.build == "heartbeat" for s in streams):
                 self._send_stream("heartbeat", view, wall_s)
+        if progress_changed and self.links.has_peers:  # the mission started, paused or completed: say so now
+            view = self._view = self.view(now_s, state, state_valid, result, loop_load)
+            self._send_stream("mission_current", view, wall_s)
 
     def service_without_vehicle(self, wall_s: float) -> None:
         """No vehicle state (the vehicle process is gone, silent or not yet there): keep the heartbeat going at
@@ -247,14 +262,7 @@ class MavlinkEdge:
         ap = self.autopilot
         sup = ap.supervisor
         items = self.mission.items()
-        if not items:
-            mission_state = mavlink.MISSION_STATE_NO_MISSION
-        elif sup.mode is Mode.MISSION:
-            mission_state = mavlink.MISSION_STATE_ACTIVE
-        elif ap.navigator.mission_finished:
-            mission_state = mavlink.MISSION_STATE_COMPLETE
-        else:
-            mission_state = mavlink.MISSION_STATE_NOT_STARTED
+        mission_state = MISSION_STATES[ap.navigator.progress] if items else mavlink.MISSION_STATE_NO_MISSION
         flying = sup.mode not in (Mode.DISARMED, Mode.IDLE)
         return VehicleView(
             time_s=now_s, state=state, state_valid=state_valid,
