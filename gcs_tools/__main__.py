@@ -17,6 +17,7 @@ COMMANDS = {
     "bench": ("gcs_tools.bench", "benchmarks that print their figures"),
     "sitl": ("gcs_tools.sitl", "start emulated vehicles (vehicle + autopilot processes) until Ctrl-C"),
     "bench-mavlink": ("gcs_tools.bench_mavlink", "time the autopilot's MAVLink answers in real time (prints figures)"),
+    "bench-robustness": ("gcs_tools.bench_robustness", "flood, fuzz and lossy-link figures of the MAVLink edge"),
     "upload": ("gcs_tools.vehicle_cli:upload", "upload a mission (.plan, WPL 110 or local x y z [yaw] lines)"),
     "download": ("gcs_tools.vehicle_cli:download", "download the vehicle's mission (print it, or to .plan / WPL)"),
     "clear": ("gcs_tools.vehicle_cli:clear", "clear the vehicle's mission"),

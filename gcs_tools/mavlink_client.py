@@ -958,8 +958,8 @@ class VehicleLink:
                 if msg.get_type() == "MISSION_ACK":
                     if msg.type != MissionResult.ACCEPTED:
                         raise self._mission_error(msg.type, f"mission upload ({n} items) refused", texts_from)
-                    if highest < n - 1:
-                        raise ProtocolError(f"mission upload: ACCEPTED after only {highest + 1} of {n} items")
+                    if highest < n - 1:  # a late ACK of an earlier transaction (duplicated or delayed): not ours
+                        continue
                     return
                 seq = msg.seq
                 if not 0 <= seq < n:
@@ -996,6 +996,8 @@ class VehicleLink:
                     while (got := sub.poll(end - time.monotonic())) is not None:
                         m = got.msg
                         if m.get_type() == "MISSION_ACK":
+                            if m.type == MissionResult.ACCEPTED:  # a late ACK of an earlier upload: not ours
+                                continue
                             raise self._mission_error(m.type, f"mission download refused at {what}", texts_from)
                         if m.get_type() == kind and ok(m):
                             return m

@@ -19,6 +19,7 @@ import dataclasses
 import logging
 import math
 import struct
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -63,7 +64,9 @@ STATUSTEXT_CHARS = 50
 FORCE_DISARM_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: disarm even in the air
 SIGNING_SAVE_PERIOD_S = 10.0  # wall time between saves of the newest signing timestamp (and one at exit)
 MAX_MESSAGES_PER_TICK = 32  # inbound work per tick is bounded (a flood waits in the link's queue)
-MAX_MESSAGES_BETWEEN_TICKS = 8  # per wake-up between ticks (about 0.3 ms of work)
+MAX_MESSAGES_BETWEEN_TICKS = 8  # per wake-up between ticks
+INPUT_BUDGET_S = 0.0003  # CPU time for MAVLink input per tick or wake-up: a flood costs the loop this much
+REPEAT_WINDOW_S = 1.0  # the same STATUSTEXT is sent at most once per this much wall time
 GLOBAL_AMSL_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT})
 GLOBAL_RELATIVE_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
 
@@ -137,6 +140,7 @@ class MavlinkEdge:
         self._pending: list[tuple[Command, Request]] = []  # handed to the autopilot, waiting for its reply
         self._pending_requests: list[Request] = []  # the requests of this tick's input
         self._statustext_id = 0
+        self._texts_sent: dict[str, tuple[float, int]] = {}  # text -> (wall time sent, repeats held back)
         # Also given every STATUSTEXT as (vehicle time [s], MAV_SEVERITY, text), e.g. the Rerun log.
         self.text_sink: Callable[[float, int, str], None] | None = None
         self._now_s = 0.0  # vehicle time of the input or output being handled, for the text sink
@@ -189,13 +193,18 @@ class MavlinkEdge:
         requests, self._pending_requests = self._pending_requests, []
         return requests
 
-    def service_input(self, now_s: float, wall_s: float, max_messages: int = MAX_MESSAGES_PER_TICK) -> None:
-        """Handle at most ``max_messages`` of what arrived; also between ticks (a few at a time, so the next
-        tick is not late), so a mission upload or a parameter read is not paced by the loop. Supervisor
-        requests wait for the next tick."""
+    def service_input(self, now_s: float, wall_s: float, max_messages: int = MAX_MESSAGES_PER_TICK,
+                      budget_s: float = INPUT_BUDGET_S) -> None:
+        """Handle at most ``max_messages`` of what arrived, for at most ``budget_s`` of CPU time (the rest waits
+        in the link's queue); also between ticks (a few at a time, so the next tick is not late), so a
+        mission upload or a parameter read is not paced by the loop. Supervisor requests wait for the tick."""
         self._wall_s = wall_s
         self._now_s = now_s
-        for received in self.links.receive(max_messages):
+        ends = time.perf_counter() + budget_s
+        for _ in range(max_messages):
+            received = self.links.take()
+            if received is None:
+                break
             message = received.message
             handler = self._handlers.get(message.get_type())
             if handler is None or not self._for_us(message):
@@ -205,6 +214,8 @@ class MavlinkEdge:
                 handler(message, now_s)
             except Exception:  # a message we mishandle must never stop the autopilot
                 log.exception("error handling %s; ignored", message.get_type())
+            if time.perf_counter() > ends:
+                break
 
     def handle_output(self, now_s: float, wall_s: float, result: TickResult, state: VehicleState,
                       state_valid: bool, loop_load: float) -> None:
@@ -303,7 +314,18 @@ class MavlinkEdge:
     # ==== STATUSTEXT ==============================================================================
 
     def statustext(self, severity: int, text: str) -> None:
-        """STATUSTEXT, in 50-character chunks sharing an id when longer (MAVLink 2), and a log line."""
+        """STATUSTEXT, in 50-character chunks sharing an id when longer (MAVLink 2), and a log line. The same
+        text again within ``REPEAT_WINDOW_S`` of wall time is counted, not sent (a flood of refused commands
+        must not become a flood of texts), and the count rides on its next sending."""
+        last = self._texts_sent.get(text)
+        if last is not None and self._wall_s - last[0] < REPEAT_WINDOW_S:
+            self._texts_sent[text] = (last[0], last[1] + 1)
+            return
+        if len(self._texts_sent) > 256:  # forget old texts rather than grow
+            self._texts_sent.clear()
+        self._texts_sent[text] = (self._wall_s, 0)
+        if last is not None and last[1]:
+            text = f"{text} (+{last[1]} more)"
         log.log(logging.WARNING if severity <= mavlink.MAV_SEVERITY_WARNING else logging.INFO, "%s", text)
         if self.text_sink is not None:
             self.text_sink(self._now_s, severity, text)

@@ -5,10 +5,11 @@ station's port (14550) or an API's (14540 + instance) and answers whoever replie
 endpoint listens on a port and answers whoever sends to it. Every outgoing message goes to every
 known peer of every link (MAVLink messages carry their targets).
 
-The receiver thread only parses (pymavlink, one parser per sender address so interleaved senders
-never mix their bytes) and appends to a bounded queue; the control thread takes at most a given
-number of messages per tick (:meth:`UdpLinks.receive`), so a flood costs bounded time per tick and
-drops the oldest, counted. Frames that fail their CRC or do not parse are counted and dropped.
+The receiver thread only reads datagrams into a bounded queue (the oldest dropped and counted when
+full) and wakes the loop; the control thread parses them when it takes messages
+(:meth:`UdpLinks.take`, with pymavlink, one parser per sender address so interleaved senders never
+mix their bytes), within the time it gives to input, so a flood costs the loop a bounded share of
+each tick. Frames that fail their CRC, their signature or do not parse are counted and dropped.
 """
 
 from __future__ import annotations
@@ -121,7 +122,9 @@ class UdpLinks:
         self.stats = LinkStats()
         self._links = [_Link(e) for e in endpoints]
         self._encoder = mavlink.MAVLink(None, system_id, component_id)
-        self._queue: collections.deque[Received] = collections.deque(maxlen=queue_capacity)
+        # datagrams as received (receiver thread), and messages parsed from them (control thread)
+        self._datagrams: collections.deque[tuple[int, bytes, tuple[str, int]]] = collections.deque(maxlen=queue_capacity)
+        self._parsed: collections.deque[Received] = collections.deque()
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._receive_loop, name="mavlink-rx", daemon=True)
@@ -179,19 +182,24 @@ class UdpLinks:
 
     # ---- receiving -----------------------------------------------------------------------------
 
-    def receive(self, max_messages: int) -> list[Received]:
-        """Up to ``max_messages`` received messages, oldest first."""
-        queue = self._queue
-        out = []
-        while queue and len(out) < max_messages:
-            out.append(queue.popleft())
-        return out
+    def take(self) -> Received | None:
+        """The oldest received message, or None. Parsing happens here, on the caller's (control) thread and
+        within its budget: the receiver thread only queues datagrams, so a flood costs the loop no more
+        than the budget it gives to input (the queue drops the oldest datagrams, counted)."""
+        while not self._parsed:
+            try:
+                index, data, address = self._datagrams.popleft()
+            except IndexError:
+                return None
+            self._parse(index, data, address)
+        return self._parsed.popleft()
 
     def pending(self) -> int:
-        return len(self._queue)
+        return len(self._datagrams) + len(self._parsed)
 
     def _receive_loop(self) -> None:
         socks = {link.sock: i for i, link in enumerate(self._links)}
+        datagrams = self._datagrams
         while not self._stop.is_set():
             try:
                 readable, _, _ = select.select(list(socks), [], [], 0.2)
@@ -206,7 +214,10 @@ class UdpLinks:
                         break
                     except OSError:  # ICMP port unreachable from a peer that left
                         break
-                    self._parse(index, data, address)
+                    if len(datagrams) == datagrams.maxlen:
+                        self.stats.dropped += 1
+                    datagrams.append((index, data, address))
+                self.on_receive()
 
     def _parse(self, index: int, data: bytes, address: tuple[str, int]) -> None:
         link = self._links[index]
@@ -236,9 +247,6 @@ class UdpLinks:
                 continue
             good = True
             self.stats.received += 1
-            if len(self._queue) == self._queue.maxlen:
-                self.stats.dropped += 1
-            self._queue.append(Received(index, message))
+            self._parsed.append(Received(index, message))
         if good:
             link.heard_from(address)
-            self.on_receive()
