@@ -25,6 +25,7 @@ from gcs_tools.mavlink_client import (
     MavResult,
     MissionError,
     PlanItem,
+    Px4Mode,
     VehicleLink,
     connect,
 )
@@ -32,6 +33,8 @@ from gcs_tools.plan_files import PlanFileError, read_mission_file, write_mission
 from quadrotor.geodesy import DEFAULT_ORIGIN, GeoPoint, LocalFrame, heading_ned_from_yaw_enu_rad, parse_geo_point
 
 EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_NO_VEHICLE = 0, 1, 2, 3
+RELATIVE_ITEM_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
+GLOBAL_ITEM_FRAMES = RELATIVE_ITEM_FRAMES | {mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT}
 DEFAULT_URL = "udpin:127.0.0.1:14540"
 
 
@@ -171,7 +174,9 @@ def fly_mission(link: VehicleLink, items: list[PlanItem] | None, *, timeout_s: f
                   what="a heartbeat that is not CRITICAL (the autopilot has no vehicle state yet)")
     if items is not None:
         link.upload_mission(items)
-    count = len(link.download_mission()) if items is None else len(items)
+    else:
+        items = link.download_mission()
+    count = len(items)
     if count == 0:
         raise CommandFailedError("no mission on the vehicle: give a file to upload")
     for message_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED):
@@ -179,24 +184,36 @@ def fly_mission(link: VehicleLink, items: list[PlanItem] | None, *, timeout_s: f
     texts_from = len(link.statustexts())
     started = time.monotonic()
     kinds = ["LOCAL_POSITION_NED", "POSITION_TARGET_LOCAL_NED", "MISSION_ITEM_REACHED", "SERVO_OUTPUT_RAW",
-             "HEARTBEAT"]
+             "HEARTBEAT", "GLOBAL_POSITION_INT", "MISSION_CURRENT"]
     with link.subscribe(kinds) as track:
         for what, result in (("arm", link.arm()), ("mission start", link.start_mission())):
             if result != MavResult.ACCEPTED:
                 reasons = [t.text for t in link.statustexts()[texts_from:]]
                 raise CommandFailedError(f"{what} refused ({result.name}): {'; '.join(reasons) or 'no reason given'}")
-        messages = _follow(track, count, started + timeout_s, progress)
+        messages = _follow(track, items, count, started + timeout_s, progress)
     wall = time.monotonic() - started
     return _summary(messages, [t.text for t in link.statustexts()[texts_from:]], count, wall), messages
 
 
-def _follow(track, count: int, deadline: float, progress: bool) -> list:
-    """Collect telemetry until a heartbeat says disarmed after the flight; a progress bar meanwhile."""
+def _distance_to_item_m(item: PlanItem | None, position) -> float | None:
+    """Straight-line distance [m] from GLOBAL_POSITION_INT ``position`` to a global-frame ``item`` (None for
+    items without a position of their own: DO commands, RTL, local frames)."""
+    if item is None or item.frame not in GLOBAL_ITEM_FRAMES or position is None:
+        return None
+    here = GeoPoint(position.lat * 1e-7, position.lon * 1e-7, position.alt * 1e-3)
+    altitude = item.z + (here.alt_amsl_m - position.relative_alt * 1e-3 if item.frame in RELATIVE_ITEM_FRAMES else 0.0)
+    return math.hypot(*LocalFrame(here).enu_from_geodetic(GeoPoint(item.x, item.y, altitude)))
+
+
+def _follow(track, items: list[PlanItem] | None, count: int, deadline: float, progress: bool) -> list:
+    """Collect telemetry until a heartbeat says disarmed after the flight; meanwhile a progress bar of the
+    items reached, with the mode, the distance to the item flown to and the tracking error."""
     from tqdm import tqdm
 
     messages: list = []
     bar = tqdm(total=count, unit="item", disable=not progress, leave=False, dynamic_ncols=True)
-    target = None
+    target = position = None
+    current, mode = 0, "?"
     armed_seen = False
     try:
         while time.monotonic() < deadline:
@@ -208,8 +225,13 @@ def _follow(track, count: int, deadline: float, progress: bool) -> list:
             if kind == "HEARTBEAT":
                 armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
                 armed_seen |= armed
+                mode = Px4Mode.from_custom_mode(m.custom_mode).name
                 if armed_seen and not armed:
                     return messages
+                continue
+            if kind in ("GLOBAL_POSITION_INT", "MISSION_CURRENT"):
+                position = m if kind == "GLOBAL_POSITION_INT" else position
+                current = m.seq if kind == "MISSION_CURRENT" else current
                 continue
             messages.append(m)
             if kind == "MISSION_ITEM_REACHED":
@@ -217,7 +239,10 @@ def _follow(track, count: int, deadline: float, progress: bool) -> list:
             elif kind == "POSITION_TARGET_LOCAL_NED":
                 target = m
             elif kind == "LOCAL_POSITION_NED" and target is not None and progress:
-                bar.set_postfix_str(f"t {m.time_boot_ms / 1000:.1f} s, "
+                item = items[current] if items is not None and current < len(items) else None
+                distance = _distance_to_item_m(item, position)
+                to_next = f"item {current} in {distance:.1f} m, " if distance is not None else f"item {current}, "
+                bar.set_postfix_str(f"{mode}, {to_next}t {m.time_boot_ms / 1000:.1f} s, "
                                     f"error {math.dist((m.x, m.y, m.z), (target.x, target.y, target.z)):.2f} m")
         raise LinkTimeoutError("the flight did not end (landed and disarmed) in time")
     finally:
