@@ -134,7 +134,9 @@ def test_missions_through_20_percent_loss_are_whole_or_not_at_all(proxied, seed)
     stats = proxy.stats()
     print(f"seed {seed}: {attempts} upload attempts for {MISSIONS_PER_SEED} missions; proxy {stats}")
     assert stats["to_vehicle"]["lost"] > 0 and stats["to_client"]["lost"] > 0  # the loss was real
-    assert stats["to_vehicle"]["duplicated"] > 0 and stats["to_client"]["reordered"] > 0
+    # duplication and reordering (5 %) are sure to show on the busy direction (about a thousand datagrams of
+    # telemetry); the ground station's side carries too few (tens) to count on them
+    assert stats["to_client"]["duplicated"] > 0 and stats["to_client"]["reordered"] > 0
 
 
 def test_upload_time_at_0_10_20_percent_loss(proxied):
