@@ -143,7 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     with open_session(autopilot_config(args.instance, port), args.zenoh_config) as session:
         edge = MavlinkEdge(links, autopilot, frame, state_dir=state_dir, signing_key_path=args.signing_key)
         node = AutopilotNode(autopilot, edge, session, keys, AutopilotNodeSettings(args.state_timeout), stop)
-        edge.forward_to_vehicle = node.forward_to_vehicle
+        edge.parameters.forward_to_vehicle = node.forward_to_vehicle
         links.on_receive = node.wake
         try:
             recorder = _start_recorder(args, rerun_spec, autopilot, state_dir)
@@ -154,7 +154,6 @@ def main(argv: list[str] | None = None) -> int:
         if recorder is not None:
             edge.text_sink = recorder.text
             node.recorder = recorder
-        edge.load_parameters()
         try:
             edge.load_stored(time.time())
         except ValueError as exc:

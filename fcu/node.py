@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -72,6 +73,8 @@ class AutopilotNode:
         self._silent_since: float | None = None
         self._disturbance_seq = 0
         self._mavlink_input = threading.Event()  # set by the receiver thread, cleared when served
+        self.errors = 0  # exceptions caught around the tick (bugs); see _note_error
+        self._errors_logged: set[tuple[str, type]] = set()
         self.recorder: FlightRecorder | None = None  # Rerun telemetry (--rerun), fed at the position rate
 
     def wake(self) -> None:
@@ -93,9 +96,9 @@ class AutopilotNode:
                 sample = self._next_state(self.settings.idle_service_s)
                 if sample is None:
                     if self.state_lost or self.last is None:  # silent for lockstep_silence_s, or never heard
-                        self._service_without_state()
+                        self._guarded("MAVLink without vehicle state", self._service_without_state)
                     else:  # woken for MAVLink input, or a short pause: no failsafe for that
-                        self._serve_between_ticks()
+                        self._guarded("MAVLink between ticks", self._serve_between_ticks)
                     continue
                 if sample.lockstep:
                     self._answer(sample)
@@ -141,7 +144,7 @@ class AutopilotNode:
             self.state_lost = False
             log.info("vehicle state back at t = %.3f s: commanding", sample.time_s)
         if self.last is None and self.edge is not None:
-            self.edge.load_parameters()  # and forward the vehicle's share (disturbance) now that it listens
+            self.edge.parameters.forward_disturbance()  # the vehicle listens now
         self.last = sample
         self.last_received = time.monotonic()
         return sample
@@ -153,16 +156,21 @@ class AutopilotNode:
         self._mavlink_input.clear()  # served in this tick
         edge = self.edge
         wall = time.monotonic()
-        requests = edge.handle_input(sample.time_s, wall) if edge is not None else []
+        requests = self._guarded("MAVLink input", edge.handle_input, sample.time_s, wall) if edge is not None else []
         valid = _finite(sample)
-        result = self.autopilot.tick(sample.vehicle, sample.time_s, contact=sample.on_ground, state_valid=valid,
-                                     requests=requests)
+        try:
+            result = self.autopilot.tick(sample.vehicle, sample.time_s, contact=sample.on_ground, state_valid=valid,
+                                         requests=requests or ())
+        except Exception:  # a bug must not stop the loop: the safe command, said once per kind of error
+            self._note_error("autopilot tick")
+            result = TickResult(self.autopilot.safe_command(), True, (), ())
         self._report_safe_output(result, sample.time_s)
         self._rotors_pub.put(wire.encode_rotors(sample.seq, sample.time_s, result.rotor_speed_rad_s,
                                                 result.safe_output))
         self.ticks += 1
         if edge is not None:
-            edge.handle_output(sample.time_s, wall, result, sample.vehicle, valid, self.loop_load)
+            self._guarded("MAVLink output", edge.handle_output, sample.time_s, wall, result, sample.vehicle, valid,
+                          self.loop_load)
         recorder = self.recorder
         if recorder is not None:
             if result.events:
@@ -172,6 +180,21 @@ class AutopilotNode:
                                 self.scheduler.overruns if self.scheduler is not None else 0)
         busy = (time.perf_counter() - started) / self.autopilot.rates.attitude_dt_s
         self.loop_load += 0.01 * (busy - self.loop_load)
+
+    def _guarded(self, what: str, function, *args):
+        """``function(*args)``, or None when it raised: logged (once per kind of error) and the loop goes on."""
+        try:
+            return function(*args)
+        except Exception:
+            self._note_error(what)
+            return None
+
+    def _note_error(self, what: str) -> None:
+        self.errors += 1
+        kind = (what, sys.exc_info()[0])
+        if kind not in self._errors_logged:
+            self._errors_logged.add(kind)
+            log.exception("%s failed (the loop goes on; later errors of this kind are counted, not logged)", what)
 
     def _report_safe_output(self, result: TickResult, t_s: float) -> None:
         if result.safe_output != self.safe_output:  # say it once when it starts and once when it ends
@@ -215,7 +238,7 @@ class AutopilotNode:
         idle_every = max(1, round(self.settings.idle_service_s / period))
         while not self.stop.is_set():
             if scheduler.wait(self._mavlink_input) is None:  # MAVLink input before the deadline
-                self._serve_between_ticks()
+                self._guarded("MAVLink between ticks", self._serve_between_ticks)
                 continue
             while (payload := self._states.try_recv()) is not None:
                 self._accept(payload)
@@ -230,7 +253,7 @@ class AutopilotNode:
                     self.state_lost = True
                     log.warning("vehicle state %.0f ms old: not commanding", 1000 * age)
                 if scheduler.ticks % idle_every == 0:
-                    self._service_without_state()
+                    self._guarded("MAVLink without vehicle state", self._service_without_state)
                 continue
             self._answer(sample)
             if scheduler.ticks % report_every == 0:
@@ -252,7 +275,7 @@ class AutopilotNode:
 
     def stats(self) -> dict:
         """Figures for a benchmark or a status report."""
-        out = {"ticks": self.ticks, "rejected": self.rejected, "loop_load": self.loop_load}
+        out = {"ticks": self.ticks, "rejected": self.rejected, "loop_load": self.loop_load, "errors": self.errors}
         if self.edge is not None:
             out["mavlink"] = dataclasses.asdict(self.edge.links.stats)
         if self.scheduler is not None:

@@ -24,7 +24,7 @@ class EmulatorOptions:
     first_instance: int = 0
     lockstep: bool = False
     speed: float = 0.0
-    controller: str = "hybrid"
+    controller: str | None = None  # None: the autopilot's stored FCU_CONTROLLER (hybrid on a fresh state dir)
     disturbance: str = "none"
     duration_s: float | None = None
     zenoh_base_port: int | None = None  # default: bus.session.ZENOH_BASE_PORT
@@ -110,7 +110,9 @@ class Emulator:
                 cmd += ["--duration", str(o.duration_s)]
             cmd += [a.format(instance=instance) for a in o.sim_args]
         else:
-            cmd += ["--controller", o.controller, "--gcs-port", str(self.gcs_port(instance)),
+            if o.controller is not None:
+                cmd += ["--controller", o.controller]
+            cmd += ["--gcs-port", str(self.gcs_port(instance)),
                     "--api-port", str(self.api_port(instance))]
             if o.scripted is not None:
                 cmd += ["--fly", o.scripted]

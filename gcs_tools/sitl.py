@@ -18,7 +18,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vehicles", type=int, default=1, help="instances 0..N-1 (zenoh port 17447 + i)")
     parser.add_argument("--lockstep", action="store_true", help="vehicles advance only when the autopilot answered")
     parser.add_argument("--speed", type=float, default=0.0, help="lockstep pace, x real time (0: as fast as possible)")
-    parser.add_argument("--controller", choices=CONTROLLER_NAMES, default="hybrid")
+    parser.add_argument("--controller", choices=CONTROLLER_NAMES, default=None,
+                        help="the controller at start (default: each autopilot's stored FCU_CONTROLLER, else hybrid)")
     parser.add_argument("--disturbance", choices=["none", "case-ii"], default="none")
     parser.add_argument("--duration", type=float, default=None, help="stop after this much vehicle time [s]")
     parser.add_argument("--ready-timeout", type=float, default=10.0)

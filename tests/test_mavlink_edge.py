@@ -12,8 +12,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from fcu.core.modes import Mode, px4_mode_parts
-from fcu.mavlink.edge import float_bits_of_int32, int32_of_float_bits
 from fcu.mavlink.link import Endpoint, LinkError, parse_endpoint
+from fcu.mavlink.parameters import float_bits_of_int32, int32_of_float_bits
 from fcu.mavlink.telemetry import Builders, StreamTable, attitude_ned, rates_frd
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame
 from quadrotor.rotation import EulerZXY, quat_from_euler_zxy

@@ -128,6 +128,11 @@ class Autopilot:
         if self.scripted:
             self.fly_scripted(self.navigator.scripted_reference)
 
+    def safe_command(self) -> tuple[float, float, float, float]:
+        """The rotor speeds of the guard's safe wrench (equal rotors, a little under hover): what the node
+        sends if a tick itself fails, so the vehicle descends slowly rather than falls."""
+        return tuple(self.loop.mixer.mix(self.loop.controller.safe_wrench()).speed_rad_s)
+
     @property
     def on_ground(self) -> bool:
         return self.land_detector.landed

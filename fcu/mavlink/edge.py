@@ -18,7 +18,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-import struct
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -27,10 +26,9 @@ from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from fcu import param_store, storage
+from fcu import storage
 from fcu.core import mission_protocol as mp
 from fcu.core.autopilot import Autopilot, TickResult
-from fcu.core.mission import Mission
 from fcu.core.modes import (
     Arm,
     CommandResult,
@@ -50,10 +48,10 @@ from fcu.core.modes import (
     px4_custom_mode_from_parts,
 )
 from fcu.core.navigator import ItemMissed, ItemReached, MissionProgress, MissionTracking
-from fcu.core.parameters import ParamType
 from fcu.mavlink import signing
 from fcu.mavlink.link import UdpLinks
-from fcu.mavlink.mission_items import make_validator, parse_mission
+from fcu.mavlink.missions import MissionService
+from fcu.mavlink.parameters import ParameterService
 from fcu.mavlink.telemetry import Builders, StreamTable, VehicleView
 from quadrotor.geodesy import GeoPoint, LocalFrame, yaw_enu_from_heading_ned_rad
 from quadrotor.state import VehicleState, at_rest
@@ -99,21 +97,6 @@ class EdgeStats:
     ignored: int = 0  # messages for other systems, or of types we do not handle
 
 
-def float_bits_of_int32(value: int) -> float:
-    """PX4's bytewise parameter encoding: the int32's bytes read as a float32."""
-    return struct.unpack("<f", struct.pack("<i", int(value)))[0]
-
-
-def int32_of_float_bits(value: float) -> int:
-    return struct.unpack("<i", struct.pack("<f", value))[0]
-
-
-def _text(field: Any) -> str:
-    if isinstance(field, bytes):
-        field = field.decode("ascii", "replace")
-    return str(field).split("\x00", 1)[0]
-
-
 class MavlinkEdge:
     def __init__(self, links: UdpLinks, autopilot: Autopilot, frame: LocalFrame, *,
                  state_dir: Path | None = None, signing_key_path: Path | None = None,
@@ -121,18 +104,17 @@ class MavlinkEdge:
         self.links = links
         self.autopilot = autopilot
         self.frame = frame
-        self.params = autopilot.params
-        # On disk (atomic writes): parameters, the mission, the signing key and its newest timestamp.
-        self.params_path = state_dir / "params.json" if state_dir else None
-        self.mission_path = state_dir / "mission.json" if state_dir else None
+        # On disk (atomic writes): parameters, the mission, the signing key and its newest timestamps.
         self.signing_state_path = state_dir / "signing.json" if state_dir else None
         self.signing_key_path = signing_key_path or (state_dir / "signing.key" if state_dir else None)
         self._signing_saved_wall_s = -math.inf
-        self.forward_to_vehicle = forward_to_vehicle or (lambda values: None)
         self.system_id, self.component_id = links.system_id, links.component_id
         self.streams = StreamTable()
         self.build = Builders(frame)
-        self.mission = mp.MissionProtocol(make_validator(frame))
+        self.parameters = ParameterService(autopilot, links.send, self.statustext,
+                                           state_dir / "params.json" if state_dir else None, forward_to_vehicle)
+        self.missions = MissionService(autopilot, frame, links.send, self.statustext, self._send_mission_current,
+                                       state_dir / "mission.json" if state_dir else None)
         self.stats = EdgeStats()
         self.last_gcs_heartbeat_s: float | None = None  # vehicle time of the last ground-station HEARTBEAT
         self._last_gcs_heartbeat_wall_s = 0.0
@@ -151,18 +133,18 @@ class MavlinkEdge:
             "HEARTBEAT": self._on_heartbeat,
             "COMMAND_LONG": self._on_command_long,
             "COMMAND_INT": self._on_command_int,
-            "PARAM_REQUEST_LIST": self._on_param_request_list,
-            "PARAM_REQUEST_READ": self._on_param_request_read,
-            "PARAM_SET": self._on_param_set,
-            "MISSION_COUNT": self._on_mission_count,
-            "MISSION_ITEM_INT": self._on_mission_item,
-            "MISSION_ITEM": self._on_mission_item,
-            "MISSION_REQUEST_LIST": self._on_mission_request_list,
-            "MISSION_REQUEST_INT": self._on_mission_request,
-            "MISSION_REQUEST": self._on_mission_request,
-            "MISSION_ACK": self._on_mission_ack,
-            "MISSION_CLEAR_ALL": self._on_mission_clear_all,
-            "MISSION_SET_CURRENT": self._on_mission_set_current,
+            "PARAM_REQUEST_LIST": self.parameters.on_request_list,
+            "PARAM_REQUEST_READ": self.parameters.on_request_read,
+            "PARAM_SET": self.parameters.on_set,
+            "MISSION_COUNT": self.missions.on_count,
+            "MISSION_ITEM_INT": self.missions.on_item,
+            "MISSION_ITEM": self.missions.on_item,
+            "MISSION_REQUEST_LIST": self.missions.on_request_list,
+            "MISSION_REQUEST_INT": self.missions.on_request,
+            "MISSION_REQUEST": self.missions.on_request,
+            "MISSION_ACK": self.missions.on_ack,
+            "MISSION_CLEAR_ALL": self.missions.on_clear_all,
+            "MISSION_SET_CURRENT": self.missions.on_set_current,
             "SETUP_SIGNING": self._on_setup_signing,
         }
         self._commands: dict[int, Callable[[Command, float], CommandResult | None]] = {
@@ -189,7 +171,7 @@ class MavlinkEdge:
         requests that arrived since the last tick, for this tick."""
         self.service_input(now_s, wall_s)
         self._update_link(now_s, wall_s)
-        self._mission_outputs(self.mission.poll(now_s))
+        self.missions.poll(now_s)
         requests, self._pending_requests = self._pending_requests, []
         return requests
 
@@ -231,10 +213,8 @@ class MavlinkEdge:
             self._on_event(event)
             mode_changed |= isinstance(event, ModeChanged)
         navigator_seq = self.autopilot.navigator.current_seq
-        if navigator_seq != self.mission.current_seq and navigator_seq < len(self.mission.items()):
-            for out in self.mission.set_current(now_s, navigator_seq):
-                if isinstance(out, mp.SendCurrent):
-                    self._send_mission_current()
+        if navigator_seq != self.missions.current_seq and navigator_seq < len(self.missions.items()):
+            self.missions.follow_navigator(now_s, navigator_seq)
         if self.links.signing is not None and wall_s - self._signing_saved_wall_s > SIGNING_SAVE_PERIOD_S:
             self.save_signing_state(wall_s)
         progress = self.autopilot.navigator.progress
@@ -272,7 +252,7 @@ class MavlinkEdge:
              loop_load: float) -> VehicleView:
         ap = self.autopilot
         sup = ap.supervisor
-        items = self.mission.items()
+        items = self.missions.items()
         mission_state = MISSION_STATES[ap.navigator.progress] if items else mavlink.MISSION_STATE_NO_MISSION
         flying = sup.mode not in (Mode.DISARMED, Mode.IDLE)
         return VehicleView(
@@ -280,7 +260,7 @@ class MavlinkEdge:
             reference=ap.navigator.sample(now_s) if flying else None, mode=sup.mode, landed_state=landed_state(sup),
             failsafe=sup.last_reason.startswith("Failsafe") and flying, home_m=tuple(sup.home_m),
             rotor_speed_rad_s=tuple(result.rotor_speed_rad_s), rotor_speed_max_rad_s=ap.vehicle.rotor_speed_max_rad_s,
-            mission_seq=self.mission.current_seq, mission_total=len(items), mission_state=mission_state,
+            mission_seq=self.missions.current_seq, mission_total=len(items), mission_state=mission_state,
             loop_load=loop_load)
 
     def _send_stream(self, build: str, view: VehicleView, wall_s: float) -> None:
@@ -374,7 +354,7 @@ class MavlinkEdge:
         ground station's 1 Hz wall-clock heartbeats as lost (a known field complaint), nor a slow one late."""
         if self.last_gcs_heartbeat_s is None:
             return
-        timeout = self.params.get("COM_DL_LOSS_T")
+        timeout = self.autopilot.params.get("COM_DL_LOSS_T")
         lost = (now_s - self.last_gcs_heartbeat_s >= timeout and wall_s - self._last_gcs_heartbeat_wall_s >= timeout)
         if lost != self.autopilot.gcs_link_lost:
             self.autopilot.gcs_link_lost = lost
@@ -442,7 +422,7 @@ class MavlinkEdge:
     def _cmd_mission_start(self, c: Command, now_s: float) -> CommandResult | None:
         first = c.params[0]
         if math.isfinite(first) and first > 0:
-            if not self._set_mission_current(int(first), now_s):
+            if not self.missions.set_current(now_s, int(first)):
                 return self._refuse(c, CommandResult.DENIED, f"Mission start: no item {int(first)}")
         return self._queue(c, StartMission())
 
@@ -476,14 +456,10 @@ class MavlinkEdge:
         yaw = yaw_enu_from_heading_ned_rad(math.radians(yaw_deg)) if math.isfinite(yaw_deg) else None
         return self._queue(c, GoTo((east, north, up), yaw))
 
-    def _set_mission_current(self, seq: int, now_s: float) -> bool:
-        outputs = self.mission.set_current(now_s, seq)
-        self._mission_outputs(outputs)
-        return any(isinstance(o, mp.CurrentChanged) for o in outputs)
 
     def _cmd_set_mission_current(self, c: Command, now_s: float) -> CommandResult:
         seq = c.params[0]
-        if not math.isfinite(seq) or not self._set_mission_current(int(seq), now_s):
+        if not math.isfinite(seq) or not self.missions.set_current(now_s, int(seq)):
             return CommandResult.DENIED
         return CommandResult.ACCEPTED
 
@@ -514,22 +490,16 @@ class MavlinkEdge:
         if action == 1.0:  # write: every accepted set is saved already
             return CommandResult.ACCEPTED
         if action == 0.0:  # read back what is stored
-            self.load_parameters()
+            self.parameters.load()
             return CommandResult.ACCEPTED
         return CommandResult.UNSUPPORTED
 
     # ==== what is kept on disk ====================================================================
 
     def load_stored(self, unix_s: float) -> None:
-        """At start: the mission and the signing key kept from the last run (parameters: load_parameters)."""
-        if self.mission_path is not None:
-            try:
-                items = storage.load_mission(self.mission_path)
-            except storage.StoreError as exc:
-                log.warning("mission not loaded: %s", exc)
-                items = ()
-            if items:
-                self._mission_outputs(self.mission.restore(items))
+        """At start: the parameters, the mission and the signing key kept from the last run."""
+        self.parameters.load()
+        self.missions.restore()
         if self.signing_key_path is not None and self.signing_key_path.exists():
             try:
                 key = signing.parse_key(self.signing_key_path.read_bytes())
@@ -576,151 +546,9 @@ class MavlinkEdge:
         self.save_signing_state(self._wall_s)
         self.statustext(mavlink.MAV_SEVERITY_NOTICE, "Signing key set")
 
-    def _save_mission(self) -> None:
-        if self.mission_path is None:
-            return
-        try:
-            storage.save_mission(self.mission_path, self.mission.items())
-        except OSError as exc:
-            self.statustext(mavlink.MAV_SEVERITY_ERROR, f"Mission not saved: {exc.strerror}")
-
-    # ==== parameters ==============================================================================
-
-    def load_parameters(self) -> None:
-        """Load the stored parameters, if any (at start, and for PREFLIGHT_STORAGE read)."""
-        if self.params_path is None or not self.params_path.exists():
-            return
-        try:
-            problems = param_store.load_into(self.params, self.params_path)
-        except param_store.ParamStoreError as exc:
-            log.warning("parameters not loaded: %s", exc)
-            return
-        for problem in problems:
-            log.warning("parameter store: %s", problem)
-        self.autopilot.apply_parameters()
-        if self.params.get("SIM_DIST_AMP") > 0.0:  # a stored disturbance; else the vehicle keeps its own
-            self.forward_to_vehicle(self.params.forwarded_to_vehicle())
-
-    def _param_value(self, name: str) -> Any:
-        spec = self.params.spec(name)
-        value = self.params.get(name)
-        wire = float_bits_of_int32(int(value)) if spec.type is ParamType.INT32 else float(value)
-        return mavlink.MAVLink_param_value_message(name.encode("ascii"), wire, int(spec.type), len(self.params),
-                                                   self.params.index_of(name))
-
-    def _on_param_request_list(self, m: Any, now_s: float) -> None:
-        for name in self.params.names:
-            self.links.send(self._param_value(name))
-
-    def _on_param_request_read(self, m: Any, now_s: float) -> None:
-        name = _text(m.param_id)
-        if m.param_index >= 0:
-            if m.param_index >= len(self.params):
-                self.statustext(mavlink.MAV_SEVERITY_WARNING, f"No parameter with index {m.param_index}")
-                return
-            name = self.params.name_at(m.param_index)
-        elif name not in self.params:
-            self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Unknown parameter {name}")
-            return
-        self.links.send(self._param_value(name))
-
-    def _on_param_set(self, m: Any, now_s: float) -> None:
-        name = _text(m.param_id)
-        if name not in self.params:
-            self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Unknown parameter {name}")
-            return
-        spec = self.params.spec(name)
-        if m.param_type != spec.type:
-            reason = f"{name}: wrong type {m.param_type}, is {spec.type.name}"
-            self.statustext(mavlink.MAV_SEVERITY_WARNING, reason)
-            self.links.send(self._param_value(name))
-            return
-        value: float = int32_of_float_bits(m.param_value) if spec.type is ParamType.INT32 else m.param_value
-        result = self.params.set(name, value, on_ground=self.autopilot.supervisor.mode in (Mode.DISARMED, Mode.IDLE))
-        if result.accepted:
-            self.autopilot.apply_parameters()
-            if spec.to_vehicle:
-                self.forward_to_vehicle(self.params.forwarded_to_vehicle())
-            self._save_parameters()
-        else:
-            self.statustext(mavlink.MAV_SEVERITY_WARNING, result.reason)
-        self.links.send(self._param_value(name))
-
-    def _save_parameters(self) -> None:
-        if self.params_path is None:
-            return
-        try:
-            param_store.save_atomic(self.params_path, self.params.snapshot())
-        except OSError as exc:
-            self.statustext(mavlink.MAV_SEVERITY_ERROR, f"Parameters not saved: {exc.strerror}")
-
-    # ==== missions ================================================================================
-
-    def _on_mission_count(self, m: Any, now_s: float) -> None:
-        self._mission_outputs(self.mission.on_count(now_s, self._peer(m), m.count, m.mission_type))
-
-    def _on_mission_item(self, m: Any, now_s: float) -> None:
-        int_form = m.get_type() == "MISSION_ITEM_INT"
-        item = mp.MissionItem(seq=m.seq, frame=m.frame, command=m.command, current=m.current,
-                              autocontinue=m.autocontinue, param1=m.param1, param2=m.param2, param3=m.param3,
-                              param4=m.param4, x=m.x, y=m.y, z=m.z, mission_type=m.mission_type, int_form=int_form)
-        self._mission_outputs(self.mission.on_item(now_s, self._peer(m), item))
-
-    def _on_mission_request_list(self, m: Any, now_s: float) -> None:
-        self._mission_outputs(self.mission.on_request_list(now_s, self._peer(m), m.mission_type))
-
-    def _on_mission_request(self, m: Any, now_s: float) -> None:
-        int_form = m.get_type() == "MISSION_REQUEST_INT"
-        self._mission_outputs(self.mission.on_request(now_s, self._peer(m), m.seq, m.mission_type, int_form))
-
-    def _on_mission_ack(self, m: Any, now_s: float) -> None:
-        self._mission_outputs(self.mission.on_ack(now_s, self._peer(m), m.type, m.mission_type))
-
-    def _on_mission_clear_all(self, m: Any, now_s: float) -> None:
-        self._mission_outputs(self.mission.on_clear_all(now_s, self._peer(m), m.mission_type))
-
-    def _on_mission_set_current(self, m: Any, now_s: float) -> None:
-        self._mission_outputs(self.mission.on_set_current(now_s, m.seq))
-
     def _send_mission_current(self) -> None:
         if self._view is not None:
             self.links.send(self.build.mission_current(self._view))
         else:
-            self.links.send(mavlink.MAVLink_mission_current_message(self.mission.current_seq, len(self.mission.items())))
-
-    def _mission_outputs(self, outputs: mp.Outputs) -> None:
-        for out in outputs:
-            if isinstance(out, mp.SendRequest):
-                cls = mavlink.MAVLink_mission_request_int_message if out.int_form else mavlink.MAVLink_mission_request_message
-                self.links.send(cls(out.target_system, out.target_component, out.seq, out.mission_type))
-            elif isinstance(out, mp.SendAck):
-                self.links.send(mavlink.MAVLink_mission_ack_message(out.target_system, out.target_component,
-                                                                    int(out.result), out.mission_type))
-            elif isinstance(out, mp.SendCount):
-                self.links.send(mavlink.MAVLink_mission_count_message(out.target_system, out.target_component,
-                                                                      out.count, out.mission_type))
-            elif isinstance(out, mp.SendItem):
-                i = out.item
-                cls = mavlink.MAVLink_mission_item_int_message if out.int_form else mavlink.MAVLink_mission_item_message
-                self.links.send(cls(out.target_system, out.target_component, i.seq, i.frame, i.command, i.current,
-                                    i.autocontinue, i.param1, i.param2, i.param3, i.param4, i.x, i.y, i.z,
-                                    i.mission_type))
-            elif isinstance(out, mp.SendCurrent):
-                self._send_mission_current()
-            elif isinstance(out, mp.MissionReplaced):
-                if out.mission_type == mp.MissionType.MISSION:
-                    mission = parse_mission(out.items, self.frame)
-                    self.autopilot.set_mission(mission)
-                    self._save_mission()
-                    self.statustext(mavlink.MAV_SEVERITY_INFO, f"Mission accepted: {len(out.items)} items")
-            elif isinstance(out, mp.MissionCleared):
-                if out.mission_type == mp.MissionType.MISSION:
-                    self.autopilot.set_mission(Mission())
-                    self._save_mission()
-                    log.info("mission cleared")
-            elif isinstance(out, mp.CurrentChanged):
-                self.autopilot.set_current(out.seq)
-            elif isinstance(out, mp.Rejected):
-                self.statustext(mavlink.MAV_SEVERITY_WARNING, out.reason)
-            elif isinstance(out, mp.Ignored):
-                log.debug("mission protocol: %s", out.reason)
+            self.links.send(mavlink.MAVLink_mission_current_message(self.missions.current_seq,
+                                                                    len(self.missions.items())))

@@ -1,0 +1,153 @@
+"""The mission service of the MAVLink edge (PX4's MavlinkMissionManager): MISSION_* over the protocol machine.
+
+Decodes the MISSION_* messages into calls of the pure :class:`~fcu.core.mission_protocol.MissionProtocol`
+and turns its outputs into messages, STATUSTEXTs and changes of the flown mission: a complete, valid
+upload is parsed (:mod:`fcu.mavlink.mission_items`) and handed to the autopilot, and kept on disk
+(restored at the next start). Flying it is the navigator's business, not this module's.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from fcu import storage
+from fcu.core import mission_protocol as mp
+from fcu.core.autopilot import Autopilot
+from fcu.core.mission import Mission
+from fcu.mavlink.mission_items import make_validator, parse_mission
+from quadrotor.geodesy import LocalFrame
+
+log = logging.getLogger("fcu.mavlink")
+
+
+def _peer(message: Any) -> mp.Peer:
+    return mp.Peer(message.get_srcSystem(), message.get_srcComponent())
+
+
+class MissionService:
+    def __init__(self, autopilot: Autopilot, frame: LocalFrame, send: Callable[[Any], None],
+                 statustext: Callable[[int, str], None], send_current: Callable[[], None],
+                 path: Path | None = None) -> None:
+        self.autopilot = autopilot
+        self.frame = frame
+        self.send = send
+        self.statustext = statustext
+        self.send_current = send_current  # MISSION_CURRENT with the edge's view of the mission state
+        self.path = path
+        self.protocol = mp.MissionProtocol(make_validator(frame))
+
+    # ---- read-only ---------------------------------------------------------------------------------
+
+    def items(self) -> tuple[mp.MissionItem, ...]:
+        return self.protocol.items()
+
+    @property
+    def current_seq(self) -> int:
+        return self.protocol.current_seq
+
+    # ---- inbound -----------------------------------------------------------------------------------
+
+    def on_count(self, m: Any, now_s: float) -> None:
+        self._outputs(self.protocol.on_count(now_s, _peer(m), m.count, m.mission_type))
+
+    def on_item(self, m: Any, now_s: float) -> None:
+        item = mp.MissionItem(seq=m.seq, frame=m.frame, command=m.command, current=m.current,
+                              autocontinue=m.autocontinue, param1=m.param1, param2=m.param2, param3=m.param3,
+                              param4=m.param4, x=m.x, y=m.y, z=m.z, mission_type=m.mission_type,
+                              int_form=m.get_type() == "MISSION_ITEM_INT")
+        self._outputs(self.protocol.on_item(now_s, _peer(m), item))
+
+    def on_request_list(self, m: Any, now_s: float) -> None:
+        self._outputs(self.protocol.on_request_list(now_s, _peer(m), m.mission_type))
+
+    def on_request(self, m: Any, now_s: float) -> None:
+        int_form = m.get_type() == "MISSION_REQUEST_INT"
+        self._outputs(self.protocol.on_request(now_s, _peer(m), m.seq, m.mission_type, int_form))
+
+    def on_ack(self, m: Any, now_s: float) -> None:
+        self._outputs(self.protocol.on_ack(now_s, _peer(m), m.type, m.mission_type))
+
+    def on_clear_all(self, m: Any, now_s: float) -> None:
+        self._outputs(self.protocol.on_clear_all(now_s, _peer(m), m.mission_type))
+
+    def on_set_current(self, m: Any, now_s: float) -> None:
+        self._outputs(self.protocol.on_set_current(now_s, m.seq))
+
+    # ---- from the edge -----------------------------------------------------------------------------
+
+    def poll(self, now_s: float) -> None:
+        """The protocol's timeouts (vehicle time)."""
+        self._outputs(self.protocol.poll(now_s))
+
+    def set_current(self, now_s: float, seq: int) -> bool:
+        """DO_SET_MISSION_CURRENT / MISSION_START's first item: True when ``seq`` is now the current item."""
+        outputs = self.protocol.set_current(now_s, seq)
+        self._outputs(outputs)
+        return any(isinstance(o, mp.CurrentChanged) for o in outputs)
+
+    def follow_navigator(self, now_s: float, seq: int) -> None:
+        """The navigator moved on to item ``seq``: the protocol's current item (and MISSION_CURRENT) follow,
+        without telling the navigator back."""
+        for out in self.protocol.set_current(now_s, seq):
+            if isinstance(out, mp.SendCurrent):
+                self.send_current()
+
+    def restore(self) -> None:
+        """At start: the mission kept from the last run, validated again."""
+        if self.path is None:
+            return
+        try:
+            items = storage.load_mission(self.path)
+        except storage.StoreError as exc:
+            log.warning("mission not loaded: %s", exc)
+            return
+        if items:
+            self._outputs(self.protocol.restore(items))
+
+    def _save(self) -> None:
+        if self.path is None:
+            return
+        try:
+            storage.save_mission(self.path, self.protocol.items())
+        except OSError as exc:
+            self.statustext(mavlink.MAV_SEVERITY_ERROR, f"Mission not saved: {exc.strerror}")
+
+    def _outputs(self, outputs: mp.Outputs) -> None:
+        for out in outputs:
+            if isinstance(out, mp.SendRequest):
+                cls = mavlink.MAVLink_mission_request_int_message if out.int_form else mavlink.MAVLink_mission_request_message
+                self.send(cls(out.target_system, out.target_component, out.seq, out.mission_type))
+            elif isinstance(out, mp.SendAck):
+                self.send(mavlink.MAVLink_mission_ack_message(out.target_system, out.target_component,
+                                                              int(out.result), out.mission_type))
+            elif isinstance(out, mp.SendCount):
+                self.send(mavlink.MAVLink_mission_count_message(out.target_system, out.target_component,
+                                                                out.count, out.mission_type))
+            elif isinstance(out, mp.SendItem):
+                i = out.item
+                cls = mavlink.MAVLink_mission_item_int_message if out.int_form else mavlink.MAVLink_mission_item_message
+                self.send(cls(out.target_system, out.target_component, i.seq, i.frame, i.command, i.current,
+                              i.autocontinue, i.param1, i.param2, i.param3, i.param4, i.x, i.y, i.z, i.mission_type))
+            elif isinstance(out, mp.SendCurrent):
+                self.send_current()
+            elif isinstance(out, mp.MissionReplaced):
+                if out.mission_type == mp.MissionType.MISSION:
+                    self.autopilot.set_mission(parse_mission(out.items, self.frame))
+                    self._save()
+                    self.statustext(mavlink.MAV_SEVERITY_INFO, f"Mission accepted: {len(out.items)} items")
+            elif isinstance(out, mp.MissionCleared):
+                if out.mission_type == mp.MissionType.MISSION:
+                    self.autopilot.set_mission(Mission())
+                    self._save()
+                    log.info("mission cleared")
+            elif isinstance(out, mp.CurrentChanged):
+                self.autopilot.set_current(out.seq)
+            elif isinstance(out, mp.Rejected):
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, out.reason)
+            elif isinstance(out, mp.Ignored):
+                log.debug("mission protocol: %s", out.reason)
