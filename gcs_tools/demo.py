@@ -21,7 +21,7 @@ from fcu.core import paper_mission
 from fcu.core.controllers import CONTROLLER_NAMES
 from gcs_tools.launcher import Emulator, EmulatorOptions
 from gcs_tools.mavlink_client import MavlinkClientError, connect, paper_mission_items
-from gcs_tools.vehicle_cli import CommandFailedError, fly_mission
+from gcs_tools.vehicle_cli import CommandFailedError, fly_mission, telemetry_pairs
 
 R1 = paper_mission.WAYPOINTS_M[0]
 RECORDING = "mavlink_mission.rrd"  # the autopilot's own telemetry (--rerun save:...), under --out
@@ -75,9 +75,7 @@ def _fly(emulator: Emulator, args: argparse.Namespace) -> int:
               "starting it (AUTO.MISSION); flying in lockstep ...")
         summary, messages = fly_mission(link, items, timeout_s=args.timeout, progress=False)
     print("\n".join(summary.lines()))
-    actual = {m.time_boot_ms: m for m in messages if m.get_type() == "LOCAL_POSITION_NED"}
-    target = {m.time_boot_ms: m for m in messages if m.get_type() == "POSITION_TARGET_LOCAL_NED"}
-    pairs = [(actual[t], target[t]) for t in sorted(set(actual) & set(target))]
+    pairs = telemetry_pairs(messages)
     if pairs:
         args.out.mkdir(parents=True, exist_ok=True)
         _plot(pairs, args.out / "mavlink_mission.png")

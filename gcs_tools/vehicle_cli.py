@@ -249,12 +249,32 @@ def _follow(track, items: list[PlanItem] | None, count: int, deadline: float, pr
         bar.close()
 
 
+PAIR_TOLERANCE_MS = 2  # a position and a target this close in vehicle time are compared (one attitude tick)
+
+
+def telemetry_pairs(messages: list) -> list[tuple]:
+    """(LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED) pairs of the same instant, in time order. Each stream is
+    paced on its own (and capped per wall second in fast lockstep), so they are matched by the nearest time."""
+    import bisect
+
+    targets = sorted((m.time_boot_ms, i, m) for i, m in enumerate(messages)
+                     if m.get_type() == "POSITION_TARGET_LOCAL_NED")
+    times = [t for t, _, _ in targets]
+    pairs = []
+    for m in sorted((m for m in messages if m.get_type() == "LOCAL_POSITION_NED"), key=lambda m: m.time_boot_ms):
+        k = bisect.bisect_left(times, m.time_boot_ms)
+        near = [j for j in (k - 1, k) if 0 <= j < len(times)]
+        if near:
+            j = min(near, key=lambda j: abs(times[j] - m.time_boot_ms))
+            if abs(times[j] - m.time_boot_ms) <= PAIR_TOLERANCE_MS:
+                pairs.append((m, targets[j][2]))
+    return pairs
+
+
 def _summary(messages: list, texts: list[str], count: int, wall_s: float) -> FlightSummary:
     reached = tuple(m.seq for m in messages if m.get_type() == "MISSION_ITEM_REACHED")
     actual = {m.time_boot_ms: m for m in messages if m.get_type() == "LOCAL_POSITION_NED"}
-    target = {m.time_boot_ms: m for m in messages if m.get_type() == "POSITION_TARGET_LOCAL_NED"}
-    errors = [math.dist((actual[t].x, actual[t].y, actual[t].z), (target[t].x, target[t].y, target[t].z))
-              for t in set(actual) & set(target)]
+    errors = [math.dist((a.x, a.y, a.z), (r.x, r.y, r.z)) for a, r in telemetry_pairs(messages)]
     servo = [max(m.servo1_raw, m.servo2_raw, m.servo3_raw, m.servo4_raw)
              for m in messages if m.get_type() == "SERVO_OUTPUT_RAW"]
     tracking = next((t for t in texts if t.startswith("Mission tracking")), None)

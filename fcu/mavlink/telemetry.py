@@ -209,7 +209,7 @@ class StreamTable:
         self.specs = {s.message_id: s for s in streams}
         self.interval_s: dict[int, float | None] = {s.message_id: 1.0 / s.default_hz for s in streams}
         self._next_s = {s.message_id: 0.0 for s in streams}
-        self._next_wall_s = {s.message_id: 0.0 for s in streams}
+        self._next_wall_s: dict[float, float] = {}  # per interval: streams of one rate share their wall gate
         self._earliest_s = 0.0  # no stream is due before this vehicle time (most ticks stop here)
 
     def knows(self, message_id: int) -> bool:
@@ -239,13 +239,17 @@ class StreamTable:
             return []
         out = []
         earliest = float("inf")
+        opened: set[float] = set()  # wall gates opened in this call (every stream of that rate may go)
         for message_id, interval in self.interval_s.items():
             if interval is None:
                 continue
-            if now_s >= self._next_s[message_id] and wall_s >= self._next_wall_s[message_id]:
-                next_s = self._next_s[message_id] + interval
-                self._next_s[message_id] = next_s if next_s > now_s else now_s + interval
-                self._next_wall_s[message_id] = wall_s + 0.9 * interval  # a little slack for real-time jitter
+            gate_open = interval in opened or wall_s >= self._next_wall_s.get(interval, 0.0)
+            if now_s >= self._next_s[message_id] and gate_open:
+                # on a grid of the interval in vehicle time: streams of one rate go out in the same tick, so
+                # a position and its target describe the same instant
+                self._next_s[message_id] = (math.floor(now_s / interval + 1e-9) + 1) * interval
+                self._next_wall_s[interval] = wall_s + 0.9 * interval  # a little slack for real-time jitter
+                opened.add(interval)
                 out.append(self.specs[message_id])
             earliest = min(earliest, self._next_s[message_id])
         self._earliest_s = earliest
