@@ -144,15 +144,15 @@ class Receiver:
     def wake(self) -> None:
         """End a blocked :meth:`recv` now (it returns None), e.g. because other input needs the reader."""
         self._woken = True
-        try:
-            self._wake.put(b"")
-        except Exception:  # the session is closing
-            pass
+        self._put_wake()
 
     def close(self) -> None:
         """End a blocked :meth:`recv` now (it returns None) and stop the watchdog."""
         self._closed = True
+        self._put_wake()
+
+    def _put_wake(self) -> None:
         try:
             self._wake.put(b"")
-        except Exception:  # the session is already closed: nothing is blocked on it
+        except Exception:  # the session is closing or closed: nothing is blocked on it
             pass

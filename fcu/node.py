@@ -32,6 +32,7 @@ from bus.session import Receiver, VehicleKeys
 from bus.timing import DeadlineScheduler
 from fcu.core.autopilot import Autopilot, TickResult
 from fcu.mavlink.edge import MAX_MESSAGES_BETWEEN_TICKS, MavlinkEdge
+from quadrotor.vec import along_diagonal
 
 if TYPE_CHECKING:
     from fcu.rerun_log import FlightRecorder
@@ -266,8 +267,7 @@ class AutopilotNode:
         of Delta_1 and Delta_2 along (1, 1, 1) / sqrt(3), as sim.disturbance.uniform_disturbance)."""
         amplitude = values.get("SIM_DIST_AMP", 0.0)
         frequency = values.get("SIM_DIST_FREQ", 0.0)
-        component = amplitude / math.sqrt(3.0)
-        axes = (component, component, component)
+        axes = along_diagonal(amplitude)
         self._disturbance_seq += 1
         t = self.last.time_s if self.last is not None else 0.0
         self._disturbance_pub.put(wire.encode_disturbance(self._disturbance_seq, t, axes, axes, frequency, 0.0))

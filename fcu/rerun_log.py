@@ -68,6 +68,7 @@ from fcu.core.modes import Mode
 from fcu.core.navigator import ItemReached
 from quadrotor.rotation import euler_zxy_from_rotation, rotation_from_quat
 from quadrotor.state import VehicleState
+from quadrotor.vec import along_diagonal
 
 log = logging.getLogger("fcu.rerun")
 
@@ -258,7 +259,7 @@ def flight_sample(t_s: float, state: VehicleState, rotor_speed_rad_s: Sequence[f
     params = autopilot.params
     amplitude = params.get("SIM_DIST_AMP")
     # Eq. 30 as forwarded to the vehicle (AutopilotNode.forward_to_vehicle): |A| / sqrt(3) on each axis, phase 0.
-    dist = amplitude / math.sqrt(3.0) * math.sin(params.get("SIM_DIST_FREQ") * t_s) if amplitude else 0.0
+    dist = along_diagonal(amplitude).x * math.sin(params.get("SIM_DIST_FREQ") * t_s) if amplitude else 0.0
     return FlightSample(
         t_s, float(autopilot.navigator.current_seq), *state.position_m, *state.velocity_m_s, *state.attitude,
         *(ref.position if ref is not None else _NAN3), *(ref.velocity if ref is not None else _NAN3),

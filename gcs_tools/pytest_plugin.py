@@ -22,7 +22,6 @@ passed or failed, so tests run in parallel (pytest-xdist: each worker starts its
 
 from __future__ import annotations
 
-import math
 import signal
 import socket
 from collections.abc import Iterator
@@ -32,6 +31,7 @@ from pathlib import Path
 import pytest
 
 from gcs_tools.launcher import Emulator, EmulatorOptions
+from quadrotor.vec import along_diagonal
 
 MARKER = "emulator"
 _OPTION_NAMES = {"controller", "disturbance", "lockstep", "speed", "start", "fcu_args", "sim_args"}
@@ -61,8 +61,7 @@ class EmulatedVehicle:
         from bus import wire
         from bus.session import VehicleKeys, loopback_config, open_session
 
-        component = amplitude / math.sqrt(3.0)
-        axes = (component, component, component)
+        axes = along_diagonal(amplitude)
         self._disturbance_seq += 1
         config = loopback_config(listen=[], connect=[f"tcp/127.0.0.1:{self.zenoh_port}"])
         with open_session(config) as session:

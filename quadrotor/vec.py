@@ -6,6 +6,7 @@ the same code runs on batches when the components are arrays.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 
@@ -89,3 +90,10 @@ def from_columns(c1: Vec3, c2: Vec3, c3: Vec3) -> Mat3:
 def column3(m: Mat3) -> Vec3:
     """Third column: for a body-to-world rotation, the body z axis in world coordinates."""
     return Vec3(m.m13, m.m23, m.m33)
+
+
+def along_diagonal(magnitude):
+    """A vector of length ``magnitude`` along (1, 1, 1)/sqrt(3): the direction of the paper's case (ii)
+    disturbance (Eq. 30, shared/notes/paper.md), the same on every axis."""
+    a = magnitude / math.sqrt(3.0)
+    return Vec3(a, a, a)

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from quadrotor.backend import SCALAR, Backend
-from quadrotor.vec import ZERO3, Vec3
+from quadrotor.vec import ZERO3, Vec3, along_diagonal
 
 
 @dataclass(frozen=True)
@@ -57,8 +57,8 @@ EXACT_MODEL = Uncertainty()
 
 def uniform_disturbance(magnitude: float, frequency_rad_s: float = 1.0, phase_rad: float = 0.0) -> Disturbance:
     """|A| = ``magnitude`` along (1, 1, 1)/sqrt(3) on every state: the paper's case (ii), |Delta| <= 3."""
-    a = magnitude / math.sqrt(3.0)
-    return Disturbance(Vec3(a, a, a), Vec3(a, a, a), frequency_rad_s, phase_rad)
+    axes = along_diagonal(magnitude)
+    return Disturbance(axes, axes, frequency_rad_s, phase_rad)
 
 
 @dataclass(frozen=True)

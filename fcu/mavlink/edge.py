@@ -120,7 +120,6 @@ class MavlinkEdge:
         self._last_gcs_heartbeat_wall_s = 0.0
         self._wall_s = 0.0  # the wall time of the input being served
         self._pending: list[tuple[Command, Request]] = []  # handed to the autopilot, waiting for its reply
-        self._pending_requests: list[Request] = []  # the requests of this tick's input
         self._statustext_id = 0
         self._texts_sent: dict[str, tuple[float, int]] = {}  # text -> (wall time sent, repeats held back)
         # Also given every STATUSTEXT as (vehicle time [s], MAV_SEVERITY, text), e.g. the Rerun log.
@@ -172,8 +171,7 @@ class MavlinkEdge:
         self.service_input(now_s, wall_s)
         self._update_link(now_s, wall_s)
         self.missions.poll(now_s)
-        requests, self._pending_requests = self._pending_requests, []
-        return requests
+        return [request for _, request in self._pending]  # acknowledged in handle_output, in this order
 
     def service_input(self, now_s: float, wall_s: float, max_messages: int = MAX_MESSAGES_PER_TICK,
                       budget_s: float = INPUT_BUDGET_S) -> None:
@@ -231,8 +229,7 @@ class MavlinkEdge:
             if heartbeat_late and not any(s.build == "heartbeat" for s in streams):
                 self._send_stream("heartbeat", view, wall_s)
         if progress_changed and self.links.has_peers:  # the mission started, paused or completed: say so now
-            view = self._view = self.view(now_s, state, state_valid, result, loop_load)
-            self._send_stream("mission_current", view, wall_s)
+            self._send_mission_current()
 
     def service_without_vehicle(self, wall_s: float) -> None:
         """No vehicle state (the vehicle process is gone, silent or not yet there): keep the heartbeat going at
@@ -252,16 +249,19 @@ class MavlinkEdge:
              loop_load: float) -> VehicleView:
         ap = self.autopilot
         sup = ap.supervisor
-        items = self.missions.items()
-        mission_state = MISSION_STATES[ap.navigator.progress] if items else mavlink.MISSION_STATE_NO_MISSION
         flying = sup.mode not in (Mode.DISARMED, Mode.IDLE)
         return VehicleView(
             time_s=now_s, state=state, state_valid=state_valid,
             reference=ap.navigator.sample(now_s) if flying else None, mode=sup.mode, landed_state=landed_state(sup),
             failsafe=sup.last_reason.startswith("Failsafe") and flying, home_m=tuple(sup.home_m),
             rotor_speed_rad_s=tuple(result.rotor_speed_rad_s), rotor_speed_max_rad_s=ap.vehicle.rotor_speed_max_rad_s,
-            mission_seq=self.missions.current_seq, mission_total=len(items), mission_state=mission_state,
-            loop_load=loop_load)
+            **self._mission_fields(), loop_load=loop_load)
+
+    def _mission_fields(self) -> dict:
+        """MISSION_CURRENT's content as of now (the protocol's current item, the navigator's progress)."""
+        items = self.missions.items()
+        state = MISSION_STATES[self.autopilot.navigator.progress] if items else mavlink.MISSION_STATE_NO_MISSION
+        return {"mission_seq": self.missions.current_seq, "mission_total": len(items), "mission_state": state}
 
     def _send_stream(self, build: str, view: VehicleView, wall_s: float) -> None:
         self.links.send(getattr(self.build, build)(view))
@@ -289,7 +289,7 @@ class MavlinkEdge:
             self._ack(command, CommandResult.TEMPORARILY_REJECTED)
         if self._pending:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, reason)
-        self._pending, self._pending_requests = [], []
+        self._pending = []
 
     # ==== STATUSTEXT ==============================================================================
 
@@ -391,7 +391,6 @@ class MavlinkEdge:
 
     def _queue(self, command: Command, request: Request) -> None:
         self._pending.append((command, request))
-        self._pending_requests.append(request)
 
     def _refuse(self, command: Command, result: CommandResult, reason: str) -> CommandResult:
         self.statustext(mavlink.MAV_SEVERITY_WARNING, reason)
@@ -547,8 +546,7 @@ class MavlinkEdge:
         self.statustext(mavlink.MAV_SEVERITY_NOTICE, "Signing key set")
 
     def _send_mission_current(self) -> None:
-        if self._view is not None:
-            self.links.send(self.build.mission_current(self._view))
-        else:
-            self.links.send(mavlink.MAVLink_mission_current_message(self.missions.current_seq,
-                                                                    len(self.missions.items())))
+        """MISSION_CURRENT now, from the mission's state now (the last telemetry view may be older)."""
+        fields = self._mission_fields()
+        self.links.send(mavlink.MAVLink_mission_current_message(fields["mission_seq"], fields["mission_total"],
+                                                                fields["mission_state"]))
