@@ -73,7 +73,7 @@ from quadrotor.vec import along_diagonal
 log = logging.getLogger("fcu.rerun")
 
 APPLICATION_ID = "quadsitl"
-TIMELINE = "sim_time"  # as gcs_tools.recording
+TIMELINE = "sim_time"  # as gcs_tools.studies.recording
 DEFAULT_GRPC_PORT = 9876
 DEFAULT_WEB_PORT = 9090
 

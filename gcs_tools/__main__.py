@@ -12,19 +12,19 @@ import sys
 
 COMMANDS = {
     "demo": ("gcs_tools.demo", "fly the paper's mission over MAVLink end to end (upload, arm, fly, land) and report"),
-    "compare": ("gcs_tools.compare", "fly the four controllers on the paper's mission and compare them"),
-    "tune": ("gcs_tools.tune", "tune each controller's gains by differential evolution (ITAE)"),
-    "bench": ("gcs_tools.bench", "benchmarks that print their figures"),
-    "sitl": ("gcs_tools.sitl", "start emulated vehicles (vehicle + autopilot processes) until Ctrl-C"),
-    "bench-mavlink": ("gcs_tools.bench_mavlink", "time the autopilot's MAVLink answers in real time (prints figures)"),
-    "bench-robustness": ("gcs_tools.bench_robustness", "flood, fuzz and lossy-link figures of the MAVLink edge"),
-    "upload": ("gcs_tools.vehicle_cli:upload", "upload a mission (.plan, WPL 110 or local x y z [yaw] lines)"),
-    "download": ("gcs_tools.vehicle_cli:download", "download the vehicle's mission (print it, or to .plan / WPL)"),
-    "clear": ("gcs_tools.vehicle_cli:clear", "clear the vehicle's mission"),
-    "fly": ("gcs_tools.vehicle_cli:fly", "upload, arm, fly the mission to its landing, print a summary"),
-    "monitor": ("gcs_tools.vehicle_cli:monitor", "a live terminal view of mode, position, attitude, errors, rotors"),
-    "param": ("gcs_tools.vehicle_cli:param", "parameters: list, get, set, save, load"),
-    "paper-mission": ("gcs_tools.vehicle_cli:paper_mission", "write the paper's mission as .plan and WPL"),
+    "compare": ("gcs_tools.studies.compare", "fly the four controllers on the paper's mission and compare them"),
+    "tune": ("gcs_tools.studies.tune", "tune each controller's gains by differential evolution (ITAE)"),
+    "bench": ("gcs_tools.bench.speed", "benchmarks that print their figures"),
+    "sitl": ("gcs_tools.sitl.command", "start emulated vehicles (vehicle + autopilot processes) until Ctrl-C"),
+    "bench-mavlink": ("gcs_tools.bench.mavlink", "time the autopilot's MAVLink answers in real time (prints figures)"),
+    "bench-robustness": ("gcs_tools.bench.robustness", "flood, fuzz and lossy-link figures of the MAVLink edge"),
+    "upload": ("gcs_tools.client.commands:upload", "upload a mission (.plan, WPL 110 or local x y z [yaw] lines)"),
+    "download": ("gcs_tools.client.commands:download", "download the vehicle's mission (print it, or to .plan / WPL)"),
+    "clear": ("gcs_tools.client.commands:clear", "clear the vehicle's mission"),
+    "fly": ("gcs_tools.client.commands:fly", "upload, arm, fly the mission to its landing, print a summary"),
+    "monitor": ("gcs_tools.client.commands:monitor", "a live terminal view of mode, position, attitude, errors, rotors"),
+    "param": ("gcs_tools.client.commands:param", "parameters: list, get, set, save, load"),
+    "paper-mission": ("gcs_tools.client.commands:paper_mission", "write the paper's mission as .plan and WPL"),
 }
 
 

@@ -1,0 +1,288 @@
+"""``python -m gcs_tools bench core``: figures of the pure core, printed, never asserted.
+
+- single: one vehicle in-process, the 25 s paper mission (case ii) at 1 kHz physics, 500 Hz
+  attitude, 100 Hz position; wall time and times faster than real time, best of ``--repeat``.
+  Baseline measured in the same run: the same flight on the numpy backend with N = 1.
+- batch: vehicle-steps per second (one physics step plus the controllers at their rates) for
+  N vehicles on the numpy backend.
+- memory: peak resident memory of a process flying 10,000 vehicles (the batch path keeps no
+  per-tick history).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from gcs_tools.studies.closed_loop import fly, paper_scenario
+from quadrotor.backend import BATCH
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("suite", choices=["core", "loop"], help="core: the pure core; loop: the two processes")
+    parser.add_argument("--realtime-seconds", type=float, default=60.0, help="loop: length of the real-time run")
+    parser.add_argument("--controller", default="hybrid")
+    parser.add_argument("--repeat", type=int, default=3, help="single-vehicle runs (best is reported)")
+    parser.add_argument("--batch-sizes", default="1000,10000", help="comma-separated N for the batch figure")
+    parser.add_argument("--batch-seconds", type=float, default=2.0, help="simulated seconds per batch run")
+    parser.add_argument("--memory-vehicles", type=int, default=10_000)
+    parser.add_argument("--json", action="store_true", help="print one JSON document")
+
+
+def single_vehicle(controller: str, repeat: int) -> dict:
+    scenario = paper_scenario(disturbed=True)
+    flight_s = scenario.flight_time_s
+    walls = [fly(controller, scenario).wall_time_s for _ in range(max(1, repeat))]
+    loop_only = min(fly(controller, scenario, measure=False).wall_time_s for _ in range(max(1, repeat)))
+    baseline = fly(controller, dataclasses.replace(scenario, duration_s=2.0), ops=BATCH, batch_size=1).wall_time_s
+    baseline_full = baseline * flight_s / 2.0
+    best = min(walls)
+    return {
+        "mission_s": flight_s,
+        "wall_s_best": best,
+        "wall_s_median": statistics.median(walls),
+        "realtime_factor_best": flight_s / best,
+        "realtime_factor_median": flight_s / statistics.median(walls),
+        "closed_loop_only_wall_s_best": loop_only,
+        "closed_loop_only_realtime_factor": flight_s / loop_only,
+        "numpy_n1_wall_s_extrapolated": baseline_full,
+        "speedup_over_numpy_n1": baseline_full / best,
+    }
+
+
+def batch(controller: str, sizes: list[int], seconds: float) -> list[dict]:
+    scenario = dataclasses.replace(paper_scenario(disturbed=True), duration_s=seconds)
+    rows = []
+    for n in sizes:
+        wall = fly(controller, scenario, ops=BATCH, batch_size=n).wall_time_s
+        steps = round(seconds * 1000.0)
+        rows.append({"vehicles": n, "simulated_s": seconds, "wall_s": wall, "vehicle_steps_per_s": n * steps / wall})
+    return rows
+
+
+def memory(controller: str, vehicles: int) -> dict:
+    """Peak RSS of a child process before and after flying ``vehicles`` for 0.5 s (its own ru_maxrss)."""
+    code = (
+        "import dataclasses, resource\n"
+        "from gcs_tools.studies.closed_loop import fly, paper_scenario\n"
+        "from quadrotor.backend import BATCH\n"
+        "s = dataclasses.replace(paper_scenario(True), duration_s=0.5)\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
+        f"fly({controller!r}, s, ops=BATCH, batch_size={vehicles})\n"
+        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=600).stdout
+    before, after = (int(v) for v in out.split())
+    return {"vehicles": vehicles, "peak_rss_mb": after / 1024.0, "before_flight_rss_mb": before / 1024.0}
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.suite == "loop":
+        return run_loop(args)
+    sizes = [int(v) for v in args.batch_sizes.split(",") if v]
+    started = time.perf_counter()
+    result = {
+        "controller": args.controller,
+        "single": single_vehicle(args.controller, args.repeat),
+        "batch": batch(args.controller, sizes, args.batch_seconds),
+        "memory": memory(args.controller, args.memory_vehicles),
+    }
+    result["bench_wall_s"] = time.perf_counter() - started
+    result["own_peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    s = result["single"]
+    print(f"core benchmark, controller {args.controller}, paper mission case (ii), physics 1 kHz / attitude 500 Hz / position 100 Hz")
+    print(f"  single vehicle: {s['mission_s']:.0f} s mission in {s['wall_s_best']:.3f} s wall (best of {args.repeat}; "
+          f"median {s['wall_s_median']:.3f} s) = {s['realtime_factor_best']:.1f}x real time "
+          f"(median {s['realtime_factor_median']:.1f}x; target >= 50x), with the online metrics of compare")
+    print(f"    closed loop alone (autopilot + vehicle, no metrics): {s['closed_loop_only_wall_s_best']:.3f} s = "
+          f"{s['closed_loop_only_realtime_factor']:.1f}x real time")
+    print(f"    baseline, same run: numpy backend with N = 1 takes {s['numpy_n1_wall_s_extrapolated']:.2f} s "
+          f"-> the float path is {s['speedup_over_numpy_n1']:.1f}x faster")
+    for row in result["batch"]:
+        print(f"  batch N = {row['vehicles']:>6}: {row['vehicle_steps_per_s'] / 1e6:.2f} M vehicle-steps/s "
+              f"({row['simulated_s']:.1f} s simulated in {row['wall_s']:.2f} s; target >= 1 M at N = 1000)")
+    m = result["memory"]
+    print(f"  memory: {m['vehicles']} vehicles peak RSS {m['peak_rss_mb']:.0f} MB, of which "
+          f"{m['peak_rss_mb'] - m['before_flight_rss_mb']:.0f} MB for the flight (target < 1024 MB)")
+    return 0
+
+
+# ----- bench loop: the two processes over zenoh -----------------------------------------------
+
+PONG = """
+import json, sys, zenoh
+from bus.session import loopback_config
+port, n = int(sys.argv[1]), int(sys.argv[2])
+with zenoh.open(zenoh.Config.from_json5(json.dumps(loopback_config([f"tcp/127.0.0.1:{port}"], [])))) as s:
+    pub = s.declare_publisher("bench/pong", express=True)
+    sub = s.declare_subscriber("bench/ping")
+    print("READY", flush=True)
+    for _ in range(n):
+        pub.put(sub.recv().payload.to_bytes())
+"""
+
+
+def zenoh_round_trip(rounds: int = 3000, same_core: bool = True) -> dict:
+    """Ping-pong of a state-sized sample between this process and a child, loopback TCP;
+    both on core 0 when ``same_core`` (as sitl pins a lockstep pair), else where the OS puts them."""
+    previous = os.sched_getaffinity(0)
+    if same_core:
+        os.sched_setaffinity(0, {0})  # the child inherits it
+    try:
+        return _round_trip(rounds)
+    finally:
+        os.sched_setaffinity(0, previous)
+
+
+def _round_trip(rounds: int) -> dict:
+    import json as _json
+
+    import zenoh
+
+    from bus.session import loopback_config
+
+    port = _free_port()
+    child = subprocess.Popen([sys.executable, "-c", PONG, str(port), str(rounds + 200)], stdout=subprocess.PIPE,
+                             text=True, start_new_session=True)
+    try:
+        child.stdout.readline()
+        config = zenoh.Config.from_json5(_json.dumps(loopback_config([], [f"tcp/127.0.0.1:{port}"])))
+        with zenoh.open(config) as session:
+            pub = session.declare_publisher("bench/ping", express=True)
+            sub = session.declare_subscriber("bench/pong")
+            time.sleep(0.3)
+            payload = bytes(152)
+            times = []
+            for i in range(rounds + 200):
+                t0 = time.perf_counter()
+                pub.put(payload)
+                sub.recv()
+                if i >= 200:
+                    times.append(time.perf_counter() - t0)
+        times.sort()
+        return {"rounds": rounds, "median_us": 1e6 * times[len(times) // 2], "p99_us": 1e6 * times[int(0.99 * len(times))]}
+    finally:
+        child.kill()
+        child.wait()
+
+
+def lockstep_flight(controller: str, duration_s: float) -> dict:
+    """The mission flown by the two processes in unpaced lockstep, against the in-process runner."""
+    from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
+
+    scenario = dataclasses.replace(paper_scenario(disturbed=True), duration_s=duration_s)
+    in_process = fly(controller, scenario).wall_time_s
+    with tempfile.TemporaryDirectory() as tmp:
+        stats = Path(tmp) / "sim.json"
+        options = EmulatorOptions(lockstep=True, controller=controller, disturbance="case-ii", duration_s=duration_s,
+                                  zenoh_base_port=_free_port(), sim_args=("--stats", str(stats)), log_dir=Path(tmp),
+                                  scripted="paper", gcs_base_port=0, api_base_port=0, state_dir=Path(tmp))
+        with Emulator(options) as emulator:
+            emulator.wait_ready(30.0)
+            next(c for c in emulator.children if c.name == "sim").process.wait(600)
+        # From the autopilot's first answer (the vehicle waits at t = 0 until then) to the end.
+        wall = json.loads(stats.read_text())["lockstep_wall_s"]
+    ticks = round(duration_s * 500.0)
+    return {"mission_s": duration_s, "wall_s": wall, "realtime_factor": duration_s / wall,
+            "in_process_wall_s": in_process, "in_process_realtime_factor": duration_s / in_process,
+            "bus_cost_ratio": wall / in_process, "bus_overhead_per_tick_us": 1e6 * (wall - in_process) / ticks}
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def realtime_flight(controller: str, seconds: float, rerun: bool = False) -> dict:
+    """Both processes in real time for ``seconds``: the autopilot's period error and lateness; with
+    ``rerun`` the autopilot also records its telemetry (``--rerun save:...``), and the recording's size
+    and the recorder's flush cost (from its log line) come back too."""
+    from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
+
+    with tempfile.TemporaryDirectory() as tmp:
+        stats = Path(tmp) / "fcu.json"
+        rrd = Path(tmp) / "bench.rrd"
+        options = EmulatorOptions(controller=controller, zenoh_base_port=_free_port(), duration_s=seconds,
+                                  fcu_args=("--stats", str(stats)), log_dir=Path(tmp), scripted="paper",
+                                  gcs_base_port=0, api_base_port=0, state_dir=Path(tmp),
+                                  rerun=f"save:{rrd}" if rerun else None)
+        with Emulator(options) as emulator:
+            emulator.wait_ready(30.0)
+            next(c for c in emulator.children if c.name == "sim").process.wait(seconds + 60)
+            emulator.stop(grace_s=20.0)  # the autopilot writes its figures after its recorder has closed
+        result = json.loads(stats.read_text()).get("realtime", {})
+        if rerun and result:
+            result["rrd_bytes"] = rrd.stat().st_size if rrd.exists() else 0
+            result["rrd_bytes_per_flight_s"] = result["rrd_bytes"] / seconds
+            lines = (Path(tmp) / "fcu-0.log").read_text().splitlines()
+            result["recorder"] = [ln.split(" INFO ", 1)[-1] for ln in lines if " INFO rerun " in ln]
+        return result
+
+
+def bare_scheduler(seconds: float) -> dict:
+    """Baseline: the same deadline scheduler at 500 Hz doing nothing, in this process: what the
+    machine itself allows (sleep overshoot, the hypervisor's own stalls)."""
+    from bus.timing import DeadlineScheduler
+
+    scheduler = DeadlineScheduler(0.002)
+    for _ in range(round(seconds * 500)):
+        scheduler.wait()
+    return dataclasses.asdict(scheduler.report())
+
+
+def run_loop(args: argparse.Namespace) -> int:
+    result = {
+        "controller": args.controller,
+        "lockstep": lockstep_flight(args.controller, 25.0),
+        "zenoh_round_trip_same_core": zenoh_round_trip(same_core=True),
+        "zenoh_round_trip_any_core": zenoh_round_trip(same_core=False),
+        "realtime": realtime_flight(args.controller, args.realtime_seconds),
+        "realtime_rerun": realtime_flight(args.controller, args.realtime_seconds, rerun=True),
+        "realtime_baseline_idle_loop": bare_scheduler(min(args.realtime_seconds, 20.0)),
+    }
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return 0
+    ls, rt = result["lockstep"], result["realtime"]
+    rtt, rtt_any = result["zenoh_round_trip_same_core"], result["zenoh_round_trip_any_core"]
+    print(f"loop benchmark, controller {args.controller}: vehicle and autopilot processes over zenoh (loopback TCP)")
+    print(f"  lockstep, unpaced, the pair pinned to one core: {ls['mission_s']:.0f} s mission in {ls['wall_s']:.2f} s = {ls['realtime_factor']:.1f}x "
+          f"real time (target >= 20x; PX4 SITL documents 6-10x)")
+    print(f"    same mission in-process, same run: {ls['in_process_wall_s']:.2f} s = {ls['in_process_realtime_factor']:.1f}x;"
+          f" the bus costs {ls['bus_cost_ratio']:.2f}x, {ls['bus_overhead_per_tick_us']:.0f} us per tick")
+    print(f"    zenoh round trip (152 B, two processes): median {rtt['median_us']:.0f} us, p99 {rtt['p99_us']:.0f} us on "
+          f"one core (as sitl pins a lockstep pair); {rtt_any['median_us']:.0f} us / {rtt_any['p99_us']:.0f} us unpinned")
+    if rt:
+        print(f"  real time, {args.realtime_seconds:g} s at 500 Hz (autopilot loop): period error p50 "
+              f"{rt['period_error_p50_ms']:.3f} ms, p99 {rt['period_error_p99_ms']:.3f} ms (target < 0.5), max "
+              f"{rt['period_error_max_ms']:.3f} ms; latest start {rt['late_max_ms']:.3f} ms (target < 2); "
+              f"{rt['overruns']} overruns in {rt['ticks']} ticks")
+        on = result["realtime_rerun"]
+        if on:
+            print(f"    with Rerun logging on (--rerun save:...), same run: p50 {on['period_error_p50_ms']:.3f} ms, "
+                  f"p99 {on['period_error_p99_ms']:.3f} ms, max {on['period_error_max_ms']:.3f} ms; latest start "
+                  f"{on['late_max_ms']:.3f} ms; {on['overruns']} overruns in {on['ticks']} ticks")
+            print(f"      recording {on['rrd_bytes'] / 1024:.0f} KiB = {on['rrd_bytes_per_flight_s'] / 1024:.1f} KiB per "
+                  f"flight second")
+            for line in on["recorder"]:
+                print(f"      {line}")
+        base = result["realtime_baseline_idle_loop"]
+        print(f"    baseline, same run: the scheduler alone, doing nothing: p99 {base['period_error_p99_ms']:.3f} ms, "
+              f"max {base['period_error_max_ms']:.3f} ms, latest start {base['late_max_ms']:.3f} ms, "
+              f"{base['overruns']} overruns in {base['ticks']} ticks")
+    return 0

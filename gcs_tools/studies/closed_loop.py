@@ -1,0 +1,186 @@
+"""In-process closed loop: the autopilot's loops (fcu.core) against the vehicle model (sim).
+
+The same code the processes run, driven by one loop at the configured rates: one physics step
+per 1/physics_hz, one attitude tick per 1/attitude_hz (the position loop inside it every
+n-th tick). With ``ops=BATCH`` the components are (N,) arrays: N vehicles at once.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from fcu.core import paper_mission
+from fcu.core.controllers import Controller, make_controller
+from fcu.core.loop import ControlLoop, Reference
+from fcu.core.mixer import Mixer
+from fcu.core.trajectory import MinimumSnapTrajectory
+from gcs_tools.studies.metrics import FlightMetrics, MetricsAccumulator
+from quadrotor.backend import BATCH, SCALAR, Backend
+from quadrotor.params import VehicleParams, load_vehicle
+from quadrotor.rates import LoopRates
+from quadrotor.rotation import euler_zxy_from_rotation, rotation_from_quat
+from quadrotor.state import VehicleState, at_rest
+from quadrotor.vec import Vec3
+from sim.disturbance import EXACT_MODEL, NO_DISTURBANCE, Disturbance, Uncertainty, uniform_disturbance
+from sim.dynamics import QuadrotorModel
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """What is flown: the mission, where the vehicle starts, and what the world does to it."""
+
+    trajectory: MinimumSnapTrajectory
+    start: VehicleState
+    disturbance: Disturbance = NO_DISTURBANCE
+    uncertainty: Uncertainty = EXACT_MODEL
+    duration_s: float | None = None  # default: the trajectory's
+
+    @property
+    def flight_time_s(self) -> float:
+        return self.duration_s if self.duration_s is not None else self.trajectory.duration_s
+
+
+def paper_scenario(disturbed: bool = False, trajectory: MinimumSnapTrajectory | None = None) -> Scenario:
+    """Section 5: start at rest at r1 + (2, 2, 0); case (i) clean, case (ii) |Delta| <= 3 with uncertainty."""
+    trajectory = trajectory or paper_mission.paper_trajectory()
+    start = at_rest(Vec3(*paper_mission.START_POSITION_M))
+    if not disturbed:
+        return Scenario(trajectory, start)
+    return Scenario(trajectory, start, uniform_disturbance(CASE_II_AMPLITUDE), CASE_II_UNCERTAINTY)
+
+
+CASE_II_AMPLITUDE = 3.0  # |A| of Eq. 30 [m/s^2 on position, rad/s^2 on attitude]
+CASE_II_UNCERTAINTY = Uncertainty(mass_factor=1.1, inertia_factor=1.1)
+
+
+class FlightRecord(NamedTuple):
+    """Histories at the attitude rate, (ticks, ...) arrays, for plots and logs (one vehicle)."""
+
+    t_s: np.ndarray
+    position_m: np.ndarray  # (T, 3)
+    position_des_m: np.ndarray
+    velocity_m_s: np.ndarray
+    euler_zxy_rad: np.ndarray  # roll, pitch, yaw
+    euler_zxy_des_rad: np.ndarray
+    body_rate_rad_s: np.ndarray
+    body_rate_des_rad_s: np.ndarray
+    rotor_speed_rad_s: np.ndarray  # (T, 4) sent
+    rotor_speed_requested_rad_s: np.ndarray  # (T, 4) asked by Eq. 7
+    saturated: np.ndarray  # (T,)
+    thrust_n: np.ndarray  # (T,)
+    torque_nm: np.ndarray  # (T, 3)
+    position_surface: np.ndarray  # (T, 3) sliding surface S (zeros for PID and GTC)
+    position_layer: np.ndarray  # (T, 3) boundary layer phi (inf without one)
+    attitude_surface: np.ndarray
+    attitude_layer: np.ndarray
+    disturbance_m_s2: np.ndarray  # (T, 3) Delta_1
+
+
+@dataclass
+class Flight:
+    controller: str
+    metrics: FlightMetrics | None  # None when flown with measure=False
+    record: FlightRecord | None
+    wall_time_s: float = 0.0
+    final_state: VehicleState | None = None
+
+
+def fly(
+    controller: str | Controller,
+    scenario: Scenario,
+    *,
+    vehicle: VehicleParams | None = None,
+    gains: Any = None,
+    rates: LoopRates = LoopRates(),
+    ops: Backend = SCALAR,
+    batch_size: int | None = None,
+    record: bool = False,
+    measure: bool = True,
+    mixer_mode: str = "desaturate",
+) -> Flight:
+    """Fly ``scenario`` with ``controller`` and return its metrics (and its record if asked).
+
+    ``mixer_mode``: how the rotor range is met, ``desaturate`` (as the autopilot) or ``clip`` (see
+    :mod:`fcu.core.mixer`).
+
+    ``measure=False`` flies the closed loop alone (no metrics: ``Flight.metrics`` is None), as
+    the autopilot and the vehicle would, for benchmarks.
+
+    For a batch (``ops=BATCH``) every component is an (N,) array: pass ``batch_size`` N (the
+    start state is broadcast), and disturbances, uncertainty or gains as (N,) arrays where they
+    differ between vehicles. A record is only kept for a single vehicle.
+    """
+    import time
+
+    vehicle = vehicle or load_vehicle()
+    if isinstance(controller, str):
+        controller = make_controller(controller, vehicle, gains, ops)
+    loop = ControlLoop(controller, Mixer(vehicle, ops, mixer_mode), rates)
+    model = QuadrotorModel(vehicle, scenario.disturbance, scenario.uncertainty, ops)
+    start = scenario.start
+    if ops is BATCH:
+        n = batch_size or 1
+        start = VehicleState(*(type(part)(*(np.full(n, float(v)) for v in part)) for part in start))
+    state = model.initial_state(start)
+    reference: Reference = scenario.trajectory
+    duration = scenario.flight_time_s
+    ticks = int(round(duration * rates.attitude_hz))
+    substeps = rates.physics_steps_per_attitude
+    dt_att, dt_phys = rates.attitude_dt_s, rates.physics_dt_s
+    metrics = MetricsAccumulator(duration, dt_att, ops) if measure or record else None
+    rec = _Recorder() if record and ops is SCALAR else None
+    sqrt = ops.sqrt
+    started = time.perf_counter()
+    with np.errstate(all="ignore"):
+        for k in range(ticks):
+            t = k * dt_att
+            v = state.vehicle
+            command = loop.tick(v, reference, t)
+            if metrics is not None:
+                # The error against r_des(t) now, not the sample the position loop holds (up to
+                # one position period old: v * 10 ms is the size of the convergence threshold).
+                ref = reference.position_at(t)
+                p = v.position_m
+                ex, ey, ez = ref.x - p.x, ref.y - p.y, ref.z - p.z
+                metrics.update(t, sqrt(ex * ex + ey * ey + ez * ez), command.requested_rad_s, command.speed_rad_s,
+                               command.saturated, v.body_rate_rad_s)
+                if rec is not None:
+                    rec.add(t, v, ref, loop, command, scenario.disturbance.linear(t))
+            state = model.advance(state, command.speed_rad_s, t, substeps, dt_phys)
+    wall = time.perf_counter() - started
+    result = metrics.result(controller.faults) if metrics is not None else None
+    return Flight(controller.name, result, rec.finish() if rec else None, wall,
+                  final_state=state.vehicle)
+
+
+class _Recorder:
+    def __init__(self) -> None:
+        self.rows: list[tuple] = []
+
+    def add(self, t: float, v: VehicleState, desired_m: Vec3, loop: ControlLoop, command, disturbance: Vec3) -> None:
+        target, wrench = loop.target, loop.wrench
+        diag = loop.controller.diagnostics()
+        euler = euler_zxy_from_rotation(rotation_from_quat(v.attitude))
+        zero, inf = (0.0, 0.0, 0.0), (math.inf, math.inf, math.inf)
+        self.rows.append((
+            t, *v.position_m, *desired_m, *v.velocity_m_s, *euler, *target.euler_zxy,
+            *v.body_rate_rad_s, *target.body_rate_rad_s, *command.speed_rad_s, *command.requested_rad_s,
+            float(bool(command.saturated)), wrench.thrust_n, *wrench.torque_nm,
+            *(diag.position_surface if diag else zero), *(diag.position_layer if diag else inf),
+            *(diag.attitude_surface if diag else zero), *(diag.attitude_layer if diag else inf),
+            *disturbance,
+        ))  # fmt: skip
+
+    def finish(self) -> FlightRecord:
+        a = np.array(self.rows, dtype=float)
+        widths = [1, 3, 3, 3, 3, 3, 3, 3, 4, 4, 1, 1, 3, 3, 3, 3, 3, 3]
+        cols, i = [], 0
+        for w in widths:
+            cols.append(a[:, i] if w == 1 else a[:, i : i + w])
+            i += w
+        cols[10] = cols[10] > 0.5
+        return FlightRecord(*cols)

@@ -1,0 +1,159 @@
+"""The autopilot's Rerun telemetry: a real vehicle/autopilot pair records a flight, read back with Rerun's reader.
+
+Every test starts its own processes on free ports and ends them (process groups) even when it fails;
+Rerun's config, data and cache stay in the test's temporary directory (no analytics state at home).
+"""
+
+from __future__ import annotations
+
+import collections
+import socket
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fcu import rerun_log
+from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
+
+FLIGHT_S = 3.0
+POSITION_HZ = 100.0
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(autouse=True)
+def _private_rerun_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    for var in ("XDG_CONFIG_HOME", "XDG_DATA_HOME", "XDG_CACHE_HOME"):
+        monkeypatch.setenv(var, str(tmp_path / "xdg" / var.lower()))
+
+
+def fly_and_record(tmp_path: Path, rrd: Path, controller: str = "hybrid") -> None:
+    options = EmulatorOptions(lockstep=True, scripted="paper", controller=controller, gcs_base_port=0,
+                              api_base_port=0, zenoh_base_port=free_port(), state_dir=tmp_path / "state",
+                              log_dir=tmp_path / "logs", duration_s=FLIGHT_S, rerun=f"save:{rrd}")
+    emulator = Emulator(options)
+    try:
+        emulator.start()
+        emulator.wait_ready(30.0)
+        next(c for c in emulator.children if c.name == "sim").process.wait(60.0)
+    finally:
+        exits = emulator.stop(grace_s=20.0)  # SIGTERM: the autopilot closes its recorder, the sink flushes
+    assert exits["fcu[0]"] < 20.0, (tmp_path / "logs" / "fcu-0.log").read_text()
+
+
+def read_rows(rrd: Path) -> tuple[collections.Counter, set[str], list]:
+    """Rows per entity on the timeline, the static entities, and the recordings in the file."""
+    from rerun.chunk import RrdReader
+
+    reader = RrdReader(rrd)
+    rows: collections.Counter = collections.Counter()
+    static: set[str] = set()
+    for chunk in reader.stream():
+        if chunk.is_static:
+            static.add(chunk.entity_path)
+        else:
+            rows[chunk.entity_path] += chunk.num_rows
+    return rows, static, reader.recordings()
+
+
+def test_a_recorded_flight_holds_every_entity_at_the_position_rate(tmp_path: Path) -> None:
+    # GIVEN the hybrid autopilot and the vehicle in lockstep, recording to a file
+    rrd = tmp_path / "flight.rrd"
+    # WHEN they fly the first 3 s of the paper's mission
+    fly_and_record(tmp_path, rrd)
+    # THEN the file holds one recording of the vehicle's subtree: every time series at the position rate
+    rows, static, recordings = read_rows(rrd)
+    assert len(recordings) == 1 and recordings[0].application_id == rerun_log.APPLICATION_ID
+    # Vehicle time 0 .. 2.998 s in 1500 ticks of 2 ms, one sample every 5th: exactly 300 (lockstep is
+    # deterministic and the ring (8192 rows) cannot overflow in 3 s; a drop would show here).
+    expected = round(FLIGHT_S * POSITION_HZ)
+    series = ["world/vehicle", "world/path", "world/desired", "world/target", "error/position", "error/velocity",
+              "euler", "body_rate", "rotors", "wrench/thrust", "wrench/torque", "sliding/position",
+              "sliding/attitude", "disturbance"]
+    for entity in series:
+        assert rows[f"/vehicle/0/{entity}"] == expected, entity
+    for entity in ("world/desired_path", "world/waypoints", "log"):  # the plan once, the start text
+        assert rows[f"/vehicle/0/{entity}"] >= 1, entity
+    assert {"/vehicle/0/world/vehicle/shape/arms", "/vehicle/0/rotors"} <= static  # shape, series names
+
+
+def test_the_recorded_values_are_the_flight(tmp_path: Path) -> None:
+    # GIVEN a recorded 3 s flight of the paper's mission (hybrid)
+    rrd = tmp_path / "flight.rrd"
+    fly_and_record(tmp_path, rrd)
+    # WHEN its position error and rotor speeds are read back
+    from rerun.chunk import RrdReader
+
+    columns: dict[str, list] = collections.defaultdict(list)
+    for chunk in RrdReader(rrd).stream():
+        if chunk.is_static or chunk.entity_path not in ("/vehicle/0/error/position", "/vehicle/0/rotors"):
+            continue
+        batch = chunk.to_record_batch()
+        name = next(n for n in batch.schema.names if n.endswith("scalars"))
+        columns[chunk.entity_path] += batch.column(name).to_pylist()
+    error = np.array(columns["/vehicle/0/error/position"], dtype=float)
+    rotors = np.array(columns["/vehicle/0/rotors"], dtype=float)
+    # THEN the error norm column is the norm of its axes; the vehicle starts off the reference (the sim's
+    # default start is not r1) and the hybrid law brings it in; the design range rides along the rotor
+    # speeds, which stay within it
+    np.testing.assert_allclose(error[:, 3], np.linalg.norm(error[:, :3], axis=1))
+    assert error[-1, 3] < 0.5 < error[0, 3]
+    lo, hi = rotors[:, 4], rotors[:, 5]
+    assert (rotors[:, :4] >= lo[:, None] - 1e-9).all() and (rotors[:, :4] <= hi[:, None] + 1e-9).all()
+
+
+def test_spec_parsing_says_what_is_allowed() -> None:
+    assert rerun_log.parse_spec("off") == rerun_log.RerunSpec("off")
+    assert rerun_log.parse_spec("save:out/a.rrd").target == "out/a.rrd"
+    spec = rerun_log.parse_spec("serve:9000:9001")
+    assert (spec.kind, spec.grpc_port, spec.web_port) == ("serve", 9000, 9001)
+    assert rerun_log.parse_spec("serve").grpc_port == rerun_log.DEFAULT_GRPC_PORT
+    assert rerun_log.parse_spec("connect:rerun+http://127.0.0.1:9876/proxy").kind == "connect"
+    for bad in ("on", "save:", "serve:x", "connect:rerun+http://10.0.0.2:9876/proxy"):
+        with pytest.raises(ValueError):
+            rerun_log.parse_spec(bad)
+
+
+def test_a_full_ring_drops_the_oldest_and_counts_without_blocking() -> None:
+    # GIVEN a ring of 4 rows nobody takes from
+    ring = rerun_log.SampleRing(4, 2)
+    # WHEN 10 rows are pushed
+    started = time.perf_counter()
+    for i in range(10):
+        ring.push((float(i), 0.0))
+    # THEN it kept the newest 4 in order, counted 6 drops, and never waited
+    assert ring.dropped == 6 and ring.take()[:, 0].tolist() == [6.0, 7.0, 8.0, 9.0]
+    assert time.perf_counter() - started < 0.1 and len(ring.take()) == 0
+
+
+class _BrokenPipe:
+    def write(self, data: bytes) -> None:
+        raise BrokenPipeError
+
+    def flush(self) -> None:
+        raise BrokenPipeError
+
+    def close(self) -> None:
+        pass
+
+
+def test_the_recorder_never_raises_into_the_loop(caplog: pytest.LogCaptureFixture) -> None:
+    # GIVEN a recorder whose sink has gone, fed a malformed autopilot
+    recorder = rerun_log.FlightRecorder(_BrokenPipe(), 0, autopilot=object(), flush_period_s=0.01)
+    recorder._texts.append((0.0, "INFO", "x"))
+    # WHEN the loop records and the flusher flushes
+    for _ in range(3):
+        recorder.record(0.0, None, (0.0, 0.0, 0.0, 0.0))
+    recorder._flush()
+    recorder.close()
+    # THEN nothing was raised, the errors were counted and logged once
+    assert recorder.stats.errors >= 3
+    assert sum("rerun recorder: error" in r.message for r in caplog.records) == 1
+    assert threading.active_count() >= 1

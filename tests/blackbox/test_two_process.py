@@ -1,0 +1,198 @@
+"""The vehicle and the autopilot as two real processes over real zenoh sessions (loopback only).
+
+Every test starts its own processes on a free port and ends them (process groups) even when it
+fails. Lockstep results are compared with the in-process runner bit for bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import socket
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
+from gcs_tools.studies.closed_loop import fly, paper_scenario
+
+SHORT_S = 2.0
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def emulator_factory(tmp_path: Path):
+    made: list[Emulator] = []
+
+    def make(**kwargs) -> Emulator:
+        port = free_port() if kwargs.get("vehicles", 1) == 1 else free_port()
+        kwargs = {"scripted": "paper", "gcs_base_port": 0, "api_base_port": 0, "state_dir": tmp_path / "state",
+                  **kwargs}
+        options = EmulatorOptions(zenoh_base_port=port - kwargs.get("first_instance", 0), log_dir=tmp_path / "logs",
+                                  **kwargs)
+        emulator = Emulator(options)
+        made.append(emulator)
+        return emulator
+
+    yield make
+    for emulator in made:
+        emulator.stop()
+
+
+def in_process(controller: str, disturbed: bool, duration_s: float):
+    scenario = dataclasses.replace(paper_scenario(disturbed), duration_s=duration_s)
+    return fly(controller, scenario, record=True)
+
+
+def wait_exit(emulator: Emulator, module: str, timeout_s: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    for child in emulator.children:
+        if child.name == module:
+            child.process.wait(max(deadline - time.monotonic(), 0.1))
+
+
+def assert_equal_to_in_process(trace_path: Path, controller: str, disturbed: bool, duration_s: float) -> None:
+    trace = np.load(trace_path)
+    ref = in_process(controller, disturbed, duration_s)
+    fs = ref.final_state
+    expected_final = np.array([*fs.position_m, *fs.velocity_m_s, *fs.attitude, *fs.body_rate_rad_s])
+    np.testing.assert_array_equal(trace["ticks"][:, 1:4], ref.record.position_m)  # every tick, bit for bit
+    np.testing.assert_array_equal(trace["final"][1:], expected_final)
+
+
+def test_lockstep_over_the_bus_equals_the_in_process_flight(emulator_factory, tmp_path: Path) -> None:
+    # GIVEN the vehicle (case ii: disturbance and parameter error) and the hybrid autopilot in lockstep
+    trace = tmp_path / "trace.npz"
+    emu = emulator_factory(lockstep=True, disturbance="case-ii", duration_s=SHORT_S, sim_args=("--trace", str(trace)))
+    emu.start()
+    # WHEN the vehicle has flown the first seconds of the paper mission
+    wait_exit(emu, "sim")
+    # THEN every tick's state is the in-process runner's, bit for bit
+    assert_equal_to_in_process(trace, "hybrid", True, SHORT_S)
+
+
+def test_start_order_does_not_matter(emulator_factory, tmp_path: Path) -> None:
+    # GIVEN the autopilot started a second before the vehicle
+    trace = tmp_path / "trace.npz"
+    emu = emulator_factory(lockstep=True, duration_s=SHORT_S, sim_args=("--trace", str(trace)))
+    emu.spawn("fcu", 0)
+    time.sleep(1.0)
+    emu.spawn("sim", 0)
+    # WHEN the flight completes
+    wait_exit(emu, "sim")
+    # THEN it is the same flight as with the vehicle first (the vehicle waits at t = 0 for its autopilot)
+    assert_equal_to_in_process(trace, "hybrid", False, SHORT_S)
+
+
+def test_two_vehicles_at_once_stay_independent(emulator_factory, tmp_path: Path) -> None:
+    # GIVEN two vehicles with different controllers, each with its own keys and port
+    emu = emulator_factory(vehicles=2, lockstep=True, duration_s=SHORT_S,
+                           sim_args=("--trace", str(tmp_path / "trace-{instance}.npz")))
+    emu.spawn("sim", 0)
+    emu.spawn("fcu", 0)
+    emu.options = dataclasses.replace(emu.options, controller="pid")
+    emu.spawn("sim", 1)
+    emu.spawn("fcu", 1)
+    wait_exit(emu, "sim")
+    # THEN each flew exactly its own controller's flight
+    assert_equal_to_in_process(tmp_path / "trace-0.npz", "hybrid", False, SHORT_S)
+    assert_equal_to_in_process(tmp_path / "trace-1.npz", "pid", False, SHORT_S)
+
+
+def test_killing_the_autopilot_stops_the_rotors_within_100_ms_of_vehicle_time(emulator_factory, tmp_path: Path) -> None:
+    # GIVEN a lockstep flight paced at real time
+    trace = tmp_path / "trace.npz"
+    emu = emulator_factory(lockstep=True, speed=1.0, duration_s=4.0, sim_args=("--trace", str(trace)))
+    emu.start()
+    emu.wait_ready()
+    # WHEN the autopilot is killed (-9) in flight
+    time.sleep(1.5)
+    emu.kill("fcu", 0)
+    wait_exit(emu, "sim")
+    # THEN the vehicle applied its last command for at most 100 ms of vehicle time, then stopped the rotors
+    ticks = np.load(trace)["ticks"]
+    t, commands = ticks[:, 0], ticks[:, 14:18]
+    changed = np.flatnonzero(np.any(np.diff(commands, axis=0) != 0.0, axis=1))
+    stopped = np.flatnonzero(np.all(commands == 0.0, axis=1) & (t > 0.5))
+    assert len(stopped) > 0, "rotors never stopped"
+    last_command_t = t[changed[changed < stopped[0]][-1]]
+    assert 0.0 < t[stopped[0]] - last_command_t <= 0.1
+    assert np.all(commands[stopped[0]:] == 0.0)  # and stay stopped
+
+
+def test_the_autopilot_survives_a_vehicle_restart(emulator_factory, tmp_path: Path) -> None:
+    # GIVEN a lockstep flight paced at real time
+    emu = emulator_factory(lockstep=True, speed=1.0)
+    emu.start()
+    emu.wait_ready()
+    time.sleep(1.0)
+    fcu = next(c for c in emu.children if c.name == "fcu")
+    # WHEN the vehicle is killed (-9) and started again
+    emu.kill("sim", 0)
+    time.sleep(0.5)
+    trace = tmp_path / "after.npz"
+    emu.options = dataclasses.replace(emu.options, duration_s=1.0, sim_args=("--trace", str(trace)))
+    emu.spawn("sim", 0)
+    wait_exit(emu, "sim")
+    # THEN the same autopilot process answered the new vehicle from its first tick: it flew the
+    # mission's start again, as an autopilot started fresh would (the loop was reset)
+    assert fcu.process.poll() is None
+    log = (tmp_path / "logs" / "fcu-0.log").read_text()
+    assert "vehicle restarted, autopilot reset" in log
+    ticks = np.load(trace)["ticks"]
+    assert len(ticks) == 500 and np.all(ticks[5:, 14:18] > 0.0)  # commanded throughout
+
+
+def test_real_time_flight_and_clean_shutdown(emulator_factory, tmp_path: Path) -> None:
+    # GIVEN the two processes in real time (each on its own deadline scheduler)
+    trace = tmp_path / "trace.npz"
+    emu = emulator_factory(sim_args=("--trace", str(trace)))
+    emu.start()
+    emu.wait_ready()
+    time.sleep(2.0)
+    # WHEN they are asked to stop (SIGTERM to each process group)
+    emu.stop(grace_s=5.0)
+    # THEN both exited by themselves (exit code 0, not killed), leaving nothing behind
+    assert [c.process.returncode for c in emu.children] == [0, 0]
+    # AND the autopilot commanded the rotors and the vehicle left the ground along the mission
+    ticks = np.load(trace)["ticks"]
+    assert len(ticks) > 500
+    assert np.all(ticks[-100:, 14:18] > 0.0)
+    assert ticks[-1, 3] > 0.05  # z [m]: it took off (the mission climbs from r1)
+
+
+def test_the_disturbance_can_be_set_over_the_bus(emulator_factory, tmp_path: Path) -> None:
+    import json
+
+    import zenoh
+
+    from bus import wire
+    from bus.session import VehicleKeys, loopback_config
+    from quadrotor.vec import Vec3
+
+    # GIVEN a vehicle flying in lockstep paced at real time, and a third session on its port
+    trace = tmp_path / "trace.npz"
+    emu = emulator_factory(lockstep=True, speed=1.0, duration_s=2.0, sim_args=("--trace", str(trace)))
+    emu.start()
+    emu.wait_ready()
+    config = loopback_config([], [f"tcp/127.0.0.1:{emu.port(0)}"])
+    with zenoh.open(zenoh.Config.from_json5(json.dumps(config))) as session:
+        # WHEN a ground tool publishes a disturbance sample (Eq. 30), and then a malformed one
+        pub = session.declare_publisher(VehicleKeys(0).disturbance)
+        time.sleep(0.3)
+        pub.put(wire.encode_disturbance(1, 0.0, Vec3(0.0, 0.0, -3.0), Vec3(0.0, 0.0, 0.0), 1.0, 0.0))
+        pub.put(b"\x51\x01\x03garbage")
+        wait_exit(emu, "sim")
+    # THEN the vehicle took the first, said so, and rejected the second keeping the first
+    log = (tmp_path / "logs" / "sim-0.log").read_text()
+    assert "disturbance set at t = " in log
+    assert "rejected a disturbance sample" in log
+    # AND its flight is no longer the undisturbed one
+    clean = in_process("hybrid", False, 2.0)
+    assert not np.array_equal(np.load(trace)["final"][1:4], np.array(clean.final_state.position_m))

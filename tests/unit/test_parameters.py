@@ -1,0 +1,354 @@
+"""The parameter table (fcu.core.parameters) and its file (fcu.param_store)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import random
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from fcu import param_store
+from fcu.core.controllers.gains import GAIN_TYPES, load_gains
+from fcu.core.parameters import (
+    CONTROLLERS,
+    MAX_NAME_LENGTH,
+    ParameterTable,
+    ParamSpec,
+    ParamType,
+    to_float32,
+)
+
+REPO = Path(__file__).resolve().parents[2]
+
+EXPECTED_NAMES = (
+    "FCU_CONTROLLER",
+    "PID_KP_XY", "PID_KD_XY", "PID_KI_XY", "PID_KP_Z", "PID_KD_Z", "PID_KI_Z",
+    "PID_KP_ATT", "PID_KD_ATT", "PID_KP_YAW", "PID_KD_YAW", "PID_I_LIM", "PID_TILT_MAX",
+    "GTC_K_POS", "GTC_K_VEL", "GTC_K_ROT", "GTC_K_ANGVEL",
+    "SMC_C_POS", "SMC_K_POS", "SMC_ETA_POS", "SMC_F_POS", "SMC_C_ATT", "SMC_K_ATT", "SMC_ETA_ATT", "SMC_F_ATT",
+    "HYB_C_POS", "HYB_K_POS", "HYB_ETA_POS", "HYB_F_POS", "HYB_C_ATT", "HYB_K_ATT", "HYB_ETA_ATT", "HYB_F_ATT",
+    "MIS_TAKEOFF_ALT", "MPC_XY_CRUISE", "MIS_DURATION", "NAV_ACC_RAD",
+    "COM_DL_LOSS_T", "NAV_DLL_ACT", "COM_DISARM_LAND", "SIM_DIST_AMP", "SIM_DIST_FREQ",
+)
+
+
+@pytest.fixture
+def table() -> ParameterTable:
+    return ParameterTable.with_gains()
+
+
+# --- names and index ---------------------------------------------------------------------------
+
+def test_names_follow_the_scheme_are_short_unique_and_upper_case(table):
+    assert table.names == EXPECTED_NAMES
+    assert len(set(table.names)) == len(table.names)
+    for name in table.names:
+        assert len(name) <= MAX_NAME_LENGTH and name == name.upper() and name.isascii(), name
+
+
+def test_index_is_stable_across_builds_and_consistent(table):
+    other = ParameterTable.with_gains(controller="pid")
+    assert other.names == table.names and len(table) == len(EXPECTED_NAMES)
+    for i, name in enumerate(table.names):
+        assert table.index_of(name) == i and table.name_at(i) == name
+    with pytest.raises(IndexError):
+        table.name_at(len(table))
+
+
+def test_every_gain_field_of_every_controller_is_a_parameter_with_its_spec_range(table):
+    prefixes = {"pid": "PID", "geometric": "GTC", "smc": "SMC", "hybrid": "HYB"}
+    for controller, cls in GAIN_TYPES.items():
+        fields = dataclasses.fields(cls)
+        names = [n for n in table.names if n.startswith(prefixes[controller] + "_")]
+        assert len(names) == len(fields)
+        for name, f in zip(names, fields):
+            spec = table.spec(name)
+            assert spec.type is ParamType.REAL32
+            assert (spec.low, spec.high) == (f.metadata["low"], f.metadata["high"])
+
+
+def test_spec_rejects_a_long_or_lower_case_name():
+    with pytest.raises(ValueError):
+        ParamSpec(name="MIS_TAKEOFF_ALTITUDE", type=ParamType.REAL32, default=1.0, low=0.0, high=2.0)
+    with pytest.raises(ValueError):
+        ParamSpec(name="mis_alt", type=ParamType.REAL32, default=1.0, low=0.0, high=2.0)
+
+
+# --- defaults ----------------------------------------------------------------------------------
+
+def test_GIVEN_a_new_table_THEN_gains_for_equals_the_shipped_defaults(table):
+    for controller in CONTROLLERS:
+        assert table.gains_for(controller) == load_gains(controller)
+    assert table.controller_name == "hybrid" and table.get("FCU_CONTROLLER") == 3
+    assert table.gains_for() == load_gains("hybrid")
+
+
+def test_defaults_of_the_mission_failsafe_and_sim_parameters(table):
+    assert table.get("MIS_TAKEOFF_ALT") == 2.5
+    assert table.get("MPC_XY_CRUISE") == 5.0
+    assert table.get("MIS_DURATION") == 25.0
+    assert table.get("NAV_ACC_RAD") == 2.0
+    assert table.get("COM_DL_LOSS_T") == 10.0
+    assert table.get("COM_DISARM_LAND") == 2.0
+    assert isinstance(table.get("NAV_DLL_ACT"), int)
+    assert table.forwarded_to_vehicle() == {"SIM_DIST_AMP": 0.0, "SIM_DIST_FREQ": 1.0}
+    assert table.spec("FCU_CONTROLLER").on_ground_only
+    assert table.spec("FCU_CONTROLLER").type is ParamType.INT32 == ParamType(6)
+    assert ParamType.REAL32 == 9
+
+
+def test_table_built_from_given_starting_gains():
+    pid = dataclasses.replace(load_gains("pid"), kp_xy=3.0)
+    table = ParameterTable.with_gains({"pid": pid}, controller="pid")
+    assert table.get("PID_KP_XY") == 3.0 and table.gains_for() == pid
+    assert table.gains_for("geometric") == load_gains("geometric")
+
+
+# --- set ---------------------------------------------------------------------------------------
+
+def test_WHEN_a_valid_value_is_set_THEN_it_is_accepted_and_in_force(table):
+    result = table.set("MIS_TAKEOFF_ALT", 10, on_ground=False)
+    assert result.accepted and result.value == 10.0 and result.reason == ""
+    assert table.get("MIS_TAKEOFF_ALT") == 10.0
+    assert table.set("PID_KP_XY", 12.5, on_ground=False).accepted
+    assert table.gains_for("pid").kp_xy == 12.5
+    assert table.set("SIM_DIST_AMP", 3.0, on_ground=False).accepted
+    assert table.forwarded_to_vehicle()["SIM_DIST_AMP"] == 3.0
+
+
+@pytest.mark.parametrize(("name", "value"), [
+    ("MIS_TAKEOFF_ALT", 0.4),  # below the range
+    ("MIS_TAKEOFF_ALT", 100.5),  # above
+    ("NAV_ACC_RAD", -1.0),
+    ("SIM_DIST_FREQ", 21.0),
+    ("MIS_TAKEOFF_ALT", "5"),  # wrong type
+    ("MIS_TAKEOFF_ALT", None),
+    ("MIS_TAKEOFF_ALT", True),
+    ("MIS_TAKEOFF_ALT", math.nan),
+    ("MIS_TAKEOFF_ALT", math.inf),
+    ("PID_KP_XY", -math.inf),
+    ("NAV_DLL_ACT", 1.5),  # INT32 must be integral
+    ("NAV_DLL_ACT", 4),
+    ("FCU_CONTROLLER", -1),
+    ("FCU_CONTROLLER", math.nan),
+])
+def test_WHEN_a_bad_value_is_set_THEN_it_is_refused_with_the_old_value_and_a_reason(table, name, value):
+    old = table.get(name)
+    result = table.set(name, value, on_ground=True)
+    assert not result.accepted and result.value == old and table.get(name) == old
+    assert result.reason.startswith(name) and len(result.reason) > len(name) + 5
+
+
+def test_unknown_parameter_is_refused(table):
+    before = table.snapshot()
+    result = table.set("NO_SUCH_PARAM", 1.0, on_ground=True)
+    assert not result.accepted and "unknown" in result.reason
+    assert table.snapshot() == before
+
+
+def test_INT32_accepts_an_integral_float_and_stores_an_int(table):
+    result = table.set("NAV_DLL_ACT", 2.0, on_ground=False)
+    assert result.accepted and result.value == 2 and isinstance(table.get("NAV_DLL_ACT"), int)
+
+
+def test_controller_switch_only_on_the_ground(table):
+    refused = table.set("FCU_CONTROLLER", 0, on_ground=False)
+    assert not refused.accepted and refused.value == 3 and "ground" in refused.reason
+    assert table.controller_name == "hybrid"
+    assert table.set("FCU_CONTROLLER", 3, on_ground=False).accepted  # re-sending the value in force is fine
+    assert table.set("FCU_CONTROLLER", 1, on_ground=True).accepted
+    assert table.controller_name == "geometric" and table.gains_for() == load_gains("geometric")
+
+
+@pytest.mark.parametrize(("c", "k"), [("HYB_C_POS", "HYB_K_POS"), ("HYB_C_ATT", "HYB_K_ATT")])
+def test_hybrid_set_breaking_C_greater_than_K_is_refused(table, c, k):
+    assert table.set(c, 20.0, on_ground=True).accepted
+    for name, value in ((k, 20.0), (k, 25.0)):  # K == C, K > C
+        old = table.get(name)
+        result = table.set(name, value, on_ground=True)
+        assert not result.accepted and result.value == old and table.get(name) == old
+        assert f"{c} > {k}" in result.reason
+    assert table.set(k, 19.0, on_ground=True).accepted
+    for value in (19.0, 18.0):  # C == K, C < K
+        result = table.set(c, value, on_ground=True)
+        assert not result.accepted and result.value == 20.0 and f"{c} > {k}" in result.reason
+    assert table.set(c, 19.5, on_ground=False).accepted  # gains may change in the air
+    assert table.set("SMC_K_POS", table.get("SMC_C_POS") + 1.0, on_ground=True).accepted  # not a rule of the SMC
+
+
+def test_float32_round_trip_is_accepted(table):
+    result = table.set("NAV_ACC_RAD", 0.1, on_ground=True)
+    assert result.accepted and result.value == to_float32(0.1) != 0.1
+    # a ground station echoing the value it read (float32) back is accepted unchanged
+    wire = to_float32(table.get("HYB_C_POS"))
+    assert table.set("HYB_C_POS", wire, on_ground=True).accepted
+    assert to_float32(table.get("HYB_C_POS")) == wire
+
+
+def test_a_bound_sent_as_float32_is_accepted_and_kept_in_range(table):
+    low = table.spec("SMC_C_POS").low  # 0.01: float32(0.01) < 0.01
+    assert to_float32(low) < low
+    result = table.set("SMC_C_POS", to_float32(low), on_ground=True)
+    assert result.accepted and result.value == low
+    assert table.set("NAV_ACC_RAD", to_float32(0.05), on_ground=True).accepted
+
+
+@settings(max_examples=200, deadline=None)
+@given(name=st.sampled_from(EXPECTED_NAMES),
+       value=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-10, 10**5)))
+def test_any_set_either_takes_a_value_in_range_or_changes_nothing(name, value):
+    table = ParameterTable.with_gains()
+    before = table.snapshot()
+    spec = table.spec(name)
+    result = table.set(name, value, on_ground=True)
+    if result.accepted:
+        assert spec.low <= table.get(name) <= spec.high and result.value == table.get(name)
+        assert to_float32(result.value) == to_float32(value)
+        assert {n: v for n, v in table.snapshot().items() if n != name} == {n: v for n, v in before.items() if n != name}
+    else:
+        assert table.snapshot() == before and result.value == before[name] and result.reason
+
+
+# --- snapshot / restore ------------------------------------------------------------------------
+
+def test_snapshot_restore_round_trip(table):
+    table.set("MIS_TAKEOFF_ALT", 7.0, on_ground=True)
+    table.set("FCU_CONTROLLER", 0, on_ground=True)
+    fresh = ParameterTable.with_gains()
+    assert fresh.restore(table.snapshot()) == []
+    assert fresh.snapshot() == table.snapshot() and fresh.controller_name == "pid"
+
+
+def test_restore_keeps_defaults_for_unknown_invalid_and_constraint_breaking_entries(table):
+    defaults = table.snapshot()
+    warnings = table.restore({
+        "OLD_PARAM": 1.0, "MIS_TAKEOFF_ALT": 500.0, "NAV_DLL_ACT": "rtl", "MPC_XY_CRUISE": 8.0,
+        "HYB_K_POS": 99.0,  # above HYB_C_POS: breaks C > K
+    })
+    assert len(warnings) == 4
+    for word in ("OLD_PARAM", "MIS_TAKEOFF_ALT", "NAV_DLL_ACT", "HYB_K_POS"):
+        assert any(w.startswith(word) for w in warnings), word
+    assert table.get("MPC_XY_CRUISE") == 8.0
+    assert {n: v for n, v in table.snapshot().items() if n != "MPC_XY_CRUISE"} == {
+        n: v for n, v in defaults.items() if n != "MPC_XY_CRUISE"}
+
+
+def test_restore_accepts_a_consistent_hybrid_pair_in_any_order(table):
+    assert table.restore({"HYB_K_POS": 6.0, "HYB_C_POS": 7.0}) == []
+    assert (table.get("HYB_C_POS"), table.get("HYB_K_POS")) == (7.0, 6.0)
+
+
+# --- the file ----------------------------------------------------------------------------------
+
+def test_save_load_round_trip_is_exact(tmp_path, table):
+    path = tmp_path / "params.json"
+    table.set("MIS_DURATION", 40.0, on_ground=True)
+    param_store.save_atomic(path, table.snapshot())
+    loaded = param_store.load(path)
+    assert loaded == table.snapshot() and list(loaded) == list(table.names)
+    fresh = ParameterTable.with_gains()
+    assert param_store.load_into(fresh, path) == []
+    assert fresh.snapshot() == table.snapshot()
+    assert fresh.gains_for("hybrid") == load_gains("hybrid")  # float64 survives the file bit for bit
+    assert [p.name for p in tmp_path.iterdir()] == ["params.json"]  # no temporary file left
+
+
+def test_missing_file_loads_as_empty(tmp_path):
+    assert param_store.load(tmp_path / "none.json") == {}
+    table = ParameterTable.with_gains()
+    assert param_store.load_into(table, tmp_path / "none.json") == []
+
+
+@pytest.mark.parametrize("content", [
+    b'{"format": "quadsitl-params", "version": 1, "values": {"MIS_TAK',  # half written
+    b"\x00\x00\x00\x00",
+    b"",
+    b"[1, 2]",
+    b'{"format": "quadsitl-params", "version": 1, "values": [1]}',
+    b'{"format": "quadsitl-params", "version": 99, "values": {}}',
+])
+def test_corrupt_file_gives_a_clear_error_naming_the_file(tmp_path, content):
+    path = tmp_path / "params.json"
+    path.write_bytes(content)
+    with pytest.raises(param_store.ParamStoreError, match="params.json"):
+        param_store.load(path)
+
+
+def test_unsavable_values_never_replace_a_good_file(tmp_path):
+    path = tmp_path / "params.json"
+    param_store.save_atomic(path, {"MIS_TAKEOFF_ALT": 2.5})
+    for bad in ({"MIS_TAKEOFF_ALT": math.nan}, {"MIS_TAKEOFF_ALT": "x"}):
+        with pytest.raises((ValueError, TypeError)):
+            param_store.save_atomic(path, bad)
+    assert param_store.load(path) == {"MIS_TAKEOFF_ALT": 2.5}
+    assert [p.name for p in tmp_path.iterdir()] == ["params.json"]
+
+
+def test_load_into_reports_bad_entries_with_the_file_name(tmp_path, table):
+    path = tmp_path / "params.json"
+    param_store.save_atomic(path, {"MIS_TAKEOFF_ALT": 1000.0, "GONE": 1})
+    warnings = param_store.load_into(table, path)
+    assert len(warnings) == 2 and all(str(path) in w for w in warnings)
+    assert table.get("MIS_TAKEOFF_ALT") == 2.5
+
+
+# The child saves a complete table in a tight loop; every value is derived from one counter so a
+# half-updated or mixed file would show.
+_WRITER = """
+import json, sys
+from fcu.param_store import save_atomic
+path, base, start = sys.argv[1], json.loads(sys.argv[2]), int(sys.argv[3])
+i = start
+while True:
+    values = dict(base, MIS_DURATION=float(i % 3600), MIS_TAKEOFF_ALT=0.5 + (i % 3600) % 99, NAV_DLL_ACT=i % 4)
+    save_atomic(path, values)
+    if i == start:
+        print("ready", flush=True)
+    i += 1
+"""
+
+
+def _assert_complete_and_consistent(path: Path, names: tuple[str, ...]) -> None:
+    values = param_store.load(path)
+    assert list(values) == list(names)
+    assert values["MIS_TAKEOFF_ALT"] == 0.5 + values["MIS_DURATION"] % 99
+    assert values["NAV_DLL_ACT"] == int(values["MIS_DURATION"]) % 4  # 4 divides 3600
+    fresh = ParameterTable.with_gains()
+    assert fresh.restore(values) == []
+
+
+def test_kill_9_during_saves_never_leaves_a_corrupt_file(tmp_path):
+    table = ParameterTable.with_gains()
+    path = tmp_path / "params.json"
+    base = json.dumps(table.snapshot())
+    rng = random.Random(20240611)
+    deadline = time.monotonic() + 12.0
+    kills = 0
+    for round_ in range(20):
+        if time.monotonic() > deadline:
+            break
+        proc = subprocess.Popen([sys.executable, "-c", _WRITER, str(path), base, str(round_ * 1_000_003)],
+                                cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            line = proc.stdout.readline()  # the first save of this child is complete
+            assert line.strip() == "ready", proc.stderr.read() if proc.poll() is not None else line
+            time.sleep(rng.uniform(0.0, 0.05))  # then kill it somewhere in its loop
+            proc.kill()  # SIGKILL on POSIX
+            proc.wait(timeout=5)
+            kills += 1
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+            proc.wait(timeout=5)
+            proc.stdout.close()
+            proc.stderr.close()
+        _assert_complete_and_consistent(path, table.names)
+    assert kills >= 10
