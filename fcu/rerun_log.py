@@ -5,7 +5,7 @@ Logging never costs the control loop: at the position rate (100 Hz) the loop thr
 microseconds); a flusher thread hands what accumulated every ``flush_period_s`` (0.2 s wall) as
 raw bytes to a sink process (``python -m fcu.rerun_log``), which sends each batch with
 ``send_columns``, one call per entity (0.17 us per scalar against 34 us per ``log`` call,
-shared/notes/field.md). The sink is a process, not a thread, because building Rerun's columns is
+docs/field-notes.md). The sink is a process, not a thread, because building Rerun's columns is
 Python work that holds the GIL for milliseconds per batch: measured in-process, it doubled the
 500 Hz loop's p99 period error. A full ring drops its oldest row and counts it rather than block
 the loop; nothing raised in here reaches the loop (errors are counted, logged once).

@@ -1,4 +1,4 @@
-"""Vehicle parameters (paper.md, "Vehicle (Table 1 reconstruction)") and the rotor geometry of Eq. 5-7."""
+"""Vehicle parameters (docs/paper.md, "Vehicle (Table 1 reconstruction)") and the rotor geometry of Eq. 5-7."""
 
 from __future__ import annotations
 
@@ -76,7 +76,7 @@ def allocation_matrix(p: VehicleParams) -> np.ndarray:
 
     Rotors 1 and 3 lie on the body x axis (plus) and turn clockwise seen from above, so their
     drag torque is +k_m Omega^2 about body z (Eq. 5). For cross, Eq. 5 with c = 1 sums both
-    neighbours' lever arms; the arm projected on the body axes is l / sqrt(2) (paper.md).
+    neighbours' lever arms; the arm projected on the body axes is l / sqrt(2) (docs/paper.md).
     """
     kf, km = p.thrust_coefficient, p.torque_coefficient
     if p.configuration == "plus":

@@ -1,6 +1,6 @@
 """Rotations: the paper's Z-X-Y Euler angles (Eq. 2, 3), quaternions, and the log map.
 
-Conventions (paper.md, "Frames and units"): world x east, y north, z up; body x forward,
+Conventions (docs/paper.md, "Frames and units"): world x east, y north, z up; body x forward,
 y left, z up along the thrust. ``R`` maps body coordinates to world coordinates. Quaternions
 are (w, x, y, z), Hamilton, body to world.
 """

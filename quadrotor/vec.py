@@ -1,6 +1,6 @@
 """Small fixed-size vectors and matrices whose entries are floats or (N,) arrays.
 
-Plain tuples of components beat numpy for 3-vectors by an order of magnitude (field.md) and
+Plain tuples of components beat numpy for 3-vectors by an order of magnitude (docs/field-notes.md) and
 the same code runs on batches when the components are arrays.
 """
 
@@ -94,6 +94,6 @@ def column3(m: Mat3) -> Vec3:
 
 def along_diagonal(magnitude):
     """A vector of length ``magnitude`` along (1, 1, 1)/sqrt(3): the direction of the paper's case (ii)
-    disturbance (Eq. 30, shared/notes/paper.md), the same on every axis."""
+    disturbance (Eq. 30, docs/paper.md), the same on every axis."""
     a = magnitude / math.sqrt(3.0)
     return Vec3(a, a, a)

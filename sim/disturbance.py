@@ -16,7 +16,7 @@ class Disturbance:
     """Eq. 30: Delta(t) = A sin(w t + phase), added to the linear (Eq. 11) and angular (Eq. 12) accelerations.
 
     Fields are floats for one vehicle or (N,) arrays for N vehicles. The paper gives no
-    frequency; 1 rad/s is paper.md's choice.
+    frequency; 1 rad/s is docs/paper.md's choice.
     """
 
     linear_amplitude_m_s2: Vec3 = ZERO3  # Delta_1, world frame

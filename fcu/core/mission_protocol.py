@@ -6,7 +6,7 @@ No sockets, clocks, pymavlink or logging: the MAVLink edge decodes a message, ca
 ``Ignored`` values are events for the flying side, the STATUSTEXT stream and a debug log. The caller
 ticks ``poll(now_s)`` for the upload timeouts (vehicle time, so lockstep speed-ups scale them).
 
-Protocol (field.md "Mission protocol (MAVLink spec)"):
+Protocol (docs/field-notes.md "Mission protocol (MAVLink spec)"):
 - Upload: MISSION_COUNT -> MISSION_REQUEST_INT(0) -> ITEM 0 -> REQUEST(1) ... -> MISSION_ACK. The new
   mission replaces the stored one only when complete and accepted by ``validate``; an error, a
   timeout or a cancel leaves it intact. COUNT 0 clears. A request is re-sent every
@@ -229,7 +229,7 @@ Outputs = tuple[Output, ...]
 
 @dataclass(frozen=True)
 class ProtocolTiming:
-    """Timeouts, vehicle time [s] (field.md: 1500 ms overall, 250 ms per item, at most 5 retries)."""
+    """Timeouts, vehicle time [s] (docs/field-notes.md: 1500 ms overall, 250 ms per item, at most 5 retries)."""
 
     item_timeout_s: float = 0.25
     transaction_timeout_s: float = 1.5

@@ -1,4 +1,4 @@
-"""The paper's mission (section 5; paper.md "Mission"): waypoints, yaws, duration, start point."""
+"""The paper's mission (section 5; docs/paper.md "Mission"): waypoints, yaws, duration, start point."""
 
 from __future__ import annotations
 

@@ -7,7 +7,7 @@ in [0, 1], so a derivative of order ``k`` with respect to time is the ``tau`` de
 ``T_i**-k``. Working in ``tau`` keeps the linear system well conditioned whatever the segment
 times are (raw powers of ``t`` up to 25**7 would not be).
 
-Conditions per axis (8 n unknowns, 8 n equations, paper.md "Mission"):
+Conditions per axis (8 n unknowns, 8 n equations, docs/paper.md "Mission"):
 
 - position at both ends of every segment (2 n);
 - velocity, acceleration and jerk zero at the first and last waypoint (6);

@@ -2,7 +2,7 @@
 
 Flies PID, GTC, SMC (ERL) and the hybrid (section 5) on the minimum-snap mission, case (i) clean
 and case (ii) with |Delta| <= 3 and +10 % mass and inertia; prints a table per case, then each
-claim of shared/notes/paper.md ("Claims to reproduce") with a verdict computed from the numbers
+claim of docs/paper.md ("Claims to reproduce") with a verdict computed from the numbers
 (:func:`judge_claims`, a pure function over the metrics). Writes the paper-like PNG figures
 (:mod:`gcs_tools.studies.plots`) and a Rerun recording (:mod:`gcs_tools.studies.recording`), and optionally runs
 a Monte Carlo study (:mod:`gcs_tools.studies.montecarlo`).
@@ -160,7 +160,7 @@ def figures_of(flight: Flight, trajectory: MinimumSnapTrajectory, window_s: floa
 def judge_claims(
     case_i: CaseResult, case_ii: CaseResult, rotor_range: RotorRange, amplitude_m_s2: float = CASE_II_AMPLITUDE
 ) -> list[Claim]:
-    """Verdict on each claim of paper.md "Claims to reproduce", from the figures alone.
+    """Verdict on each claim of docs/paper.md "Claims to reproduce", from the figures alone.
 
     Rules (thresholds are the module constants):
 
@@ -490,7 +490,7 @@ def format_case(case: CaseResult, rotor_range: RotorRange, amplitude: float = CA
 
 def format_claims(claims: list[Claim]) -> str:
     width = max(len(c.verdict.value) for c in claims) + 2
-    lines = ['Claims of the paper (shared/notes/paper.md, "Claims to reproduce")']
+    lines = ['Claims of the paper (docs/paper.md, "Claims to reproduce")']
     for c in claims:
         lines.append(f"  {('[' + c.verdict.value + ']'):<{width}} {c.case}: {c.claim}")
         lines.append(f"  {'':<{width}}   {c.reason}")

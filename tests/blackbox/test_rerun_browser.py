@@ -2,7 +2,7 @@
 
 Needs Debian's ``chromium`` (/usr/bin/chromium) and Playwright for Python (the ``browser`` extra; never
 ``playwright install``): skipped, saying which is missing, where either is not there. The page is kept
-off the network (field.md): every host name but 127.0.0.1 resolves to nothing. The screenshot is a test
+off the network (docs/field-notes.md): every host name but 127.0.0.1 resolves to nothing. The screenshot is a test
 artifact: in the test's temporary directory, and in ``out/test-artifacts/`` when that exists.
 """
 
@@ -66,7 +66,7 @@ def test_the_web_viewer_shows_a_live_flight(tmp_path: Path, monkeypatch: pytest.
                     page = browser.new_page(viewport={"width": 1600, "height": 900})
                     page.goto(viewer.url, timeout=30_000)
                     canvas = page.wait_for_selector("canvas", timeout=60_000)
-                    page.wait_for_timeout(8_000)  # app up at ~1 s, data by ~1.5 s (field.md); a few s of flight
+                    page.wait_for_timeout(8_000)  # app up at ~1 s, data by ~1.5 s (docs/field-notes.md); a few s of flight
                     shot = tmp_path / "rerun_viewer.png"
                     page.screenshot(path=str(shot))
                     box = canvas.bounding_box()

@@ -199,7 +199,7 @@ def _run(argv: list[str], capsys: pytest.CaptureFixture) -> tuple[int, str]:
 
 @pytest.fixture(autouse=True)
 def _quiet_rerun(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.MonkeyPatch) -> None:
-    """Keep any rerun config, analytics queue or cache out of the user's home (field.md)."""
+    """Keep any rerun config, analytics queue or cache out of the user's home (docs/field-notes.md)."""
     base = tmp_path_factory.mktemp("xdg")
     for var in ("XDG_CONFIG_HOME", "XDG_DATA_HOME", "XDG_CACHE_HOME"):
         monkeypatch.setenv(var, str(base / var.lower()))

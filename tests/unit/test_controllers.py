@@ -139,7 +139,7 @@ def test_mixer_batch_matches_scalar() -> None:
 
 
 def expected_h_inside_layer(ref: TrajectorySample, e, e_dot, c: float) -> np.ndarray:
-    """paper.md: inside the layer h = m (r_dd_des + 2 C e_dot + C^2 e + g e3) (gamma_2 = 0)."""
+    """docs/paper.md: inside the layer h = m (r_dd_des + 2 C e_dot + C^2 e + g e3) (gamma_2 = 0)."""
     m, g = VEHICLE.mass_kg, VEHICLE.gravity_m_s2
     return m * (np.array(ref.acceleration) + 2 * c * np.array(e_dot) + c * c * np.array(e) + [0.0, 0.0, g])
 

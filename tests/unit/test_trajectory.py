@@ -225,7 +225,7 @@ def test_paper_path_length_is_167_9_m() -> None:
 
 
 def test_paper_mission_constants() -> None:
-    # GIVEN the mission constants  THEN they match paper.md
+    # GIVEN the mission constants  THEN they match docs/paper.md
     assert len(paper_mission.WAYPOINTS_M) == 9
     assert paper_mission.WAYPOINTS_M[7] == paper_mission.WAYPOINTS_M[3]
     assert paper_mission.WAYPOINTS_M[8] == paper_mission.WAYPOINTS_M[0] == (-5.0, 0.0, 0.0)
@@ -235,7 +235,7 @@ def test_paper_mission_constants() -> None:
     assert float(np.linalg.norm(offset)) == pytest.approx(2.83, abs=0.005)
 
 
-# The paper.md table: peak speed m/s, accel m/s^2, thrust/weight, tilt deg (None: "infeasible").
+# The docs/paper.md table: peak speed m/s, accel m/s^2, thrust/weight, tilt deg (None: "infeasible").
 PAPER_TABLE = {
     TimeAllocation.PROPORTIONAL: (13.0, 8.2, 1.65, 54.5),
     TimeAllocation.SNAP_OPTIMAL: (12.0, 7.0, 1.43, 41.8),

@@ -1,7 +1,7 @@
 """Tests of the simulated vehicle (sim.dynamics, sim.disturbance) and its parameters.
 
 Eq. 1 (translation), 4 (rotation), 5-7 (rotor forces and torques), 11, 12 (disturbances),
-30 (harmonic disturbance), the ground plane and the optional motor lag of paper.md.
+30 (harmonic disturbance), the ground plane and the optional motor lag of docs/paper.md.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ def thrust_speed(fraction_of_weight: float, p: VehicleParams = VEHICLE) -> float
 
 
 def test_paper_vehicle_matches_paper_md_table() -> None:
-    # GIVEN the shipped vehicle (paper.md "Vehicle (Table 1 reconstruction)")
+    # GIVEN the shipped vehicle (docs/paper.md "Vehicle (Table 1 reconstruction)")
     p = VEHICLE
     # THEN hover is 2688 rpm and the range tops at 3801 rpm (m g / 2 per rotor: thrust/weight 2)
     assert p.hover_rotor_speed_rad_s * 60 / (2 * math.pi) == pytest.approx(2688, abs=2)
@@ -194,7 +194,7 @@ def test_motor_lag_from_a_running_speed_down_to_a_lower_command() -> None:
 
 
 def _eq5(p: VehicleParams, speeds) -> np.ndarray:
-    """Eq. 5 and 6 written out: (U2x, U2y, U2z) from rotor speeds; cross uses arm l / sqrt(2) (paper.md)."""
+    """Eq. 5 and 6 written out: (U2x, U2y, U2z) from rotor speeds; cross uses arm l / sqrt(2) (docs/paper.md)."""
     f = [p.thrust_coefficient * w * w for w in speeds]
     tau = [p.torque_coefficient * w * w for w in speeds]
     c = 0.0 if p.configuration == "plus" else 1.0

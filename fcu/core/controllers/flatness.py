@@ -24,7 +24,7 @@ def rotation_des_zxy(thrust_vector: Vec3, yaw_rad, ops: Backend) -> Orientation:
     """Eq. 25: R_des with third column h/|h| and yaw psi_des, in the paper's Z-X-Y angles.
 
     With b3 = (a1, a2, a3): theta_d = asin(c_psi a1 + s_psi a2), phi_d = atan2(s_psi a1 - c_psi a2, a3)
-    (paper.md, "Resolving the equations").
+    (docs/paper.md, "Resolving the equations").
     """
     n = ops.sqrt(dot(thrust_vector, thrust_vector))
     a1, a2, a3 = thrust_vector.x / n, thrust_vector.y / n, thrust_vector.z / n

@@ -44,7 +44,7 @@ class GeometricGains:
 @dataclass(frozen=True, kw_only=True)
 class SlidingModeGains:
     """Surfaces S = e_dot + C e (Eq. 13), exponential reaching law K S, switching gain eta, and
-    the disturbance bound F = gamma_1 the law assumes (Eq. 17, paper.md: Delta_U = -Delta_L = F).
+    the disturbance bound F = gamma_1 the law assumes (Eq. 17, docs/paper.md: Delta_U = -Delta_L = F).
 
     The hybrid also needs C > K: the boundary layer of Eq. 19 then settles at (F + eta)/(C - K).
     """

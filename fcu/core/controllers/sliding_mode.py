@@ -52,7 +52,7 @@ class SlidingModeController(Controller):
         w = self._switching_position(s, dt_s)
         a = ref.acceleration
         m = self.mass_kg
-        # Eq. 22 with gamma_2P = 0 (symmetric bounds, paper.md):
+        # Eq. 22 with gamma_2P = 0 (symmetric bounds, docs/paper.md):
         # h = m (r_dd_des + C e_dot + g e3 + K S - gamma_2P + (eta - phi_dot + gamma_1P) sat(S/phi))
         h = Vec3(
             m * (a.x + c * e_dot.x + k * s.x + w.x),
@@ -141,7 +141,7 @@ class BoundaryLayer:
 class HybridController(SlidingModeController):
     """The paper's robust hybrid: SMC + ERL with the time-varying boundary layer, GTC attitude
     error and nonlinear feedback (Eq. 13-26). Inside the layer the switching term plus K S is
-    exactly C S (paper.md), so the loop is e'' + 2 C e' + C^2 e = -Delta: critically damped."""
+    exactly C S (docs/paper.md), so the loop is e'' + 2 C e' + C^2 e = -Delta: critically damped."""
 
     name = "hybrid"
 
