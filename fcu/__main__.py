@@ -12,11 +12,10 @@ from pathlib import Path
 
 from bus.process import die_with_parent, pin_to_cpu, run_node, setup_logging, stop_on_signals
 from bus.session import VehicleKeys, autopilot_config, open_session, zenoh_port
-from fcu.core import paper_mission
 from fcu.core.autopilot import Autopilot
 from fcu.core.controllers import CONTROLLER_NAMES, load_gains
 from fcu.core.parameters import CONTROLLER_PARAM, CONTROLLERS, ParameterTable
-from fcu.core.trajectory import MAX_TILT_DEG, TimeAllocation, feasibility
+from fcu.core.trajectory import MAX_TILT_DEG, TimeAllocation, feasibility, paper_trajectory
 from fcu.mavlink.edge import MavlinkEdge
 from fcu.mavlink.link import Endpoint, LinkError, UdpLinks, parse_endpoint
 from fcu.node import AutopilotNode, AutopilotNodeSettings
@@ -131,7 +130,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     autopilot = Autopilot(vehicle, params, rates, TimeAllocation(args.allocation))
     if args.fly == "paper":
-        trajectory = paper_mission.paper_trajectory(TimeAllocation(args.allocation))
+        trajectory = paper_trajectory(TimeAllocation(args.allocation))
         # A mission beyond the rotor range is flown anyway, but said so before the vehicle moves.
         for warning in feasibility(trajectory, vehicle.gravity_m_s2).violations(vehicle.max_thrust_to_weight,
                                                                                  MAX_TILT_DEG):

@@ -17,20 +17,20 @@ import sys
 import tempfile
 from pathlib import Path
 
-from fcu.core import paper_mission
 from fcu.core.controllers import CONTROLLER_NAMES
 from gcs_tools.client.commands import CommandFailedError, fly_mission, telemetry_pairs
 from gcs_tools.client.vehicle_link import MavlinkClientError, connect, paper_mission_items
 from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
+from quadrotor.scenario import CASE_II, PAPER_MISSION, SCENARIO_NAMES, describe
 
-R1 = paper_mission.WAYPOINTS_M[0]
+R1 = PAPER_MISSION.home_m  # the vehicle stands where the uploaded mission starts (its home)
 RECORDING = "mavlink_mission.rrd"  # the autopilot's own telemetry (--rerun save:...), under --out
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", choices=CONTROLLER_NAMES, default="hybrid")
-    parser.add_argument("--disturbance", choices=["none", "case-ii"], default="none",
-                        help="case-ii: the paper's disturbance and +10 %% mass and inertia")
+    parser.add_argument("--disturbance", choices=SCENARIO_NAMES, default="none",
+                        help=f"the vehicle's case (quadrotor.scenario): case-ii = {describe(CASE_II).replace('%', '%%')}")
     parser.add_argument("--speed", type=float, default=0.0, help="lockstep pace, x real time (0: as fast as possible)")
     parser.add_argument("--out", type=Path, default=Path("out/demo"), help="the figure goes here")
     parser.add_argument("--timeout", type=float, default=120.0, help="give up after this many wall seconds")

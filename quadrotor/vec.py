@@ -93,7 +93,7 @@ def column3(m: Mat3) -> Vec3:
 
 
 def along_diagonal(magnitude):
-    """A vector of length ``magnitude`` along (1, 1, 1)/sqrt(3): the direction of the paper's case (ii)
-    disturbance (Eq. 30, docs/paper.md), the same on every axis."""
+    """A vector of length ``magnitude`` along (1, 1, 1)/sqrt(3), the same on every axis (the direction
+    of :func:`quadrotor.disturbance.uniform_disturbance`)."""
     a = magnitude / math.sqrt(3.0)
     return Vec3(a, a, a)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import math
@@ -11,14 +12,14 @@ from pathlib import Path
 
 from bus.process import die_with_parent, pin_to_cpu, run_node, setup_logging, stop_on_signals
 from bus.session import VehicleKeys, open_session, vehicle_config, zenoh_port
-from fcu.core import paper_mission
 from quadrotor.config import ConfigError
+from quadrotor.disturbance import Uncertainty, uniform_disturbance
 from quadrotor.params import load_vehicle
 from quadrotor.rates import LoopRates
 from quadrotor.rotation import EulerZXY, quat_from_euler_zxy
+from quadrotor.scenario import CASE_II, PAPER_MISSION, SCENARIO_NAMES, Scenario, describe, scenario_named
 from quadrotor.state import at_rest
 from quadrotor.vec import Vec3
-from sim.disturbance import NO_DISTURBANCE, Uncertainty, uniform_disturbance
 from sim.dynamics import QuadrotorModel
 from sim.node import VehicleNode, VehicleNodeSettings
 
@@ -28,11 +29,46 @@ log = logging.getLogger("sim")
 def parse_start(text: str) -> tuple[Vec3, float]:
     """'paper' (r1 + (2, 2, 0), the paper's start) or 'x,y,z[,yaw_deg]' in metres, ENU."""
     if text == "paper":
-        return Vec3(*paper_mission.START_POSITION_M), 0.0
+        return PAPER_MISSION.start_position_m, 0.0
     parts = [float(v) for v in text.split(",")]
     if len(parts) not in (3, 4) or not all(math.isfinite(v) for v in parts):
         raise argparse.ArgumentTypeError(f"--start wants 'paper' or x,y,z[,yaw_deg], got {text!r}")
     return Vec3(*parts[:3]), math.radians(parts[3]) if len(parts) == 4 else 0.0
+
+
+def _number(text: str, ok, wanted: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and ok(value)):
+        raise argparse.ArgumentTypeError(f"wants {wanted}, got {text!r}")
+    return value
+
+
+def _non_negative(text: str) -> float:
+    return _number(text, lambda v: v >= 0.0, "a finite number >= 0")
+
+
+def _positive(text: str) -> float:
+    return _number(text, lambda v: v > 0.0, "a finite number > 0")
+
+
+def vehicle_scenario(args: argparse.Namespace) -> Scenario:
+    """The case ``--disturbance`` names, with what ``--amplitude``, ``--frequency``, ``--mass-factor`` and
+    ``--inertia-factor`` change in it."""
+    case = scenario_named(args.disturbance)
+    disturbance, uncertainty = case.disturbance, case.uncertainty
+    if args.amplitude is not None or args.frequency is not None:
+        amplitude = args.amplitude if args.amplitude is not None else math.hypot(*disturbance.linear_amplitude_m_s2)
+        frequency = args.frequency if args.frequency is not None else disturbance.frequency_rad_s
+        disturbance = uniform_disturbance(amplitude, frequency, disturbance.phase_rad)
+    if args.mass_factor is not None or args.inertia_factor is not None:
+        uncertainty = Uncertainty(
+            args.mass_factor if args.mass_factor is not None else uncertainty.mass_factor,
+            args.inertia_factor if args.inertia_factor is not None else uncertainty.inertia_factor,
+        )
+    return dataclasses.replace(case, disturbance=disturbance, uncertainty=uncertainty)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -42,12 +78,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh-config", type=Path, default=None, help="json5 zenoh config instead of the loopback default")
     p.add_argument("--vehicle", type=Path, default=None, help="vehicle TOML (default: the paper's)")
     p.add_argument("--start", type=parse_start, default=parse_start("paper"), help="'paper' or x,y,z[,yaw_deg]")
-    p.add_argument("--disturbance", choices=["none", "case-ii"], default="none",
-                   help="case-ii: |Delta| = --amplitude along (1,1,1)/sqrt(3), Eq. 30")
-    p.add_argument("--amplitude", type=float, default=3.0, help="|A| of Eq. 30 [m/s^2, rad/s^2]")
-    p.add_argument("--frequency", type=float, default=1.0, help="w of Eq. 30 [rad/s]")
-    p.add_argument("--mass-factor", type=float, default=1.0, help="true mass / nominal")
-    p.add_argument("--inertia-factor", type=float, default=1.0, help="true inertia / nominal")
+    p.add_argument("--disturbance", choices=SCENARIO_NAMES, default="none",
+                   help="what the world does to the vehicle, the paper's case (quadrotor.scenario): case-ii = "
+                        f"{describe(CASE_II).replace('%', '%%')}; none or case-i: nothing")
+    p.add_argument("--amplitude", type=_non_negative, default=None,
+                   help="|A| of Eq. 30 along (1,1,1)/sqrt(3) instead of the case's [m/s^2, rad/s^2]")
+    p.add_argument("--frequency", type=_non_negative, default=None, help="w of Eq. 30 instead of the case's [rad/s]")
+    p.add_argument("--mass-factor", type=_positive, default=None, help="true mass / nominal instead of the case's")
+    p.add_argument("--inertia-factor", type=_positive, default=None, help="true inertia / nominal instead of the case's")
     p.add_argument("--physics-hz", type=float, default=1000.0)
     p.add_argument("--attitude-hz", type=float, default=500.0, help="autopilot tick rate (state published per tick)")
     p.add_argument("--lockstep", action="store_true", help="advance only when the autopilot has answered the tick")
@@ -74,8 +112,8 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError) as exc:
         log.error("%s", exc)
         return 2
-    disturbance = uniform_disturbance(args.amplitude, args.frequency) if args.disturbance == "case-ii" else NO_DISTURBANCE
-    model = QuadrotorModel(params, disturbance, Uncertainty(args.mass_factor, args.inertia_factor))
+    scenario = vehicle_scenario(args)
+    model = QuadrotorModel(params, scenario.disturbance, scenario.uncertainty)
     position, yaw = args.start
     start = model.initial_state(at_rest(position, quat_from_euler_zxy(EulerZXY(0.0, 0.0, yaw))))
     keys = VehicleKeys(args.instance)
@@ -84,6 +122,7 @@ def main(argv: list[str] | None = None) -> int:
                                    trace_path=args.trace)
     with open_session(vehicle_config(args.instance, port), args.zenoh_config) as session:
         node = VehicleNode(model, start, session, keys, settings, stop)
+        log.info("%s: %s", args.disturbance, describe(scenario))
         mode = "lockstep" + (f" x{args.speed:g}" if args.speed else " unpaced") if args.lockstep else "real time"
         run_node(node.run, node.interrupt, node.ready, stop,
                  lambda: f"sim instance={args.instance} zenoh=tcp/127.0.0.1:{port} keys={keys.prefix}/* mode={mode}")

@@ -13,11 +13,11 @@ from typing import NamedTuple
 import numpy as np
 
 from quadrotor.backend import SCALAR, Backend
+from quadrotor.disturbance import EXACT_MODEL, NO_DISTURBANCE, Disturbance, Uncertainty
 from quadrotor.params import VehicleParams, allocation_matrix
 from quadrotor.rotation import Quat
 from quadrotor.state import VehicleState
 from quadrotor.vec import Vec3
-from sim.disturbance import EXACT_MODEL, NO_DISTURBANCE, Disturbance, Uncertainty
 
 RotorSpeeds = tuple  # (Omega_1..Omega_4) [rad/s], floats or (N,) arrays
 

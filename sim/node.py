@@ -24,8 +24,8 @@ import numpy as np
 from bus import wire
 from bus.session import Receiver, VehicleKeys
 from bus.timing import DeadlineScheduler, Pacer
+from quadrotor.disturbance import Disturbance
 from quadrotor.rates import LoopRates
-from sim.disturbance import Disturbance
 from sim.dynamics import QuadrotorModel, SimState
 from sim.failsafe import RotorWatchdog
 

@@ -1,4 +1,4 @@
-"""Minimum-snap trajectory through waypoints, with yaw (paper section 5, "Mission").
+"""Minimum-snap trajectory through waypoints, with yaw (paper section 5, docs/paper.md "Mission").
 
 Pure: numpy and scipy only; no clock, no I/O, no logging.
 
@@ -33,6 +33,7 @@ import numpy as np
 import scipy.optimize
 from numpy.typing import ArrayLike, NDArray
 
+from quadrotor.scenario import PAPER_MISSION, PaperMission
 from quadrotor.vec import Vec3
 
 DEGREE = 7
@@ -500,6 +501,17 @@ def plan_minimum_snap(
 
     coeffs = _solve_coefficients(np.column_stack((points, yaws)), durations)
     return MinimumSnapTrajectory(points, yaws, durations, coeffs)
+
+
+def paper_trajectory(
+    allocation: TimeAllocation | str = TimeAllocation.SNAP_OPTIMAL,
+    duration_s: float | None = None,
+    mission: PaperMission = PAPER_MISSION,
+) -> MinimumSnapTrajectory:
+    """The minimum-snap reference through the paper's mission (section 5) over ``duration_s`` [s]
+    (default: the mission's 25 s) with the given time allocation."""
+    total_s = mission.duration_s if duration_s is None else duration_s
+    return plan_minimum_snap(mission.waypoints_m, mission.yaws_rad, total_s, allocation)
 
 
 # ----- feasibility -----------------------------------------------------------------------------

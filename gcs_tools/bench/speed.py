@@ -23,8 +23,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from gcs_tools.studies.closed_loop import fly, paper_scenario
+from gcs_tools.studies.closed_loop import flight_setup, fly
 from quadrotor.backend import BATCH
+from quadrotor.scenario import CASE_II
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -39,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def single_vehicle(controller: str, repeat: int) -> dict:
-    scenario = paper_scenario(disturbed=True)
+    scenario = flight_setup(CASE_II)
     flight_s = scenario.flight_time_s
     walls = [fly(controller, scenario).wall_time_s for _ in range(max(1, repeat))]
     loop_only = min(fly(controller, scenario, measure=False).wall_time_s for _ in range(max(1, repeat)))
@@ -60,7 +61,7 @@ def single_vehicle(controller: str, repeat: int) -> dict:
 
 
 def batch(controller: str, sizes: list[int], seconds: float) -> list[dict]:
-    scenario = dataclasses.replace(paper_scenario(disturbed=True), duration_s=seconds)
+    scenario = dataclasses.replace(flight_setup(CASE_II), duration_s=seconds)
     rows = []
     for n in sizes:
         wall = fly(controller, scenario, ops=BATCH, batch_size=n).wall_time_s
@@ -73,9 +74,10 @@ def memory(controller: str, vehicles: int) -> dict:
     """Peak RSS of a child process before and after flying ``vehicles`` for 0.5 s (its own ru_maxrss)."""
     code = (
         "import dataclasses, resource\n"
-        "from gcs_tools.studies.closed_loop import fly, paper_scenario\n"
+        "from gcs_tools.studies.closed_loop import flight_setup, fly\n"
+        "from quadrotor.scenario import CASE_II\n"
         "from quadrotor.backend import BATCH\n"
-        "s = dataclasses.replace(paper_scenario(True), duration_s=0.5)\n"
+        "s = dataclasses.replace(flight_setup(CASE_II), duration_s=0.5)\n"
         "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
         f"fly({controller!r}, s, ops=BATCH, batch_size={vehicles})\n"
         "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n"
@@ -182,11 +184,11 @@ def lockstep_flight(controller: str, duration_s: float) -> dict:
     """The mission flown by the two processes in unpaced lockstep, against the in-process runner."""
     from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
 
-    scenario = dataclasses.replace(paper_scenario(disturbed=True), duration_s=duration_s)
+    scenario = dataclasses.replace(flight_setup(CASE_II), duration_s=duration_s)
     in_process = fly(controller, scenario).wall_time_s
     with tempfile.TemporaryDirectory() as tmp:
         stats = Path(tmp) / "sim.json"
-        options = EmulatorOptions(lockstep=True, controller=controller, disturbance="case-ii", duration_s=duration_s,
+        options = EmulatorOptions(lockstep=True, controller=controller, disturbance=CASE_II.name, duration_s=duration_s,
                                   zenoh_base_port=_free_port(), sim_args=("--stats", str(stats)), log_dir=Path(tmp),
                                   scripted="paper", gcs_base_port=0, api_base_port=0, state_dir=Path(tmp))
         with Emulator(options) as emulator:

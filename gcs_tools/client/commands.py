@@ -18,7 +18,6 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from fcu.core import paper_mission
 from gcs_tools.client.plan_files import PlanFileError, read_mission_file, write_mission_file
 from gcs_tools.client.vehicle_link import (
     LinkTimeoutError,
@@ -31,6 +30,7 @@ from gcs_tools.client.vehicle_link import (
     connect,
 )
 from quadrotor.geodesy import DEFAULT_ORIGIN, GeoPoint, LocalFrame, heading_ned_from_yaw_enu_rad, parse_geo_point
+from quadrotor.scenario import PAPER_MISSION
 
 EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_NO_VEHICLE = 0, 1, 2, 3
 RELATIVE_ITEM_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
@@ -448,9 +448,9 @@ def add_paper_mission_arguments(parser: argparse.ArgumentParser) -> None:
 def paper_mission_around(home: GeoPoint) -> list[PlanItem]:
     """The paper's r1..r9 as NAV_WAYPOINT items in GLOBAL_RELATIVE_ALT, r1 at ``home``."""
     frame = LocalFrame(home)
-    r1 = paper_mission.WAYPOINTS_M[0]
+    r1 = PAPER_MISSION.home_m
     items = []
-    for point, yaw_deg in zip(paper_mission.WAYPOINTS_M, paper_mission.YAWS_DEG, strict=True):
+    for point, yaw_deg in zip(PAPER_MISSION.waypoints_m, PAPER_MISSION.yaws_deg, strict=True):
         geo = frame.geodetic_from_enu(tuple(p - o for p, o in zip(point, r1, strict=True)))
         heading = math.degrees(heading_ned_from_yaw_enu_rad(math.radians(yaw_deg)))
         items.append(PlanItem.waypoint(geo.lat_deg, geo.lon_deg, point[2] - r1[2], yaw_deg=heading))
@@ -458,7 +458,7 @@ def paper_mission_around(home: GeoPoint) -> list[PlanItem]:
 
 
 def run_paper_mission(args: argparse.Namespace) -> int:
-    home = args.home or LocalFrame(DEFAULT_ORIGIN).geodetic_from_enu(paper_mission.WAYPOINTS_M[0])
+    home = args.home or LocalFrame(DEFAULT_ORIGIN).geodetic_from_enu(PAPER_MISSION.home_m)
     items = paper_mission_around(home)
     for suffix in (".plan", ".waypoints"):
         path = args.out.with_name(args.out.name + suffix)

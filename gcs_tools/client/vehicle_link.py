@@ -41,6 +41,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from fcu.core.mission_protocol import MissionResult, MissionType, to_int32, xy_scale
 from fcu.core.modes import LandedState
 from quadrotor.geodesy import DEFAULT_ORIGIN, GeoPoint, LocalFrame, heading_ned_from_yaw_enu_rad
+from quadrotor.scenario import PAPER_MISSION
 
 __all__ = [
     "AUTOPILOT_COMPONENT_ID", "DEFAULT_ORIGIN", "GCS_COMPONENT_ID", "GCS_SYSTEM_ID", "PX4_LAND", "PX4_LOITER",
@@ -350,15 +351,13 @@ class PlanItem:
 
 
 def paper_mission_items(origin: GeoPoint = DEFAULT_ORIGIN,
-                        home_enu_m: tuple[float, float, float] = (-5.0, 0.0, 0.0)) -> list[PlanItem]:
+                        home_enu_m: tuple[float, float, float] = PAPER_MISSION.home_m) -> list[PlanItem]:
     """The paper's waypoints r1..r9 as NAV_WAYPOINT items in GLOBAL_RELATIVE_ALT_INT, as QGroundControl
     would upload them: lat / lon of each ENU point [m] around ``origin``, z = ENU up minus the home's up
     (altitude relative to home [m]), param4 = the NED heading [deg] of the paper's ENU yaw."""
-    from fcu.core.paper_mission import WAYPOINTS_M, YAWS_DEG
-
     frame = LocalFrame(origin)
     items = []
-    for enu_m, yaw_deg in zip(WAYPOINTS_M, YAWS_DEG, strict=True):
+    for enu_m, yaw_deg in zip(PAPER_MISSION.waypoints_m, PAPER_MISSION.yaws_deg, strict=True):
         point = frame.geodetic_from_enu(enu_m)
         heading_deg = math.degrees(heading_ned_from_yaw_enu_rad(math.radians(yaw_deg)))
         items.append(PlanItem.waypoint(point.lat_deg, point.lon_deg, enu_m[2] - home_enu_m[2], yaw_deg=heading_deg))

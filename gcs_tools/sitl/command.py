@@ -12,6 +12,7 @@ from pathlib import Path
 
 from fcu.core.controllers import CONTROLLER_NAMES
 from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
+from quadrotor.scenario import CASE_II, SCENARIO_NAMES, describe
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -20,7 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--speed", type=float, default=0.0, help="lockstep pace, x real time (0: as fast as possible)")
     parser.add_argument("--controller", choices=CONTROLLER_NAMES, default=None,
                         help="the controller at start (default: each autopilot's stored FCU_CONTROLLER, else hybrid)")
-    parser.add_argument("--disturbance", choices=["none", "case-ii"], default="none")
+    parser.add_argument("--disturbance", choices=SCENARIO_NAMES, default="none",
+                        help=f"the vehicles' case (quadrotor.scenario): case-ii = {describe(CASE_II).replace('%', '%%')}")
     parser.add_argument("--duration", type=float, default=None, help="stop after this much vehicle time [s]")
     parser.add_argument("--ready-timeout", type=float, default=10.0)
     parser.add_argument("--rerun", default="off", metavar="SPEC",

@@ -17,6 +17,8 @@ import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from quadrotor.scenario import scenario_named
+
 
 @dataclass(frozen=True)
 class EmulatorOptions:
@@ -25,7 +27,7 @@ class EmulatorOptions:
     lockstep: bool = False
     speed: float = 0.0
     controller: str | None = None  # None: the autopilot's stored FCU_CONTROLLER (hybrid on a fresh state dir)
-    disturbance: str = "none"
+    disturbance: str = "none"  # the vehicle's case, quadrotor.scenario.scenario_named: none, case-i, case-ii
     duration_s: float | None = None
     zenoh_base_port: int | None = None  # default: bus.session.ZENOH_BASE_PORT
     sim_args: tuple[str, ...] = ()  # extra arguments; "{instance}" is replaced by the instance
@@ -43,6 +45,9 @@ class EmulatorOptions:
     # All share one recording (rerun_recording_id, default: a fresh one per emulator), one subtree per vehicle.
     rerun: str | None = None
     rerun_recording_id: str | None = None
+
+    def __post_init__(self) -> None:
+        scenario_named(self.disturbance)  # a name no vehicle knows is refused here, not in a child's log
 
 
 @dataclass
@@ -101,11 +106,9 @@ class Emulator:
         if module == "sim":
             if o.lockstep:
                 cmd += ["--lockstep", "--speed", str(o.speed)]
-            cmd += ["--disturbance", o.disturbance]
+            cmd += ["--disturbance", o.disturbance]  # the vehicle reads the whole case from the name
             if o.start is not None:
                 cmd += [f"--start={o.start}"]  # '=': a start like -5,0,0 is not an option
-            if o.disturbance == "case-ii":
-                cmd += ["--mass-factor", "1.1", "--inertia-factor", "1.1"]
             if o.duration_s is not None:
                 cmd += ["--duration", str(o.duration_s)]
             cmd += [a.format(instance=instance) for a in o.sim_args]

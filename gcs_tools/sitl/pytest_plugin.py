@@ -31,7 +31,7 @@ from pathlib import Path
 import pytest
 
 from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
-from quadrotor.vec import along_diagonal
+from quadrotor.disturbance import DEFAULT_FREQUENCY_RAD_S, uniform_disturbance
 
 MARKER = "emulator"
 _OPTION_NAMES = {"controller", "disturbance", "lockstep", "speed", "start", "fcu_args", "sim_args"}
@@ -55,18 +55,20 @@ class EmulatedVehicle:
     log_dir: Path
     _disturbance_seq: int = field(default=0, repr=False)
 
-    def set_disturbance(self, amplitude: float, frequency_rad_s: float = 1.0, phase_rad: float = 0.0) -> None:
+    def set_disturbance(self, amplitude: float, frequency_rad_s: float = DEFAULT_FREQUENCY_RAD_S,
+                        phase_rad: float = 0.0) -> None:
         """Inject the Eq. 30 disturbance into the vehicle directly over zenoh (the autopilot is not told):
         |A| = ``amplitude`` [m/s^2 and rad/s^2] along (1, 1, 1)/sqrt(3), at ``frequency_rad_s``."""
         from bus import wire
         from bus.session import VehicleKeys, loopback_config, open_session
 
-        axes = along_diagonal(amplitude)
+        d = uniform_disturbance(amplitude, frequency_rad_s, phase_rad)
         self._disturbance_seq += 1
         config = loopback_config(listen=[], connect=[f"tcp/127.0.0.1:{self.zenoh_port}"])
         with open_session(config) as session:
             publisher = session.declare_publisher(VehicleKeys(0).disturbance)
-            publisher.put(wire.encode_disturbance(self._disturbance_seq, 0.0, axes, axes, frequency_rad_s, phase_rad))
+            publisher.put(wire.encode_disturbance(self._disturbance_seq, 0.0, d.linear_amplitude_m_s2,
+                                                  d.angular_amplitude_rad_s2, d.frequency_rad_s, d.phase_rad))
 
     def kill_vehicle(self) -> None:
         """SIGKILL the vehicle process (the autopilot notices: no state)."""

@@ -13,25 +13,27 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from fcu.core import paper_mission
 from fcu.core.controllers import Controller, make_controller
 from fcu.core.loop import ControlLoop, Reference
 from fcu.core.mixer import Mixer
-from fcu.core.trajectory import MinimumSnapTrajectory
+from fcu.core.trajectory import MinimumSnapTrajectory, paper_trajectory
 from gcs_tools.studies.metrics import FlightMetrics, MetricsAccumulator
 from quadrotor.backend import BATCH, SCALAR, Backend
+from quadrotor.disturbance import EXACT_MODEL, NO_DISTURBANCE, Disturbance, Uncertainty
 from quadrotor.params import VehicleParams, load_vehicle
 from quadrotor.rates import LoopRates
 from quadrotor.rotation import euler_zxy_from_rotation, rotation_from_quat
+from quadrotor.scenario import CASE_I, Scenario
 from quadrotor.state import VehicleState, at_rest
 from quadrotor.vec import Vec3
-from sim.disturbance import EXACT_MODEL, NO_DISTURBANCE, Disturbance, Uncertainty, uniform_disturbance
 from sim.dynamics import QuadrotorModel
 
 
 @dataclass(frozen=True)
-class Scenario:
-    """What is flown: the mission, where the vehicle starts, and what the world does to it."""
+class FlightSetup:
+    """What is flown in-process: the reference, where the vehicle starts, and what the world does to it.
+
+    Disturbance and uncertainty fields may be (N,) arrays for a batch (Monte Carlo, tuning)."""
 
     trajectory: MinimumSnapTrajectory
     start: VehicleState
@@ -44,17 +46,12 @@ class Scenario:
         return self.duration_s if self.duration_s is not None else self.trajectory.duration_s
 
 
-def paper_scenario(disturbed: bool = False, trajectory: MinimumSnapTrajectory | None = None) -> Scenario:
-    """Section 5: start at rest at r1 + (2, 2, 0); case (i) clean, case (ii) |Delta| <= 3 with uncertainty."""
-    trajectory = trajectory or paper_mission.paper_trajectory()
-    start = at_rest(Vec3(*paper_mission.START_POSITION_M))
-    if not disturbed:
-        return Scenario(trajectory, start)
-    return Scenario(trajectory, start, uniform_disturbance(CASE_II_AMPLITUDE), CASE_II_UNCERTAINTY)
-
-
-CASE_II_AMPLITUDE = 3.0  # |A| of Eq. 30 [m/s^2 on position, rad/s^2 on attitude]
-CASE_II_UNCERTAINTY = Uncertainty(mass_factor=1.1, inertia_factor=1.1)
+def flight_setup(scenario: Scenario = CASE_I, trajectory: MinimumSnapTrajectory | None = None) -> FlightSetup:
+    """``scenario`` (section 5: CASE_I or CASE_II of quadrotor.scenario) flown in-process: at rest at its
+    mission's start, along ``trajectory`` (default: the mission's minimum-snap reference)."""
+    trajectory = trajectory or paper_trajectory(mission=scenario.mission)
+    start = at_rest(scenario.mission.start_position_m)
+    return FlightSetup(trajectory, start, scenario.disturbance, scenario.uncertainty)
 
 
 class FlightRecord(NamedTuple):
@@ -91,7 +88,7 @@ class Flight:
 
 def fly(
     controller: str | Controller,
-    scenario: Scenario,
+    setup: FlightSetup,
     *,
     vehicle: VehicleParams | None = None,
     gains: Any = None,
@@ -102,7 +99,7 @@ def fly(
     measure: bool = True,
     mixer_mode: str = "desaturate",
 ) -> Flight:
-    """Fly ``scenario`` with ``controller`` and return its metrics (and its record if asked).
+    """Fly ``setup`` with ``controller`` and return its metrics (and its record if asked).
 
     ``mixer_mode``: how the rotor range is met, ``desaturate`` (as the autopilot) or ``clip`` (see
     :mod:`fcu.core.mixer`).
@@ -120,14 +117,14 @@ def fly(
     if isinstance(controller, str):
         controller = make_controller(controller, vehicle, gains, ops)
     loop = ControlLoop(controller, Mixer(vehicle, ops, mixer_mode), rates)
-    model = QuadrotorModel(vehicle, scenario.disturbance, scenario.uncertainty, ops)
-    start = scenario.start
+    model = QuadrotorModel(vehicle, setup.disturbance, setup.uncertainty, ops)
+    start = setup.start
     if ops is BATCH:
         n = batch_size or 1
         start = VehicleState(*(type(part)(*(np.full(n, float(v)) for v in part)) for part in start))
     state = model.initial_state(start)
-    reference: Reference = scenario.trajectory
-    duration = scenario.flight_time_s
+    reference: Reference = setup.trajectory
+    duration = setup.flight_time_s
     ticks = int(round(duration * rates.attitude_hz))
     substeps = rates.physics_steps_per_attitude
     dt_att, dt_phys = rates.attitude_dt_s, rates.physics_dt_s
@@ -149,7 +146,7 @@ def fly(
                 metrics.update(t, sqrt(ex * ex + ey * ey + ez * ez), command.requested_rad_s, command.speed_rad_s,
                                command.saturated, v.body_rate_rad_s)
                 if rec is not None:
-                    rec.add(t, v, ref, loop, command, scenario.disturbance.linear(t))
+                    rec.add(t, v, ref, loop, command, setup.disturbance.linear(t))
             state = model.advance(state, command.speed_rad_s, t, substeps, dt_phys)
     wall = time.perf_counter() - started
     result = metrics.result(controller.faults) if metrics is not None else None

@@ -1,7 +1,7 @@
 """``python -m gcs_tools compare``: the four controllers on the paper's mission, cases (i) and (ii).
 
 Flies PID, GTC, SMC (ERL) and the hybrid (section 5) on the minimum-snap mission, case (i) clean
-and case (ii) with |Delta| <= 3 and +10 % mass and inertia; prints a table per case, then each
+and case (ii) with |Delta| <= 3 and +10 % mass and inertia (``quadrotor.scenario``); prints a table per case, then each
 claim of docs/paper.md ("Claims to reproduce") with a verdict computed from the numbers
 (:func:`judge_claims`, a pure function over the metrics). Writes the paper-like PNG figures
 (:mod:`gcs_tools.studies.plots`) and a Rerun recording (:mod:`gcs_tools.studies.recording`), and optionally runs
@@ -23,14 +23,21 @@ from typing import Any
 
 import numpy as np
 
-from fcu.core import paper_mission
 from fcu.core.controllers import CONTROLLER_NAMES
 from fcu.core.mixer import MIXER_MODES
-from fcu.core.trajectory import MAX_TILT_DEG, FeasibilityReport, MinimumSnapTrajectory, TimeAllocation, feasibility
-from gcs_tools.studies.closed_loop import CASE_II_AMPLITUDE, Flight, FlightRecord, fly, paper_scenario
+from fcu.core.trajectory import (
+    MAX_TILT_DEG,
+    FeasibilityReport,
+    MinimumSnapTrajectory,
+    TimeAllocation,
+    feasibility,
+    paper_trajectory,
+)
+from gcs_tools.studies.closed_loop import Flight, FlightRecord, flight_setup, fly
 from gcs_tools.studies.metrics import CONVERGENCE_THRESHOLD_M, FlightMetrics
 from gcs_tools.studies.montecarlo import DEFAULT_CHUNK_SIZE
 from quadrotor.params import RPM_PER_RAD_S, VehicleParams, load_vehicle
+from quadrotor.scenario import CASE_I, CASE_II, CASE_II_AMPLITUDE, PAPER_MISSION, Scenario, describe
 
 # ----- what the claims are judged by ----------------------------------------------------------
 
@@ -45,15 +52,12 @@ PAPER_HYBRID_STEADY_PERCENT = 6.6
 MIN_CHATTER_WINDOW_S = TRANSIENT_S + 2.0  # shorter windows are all start-up transient
 RANGE_TOLERANCE_RAD_S = 1e-6
 
-CASES: tuple[tuple[str, str, bool, int], ...] = (
-    # key, title, disturbed, paper's figure number of its 3D plot
-    ("case_i", "Case (i)", False, 5),
-    ("case_ii", "Case (ii)", True, 12),
+CASES: tuple[tuple[Scenario, int], ...] = (
+    # the case (quadrotor.scenario), the paper's figure number of its 3D plot
+    (CASE_I, 5),
+    (CASE_II, 12),
 )
-CASE_DESCRIPTIONS = {
-    "case_i": "no disturbance, exact model",
-    "case_ii": f"Delta(t) = A sin(t), |A| = {CASE_II_AMPLITUDE:g} on all states, mass and inertia +10 %",
-}
+CASE_DESCRIPTIONS = {case.key: describe(case) for case, _ in CASES}
 
 
 class Verdict(StrEnum):
@@ -409,23 +413,21 @@ class CaseRun:
 
 
 def fly_case(
-    key: str, title: str, disturbed: bool, trajectory: MinimumSnapTrajectory, duration_s: float | None,
+    case: Scenario, trajectory: MinimumSnapTrajectory, duration_s: float | None,
     *, log: Any = None, mixer_mode: str = "desaturate",
 ) -> CaseRun:
     """Fly every controller in one case, recorded (scalar, one vehicle each)."""
-    scenario = paper_scenario(disturbed, trajectory)
-    if duration_s is not None:
-        scenario = dataclasses.replace(scenario, duration_s=duration_s)
+    setup = dataclasses.replace(flight_setup(case, trajectory), duration_s=duration_s)
     figures: dict[str, ControllerFigures] = {}
     records: dict[str, FlightRecord] = {}
     for name in CONTROLLER_NAMES:
-        flight = fly(name, scenario, record=True, mixer_mode=mixer_mode)
-        figures[name] = figures_of(flight, trajectory, scenario.flight_time_s)
+        flight = fly(name, setup, record=True, mixer_mode=mixer_mode)
+        figures[name] = figures_of(flight, trajectory, setup.flight_time_s)
         if flight.record is not None:
             records[name] = flight.record
         if log is not None:
-            log(f"  {title} {name:<9} flown in {flight.wall_time_s:.2f} s wall")
-    result = CaseResult(key, title, disturbed, scenario.flight_time_s, trajectory.duration_s, figures,
+            log(f"  {case.title} {name:<9} flown in {flight.wall_time_s:.2f} s wall")
+    result = CaseResult(case.key, case.title, case.disturbed, setup.flight_time_s, trajectory.duration_s, figures,
                         trajectory.waypoint_times_s)
     return CaseRun(result, records)
 
@@ -566,7 +568,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mixer", choices=MIXER_MODES, default="desaturate",
                         help="meet the rotor range by desaturating (thrust and roll/pitch before yaw, as PX4 and the "
                              "autopilot) or by clipping each rotor (default desaturate)")
-    parser.add_argument("--mission-duration", type=float, default=paper_mission.DURATION_S, metavar="S",
+    parser.add_argument("--mission-duration", type=float, default=PAPER_MISSION.duration_s, metavar="S",
                         help="fly the paper's waypoints in S seconds instead of 25 (shorter: harder, the rotors saturate)")
     parser.add_argument("--allocation", choices=[a.value for a in TimeAllocation], default=TimeAllocation.SNAP_OPTIMAL.value,
                         help="time allocation of the minimum-snap reference (default snap_optimal)")
@@ -592,7 +594,7 @@ def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.mission_duration) and args.mission_duration > 0):
         log(f"compare: --mission-duration must be a positive number of seconds, got {args.mission_duration}")
         return 2
-    trajectory = paper_mission.paper_trajectory(args.allocation, args.mission_duration)
+    trajectory = paper_trajectory(args.allocation, args.mission_duration)
     duration = None if args.duration is None or args.duration >= trajectory.duration_s else float(args.duration)
 
     report = feasibility(trajectory, vehicle.gravity_m_s2)
@@ -604,8 +606,8 @@ def run(args: argparse.Namespace) -> int:
 
     runs: dict[str, CaseRun] = {}
     t0 = time.perf_counter()
-    for key, title, disturbed, _ in CASES:
-        runs[key] = fly_case(key, title, disturbed, trajectory, duration, log=log, mixer_mode=args.mixer)
+    for case, _ in CASES:
+        runs[case.key] = fly_case(case, trajectory, duration, log=log, mixer_mode=args.mixer)
     flights_wall = time.perf_counter() - t0
     case_i, case_ii = runs["case_i"].result, runs["case_ii"].result
     claims = judge_claims(case_i, case_ii, rotor_range, CASE_II_AMPLITUDE)
@@ -617,7 +619,8 @@ def run(args: argparse.Namespace) -> int:
         from gcs_tools.studies.plots import plot_case
 
         t0 = time.perf_counter()
-        for key, title, _, first_fig in CASES:
+        for case, first_fig in CASES:
+            key, title = case.key, case.title
             run_ = runs[key]
             conv = {n: float(f.metrics.convergence_time_s) for n, f in run_.result.controllers.items()}
             plot_paths += plot_case(run_.records, trajectory, (rotor_range.min_rad_s, rotor_range.max_rad_s), out_dir,

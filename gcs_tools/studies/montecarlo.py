@@ -1,11 +1,11 @@
 """Monte Carlo study: the four controllers on the paper's mission under N random disturbances.
 
-Each vehicle draws (``sim.disturbance.draw_disturbances``) a disturbance direction (separately for
-Delta_1 and Delta_2, |A| = 3), frequency, phase and mass/inertia factors. All N are drawn once
-from the seeded generator, so vehicle k is the same whatever the chunk size. Vehicles are flown
-in chunks, each chunk as one BATCH flight ((N,) arrays, no per-tick history: the metrics are
-accumulated online) per controller; every controller flies the same chunk before the next one
-starts, so an interrupted study still compares the controllers on the same vehicles.
+Each vehicle draws (``quadrotor.disturbance.draw_disturbances``) a disturbance direction (separately
+for Delta_1 and Delta_2, |A| = 3 as in case (ii)), frequency, phase and mass/inertia factors (within
+case (ii)'s 10 % either way). All N are drawn once from the seeded generator, so vehicle k is
+the same whatever the chunk size. Vehicles are flown in chunks, each chunk as one BATCH flight
+((N,) arrays, no per-tick history: the metrics are accumulated online) per controller; every
+controller flies the same chunk before the next one starts, so an interrupted study still compares the controllers on the same vehicles.
 
 Ctrl-C (KeyboardInterrupt) stops after the chunk being flown is dropped; the result covers the
 chunks that finished and says how many.
@@ -22,15 +22,15 @@ from dataclasses import dataclass, field
 import numpy as np
 from tqdm import tqdm
 
-from fcu.core import paper_mission
 from fcu.core.controllers import CONTROLLER_NAMES
-from fcu.core.trajectory import MinimumSnapTrajectory
-from gcs_tools.studies.closed_loop import CASE_II_AMPLITUDE, Scenario, fly
+from fcu.core.trajectory import MinimumSnapTrajectory, paper_trajectory
+from gcs_tools.studies.closed_loop import FlightSetup, fly
 from gcs_tools.studies.metrics import FlightMetrics
 from quadrotor.backend import BATCH
+from quadrotor.disturbance import Disturbance, DisturbanceDraws, Uncertainty, draw_disturbances
+from quadrotor.scenario import CASE_II_AMPLITUDE, CASE_II_PARAMETER_ERROR, PAPER_MISSION
 from quadrotor.state import at_rest
 from quadrotor.vec import Vec3
-from sim.disturbance import Disturbance, DisturbanceDraws, Uncertainty, draw_disturbances
 
 DEFAULT_CHUNK_SIZE = 256
 # Figures summarised per controller: FlightMetrics field -> (label, unit).
@@ -143,9 +143,9 @@ def run_monte_carlo(
         raise ValueError(f"count must be >= 1, got {count}")
     if chunk_size < 1:
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
-    trajectory = trajectory or paper_mission.paper_trajectory()
-    start = at_rest(Vec3(*paper_mission.START_POSITION_M))
-    draws = draw_disturbances(np.random.default_rng(seed), count, magnitude=magnitude_m_s2)
+    trajectory = trajectory or paper_trajectory()
+    start = at_rest(PAPER_MISSION.start_position_m)
+    draws = draw_disturbances(np.random.default_rng(seed), count, magnitude_m_s2, CASE_II_PARAMETER_ERROR)
     bounds = [(i, min(i + chunk_size, count)) for i in range(0, count, chunk_size)]
     collected: dict[str, list[FlightMetrics]] = {name: [] for name in controllers}
     walls = dict.fromkeys(controllers, 0.0)
@@ -155,12 +155,12 @@ def run_monte_carlo(
     try:
         for lo, hi in bounds:
             chunk = slice_draws(draws, slice(lo, hi))
-            scenario = Scenario(trajectory, start, chunk.disturbance, chunk.uncertainty, duration_s)
+            setup = FlightSetup(trajectory, start, chunk.disturbance, chunk.uncertainty, duration_s)
             flown: dict[str, FlightMetrics] = {}
             for name in controllers:
                 bar.set_postfix_str(f"vehicles {lo}-{hi - 1}: {name}")
                 started = time.perf_counter()
-                flown[name] = fly(name, scenario, ops=BATCH, batch_size=hi - lo).metrics
+                flown[name] = fly(name, setup, ops=BATCH, batch_size=hi - lo).metrics
                 walls[name] += time.perf_counter() - started
             for name, metrics in flown.items():  # only whole chunks count
                 collected[name].append(metrics)
@@ -190,7 +190,7 @@ def format_monte_carlo(result: MonteCarloResult) -> str:
     head = (f"Monte Carlo: {result.vehicles} of {result.requested} vehicles "
             f"({result.chunks_done}/{result.chunks_total} chunks), seed {result.seed}, "
             f"{result.window_s:.1f} s flights, random direction/frequency/phase, |A| = {result.amplitude_m_s2:g}, "
-            f"mass and inertia +-10 %")
+            f"mass and inertia +-{100 * CASE_II_PARAMETER_ERROR:g} %")
     lines = [head]
     if result.interrupted:
         lines.append(f"  INTERRUPTED: reporting on the {result.chunks_done} chunk(s) that finished "

@@ -16,7 +16,7 @@ Objective (one candidate gain set, smaller is better)::
 * ITAE = integral of t |r_des - r| dt over the flight [m s^2] (gcs_tools.studies.metrics).
 * case (i): no disturbance, exact model; case (ii): Delta(t) = A sin(w t) with |A| = 3 on the
   position and attitude states and mass and inertia 10 % above the controller's model
-  (``closed_loop.paper_scenario(True)``).
+  (``quadrotor.scenario.CASE_II``).
 * time_clipped_s: time with any rotor speed the law asks for (Eq. 7) outside the design range
   [Omega_min, Omega_max] of the vehicle, i.e. clipped by the mixer [s]; W_CLIP = 1000 per second
   (one clipped 2 ms attitude tick costs 2, as much as a large share of a good flight's ITAE).
@@ -71,15 +71,16 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from fcu.core import paper_mission
 from fcu.core.controllers import CONTROLLER_NAMES, GAIN_TYPES
-from gcs_tools.studies.closed_loop import CASE_II_AMPLITUDE, Scenario, fly, paper_scenario
+from fcu.core.trajectory import paper_trajectory
+from gcs_tools.studies.closed_loop import FlightSetup, flight_setup, fly
 from gcs_tools.studies.metrics import FlightMetrics
 from quadrotor import config
 from quadrotor.backend import BATCH
+from quadrotor.disturbance import Disturbance, Uncertainty
 from quadrotor.params import DEFAULT_VEHICLE_FILE, VehicleParams, load_vehicle
+from quadrotor.scenario import CASE_I, CASE_II, CASE_II_AMPLITUDE
 from quadrotor.vec import Vec3
-from sim.disturbance import Disturbance, Uncertainty
 
 W_CLIP_PER_S = 1000.0  # cost per second with a rotor outside the design range
 W_RANGE = 100.0  # cost per Omega_max of requested speed beyond the range
@@ -246,18 +247,18 @@ def _stack(a: Any, b: Any, n: int) -> np.ndarray:
 class Cases:
     """The two flights of the objective: case (i) clean, case (ii) disturbed and uncertain."""
 
-    clean: Scenario
-    disturbed: Scenario
+    clean: FlightSetup
+    disturbed: FlightSetup
 
     @classmethod
     def paper(cls, duration_s: float | None = None) -> Cases:
-        trajectory = paper_mission.paper_trajectory()
-        clean = paper_scenario(False, trajectory)
-        disturbed = paper_scenario(True, trajectory)
+        trajectory = paper_trajectory()
+        clean = flight_setup(CASE_I, trajectory)
+        disturbed = flight_setup(CASE_II, trajectory)
         return cls(dataclasses.replace(clean, duration_s=duration_s),
                    dataclasses.replace(disturbed, duration_s=duration_s))
 
-    def stacked(self, n: int) -> Scenario:
+    def stacked(self, n: int) -> FlightSetup:
         """One scenario for 2 n vehicles: the first n fly case (i), the last n case (ii)."""
         d0, d1 = self.clean.disturbance, self.disturbed.disturbance
         u0, u1 = self.clean.uncertainty, self.disturbed.uncertainty

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
-from gcs_tools.studies.closed_loop import fly, paper_scenario
+from gcs_tools.studies.closed_loop import flight_setup, fly
+from quadrotor.scenario import CASE_I, CASE_II, Scenario
 
 SHORT_S = 2.0
 
@@ -45,9 +46,8 @@ def emulator_factory(tmp_path: Path):
         emulator.stop()
 
 
-def in_process(controller: str, disturbed: bool, duration_s: float):
-    scenario = dataclasses.replace(paper_scenario(disturbed), duration_s=duration_s)
-    return fly(controller, scenario, record=True)
+def in_process(controller: str, case: Scenario, duration_s: float):
+    return fly(controller, dataclasses.replace(flight_setup(case), duration_s=duration_s), record=True)
 
 
 def wait_exit(emulator: Emulator, module: str, timeout_s: float = 60.0) -> None:
@@ -57,9 +57,9 @@ def wait_exit(emulator: Emulator, module: str, timeout_s: float = 60.0) -> None:
             child.process.wait(max(deadline - time.monotonic(), 0.1))
 
 
-def assert_equal_to_in_process(trace_path: Path, controller: str, disturbed: bool, duration_s: float) -> None:
+def assert_equal_to_in_process(trace_path: Path, controller: str, case: Scenario, duration_s: float) -> None:
     trace = np.load(trace_path)
-    ref = in_process(controller, disturbed, duration_s)
+    ref = in_process(controller, case, duration_s)
     fs = ref.final_state
     expected_final = np.array([*fs.position_m, *fs.velocity_m_s, *fs.attitude, *fs.body_rate_rad_s])
     np.testing.assert_array_equal(trace["ticks"][:, 1:4], ref.record.position_m)  # every tick, bit for bit
@@ -74,7 +74,21 @@ def test_lockstep_over_the_bus_equals_the_in_process_flight(emulator_factory, tm
     # WHEN the vehicle has flown the first seconds of the paper mission
     wait_exit(emu, "sim")
     # THEN every tick's state is the in-process runner's, bit for bit
-    assert_equal_to_in_process(trace, "hybrid", True, SHORT_S)
+    assert_equal_to_in_process(trace, "hybrid", CASE_II, SHORT_S)
+
+
+def test_the_vehicle_told_case_ii_on_its_own_command_line_flies_the_in_process_case_ii(emulator_factory,
+                                                                                        tmp_path: Path) -> None:
+    # GIVEN the vehicle started with nothing but `python -m sim --disturbance case-ii` (the launcher's own case
+    # option left at none: the last --disturbance wins), the hybrid autopilot in lockstep
+    trace = tmp_path / "trace.npz"
+    emu = emulator_factory(lockstep=True, duration_s=SHORT_S,
+                           sim_args=("--disturbance", CASE_II.name, "--trace", str(trace)))
+    emu.start()
+    # WHEN it has flown the first seconds of the paper mission
+    wait_exit(emu, "sim")
+    # THEN it flew case (ii) as compare, tune and the fixture fly it: the disturbance AND the heavier vehicle
+    assert_equal_to_in_process(trace, "hybrid", CASE_II, SHORT_S)
 
 
 def test_start_order_does_not_matter(emulator_factory, tmp_path: Path) -> None:
@@ -87,7 +101,7 @@ def test_start_order_does_not_matter(emulator_factory, tmp_path: Path) -> None:
     # WHEN the flight completes
     wait_exit(emu, "sim")
     # THEN it is the same flight as with the vehicle first (the vehicle waits at t = 0 for its autopilot)
-    assert_equal_to_in_process(trace, "hybrid", False, SHORT_S)
+    assert_equal_to_in_process(trace, "hybrid", CASE_I, SHORT_S)
 
 
 def test_two_vehicles_at_once_stay_independent(emulator_factory, tmp_path: Path) -> None:
@@ -101,8 +115,8 @@ def test_two_vehicles_at_once_stay_independent(emulator_factory, tmp_path: Path)
     emu.spawn("fcu", 1)
     wait_exit(emu, "sim")
     # THEN each flew exactly its own controller's flight
-    assert_equal_to_in_process(tmp_path / "trace-0.npz", "hybrid", False, SHORT_S)
-    assert_equal_to_in_process(tmp_path / "trace-1.npz", "pid", False, SHORT_S)
+    assert_equal_to_in_process(tmp_path / "trace-0.npz", "hybrid", CASE_I, SHORT_S)
+    assert_equal_to_in_process(tmp_path / "trace-1.npz", "pid", CASE_I, SHORT_S)
 
 
 def test_killing_the_autopilot_stops_the_rotors_within_100_ms_of_vehicle_time(emulator_factory, tmp_path: Path) -> None:
@@ -194,5 +208,5 @@ def test_the_disturbance_can_be_set_over_the_bus(emulator_factory, tmp_path: Pat
     assert "disturbance set at t = " in log
     assert "rejected a disturbance sample" in log
     # AND its flight is no longer the undisturbed one
-    clean = in_process("hybrid", False, 2.0)
+    clean = in_process("hybrid", CASE_I, 2.0)
     assert not np.array_equal(np.load(trace)["final"][1:4], np.array(clean.final_state.position_m))

@@ -11,7 +11,6 @@ import math
 
 import pytest
 
-from fcu.core import paper_mission
 from fcu.core.autopilot import Autopilot
 from fcu.core.mission import LegKind, Mission, MissionLeg
 from fcu.core.modes import (
@@ -31,6 +30,7 @@ from fcu.core.navigator import ItemReached, MissionTracking
 from fcu.core.parameters import ParameterTable
 from quadrotor.params import load_vehicle
 from quadrotor.rates import LoopRates
+from quadrotor.scenario import PAPER_MISSION
 from quadrotor.state import at_rest
 from quadrotor.vec import Vec3
 from sim.dynamics import QuadrotorModel
@@ -94,7 +94,7 @@ class Flight:
 
 def paper_legs() -> Mission:
     legs = tuple(MissionLeg(i, LegKind.WAYPOINT, p, yaw_rad=math.radians(y))
-                 for i, (p, y) in enumerate(zip(paper_mission.WAYPOINTS_M, paper_mission.YAWS_DEG)))
+                 for i, (p, y) in enumerate(zip(PAPER_MISSION.waypoints_m, PAPER_MISSION.yaws_deg)))
     return Mission(legs, len(legs))
 
 
@@ -125,7 +125,7 @@ def test_disarm_in_air_is_denied_and_the_vehicle_keeps_flying():
 
 
 def test_the_paper_mission_from_the_ground_reaches_every_item_in_order_and_lands():
-    f = Flight(start_m=paper_mission.WAYPOINTS_M[0])
+    f = Flight(start_m=PAPER_MISSION.waypoints_m[0])
     f.autopilot.set_mission(paper_legs())
     f.request(Arm())
     assert f.request(StartMission()) == CommandResult.ACCEPTED
@@ -154,7 +154,7 @@ def test_rtl_climbs_returns_home_and_lands_there():
 
 
 def test_a_mission_paused_and_resumed_goes_on_from_its_current_item():
-    f = Flight(start_m=paper_mission.WAYPOINTS_M[0], MIS_DURATION=0.0, MPC_XY_CRUISE=4.0)
+    f = Flight(start_m=PAPER_MISSION.waypoints_m[0], MIS_DURATION=0.0, MPC_XY_CRUISE=4.0)
     f.autopilot.set_mission(paper_legs())
     f.request(Arm())
     f.request(StartMission())

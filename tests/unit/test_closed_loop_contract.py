@@ -16,11 +16,12 @@ import pytest
 from fcu.core.controllers import CONTROLLER_NAMES, load_gains
 from fcu.core.controllers.sliding_mode import HybridController
 from fcu.core.trajectory import TrajectorySample
-from gcs_tools.studies.closed_loop import Flight, Scenario, fly, paper_scenario
+from gcs_tools.studies.closed_loop import Flight, FlightSetup, flight_setup, fly
 from gcs_tools.studies.metrics import CONVERGENCE_THRESHOLD_M
 from quadrotor.backend import BATCH
 from quadrotor.params import load_vehicle
 from quadrotor.rates import LoopRates
+from quadrotor.scenario import CASE_I
 from quadrotor.state import VehicleState
 from quadrotor.vec import Vec3
 
@@ -43,8 +44,8 @@ FINAL_ERROR_BOUND_M = {"geometric": CONVERGENCE_THRESHOLD_M, "hybrid": CONVERGEN
 
 
 @cache
-def scenario(duration_s: float) -> Scenario:
-    return dataclasses.replace(paper_scenario(), duration_s=duration_s)
+def scenario(duration_s: float) -> FlightSetup:
+    return dataclasses.replace(flight_setup(CASE_I), duration_s=duration_s)
 
 
 @cache

@@ -15,7 +15,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.spatial.transform import Rotation
 
-from fcu.core import paper_mission
+from fcu.core import trajectory
 from fcu.core.controllers import CONTROLLER_NAMES, AttitudeTarget, Wrench, load_gains, make_controller
 from fcu.core.controllers.base import SAFE_THRUST_FRACTION
 from fcu.core.controllers.flatness import body_rates_from_flatness, rotation_des_lee, rotation_des_zxy
@@ -38,7 +38,7 @@ NAN, INF = math.nan, math.inf
 
 @cache
 def paper_trajectory() -> MinimumSnapTrajectory:
-    return paper_mission.paper_trajectory()
+    return trajectory.paper_trajectory()
 
 
 def as_np(m: Mat3) -> np.ndarray:

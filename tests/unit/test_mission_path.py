@@ -11,9 +11,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fcu.core import paper_mission
 from fcu.core.mission import LegKind, MissionLeg, MissionPath, PathSettings, plan_path
-from fcu.core.trajectory import TimeAllocation
+from fcu.core.trajectory import TimeAllocation, paper_trajectory
+from quadrotor.scenario import PAPER_MISSION
 
 ORIGIN = (0.0, 0.0, 0.0)
 WP = LegKind.WAYPOINT
@@ -27,14 +27,14 @@ def wp(seq: int, position: tuple[float, float, float], **kw) -> MissionLeg:
 def paper_legs() -> list[MissionLeg]:
     return [
         wp(i, p, yaw_rad=math.radians(y))
-        for i, (p, y) in enumerate(zip(paper_mission.WAYPOINTS_M, paper_mission.YAWS_DEG, strict=True))
+        for i, (p, y) in enumerate(zip(PAPER_MISSION.waypoints_m, PAPER_MISSION.yaws_deg, strict=True))
     ]
 
 
 @cache
 def paper_path(allocation: TimeAllocation = TimeAllocation.SNAP_OPTIMAL) -> MissionPath:
-    return plan_path(paper_legs(), paper_mission.WAYPOINTS_M[0], 0.0, ORIGIN,
-                     PathSettings(total_duration_s=paper_mission.DURATION_S, allocation=allocation))
+    return plan_path(paper_legs(), PAPER_MISSION.waypoints_m[0], 0.0, ORIGIN,
+                     PathSettings(total_duration_s=PAPER_MISSION.duration_s, allocation=allocation))
 
 
 def as_array(sample) -> np.ndarray:
@@ -56,22 +56,22 @@ def peak_horizontal_speed(path: MissionPath) -> float:
 def test_paper_mission_equals_paper_trajectory(allocation):
     # GIVEN r1..r9 as waypoints, started at rest at r1 with yaw 0, MIS_DURATION = 25 s
     path = paper_path(allocation)
-    reference = paper_mission.paper_trajectory(allocation)
+    reference = paper_trajectory(allocation)
     # THEN the path is the paper's minimum-snap reference: same samples, same pass times
     assert path.duration_s == reference.duration_s
-    for t in [*np.linspace(-1.0, 26.0, 541), 0.0, paper_mission.DURATION_S]:
+    for t in [*np.linspace(-1.0, 26.0, 541), 0.0, PAPER_MISSION.duration_s]:
         assert np.max(np.abs(as_array(path.sample(t)) - as_array(reference.sample(t)))) <= 1e-9, t
         assert path.position_at(t) == pytest.approx(reference.position_at(t), abs=1e-9)
     assert [p.time_s for p in path.passes] == pytest.approx(reference.waypoint_times_s, abs=1e-9)
     assert [p.seq for p in path.passes] == list(range(9))
     assert path.end_kind is None
-    assert path.end_position_m == pytest.approx(paper_mission.WAYPOINTS_M[-1])
+    assert path.end_position_m == pytest.approx(PAPER_MISSION.waypoints_m[-1])
     assert path.end_yaw_rad == pytest.approx(math.pi)
 
 
 def test_coincident_first_point_adds_no_time():
     # GIVEN the speed-based paper mission with and without its first waypoint (the start point)
-    start = paper_mission.WAYPOINTS_M[0]
+    start = PAPER_MISSION.waypoints_m[0]
     with_first = plan_path(paper_legs(), start, 0.0, ORIGIN)
     without = plan_path(paper_legs()[1:], start, 0.0, ORIGIN)
     # THEN the first leg is passed at t = 0 and the paths are the same
@@ -83,10 +83,10 @@ def test_coincident_first_point_adds_no_time():
 
 def test_speed_based_paper_mission_stays_near_its_polyline():
     # GIVEN the paper's mission at 5 m/s cruise, 1.5 m/s climb (the long return is climb-limited)
-    path = plan_path(paper_legs(), paper_mission.WAYPOINTS_M[0], 0.0, ORIGIN)
+    path = plan_path(paper_legs(), PAPER_MISSION.waypoints_m[0], 0.0, ORIGIN)
     # THEN the reference stays within 6 m of the straight segments (minimum snap rounds corners;
     # uncapped neighbouring segment times threw it 71 m off) and under the cruise speed
-    points = np.array(paper_mission.WAYPOINTS_M)
+    points = np.array(PAPER_MISSION.waypoints_m)
     positions = np.array([path.position_at(t) for t in sample_times(path, 4001)])
     distance = np.full(len(positions), np.inf)
     for a, b in zip(points[:-1], points[1:]):

@@ -1,4 +1,4 @@
-"""Tests of fcu.core.trajectory (minimum snap) and fcu.core.paper_mission."""
+"""Tests of fcu.core.trajectory (minimum snap) and its paper_trajectory (the mission's constants: test_scenario.py)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from numpy.polynomial import polynomial as npp
 
-from fcu.core import paper_mission
 from fcu.core.trajectory import (
     SNAP_GRAM,
     FeasibilityReport,
@@ -17,8 +16,10 @@ from fcu.core.trajectory import (
     TimeAllocation,
     TrajectorySample,
     feasibility,
+    paper_trajectory,
     plan_minimum_snap,
 )
+from quadrotor.scenario import PAPER_MISSION
 from quadrotor.vec import Vec3
 
 RNG_SEED = 20240611
@@ -27,7 +28,7 @@ RNG_SEED = 20240611
 @cache
 def paper(allocation: TimeAllocation) -> MinimumSnapTrajectory:
     """Planned once per allocation: snap-optimal planning runs an optimiser."""
-    return paper_mission.paper_trajectory(allocation)
+    return paper_trajectory(allocation)
 
 
 def random_trajectory(seed: int, n_waypoints: int = 6) -> MinimumSnapTrajectory:
@@ -216,25 +217,6 @@ def test_perturbations_that_keep_the_constraints_never_lower_the_cost() -> None:
 # ----- the paper mission --------------------------------------------------------------------
 
 
-def test_paper_path_length_is_167_9_m() -> None:
-    # GIVEN the paper's waypoints  WHEN the straight segment lengths are summed
-    points = np.array(paper_mission.WAYPOINTS_M)
-    length = float(np.sum(np.linalg.norm(np.diff(points, axis=0), axis=1)))
-    # THEN it is the 167.9 m of the text
-    assert length == pytest.approx(paper_mission.PATH_LENGTH_M, abs=0.05)
-
-
-def test_paper_mission_constants() -> None:
-    # GIVEN the mission constants  THEN they match docs/paper.md
-    assert len(paper_mission.WAYPOINTS_M) == 9
-    assert paper_mission.WAYPOINTS_M[7] == paper_mission.WAYPOINTS_M[3]
-    assert paper_mission.WAYPOINTS_M[8] == paper_mission.WAYPOINTS_M[0] == (-5.0, 0.0, 0.0)
-    assert len(paper_mission.YAWS_DEG) == 9
-    assert paper_mission.DURATION_S == 25.0
-    offset = np.subtract(paper_mission.START_POSITION_M, paper_mission.WAYPOINTS_M[0])
-    assert float(np.linalg.norm(offset)) == pytest.approx(2.83, abs=0.005)
-
-
 # The docs/paper.md table: peak speed m/s, accel m/s^2, thrust/weight, tilt deg (None: "infeasible").
 PAPER_TABLE = {
     TimeAllocation.PROPORTIONAL: (13.0, 8.2, 1.65, 54.5),
@@ -287,7 +269,7 @@ def test_proportional_and_equal_allocations() -> None:
     # GIVEN the paper mission  WHEN allocated proportionally and equally
     prop = np.array(paper(TimeAllocation.PROPORTIONAL).segment_durations_s)
     equal = np.array(paper(TimeAllocation.EQUAL).segment_durations_s)
-    lengths = np.linalg.norm(np.diff(np.array(paper_mission.WAYPOINTS_M), axis=0), axis=1)
+    lengths = np.linalg.norm(np.diff(np.array(PAPER_MISSION.waypoints_m), axis=0), axis=1)
     # THEN the times are proportional to the lengths, or all 25/8 s
     np.testing.assert_allclose(prop / lengths, 25.0 / np.sum(lengths), rtol=1e-12)
     np.testing.assert_allclose(equal, 25.0 / 8.0, rtol=1e-12)
@@ -383,13 +365,13 @@ def test_identical_consecutive_waypoints_still_solve() -> None:
 
 def test_prescribed_segment_durations_are_used_as_given() -> None:
     # GIVEN explicit segment times
-    traj = plan_minimum_snap(paper_mission.WAYPOINTS_M, [0.0] * 9, None, segment_durations_s=[3.0] * 4 + [2.0] * 4)
+    traj = plan_minimum_snap(PAPER_MISSION.waypoints_m, [0.0] * 9, None, segment_durations_s=[3.0] * 4 + [2.0] * 4)
     # THEN they are used, and the total is their sum
     assert traj.segment_durations_s == (3.0,) * 4 + (2.0,) * 4
     assert traj.duration_s == 20.0
     assert traj.waypoint_times_s[4] == 12.0
     # AND passing the matching total is accepted
-    plan_minimum_snap(paper_mission.WAYPOINTS_M, [0.0] * 9, 20.0, segment_durations_s=[3.0] * 4 + [2.0] * 4)
+    plan_minimum_snap(PAPER_MISSION.waypoints_m, [0.0] * 9, 20.0, segment_durations_s=[3.0] * 4 + [2.0] * 4)
 
 
 def test_trajectory_is_immutable() -> None:

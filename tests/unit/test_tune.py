@@ -12,10 +12,10 @@ import pytest
 
 from fcu.core.controllers import CONTROLLER_NAMES, GAIN_TYPES, load_gains
 from gcs_tools.studies import tune
-from gcs_tools.studies.closed_loop import CASE_II_AMPLITUDE, CASE_II_UNCERTAINTY
 from gcs_tools.studies.metrics import FlightMetrics
 from quadrotor import config
 from quadrotor.params import load_vehicle
+from quadrotor.scenario import CASE_II, CASE_II_AMPLITUDE
 
 SHORT_S = 2.0  # flight time of these tests: the take-off transient, where rotors saturate first
 
@@ -48,7 +48,7 @@ def test_cases_stack_clean_then_disturbed():
     a = CASE_II_AMPLITUDE / np.sqrt(3.0)
     for component in (*scenario.disturbance.linear_amplitude_m_s2, *scenario.disturbance.angular_amplitude_rad_s2):
         np.testing.assert_allclose(component, [0, 0, 0, a, a, a])
-    np.testing.assert_allclose(scenario.uncertainty.mass_factor, [1, 1, 1] + [CASE_II_UNCERTAINTY.mass_factor] * 3)
+    np.testing.assert_allclose(scenario.uncertainty.mass_factor, [1, 1, 1] + [CASE_II.uncertainty.mass_factor] * 3)
     assert scenario.flight_time_s == SHORT_S
 
 

@@ -1,4 +1,4 @@
-"""Tests of the simulated vehicle (sim.dynamics, sim.disturbance) and its parameters.
+"""Tests of the simulated vehicle (sim.dynamics, quadrotor.disturbance) and its parameters.
 
 Eq. 1 (translation), 4 (rotation), 5-7 (rotor forces and torques), 11, 12 (disturbances),
 30 (harmonic disturbance), the ground plane and the optional motor lag of docs/paper.md.
@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 
 from quadrotor.backend import BATCH, SCALAR
+from quadrotor.disturbance import Disturbance, Uncertainty, uniform_disturbance
 from quadrotor.params import VehicleParams, allocation_matrix, load_vehicle
 from quadrotor.rotation import QUAT_IDENTITY, Quat
 from quadrotor.state import VehicleState, at_rest
 from quadrotor.vec import Vec3
-from sim.disturbance import Disturbance, Uncertainty, uniform_disturbance
 from sim.dynamics import QuadrotorModel, SimState
 
 VEHICLE = load_vehicle()

@@ -1,4 +1,12 @@
-"""Disturbances and parameter uncertainty (Eq. 11, 12, 30)."""
+"""What the world does to the vehicle: the harmonic disturbance of Eq. 30 and the parameter error.
+
+Eq. 11 and 12 add Delta_1(t) to the linear and Delta_2(t) to the angular acceleration; Eq. 30
+makes both harmonic. The evaluation lives here, in the vocabulary both processes share, and
+nowhere else: the vehicle integrates it (``sim.dynamics``), the in-process runner records it,
+and the autopilot, which forwards SIM_DIST_AMP / SIM_DIST_FREQ to the vehicle, can log exactly
+what the vehicle applies by building the same :func:`uniform_disturbance` and calling
+:meth:`Disturbance.linear`.
+"""
 
 from __future__ import annotations
 
@@ -10,19 +18,29 @@ import numpy as np
 from quadrotor.backend import SCALAR, Backend
 from quadrotor.vec import ZERO3, Vec3, along_diagonal
 
+# The paper gives no frequency for Eq. 30; 1 rad/s is docs/paper.md's choice ("Resolving the equations").
+DEFAULT_FREQUENCY_RAD_S = 1.0
+
 
 @dataclass(frozen=True)
 class Disturbance:
     """Eq. 30: Delta(t) = A sin(w t + phase), added to the linear (Eq. 11) and angular (Eq. 12) accelerations.
 
-    Fields are floats for one vehicle or (N,) arrays for N vehicles. The paper gives no
-    frequency; 1 rad/s is docs/paper.md's choice.
+    Fields are floats for one vehicle or (N,) arrays for N vehicles. The phase is not in the
+    paper (it is 0 there); a Monte Carlo study draws it.
     """
 
-    linear_amplitude_m_s2: Vec3 = ZERO3  # Delta_1, world frame
-    angular_amplitude_rad_s2: Vec3 = ZERO3  # Delta_2, body frame
-    frequency_rad_s: float = 1.0
+    linear_amplitude_m_s2: Vec3 = ZERO3  # A of Delta_1, world frame (ENU)
+    angular_amplitude_rad_s2: Vec3 = ZERO3  # A of Delta_2, body frame (FLU)
+    frequency_rad_s: float = DEFAULT_FREQUENCY_RAD_S
     phase_rad: float = 0.0
+
+    def accelerations(self, t_s, ops: Backend = SCALAR) -> tuple:
+        """(Delta_1, Delta_2) at vehicle time ``t_s`` [s] as six components: linear x, y, z [m/s^2],
+        then angular x, y, z [rad/s^2]. Eq. 30, the one place it is evaluated."""
+        s = ops.sin(self.frequency_rad_s * t_s + self.phase_rad)
+        a, b = self.linear_amplitude_m_s2, self.angular_amplitude_rad_s2
+        return (a.x * s, a.y * s, a.z * s, b.x * s, b.y * s, b.z * s)
 
     def linear(self, t_s, ops: Backend = SCALAR) -> Vec3:
         """Delta_1(t) [m/s^2], world frame."""
@@ -31,12 +49,6 @@ class Disturbance:
     def angular(self, t_s, ops: Backend = SCALAR) -> Vec3:
         """Delta_2(t) [rad/s^2], body frame."""
         return Vec3(*self.accelerations(t_s, ops)[3:])
-
-    def accelerations(self, t_s, ops: Backend = SCALAR) -> tuple:
-        """(Delta_1, Delta_2) at ``t_s`` as six components: linear x, y, z then angular x, y, z."""
-        s = ops.sin(self.frequency_rad_s * t_s + self.phase_rad)
-        a, b = self.linear_amplitude_m_s2, self.angular_amplitude_rad_s2
-        return (a.x * s, a.y * s, a.z * s, b.x * s, b.y * s, b.z * s)
 
     @property
     def is_zero(self) -> bool:
@@ -55,9 +67,11 @@ NO_DISTURBANCE = Disturbance()
 EXACT_MODEL = Uncertainty()
 
 
-def uniform_disturbance(magnitude: float, frequency_rad_s: float = 1.0, phase_rad: float = 0.0) -> Disturbance:
-    """|A| = ``magnitude`` along (1, 1, 1)/sqrt(3) on every state: the paper's case (ii), |Delta| <= 3."""
-    axes = along_diagonal(magnitude)
+def uniform_disturbance(amplitude, frequency_rad_s=DEFAULT_FREQUENCY_RAD_S, phase_rad=0.0) -> Disturbance:
+    """|A| = ``amplitude`` [m/s^2 on Delta_1, rad/s^2 on Delta_2] along (1, 1, 1)/sqrt(3), the same on both:
+    the shape of the paper's case (ii) ("|Delta| <= 3, affecting all states") and of the autopilot's
+    SIM_DIST_AMP / SIM_DIST_FREQ."""
+    axes = along_diagonal(amplitude)
     return Disturbance(axes, axes, frequency_rad_s, phase_rad)
 
 
@@ -72,12 +86,12 @@ class DisturbanceDraws:
 def draw_disturbances(
     rng: np.random.Generator,
     count: int,
-    magnitude: float = 3.0,
+    magnitude: float,
+    parameter_error: float,
     frequency_range_rad_s: tuple[float, float] = (0.5, 2.0),
-    parameter_error: float = 0.1,
 ) -> DisturbanceDraws:
-    """Random direction (uniform on the sphere, separately for Delta_1 and Delta_2), frequency,
-    phase, and mass and inertia factors uniform in [1 - parameter_error, 1 + parameter_error]."""
+    """Random direction (uniform on the sphere, separately for Delta_1 and Delta_2) with |A| = ``magnitude``,
+    frequency, phase, and mass and inertia factors uniform in [1 - parameter_error, 1 + parameter_error]."""
 
     def directions() -> np.ndarray:
         v = rng.normal(size=(count, 3))
