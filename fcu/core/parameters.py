@@ -33,6 +33,8 @@ from numbers import Integral, Real
 from typing import Any
 
 from fcu.core.controllers.gains import GAIN_TYPES, load_gains
+from quadrotor.disturbance import DEFAULT_FREQUENCY_RAD_S
+from quadrotor.scenario import PAPER_MISSION
 
 MAX_NAME_LENGTH = 16  # MAVLink param_id: char[16], no terminator when full
 _NAME_RE = re.compile(r"^[A-Z][A-Z0-9_]*$")
@@ -156,7 +158,7 @@ def _other_specs() -> list[ParamSpec]:
                   description="Takeoff altitude above home (also MAV_CMD_NAV_TAKEOFF with NaN altitude)"),
         ParamSpec(name="MPC_XY_CRUISE", type=R, default=5.0, low=0.5, high=20.0, unit="m/s",
                   description="Horizontal cruise speed between mission items"),
-        ParamSpec(name="MIS_DURATION", type=R, default=25.0, low=0.0, high=3600.0, unit="s",
+        ParamSpec(name="MIS_DURATION", type=R, default=PAPER_MISSION.duration_s, low=0.0, high=3600.0, unit="s",
                   description="Duration of the mission trajectory; 0 = from the cruise speed (25 s: the paper)"),
         ParamSpec(name="NAV_ACC_RAD", type=R, default=2.0, low=0.05, high=200.0, unit="m",
                   description="Acceptance radius of a mission item"),
@@ -168,8 +170,8 @@ def _other_specs() -> list[ParamSpec]:
                   description="Auto-disarm this long after landing; <= 0 disables it"),
         ParamSpec(name="SIM_DIST_AMP", type=R, default=0.0, low=0.0, high=20.0, unit="m/s^2, rad/s^2",
                   to_vehicle=True,
-                  description="Disturbance |A| of Eq. 30 on every state (sim.disturbance.uniform_disturbance)"),
-        ParamSpec(name="SIM_DIST_FREQ", type=R, default=1.0, low=0.0, high=20.0, unit="rad/s", to_vehicle=True,
+                  description="Disturbance |A| of Eq. 30 on every state (quadrotor.disturbance.uniform_disturbance)"),
+        ParamSpec(name="SIM_DIST_FREQ", type=R, default=DEFAULT_FREQUENCY_RAD_S, low=0.0, high=20.0, unit="rad/s", to_vehicle=True,
                   description="Disturbance frequency w of Eq. 30"),
     ]
 

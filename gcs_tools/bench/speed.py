@@ -25,7 +25,7 @@ from pathlib import Path
 
 from gcs_tools.studies.closed_loop import flight_setup, fly
 from quadrotor.backend import BATCH
-from quadrotor.scenario import CASE_II
+from quadrotor.scenario import CASE_II, PAPER_MISSION
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -250,7 +250,7 @@ def bare_scheduler(seconds: float) -> dict:
 def run_loop(args: argparse.Namespace) -> int:
     result = {
         "controller": args.controller,
-        "lockstep": lockstep_flight(args.controller, 25.0),
+        "lockstep": lockstep_flight(args.controller, PAPER_MISSION.duration_s),
         "zenoh_round_trip_same_core": zenoh_round_trip(same_core=True),
         "zenoh_round_trip_any_core": zenoh_round_trip(same_core=False),
         "realtime": realtime_flight(args.controller, args.realtime_seconds),

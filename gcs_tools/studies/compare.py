@@ -1,8 +1,8 @@
 """``python -m gcs_tools compare``: the four controllers on the paper's mission, cases (i) and (ii).
 
 Flies PID, GTC, SMC (ERL) and the hybrid (section 5) on the minimum-snap mission, case (i) clean
-and case (ii) with |Delta| <= 3 and +10 % mass and inertia (``quadrotor.scenario``); prints a table per case, then each
-claim of docs/paper.md ("Claims to reproduce") with a verdict computed from the numbers
+and case (ii) with |Delta| <= 3 and +10 % mass and inertia (``quadrotor.scenario``); prints a
+table per case, then each claim of docs/paper.md ("Claims to reproduce") with a verdict computed from the numbers
 (:func:`judge_claims`, a pure function over the metrics). Writes the paper-like PNG figures
 (:mod:`gcs_tools.studies.plots`) and a Rerun recording (:mod:`gcs_tools.studies.recording`), and optionally runs
 a Monte Carlo study (:mod:`gcs_tools.studies.montecarlo`).

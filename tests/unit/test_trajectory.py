@@ -217,6 +217,19 @@ def test_perturbations_that_keep_the_constraints_never_lower_the_cost() -> None:
 # ----- the paper mission --------------------------------------------------------------------
 
 
+def test_paper_trajectory_passes_the_missions_waypoints_and_yaws_in_its_duration() -> None:
+    # GIVEN the paper's reference, planned for the mission's 25 s and for 20 s
+    full, short = paper(TimeAllocation.SNAP_OPTIMAL), paper_trajectory(duration_s=20.0)
+    # THEN each passes r1..r9 with their yaws, at rest at both ends, in the time asked
+    assert (full.duration_s, short.duration_s) == pytest.approx((PAPER_MISSION.duration_s, 20.0))
+    for traj in (full, short):
+        for t, point, yaw in zip(traj.waypoint_times_s, PAPER_MISSION.waypoints_m, PAPER_MISSION.yaws_rad, strict=True):
+            sample = traj.sample(t)
+            np.testing.assert_allclose(sample.position, point, atol=1e-9)
+            assert sample.yaw_rad == pytest.approx(yaw, abs=1e-9)
+        assert traj.sample(traj.duration_s).velocity == pytest.approx((0.0, 0.0, 0.0), abs=1e-9)
+
+
 # The docs/paper.md table: peak speed m/s, accel m/s^2, thrust/weight, tilt deg (None: "infeasible").
 PAPER_TABLE = {
     TimeAllocation.PROPORTIONAL: (13.0, 8.2, 1.65, 54.5),
