@@ -1,7 +1,7 @@
 """Small fixed-size vectors and matrices whose entries are floats or (N,) arrays.
 
-Plain tuples of components beat numpy for 3-vectors by an order of magnitude (docs/field-notes.md) and
-the same code runs on batches when the components are arrays.
+Plain tuples of components beat numpy for 3-vectors by an order of magnitude (docs/field-notes.md
+"Cost of a control step in Python") and the same code runs on batches when the components are arrays.
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ state, no viewer spawned) and saves to a file, which needs no network. Checked o
 opening a recording in it (or point XDG_CONFIG_HOME at a temporary directory).
 
 Cost: ``send_columns`` is about 0.17 us per scalar against 34 us for one ``log`` call
-(docs/field-notes.md); nothing here logs per sample in a loop.
+(docs/field-notes.md "Rerun"); nothing here logs per sample in a loop.
 """
 
 from __future__ import annotations
