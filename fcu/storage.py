@@ -16,7 +16,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from fcu.core.mission_protocol import MissionItem
+from fcu.mavlink.mission_protocol import MissionItem
 
 
 class StoreError(ValueError):

@@ -22,13 +22,13 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 from fcu.core.controllers import make_controller
+from fcu.core.land_detector import LandDetectorState, detect_landed
 from fcu.core.loop import ControlLoop, Reference
 from fcu.core.mission import Mission, PathSettings
 from fcu.core.mixer import Mixer
 from fcu.core.modes import (
     CommandResult,
     Conditions,
-    LandDetectorState,
     LinkLossAction,
     Mode,
     ModeChanged,
@@ -36,7 +36,6 @@ from fcu.core.modes import (
     Request,
     SupervisorSettings,
     SupervisorState,
-    detect_landed,
     initial_state,
     next_state,
 )

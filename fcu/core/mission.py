@@ -1,7 +1,7 @@
 """A mission as the autopilot flies it: typed legs in the local ENU frame, and the path through them.
 
-Pure: no MAVLink, no clock. The MAVLink edge (``fcu.mavlink.mission_items``) parses the stored
-MISSION_ITEM(_INT)s into a :class:`Mission`; the navigator resolves it against home and the
+Pure: no MAVLink, no clock. The MAVLink edge parses the stored mission items into a
+:class:`Mission` (and says which item kinds it accepts); the navigator resolves it against home and the
 vehicle's position when the mission starts (:func:`plan_path`) and flies the path.
 
 Frames and units: ENU [m], yaw [rad] counter-clockwise from east, speeds [m/s], times [s].
@@ -22,10 +22,10 @@ from quadrotor.vec import Vec3
 
 
 class LegKind(Enum):
-    WAYPOINT = "WAYPOINT"  # MAV_CMD_NAV_WAYPOINT (16)
-    TAKEOFF = "TAKEOFF"  # MAV_CMD_NAV_TAKEOFF (22): climb straight up to the leg's altitude
-    LAND = "LAND"  # MAV_CMD_NAV_LAND (21): fly above the point (or stay), then the LAND mode descends
-    RETURN = "RETURN"  # MAV_CMD_NAV_RETURN_TO_LAUNCH (20): the RTL mode takes over
+    WAYPOINT = "WAYPOINT"  # fly to the point (and hold there, if the leg says so)
+    TAKEOFF = "TAKEOFF"  # climb straight up to the leg's altitude
+    LAND = "LAND"  # fly above the point (or stay), then the LAND mode descends
+    RETURN = "RETURN"  # the RTL mode takes over
 
 
 @dataclass(frozen=True)

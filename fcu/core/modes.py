@@ -1,59 +1,54 @@
 """Flight modes and arming as a pure supervisor (Crazyflie's ``supervisor.c``; PX4 commander/navigator modes).
 
-No sockets, clocks, pymavlink or logging. The node calls, once per tick, with the vehicle time ``now_s`` [s]::
+No sockets, clocks, wire formats or logging. The node calls, once per tick, with the vehicle time ``now_s`` [s]::
 
     step = next_state(state, conditions, now_s, requests, settings)
 
-``requests`` are the commands decoded by the MAVLink edge since the last tick (COMMAND_LONG / COMMAND_INT
--> ``Arm``, ``Disarm``, ``Takeoff``, ``Land``, ``ReturnToLaunch``, ``StartMission``, ``SetMode``, ``Hold``).
-They are handled in order against the tick's ``Conditions``, then the conditions advance the mode
-(``tick``). ``step.replies`` holds one ``Reply`` per request (``CommandResult`` = MAV_RESULT for the
-COMMAND_ACK, ``reason`` for a STATUSTEXT); ``step.events`` the ``ModeChanged`` values.
+``requests`` are what the ground station asked for since the last tick, decoded by the MAVLink edge
+(``Arm``, ``Disarm``, ``Takeoff``, ``Land``, ``ReturnToLaunch``, ``StartMission``, ``SetMode``, ``Hold``,
+``GoTo``). They are handled in order against the tick's ``Conditions``, then the conditions advance the
+mode (``tick``). ``step.replies`` holds one ``Reply`` per request (a ``CommandResult`` and a ``reason`` a
+person can read); ``step.events`` the ``ModeChanged`` values. The edge turns these into its protocol's
+acknowledgements, mode numbers and texts.
 
 Every (mode, request type) pair has an entry in ``TRANSITIONS`` and every mode one in ``TICKS``, so the
 tables can be tested exhaustively.
 
-Modes (``Mode``) and their PX4 HEARTBEAT custom mode:
+Modes (``Mode``), as PX4 would name them (the edge announces them as those PX4 modes):
 
 ==========  ==============================  ============================================
-Mode        meaning                         PX4 (main, sub) = HEARTBEAT custom_mode
+Mode        meaning                         PX4 mode
 ==========  ==============================  ============================================
-DISARMED    landed, motors off              AUTO.READY (4, 1), SAFETY_ARMED flag clear
-IDLE        armed on the ground, idle       AUTO.READY (4, 1), SAFETY_ARMED flag set
-TAKEOFF     climb to the takeoff altitude   AUTO.TAKEOFF (4, 2)
-MISSION     fly the uploaded mission        AUTO.MISSION (4, 4)
-HOLD        hold position (loiter)          AUTO.LOITER (4, 3); POSCTL (3, -) decodes here
-LAND        descend and land in place       AUTO.LAND (4, 6)
-RTL         climb, return home, land        AUTO.RTL (4, 5)
+DISARMED    landed, motors off              AUTO.READY, disarmed
+IDLE        armed on the ground, idle       AUTO.READY, armed
+TAKEOFF     climb to the takeoff altitude   AUTO.TAKEOFF
+MISSION     fly the uploaded mission        AUTO.MISSION
+HOLD        hold position (loiter)          AUTO.LOITER (a POSCTL request also holds)
+LAND        descend and land in place       AUTO.LAND
+RTL         climb, return home, land        AUTO.RTL
 ==========  ==============================  ============================================
-
-PX4 packs ``custom_mode = (main_mode << 16) | (sub_mode << 24)`` (``px4_custom_mode.h``: a union of
-``uint16 reserved, uint8 main_mode, uint8 sub_mode`` over a little-endian ``uint32``). DO_SET_MODE carries
-param1 = base mode (``MAV_MODE_FLAG_CUSTOM_MODE_ENABLED`` = 1, MAVSDK also sets SAFETY_ARMED when armed),
-param2 = main mode, param3 = sub mode: MAVSDK sends (1, 4, 4) for AUTO.MISSION (``start_mission``) and
-(1, 4, 3) for AUTO.LOITER (``pause_mission`` / ``hold``). Use
-``mode_from_px4(base, px4_custom_mode_from_parts(param2, param3))`` and send ``SetMode(mode)``; ``None``
-(MANUAL, ALTCTL, OFFBOARD, ...) is answered UNSUPPORTED by the edge.
 
 Rules (PX4 behaviour unless noted):
 - Arm: pre-arm checks, each with its own reason: state estimate valid (fresh, finite), on the ground.
   A failure is TEMPORARILY_REJECTED (PX4 answers arming denials so). Arming when armed is ACCEPTED
-  (idempotent: a retried COMMAND_LONG after a lost ACK must not fail). Arming sets home to the position.
-- Disarm: on the ground ACCEPTED; in the air DENIED ("in air") unless ``force`` (MAVLink param2 21196).
+  (idempotent: a retried command after a lost acknowledgement must not fail). Arming sets home to the
+  position.
+- Disarm: on the ground ACCEPTED; in the air DENIED ("in air") unless ``force`` (PX4's force flag).
 - Takeoff: needs armed, on the ground (IDLE) or in HOLD (or TAKEOFF: new target). Altitude [m] above home
-  from the request (the edge converts PX4's AMSL param7), ``None``/NaN -> ``takeoff_alt_m``
+  from the request (the edge converts PX4's AMSL altitude), ``None``/NaN -> ``takeoff_alt_m``
   (MIS_TAKEOFF_ALT, 2.5 m). Complete at ``target - altitude_acceptance_m`` -> HOLD at the target (PX4 loiters).
 - StartMission / SetMode(MISSION): needs armed and a mission (count > 0), from the ground or the air.
   From the ground the mission flyer starts the first segment at the current position, so a mission
-  without NAV_TAKEOFF takes off along its first segment. Mission finished -> what the caller says the
+  without a takeoff item takes off along its first segment. Mission finished -> what the caller says the
   last item asks for (``Conditions.mission_end``): HOLD (default, PX4 loiters), LAND or RTL. A mission
   cleared in flight -> HOLD.
-- Land -> LAND; landing detected (``Conditions.on_ground``, see ``detect_landed``) -> IDLE, then
-  auto-disarm after ``disarm_land_delay_s`` (COM_DISARM_LAND, 2 s) on the ground; after arming without a
-  takeoff after ``disarm_preflight_s`` (COM_DISARM_PRFLT, 10 s). A negative or ``None`` delay disables it.
+- Land -> LAND; landing detected (``Conditions.on_ground``, see :mod:`fcu.core.land_detector`) -> IDLE,
+  then auto-disarm after ``disarm_land_delay_s`` (COM_DISARM_LAND, 2 s) on the ground; after arming
+  without a takeoff after ``disarm_preflight_s`` (COM_DISARM_PRFLT, 10 s). A negative or ``None`` delay
+  disables it.
 - RTL: CLIMB to ``home z + rtl_return_alt_m`` if lower (else keep the altitude), RETURN above home,
   then LAND at home (mode stays RTL, as PX4 reports AUTO.RTL until landed), landed -> IDLE.
-- GoTo (DO_REPOSITION): in the air -> HOLD at the given point (flown to); on the ground DENIED.
+- GoTo (reposition): in the air -> HOLD at the given point (flown to); on the ground DENIED.
 - Hold / SetMode(HOLD): hold the current position; on the ground (e.g. a takeoff not yet lifted off) -> IDLE.
 - Failsafe: state estimate not valid in TAKEOFF / MISSION / HOLD / RTL -> LAND with a reason; commands
   that need a position (takeoff, mission, hold, RTL) are TEMPORARILY_REJECTED meanwhile; Land never is.
@@ -69,7 +64,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from enum import Enum, IntEnum
+from enum import Enum
 
 Vec3 = tuple[float, float, float]
 
@@ -87,24 +82,22 @@ class Mode(Enum):
 AIRBORNE_MODES = frozenset({Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.LAND, Mode.RTL})
 
 
-class CommandResult(IntEnum):
-    """MAV_RESULT (the values of COMMAND_ACK.result)."""
+class CommandResult(Enum):
+    """How the supervisor answered a request (the edge acknowledges it in its protocol's terms)."""
 
-    ACCEPTED = 0
-    TEMPORARILY_REJECTED = 1
-    DENIED = 2
-    UNSUPPORTED = 3
-    FAILED = 4
+    ACCEPTED = "accepted"  # done, or already so (requests are idempotent)
+    TEMPORARILY_REJECTED = "temporarily rejected"  # not now (no valid state estimate, pre-arm checks): retry later
+    DENIED = "denied"  # not in this mode or with these values
+    UNSUPPORTED = "unsupported"  # never (e.g. a mode that is only entered by arming or disarming)
 
 
-class LandedState(IntEnum):
-    """MAV_LANDED_STATE (EXTENDED_SYS_STATE.landed_state)."""
+class LandedState(Enum):
+    """Where the vehicle is in its flight, as a ground station shows it."""
 
-    UNDEFINED = 0
-    ON_GROUND = 1
-    IN_AIR = 2
-    TAKEOFF = 3
-    LANDING = 4
+    ON_GROUND = "on ground"
+    IN_AIR = "in air"
+    TAKEOFF = "taking off"
+    LANDING = "landing"
 
 
 class RtlPhase(Enum):
@@ -128,53 +121,53 @@ class MissionEnd(Enum):
 
 @dataclass(frozen=True)
 class Arm:
-    """MAV_CMD_COMPONENT_ARM_DISARM (400), param1 = 1."""
+    """Arm the motors (after the pre-arm checks)."""
 
 
 @dataclass(frozen=True)
 class Disarm:
-    """MAV_CMD_COMPONENT_ARM_DISARM (400), param1 = 0; ``force`` when param2 = 21196."""
+    """Disarm the motors; ``force``: even in the air."""
 
     force: bool = False
 
 
 @dataclass(frozen=True)
 class Takeoff:
-    """MAV_CMD_NAV_TAKEOFF (22). ``altitude_m`` [m] above home; ``None`` or NaN -> settings.takeoff_alt_m."""
+    """Take off where the vehicle is. ``altitude_m`` [m] above home; ``None`` or NaN -> settings.takeoff_alt_m."""
 
     altitude_m: float | None = None
 
 
 @dataclass(frozen=True)
 class Land:
-    """MAV_CMD_NAV_LAND (21)."""
+    """Land where the vehicle is."""
 
 
 @dataclass(frozen=True)
 class ReturnToLaunch:
-    """MAV_CMD_NAV_RETURN_TO_LAUNCH (20)."""
+    """Return to home and land there."""
 
 
 @dataclass(frozen=True)
 class StartMission:
-    """MAV_CMD_MISSION_START (300)."""
+    """Fly the stored mission (from its current item)."""
 
 
 @dataclass(frozen=True)
 class SetMode:
-    """MAV_CMD_DO_SET_MODE (176), decoded with ``mode_from_px4``."""
+    """Switch to ``mode`` (a ground station's mode change); the same as the request of that meaning."""
 
     mode: Mode
 
 
 @dataclass(frozen=True)
 class Hold:
-    """Hold position (MAV_CMD_DO_PAUSE_CONTINUE (193) param1 = 0; DO_SET_MODE AUTO.LOITER is ``SetMode``)."""
+    """Hold position (pause a mission; a mode change to HOLD is ``SetMode``)."""
 
 
 @dataclass(frozen=True)
 class GoTo:
-    """MAV_CMD_DO_REPOSITION (192): fly to ``position_m`` (ENU [m]) and hold there, as PX4's LOITER does.
+    """Reposition: fly to ``position_m`` (ENU [m]) and hold there, as PX4's LOITER does.
     ``yaw_rad`` [rad, ENU] to face there; ``None`` keeps the heading."""
 
     position_m: Vec3
@@ -190,7 +183,7 @@ class Conditions:
     """What the node knows at this tick.
 
     position_m, velocity_mps: vehicle state, ENU [m], [m/s].
-    on_ground: the land detector's verdict (``detect_landed``).
+    on_ground: the land detector's verdict (:func:`fcu.core.land_detector.detect_landed`).
     state_valid: the state estimate is fresh and finite; position and velocity are meaningless otherwise.
     mission_count: items in the stored mission; mission_finished: the mission flyer passed the last item;
     mission_end: what that last item asks for.
@@ -739,133 +732,9 @@ def next_state(
 
 
 def landed_state(state: SupervisorState) -> LandedState:
-    """EXTENDED_SYS_STATE.landed_state for the supervisor state."""
+    """Where the vehicle is in its flight, from the supervisor state (what a ground station shows)."""
     if state.mode is Mode.TAKEOFF:
         return LandedState.TAKEOFF
     if state.mode is Mode.LAND or (state.mode is Mode.RTL and state.rtl_phase is RtlPhase.LAND):
         return LandedState.LANDING
     return LandedState.ON_GROUND if state.landed else LandedState.IN_AIR
-
-
-# ---------------------------------------------------------------------------------------------------------
-# Landing detection (pure; a much simplified PX4 MulticopterLandDetector)
-# ---------------------------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class LandDetectorSettings:
-    max_speed_mps: float = 0.5  # [m/s] |v| below this (PX4 LNDMC_Z_VEL_MAX 0.5 m/s)
-    low_thrust_fraction: float = 0.3  # collective thrust below this fraction of hover thrust
-    trigger_time_s: float = 1.0  # [s] both held this long -> landed
-
-
-@dataclass(frozen=True)
-class LandDetectorState:
-    landed: bool = True
-    candidate_since_s: float | None = None  # vehicle time [s] the "slow and low thrust" condition began
-
-
-def detect_landed(
-    prev: LandDetectorState,
-    now_s: float,
-    *,
-    on_ground: bool,
-    velocity_mps: Vec3,
-    thrust_fraction_of_hover: float,
-    settings: LandDetectorSettings = LandDetectorSettings(),
-) -> LandDetectorState:
-    """Landed when ``on_ground`` (contact reported by the model), or when the speed |v| [m/s] stays below
-    ``max_speed_mps`` and the thrust below ``low_thrust_fraction`` of hover for ``trigger_time_s`` of
-    vehicle time (a vehicle sitting on the ground needs no thrust and does not move). Otherwise in air.
-    Non-finite inputs count as "not a landing candidate"."""
-    speed = math.sqrt(sum(v * v for v in velocity_mps))
-    candidate = speed < settings.max_speed_mps and thrust_fraction_of_hover < settings.low_thrust_fraction
-    since = (prev.candidate_since_s if prev.candidate_since_s is not None else now_s) if candidate else None
-    landed = on_ground or (since is not None and now_s - since >= settings.trigger_time_s)
-    return LandDetectorState(landed=landed, candidate_since_s=since)
-
-
-# ---------------------------------------------------------------------------------------------------------
-# PX4 custom modes (HEARTBEAT.custom_mode, DO_SET_MODE)
-# ---------------------------------------------------------------------------------------------------------
-
-
-class Px4MainMode(IntEnum):
-    MANUAL = 1
-    ALTCTL = 2
-    POSCTL = 3
-    AUTO = 4
-    ACRO = 5
-    OFFBOARD = 6
-    STABILIZED = 7
-
-
-class Px4AutoSubMode(IntEnum):
-    READY = 1
-    TAKEOFF = 2
-    LOITER = 3
-    MISSION = 4
-    RTL = 5
-    LAND = 6
-
-
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-MAV_MODE_FLAG_AUTO_ENABLED = 4
-MAV_MODE_FLAG_GUIDED_ENABLED = 8
-MAV_MODE_FLAG_STABILIZE_ENABLED = 16
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-
-_PX4_AUTO_SUB: dict[Mode, Px4AutoSubMode] = {
-    Mode.DISARMED: Px4AutoSubMode.READY,
-    Mode.IDLE: Px4AutoSubMode.READY,
-    Mode.TAKEOFF: Px4AutoSubMode.TAKEOFF,
-    Mode.MISSION: Px4AutoSubMode.MISSION,
-    Mode.HOLD: Px4AutoSubMode.LOITER,
-    Mode.LAND: Px4AutoSubMode.LAND,
-    Mode.RTL: Px4AutoSubMode.RTL,
-}
-
-
-def px4_custom_mode_from_parts(main_mode: int, sub_mode: int = 0) -> int:
-    """PX4 ``custom_mode = (main << 16) | (sub << 24)``; DO_SET_MODE param2, param3 -> custom_mode."""
-    return ((int(main_mode) & 0xFF) << 16) | ((int(sub_mode) & 0xFF) << 24)
-
-
-def px4_mode_parts(custom_mode: int) -> tuple[int, int]:
-    """(main_mode, sub_mode) of a PX4 custom_mode."""
-    return (int(custom_mode) >> 16) & 0xFF, (int(custom_mode) >> 24) & 0xFF
-
-
-def px4_custom_mode(mode: Mode) -> int:
-    """HEARTBEAT.custom_mode for ``mode`` (all are PX4 AUTO sub modes, see the module table)."""
-    return px4_custom_mode_from_parts(Px4MainMode.AUTO, _PX4_AUTO_SUB[mode])
-
-
-def px4_base_mode(mode: Mode) -> int:
-    """HEARTBEAT.base_mode as PX4 sets it for an AUTO mode, with SAFETY_ARMED when armed."""
-    flags = (
-        MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        | MAV_MODE_FLAG_AUTO_ENABLED
-        | MAV_MODE_FLAG_GUIDED_ENABLED
-        | MAV_MODE_FLAG_STABILIZE_ENABLED
-    )
-    return flags | (MAV_MODE_FLAG_SAFETY_ARMED if mode is not Mode.DISARMED else 0)
-
-
-def mode_from_px4(base_mode: int, custom_mode: int) -> Mode | None:
-    """The ``Mode`` a PX4 (base_mode, custom_mode) names; ``None`` if not a custom mode or not one of ours.
-
-    AUTO.READY is DISARMED or IDLE after the SAFETY_ARMED flag; POSCTL (any sub mode) is HOLD."""
-    if not int(base_mode) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-        return None
-    main, sub = px4_mode_parts(custom_mode)
-    if main == Px4MainMode.POSCTL:
-        return Mode.HOLD
-    if main != Px4MainMode.AUTO:
-        return None
-    if sub == Px4AutoSubMode.READY:
-        return Mode.IDLE if int(base_mode) & MAV_MODE_FLAG_SAFETY_ARMED else Mode.DISARMED
-    for mode, px4_sub in _PX4_AUTO_SUB.items():
-        if px4_sub == sub and mode not in (Mode.DISARMED, Mode.IDLE):
-            return mode
-    return None

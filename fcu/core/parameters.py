@@ -1,6 +1,6 @@
 """The autopilot's typed parameter table: what PARAM_REQUEST_LIST / PARAM_READ / PARAM_SET serve.
 
-Pure: no file I/O, no clock, no pymavlink. The MAVLink edge turns PARAM_SET into
+Pure: no file I/O, no clock, no wire format. The MAVLink edge turns PARAM_SET into
 :meth:`ParameterTable.set` and answers with PARAM_VALUE (``index_of``, ``len``) and, when a set is
 refused, a STATUSTEXT carrying :attr:`SetResult.reason`; :mod:`fcu.param_store` saves and loads
 :meth:`ParameterTable.snapshot`.
@@ -38,11 +38,11 @@ MAX_NAME_LENGTH = 16  # MAVLink param_id: char[16], no terminator when full
 _NAME_RE = re.compile(r"^[A-Z][A-Z0-9_]*$")
 
 
-class ParamType(enum.IntEnum):
-    """MAV_PARAM_TYPE values used by this table."""
+class ParamType(enum.Enum):
+    """The types of this table's values (the MAVLink edge announces them as PX4 does: INT32, REAL32)."""
 
-    INT32 = 6
-    REAL32 = 9
+    INT32 = "int32"
+    REAL32 = "real32"
 
 
 def to_float32(value: float) -> float:
@@ -55,7 +55,7 @@ def to_float32(value: float) -> float:
 
 @dataclass(frozen=True, kw_only=True)
 class ParamSpec:
-    """One parameter: its name, MAVLink type, default, inclusive range [low, high] and unit.
+    """One parameter: its name, type, default, inclusive range [low, high] and unit.
 
     ``choices`` labels the values 0..n-1 of an enumerated INT32 parameter. ``on_ground_only``
     parameters are refused while in the air; ``to_vehicle`` parameters are forwarded to the
@@ -153,7 +153,7 @@ def _other_specs() -> list[ParamSpec]:
     R, I = ParamType.REAL32, ParamType.INT32
     return [
         ParamSpec(name="MIS_TAKEOFF_ALT", type=R, default=2.5, low=0.5, high=100.0, unit="m",
-                  description="Takeoff altitude above home (also MAV_CMD_NAV_TAKEOFF with NaN altitude)"),
+                  description="Takeoff altitude above home (also a takeoff command without an altitude)"),
         ParamSpec(name="MPC_XY_CRUISE", type=R, default=5.0, low=0.5, high=20.0, unit="m/s",
                   description="Horizontal cruise speed between mission items"),
         ParamSpec(name="MIS_DURATION", type=R, default=25.0, low=0.0, high=3600.0, unit="s",

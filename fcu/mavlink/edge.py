@@ -27,7 +27,6 @@ from typing import Any, NamedTuple
 from pymavlink.dialects.v20 import common as mavlink
 
 from fcu import storage
-from fcu.core import mission_protocol as mp
 from fcu.core.autopilot import Autopilot, TickResult
 from fcu.core.modes import (
     Arm,
@@ -44,29 +43,32 @@ from fcu.core.modes import (
     StartMission,
     Takeoff,
     landed_state,
-    mode_from_px4,
-    px4_custom_mode_from_parts,
 )
 from fcu.core.navigator import ItemMissed, ItemReached, MissionProgress, MissionTracking
+from fcu.mavlink import mission_protocol as mp
 from fcu.mavlink import signing
 from fcu.mavlink.link import UdpLinks
 from fcu.mavlink.missions import MissionService
+from fcu.mavlink.mode_codec import MAV_RESULTS, mode_from_px4
 from fcu.mavlink.parameters import ParameterService
 from fcu.mavlink.telemetry import Builders, StreamTable, VehicleView
+from fcu.mavlink.vocabulary import (
+    FORCE_ARM_DISARM_MAGIC,
+    GLOBAL_RELATIVE_ALT_FRAMES,
+    STATUSTEXT_TEXT_LEN,
+    MavResult,
+    Px4Mode,
+)
 from quadrotor.geodesy import GeoPoint, LocalFrame, yaw_enu_from_heading_ned_rad
 from quadrotor.state import VehicleState, at_rest
 
 log = logging.getLogger("fcu.mavlink")
 
-STATUSTEXT_CHARS = 50
-FORCE_DISARM_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: disarm even in the air
 SIGNING_SAVE_PERIOD_S = 10.0  # wall time between saves of the newest signing timestamp (and one at exit)
 MAX_MESSAGES_PER_TICK = 32  # inbound work per tick is bounded (a flood waits in the link's queue)
 MAX_MESSAGES_BETWEEN_TICKS = 8  # per wake-up between ticks
 INPUT_BUDGET_S = 0.0003  # CPU time for MAVLink input per tick or wake-up: a flood costs the loop this much
 REPEAT_WINDOW_S = 1.0  # the same STATUSTEXT is sent at most once per this much wall time
-GLOBAL_AMSL_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT})
-GLOBAL_RELATIVE_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
 
 
 MISSION_STATES = {
@@ -146,7 +148,7 @@ class MavlinkEdge:
             "MISSION_SET_CURRENT": self.missions.on_set_current,
             "SETUP_SIGNING": self._on_setup_signing,
         }
-        self._commands: dict[int, Callable[[Command, float], CommandResult | None]] = {
+        self._commands: dict[int, Callable[[Command, float], MavResult | None]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
             mavlink.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
             mavlink.MAV_CMD_NAV_LAND: lambda c, t: self._queue(c, Land()),
@@ -203,8 +205,8 @@ class MavlinkEdge:
         self._now_s = now_s
         pending, self._pending = self._pending, []
         for (command, _), reply in zip(pending, result.replies):
-            self._ack(command, reply.result)
-            if reply.result != CommandResult.ACCEPTED:
+            self._ack(command, MAV_RESULTS[reply.result])
+            if reply.result is not CommandResult.ACCEPTED:
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, reply.reason)
         mode_changed = False
         for event in result.events:
@@ -286,7 +288,7 @@ class MavlinkEdge:
     def reject_requests(self, reason: str) -> None:
         """No vehicle state to tick the autopilot with: every queued request is answered at once."""
         for command, _ in self._pending:
-            self._ack(command, CommandResult.TEMPORARILY_REJECTED)
+            self._ack(command, MavResult.TEMPORARILY_REJECTED)
         if self._pending:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, reason)
         self._pending = []
@@ -310,12 +312,12 @@ class MavlinkEdge:
         if self.text_sink is not None:
             self.text_sink(self._now_s, severity, text)
         data = text.encode("ascii", "replace")
-        if len(data) <= STATUSTEXT_CHARS:
+        if len(data) <= STATUSTEXT_TEXT_LEN:
             self.links.send(mavlink.MAVLink_statustext_message(severity, data))
             return
         self._statustext_id = self._statustext_id % 65535 + 1
-        for chunk_seq, start in enumerate(range(0, len(data), STATUSTEXT_CHARS)):
-            chunk = data[start:start + STATUSTEXT_CHARS]
+        for chunk_seq, start in enumerate(range(0, len(data), STATUSTEXT_TEXT_LEN)):
+            chunk = data[start:start + STATUSTEXT_TEXT_LEN]
             self.links.send(mavlink.MAVLink_statustext_message(severity, chunk, self._statustext_id, chunk_seq))
 
     def _on_event(self, event: Any) -> None:
@@ -378,31 +380,31 @@ class MavlinkEdge:
         handler = self._commands.get(command.command)
         if handler is None:
             self.stats.unsupported_commands += 1
-            self._ack(command, CommandResult.UNSUPPORTED)
+            self._ack(command, MavResult.UNSUPPORTED)
             self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Command {command.command} not supported")
             return
         result = handler(command, now_s)
         if result is not None:  # None: queued for the autopilot, acknowledged with its reply
             self._ack(command, result)
 
-    def _ack(self, command: Command, result: CommandResult) -> None:
+    def _ack(self, command: Command, result: MavResult) -> None:
         self.links.send(mavlink.MAVLink_command_ack_message(command.command, int(result), 0, 0, command.sender.system,
                                                             command.sender.component))
 
     def _queue(self, command: Command, request: Request) -> None:
         self._pending.append((command, request))
 
-    def _refuse(self, command: Command, result: CommandResult, reason: str) -> CommandResult:
+    def _refuse(self, command: Command, result: MavResult, reason: str) -> MavResult:
         self.statustext(mavlink.MAV_SEVERITY_WARNING, reason)
         return result
 
-    def _cmd_arm_disarm(self, c: Command, now_s: float) -> CommandResult | None:
+    def _cmd_arm_disarm(self, c: Command, now_s: float) -> MavResult | None:
         arm = c.params[0]
         if arm == 1.0:
             return self._queue(c, Arm())
         if arm == 0.0:
-            return self._queue(c, Disarm(force=c.params[1] == FORCE_DISARM_MAGIC))
-        return self._refuse(c, CommandResult.DENIED, f"Arm/disarm: param1 must be 0 or 1, got {arm!r}")
+            return self._queue(c, Disarm(force=c.params[1] == FORCE_ARM_DISARM_MAGIC))
+        return self._refuse(c, MavResult.DENIED, f"Arm/disarm: param1 must be 0 or 1, got {arm!r}")
 
     def _home_amsl_m(self) -> float:
         return self.frame.geodetic_from_enu(tuple(self.autopilot.supervisor.home_m)).alt_amsl_m
@@ -411,33 +413,33 @@ class MavlinkEdge:
         """A command's altitude: AMSL for COMMAND_LONG and global frames, relative in relative frames."""
         if not math.isfinite(value):
             return None
-        if c.frame in GLOBAL_RELATIVE_FRAMES:
+        if c.frame in GLOBAL_RELATIVE_ALT_FRAMES:
             return value
         return value - self._home_amsl_m()
 
-    def _cmd_takeoff(self, c: Command, now_s: float) -> CommandResult | None:
+    def _cmd_takeoff(self, c: Command, now_s: float) -> MavResult | None:
         return self._queue(c, Takeoff(self._altitude_above_home_m(c, c.z)))
 
-    def _cmd_mission_start(self, c: Command, now_s: float) -> CommandResult | None:
+    def _cmd_mission_start(self, c: Command, now_s: float) -> MavResult | None:
         first = c.params[0]
         if math.isfinite(first) and first > 0:
             if not self.missions.set_current(now_s, int(first)):
-                return self._refuse(c, CommandResult.DENIED, f"Mission start: no item {int(first)}")
+                return self._refuse(c, MavResult.DENIED, f"Mission start: no item {int(first)}")
         return self._queue(c, StartMission())
 
-    def _cmd_set_mode(self, c: Command, now_s: float) -> CommandResult | None:
+    def _cmd_set_mode(self, c: Command, now_s: float) -> MavResult | None:
         base, main, sub = c.params[0], c.params[1], c.params[2]
         if not all(math.isfinite(v) for v in (base, main, sub)):
-            return self._refuse(c, CommandResult.DENIED, "Mode change: mode not finite")
-        mode = mode_from_px4(int(base), px4_custom_mode_from_parts(int(main), int(sub)))
+            return self._refuse(c, MavResult.DENIED, "Mode change: mode not finite")
+        mode = mode_from_px4(int(base), Px4Mode(int(main), int(sub)))
         if mode is None:
-            return self._refuse(c, CommandResult.UNSUPPORTED, f"Mode {int(main)}.{int(sub)} not supported")
+            return self._refuse(c, MavResult.UNSUPPORTED, f"Mode {int(main)}.{int(sub)} not supported")
         return self._queue(c, SetMode(mode))
 
-    def _cmd_pause_continue(self, c: Command, now_s: float) -> CommandResult | None:
+    def _cmd_pause_continue(self, c: Command, now_s: float) -> MavResult | None:
         return self._queue(c, StartMission() if c.params[0] == 1.0 else Hold())
 
-    def _cmd_reposition(self, c: Command, now_s: float) -> CommandResult | None:
+    def _cmd_reposition(self, c: Command, now_s: float) -> MavResult | None:
         here = self.autopilot.supervisor.target_position_m or (0.0, 0.0, 0.0)
         position = self._view.state.position_m if self._view is not None else here
         if c.frame is None:
@@ -447,7 +449,7 @@ class MavlinkEdge:
         east, north = position[0], position[1]
         if math.isfinite(lat) and math.isfinite(lon) and not (lat == 0 and lon == 0):
             if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-                return self._refuse(c, CommandResult.DENIED, "Reposition: latitude/longitude out of range")
+                return self._refuse(c, MavResult.DENIED, "Reposition: latitude/longitude out of range")
             east, north, _ = self.frame.enu_from_geodetic(GeoPoint(lat, lon, self.frame.origin.alt_amsl_m))
         altitude = self._altitude_above_home_m(c, c.z)
         up = position[2] if altitude is None else self.autopilot.supervisor.home_m[2] + altitude
@@ -456,42 +458,42 @@ class MavlinkEdge:
         return self._queue(c, GoTo((east, north, up), yaw))
 
 
-    def _cmd_set_mission_current(self, c: Command, now_s: float) -> CommandResult:
+    def _cmd_set_mission_current(self, c: Command, now_s: float) -> MavResult:
         seq = c.params[0]
         if not math.isfinite(seq) or not self.missions.set_current(now_s, int(seq)):
-            return CommandResult.DENIED
-        return CommandResult.ACCEPTED
+            return MavResult.DENIED
+        return MavResult.ACCEPTED
 
-    def _cmd_set_message_interval(self, c: Command, now_s: float) -> CommandResult:
+    def _cmd_set_message_interval(self, c: Command, now_s: float) -> MavResult:
         message_id, interval_us = c.params[0], c.params[1]
         if not (math.isfinite(message_id) and self.streams.knows(int(message_id))):
-            return CommandResult.UNSUPPORTED
-        return CommandResult.ACCEPTED if self.streams.set_interval(int(message_id), interval_us) else CommandResult.DENIED
+            return MavResult.UNSUPPORTED
+        return MavResult.ACCEPTED if self.streams.set_interval(int(message_id), interval_us) else MavResult.DENIED
 
-    def _cmd_request_message(self, c: Command, now_s: float) -> CommandResult | None:
+    def _cmd_request_message(self, c: Command, now_s: float) -> MavResult | None:
         message_id = int(c.params[0]) if math.isfinite(c.params[0]) else -1
         if not self._can_send_once(message_id):
-            return CommandResult.UNSUPPORTED
-        self._ack(c, CommandResult.ACCEPTED)  # PX4 acknowledges first, then sends
+            return MavResult.UNSUPPORTED
+        self._ack(c, MavResult.ACCEPTED)  # PX4 acknowledges first, then sends
         self._send_once(message_id)
         return None
 
-    def _cmd_request_capabilities(self, c: Command, now_s: float) -> CommandResult:
+    def _cmd_request_capabilities(self, c: Command, now_s: float) -> MavResult:
         self._send_once(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
-        return CommandResult.ACCEPTED
+        return MavResult.ACCEPTED
 
-    def _cmd_get_home_position(self, c: Command, now_s: float) -> CommandResult:
-        return CommandResult.ACCEPTED if self._send_once(mavlink.MAVLINK_MSG_ID_HOME_POSITION) else \
-            CommandResult.TEMPORARILY_REJECTED
+    def _cmd_get_home_position(self, c: Command, now_s: float) -> MavResult:
+        return MavResult.ACCEPTED if self._send_once(mavlink.MAVLINK_MSG_ID_HOME_POSITION) else \
+            MavResult.TEMPORARILY_REJECTED
 
-    def _cmd_preflight_storage(self, c: Command, now_s: float) -> CommandResult:
+    def _cmd_preflight_storage(self, c: Command, now_s: float) -> MavResult:
         action = c.params[0]
         if action == 1.0:  # write: every accepted set is saved already
-            return CommandResult.ACCEPTED
+            return MavResult.ACCEPTED
         if action == 0.0:  # read back what is stored
             self.parameters.load()
-            return CommandResult.ACCEPTED
-        return CommandResult.UNSUPPORTED
+            return MavResult.ACCEPTED
+        return MavResult.UNSUPPORTED
 
     # ==== what is kept on disk ====================================================================
 

@@ -1,6 +1,6 @@
 """Stored MISSION_ITEM(_INT)s -> the typed mission in ENU (PX4's ``parse_`` converters at the MAVLink edge).
 
-Pure: no sockets, no clock. ``make_validator`` gives the mission protocol (``fcu.core.mission_protocol``)
+Pure: no sockets, no clock. ``make_validator`` gives the mission protocol (:mod:`fcu.mavlink.mission_protocol`)
 the check it runs when an upload completes; ``parse_mission`` turns the accepted items into
 :class:`fcu.core.mission.Mission` legs in the local ENU frame (yaw in ENU rad, alt-above-home kept
 relative so that the navigator resolves it against home when the mission starts).
@@ -23,8 +23,11 @@ from __future__ import annotations
 
 import math
 
+from pymavlink.dialects.v20 import common as mavlink
+
 from fcu.core.mission import LegKind, Mission, MissionLeg
-from fcu.core.mission_protocol import ItemError, MissionItem, MissionResult, Validator
+from fcu.mavlink.mission_protocol import ItemError, MissionItem, MissionResult, Validator
+from fcu.mavlink.vocabulary import GLOBAL_AMSL_FRAMES, GLOBAL_RELATIVE_ALT_FRAMES
 from quadrotor.geodesy import GeoPoint, LocalFrame, enu_from_ned, yaw_enu_from_heading_ned_rad
 from quadrotor.vec import Vec3
 
@@ -35,18 +38,8 @@ NAV_LAND = 21
 NAV_TAKEOFF = 22
 DO_CHANGE_SPEED = 178
 
-# MAV_FRAME
-FRAME_GLOBAL = 0
-FRAME_LOCAL_NED = 1
-FRAME_MISSION = 2
-FRAME_GLOBAL_RELATIVE_ALT = 3
-FRAME_LOCAL_ENU = 4
-FRAME_GLOBAL_INT = 5
-FRAME_GLOBAL_RELATIVE_ALT_INT = 6
-
-_RELATIVE_ALT_FRAMES = frozenset({FRAME_GLOBAL_RELATIVE_ALT, FRAME_GLOBAL_RELATIVE_ALT_INT})
-_GEO_FRAMES = frozenset({FRAME_GLOBAL, FRAME_GLOBAL_INT}) | _RELATIVE_ALT_FRAMES
-_POSITION_FRAMES = _GEO_FRAMES | {FRAME_LOCAL_NED, FRAME_LOCAL_ENU}
+_GEO_FRAMES = GLOBAL_AMSL_FRAMES | GLOBAL_RELATIVE_ALT_FRAMES  # terrain-relative altitude: not flown
+_POSITION_FRAMES = _GEO_FRAMES | {mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_ENU}
 _NAV_KINDS = {NAV_WAYPOINT: LegKind.WAYPOINT, NAV_TAKEOFF: LegKind.TAKEOFF, NAV_LAND: LegKind.LAND}
 _OTHER_COMMANDS = frozenset({NAV_RETURN_TO_LAUNCH, DO_CHANGE_SPEED})
 
@@ -89,7 +82,7 @@ def _item_problem(item: MissionItem, frame: LocalFrame) -> _Problem | None:
     command = item.command
     if command not in _NAV_KINDS and command not in _OTHER_COMMANDS:
         return MissionResult.UNSUPPORTED, f"unsupported command {command}"
-    frames = _POSITION_FRAMES if command in _NAV_KINDS else _POSITION_FRAMES | {FRAME_MISSION}
+    frames = _POSITION_FRAMES if command in _NAV_KINDS else _POSITION_FRAMES | {mavlink.MAV_FRAME_MISSION}
     if item.frame not in frames:
         return MissionResult.UNSUPPORTED_FRAME, f"unsupported frame {item.frame}"
     if command == NAV_RETURN_TO_LAUNCH:
@@ -131,7 +124,7 @@ def _position_problem(item: MissionItem, frame: LocalFrame) -> _Problem | None:
     distance_m = math.hypot(position[0], position[1])
     if distance_m > MAX_DISTANCE_M:
         return MissionResult.INVALID, f"too far: {distance_m / 1000.0:.3g} km from origin"
-    altitude_m = -item.z if item.frame == FRAME_LOCAL_NED else item.z
+    altitude_m = -item.z if item.frame == mavlink.MAV_FRAME_LOCAL_NED else item.z
     if altitude_m < MIN_ALTITUDE_M:
         return MissionResult.INVALID, f"altitude below {MIN_ALTITUDE_M:g} m"
     if altitude_m > MAX_ALTITUDE_M:
@@ -148,13 +141,13 @@ def _is_here(item: MissionItem) -> bool:
 def _position_enu(item: MissionItem, frame: LocalFrame) -> tuple[Vec3, bool]:
     """ENU [m] of a position item (legacy float form; "here": the origin's x, y) and whether z is above home."""
     x, y, z = item.x, item.y, item.z
-    if item.frame == FRAME_LOCAL_NED:
+    if item.frame == mavlink.MAV_FRAME_LOCAL_NED:
         return enu_from_ned((x, y, z)), False
-    if item.frame == FRAME_LOCAL_ENU:
+    if item.frame == mavlink.MAV_FRAME_LOCAL_ENU:
         return Vec3(x, y, z), False
     origin = frame.origin
     lat_deg, lon_deg = (origin.lat_deg, origin.lon_deg) if _is_here(item) else (x, y)
-    if item.frame in _RELATIVE_ALT_FRAMES:
+    if item.frame in GLOBAL_RELATIVE_ALT_FRAMES:
         east, north, _ = frame.enu_from_geodetic(GeoPoint(lat_deg, lon_deg, origin.alt_amsl_m))
         return Vec3(east, north, z), True
     return frame.enu_from_geodetic(GeoPoint(lat_deg, lon_deg, z)), False

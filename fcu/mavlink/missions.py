@@ -1,6 +1,6 @@
 """The mission service of the MAVLink edge (PX4's MavlinkMissionManager): MISSION_* over the protocol machine.
 
-Decodes the MISSION_* messages into calls of the pure :class:`~fcu.core.mission_protocol.MissionProtocol`
+Decodes the MISSION_* messages into calls of the pure :class:`~fcu.mavlink.mission_protocol.MissionProtocol`
 and turns its outputs into messages, STATUSTEXTs and changes of the flown mission: a complete, valid
 upload is parsed (:mod:`fcu.mavlink.mission_items`) and handed to the autopilot, and kept on disk
 (restored at the next start). Flying it is the navigator's business, not this module's.
@@ -16,9 +16,9 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from fcu import storage
-from fcu.core import mission_protocol as mp
 from fcu.core.autopilot import Autopilot
 from fcu.core.mission import Mission
+from fcu.mavlink import mission_protocol as mp
 from fcu.mavlink.mission_items import make_validator, parse_mission
 from quadrotor.geodesy import LocalFrame
 

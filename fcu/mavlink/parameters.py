@@ -11,7 +11,6 @@ saved atomically (:mod:`fcu.param_store`).
 from __future__ import annotations
 
 import logging
-import struct
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -22,6 +21,7 @@ from fcu import param_store
 from fcu.core.autopilot import Autopilot
 from fcu.core.modes import Mode
 from fcu.core.parameters import ParamType
+from fcu.mavlink.vocabulary import ParamEncoding, decode_param, encode_param, text_field
 
 log = logging.getLogger("fcu.mavlink")
 
@@ -29,20 +29,9 @@ Send = Callable[[Any], None]
 StatusText = Callable[[int, str], None]
 
 
-def float_bits_of_int32(value: int) -> float:
-    """PX4's bytewise parameter encoding: the int32's bytes read as a float32."""
-    return struct.unpack("<f", struct.pack("<i", int(value)))[0]
-
-
-def int32_of_float_bits(value: float) -> int:
-    return struct.unpack("<i", struct.pack("<f", value))[0]
-
-
-def text_field(field: Any) -> str:
-    """A char[N] field as text (pymavlink gives str or bytes, NUL-padded or not)."""
-    if isinstance(field, bytes):
-        field = field.decode("ascii", "replace")
-    return str(field).split("\x00", 1)[0]
+# MAV_PARAM_TYPE of the table's types; INT32 values travel bytewise, as PX4's do.
+WIRE_TYPES = {ParamType.INT32: mavlink.MAV_PARAM_TYPE_INT32, ParamType.REAL32: mavlink.MAV_PARAM_TYPE_REAL32}
+ENCODING = ParamEncoding.BYTEWISE
 
 
 class ParameterService:
@@ -76,10 +65,9 @@ class ParameterService:
             self.forward_to_vehicle(self.params.forwarded_to_vehicle())
 
     def value_message(self, name: str) -> Any:
-        spec = self.params.spec(name)
-        value = self.params.get(name)
-        wire = float_bits_of_int32(int(value)) if spec.type is ParamType.INT32 else float(value)
-        return mavlink.MAVLink_param_value_message(name.encode("ascii"), wire, int(spec.type), len(self.params),
+        wire_type = WIRE_TYPES[self.params.spec(name).type]
+        raw = encode_param(self.params.get(name), wire_type, ENCODING)
+        return mavlink.MAVLink_param_value_message(name.encode("ascii"), raw, wire_type, len(self.params),
                                                    self.params.index_of(name))
 
     def on_request_list(self, m: Any, now_s: float) -> None:
@@ -104,11 +92,13 @@ class ParameterService:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Unknown parameter {name}")
             return
         spec = self.params.spec(name)
-        if m.param_type != spec.type:
+        if m.param_type != WIRE_TYPES[spec.type]:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, f"{name}: wrong type {m.param_type}, is {spec.type.name}")
             self.send(self.value_message(name))
             return
-        value: float = int32_of_float_bits(m.param_value) if spec.type is ParamType.INT32 else m.param_value
+        value: float = decode_param(m.param_value, m.param_type, ENCODING)
+        if spec.type is ParamType.INT32:
+            value = int(value)
         on_ground = self.autopilot.supervisor.mode in (Mode.DISARMED, Mode.IDLE)  # ground-only parameters
         result = self.params.set(name, value, on_ground=on_ground)
         if result.accepted:

@@ -15,8 +15,9 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from fcu.core.modes import LandedState, Mode, px4_base_mode, px4_custom_mode
+from fcu.core.modes import LandedState, Mode
 from fcu.core.trajectory import TrajectorySample
+from fcu.mavlink.mode_codec import MAV_LANDED_STATES, heartbeat_mode
 from quadrotor.geodesy import LocalFrame, heading_ned_from_yaw_enu_rad, ned_from_enu
 from quadrotor.rotation import quat_from_rotation, rotation_from_quat
 from quadrotor.state import VehicleState
@@ -96,8 +97,9 @@ class Builders:
             status = mavlink.MAV_STATE_STANDBY
         else:
             status = mavlink.MAV_STATE_ACTIVE
-        return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
-                                                 px4_base_mode(v.mode), px4_custom_mode(v.mode), status, 3)
+        base_mode, custom_mode = heartbeat_mode(v.mode)
+        return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base_mode,
+                                                 custom_mode, status, 3)
 
     def attitude(self, v: VehicleView) -> Any:
         (roll, pitch, yaw), _ = attitude_ned(v.state)
@@ -148,7 +150,8 @@ class Builders:
         return mavlink.MAVLink_sys_status_message(sensors, sensors, health, load, 16800, -1, -1, 0, 0, 0, 0, 0, 0)
 
     def extended_sys_state(self, v: VehicleView) -> Any:
-        return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, int(v.landed_state))
+        return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED,
+                                                          MAV_LANDED_STATES[v.landed_state])
 
     def mission_current(self, v: VehicleView) -> Any:
         return mavlink.MAVLink_mission_current_message(v.mission_seq, v.mission_total, v.mission_state)

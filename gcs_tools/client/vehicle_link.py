@@ -38,8 +38,13 @@ from typing import Any, NamedTuple
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from fcu.core.mission_protocol import MissionResult, MissionType, to_int32, xy_scale
-from fcu.core.modes import LandedState
+from fcu.mavlink.vocabulary import MavLandedState as LandedState
+from fcu.mavlink.vocabulary import MissionResult, MissionType, xy_scale
+from fcu.mavlink.vocabulary import _to_int32 as _vocabulary_to_int32
+
+
+def to_int32(v: float, scale: float) -> int:
+    return _vocabulary_to_int32(v, scale, 0)
 from quadrotor.geodesy import DEFAULT_ORIGIN, GeoPoint, LocalFrame, heading_ned_from_yaw_enu_rad
 
 __all__ = [

@@ -192,9 +192,10 @@ def test_parameter_list_is_complete_and_consistent(ground: EmulatorSession) -> N
     assert [p.index for p in params] == list(range(len(params)))
     assert all(p.count == len(params) for p in params)
     assert sorted(p.name for p in params) == sorted(table.names)
+    wire_types = {ParamType.INT32: mavlink.MAV_PARAM_TYPE_INT32, ParamType.REAL32: mavlink.MAV_PARAM_TYPE_REAL32}
     for p in params:
         spec = table.spec(p.name)
-        assert p.param_type == int(spec.type), p.name
+        assert p.param_type == wire_types[spec.type], p.name
         if spec.type is ParamType.INT32:
             assert p.value == float(table.get(p.name)), p.name
     by_name = {p.name: p for p in params}

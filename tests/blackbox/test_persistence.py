@@ -23,7 +23,7 @@ REPO = Path(__file__).resolve().parents[2]
 _WRITER = """
 import sys
 from fcu import storage
-from fcu.core.mission_protocol import MissionItem
+from fcu.mavlink.mission_protocol import MissionItem
 path, seed = sys.argv[1], int(sys.argv[2])
 n = 0
 while True:

@@ -7,14 +7,18 @@ ground station cannot tell apart from a wrong sign until the vehicle flies the w
 from __future__ import annotations
 
 import math
+import struct
+from types import SimpleNamespace
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from fcu.core.modes import Mode, px4_mode_parts
+from fcu.core.modes import Mode
+from fcu.core.parameters import ParameterTable
 from fcu.mavlink.link import Endpoint, LinkError, parse_endpoint
-from fcu.mavlink.parameters import float_bits_of_int32, int32_of_float_bits
+from fcu.mavlink.parameters import ParameterService
 from fcu.mavlink.telemetry import Builders, StreamTable, attitude_ned, rates_frd
+from fcu.mavlink.vocabulary import Px4MainMode, Px4Mode
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame
 from quadrotor.rotation import EulerZXY, quat_from_euler_zxy
 from quadrotor.state import VehicleState
@@ -77,7 +81,7 @@ def test_heartbeats_carry_the_px4_mode_and_the_armed_flag(mode):
     hb = Builders(LocalFrame(DEFAULT_ORIGIN)).heartbeat(View)
     assert hb.type == mavlink.MAV_TYPE_QUADROTOR and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
     assert bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == (mode is not Mode.DISARMED)
-    assert px4_mode_parts(hb.custom_mode)[0] == 4  # AUTO
+    assert Px4Mode.from_custom_mode(hb.custom_mode).main == Px4MainMode.AUTO
     expected = mavlink.MAV_STATE_STANDBY if mode in (Mode.DISARMED, Mode.IDLE) else mavlink.MAV_STATE_ACTIVE
     assert hb.system_status == expected
 
@@ -117,6 +121,14 @@ def test_endpoint_forms():
     assert parse_endpoint("udpout://localhost:14550") == Endpoint("udpout", 14550)
 
 
-@pytest.mark.parametrize("value", [0, 1, 3, -1, 2**31 - 1, -(2**31)])
-def test_int32_parameters_travel_bit_for_bit(value):
-    assert int32_of_float_bits(float_bits_of_int32(value)) == value
+
+def test_parameter_values_carry_px4s_types_and_int32s_bytewise():
+    # GIVEN the parameter service over the default table (only its table is read to build a PARAM_VALUE)
+    service = ParameterService(SimpleNamespace(params=ParameterTable.with_gains()), send=print,
+                               statustext=lambda severity, text: None)
+    # THEN an INT32 goes out as MAV_PARAM_TYPE_INT32 with the int32's bytes, a REAL32 as the float
+    controller = service.value_message("FCU_CONTROLLER")
+    assert controller.param_type == mavlink.MAV_PARAM_TYPE_INT32
+    assert struct.pack("<f", controller.param_value) == struct.pack("<i", 3)  # hybrid
+    cruise = service.value_message("MPC_XY_CRUISE")
+    assert cruise.param_type == mavlink.MAV_PARAM_TYPE_REAL32 and cruise.param_value == 5.0

@@ -8,18 +8,11 @@ from dataclasses import replace
 import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
+from pymavlink.dialects.v20 import common as mavlink
 
 from fcu.core.mission import LegKind, plan_path
-from fcu.core.mission_protocol import ItemError, MissionItem, MissionProtocol, MissionReplaced, MissionResult, Peer
 from fcu.mavlink.mission_items import (
     DO_CHANGE_SPEED,
-    FRAME_GLOBAL,
-    FRAME_GLOBAL_INT,
-    FRAME_GLOBAL_RELATIVE_ALT,
-    FRAME_GLOBAL_RELATIVE_ALT_INT,
-    FRAME_LOCAL_ENU,
-    FRAME_LOCAL_NED,
-    FRAME_MISSION,
     NAV_LAND,
     NAV_RETURN_TO_LAUNCH,
     NAV_TAKEOFF,
@@ -28,6 +21,7 @@ from fcu.mavlink.mission_items import (
     parse_mission,
     validate_items,
 )
+from fcu.mavlink.mission_protocol import ItemError, MissionItem, MissionProtocol, MissionReplaced, MissionResult, Peer
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame
 
 FRAME = LocalFrame(DEFAULT_ORIGIN)
@@ -39,7 +33,7 @@ STATUSTEXT_ROOM = 35  # what is left of a 50-character STATUSTEXT after "mission
 
 
 def global_item(seq: int, command: int, lat_deg: float, lon_deg: float, z: float,
-                frame: int = FRAME_GLOBAL_RELATIVE_ALT_INT, int_form: bool = True, **params) -> MissionItem:
+                frame: int = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, int_form: bool = True, **params) -> MissionItem:
     """A global-frame item as a GCS sends it: lat/lon in degrees x 1e7 (int form) or degrees (legacy)."""
     x, y = (round(lat_deg * 1e7), round(lon_deg * 1e7)) if int_form else (lat_deg, lon_deg)
     return MissionItem(seq=seq, frame=frame, command=command, x=x, y=y, z=z, int_form=int_form, **params)
@@ -47,7 +41,7 @@ def global_item(seq: int, command: int, lat_deg: float, lon_deg: float, z: float
 
 def qgc_mission(int_form: bool = True) -> tuple[MissionItem, ...]:
     """What QGroundControl uploads: frame 3 / 6 (above home), takeoff in place, a speed change, RTL."""
-    frame = FRAME_GLOBAL_RELATIVE_ALT_INT if int_form else FRAME_GLOBAL_RELATIVE_ALT
+    frame = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT if int_form else mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT
 
     def g(seq, command, lat, lon, z, **params):
         return global_item(seq, command, lat, lon, z, frame=frame, int_form=int_form, **params)
@@ -56,10 +50,10 @@ def qgc_mission(int_form: bool = True) -> tuple[MissionItem, ...]:
         g(0, NAV_TAKEOFF, 0.0, 0.0, 10.0, param4=NAN),
         g(1, NAV_WAYPOINT, LAT0 + 0.001, LON0, 20.0, param4=NAN),
         g(2, NAV_WAYPOINT, LAT0 + 0.001, LON0 + 0.001, 20.0, param1=5.0, param2=3.0, param4=90.0),
-        MissionItem(seq=3, frame=FRAME_MISSION, command=DO_CHANGE_SPEED, param1=1.0, param2=8.0, param3=-1.0,
+        MissionItem(seq=3, frame=mavlink.MAV_FRAME_MISSION, command=DO_CHANGE_SPEED, param1=1.0, param2=8.0, param3=-1.0,
                     int_form=int_form),
         g(4, NAV_WAYPOINT, LAT0, LON0 + 0.001, 15.0, param4=0.0),
-        MissionItem(seq=5, frame=FRAME_MISSION, command=NAV_RETURN_TO_LAUNCH, int_form=int_form),
+        MissionItem(seq=5, frame=mavlink.MAV_FRAME_MISSION, command=NAV_RETURN_TO_LAUNCH, int_form=int_form),
     )
 
 
@@ -109,8 +103,8 @@ def test_legacy_float_items_give_the_same_legs():
 
 def test_amsl_frames():
     # GIVEN a waypoint 0.001 deg north at 500 m AMSL (origin at 488 m), in GLOBAL_INT and legacy GLOBAL
-    for item in (global_item(0, NAV_WAYPOINT, LAT0 + 0.001, LON0, 500.0, frame=FRAME_GLOBAL_INT),
-                 global_item(0, NAV_WAYPOINT, LAT0 + 0.001, LON0, 500.0, frame=FRAME_GLOBAL, int_form=False)):
+    for item in (global_item(0, NAV_WAYPOINT, LAT0 + 0.001, LON0, 500.0, frame=mavlink.MAV_FRAME_GLOBAL_INT),
+                 global_item(0, NAV_WAYPOINT, LAT0 + 0.001, LON0, 500.0, frame=mavlink.MAV_FRAME_GLOBAL, int_form=False)):
         assert validate_items((item,), FRAME) is None
         (leg,) = parse_mission((item,), FRAME).legs
         # THEN ENU z is the height above the origin (less 1 mm of curvature over 111 m) and not above home
@@ -122,9 +116,9 @@ def test_amsl_frames():
 def test_local_frames(int_form):
     # GIVEN 10 m north, 5 m east, 20 m up in LOCAL_NED and the same point in LOCAL_ENU
     scale = 1e4 if int_form else 1.0
-    ned = MissionItem(seq=0, frame=FRAME_LOCAL_NED, command=NAV_WAYPOINT, x=round(10.0 * scale) if int_form else 10.0,
+    ned = MissionItem(seq=0, frame=mavlink.MAV_FRAME_LOCAL_NED, command=NAV_WAYPOINT, x=round(10.0 * scale) if int_form else 10.0,
                       y=round(5.0 * scale) if int_form else 5.0, z=-20.0, int_form=int_form)
-    enu = MissionItem(seq=1, frame=FRAME_LOCAL_ENU, command=NAV_WAYPOINT, x=round(5.0 * scale) if int_form else 5.0,
+    enu = MissionItem(seq=1, frame=mavlink.MAV_FRAME_LOCAL_ENU, command=NAV_WAYPOINT, x=round(5.0 * scale) if int_form else 5.0,
                       y=round(10.0 * scale) if int_form else 10.0, z=20.0, int_form=int_form)
     assert validate_items((ned, enu), FRAME) is None
     legs = parse_mission((ned, enu), FRAME).legs
@@ -138,7 +132,7 @@ def test_takeoff_and_land_in_place():
     # GIVEN TAKEOFF and LAND at lat = lon = 0 (frame 6), and a TAKEOFF in AMSL with a position
     items = (global_item(0, NAV_TAKEOFF, 0.0, 0.0, 15.0, param4=180.0),
              global_item(1, NAV_LAND, 0.0, 0.0, 0.0),
-             global_item(2, NAV_TAKEOFF, 0.0, 0.0, 500.0, frame=FRAME_GLOBAL_INT),
+             global_item(2, NAV_TAKEOFF, 0.0, 0.0, 500.0, frame=mavlink.MAV_FRAME_GLOBAL_INT),
              global_item(3, NAV_LAND, LAT0 + 0.001, LON0, 0.0))
     assert validate_items(items, FRAME) is None
     takeoff, land_here, takeoff_amsl, land_there = parse_mission(items, FRAME).legs
@@ -154,7 +148,7 @@ def test_takeoff_and_land_in_place():
 def test_do_change_speed():
     # GIVEN speed changes: 3 m/s, -1 (no change), -2 (back to the default), 12 m/s airspeed
     def speed(seq, speed_m_s, speed_type=1.0):
-        return MissionItem(seq=seq, frame=FRAME_MISSION, command=DO_CHANGE_SPEED, param1=speed_type,
+        return MissionItem(seq=seq, frame=mavlink.MAV_FRAME_MISSION, command=DO_CHANGE_SPEED, param1=speed_type,
                            param2=speed_m_s)
 
     def waypoint(seq):
@@ -176,12 +170,12 @@ def waypoint_item(**changes) -> MissionItem:
 
 
 def legacy_waypoint(**changes) -> MissionItem:
-    return replace(global_item(1, NAV_WAYPOINT, LAT0 + 0.001, LON0, 20.0, frame=FRAME_GLOBAL_RELATIVE_ALT,
+    return replace(global_item(1, NAV_WAYPOINT, LAT0 + 0.001, LON0, 20.0, frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
                                int_form=False), **changes)
 
 
 def speed_item(**changes) -> MissionItem:
-    return replace(MissionItem(seq=1, frame=FRAME_MISSION, command=DO_CHANGE_SPEED, param1=1.0, param2=5.0), **changes)
+    return replace(MissionItem(seq=1, frame=mavlink.MAV_FRAME_MISSION, command=DO_CHANGE_SPEED, param1=1.0, param2=5.0), **changes)
 
 
 def local_item(frame: int, x: float, y: float, z: float) -> MissionItem:
@@ -192,7 +186,7 @@ REJECTIONS = [
     (waypoint_item(command=183), MissionResult.UNSUPPORTED, "unsupported command 183"),
     (waypoint_item(command=NAV_LAND + 100), MissionResult.UNSUPPORTED, "unsupported command 121"),
     (waypoint_item(frame=10), MissionResult.UNSUPPORTED_FRAME, "unsupported frame 10"),
-    (waypoint_item(frame=FRAME_MISSION), MissionResult.UNSUPPORTED_FRAME, "unsupported frame 2"),
+    (waypoint_item(frame=mavlink.MAV_FRAME_MISSION), MissionResult.UNSUPPORTED_FRAME, "unsupported frame 2"),
     (MissionItem(seq=1, frame=7, command=NAV_RETURN_TO_LAUNCH), MissionResult.UNSUPPORTED_FRAME, "frame 7"),
     (waypoint_item(param1=-1.0), MissionResult.INVALID_PARAM1, "hold time"),
     (waypoint_item(param1=NAN), MissionResult.INVALID_PARAM1, "hold time"),
@@ -208,10 +202,10 @@ REJECTIONS = [
     (legacy_waypoint(y=180.5), MissionResult.INVALID_PARAM6_Y, "longitude out of range"),
     (waypoint_item(x=round((LAT0 + 0.1) * 1e7)), MissionResult.INVALID, "too far: 11.1 km"),
     (waypoint_item(x=0, y=0), MissionResult.INVALID, "too far"),  # null island is not "here" for a waypoint
-    (local_item(FRAME_LOCAL_NED, 8_000.0, 8_000.0, -10.0), MissionResult.INVALID, "too far: 11.3 km"),
+    (local_item(mavlink.MAV_FRAME_LOCAL_NED, 8_000.0, 8_000.0, -10.0), MissionResult.INVALID, "too far: 11.3 km"),
     (waypoint_item(z=10_500.0), MissionResult.INVALID, "altitude above 10000 m"),
-    (local_item(FRAME_LOCAL_NED, 0.0, 0.0, 200.0), MissionResult.INVALID, "altitude below -100 m"),
-    (local_item(FRAME_LOCAL_ENU, 0.0, 0.0, -101.0), MissionResult.INVALID, "altitude below -100 m"),
+    (local_item(mavlink.MAV_FRAME_LOCAL_NED, 0.0, 0.0, 200.0), MissionResult.INVALID, "altitude below -100 m"),
+    (local_item(mavlink.MAV_FRAME_LOCAL_ENU, 0.0, 0.0, -101.0), MissionResult.INVALID, "altitude below -100 m"),
     (speed_item(param1=2.0), MissionResult.INVALID_PARAM1, "speed type must be 0 or 1"),
     (speed_item(param1=NAN), MissionResult.INVALID_PARAM1, "speed type must be 0 or 1"),
     (speed_item(param2=0.0), MissionResult.INVALID_PARAM2, "speed must be in (0, 20] m/s"),
@@ -225,7 +219,7 @@ REJECTIONS = [
 def test_rejections(bad, result, message):
     # GIVEN a valid first and last item and a bad one at index 1
     items = (global_item(0, NAV_TAKEOFF, 0.0, 0.0, 10.0), replace(bad, seq=1),
-             MissionItem(seq=2, frame=FRAME_MISSION, command=NAV_RETURN_TO_LAUNCH))
+             MissionItem(seq=2, frame=mavlink.MAV_FRAME_MISSION, command=NAV_RETURN_TO_LAUNCH))
     # WHEN validated THEN the error names index 1, the result code and a message that fits a STATUSTEXT
     error = validate_items(items, FRAME)
     assert error is not None
@@ -244,10 +238,10 @@ def test_accepted_edge_values():
     items = (
         waypoint_item(seq=0, param1=0.0, param2=0.0, param4=NAN),
         waypoint_item(seq=1, z=-100.0, param4=-180.0),
-        local_item(FRAME_LOCAL_ENU, 10_000.0, 0.0, 10_000.0),
+        local_item(mavlink.MAV_FRAME_LOCAL_ENU, 10_000.0, 0.0, 10_000.0),
         speed_item(param2=20.0),
         speed_item(param2=-1.0, param1=0.0),
-        MissionItem(seq=5, frame=FRAME_GLOBAL_RELATIVE_ALT_INT, command=NAV_RETURN_TO_LAUNCH),
+        MissionItem(seq=5, frame=mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, command=NAV_RETURN_TO_LAUNCH),
     )
     assert validate_items(items, FRAME) is None
 

@@ -1,4 +1,4 @@
-"""Unit tests of the pure mission protocol state machine (fcu.core.mission_protocol)."""
+"""Unit tests of the pure mission protocol state machine (fcu.mavlink.mission_protocol)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from fcu.core.mission_protocol import (
+from fcu.mavlink.mission_protocol import (
     CurrentChanged,
     Ignored,
     ItemError,

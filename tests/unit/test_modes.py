@@ -20,13 +20,10 @@ from fcu.core.modes import (
     GoTo,
     Hold,
     Land,
-    LandDetectorState,
     LandedState,
     LinkLossAction,
     MissionEnd,
     Mode,
-    Px4AutoSubMode,
-    Px4MainMode,
     ReturnToLaunch,
     RtlPhase,
     SetMode,
@@ -34,15 +31,9 @@ from fcu.core.modes import (
     SupervisorSettings,
     SupervisorState,
     Takeoff,
-    detect_landed,
     initial_state,
     landed_state,
-    mode_from_px4,
     next_state,
-    px4_base_mode,
-    px4_custom_mode,
-    px4_custom_mode_from_parts,
-    px4_mode_parts,
 )
 
 GROUND = Conditions(position_m=(0.0, 0.0, 0.0), on_ground=True, mission_count=3)
@@ -117,22 +108,11 @@ def test_every_mode_times_every_request_gives_a_defined_result(mode):
     # GIVEN a vehicle in each mode, WHEN any request arrives under any conditions
     for request, cond in itertools.product(ALL_REQUESTS, CONDITIONS):
         step = run(state_in(mode), cond, 1.0, request)
-        # THEN exactly one reply, a MAV_RESULT and a reason, and a consistent state
+        # THEN exactly one reply, a result and a reason, and a consistent state
         (reply,) = step.replies
         assert reply.result in CommandResult
-        assert reply.result is not CommandResult.FAILED
         assert isinstance(reply.reason, str) and reply.reason
         assert step.state.armed == (step.state.mode is not Mode.DISARMED)
-
-
-def test_mav_result_values():
-    assert [
-        CommandResult.ACCEPTED,
-        CommandResult.TEMPORARILY_REJECTED,
-        CommandResult.DENIED,
-        CommandResult.UNSUPPORTED,
-        CommandResult.FAILED,
-    ] == [0, 1, 2, 3, 4]
 
 
 # --- arming ---------------------------------------------------------------------------------------------------
@@ -213,9 +193,8 @@ def test_full_flight_arm_takeoff_mission_hold_land_auto_disarm():
     t += 0.5
     state = run(state, air(2.3), t).state
     assert state.mode is Mode.HOLD and state.target_position_m == (0.0, 0.0, 2.5)  # the takeoff target
-    # AND starts the mission with DO_SET_MODE (1, 4, 4)
-    mode = mode_from_px4(1, px4_custom_mode_from_parts(4, 4))
-    state = run(state, air(2.5), t, SetMode(mode)).state
+    # AND starts the mission with a mode change (DO_SET_MODE AUTO.MISSION at the edge)
+    state = run(state, air(2.5), t, SetMode(Mode.MISSION)).state
     assert state.mode is Mode.MISSION
     t += 10.0
     state = run(state, air(3.0, x=10.0), t).state
@@ -319,44 +298,6 @@ def test_set_mode_to_ground_modes_unsupported():
     for mode in (Mode.DISARMED, Mode.IDLE):
         (reply,) = run(state_in(Mode.HOLD), air(), 1.0, SetMode(mode)).replies
         assert reply.result is CommandResult.UNSUPPORTED
-
-
-# --- PX4 custom modes ----------------------------------------------------------------------------------------
-
-
-@pytest.mark.parametrize("mode", list(Mode))
-def test_px4_custom_mode_round_trip(mode):
-    assert mode_from_px4(px4_base_mode(mode), px4_custom_mode(mode)) is mode
-
-
-def test_px4_encoding():
-    assert px4_custom_mode(Mode.MISSION) == (4 << 16) | (4 << 24)
-    assert px4_mode_parts(px4_custom_mode(Mode.HOLD)) == (Px4MainMode.AUTO, Px4AutoSubMode.LOITER)
-    assert mode_from_px4(1, px4_custom_mode_from_parts(4, 4)) is Mode.MISSION  # MAVSDK start_mission
-    assert mode_from_px4(1, px4_custom_mode_from_parts(4, 3)) is Mode.HOLD  # MAVSDK pause / hold
-    assert mode_from_px4(1, px4_custom_mode_from_parts(3, 0)) is Mode.HOLD  # POSCTL
-    assert mode_from_px4(1, px4_custom_mode_from_parts(1, 0)) is None  # MANUAL
-    assert mode_from_px4(1, px4_custom_mode_from_parts(4, 9)) is None  # PRECLAND
-    assert mode_from_px4(0, px4_custom_mode(Mode.LAND)) is None  # no custom mode flag
-    assert mode_from_px4(1 | 128, px4_custom_mode_from_parts(4, 1)) is Mode.IDLE
-
-
-# --- landing detection ---------------------------------------------------------------------------------------
-
-
-def test_land_detector():
-    d = LandDetectorState(landed=False)
-    d = detect_landed(d, 0.0, on_ground=False, velocity_mps=(0.0, 0.0, -1.0), thrust_fraction_of_hover=0.8)
-    assert not d.landed and d.candidate_since_s is None
-    d = detect_landed(d, 1.0, on_ground=False, velocity_mps=(0.0, 0.0, -0.1), thrust_fraction_of_hover=0.1)
-    assert not d.landed and d.candidate_since_s == 1.0
-    d = detect_landed(d, 1.9, on_ground=False, velocity_mps=(0.0, 0.0, 0.0), thrust_fraction_of_hover=0.1)
-    assert not d.landed
-    d = detect_landed(d, 2.0, on_ground=False, velocity_mps=(0.0, 0.0, 0.0), thrust_fraction_of_hover=0.1)
-    assert d.landed
-    d = detect_landed(d, 2.1, on_ground=False, velocity_mps=(0.0, 0.0, 0.0), thrust_fraction_of_hover=1.0)
-    assert not d.landed
-    assert detect_landed(d, 2.2, on_ground=True, velocity_mps=(math.nan,) * 3, thrust_fraction_of_hover=1.0).landed
 
 
 # --- property: random request / condition sequences ---------------------------------------------------------

@@ -101,8 +101,8 @@ def test_defaults_of_the_mission_failsafe_and_sim_parameters(table):
     assert isinstance(table.get("NAV_DLL_ACT"), int)
     assert table.forwarded_to_vehicle() == {"SIM_DIST_AMP": 0.0, "SIM_DIST_FREQ": 1.0}
     assert table.spec("FCU_CONTROLLER").on_ground_only
-    assert table.spec("FCU_CONTROLLER").type is ParamType.INT32 == ParamType(6)
-    assert ParamType.REAL32 == 9
+    assert table.spec("FCU_CONTROLLER").type is ParamType.INT32
+    assert table.spec("MPC_XY_CRUISE").type is ParamType.REAL32
 
 
 def test_table_built_from_given_starting_gains():

@@ -1,8 +1,8 @@
 """Vehicle side of the MAVLink mission protocol, as a pure state machine (PX4's MavlinkMissionManager).
 
-No sockets, clocks, pymavlink or logging: the MAVLink edge decodes a message, calls the matching
-``on_*`` method with the vehicle time ``now_s`` [s] and the sender's ``Peer``, and packs the returned
-``Send*`` values; the ``MissionReplaced`` / ``MissionCleared`` / ``CurrentChanged`` / ``Rejected`` /
+No sockets, clocks, logging or pymavlink messages: the mission service (:mod:`fcu.mavlink.missions`)
+decodes a message, calls the matching ``on_*`` method with the vehicle time ``now_s`` [s] and the
+sender's ``Peer``, and packs the returned ``Send*`` values; the ``MissionReplaced`` / ``MissionCleared`` / ``CurrentChanged`` / ``Rejected`` /
 ``Ignored`` values are events for the flying side, the STATUSTEXT stream and a debug log. The caller
 ticks ``poll(now_s)`` for the upload timeouts (vehicle time, so lockstep speed-ups scale them).
 
@@ -21,41 +21,11 @@ Target filtering (target_system / target_component of the incoming message) is t
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from enum import IntEnum
 from typing import NamedTuple
 
-
-class MissionResult(IntEnum):
-    """MAV_MISSION_RESULT."""
-
-    ACCEPTED = 0
-    ERROR = 1
-    UNSUPPORTED_FRAME = 2
-    UNSUPPORTED = 3
-    NO_SPACE = 4
-    INVALID = 5
-    INVALID_PARAM1 = 6
-    INVALID_PARAM2 = 7
-    INVALID_PARAM3 = 8
-    INVALID_PARAM4 = 9
-    INVALID_PARAM5_X = 10
-    INVALID_PARAM6_Y = 11
-    INVALID_PARAM7 = 12
-    INVALID_SEQUENCE = 13
-    DENIED = 14
-    OPERATION_CANCELLED = 15
-
-
-class MissionType(IntEnum):
-    """MAV_MISSION_TYPE."""
-
-    MISSION = 0
-    FENCE = 1
-    RALLY = 2
-    ALL = 255  # only meaningful in MISSION_CLEAR_ALL
+from fcu.mavlink.vocabulary import MissionResult, MissionType, float_xy, int_xy
 
 
 class Peer(NamedTuple):
@@ -63,14 +33,6 @@ class Peer(NamedTuple):
 
     system: int
     component: int
-
-
-# MAV_FRAME values whose x / y are latitude / longitude, and those whose x / y are local metres.
-GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
-LOCAL_FRAMES = frozenset({1, 4, 7, 8, 9, 20, 21})
-_GLOBAL_SCALE = 1e7  # *_INT lat/lon: degrees x 1e7
-_LOCAL_SCALE = 1e4  # *_INT local x/y: metres x 1e4
-_INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
 
 
 @dataclass(frozen=True)
@@ -97,33 +59,14 @@ class MissionItem:
     int_form: bool = True
 
     def in_form(self, int_form: bool) -> MissionItem:
-        """This item with x / y converted to the *_INT (``True``) or legacy float form.
-
-        int32 has no NaN: a non-finite x / y becomes 0 and the value is clamped to int32
-        (a validator that cares rejects such items at upload).
-        """
+        """This item with x / y converted to the *_INT (``True``) or legacy float form
+        (:func:`~fcu.mavlink.vocabulary.int_xy`: a non-finite x / y becomes 0, a validator that cares
+        rejects such items at upload)."""
         if int_form == self.int_form:
             return self
-        scale = xy_scale(self.frame)
-        if int_form:
-            return replace(self, x=to_int32(self.x, scale), y=to_int32(self.y, scale), int_form=True)
-        return replace(self, x=self.x / scale, y=self.y / scale, int_form=False)
-
-
-def xy_scale(frame: int) -> float:
-    """How MISSION_ITEM_INT scales x / y in ``frame`` (1e7 for degrees, 1e4 for local metres, else 1)."""
-    if frame in GLOBAL_FRAMES:
-        return _GLOBAL_SCALE
-    if frame in LOCAL_FRAMES:
-        return _LOCAL_SCALE
-    return 1.0
-
-
-def to_int32(v: float, scale: float) -> int:
-    """``v * scale`` as the int32 field carries it (rounded, clamped; non-finite -> 0)."""
-    if not math.isfinite(v):
-        return 0
-    return max(_INT32_MIN, min(_INT32_MAX, round(v * scale)))
+        convert = int_xy if int_form else float_xy
+        x, y = convert(self.frame, self.x, self.y)
+        return replace(self, x=x, y=y, int_form=int_form)
 
 
 class ItemError(NamedTuple):
