@@ -18,13 +18,13 @@ COMMANDS = {
     "sitl": ("gcs_tools.sitl.command", "start emulated vehicles (vehicle + autopilot processes) until Ctrl-C"),
     "bench-mavlink": ("gcs_tools.bench.mavlink", "time the autopilot's MAVLink answers in real time (prints figures)"),
     "bench-robustness": ("gcs_tools.bench.robustness", "flood, fuzz and lossy-link figures of the MAVLink edge"),
-    "upload": ("gcs_tools.client.commands:upload", "upload a mission (.plan, WPL 110 or local x y z [yaw] lines)"),
-    "download": ("gcs_tools.client.commands:download", "download the vehicle's mission (print it, or to .plan / WPL)"),
-    "clear": ("gcs_tools.client.commands:clear", "clear the vehicle's mission"),
-    "fly": ("gcs_tools.client.commands:fly", "upload, arm, fly the mission to its landing, print a summary"),
-    "monitor": ("gcs_tools.client.commands:monitor", "a live terminal view of mode, position, attitude, errors, rotors"),
-    "param": ("gcs_tools.client.commands:param", "parameters: list, get, set, save, load"),
-    "paper-mission": ("gcs_tools.client.commands:paper_mission", "write the paper's mission as .plan and WPL"),
+    "upload": ("gcs_tools.client.cli:upload", "upload a mission (.plan, WPL 110 or local x y z [yaw] lines)"),
+    "download": ("gcs_tools.client.cli:download", "download the vehicle's mission (print it, or to .plan / WPL)"),
+    "clear": ("gcs_tools.client.cli:clear", "clear the vehicle's mission"),
+    "fly": ("gcs_tools.client.cli:fly", "upload, arm, fly the mission to its landing, print a summary"),
+    "monitor": ("gcs_tools.client.cli:monitor", "a live terminal view of mode, position, attitude, errors, rotors"),
+    "param": ("gcs_tools.client.cli:param", "parameters: list, get, set, save, load"),
+    "paper-mission": ("gcs_tools.client.cli:paper_mission", "write the paper's mission as .plan and WPL"),
 }
 
 
