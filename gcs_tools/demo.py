@@ -19,8 +19,8 @@ from pathlib import Path
 
 from fcu.core import paper_mission
 from fcu.core.controllers import CONTROLLER_NAMES
+from gcs_tools.client import MavlinkClientError, connect, paper_mission_items
 from gcs_tools.client.cli import CommandFailedError, fly_mission, telemetry_pairs
-from gcs_tools.client.vehicle_link import MavlinkClientError, connect, paper_mission_items
 from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
 
 R1 = paper_mission.WAYPOINTS_M[0]

@@ -274,6 +274,11 @@ def float32(value: float) -> float:
         return math.copysign(math.inf, value)
 
 
+def same_float(a: float, b: float) -> bool:
+    """Two float fields say the same: equal, or both NaN (MAVLink's "not set", which ``==`` never matches)."""
+    return a == b or (math.isnan(a) and math.isnan(b))
+
+
 def encode_param(value: float, param_type: int, encoding: ParamEncoding) -> float:
     """The float32 field that carries ``value`` of MAV_PARAM_TYPE ``param_type``. A non-integer value
     for an integer type is sent cast, bytewise or not: there are no bits for it (the autopilot refuses

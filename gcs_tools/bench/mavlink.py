@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from gcs_tools.client.vehicle_link import PlanItem, VehicleLink, connect, mavlink
+from gcs_tools.client import PlanItem, VehicleLink, connect, mavlink
 from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame
 

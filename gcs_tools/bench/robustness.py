@@ -324,7 +324,7 @@ def flying_emulator(directory: Path, stats_path: Path | None = None, *, lockstep
                     ready_timeout_s: float = 20.0) -> Iterator[tuple[object, object]]:
     """A real-time emulator (on free loopback ports, ``--stats`` to ``stats_path``) with a client link and
     the vehicle hovering; both stopped on exit. Yields ``(vehicle, link)``."""
-    from gcs_tools.client.vehicle_link import connect
+    from gcs_tools.client import connect
     from gcs_tools.sitl.pytest_plugin import start_emulator
 
     fcu_args = ("--stats", str(stats_path)) if stats_path is not None else ()
@@ -404,7 +404,7 @@ def run_lossy_uploads(directory: Path, *, losses: Sequence[float] = (0.0, 0.1, 0
     way, with 5 % duplication and reordering), the client library's default retries; upload wall times
     [s] per loss (a failure as NaN) and the failures' messages. ``settle_s`` [s] between uploads lets
     late datagrams of the last one arrive."""
-    from gcs_tools.client.vehicle_link import MavlinkClientError, PlanItem, connect, paper_mission_items
+    from gcs_tools.client import MavlinkClientError, PlanItem, connect, paper_mission_items
     from gcs_tools.sitl.pytest_plugin import start_emulator
     from gcs_tools.sitl.udp_proxy import Impairment, UdpProxy
 

@@ -19,22 +19,15 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from fcu.core import paper_mission
+from fcu.mavlink.vocabulary import GLOBAL_AMSL_FRAMES, GLOBAL_RELATIVE_ALT_FRAMES, MavResult, Px4Mode, is_armed
+from gcs_tools.client.link import LinkTimeoutError, MavlinkClientError
+from gcs_tools.client.missions import MissionError, PlanItem
 from gcs_tools.client.plan_files import PlanFileError, read_mission_file, write_mission_file
-from gcs_tools.client.vehicle_link import (
-    LinkTimeoutError,
-    MavlinkClientError,
-    MavResult,
-    MissionError,
-    PlanItem,
-    Px4Mode,
-    VehicleLink,
-    connect,
-)
+from gcs_tools.client.vehicle_link import VehicleLink, connect
 from quadrotor.geodesy import DEFAULT_ORIGIN, GeoPoint, LocalFrame, heading_ned_from_yaw_enu_rad, parse_geo_point
 
 EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_NO_VEHICLE = 0, 1, 2, 3
-RELATIVE_ITEM_FRAMES = frozenset({mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT})
-GLOBAL_ITEM_FRAMES = RELATIVE_ITEM_FRAMES | {mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT}
+GLOBAL_ITEM_FRAMES = GLOBAL_AMSL_FRAMES | GLOBAL_RELATIVE_ALT_FRAMES  # items whose altitude we can place
 DEFAULT_URL = "udpin:127.0.0.1:14540"
 
 
@@ -201,7 +194,7 @@ def _distance_to_item_m(item: PlanItem | None, position) -> float | None:
     if item is None or item.frame not in GLOBAL_ITEM_FRAMES or position is None:
         return None
     here = GeoPoint(position.lat * 1e-7, position.lon * 1e-7, position.alt * 1e-3)
-    altitude = item.z + (here.alt_amsl_m - position.relative_alt * 1e-3 if item.frame in RELATIVE_ITEM_FRAMES else 0.0)
+    altitude = item.z + (here.alt_amsl_m - position.relative_alt * 1e-3 if item.frame in GLOBAL_RELATIVE_ALT_FRAMES else 0.0)
     return math.hypot(*LocalFrame(here).enu_from_geodetic(GeoPoint(item.x, item.y, altitude)))
 
 
@@ -223,7 +216,7 @@ def _follow(track, items: list[PlanItem] | None, count: int, deadline: float, pr
             m = stamped.msg
             kind = m.get_type()
             if kind == "HEARTBEAT":
-                armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                armed = is_armed(m.base_mode)
                 armed_seen |= armed
                 mode = Px4Mode.from_custom_mode(m.custom_mode).name
                 if armed_seen and not armed:

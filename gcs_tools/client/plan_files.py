@@ -1,7 +1,7 @@
 """Mission files: QGroundControl ``.plan`` (JSON), WPL 110 text, and a plain local-waypoint file.
 
 Pure file formats, no link: each reader returns a :class:`Plan` (the items of
-:class:`~gcs_tools.client.vehicle_link.PlanItem` and the planned home, if the file has one); each error
+:class:`~gcs_tools.client.missions.PlanItem` and the planned home, if the file has one); each error
 is a :class:`PlanFileError` that names the file, the line (or the item) and what is wrong.
 
 - ``.plan``: ``mission.items[]`` of ``SimpleItem`` (command, frame, ``params[7]`` with lat/lon in
@@ -26,7 +26,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs_tools.client.vehicle_link import PlanItem
+from gcs_tools.client.missions import PlanItem
 from quadrotor.geodesy import GeoPoint, heading_ned_from_yaw_enu_rad
 
 WPL_HEADER = "QGC WPL 110"

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TypeVar
 
-from gcs_tools.client.vehicle_link import LinkTimeoutError, Stamped, VehicleLink, connect
+from gcs_tools.client import LinkTimeoutError, Stamped, VehicleLink, connect
 from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
 
 T = TypeVar("T")

@@ -10,7 +10,7 @@ import threading
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs_tools.client.vehicle_link import MavResult, connect
+from gcs_tools.client import MavResult, connect
 
 
 def test_the_fixture_gives_a_ready_vehicle_to_arm_and_fly(emulator):

@@ -12,7 +12,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs_tools.client.vehicle_link import MavResult, connect
+from gcs_tools.client import MavResult, connect
 
 
 def _fly_up(link, altitude_m: float = 3.0) -> None:

@@ -28,7 +28,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs_tools.bench import robustness as br
-from gcs_tools.client.vehicle_link import MissionResult, PlanItem, VehicleLink, connect, paper_mission_items
+from gcs_tools.client import MissionResult, PlanItem, VehicleLink, connect, paper_mission_items
 
 ATTITUDE_HZ = 500.0  # the autopilot's default --attitude-hz
 MAX_HEARTBEAT_GAP_S = 1.5  # HEARTBEAT is 1 Hz; QGroundControl calls the link lost after 3.5 s

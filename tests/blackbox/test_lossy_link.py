@@ -21,7 +21,7 @@ import time
 
 import pytest
 
-from gcs_tools.client.vehicle_link import MavlinkClientError, PlanItem, VehicleLink, connect, paper_mission_items
+from gcs_tools.client import MavlinkClientError, PlanItem, VehicleLink, connect, paper_mission_items
 from gcs_tools.sitl.udp_proxy import Impairment, UdpProxy
 
 CLEAN = Impairment()

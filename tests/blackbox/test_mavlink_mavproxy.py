@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 from mavlink_helpers import EmulatorSession, running_emulator
 
-from gcs_tools.client.vehicle_link import PlanItem, connect, mavlink
+from gcs_tools.client import PlanItem, connect, mavlink
 
 MAVPROXY_SCRIPT = shutil.which("mavproxy.py")
 HAVE_MAVPROXY = MAVPROXY_SCRIPT is not None or importlib.util.find_spec("MAVProxy") is not None

@@ -21,7 +21,7 @@ from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
-from gcs_tools.client.vehicle_link import mavlink
+from gcs_tools.client import mavlink
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame
 
 T = TypeVar("T")

@@ -24,7 +24,7 @@ from mavlink_helpers import (
 )
 
 from fcu.core.parameters import ParameterTable, ParamType
-from gcs_tools.client.vehicle_link import (
+from gcs_tools.client import (
     PX4_LAND,
     PX4_LOITER,
     PX4_MISSION,
@@ -32,7 +32,7 @@ from gcs_tools.client.vehicle_link import (
     PX4_RTL,
     PX4_TAKEOFF,
     CommandRejectedError,
-    LandedState,
+    MavLandedState,
     MavResult,
     MissionError,
     MissionResult,
@@ -148,7 +148,7 @@ def test_every_stream_arrives_with_the_start_state(ground: EmulatorSession) -> N
     assert home.latitude / 1e7 == pytest.approx(home_geo.lat_deg, abs=2e-7)
     assert home.longitude / 1e7 == pytest.approx(home_geo.lon_deg, abs=2e-7)
     assert home.altitude / 1000.0 == pytest.approx(home_geo.alt_amsl_m, abs=0.01)
-    assert link.latest("EXTENDED_SYS_STATE").landed_state == LandedState.ON_GROUND
+    assert link.latest("EXTENDED_SYS_STATE").landed_state == MavLandedState.ON_GROUND
     q = link.latest("ATTITUDE_QUATERNION")
     assert q.q1**2 + q.q2**2 + q.q3**2 + q.q4**2 == pytest.approx(1.0, abs=1e-3)
 
@@ -435,7 +435,7 @@ def test_takeoff_hold_land_and_auto_disarm(flight: EmulatorSession) -> None:
     link.wait_armed(True, 2.0)
     assert link.takeoff(home_amsl_m(flight) + 4.0) == MavResult.ACCEPTED
     link.wait_mode(PX4_TAKEOFF, 2.0)
-    link.wait_landed_state(LandedState.IN_AIR, LandedState.TAKEOFF, timeout_s=5.0)
+    link.wait_landed_state(MavLandedState.IN_AIR, MavLandedState.TAKEOFF, timeout_s=5.0)
     wait_position_ned(link, (0.0, 0.0, -4.0), 0.3, timeout_s=10.0)
     link.wait_mode(PX4_LOITER, 5.0)  # takeoff done: hold
     assert link.latest("HEARTBEAT").system_status == mavlink.MAV_STATE_ACTIVE
@@ -446,7 +446,7 @@ def test_takeoff_hold_land_and_auto_disarm(flight: EmulatorSession) -> None:
     mark = len(link.statustexts())
     assert link.land() == MavResult.ACCEPTED
     link.wait_mode(PX4_LAND, 2.0)
-    link.wait_landed_state(LandedState.ON_GROUND, timeout_s=15.0)
+    link.wait_landed_state(MavLandedState.ON_GROUND, timeout_s=15.0)
     link.wait_armed(False, 5.0)
     # events go out at once (the streams are capped on the wall clock, too coarse in fast lockstep)
     landed = link.wait_statustext("landed", 1.0, after=mark)
@@ -469,9 +469,9 @@ def test_a_short_mission_flies_to_its_end(flight: EmulatorSession) -> None:
         assert link.arm() == MavResult.ACCEPTED
         assert link.start_mission() == MavResult.ACCEPTED
         link.wait_mode(PX4_MISSION, 2.0)
-        link.wait_landed_state(LandedState.IN_AIR, timeout_s=10.0)
+        link.wait_landed_state(MavLandedState.IN_AIR, timeout_s=10.0)
         link.wait_for("MISSION_CURRENT", lambda m: m.seq == len(items) - 1, 15.0, what="the last item current")
-        link.wait_landed_state(LandedState.ON_GROUND, timeout_s=15.0)
+        link.wait_landed_state(MavLandedState.ON_GROUND, timeout_s=15.0)
         link.wait_armed(False, 5.0)
         seqs = [s.msg.seq for s in reached.drain()]
     wait_position_ned(link, (8.0, 8.0, 0.0), 1.0, timeout_s=2.0)  # landed at the last point
@@ -502,7 +502,7 @@ def test_rtl_returns_home_and_lands(tmp_path: Path) -> None:
         assert link.rtl() == MavResult.ACCEPTED
         link.wait_mode(PX4_RTL, 2.0)
         # THEN it lands at home and disarms
-        link.wait_landed_state(LandedState.ON_GROUND, timeout_s=30.0)
+        link.wait_landed_state(MavLandedState.ON_GROUND, timeout_s=30.0)
         wait_position_ned(link, home_ned, 0.5, timeout_s=2.0)
         link.wait_armed(False, 5.0)
 
@@ -532,7 +532,7 @@ def test_do_set_mode_is_reported_in_the_heartbeat(flight: EmulatorSession) -> No
     wait_until(lambda: link.mode() in (PX4_POSCTL, PX4_LOITER), 2.0, "POSCTL (or hold) reported")
     assert link.set_px4_mode(*PX4_LAND) == MavResult.ACCEPTED
     link.wait_mode(PX4_LAND, 2.0)
-    link.wait_landed_state(LandedState.ON_GROUND, timeout_s=20.0)
+    link.wait_landed_state(MavLandedState.ON_GROUND, timeout_s=20.0)
     assert link.set_px4_mode(4, 99) in (MavResult.DENIED, MavResult.UNSUPPORTED, MavResult.FAILED)
 
 

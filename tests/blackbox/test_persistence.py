@@ -16,7 +16,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from fcu import storage
-from gcs_tools.client.vehicle_link import PlanItem, connect, paper_mission_items
+from gcs_tools.client import PlanItem, connect, paper_mission_items
 
 REPO = Path(__file__).resolve().parents[2]
 

@@ -42,6 +42,7 @@ from fcu.mavlink.vocabulary import (
     pack_sw_version,
     px4_base_mode,
     px4_custom_version,
+    same_float,
     text_field,
     unpack_sw_version,
     xy_scale,
@@ -121,6 +122,7 @@ def test_param_encodings_of_other_types():
     with pytest.raises(ValueError, match="does not fit"):
         encode_param(300, mavlink.MAV_PARAM_TYPE_UINT8, ParamEncoding.BYTEWISE)
     assert float32(1e40) == math.inf and float32(-1e40) == -math.inf
+    assert same_float(math.nan, math.nan) and same_float(1.5, 1.5) and not same_float(math.nan, 0.0)
 
 
 def test_text_fields_and_enum_names():

@@ -8,6 +8,7 @@ import math
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from gcs_tools.client import PlanItem, paper_mission_items
 from gcs_tools.client.plan_files import (
     PlanFileError,
     read_local_waypoints,
@@ -16,7 +17,6 @@ from gcs_tools.client.plan_files import (
     read_wpl,
     write_mission_file,
 )
-from gcs_tools.client.vehicle_link import PlanItem, paper_mission_items
 from quadrotor.geodesy import DEFAULT_ORIGIN
 
 QGC_PLAN = {
