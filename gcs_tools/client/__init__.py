@@ -35,6 +35,7 @@ from gcs_tools.client.link import (
     GCS_SYSTEM_ID,
     CommandRejectedError,
     Link,
+    LinkOpenError,
     LinkTimeoutError,
     MavlinkClientError,
     ProtocolError,
@@ -49,7 +50,7 @@ from gcs_tools.client.vehicle_link import VehicleLink, connect
 
 __all__ = [
     "AUTOPILOT_COMPONENT_ID", "GCS_COMPONENT_ID", "GCS_SYSTEM_ID", "PX4_LAND", "PX4_LOITER", "PX4_MISSION",
-    "PX4_POSCTL", "PX4_READY", "PX4_RTL", "PX4_TAKEOFF", "CommandRejectedError", "Link",
+    "PX4_POSCTL", "PX4_READY", "PX4_RTL", "PX4_TAKEOFF", "CommandRejectedError", "Link", "LinkOpenError",
     "LinkTimeoutError", "MavLandedState", "MavResult", "MavlinkClientError", "MissionError", "MissionResult",
     "MissionType", "ParamEncoding", "ParamSetResult", "ParamValue", "Plan", "PlanFileError", "PlanItem",
     "ProtocolError", "Px4Mode", "Stamped", "StatusText", "Subscription", "VehicleLink", "connect", "mavlink",

@@ -4,12 +4,14 @@ paper-mission (``python -m gcs_tools COMMAND``, also ``quad-gcs COMMAND``).
 They connect like a MAVSDK script does: listen on ``--url`` (default ``udpin:127.0.0.1:14540``, the
 API port the autopilot of instance 0 sends to; 14540 + i for instance i) and talk to the autopilot
 that shows up there (``--sysid`` picks one). Exit codes: 0 done, 1 the vehicle refused or the
-flight failed, 2 a file or argument is wrong, 3 no vehicle answered, 130 interrupted.
+flight failed, 2 a file or argument is wrong, 3 no vehicle answered (or another program holds the
+port), 130 interrupted.
 """
 
 from __future__ import annotations
 
 import argparse
+import errno
 import math
 import sys
 import time
@@ -20,7 +22,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fcu.core import paper_mission
 from fcu.mavlink.vocabulary import GLOBAL_AMSL_FRAMES, GLOBAL_RELATIVE_ALT_FRAMES, MavResult, Px4Mode, is_armed
-from gcs_tools.client.link import LinkTimeoutError, MavlinkClientError
+from gcs_tools.client.link import LinkOpenError, LinkTimeoutError, MavlinkClientError
 from gcs_tools.client.missions import MissionError, PlanItem
 from gcs_tools.client.plan_files import PlanFileError, read_mission_file, write_mission_file
 from gcs_tools.client.vehicle_link import VehicleLink, connect
@@ -60,6 +62,13 @@ def _guarded(run_body):
         except PlanFileError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return EXIT_USAGE
+        except LinkOpenError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            if exc.errno == errno.EADDRINUSE:
+                print("Stop that program, or listen on another port with --url udpin:127.0.0.1:PORT and have the "
+                      "autopilot send there too (python -m fcu --api-port PORT, or --mavlink udpout:127.0.0.1:PORT).",
+                      file=sys.stderr)
+            return EXIT_NO_VEHICLE
         except LinkTimeoutError as exc:
             print(f"error: {exc}", file=sys.stderr)
             return EXIT_NO_VEHICLE

@@ -18,6 +18,7 @@ wall-clock seconds.
 
 from __future__ import annotations
 
+import errno
 import threading
 import time
 from collections import deque
@@ -56,6 +57,21 @@ class CommandRejectedError(MavlinkClientError):
         super().__init__(message)
         self.command = command
         self.result = result
+
+
+class LinkOpenError(MavlinkClientError):
+    """The connection could not be opened (e.g. its UDP port is taken): the message says where and why."""
+
+    def __init__(self, url: str, error: OSError) -> None:
+        where = url.partition(":")[2].lstrip("/") or url  # udpin:127.0.0.1:14540 -> 127.0.0.1:14540
+        if error.errno == errno.EADDRINUSE:
+            message = (f"UDP port {where} ({url}) is already in use: another program is listening there (a ground "
+                       f"station such as QGroundControl, a MAVSDK or pymavlink script, another gcs_tools command)")
+        else:
+            message = f"cannot open {url}: {error.strerror or error}"
+        super().__init__(message)
+        self.url = url
+        self.errno = error.errno
 
 
 # ---- received messages ------------------------------------------------------------------------------

@@ -31,6 +31,7 @@ from gcs_tools.client.link import (
     GCS_COMPONENT_ID,
     GCS_SYSTEM_ID,
     CommandRejectedError,
+    LinkOpenError,
     LinkTimeoutError,
     MavlinkClientError,
 )
@@ -69,11 +70,15 @@ def connect(url: str, *, system_id: int | None = None, timeout_s: float = 10.0,
     """Open ``url`` (pymavlink form, e.g. ``udpin:127.0.0.1:14540``), wait for an autopilot's HEARTBEAT
     (component 1; of ``system_id`` if given) and return the link to it, sending our own HEARTBEAT every
     ``heartbeat_period_s`` [s]. With ``query_version`` it asks for AUTOPILOT_VERSION (as QGroundControl
-    does) to learn the capabilities and the parameter encoding. LinkTimeoutError if no autopilot shows
-    up within ``timeout_s`` [s]."""
+    does) to learn the capabilities and the parameter encoding. LinkOpenError if ``url`` cannot be opened
+    (e.g. another program listens on its port), LinkTimeoutError if no autopilot shows up within
+    ``timeout_s`` [s]."""
     os.environ["MAVLINK20"] = "1"  # pymavlink picks the v2.0 dialect from this (process-wide)
-    conn = mavutil.mavlink_connection(url, source_system=source_system, source_component=source_component,
-                                      dialect="common")
+    try:
+        conn = mavutil.mavlink_connection(url, source_system=source_system, source_component=source_component,
+                                          dialect="common")
+    except OSError as exc:  # a port taken, an address not here: the person must act, a traceback does not help
+        raise LinkOpenError(url, exc) from None
     if not conn.mavlink20():
         conn.close()
         raise MavlinkClientError("pymavlink did not load the MAVLink 2 dialect")

@@ -90,3 +90,18 @@ def test_errors_a_person_can_act_on(tmp_path):
     bad.write_text(json.dumps({"fileType": "Plan", "mission": {"items": [{"type": "ComplexItem"}]}}))
     broken = gcs("upload", str(bad), "--url", f"udpin:127.0.0.1:{port}")
     assert broken.returncode == 2 and "mission.items[0]" in broken.stderr
+
+
+@pytest.mark.parametrize("command", [["download"], ["clear"], ["param", "list"], ["monitor", "--once"]])
+def test_a_taken_udp_port_is_named_with_what_to_do(command):
+    # GIVEN another program listening on the port, as QGroundControl or a MAVSDK script does (no SO_REUSEADDR)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        port = taken.getsockname()[1]
+        # WHEN a ground-station command listens there
+        done = gcs(*command, "--url", f"udpin:127.0.0.1:{port}", "--connect-timeout", "1")
+    # THEN it says which port is taken and what to do, without a traceback, and exits with 3 (no vehicle)
+    assert done.returncode == 3, done.stderr
+    assert "Traceback" not in done.stderr, done.stderr
+    assert f"127.0.0.1:{port}" in done.stderr and "already in use" in done.stderr, done.stderr
+    assert "--url" in done.stderr, done.stderr
