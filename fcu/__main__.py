@@ -12,6 +12,7 @@ from pathlib import Path
 
 from bus.process import die_with_parent, pin_to_cpu, run_node, setup_logging, stop_on_signals
 from bus.session import VehicleKeys, autopilot_config, open_session, zenoh_port
+from fcu import firmware
 from fcu.core import paper_mission
 from fcu.core.autopilot import Autopilot
 from fcu.core.controllers import CONTROLLER_NAMES, load_gains
@@ -140,8 +141,11 @@ def main(argv: list[str] | None = None) -> int:
     keys = VehicleKeys(args.instance)
     port = args.zenoh_port or zenoh_port(args.instance)
     frame = LocalFrame(args.origin)
+    version = firmware.detect()  # once, at start: AUTOPILOT_VERSION says which build this is
+    log.info("quadsitl %s", version.describe())
     with open_session(autopilot_config(args.instance, port), args.zenoh_config) as session:
-        edge = MavlinkEdge(links, autopilot, frame, state_dir=state_dir, signing_key_path=args.signing_key)
+        edge = MavlinkEdge(links, autopilot, frame, state_dir=state_dir, signing_key_path=args.signing_key,
+                           firmware=version)
         node = AutopilotNode(autopilot, edge, session, keys, AutopilotNodeSettings(args.state_timeout), stop)
         edge.parameters.forward_to_vehicle = node.forward_to_vehicle
         links.on_receive = node.wake

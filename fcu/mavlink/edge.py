@@ -45,6 +45,7 @@ from fcu.core.modes import (
     landed_state,
 )
 from fcu.core.navigator import ItemMissed, ItemReached, MissionProgress, MissionTracking
+from fcu.firmware import UNKNOWN, FirmwareVersion
 from fcu.mavlink import mission_protocol as mp
 from fcu.mavlink import signing
 from fcu.mavlink.link import UdpLinks
@@ -102,7 +103,8 @@ class EdgeStats:
 class MavlinkEdge:
     def __init__(self, links: UdpLinks, autopilot: Autopilot, frame: LocalFrame, *,
                  state_dir: Path | None = None, signing_key_path: Path | None = None,
-                 forward_to_vehicle: Callable[[dict[str, float]], None] | None = None) -> None:
+                 forward_to_vehicle: Callable[[dict[str, float]], None] | None = None,
+                 firmware: FirmwareVersion = UNKNOWN) -> None:
         self.links = links
         self.autopilot = autopilot
         self.frame = frame
@@ -112,7 +114,7 @@ class MavlinkEdge:
         self._signing_saved_wall_s = -math.inf
         self.system_id, self.component_id = links.system_id, links.component_id
         self.streams = StreamTable()
-        self.build = Builders(frame)
+        self.build = Builders(frame, firmware)
         self.parameters = ParameterService(autopilot, links.send, self.statustext,
                                            state_dir / "params.json" if state_dir else None, forward_to_vehicle)
         self.missions = MissionService(autopilot, frame, links.send, self.statustext, self._send_mission_current,

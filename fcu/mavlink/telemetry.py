@@ -17,7 +17,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fcu.core.modes import LandedState, Mode
 from fcu.core.trajectory import TrajectorySample
+from fcu.firmware import UNKNOWN, FirmwareVersion
 from fcu.mavlink.mode_codec import MAV_LANDED_STATES, heartbeat_mode
+from fcu.mavlink.vocabulary import pack_sw_version, px4_custom_version
 from quadrotor.geodesy import LocalFrame, heading_ned_from_yaw_enu_rad, ned_from_enu
 from quadrotor.rotation import quat_from_rotation, rotation_from_quat
 from quadrotor.state import VehicleState
@@ -32,7 +34,6 @@ CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE  # INT32 values travel bit for bit, as PX4's
     | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
 )
-FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255  # 0.1.0, release (PX4's packing)
 
 
 @dataclass(frozen=True)
@@ -85,10 +86,12 @@ def _us(view: VehicleView) -> int:
 
 
 class Builders:
-    """One method per streamed message; ``frame`` links ENU to geodetic coordinates."""
+    """One method per streamed message; ``frame`` links ENU to geodetic coordinates, ``firmware`` is what
+    AUTOPILOT_VERSION says this autopilot is (:func:`fcu.firmware.detect`, at start)."""
 
-    def __init__(self, frame: LocalFrame) -> None:
+    def __init__(self, frame: LocalFrame, firmware: FirmwareVersion = UNKNOWN) -> None:
         self.frame = frame
+        self.firmware = firmware
 
     def heartbeat(self, v: VehicleView) -> Any:
         if v.failsafe or not v.state_valid:
@@ -176,7 +179,12 @@ class Builders:
         return mavlink.MAVLink_actuator_output_status_message(_us(v), 4, [*v.rotor_speed_rad_s] + [0.0] * 28)
 
     def autopilot_version(self, system_id: int) -> Any:
-        return mavlink.MAVLink_autopilot_version_message(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8,
+        """As PX4 fills it: the version packed into flight_sw_version and middleware_sw_version, the commit
+        into flight_custom_version and middleware_custom_version (zeros when unknown); no OS version."""
+        fw = self.firmware
+        version = pack_sw_version(fw.major, fw.minor, fw.patch, fw.firmware_type)
+        commit = px4_custom_version(fw.git_hash)
+        return mavlink.MAVLink_autopilot_version_message(CAPABILITIES, version, version, 0, 0, commit, commit,
                                                          [0] * 8, 0, 0, 0x5153_0000 + system_id)
 
 

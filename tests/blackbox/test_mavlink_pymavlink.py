@@ -8,8 +8,11 @@ nominal values. Every flight gets a fresh emulator in lockstep as fast as possib
 
 from __future__ import annotations
 
+import importlib.metadata
 import math
+import re
 import struct
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -23,6 +26,7 @@ from mavlink_helpers import (
     wait_vehicle_time,
 )
 
+import fcu
 from fcu.core.parameters import ParameterTable, ParamType
 from gcs_tools.client import (
     PX4_LAND,
@@ -107,6 +111,28 @@ def test_autopilot_version_capabilities(ground: EmulatorSession) -> None:
     encodings = caps & (mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                         | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
     assert encodings and encodings & (encodings - 1) == 0, "exactly one parameter encoding announced"
+
+
+def test_autopilot_version_names_the_release_and_the_commit(ground: EmulatorSession) -> None:
+    # GIVEN the autopilot runs from this checkout (the package the test imports, as the emulator does)
+    checkout = Path(fcu.__file__).resolve().parents[1]
+    head = subprocess.run(["git", "-C", str(checkout), "rev-parse", "HEAD"], capture_output=True, text=True,
+                          check=True).stdout.strip()
+    release = re.fullmatch(r"(\d+)\.(\d+)\.(\d+)", importlib.metadata.version("quadsitl"))
+    assert release, "this test knows plain releases only: extend it for pre-releases"
+    # WHEN a ground station asks for AUTOPILOT_VERSION
+    version = ground.link.request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    # THEN flight_sw_version is the package's version packed as PX4 packs it (major.minor.patch.type, type 255
+    # for a release), and so is middleware_sw_version (PX4 sends the same)
+    packed = (int(release[1]) << 24) | (int(release[2]) << 16) | (int(release[3]) << 8) | 255
+    assert (version.flight_sw_version, version.middleware_sw_version) == (packed, packed)
+    # AND the custom versions carry the commit as PX4 fills them: the first 16 hex digits as a uint64, its top
+    # five bytes copied little-endian into bytes 3..7 (the first ten digits, reversed), bytes 0..2 zero
+    expected = list(int(head[:16], 16).to_bytes(8, "little"))
+    expected[:3] = [0, 0, 0]
+    assert list(version.flight_custom_version) == expected, head
+    assert list(version.middleware_custom_version) == expected, head
+    assert bytes(version.flight_custom_version)[3:][::-1].hex() == head[:10]
 
 
 def test_request_message_answers_exactly_once(ground: EmulatorSession) -> None:

@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fcu.core.modes import Mode
 from fcu.core.parameters import ParameterTable
+from fcu.firmware import parse_version
 from fcu.mavlink.link import Endpoint, LinkError, parse_endpoint
 from fcu.mavlink.parameters import ParameterService
 from fcu.mavlink.telemetry import Builders, StreamTable, attitude_ned, rates_frd
@@ -132,3 +133,20 @@ def test_parameter_values_carry_px4s_types_and_int32s_bytewise():
     assert struct.pack("<f", controller.param_value) == struct.pack("<i", 3)  # hybrid
     cruise = service.value_message("MPC_XY_CRUISE")
     assert cruise.param_type == mavlink.MAV_PARAM_TYPE_REAL32 and cruise.param_value == 5.0
+
+
+def test_autopilot_version_carries_the_build_as_px4_packs_it():
+    # GIVEN a release with a known commit
+    head = "4a0e65f2331b23b9c8352656e9ccb6edeaea5d6c"
+    builders = Builders(LocalFrame(DEFAULT_ORIGIN), parse_version("1.14.3", head))
+    # WHEN AUTOPILOT_VERSION is built
+    version = builders.autopilot_version(system_id=1)
+    # THEN the version is major.minor.patch.type from the most significant byte, in both sw versions
+    assert version.flight_sw_version == version.middleware_sw_version == 0x010E_03FF
+    # AND the commit fills the custom versions as PX4's memcpy of its masked uint64 does
+    assert list(version.flight_custom_version) == [0x00, 0x00, 0x00, 0x33, 0xF2, 0x65, 0x0E, 0x4A]
+    assert list(version.middleware_custom_version) == list(version.flight_custom_version)
+    assert list(version.os_custom_version) == [0] * 8
+    # AND without a commit: zeros, still the version
+    unknown = Builders(LocalFrame(DEFAULT_ORIGIN), parse_version("0.1.0")).autopilot_version(system_id=1)
+    assert list(unknown.flight_custom_version) == [0] * 8 and unknown.flight_sw_version == 0x0001_00FF
