@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
-from fcu.firmware import parse_version
+import fcu
+from fcu.firmware import git_commit, parse_version
 from fcu.mavlink.vocabulary import FirmwareType
 
 
@@ -28,3 +31,10 @@ def test_pep440_versions_as_px4_firmware_versions(text, parts):
 def test_the_description_names_the_commit_when_known():
     assert parse_version("0.1.0", "4a0e65f2331b23b9c8352656e9ccb6edeaea5d6c").describe() == "0.1.0 (commit 4a0e65f233)"
     assert parse_version("0.1.0").describe() == "0.1.0 (commit unknown)"
+
+
+def test_a_commit_only_from_the_top_of_a_work_tree(tmp_path):
+    # a plain directory, and a directory inside a work tree (say a virtualenv inside someone's repository),
+    # are not the checkout the package runs from: no commit, AUTOPILOT_VERSION then carries zeros
+    assert git_commit(tmp_path) is None
+    assert git_commit(Path(fcu.__file__).resolve().parent) is None
