@@ -57,7 +57,8 @@ def to_float32(value: float) -> float:
 class ParamSpec:
     """One parameter: its name, MAVLink type, default, inclusive range [low, high] and unit.
 
-    ``choices`` labels the values 0..n-1 of an enumerated INT32 parameter. ``on_ground_only``
+    ``choices`` labels the values 0..n-1 of an enumerated INT32 parameter, or the values ``enum_values``
+    (ascending) where PX4's enumeration has gaps (NAV_RCL_ACT: 1, 2, 3, 5, 6, 7). ``on_ground_only``
     parameters are refused while in the air; ``to_vehicle`` parameters are forwarded to the
     simulated vehicle (not used by the autopilot itself).
     """
@@ -72,18 +73,28 @@ class ParamSpec:
     on_ground_only: bool = False
     to_vehicle: bool = False
     choices: tuple[str, ...] = ()
+    enum_values: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if len(self.name) > MAX_NAME_LENGTH or not _NAME_RE.match(self.name):
             raise ValueError(f"parameter name {self.name!r}: must be upper case A-Z, 0-9, _ and <= 16 characters")
         if not self.low <= self.default <= self.high:
             raise ValueError(f"{self.name}: default {self.default!r} outside [{self.low:g}, {self.high:g}]")
-        if self.choices and (self.type is not ParamType.INT32 or (self.low, self.high) != (0, len(self.choices) - 1)):
-            raise ValueError(f"{self.name}: choices need an INT32 parameter with range 0..{len(self.choices) - 1}")
+        values = self.allowed_values
+        if self.enum_values and (len(self.enum_values) != len(self.choices) or list(values) != sorted(set(values))
+                                 or self.default not in values):
+            raise ValueError(f"{self.name}: enum_values must be ascending, one per choice, and hold the default")
+        if self.choices and (self.type is not ParamType.INT32 or (self.low, self.high) != (values[0], values[-1])):
+            raise ValueError(f"{self.name}: choices need an INT32 parameter with range {values[0]}..{values[-1]}")
+
+    @property
+    def allowed_values(self) -> tuple[int, ...]:
+        """The values of an enumerated parameter (empty when it is not one)."""
+        return self.enum_values or tuple(range(len(self.choices)))
 
     def describe_range(self) -> str:
         if self.choices:
-            return ", ".join(f"{i} {label}" for i, label in enumerate(self.choices))
+            return ", ".join(f"{i} {label}" for i, label in zip(self.allowed_values, self.choices))
         unit = f" {self.unit}" if self.unit else ""
         kind = "an integer" if self.type is ParamType.INT32 else "a number"
         return f"{kind} in [{self.low:g}, {self.high:g}]{unit}"
@@ -126,6 +137,11 @@ FIELD_ABBREVIATION = {
 # The hybrid's C > K (both loops): the boundary layer of Eq. 19 settles at (F + eta)/(C - K).
 HYBRID_C_GT_K = (("HYB_C_POS", "HYB_K_POS"), ("HYB_C_ATT", "HYB_K_ATT"))
 LINK_LOSS_ACTIONS = ("continue", "hold", "rtl", "land")
+# COM_OBL_RC_ACT (PX4 commander): the mode taken when the offboard setpoints stop for COM_OF_LOSS_T.
+OFFBOARD_LOSS_ACTIONS = ("position", "altitude", "stabilized", "return", "land", "hold", "terminate", "disarm")
+# NAV_RCL_ACT (PX4 commander): what losing the sticks for COM_RC_LOSS_T in a manual mode does; PX4's values.
+MANUAL_LOSS_ACTION_VALUES = (1, 2, 3, 5, 6, 7)
+MANUAL_LOSS_ACTIONS = ("hold", "return", "land", "terminate", "disarm", "hold without failsafe")
 
 
 def gain_param_name(controller: str, field_name: str) -> str:
@@ -171,6 +187,57 @@ def _other_specs() -> list[ParamSpec]:
                   description="Disturbance |A| of Eq. 30 on every state (sim.disturbance.uniform_disturbance)"),
         ParamSpec(name="SIM_DIST_FREQ", type=R, default=1.0, low=0.0, high=20.0, unit="rad/s", to_vehicle=True,
                   description="Disturbance frequency w of Eq. 30"),
+    ] + _offboard_and_manual_specs()
+
+
+def _offboard_and_manual_specs() -> list[ParamSpec]:
+    """Offboard, manual control and their limits: PX4's names, defaults, ranges and units (mc_pos_control,
+    mc_att_control, commander), used by fcu.core.setpoint_shaper, fcu.core.manual and the tilt limit."""
+    R, I = ParamType.REAL32, ParamType.INT32
+
+    def real(name, default, low, high, unit, description):
+        return ParamSpec(name=name, type=R, default=default, low=low, high=high, unit=unit, description=description)
+
+    return [
+        # Limits of the reference (setpoint shaper) and of the setpoints.
+        real("MPC_XY_VEL_MAX", 12.0, 0.0, 20.0, "m/s", "Maximum horizontal velocity"),
+        real("MPC_Z_VEL_MAX_UP", 3.0, 0.5, 8.0, "m/s", "Maximum ascent velocity (offboard, manual full stick)"),
+        real("MPC_Z_VEL_MAX_DN", 1.5, 0.5, 4.0, "m/s", "Maximum descent velocity (offboard, manual full stick)"),
+        real("MPC_ACC_HOR", 3.0, 2.0, 15.0, "m/s^2", "Horizontal acceleration (offboard, position mode)"),
+        real("MPC_ACC_UP_MAX", 4.0, 2.0, 15.0, "m/s^2", "Maximum upwards acceleration"),
+        real("MPC_ACC_DOWN_MAX", 3.0, 2.0, 15.0, "m/s^2", "Maximum downwards acceleration"),
+        real("MPC_JERK_AUTO", 4.0, 1.0, 80.0, "m/s^3", "Jerk limit of offboard and autonomous references"),
+        real("MPC_JERK_MAX", 8.0, 0.5, 500.0, "m/s^3", "Jerk limit in position mode"),
+        real("MPC_YAWRAUTO_MAX", 60.0, 5.0, 360.0, "deg/s", "Maximum yaw rate of offboard and autonomous references"),
+        real("MPC_YAWRAUTO_ACC", 20.0, 5.0, 360.0, "deg/s^2", "Maximum yaw acceleration of those references"),
+        real("MPC_TILTMAX_AIR", 45.0, 20.0, 89.0, "deg", "Maximum tilt of the thrust in flight over MAVLink"),
+        real("MPC_THR_MIN", 0.12, 0.05, 0.5, "norm", "Minimum collective thrust under the tilt limit"),
+        real("MPC_THR_HOVER", 0.5, 0.1, 0.8, "norm", "Hover thrust: centre throttle stick in stabilized mode"),
+        real("MPC_THR_MAX", 1.0, 0.0, 1.0, "norm", "Maximum collective thrust in stabilized mode"),
+        real("MPC_MANTHR_MIN", 0.08, 0.0, 1.0, "norm", "Minimum collective thrust in stabilized mode (in air)"),
+        # Sticks.
+        real("MPC_VEL_MANUAL", 10.0, 3.0, 20.0, "m/s", "Horizontal velocity at full stick in position mode"),
+        real("MPC_MAN_TILT_MAX", 35.0, 1.0, 70.0, "deg", "Tilt at full stick in stabilized and altitude mode"),
+        real("MPC_MAN_Y_MAX", 150.0, 0.0, 400.0, "deg/s", "Yaw rate at full stick"),
+        real("MPC_MAN_Y_TAU", 0.08, 0.0, 5.0, "s", "Time constant of the yaw stick (not in stabilized mode)"),
+        real("MPC_HOLD_DZ", 0.1, 0.0, 1.0, "", "Stick deadzone (not for throttle and tilt in stabilized mode)"),
+        real("MPC_XY_MAN_EXPO", 0.6, 0.0, 1.0, "", "Horizontal stick expo in position mode (0 linear, 1 cubic)"),
+        real("MPC_Z_MAN_EXPO", 0.6, 0.0, 1.0, "", "Throttle stick expo in position and altitude mode"),
+        real("MPC_YAW_EXPO", 0.6, 0.0, 1.0, "", "Yaw stick expo"),
+        real("MPC_HOLD_MAX_XY", 0.8, 0.0, 3.0, "m/s", "Below this horizontal speed centred sticks hold the position"),
+        real("MPC_HOLD_MAX_Z", 0.6, 0.0, 3.0, "m/s", "Below this vertical speed a centred throttle holds the altitude"),
+        # Body-rate setpoints.
+        real("MC_ROLLRATE_MAX", 220.0, 0.0, 1800.0, "deg/s", "Maximum roll rate (rate setpoints beyond are clamped)"),
+        real("MC_PITCHRATE_MAX", 220.0, 0.0, 1800.0, "deg/s", "Maximum pitch rate"),
+        real("MC_YAWRATE_MAX", 200.0, 0.0, 1800.0, "deg/s", "Maximum yaw rate"),
+        # Losing the setpoint stream or the sticks.
+        real("COM_OF_LOSS_T", 1.0, 0.0, 60.0, "s", "Offboard setpoints older than this trigger COM_OBL_RC_ACT"),
+        ParamSpec(name="COM_OBL_RC_ACT", type=I, default=0, low=0, high=len(OFFBOARD_LOSS_ACTIONS) - 1,
+                  choices=OFFBOARD_LOSS_ACTIONS, description="Action on offboard loss"),
+        real("COM_RC_LOSS_T", 0.5, 0.0, 35.0, "s", "No MANUAL_CONTROL for this long in a manual mode: NAV_RCL_ACT"),
+        ParamSpec(name="NAV_RCL_ACT", type=I, default=2, low=MANUAL_LOSS_ACTION_VALUES[0],
+                  high=MANUAL_LOSS_ACTION_VALUES[-1], choices=MANUAL_LOSS_ACTIONS, enum_values=MANUAL_LOSS_ACTION_VALUES,
+                  description="Action on manual control loss"),
     ]
 
 
@@ -345,6 +412,8 @@ class ParameterTable:
                 raise ParamError(f"{name}: must be {spec.describe_range()}, got {value!r} (not an integer)")
             number: float = int(value)
             low, high = spec.low, spec.high
+            if spec.choices and number not in spec.allowed_values:
+                raise ParamError(f"{name}: must be {spec.describe_range()}, got {value!r}")
         elif wire:  # compare at float32 precision, then clamp into the range (module docstring)
             number = to_float32(float(value))
             low, high = to_float32(spec.low), to_float32(spec.high)

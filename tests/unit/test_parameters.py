@@ -37,7 +37,33 @@ EXPECTED_NAMES = (
     "HYB_C_POS", "HYB_K_POS", "HYB_ETA_POS", "HYB_F_POS", "HYB_C_ATT", "HYB_K_ATT", "HYB_ETA_ATT", "HYB_F_ATT",
     "MIS_TAKEOFF_ALT", "MPC_XY_CRUISE", "MIS_DURATION", "NAV_ACC_RAD",
     "COM_DL_LOSS_T", "NAV_DLL_ACT", "COM_DISARM_LAND", "SIM_DIST_AMP", "SIM_DIST_FREQ",
+    # offboard and manual control (appended: the indices above stay as they were)
+    "MPC_XY_VEL_MAX", "MPC_Z_VEL_MAX_UP", "MPC_Z_VEL_MAX_DN", "MPC_ACC_HOR", "MPC_ACC_UP_MAX", "MPC_ACC_DOWN_MAX",
+    "MPC_JERK_AUTO", "MPC_JERK_MAX", "MPC_YAWRAUTO_MAX", "MPC_YAWRAUTO_ACC", "MPC_TILTMAX_AIR", "MPC_THR_MIN",
+    "MPC_THR_HOVER", "MPC_THR_MAX", "MPC_MANTHR_MIN", "MPC_VEL_MANUAL", "MPC_MAN_TILT_MAX", "MPC_MAN_Y_MAX",
+    "MPC_MAN_Y_TAU", "MPC_HOLD_DZ", "MPC_XY_MAN_EXPO", "MPC_Z_MAN_EXPO", "MPC_YAW_EXPO", "MPC_HOLD_MAX_XY",
+    "MPC_HOLD_MAX_Z", "MC_ROLLRATE_MAX", "MC_PITCHRATE_MAX", "MC_YAWRATE_MAX", "COM_OF_LOSS_T", "COM_OBL_RC_ACT",
+    "COM_RC_LOSS_T", "NAV_RCL_ACT",
 )
+
+# PX4's defaults and ranges (mc_pos_control, mc_att_control and commander parameter files), units as PX4's.
+PX4_SPECS = {
+    "MPC_XY_VEL_MAX": (12.0, 0.0, 20.0, "m/s"), "MPC_Z_VEL_MAX_UP": (3.0, 0.5, 8.0, "m/s"),
+    "MPC_Z_VEL_MAX_DN": (1.5, 0.5, 4.0, "m/s"), "MPC_ACC_HOR": (3.0, 2.0, 15.0, "m/s^2"),
+    "MPC_ACC_UP_MAX": (4.0, 2.0, 15.0, "m/s^2"), "MPC_ACC_DOWN_MAX": (3.0, 2.0, 15.0, "m/s^2"),
+    "MPC_JERK_AUTO": (4.0, 1.0, 80.0, "m/s^3"), "MPC_JERK_MAX": (8.0, 0.5, 500.0, "m/s^3"),
+    "MPC_YAWRAUTO_MAX": (60.0, 5.0, 360.0, "deg/s"), "MPC_YAWRAUTO_ACC": (20.0, 5.0, 360.0, "deg/s^2"),
+    "MPC_TILTMAX_AIR": (45.0, 20.0, 89.0, "deg"), "MPC_THR_MIN": (0.12, 0.05, 0.5, "norm"),
+    "MPC_THR_HOVER": (0.5, 0.1, 0.8, "norm"), "MPC_THR_MAX": (1.0, 0.0, 1.0, "norm"),
+    "MPC_MANTHR_MIN": (0.08, 0.0, 1.0, "norm"), "MPC_VEL_MANUAL": (10.0, 3.0, 20.0, "m/s"),
+    "MPC_MAN_TILT_MAX": (35.0, 1.0, 70.0, "deg"), "MPC_MAN_Y_MAX": (150.0, 0.0, 400.0, "deg/s"),
+    "MPC_MAN_Y_TAU": (0.08, 0.0, 5.0, "s"), "MPC_HOLD_DZ": (0.1, 0.0, 1.0, ""),
+    "MPC_XY_MAN_EXPO": (0.6, 0.0, 1.0, ""), "MPC_Z_MAN_EXPO": (0.6, 0.0, 1.0, ""), "MPC_YAW_EXPO": (0.6, 0.0, 1.0, ""),
+    "MPC_HOLD_MAX_XY": (0.8, 0.0, 3.0, "m/s"), "MPC_HOLD_MAX_Z": (0.6, 0.0, 3.0, "m/s"),
+    "MC_ROLLRATE_MAX": (220.0, 0.0, 1800.0, "deg/s"), "MC_PITCHRATE_MAX": (220.0, 0.0, 1800.0, "deg/s"),
+    "MC_YAWRATE_MAX": (200.0, 0.0, 1800.0, "deg/s"), "COM_OF_LOSS_T": (1.0, 0.0, 60.0, "s"),
+    "COM_RC_LOSS_T": (0.5, 0.0, 35.0, "s"),
+}
 
 
 @pytest.fixture
@@ -103,6 +129,44 @@ def test_defaults_of_the_mission_failsafe_and_sim_parameters(table):
     assert table.spec("FCU_CONTROLLER").on_ground_only
     assert table.spec("FCU_CONTROLLER").type is ParamType.INT32 == ParamType(6)
     assert ParamType.REAL32 == 9
+
+
+def test_offboard_and_manual_parameters_have_px4_s_defaults_ranges_and_units(table):
+    for name, (default, low, high, unit) in PX4_SPECS.items():
+        spec = table.spec(name)
+        assert (spec.type, table.get(name), spec.low, spec.high, spec.unit) == (ParamType.REAL32, default, low, high,
+                                                                                 unit), name
+
+
+def test_loss_actions_are_px4_s_enumerations(table):
+    # COM_OBL_RC_ACT: 0 position, 1 altitude, 2 stabilized, 3 return, 4 land, 5 hold, 6 terminate, 7 disarm
+    obl = table.spec("COM_OBL_RC_ACT")
+    assert table.get("COM_OBL_RC_ACT") == 0 and obl.allowed_values == tuple(range(8))
+    assert obl.choices[:6] == ("position", "altitude", "stabilized", "return", "land", "hold")
+    # NAV_RCL_ACT: PX4's values have a gap (no 0 and no 4); the default is return
+    rcl = table.spec("NAV_RCL_ACT")
+    assert table.get("NAV_RCL_ACT") == 2 and rcl.allowed_values == (1, 2, 3, 5, 6, 7)
+    assert rcl.describe_range().startswith("1 hold, 2 return, 3 land, 5 terminate")
+
+
+@pytest.mark.parametrize("value", [0, 4, 8, 2.5])
+def test_a_value_in_the_gap_of_a_sparse_enumeration_is_refused(table, value):
+    result = table.set("NAV_RCL_ACT", value, on_ground=True)
+    assert not result.accepted and result.value == 2 and "1 hold" in result.reason
+
+
+def test_every_value_of_a_sparse_enumeration_is_accepted(table):
+    for value in (1, 2, 3, 5, 6, 7):
+        assert table.set("NAV_RCL_ACT", value, on_ground=False).accepted and table.get("NAV_RCL_ACT") == value
+
+
+def test_a_sparse_enumeration_must_hold_its_default_and_ascend():
+    with pytest.raises(ValueError, match="enum_values"):
+        ParamSpec(name="X_ACT", type=ParamType.INT32, default=2, low=1, high=5, choices=("a", "b"),
+                  enum_values=(1, 5))
+    with pytest.raises(ValueError, match="enum_values"):
+        ParamSpec(name="X_ACT", type=ParamType.INT32, default=1, low=1, high=5, choices=("a", "b"),
+                  enum_values=(5, 1))
 
 
 def test_table_built_from_given_starting_gains():
