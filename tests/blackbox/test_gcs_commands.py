@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from fcu.core.parameters import ParameterTable
 from gcs_tools.client.plan_files import read_mission_file
 
 REPO = Path(__file__).resolve().parents[2]
@@ -55,7 +56,8 @@ def test_plan_and_wpl_files_round_trip_through_the_vehicle(emulator, paper_files
 def test_param_commands_list_get_set_save_load_and_refuse(emulator, tmp_path):
     url = ["--url", emulator.mavlink_url]
     listed = gcs("param", "list", *url)
-    assert listed.returncode == 0 and len(listed.stdout.splitlines()) == 42 and "FCU_CONTROLLER   3" in listed.stdout
+    every = len(ParameterTable.with_gains())  # the whole table, one line each
+    assert listed.returncode == 0 and len(listed.stdout.splitlines()) == every and "FCU_CONTROLLER   3" in listed.stdout
     assert gcs("param", "set", "MPC_XY_CRUISE", "6.5", *url).returncode == 0
     assert gcs("param", "get", "mpc_xy_cruise", *url).stdout.split() == ["MPC_XY_CRUISE", "6.5"]
     refused = gcs("param", "set", "MIS_TAKEOFF_ALT", "500", *url)
