@@ -13,12 +13,13 @@ import abc
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
+from fcu.core.controllers.tilt_limit import TiltLimit, limit_tilt
 from fcu.core.trajectory import TrajectorySample
 from quadrotor.backend import SCALAR, Backend
 from quadrotor.params import VehicleParams
 from quadrotor.rotation import EulerZXY, rotation_from_quat
 from quadrotor.state import VehicleState
-from quadrotor.vec import IDENTITY3, ZERO3, Mat3, Vec3
+from quadrotor.vec import IDENTITY3, ZERO3, Mat3, Vec3, column3
 
 
 class AttitudeTarget(NamedTuple):
@@ -63,6 +64,7 @@ class Controller(abc.ABC):
     """Template for the four laws: subclasses write ``_position_law`` and ``_attitude_law``."""
 
     name: str = ""
+    tilt_limit: TiltLimit | None = None  # off: the paper's laws (set for flight over MAVLink, tilt_limit.py)
 
     def __init__(self, vehicle: VehicleParams, gains: Any, ops: Backend = SCALAR) -> None:
         self.vehicle = vehicle  # the controller's model of the vehicle (nominal parameters)
@@ -79,6 +81,24 @@ class Controller(abc.ABC):
 
     def diagnostics(self) -> SlidingDiagnostics | None:
         return None
+
+    def set_tilt_limit(self, limit: TiltLimit | None) -> None:
+        """Limit the thrust vector's tilt before the desired attitude is formed (PX4's MPC_TILTMAX_AIR), or
+        not (None, the paper's laws)."""
+        self.tilt_limit = limit
+
+    def _limited_thrust(self, thrust_vector_n: Vec3) -> Vec3:
+        """The law's thrust vector h under the tilt limit, if one is set (:mod:`.tilt_limit`)."""
+        if self.tilt_limit is None:
+            return thrust_vector_n
+        return limit_tilt(thrust_vector_n, self.tilt_limit, self.ops)
+
+    def thrust_vector_for(self, collective_n, attitude: Mat3) -> Vec3:
+        """The AttitudeTarget thrust vector that makes this controller's attitude law command ``collective_n``
+        along the body z axis of ``attitude`` (attitude and rate setpoints): h = u1 R_des e3, whose
+        projection on the body z axis is u1 (Eq. 23) once the attitude is tracked."""
+        b3 = column3(attitude)
+        return Vec3(collective_n * b3.x, collective_n * b3.y, collective_n * b3.z)
 
     # -- the laws ---------------------------------------------------------------------------
     @abc.abstractmethod

@@ -30,6 +30,7 @@ class GeometricController(Controller):
             m * (kx * (ref.position.y - p.y) + kv * (ref.velocity.y - v.y) + a.y),
             m * (kx * (ref.position.z - p.z) + kv * (ref.velocity.z - v.z) + a.z + self.gravity),
         )
+        h = self._limited_thrust(h)
         attitude = rotation_des_lee(h, ref.yaw_rad, ops)
         rates = body_rates_from_flatness(attitude, ops.sqrt(dot(h, h)) / m, ref, ops)
         return AttitudeTarget(h, attitude, euler_zxy_from_rotation(attitude, ops), rates.rate_rad_s,

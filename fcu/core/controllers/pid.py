@@ -10,6 +10,7 @@ Deviation: roll/pitch commands are clamped to ``max_tilt_rad`` and integrators t
 from __future__ import annotations
 
 from fcu.core.controllers.base import AttitudeTarget, Controller, Wrench
+from fcu.core.controllers.tilt_limit import limit_horizontal_acceleration
 from fcu.core.trajectory import TrajectorySample
 from quadrotor.rotation import EulerZXY, euler_zxy_from_rotation, rotation_from_euler_zxy
 from quadrotor.state import VehicleState
@@ -39,6 +40,9 @@ class PidController(Controller):
         ax = a.x + g.kp_xy * e.x + g.kd_xy * e_dot.x + g.ki_xy * i.x
         ay = a.y + g.kp_xy * e.y + g.kd_xy * e_dot.y + g.ki_xy * i.y
         az = a.z + g.kp_z * e.z + g.kd_z * e_dot.z + g.ki_z * i.z
+        limit = self.tilt_limit
+        if limit is not None:  # MPC_TILTMAX_AIR on the small-angle inversion (tilt_limit.py)
+            ax, ay = limit_horizontal_acceleration(ax, ay, self.gravity, limit, ops)
         psi = ref.yaw_rad
         c, s = ops.cos(psi), ops.sin(psi)
         grav = self.gravity
@@ -48,9 +52,16 @@ class PidController(Controller):
         euler = EulerZXY(roll, pitch, psi)
         attitude = rotation_from_euler_zxy(euler, ops)
         thrust = self.mass_kg * (grav + az)
+        if limit is not None:
+            thrust = ops.maximum(thrust, limit.min_thrust_n)  # and PX4's minimum collective (MPC_THR_MIN)
         zero = 0.0 * psi
         return AttitudeTarget(Vec3(zero, zero, thrust), attitude, euler, Vec3(zero, zero, ref.yaw_rate_rad_s),
                               Vec3(zero, zero, zero), True)
+
+    def thrust_vector_for(self, collective_n, attitude: Mat3) -> Vec3:
+        """This attitude law takes u1 from the thrust vector's z component (not projected): (0, 0, u1)."""
+        zero = 0.0 * collective_n
+        return Vec3(zero, zero, collective_n)
 
     def _attitude_law(self, state: VehicleState, rotation: Mat3, target: AttitudeTarget, dt_s: float) -> Wrench:
         ops, g, inertia = self.ops, self.gains, self.inertia

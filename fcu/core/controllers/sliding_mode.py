@@ -59,6 +59,7 @@ class SlidingModeController(Controller):
             m * (a.y + c * e_dot.y + k * s.y + w.y),
             m * (a.z + c * e_dot.z + self.gravity + k * s.z + w.z),
         )
+        h = self._limited_thrust(h)  # MPC_TILTMAX_AIR when set (off: the paper's law)
         orientation = rotation_des_zxy(h, ref.yaw_rad, ops)  # Eq. 25
         thrust_per_mass = ops.sqrt(dot(h, h)) / m
         rates = body_rates_from_flatness(orientation.attitude, thrust_per_mass, ref, ops)
