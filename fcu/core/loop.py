@@ -40,6 +40,23 @@ class ControlLoop:
         self.reference: TrajectorySample | None = None
         self.wrench: Wrench | None = None
 
+    @property
+    def position_due(self) -> bool:
+        """The position loop runs at the coming tick (every n-th attitude tick, counted from the reset)."""
+        return self.ticks % self.rates.attitude_ticks_per_position == 0
+
+    def tick_attitude(self, state: VehicleState, target: AttitudeTarget,
+                      reference: TrajectorySample | None = None) -> RotorCommand:
+        """One attitude-rate tick flying a given ``target`` instead of the position loop's (attitude and rate
+        setpoints, ALTCTL: :mod:`fcu.core.attitude_targets`). The caller forms a new target when
+        :attr:`position_due`; the tick count runs on, so :meth:`tick` takes over in phase. ``reference``:
+        the position reference that target flies, if any (for logs)."""
+        self.target = target
+        self.reference = reference
+        self.ticks += 1
+        self.wrench = self.controller.attitude_update(state, target, self.rates.attitude_dt_s)
+        return self.mixer.mix(self.wrench)
+
     def tick(self, state: VehicleState, reference: Reference, t_s: float) -> RotorCommand:
         """One attitude-rate tick at vehicle time ``t_s``: the position loop first when it is due."""
         if self.ticks % self.rates.attitude_ticks_per_position == 0:
