@@ -46,6 +46,7 @@ to the time asked (non-decreasing), tick by tick on the grid started by :meth:`S
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -64,7 +65,7 @@ VELOCITY_BRAKING_SHARE = 0.8
 # Yaw: position gain near the target [1/s] (rate gain 4x: critically damped), braking share.
 YAW_GAIN_1_S = 2.0
 YAW_BRAKING_SHARE = 0.5
-_BISECTIONS = 12
+_BISECTIONS = 8
 _EPS = 1e-12
 
 
@@ -120,19 +121,18 @@ Vector = tuple[float, ...]
 
 
 def _add(a: Vector, b: Vector) -> Vector:
-    return tuple(x + y for x, y in zip(a, b))
+    return tuple(map(operator.add, a, b))
 
 
 def _sub(a: Vector, b: Vector) -> Vector:
-    return tuple(x - y for x, y in zip(a, b))
+    return tuple(map(operator.sub, a, b))
 
 
 def _scale(s: float, a: Vector) -> Vector:
-    return tuple(s * x for x in a)
+    return tuple([s * x for x in a])
 
 
-def _norm(a: Vector) -> float:
-    return math.sqrt(sum(x * x for x in a))
+_norm = math.hypot  # a vector's length: _norm(*v)
 
 
 class _Disc:
@@ -142,10 +142,10 @@ class _Disc:
         self.radius = radius
 
     def contains(self, v: Vector) -> bool:
-        return _norm(v) <= self.radius * (1.0 + 1e-12) + _EPS
+        return _norm(*v) <= self.radius * (1.0 + 1e-12) + _EPS
 
     def project(self, v: Vector) -> Vector:
-        n = _norm(v)
+        n = _norm(*v)
         return v if n <= self.radius else _scale(self.radius / n, v)
 
     def reach(self, unit: Vector) -> float:
@@ -195,10 +195,12 @@ class _Tick(NamedTuple):
 def _integrate(p: Vector, v: Vector, a: Vector, j: Vector, t: float) -> tuple[Vector, Vector, Vector]:
     """State after ``t`` seconds of constant jerk ``j`` (exact)."""
     t2, t3 = t * t / 2.0, t * t * t / 6.0
-    p1 = tuple(pi + vi * t + ai * t2 + ji * t3 for pi, vi, ai, ji in zip(p, v, a, j))
-    v1 = tuple(vi + ai * t + ji * t2 for vi, ai, ji in zip(v, a, j))
-    a1 = tuple(ai + ji * t for ai, ji in zip(a, j))
-    return p1, v1, a1
+    if len(p) == 2:  # unrolled: the hot path of every tick
+        (p0, p1), (v0, v1), (a0, a1), (j0, j1) = p, v, a, j
+        return ((p0 + v0 * t + a0 * t2 + j0 * t3, p1 + v1 * t + a1 * t2 + j1 * t3),
+                (v0 + a0 * t + j0 * t2, v1 + a1 * t + j1 * t2), (a0 + j0 * t, a1 + j1 * t))
+    (p0,), (v0,), (a0,), (j0,) = p, v, a, j
+    return (p0 + v0 * t + a0 * t2 + j0 * t3,), (v0 + a0 * t + j0 * t2,), (a0 + j0 * t,)
 
 
 def _evaluate(tick: _Tick, t: float) -> tuple[Vector, Vector, Vector, Vector]:
@@ -236,7 +238,7 @@ class _AxisGroup:
 
     def stop_velocity(self, v: Vector, a: Vector) -> Vector:
         """Where the velocity ends if the acceleration is braked to zero now at the jerk limit."""
-        return _add(v, _scale(_norm(a) / (2.0 * self.jerk), a))
+        return _add(v, _scale(_norm(*a) / (2.0 * self.jerk), a))
 
     def safe(self, v: Vector, a: Vector) -> bool:
         return (self.acceleration.contains(a) and self.speed.contains(v)
@@ -250,7 +252,7 @@ class _AxisGroup:
         a_ff = target_a if target_a is not None else zero
         if target_p is not None:
             e = _sub(target_p, p)
-            distance = _norm(e)
+            distance = _norm(*e)
             v_cmd = target_v if target_v is not None else zero
             if distance > _EPS:
                 unit = _scale(1.0 / distance, e)
@@ -274,7 +276,7 @@ class _AxisGroup:
             # The velocity error between where command and reference go once their accelerations are braked to
             # zero at the jerk limit, and no more push than can be braked within what is left of it.
             error = _sub(self.stop_velocity(v_cmd, a_ff), self.stop_velocity(v, a))
-            size = _norm(error)
+            size = _norm(*error)
             if size > _EPS:
                 unit = _scale(1.0 / size, error)
                 push = min(self.acceleration.reach(unit), math.sqrt(VELOCITY_BRAKING_SHARE * 2.0 * self.jerk * size),
@@ -282,7 +284,7 @@ class _AxisGroup:
                 a_cmd = _add(a_cmd, _scale(push, unit))
         a_cmd = self.acceleration.project(a_cmd)
         j = _scale(self.k_a, _sub(a_cmd, a))
-        n = _norm(j)
+        n = _norm(*j)
         return j if n <= self.jerk else _scale(self.jerk / n, j)
 
     def step(self, t0_s: float, p: Vector, v: Vector, a: Vector, target_p: Vector | None, target_v: Vector | None,
@@ -313,7 +315,7 @@ class _AxisGroup:
 
     def _braking(self, a: Vector) -> tuple[Piece, ...]:
         """Jerk -J along ``a`` until it is zero, then none: the velocity stays on its way to stop_velocity."""
-        n = _norm(a)
+        n = _norm(*a)
         if n <= _EPS:
             return (Piece(self.dt, _scale(0.0, a)),)
         jerk = _scale(-self.jerk / n, a)
