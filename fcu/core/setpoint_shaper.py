@@ -16,19 +16,27 @@ per position tick (``dt_s``, 10 ms), in two parts:
 1. A nominal law. A position target gives a velocity command along the way to it, at the speed limit
    but no faster than one can stop from within the distance left, jerk-limited braking:
    ``v_brake(d) = sqrt(A^4 / (4 J^2) + 2 A d) - A^2 / (2 J)`` (A the braking acceleration, a share
-   :data:`BRAKING_SHARE` of the limit, J the jerk limit), plus the setpoint's velocity feed-forward.
-   Then ``a_cmd = a_ff + k_v (v_cmd - v)``, projected into the acceleration limits, and
-   ``j = k_a (a_cmd - a)``, its norm limited to J. Near the target the three loops are a critically
-   damped triple pole at ``-w`` (``k_a = 3 w``, ``k_v = w``, position gain ``w / 3`` = the slope of
-   ``v_brake`` at 0, ``w = 6 J / A``), so the reference settles without ringing.
-2. A safety filter that makes the limits hold at every tick whatever the nominal law asks. The state
-   is kept where braking the acceleration to zero at the jerk limit keeps the velocity inside its
+   :data:`BRAKING_SHARE` of the smaller limit, J the jerk limit), plus the setpoint's velocity. As the
+   distance closes that command falls at ``v_brake'(d)`` times the closing speed: that deceleration is
+   fed forward (with the setpoint's acceleration), or the velocity loop lags the curve and overshoots.
+   The velocity loop compares where command and reference go once their accelerations are braked to
+   zero (``v + a |a| / (2 J)``) and pushes along that error, no harder than the acceleration limit, than
+   can be braked in time (``sqrt(2 s J |e|)``, s = :data:`VELOCITY_BRAKING_SHARE`) or than ``k_v |e|``.
+   Then ``j = k_a (a_cmd - a)``, its norm limited to J. Near the target the loops are linear with a
+   triple pole at ``-w`` (``k_a = 3 w``, ``k_v = w``, position gain ``w / 3`` = the slope of ``v_brake``
+   at 0, ``w = 6 J / A``), so the reference settles without ringing.
+2. A safety filter that makes the limits hold at every position tick whatever the nominal law asks. The
+   state is kept where braking the acceleration to zero at the jerk limit keeps the velocity inside its
    limits: ``|v| <= V`` and ``|v + a |a| / (2 J)| <= V`` (the velocity where braking now ends; braking
    moves ``v`` along the straight segment between the two, inside the convex limit set). A nominal
    jerk that would break this at the end of the tick is blended towards braking (bisection) until it
    holds; exact braking (jerk -J along ``a``, switched off when ``a`` reaches zero inside the tick)
    always holds it. The acceleration stays inside its (convex) limits because each tick moves it
    towards a point inside them (``k_a dt <= 1``).
+
+Measured (tests/unit/test_setpoint_shaper.py): no limit broken over random setpoint sequences; far
+positions reached at the speed limit with no overshoot, except about 1 cm after a long descent at
+MPC_Z_VEL_MAX_DN.
 
 Horizontal (x, y: disc limits MPC_XY_VEL_MAX, MPC_ACC_HOR) and vertical (z: MPC_Z_VEL_MAX_UP / _DN,
 MPC_ACC_UP_MAX / MPC_ACC_DOWN_MAX) are shaped apart, as PX4's limits are. Yaw is a double integrator:

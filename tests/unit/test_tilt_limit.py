@@ -96,3 +96,27 @@ def test_the_limit_is_read_from_px4_parameters_and_refuses_angles_outside_px4_s_
         TiltLimit(math.radians(10.0), 1.0)
     with pytest.raises(ValueError, match="MPC_THR_MIN"):
         TiltLimit(math.radians(45.0), 0.0)
+
+
+@pytest.mark.parametrize("name", CONTROLLER_NAMES)
+def test_a_limited_controller_gives_the_same_numbers_for_one_vehicle_and_for_a_batch(name):
+    rng = np.random.default_rng(7)
+    n = 16
+    px, py = rng.uniform(-15.0, 15.0, (2, n))
+    scalar_targets = []
+    for i in range(n):
+        c = make_controller(name, VEHICLE, tilt_limit=LIMIT)
+        state = at_rest(Vec3(float(px[i]), float(py[i]), 2.0))
+        scalar_targets.append(c.position_update(state, TrajectorySample(Vec3(0.0, 0.0, 2.0), Vec3(3.0, 0.0, 0.0), ZERO,
+                                                                        ZERO, ZERO, 0.2, 0.0, 0.0), 0.01))
+    batch = make_controller(name, VEHICLE, ops=BATCH, tilt_limit=LIMIT)
+    arrays = at_rest(Vec3(0.0, 0.0, 0.0))
+    state = type(arrays)(Vec3(px, py, np.full(n, 2.0)), *(type(part)(*(np.full(n, float(v)) for v in part))
+                                                          for part in arrays[1:]))
+    zeros = np.zeros(n)
+    ref = TrajectorySample(Vec3(zeros, zeros, zeros + 2.0), Vec3(zeros + 3.0, zeros, zeros), Vec3(zeros, zeros, zeros),
+                           Vec3(zeros, zeros, zeros), Vec3(zeros, zeros, zeros), zeros + 0.2, zeros, zeros)
+    target = batch.position_update(state, ref, 0.01)
+    for i, one in enumerate(scalar_targets):
+        assert [c[i] for c in target.thrust_vector_n] == pytest.approx(list(one.thrust_vector_n))
+        assert [c[i] for c in target.attitude] == pytest.approx(list(one.attitude))
