@@ -173,10 +173,11 @@ def fly_square(controller: str, feed_forward: bool) -> SquareResult:
 def liftoff_tilts_deg(controller: str, tilt_limit: TiltLimit | None, duration_s: float = 4.0) -> tuple[float, float]:
     """The paper's mission from r1 + (2, 2, 0) (case (i)) for its first seconds: the largest tilt of the vehicle
     and of the desired attitude the position loop asked for [deg]."""
-    from fcu.core import paper_mission
+    from fcu.core.trajectory import paper_trajectory
+    from quadrotor.scenario import PAPER_MISSION
 
-    flight = Flight(controller, start_m=paper_mission.START_POSITION_M, tilt_limit=tilt_limit)
-    trajectory = paper_mission.paper_trajectory()
+    flight = Flight(controller, start_m=PAPER_MISSION.start_position_m, tilt_limit=tilt_limit)
+    trajectory = paper_trajectory()
     vehicle_max = desired_max = 0.0
     end = duration_s - 1e-9
     while flight.t_s < end:
