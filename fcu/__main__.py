@@ -55,6 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="geodetic point of the local frame's origin (default: PX4 SITL's, Zurich)")
     p.add_argument("--state-dir", type=Path, default=None,
                    help="parameters are kept here (default $XDG_STATE_HOME/quadsitl/<instance>)")
+    p.add_argument("--log-dir", type=Path, default=None,
+                   help="flight logs served by log download and FTP (default <state dir>/log)")
     p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                    help="MAVLink 2 signing: the 32-byte key as 64 hex digits (default <state dir>/signing.key if "
                         "present, e.g. set by SETUP_SIGNING); unsigned messages but HEARTBEAT/RADIO_STATUS are dropped")
@@ -141,7 +143,8 @@ def main(argv: list[str] | None = None) -> int:
     port = args.zenoh_port or zenoh_port(args.instance)
     frame = LocalFrame(args.origin)
     with open_session(autopilot_config(args.instance, port), args.zenoh_config) as session:
-        edge = MavlinkEdge(links, autopilot, frame, state_dir=state_dir, signing_key_path=args.signing_key)
+        edge = MavlinkEdge(links, autopilot, frame, state_dir=state_dir, signing_key_path=args.signing_key,
+                           log_dir=args.log_dir or state_dir / "log")
         node = AutopilotNode(autopilot, edge, session, keys, AutopilotNodeSettings(args.state_timeout), stop)
         edge.parameters.forward_to_vehicle = node.forward_to_vehicle
         links.on_receive = node.wake

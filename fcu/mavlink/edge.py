@@ -49,10 +49,14 @@ from fcu.core.modes import (
 )
 from fcu.core.navigator import ItemMissed, ItemReached, MissionProgress, MissionTracking
 from fcu.mavlink import signing
+from fcu.mavlink.component_metadata import MSG_ID_COMPONENT_METADATA, ComponentMetadata
+from fcu.mavlink.ftp import FtpService
 from fcu.mavlink.link import UdpLinks
+from fcu.mavlink.log_transfer import LogService
 from fcu.mavlink.missions import MissionService
 from fcu.mavlink.parameters import ParameterService
 from fcu.mavlink.telemetry import Builders, StreamTable, VehicleView
+from fcu.served_files import LogDirectory, autopilot_files
 from quadrotor.geodesy import GeoPoint, LocalFrame, yaw_enu_from_heading_ned_rad
 from quadrotor.state import VehicleState, at_rest
 
@@ -100,7 +104,8 @@ class EdgeStats:
 class MavlinkEdge:
     def __init__(self, links: UdpLinks, autopilot: Autopilot, frame: LocalFrame, *,
                  state_dir: Path | None = None, signing_key_path: Path | None = None,
-                 forward_to_vehicle: Callable[[dict[str, float]], None] | None = None) -> None:
+                 forward_to_vehicle: Callable[[dict[str, float]], None] | None = None,
+                 log_dir: Path | None = None) -> None:
         self.links = links
         self.autopilot = autopilot
         self.frame = frame
@@ -115,6 +120,11 @@ class MavlinkEdge:
                                            state_dir / "params.json" if state_dir else None, forward_to_vehicle)
         self.missions = MissionService(autopilot, frame, links.send, self.statustext, self._send_mission_current,
                                        state_dir / "mission.json" if state_dir else None)
+        # Files and logs (read-only FTP over the state dir's files, log download from log_dir), paced per tick.
+        self.component_metadata = ComponentMetadata(autopilot.params)
+        self.files = FtpService(autopilot_files(state_dir, log_dir, self.component_metadata.files()), links.send,
+                                self.statustext)
+        self.logs = LogService(LogDirectory(log_dir), links.send, self.statustext, lambda: autopilot.supervisor.armed)
         self.stats = EdgeStats()
         self.last_gcs_heartbeat_s: float | None = None  # vehicle time of the last ground-station HEARTBEAT
         self._last_gcs_heartbeat_wall_s = 0.0
@@ -145,6 +155,11 @@ class MavlinkEdge:
             "MISSION_CLEAR_ALL": self.missions.on_clear_all,
             "MISSION_SET_CURRENT": self.missions.on_set_current,
             "SETUP_SIGNING": self._on_setup_signing,
+            "FILE_TRANSFER_PROTOCOL": self.files.on_message,
+            "LOG_REQUEST_LIST": self.logs.on_request_list,
+            "LOG_REQUEST_DATA": self.logs.on_request_data,
+            "LOG_REQUEST_END": self.logs.on_request_end,
+            "LOG_ERASE": self.logs.on_erase,
         }
         self._commands: dict[int, Callable[[Command, float], CommandResult | None]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
@@ -230,10 +245,14 @@ class MavlinkEdge:
                 self._send_stream("heartbeat", view, wall_s)
         if progress_changed and self.links.has_peers:  # the mission started, paused or completed: say so now
             self._send_mission_current()
+        self.files.send_pending()  # bursts, CRCs, log entries and data: a CPU budget each per tick
+        self.logs.send_pending()
 
     def service_without_vehicle(self, wall_s: float) -> None:
         """No vehicle state (the vehicle process is gone, silent or not yet there): keep the heartbeat going at
         1 Hz wall, reporting CRITICAL, so a ground station sees the autopilot and why it cannot fly."""
+        self.files.send_pending()
+        self.logs.send_pending()
         if wall_s - self._last_heartbeat_wall_s <= 1.0:
             return
         if self._view is None:
@@ -269,7 +288,7 @@ class MavlinkEdge:
             self._last_heartbeat_wall_s = wall_s
 
     def _can_send_once(self, message_id: int) -> bool:
-        if message_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+        if message_id in (mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, MSG_ID_COMPONENT_METADATA):
             return True
         return self.streams.knows(message_id) and self._view is not None
 
@@ -279,6 +298,8 @@ class MavlinkEdge:
             return False
         if message_id == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             self.links.send(self.build.autopilot_version(self.system_id))
+        elif message_id == MSG_ID_COMPONENT_METADATA:  # QGroundControl's first question: where the metadata is
+            self.links.send(self.component_metadata.message(int(self._now_s * 1000)))
         else:
             self.links.send(getattr(self.build, self.streams.specs[message_id].build)(self._view))
         return True
