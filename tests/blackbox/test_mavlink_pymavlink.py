@@ -100,9 +100,9 @@ def test_heartbeat_fields_and_rate(ground: EmulatorSession) -> None:
 def test_autopilot_version_capabilities(ground: EmulatorSession) -> None:
     version = ground.link.request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     caps = version.capabilities
-    for bit in ("MISSION_INT", "COMMAND_INT", "MAVLINK2", "PARAM_FLOAT"):
+    for bit in ("MISSION_INT", "COMMAND_INT", "MAVLINK2", "PARAM_FLOAT", "FTP"):
         assert caps & getattr(mavlink, f"MAV_PROTOCOL_CAPABILITY_{bit}"), f"{bit} not announced"
-    for bit in ("MISSION_FENCE", "MISSION_RALLY", "FTP"):
+    for bit in ("MISSION_FENCE", "MISSION_RALLY"):
         assert not caps & getattr(mavlink, f"MAV_PROTOCOL_CAPABILITY_{bit}"), f"{bit} announced but not served"
     encodings = caps & (mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                         | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
