@@ -19,7 +19,6 @@ from __future__ import annotations
 import json
 import lzma
 import struct
-from functools import cached_property
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -74,33 +73,24 @@ def parameter_metadata(params: ParameterTable) -> dict[str, Any]:
 
 
 class ComponentMetadata:
-    """The metadata files (generated once, on first use) and the COMPONENT_METADATA message pointing at them."""
+    """The metadata files and the COMPONENT_METADATA message pointing at them. Made when constructed (about
+    5 ms, at the autopilot's start), so a ground station's first question never stalls the control loop."""
 
     def __init__(self, params: ParameterTable) -> None:
-        self.params = params
-
-    @cached_property
-    def parameters_xz(self) -> bytes:
-        return xz(json.dumps(parameter_metadata(self.params), separators=(",", ":")).encode())
-
-    @cached_property
-    def general_json(self) -> bytes:
+        self.parameters_xz = xz(json.dumps(parameter_metadata(params), separators=(",", ":")).encode())
         general = {"version": 1, "vendorName": VENDOR, "modelName": MODEL, "firmwareVersion": FIRMWARE_VERSION,
                    "metadataTypes": [{"type": COMP_METADATA_TYPE_PARAMETER, "uri": mftp_uri(PARAMETERS_PATH),
                                       "fileCrc": crc32_mavlink(self.parameters_xz)}]}
-        return json.dumps(general, separators=(",", ":")).encode()
-
-    @cached_property
-    def general_xz(self) -> bytes:
-        return xz(self.general_json)
+        self.general_json = json.dumps(general, separators=(",", ":")).encode()
+        self.general_xz = xz(self.general_json)
+        self.general_crc = crc32_mavlink(self.general_json)  # PX4: over the uncompressed file
 
     def files(self) -> dict[str, Any]:
         """Path in the FTP tree -> a function giving the content (for :class:`fcu.served_files.FileTree`)."""
         return {GENERAL_PATH: lambda: self.general_xz, PARAMETERS_PATH: lambda: self.parameters_xz}
 
     def message(self, time_boot_ms: int) -> ComponentMetadataMessage:
-        return ComponentMetadataMessage(time_boot_ms & 0xFFFFFFFF, crc32_mavlink(self.general_json),
-                                        mftp_uri(GENERAL_PATH).encode())
+        return ComponentMetadataMessage(time_boot_ms & 0xFFFFFFFF, self.general_crc, mftp_uri(GENERAL_PATH).encode())
 
 
 class ComponentMetadataMessage(mavlink.MAVLink_message):

@@ -233,7 +233,6 @@ class _NakError(Exception):
 @dataclass
 class _Session:
     file: OpenedFile
-    client: Hashable
 
 
 @dataclass
@@ -256,8 +255,8 @@ class _CrcJob:
 class FtpServer:
     """PX4's MAVLink FTP server over a read-only file system.
 
-    GIVEN a request payload (bytes), WHEN :meth:`handle` d, THEN the reply payload comes back (or None while
-    a burst or a CRC is under way: :meth:`step` gives those packets); a repeated request gets the same reply.
+    GIVEN a request payload (bytes), WHEN handled, THEN its reply payload comes back (or None while a burst or
+    a CRC is under way: :meth:`step` gives those packets); a repeated request gets the same reply again.
     """
 
     def __init__(self, files: ReadOnlyFiles, *, burst_chunk_bytes: int = BURST_CHUNK_BYTES,
@@ -271,6 +270,17 @@ class FtpServer:
         self.crc_job: _CrcJob | None = None
         self._last_request_s = 0.0
         self._last: tuple[Hashable, tuple, bytes] | None = None  # (client, request key, reply): the retry rule
+        # What each opcode does (the writes are refused before: WRITE_OPCODES).
+        self._operations: dict[int, Callable[[FtpPayload, Hashable], FtpPayload | None]] = {
+            Opcode.NONE: self._none,
+            Opcode.TERMINATE_SESSION: self._terminate,
+            Opcode.RESET_SESSIONS: self._reset,
+            Opcode.LIST_DIRECTORY: self._list,
+            Opcode.OPEN_FILE_RO: self._open,
+            Opcode.READ_FILE: self._read,
+            Opcode.BURST_READ_FILE: self._burst_start,
+            Opcode.CALC_FILE_CRC32: self._crc_start,
+        }
 
     # ---- requests ---------------------------------------------------------------------------------
 
@@ -302,37 +312,38 @@ class FtpServer:
         return Outcome(encoded, refusal)
 
     def _dispatch(self, request: FtpPayload, client: Hashable) -> FtpPayload | None:
-        opcode = request.opcode
-        if opcode == Opcode.NONE:
-            return self._ack(request)
-        if opcode == Opcode.TERMINATE_SESSION:
-            self._require_session(request)
-            self._close_session()
-            return self._ack(request)
-        if opcode == Opcode.RESET_SESSIONS:
-            self._close_session()
-            return self._ack(request)
-        if opcode == Opcode.LIST_DIRECTORY:
-            return self._list(request)
-        if opcode == Opcode.OPEN_FILE_RO:
-            return self._open(request, client)
-        if opcode == Opcode.READ_FILE:
-            return self._read(request)
-        if opcode == Opcode.BURST_READ_FILE:
-            session = self._require_session(request)
-            self.burst = _Burst(client, (request.seq + 1) & 0xFFFF, request.offset)
-            session.client = client
-            return None
-        if opcode == Opcode.CALC_FILE_CRC32:
-            self.crc_job = _CrcJob(client, request, self._open_path(request.text()))
-            if self.crc_job.file.size_bytes <= self.crc_slice_bytes:
-                return self._advance_crc()  # small: answered at once
-            return None  # the rest in step()
-        if opcode in WRITE_OPCODES:
-            raise _NakError(FtpError.FILE_PROTECTED)  # read-only
-        raise _NakError(FtpError.UNKNOWN_COMMAND)
+        """The operation of the request's opcode: its reply, or None (a burst or a CRC under way)."""
+        if request.opcode in WRITE_OPCODES:
+            raise _NakError(FtpError.FILE_PROTECTED)  # the file system is read-only
+        operation = self._operations.get(request.opcode)
+        if operation is None:
+            raise _NakError(FtpError.UNKNOWN_COMMAND)
+        return operation(request, client)
 
-    def _list(self, request: FtpPayload) -> FtpPayload:
+    def _none(self, request: FtpPayload, client: Hashable) -> FtpPayload:
+        return self._ack(request)
+
+    def _terminate(self, request: FtpPayload, client: Hashable) -> FtpPayload:
+        self._require_session(request)
+        self._close_session()
+        return self._ack(request)
+
+    def _reset(self, request: FtpPayload, client: Hashable) -> FtpPayload:
+        self._close_session()
+        return self._ack(request)
+
+    def _burst_start(self, request: FtpPayload, client: Hashable) -> None:
+        self._require_session(request)
+        self.burst = _Burst(client, (request.seq + 1) & 0xFFFF, request.offset)
+        return None
+
+    def _crc_start(self, request: FtpPayload, client: Hashable) -> FtpPayload | None:
+        self.crc_job = _CrcJob(client, request, self._open_path(request.text()))
+        if self.crc_job.file.size_bytes <= self.crc_slice_bytes:
+            return self._advance_crc()  # small: answered at once
+        return None  # the rest in step()
+
+    def _list(self, request: FtpPayload, client: Hashable) -> FtpPayload:
         try:
             entries = self.files.list_directory(split_path(request.text()))
         except OSError as exc:
@@ -351,11 +362,11 @@ class FtpServer:
         if self.session is not None:
             raise _NakError(FtpError.NO_SESSIONS_AVAILABLE)
         file = self._open_path(request.text())
-        self.session = _Session(file, client)
+        self.session = _Session(file)
         self.burst = None
         return self._ack(request, struct.pack("<I", file.size_bytes), session=SESSION_ID)
 
-    def _read(self, request: FtpPayload) -> FtpPayload:
+    def _read(self, request: FtpPayload, client: Hashable) -> FtpPayload:
         session = self._require_session(request)
         size = session.file.size_bytes
         if request.offset >= size:

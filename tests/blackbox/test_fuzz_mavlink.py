@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import random
 import socket
+import struct
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -234,6 +235,14 @@ def command_int(target, component, frame, cmd, p, x, y, z):
     return mavlink.MAVLink_command_int_message(target, component, frame, cmd, 0, 0, *p, x, y, z)
 
 
+FTP_PATHS = (b"/", b"/log", b"params.json", b"mission.json", b"../..", b"/../signing.key", b"@PARAM/param.pck",
+             b"etc/extras/component_general.json.xz", b"")
+
+
+def ftp_payload(seq, session, opcode, size, offset, path) -> bytes:
+    return (struct.pack("<HBBBBBBI", seq, session, opcode, size, 0, 0, 0, offset) + path).ljust(251, b"\0")[:251]
+
+
 def handled_messages(real_params: list[str]) -> st.SearchStrategy:
     """Every message type the autopilot handles, with random / extreme fields. Left out only what would change
     its state legitimately (a valid parameter value, a mission clear, a complete upload, a signing key)."""
@@ -271,6 +280,15 @@ def handled_messages(real_params: list[str]) -> st.SearchStrategy:
         st.builds(lambda t, key, ts: mavlink.MAVLink_setup_signing_message(t, 1, key, ts),
                   st.integers(2, 255), st.binary(min_size=32, max_size=32), u(64)),
         st.builds(lambda ts: mavlink.MAVLink_setup_signing_message(1, 1, bytes(32), ts), u(64)),
+        # FTP: any bytes, and requests of every opcode on real and escaping paths, any size and offset
+        st.builds(mavlink.MAVLink_file_transfer_protocol_message, u(8), targets, components,
+                  st.one_of(st.binary(min_size=251, max_size=251),
+                            st.builds(ftp_payload, u(16), st.sampled_from((0, 0, 1, 255)), st.integers(0, 20), u(8),
+                                      u(32), st.sampled_from(FTP_PATHS)))),
+        st.builds(mavlink.MAVLink_log_request_list_message, targets, components, u(16), u(16)),
+        st.builds(mavlink.MAVLink_log_request_data_message, targets, components, u(16), u(32), u(32)),
+        st.builds(mavlink.MAVLink_log_request_end_message, targets, components),
+        st.builds(mavlink.MAVLink_log_erase_message, targets, components),  # flying (armed): always refused
     )
 
 
