@@ -288,7 +288,7 @@ def handled_messages(real_params: list[str]) -> st.SearchStrategy:
         st.builds(mavlink.MAVLink_log_request_list_message, targets, components, u(16), u(16)),
         st.builds(mavlink.MAVLink_log_request_data_message, targets, components, u(16), u(32), u(32)),
         st.builds(mavlink.MAVLink_log_request_end_message, targets, components),
-        st.builds(mavlink.MAVLink_log_erase_message, targets, components),  # flying (armed): always refused
+        st.builds(mavlink.MAVLink_log_erase_message, targets, components),  # refused armed; no logs there anyway
     )
 
 
