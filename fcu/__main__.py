@@ -12,11 +12,11 @@ from pathlib import Path
 
 from bus.process import die_with_parent, pin_to_cpu, run_node, setup_logging, stop_on_signals
 from bus.session import VehicleKeys, autopilot_config, open_session, zenoh_port
-from fcu.core import paper_mission
+from fcu import firmware
 from fcu.core.autopilot import Autopilot
 from fcu.core.controllers import CONTROLLER_NAMES, load_gains
 from fcu.core.parameters import CONTROLLER_PARAM, CONTROLLERS, ParameterTable
-from fcu.core.trajectory import MAX_TILT_DEG, TimeAllocation, feasibility
+from fcu.core.trajectory import MAX_TILT_DEG, TimeAllocation, feasibility, paper_trajectory
 from fcu.mavlink.edge import MavlinkEdge
 from fcu.mavlink.link import Endpoint, LinkError, UdpLinks, parse_endpoint
 from fcu.node import AutopilotNode, AutopilotNodeSettings
@@ -133,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     autopilot = Autopilot(vehicle, params, rates, TimeAllocation(args.allocation))
     if args.fly == "paper":
-        trajectory = paper_mission.paper_trajectory(TimeAllocation(args.allocation))
+        trajectory = paper_trajectory(TimeAllocation(args.allocation))
         # A mission beyond the rotor range is flown anyway, but said so before the vehicle moves.
         for warning in feasibility(trajectory, vehicle.gravity_m_s2).violations(vehicle.max_thrust_to_weight,
                                                                                  MAX_TILT_DEG):
@@ -142,9 +142,11 @@ def main(argv: list[str] | None = None) -> int:
     keys = VehicleKeys(args.instance)
     port = args.zenoh_port or zenoh_port(args.instance)
     frame = LocalFrame(args.origin)
+    version = firmware.detect()  # once, at start: AUTOPILOT_VERSION says which build this is
+    log.info("quadsitl %s", version.describe())
     with open_session(autopilot_config(args.instance, port), args.zenoh_config) as session:
         edge = MavlinkEdge(links, autopilot, frame, state_dir=state_dir, signing_key_path=args.signing_key,
-                           log_dir=args.log_dir or state_dir / "log")
+                           firmware=version, log_dir=args.log_dir or state_dir / "log")
         node = AutopilotNode(autopilot, edge, session, keys, AutopilotNodeSettings(args.state_timeout), stop)
         edge.parameters.forward_to_vehicle = node.forward_to_vehicle
         links.on_receive = node.wake

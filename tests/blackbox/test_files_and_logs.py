@@ -27,7 +27,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fcu.mavlink.component_metadata import MSG_ID_COMPONENT_METADATA, ComponentMetadataMessage
 from fcu.mavlink.ftp import crc32_mavlink
-from gcs_tools.client.vehicle_link import MavResult, VehicleLink, connect
+from gcs_tools.client import MavResult, VehicleLink, connect
 
 pytestmark = pytest.mark.timeout(120)
 BOUND_S = 45.0

@@ -8,8 +8,11 @@ nominal values. Every flight gets a fresh emulator in lockstep as fast as possib
 
 from __future__ import annotations
 
+import importlib.metadata
 import math
+import re
 import struct
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -23,8 +26,9 @@ from mavlink_helpers import (
     wait_vehicle_time,
 )
 
+import fcu
 from fcu.core.parameters import ParameterTable, ParamType
-from gcs_tools.client.vehicle_link import (
+from gcs_tools.client import (
     PX4_LAND,
     PX4_LOITER,
     PX4_MISSION,
@@ -32,7 +36,7 @@ from gcs_tools.client.vehicle_link import (
     PX4_RTL,
     PX4_TAKEOFF,
     CommandRejectedError,
-    LandedState,
+    MavLandedState,
     MavResult,
     MissionError,
     MissionResult,
@@ -109,6 +113,28 @@ def test_autopilot_version_capabilities(ground: EmulatorSession) -> None:
     assert encodings and encodings & (encodings - 1) == 0, "exactly one parameter encoding announced"
 
 
+def test_autopilot_version_names_the_release_and_the_commit(ground: EmulatorSession) -> None:
+    # GIVEN the autopilot runs from this checkout (the package the test imports, as the emulator does)
+    checkout = Path(fcu.__file__).resolve().parents[1]
+    head = subprocess.run(["git", "-C", str(checkout), "rev-parse", "HEAD"], capture_output=True, text=True,
+                          check=True).stdout.strip()
+    release = re.fullmatch(r"(\d+)\.(\d+)\.(\d+)", importlib.metadata.version("quadsitl"))
+    assert release, "this test knows plain releases only: extend it for pre-releases"
+    # WHEN a ground station asks for AUTOPILOT_VERSION
+    version = ground.link.request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    # THEN flight_sw_version is the package's version packed as PX4 packs it (major.minor.patch.type, type 255
+    # for a release), and so is middleware_sw_version (PX4 sends the same)
+    packed = (int(release[1]) << 24) | (int(release[2]) << 16) | (int(release[3]) << 8) | 255
+    assert (version.flight_sw_version, version.middleware_sw_version) == (packed, packed)
+    # AND the custom versions carry the commit as PX4 fills them: the first 16 hex digits as a uint64, its top
+    # five bytes copied little-endian into bytes 3..7 (the first ten digits, reversed), bytes 0..2 zero
+    expected = list(int(head[:16], 16).to_bytes(8, "little"))
+    expected[:3] = [0, 0, 0]
+    assert list(version.flight_custom_version) == expected, head
+    assert list(version.middleware_custom_version) == expected, head
+    assert bytes(version.flight_custom_version)[3:][::-1].hex() == head[:10]
+
+
 def test_request_message_answers_exactly_once(ground: EmulatorSession) -> None:
     link = ground.link
     with link.subscribe("AUTOPILOT_VERSION") as versions, link.subscribe("COMMAND_ACK") as acks:
@@ -148,7 +174,7 @@ def test_every_stream_arrives_with_the_start_state(ground: EmulatorSession) -> N
     assert home.latitude / 1e7 == pytest.approx(home_geo.lat_deg, abs=2e-7)
     assert home.longitude / 1e7 == pytest.approx(home_geo.lon_deg, abs=2e-7)
     assert home.altitude / 1000.0 == pytest.approx(home_geo.alt_amsl_m, abs=0.01)
-    assert link.latest("EXTENDED_SYS_STATE").landed_state == LandedState.ON_GROUND
+    assert link.latest("EXTENDED_SYS_STATE").landed_state == MavLandedState.ON_GROUND
     q = link.latest("ATTITUDE_QUATERNION")
     assert q.q1**2 + q.q2**2 + q.q3**2 + q.q4**2 == pytest.approx(1.0, abs=1e-3)
 
@@ -192,9 +218,10 @@ def test_parameter_list_is_complete_and_consistent(ground: EmulatorSession) -> N
     assert [p.index for p in params] == list(range(len(params)))
     assert all(p.count == len(params) for p in params)
     assert sorted(p.name for p in params) == sorted(table.names)
+    wire_types = {ParamType.INT32: mavlink.MAV_PARAM_TYPE_INT32, ParamType.REAL32: mavlink.MAV_PARAM_TYPE_REAL32}
     for p in params:
         spec = table.spec(p.name)
-        assert p.param_type == int(spec.type), p.name
+        assert p.param_type == wire_types[spec.type], p.name
         if spec.type is ParamType.INT32:
             assert p.value == float(table.get(p.name)), p.name
     by_name = {p.name: p for p in params}
@@ -434,7 +461,7 @@ def test_takeoff_hold_land_and_auto_disarm(flight: EmulatorSession) -> None:
     link.wait_armed(True, 2.0)
     assert link.takeoff(home_amsl_m(flight) + 4.0) == MavResult.ACCEPTED
     link.wait_mode(PX4_TAKEOFF, 2.0)
-    link.wait_landed_state(LandedState.IN_AIR, LandedState.TAKEOFF, timeout_s=5.0)
+    link.wait_landed_state(MavLandedState.IN_AIR, MavLandedState.TAKEOFF, timeout_s=5.0)
     wait_position_ned(link, (0.0, 0.0, -4.0), 0.3, timeout_s=10.0)
     link.wait_mode(PX4_LOITER, 5.0)  # takeoff done: hold
     assert link.latest("HEARTBEAT").system_status == mavlink.MAV_STATE_ACTIVE
@@ -445,7 +472,7 @@ def test_takeoff_hold_land_and_auto_disarm(flight: EmulatorSession) -> None:
     mark = len(link.statustexts())
     assert link.land() == MavResult.ACCEPTED
     link.wait_mode(PX4_LAND, 2.0)
-    link.wait_landed_state(LandedState.ON_GROUND, timeout_s=15.0)
+    link.wait_landed_state(MavLandedState.ON_GROUND, timeout_s=15.0)
     link.wait_armed(False, 5.0)
     # events go out at once (the streams are capped on the wall clock, too coarse in fast lockstep)
     landed = link.wait_statustext("landed", 1.0, after=mark)
@@ -468,9 +495,9 @@ def test_a_short_mission_flies_to_its_end(flight: EmulatorSession) -> None:
         assert link.arm() == MavResult.ACCEPTED
         assert link.start_mission() == MavResult.ACCEPTED
         link.wait_mode(PX4_MISSION, 2.0)
-        link.wait_landed_state(LandedState.IN_AIR, timeout_s=10.0)
+        link.wait_landed_state(MavLandedState.IN_AIR, timeout_s=10.0)
         link.wait_for("MISSION_CURRENT", lambda m: m.seq == len(items) - 1, 15.0, what="the last item current")
-        link.wait_landed_state(LandedState.ON_GROUND, timeout_s=15.0)
+        link.wait_landed_state(MavLandedState.ON_GROUND, timeout_s=15.0)
         link.wait_armed(False, 5.0)
         seqs = [s.msg.seq for s in reached.drain()]
     wait_position_ned(link, (8.0, 8.0, 0.0), 1.0, timeout_s=2.0)  # landed at the last point
@@ -501,7 +528,7 @@ def test_rtl_returns_home_and_lands(tmp_path: Path) -> None:
         assert link.rtl() == MavResult.ACCEPTED
         link.wait_mode(PX4_RTL, 2.0)
         # THEN it lands at home and disarms
-        link.wait_landed_state(LandedState.ON_GROUND, timeout_s=30.0)
+        link.wait_landed_state(MavLandedState.ON_GROUND, timeout_s=30.0)
         wait_position_ned(link, home_ned, 0.5, timeout_s=2.0)
         link.wait_armed(False, 5.0)
 
@@ -531,7 +558,7 @@ def test_do_set_mode_is_reported_in_the_heartbeat(flight: EmulatorSession) -> No
     wait_until(lambda: link.mode() in (PX4_POSCTL, PX4_LOITER), 2.0, "POSCTL (or hold) reported")
     assert link.set_px4_mode(*PX4_LAND) == MavResult.ACCEPTED
     link.wait_mode(PX4_LAND, 2.0)
-    link.wait_landed_state(LandedState.ON_GROUND, timeout_s=20.0)
+    link.wait_landed_state(MavLandedState.ON_GROUND, timeout_s=20.0)
     assert link.set_px4_mode(4, 99) in (MavResult.DENIED, MavResult.UNSUPPORTED, MavResult.FAILED)
 
 

@@ -16,14 +16,14 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from fcu import storage
-from gcs_tools.client.vehicle_link import PlanItem, connect, paper_mission_items
+from gcs_tools.client import PlanItem, connect, paper_mission_items
 
 REPO = Path(__file__).resolve().parents[2]
 
 _WRITER = """
 import sys
 from fcu import storage
-from fcu.core.mission_protocol import MissionItem
+from fcu.mavlink.mission_protocol import MissionItem
 path, seed = sys.argv[1], int(sys.argv[2])
 n = 0
 while True:

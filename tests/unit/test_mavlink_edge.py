@@ -7,14 +7,19 @@ ground station cannot tell apart from a wrong sign until the vehicle flies the w
 from __future__ import annotations
 
 import math
+import struct
+from types import SimpleNamespace
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from fcu.core.modes import Mode, px4_mode_parts
+from fcu.core.modes import Mode
+from fcu.core.parameters import ParameterTable
+from fcu.firmware import parse_version
 from fcu.mavlink.link import Endpoint, LinkError, parse_endpoint
-from fcu.mavlink.parameters import float_bits_of_int32, int32_of_float_bits
+from fcu.mavlink.parameters import ParameterService
 from fcu.mavlink.telemetry import Builders, StreamTable, attitude_ned, rates_frd
+from fcu.mavlink.vocabulary import Px4MainMode, Px4Mode
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame
 from quadrotor.rotation import EulerZXY, quat_from_euler_zxy
 from quadrotor.state import VehicleState
@@ -77,7 +82,7 @@ def test_heartbeats_carry_the_px4_mode_and_the_armed_flag(mode):
     hb = Builders(LocalFrame(DEFAULT_ORIGIN)).heartbeat(View)
     assert hb.type == mavlink.MAV_TYPE_QUADROTOR and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
     assert bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == (mode is not Mode.DISARMED)
-    assert px4_mode_parts(hb.custom_mode)[0] == 4  # AUTO
+    assert Px4Mode.from_custom_mode(hb.custom_mode).main == Px4MainMode.AUTO
     expected = mavlink.MAV_STATE_STANDBY if mode in (Mode.DISARMED, Mode.IDLE) else mavlink.MAV_STATE_ACTIVE
     assert hb.system_status == expected
 
@@ -117,6 +122,31 @@ def test_endpoint_forms():
     assert parse_endpoint("udpout://localhost:14550") == Endpoint("udpout", 14550)
 
 
-@pytest.mark.parametrize("value", [0, 1, 3, -1, 2**31 - 1, -(2**31)])
-def test_int32_parameters_travel_bit_for_bit(value):
-    assert int32_of_float_bits(float_bits_of_int32(value)) == value
+
+def test_parameter_values_carry_px4s_types_and_int32s_bytewise():
+    # GIVEN the parameter service over the default table (only its table is read to build a PARAM_VALUE)
+    service = ParameterService(SimpleNamespace(params=ParameterTable.with_gains()), send=print,
+                               statustext=lambda severity, text: None)
+    # THEN an INT32 goes out as MAV_PARAM_TYPE_INT32 with the int32's bytes, a REAL32 as the float
+    controller = service.value_message("FCU_CONTROLLER")
+    assert controller.param_type == mavlink.MAV_PARAM_TYPE_INT32
+    assert struct.pack("<f", controller.param_value) == struct.pack("<i", 3)  # hybrid
+    cruise = service.value_message("MPC_XY_CRUISE")
+    assert cruise.param_type == mavlink.MAV_PARAM_TYPE_REAL32 and cruise.param_value == 5.0
+
+
+def test_autopilot_version_carries_the_build_as_px4_packs_it():
+    # GIVEN a release with a known commit
+    head = "4a0e65f2331b23b9c8352656e9ccb6edeaea5d6c"
+    builders = Builders(LocalFrame(DEFAULT_ORIGIN), parse_version("1.14.3", head))
+    # WHEN AUTOPILOT_VERSION is built
+    version = builders.autopilot_version(system_id=1)
+    # THEN the version is major.minor.patch.type from the most significant byte, in both sw versions
+    assert version.flight_sw_version == version.middleware_sw_version == 0x010E_03FF
+    # AND the commit fills the custom versions as PX4's memcpy of its masked uint64 does
+    assert list(version.flight_custom_version) == [0x00, 0x00, 0x00, 0x33, 0xF2, 0x65, 0x0E, 0x4A]
+    assert list(version.middleware_custom_version) == list(version.flight_custom_version)
+    assert list(version.os_custom_version) == [0] * 8
+    # AND without a commit: zeros, still the version
+    unknown = Builders(LocalFrame(DEFAULT_ORIGIN), parse_version("0.1.0")).autopilot_version(system_id=1)
+    assert list(unknown.flight_custom_version) == [0] * 8 and unknown.flight_sw_version == 0x0001_00FF
