@@ -8,7 +8,8 @@ lists the other metadata; here the parameters, ``mftp://etc/extras/parameters.js
 units, descriptions and the labels of enumerated values. QGroundControl shows those instead of its
 built-in PX4 metadata, which does not know this autopilot's parameters. Both files are xz-compressed
 as PX4's; their CRCs are MAVLink's CRC32 (:func:`fcu.mavlink.ftp.crc32_mavlink`), the general one over
-the uncompressed JSON, each metadata type's over its compressed file (PX4's build scripts do so).
+the uncompressed JSON, each metadata type's over its compressed file (PX4's build scripts do so;
+docs/field-notes.md "MAVLink FTP and log download").
 
 This pymavlink's dialect has no COMPONENT_METADATA (397), so :class:`ComponentMetadataMessage` is the
 message as the MAVLink XML defines it (CRC extra 182), packed by pymavlink's encoder.

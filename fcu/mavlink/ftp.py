@@ -1,6 +1,7 @@
 """MAVLink FTP at the autopilot's edge (PX4's ``MavlinkFTP``): a pure server machine and its thin glue.
 
-The FILE_TRANSFER_PROTOCOL message carries a 251-byte payload, :class:`FtpPayload`: seq, session,
+What the clients expect of it is in docs/field-notes.md "MAVLink FTP and log download". The
+FILE_TRANSFER_PROTOCOL message carries a 251-byte payload, :class:`FtpPayload`: seq, session,
 opcode, size, req_opcode, burst_complete, offset (little-endian, 12 bytes) and up to 239 bytes of
 data. :class:`FtpServer` is that protocol as a state machine on bytes in, bytes out, over a
 read-only file system passed in (:class:`ReadOnlyFiles`; the autopilot's is

@@ -14,7 +14,8 @@ the autopilot's is :class:`fcu.served_files.LogDirectory`, the files of ``<state
 Nothing is sent from the handlers: :meth:`LogTransfer.step` gives one message at a time, and
 :class:`LogService` (the glue) sends them within a CPU budget per control tick, so a large range goes
 out over many ticks and a flood of requests costs the loop no more than that budget. Bad requests (an
-id that is not listed, start > end) are answered with a STATUSTEXT, nothing else changes.
+id that is not listed, start > end) are answered with a STATUSTEXT, nothing else changes. What MAVSDK
+and PX4 do is in docs/field-notes.md "MAVLink FTP and log download".
 """
 
 from __future__ import annotations
