@@ -203,7 +203,7 @@ def split_path(text: str) -> tuple[str, ...]:
     ``..`` is refused (never a way out of the root, nor a second spelling of a path)."""
     parts = tuple(p for p in text.split("/") if p not in ("", "."))
     if ".." in parts:
-        raise PathRefusedError(f"'{text}': '..' is not allowed")
+        raise PathRefusedError("'..' is not allowed")
     return parts
 
 

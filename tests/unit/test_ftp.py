@@ -453,3 +453,44 @@ def test_any_requests_get_a_well_formed_answer_and_change_no_file(raws):
     drain(server)
     assert tree == {"params.json": b'{"A": 1}', "log": {"2024-01-01": {"12_00_00.ulg": BIG[:5000]}, "link": None}}
     assert files.open_files == 0
+
+
+# ---- the glue: answers to the sender, bursts paced over ticks ------------------------------------------------
+
+
+class FakeMessage:
+    """What FtpService reads of a pymavlink FILE_TRANSFER_PROTOCOL message."""
+
+    def __init__(self, payload: bytes, system: int = 255, component: int = 190) -> None:
+        self.payload = list(payload)
+        self._src = (system, component)
+
+    def get_srcSystem(self) -> int:  # noqa: N802 (pymavlink's name)
+        return self._src[0]
+
+    def get_srcComponent(self) -> int:  # noqa: N802
+        return self._src[1]
+
+
+def test_the_service_answers_the_sender_and_paces_a_burst_over_ticks():
+    from fcu.mavlink.ftp import MAX_PACKETS_PER_TICK, FtpService
+
+    sent, texts = [], []
+    service = FtpService(MemoryFiles(TREE), sent.append, lambda severity, text: texts.append(text), clock=lambda: 0.0)
+    service.on_message(FakeMessage(request(0, Opcode.OPEN_FILE_RO, b"log/2024-01-01/12_00_00.ulg"), 42, 7), 0.0)
+    [opened] = sent
+    assert (opened.target_system, opened.target_component) == (42, 7)
+    assert FtpPayload.decode(bytes(opened.payload)).opcode == Opcode.ACK
+    sent.clear()
+    service.on_message(FakeMessage(request(1, Opcode.BURST_READ_FILE), 42, 7), 0.0)
+    assert sent == []  # the burst goes out in the ticks
+    ticks = 0
+    while service.server.busy:
+        n = service.send_pending()
+        assert 0 < n <= MAX_PACKETS_PER_TICK
+        ticks += 1
+    packets = [FtpPayload.decode(bytes(m.payload)) for m in sent]
+    assert ticks >= len(packets) / MAX_PACKETS_PER_TICK and packets[-1].burst_complete == 1
+    assert b"".join(p.data for p in packets) == BIG[:sum(p.size for p in packets)]
+    service.on_message(FakeMessage(request(2, Opcode.LIST_DIRECTORY, b"/log/../..")), 0.0)
+    assert texts == ["FTP: refused '/log/../..': '..' is not allowed"]
