@@ -532,10 +532,8 @@ class FtpService:
         self.send = send
         self.statustext = statustext
         self.clock = clock  # wall time: a session expires after a client's silence, whatever the vehicle's clock
-        self.requests = 0
 
     def on_message(self, m: Any, now_s: float) -> None:
-        self.requests += 1
         client = (m.get_srcSystem(), m.get_srcComponent())
         outcome = self.server.handle(bytes(m.payload), client, self.clock())
         if outcome.refusal is not None:

@@ -36,11 +36,6 @@ TRANSFER_BUDGET_S = 0.0003  # CPU time per control tick for LOG_ENTRY / LOG_DATA
 MAX_MESSAGES_PER_TICK = 32
 
 
-class LogInfo(Protocol):
-    time_utc_s: int
-    size_bytes: int
-
-
 class Readable(Protocol):
     size_bytes: int
 
@@ -50,7 +45,7 @@ class Readable(Protocol):
 
 
 class LogStore(Protocol):
-    def list(self) -> list[Any]: ...  # LogInfo values, oldest first
+    def list(self) -> list[Any]: ...  # oldest first, each with time_utc_s [s since 1970] and size_bytes
 
     def open(self, log: Any) -> Readable: ...
 
