@@ -9,6 +9,7 @@ logs (erase) or fly get their own. Every MAVSDK body is bounded (``run_with_time
 
 from __future__ import annotations
 
+import asyncio
 import json
 import lzma
 import os
@@ -22,6 +23,7 @@ from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.component_metadata import ComponentMetadataAsync, MetadataType
 from mavsdk.asyncio.plugins.ftp import FtpAsync, FtpError, FtpResult
 from mavsdk.asyncio.plugins.log_files import LogFilesAsync, LogFilesError, LogFilesResult
+from mavsdk.plugins.component_metadata import ComponentMetadataError
 from pymavlink import mavftp, mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -199,8 +201,7 @@ def test_mavsdk_reads_the_parameter_metadata_by_component_metadata(served, tmp_p
         while time.monotonic() < deadline:
             try:
                 return (await metadata.get_metadata(1, MetadataType.PARAMETER)).json_metadata
-            except Exception:  # NOT_AVAILABLE until downloaded
-                import asyncio
+            except ComponentMetadataError:  # NOT_AVAILABLE until it is downloaded
                 await asyncio.sleep(0.1)
         raise TimeoutError("no parameter metadata within 20 s")
 
@@ -328,7 +329,6 @@ def test_mavsdk_erases_the_logs_on_the_ground(tmp_path):
             await logs.erase_all_log_files()
             deadline = time.monotonic() + 5.0
             while any(log_dir.rglob("*.ulg")) and time.monotonic() < deadline:
-                import asyncio
                 await asyncio.sleep(0.05)
             try:
                 await logs.get_entries()
