@@ -85,6 +85,12 @@ class EmulatedVehicle:
     def restart_autopilot(self) -> None:
         self.process.spawn("fcu", 0)
 
+    @property
+    def state_dir(self) -> Path:
+        """The autopilot's state dir: params.json, mission.json, and log/ (the flight logs that log download and
+        FTP serve; put files there to download them)."""
+        return self.process.options.state_dir / str(self.process.options.first_instance)
+
     def logs(self) -> str:
         """Both processes' log output so far (for an assertion message)."""
         return "\n".join(f"--- {p.name}\n{p.read_text()}" for p in sorted(self.log_dir.glob("*.log")))

@@ -318,14 +318,16 @@ def test_no_logs_is_one_entry_with_num_logs_0_and_erase_is_refused_while_armed(t
         assert sorted(p.name for p in log_dir.rglob("*.ulg")) == ["09_30_00.ulg", "14_00_00.ulg"]
 
 
-def test_mavsdk_erases_the_logs_on_the_ground(tmp_path):
-    log_dir = plant_logs(tmp_path / "state" / "0")
-    with running_emulator(tmp_path, start="0,0,0") as session:
-        session.link.close()
+def test_mavsdk_erases_the_logs_on_the_ground(emulator):
+    # GIVEN the pytest plugin's emulator, as a user's test has it, with two logs put in its log directory
+    log_dir = plant_logs(emulator.state_dir)
 
-        async def body(system):
-            logs = LogFilesAsync(system)
+    async def body():
+        async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as m:
+            await m.add_any_connection(emulator.mavsdk_url)
+            logs = LogFilesAsync(await m.first_autopilot(timeout_s=10.0))
             assert len(await logs.get_entries()) == 2
+            # WHEN MAVSDK erases them (on the ground, disarmed)
             await logs.erase_all_log_files()
             deadline = time.monotonic() + 5.0
             while any(log_dir.rglob("*.ulg")) and time.monotonic() < deadline:
@@ -336,7 +338,8 @@ def test_mavsdk_erases_the_logs_on_the_ground(tmp_path):
                 return exc.result
             return LogFilesResult.SUCCESS
 
-        assert with_mavsdk(session, body) == LogFilesResult.NO_LOGFILES
+    # THEN they are gone and the list says so; the directory stays for the next flight's log
+    assert run_with_timeout(body, BOUND_S) == LogFilesResult.NO_LOGFILES
     assert not any(log_dir.rglob("*.ulg")) and log_dir.is_dir()
 
 
