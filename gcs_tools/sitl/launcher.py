@@ -2,20 +2,61 @@
 
 Each child runs in its own process group and gets SIGTERM if this process dies (prctl in the
 child), so none is orphaned; :meth:`Emulator.stop` ends the groups (SIGTERM, then SIGKILL after
-a grace period). Used by ``python -m gcs_tools sitl`` and by tests.
+a grace period). Used by ``python -m gcs_tools sitl`` and by tests. :func:`free_port` finds the
+loopback ports an emulator (or a test) listens on.
 """
 
 from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
 import time
 import uuid
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
+
+LOOPBACK = "127.0.0.1"
+_SOCKET_TYPES = {"tcp": socket.SOCK_STREAM, "udp": socket.SOCK_DGRAM}
+_handed_out: set[int] = set()
+_handed_out_lock = threading.Lock()
+
+
+def free_port(protocol: Literal["tcp", "udp"], consecutive: int = 1) -> int:
+    """A port of 127.0.0.1 free now for ``protocol``: the first of ``consecutive`` free ports in a row
+    (an emulator's instance i listens on base + i). Never the same port twice in this process: the
+    kernel may hand a port just closed out again, and two emulators (or a vehicle's two MAVLink links)
+    must not get one port. Free *now*: another process may take it before it is bound (rare)."""
+    kind = _SOCKET_TYPES[protocol]
+    for _ in range(100):
+        sockets: list[socket.socket] = []
+        try:
+            first = socket.socket(socket.AF_INET, kind)
+            sockets.append(first)
+            first.bind((LOOPBACK, 0))
+            base = first.getsockname()[1]
+            ports = range(base, base + consecutive)
+            if ports[-1] > 65535:
+                continue
+            for port in ports[1:]:  # held open together, so the run is free at one moment
+                s = socket.socket(socket.AF_INET, kind)
+                sockets.append(s)
+                s.bind((LOOPBACK, port))
+            with _handed_out_lock:
+                if _handed_out.isdisjoint(ports):
+                    _handed_out.update(ports)
+                    return base
+        except OSError:  # a port of the run is taken: another run
+            continue
+        finally:
+            for s in sockets:
+                s.close()
+    raise OSError(f"no run of {consecutive} free {protocol} port(s) on {LOOPBACK} found")
 
 
 @dataclass(frozen=True)
@@ -56,8 +97,9 @@ class Child:
 
 
 class Emulator:
-    def __init__(self, options: EmulatorOptions) -> None:
+    def __init__(self, options: EmulatorOptions, environment: Mapping[str, str] | None = None) -> None:
         self.options = options
+        self.environment = dict(environment or {})  # added to every child's environment (the fixture's tag)
         self.children: list[Child] = []
         self.rerun_recording_id = options.rerun_recording_id or str(uuid.uuid4())
 
@@ -131,8 +173,9 @@ class Emulator:
         if self.options.log_dir is not None:
             self.options.log_dir.mkdir(parents=True, exist_ok=True)
             stderr = open(self.options.log_dir / f"{module}-{instance}.log", "ab")  # noqa: SIM115 (kept by Popen)
+        env = {**os.environ, **self.environment} if self.environment else None
         process = subprocess.Popen(self.command(module, instance), stdout=subprocess.PIPE, stderr=stderr,
-                                   stdin=subprocess.DEVNULL, start_new_session=True, text=True, bufsize=1)
+                                   stdin=subprocess.DEVNULL, start_new_session=True, text=True, bufsize=1, env=env)
         child = Child(module, instance, process)
         threading.Thread(target=self._read, args=(child,), daemon=True).start()
         self.children.append(child)
