@@ -1,119 +1,82 @@
-"""Shared pieces of the MAVLink black-box tests: free ports, an emulator with a connected link, waits.
+"""Shared pieces of the MAVLink black-box tests: a link to the plugin's emulator, waits on what the link sees.
 
-Every emulator runs on its own free loopback ports (zenoh TCP, the two MAVLink UDP links) with its
-own state and log directories, and is stopped (process groups) even when the test fails; the tails
-of its logs are printed then, so a failure shows what the autopilot said.
+The emulators come from the pytest plugin's fixtures (``emulator``, ``emulator_factory``,
+``module_emulator_factory``): free loopback ports, their own state and log directories, stopped and
+checked for leftovers even when the test fails, their log tails in a failed test's report. The waits
+here wake on every message the link receives and re-check their condition; none sleeps.
 """
 
 from __future__ import annotations
 
 import math
-import socket
-import sys
 import time
-from collections.abc import Callable, Iterable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TypeVar
 
+from pymavlink.dialects.v20 import common as mavlink
+
 from gcs_tools.client.vehicle_link import LinkTimeoutError, Stamped, VehicleLink, connect
-from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
+from gcs_tools.sitl.pytest_plugin import EmulatedVehicle
 
 T = TypeVar("T")
 
-READY_TIMEOUT_S = 20.0
 CONNECT_TIMEOUT_S = 15.0
+GCS_HEARTBEAT_PERIOD_S = 0.25
+ALL_MESSAGES = frozenset(cls.msgname for cls in mavlink.mavlink_map.values())
 
 
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def link_to(vehicle: EmulatedVehicle, **options) -> VehicleLink:
+    """A client link to the emulator's API port (ground-station heartbeats at 4 Hz); a context manager."""
+    return connect(vehicle.mavlink_url, system_id=vehicle.system_id, timeout_s=CONNECT_TIMEOUT_S,
+                   heartbeat_period_s=GCS_HEARTBEAT_PERIOD_S, **options)
 
 
 @dataclass
-class EmulatorSession:
-    """A running emulator (one vehicle, instance 0) and a link to it on the API port."""
+class Session:
+    """An emulator (one vehicle) and a link to it on the API port."""
 
-    emulator: Emulator
+    vehicle: EmulatedVehicle
     link: VehicleLink
-    directory: Path
 
     @property
     def gcs_url(self) -> str:
-        """pymavlink URL of the second link (the one QGroundControl would use)."""
-        return f"udpin:127.0.0.1:{self.emulator.gcs_port(0)}"
+        """pymavlink URL of the second link (the one QGroundControl would use; ``gcs_link=True``)."""
+        assert self.vehicle.gcs_url is not None, "started without gcs_link=True"
+        return self.vehicle.gcs_url
 
     @property
     def system_id(self) -> int:
-        return Emulator.system_id(0)
-
-    def log_tail(self, lines: int = 30) -> str:
-        out = []
-        for path in sorted((self.directory / "logs").glob("*.log")):
-            text = path.read_text(errors="replace").splitlines()[-lines:]
-            out.append(f"--- {path.name} (last {len(text)} lines)\n" + "\n".join(text))
-        return "\n".join(out)
+        return self.vehicle.system_id
 
 
-def emulator_options(directory: Path, *, lockstep: bool = True, speed: float = 0.0, start: str | None = None,
-                     **options) -> EmulatorOptions:
-    """Options for one vehicle on free ports with its state and logs under ``directory``."""
-    return EmulatorOptions(vehicles=1, lockstep=lockstep, speed=speed, zenoh_base_port=free_tcp_port(),
-                           gcs_base_port=free_udp_port(), api_base_port=free_udp_port(),
-                           state_dir=directory / "state", log_dir=directory / "logs", start=start, **options)
-
-
-@contextmanager
-def running_emulator(directory: Path, *, lockstep: bool = True, speed: float = 0.0, start: str | None = None,
-                     options: EmulatorOptions | None = None, heartbeat_period_s: float = 0.25,
-                     **more) -> Iterator[EmulatorSession]:
-    """Start an emulator (lockstep, as fast as possible by default), connect to it, yield the session;
-    stop it on exit whatever happened (printing its log tails when the body raised)."""
-    directory.mkdir(parents=True, exist_ok=True)
-    options = options or emulator_options(directory, lockstep=lockstep, speed=speed, start=start, **more)
-    emulator = Emulator(options)
-    link: VehicleLink | None = None
-    try:
-        emulator.start()
-        emulator.wait_ready(READY_TIMEOUT_S)
-        link = connect(emulator.mavlink_url(), system_id=Emulator.system_id(0), timeout_s=CONNECT_TIMEOUT_S,
-                       heartbeat_period_s=heartbeat_period_s)
-        yield EmulatorSession(emulator, link, directory)
-    except BaseException:
-        print(EmulatorSession(emulator, link, directory).log_tail(), file=sys.stderr)  # type: ignore[arg-type]
-        raise
-    finally:
-        if link is not None:
-            link.close()
-        emulator.stop()
-
-
-def wait_until(condition: Callable[[], T], timeout_s: float, what: str, poll_s: float = 0.01) -> T:
-    """The first truthy value of ``condition()``, polled every ``poll_s`` [s] (wall); LinkTimeoutError
-    naming ``what`` after ``timeout_s``. For conditions on state the link already tracks (latest)."""
+def wait_until(link: VehicleLink, condition: Callable[[], T], timeout_s: float, what: str) -> T:
+    """The first truthy value of ``condition()``, checked now and after every message ``link`` receives
+    (a condition on what the link tracks changes only then); LinkTimeoutError naming ``what`` after
+    ``timeout_s`` [s] of wall time."""
     deadline = time.monotonic() + timeout_s
-    while True:
-        value = condition()
-        if value:
-            return value
-        if time.monotonic() >= deadline:
-            raise LinkTimeoutError(f"{what}: not within {timeout_s:g} s")
-        time.sleep(poll_s)
+    with link.subscribe(ALL_MESSAGES, maxlen=1) as arrivals:  # only the wake-ups matter
+        while True:
+            value = condition()
+            if value:
+                return value
+            left = deadline - time.monotonic()
+            if left <= 0.0:
+                raise LinkTimeoutError(f"{what}: not within {timeout_s:g} s")
+            arrivals.poll(left)
+
+
+def wait_vehicle_time_reaches(link: VehicleLink, time_s: float, timeout_s: float = 10.0) -> float:
+    """Wait until the vehicle's clock (time_boot_ms) reads at least ``time_s`` [s]; returns its reading."""
+    wait_until(link, lambda: (t := link.vehicle_time_s()) is not None and t >= time_s, timeout_s,
+               f"vehicle time {time_s:g} s (time_boot_ms)")
+    return link.vehicle_time_s()
 
 
 def wait_vehicle_time(link: VehicleLink, duration_s: float, timeout_s: float = 10.0) -> float:
-    """Wait until the vehicle's clock (time_boot_ms) advanced ``duration_s`` [s]; returns the new time."""
-    start = wait_until(link.vehicle_time_s, timeout_s, "vehicle time (time_boot_ms)")
-    return wait_until(lambda: (t := link.vehicle_time_s()) is not None and t >= start + duration_s and t,
-                      timeout_s, f"{duration_s:g} s of vehicle time")
+    """Wait until the vehicle's clock (time_boot_ms) advanced ``duration_s`` [s]; returns its reading."""
+    wait_until(link, lambda: link.vehicle_time_s() is not None, timeout_s, "vehicle time (time_boot_ms)")
+    return wait_vehicle_time_reaches(link, link.vehicle_time_s() + duration_s, timeout_s)
 
 
 def collect(link: VehicleLink, types: str | Iterable[str], vehicle_window_s: float,

@@ -20,9 +20,9 @@ import time
 from pathlib import Path
 
 import pytest
-from mavlink_helpers import EmulatorSession, running_emulator
 
 from gcs_tools.client.vehicle_link import PlanItem, connect, mavlink
+from gcs_tools.sitl.pytest_plugin import EmulatedVehicle
 
 MAVPROXY_SCRIPT = shutil.which("mavproxy.py")
 HAVE_MAVPROXY = MAVPROXY_SCRIPT is not None or importlib.util.find_spec("MAVProxy") is not None
@@ -66,12 +66,12 @@ def assert_same_rows(got: list[tuple[float, ...]], want) -> None:
 class MavProxy:
     """mavproxy.py headless on the API link, commands on its stdin, its output collected by a thread."""
 
-    def __init__(self, url: str, cwd: Path) -> None:
+    def __init__(self, url: str, cwd: Path, env: dict[str, str]) -> None:
         command = [MAVPROXY_SCRIPT] if MAVPROXY_SCRIPT else [sys.executable, "-m", "MAVProxy.mavproxy"]
         self.process = subprocess.Popen(
             [*command, f"--master={url}", "--source-system=250", "--state-basedir", str(cwd)],
             stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=cwd,
-            start_new_session=True)
+            start_new_session=True, env=env)
         self.lines: list[str] = []
         self._changed = threading.Condition()
         threading.Thread(target=self._read, daemon=True).start()
@@ -116,32 +116,32 @@ class MavProxy:
                 continue
 
 
-def test_wp_load_list_and_save_round_trip(tmp_path: Path) -> None:
+def test_wp_load_list_and_save_round_trip(emulator_factory, tmp_path: Path) -> None:
     # Paced at real time: MAVProxy answers from a Python loop, and the vehicle's protocol timeouts run on
-    # vehicle time (as in PX4 SITL lockstep).
-    with running_emulator(tmp_path, speed=1.0, start="0,0,0") as session:
-        session.link.close()  # MAVProxy takes the API port
-        mission_in = tmp_path / "in.txt"
-        mission_in.write_text(wpl_text(WPL_ITEMS))
-        proxy = MavProxy(f"udpin:127.0.0.1:{session.emulator.api_port(0)}", tmp_path)
-        try:
-            proxy.expect(r"online system 1", 20.0)
-            mark = proxy.send(f"wp load {mission_in}")
-            proxy.expect(r"Got MISSION_ACK: TYPE_MISSION: ACCEPTED", 20.0, after=mark)
-            check_stored(session)
-            mark = proxy.send("wp list")
-            proxy.expect(rf"Saved {len(WPL_ITEMS)} waypoints to", 20.0, after=mark)
-            mission_out = tmp_path / "out.txt"
-            mark = proxy.send(f"wp save {mission_out}")
-            proxy.expect(rf"Saved {len(WPL_ITEMS)} waypoints to {re.escape(str(mission_out))}", 10.0, after=mark)
-        finally:
-            proxy.stop()
-        assert_same_rows(parse_wpl(mission_out.read_text()), WPL_ITEMS)
+    # vehicle time (as in PX4 SITL lockstep). MAVProxy has the API port to itself.
+    vehicle = emulator_factory(speed=1.0, start="0,0,0", gcs_link=True)
+    mission_in = tmp_path / "in.txt"
+    mission_in.write_text(wpl_text(WPL_ITEMS))
+    # its environment: the fixture's teardown checks that MAVProxy (and whatever it started) has gone too
+    proxy = MavProxy(vehicle.mavlink_url, tmp_path, emulator_factory.environment())
+    try:
+        proxy.expect(r"online system 1", 20.0)
+        mark = proxy.send(f"wp load {mission_in}")
+        proxy.expect(r"Got MISSION_ACK: TYPE_MISSION: ACCEPTED", 20.0, after=mark)
+        check_stored(vehicle)
+        mark = proxy.send("wp list")
+        proxy.expect(rf"Saved {len(WPL_ITEMS)} waypoints to", 20.0, after=mark)
+        mission_out = tmp_path / "out.txt"
+        mark = proxy.send(f"wp save {mission_out}")
+        proxy.expect(rf"Saved {len(WPL_ITEMS)} waypoints to {re.escape(str(mission_out))}", 10.0, after=mark)
+    finally:
+        proxy.stop()
+    assert_same_rows(parse_wpl(mission_out.read_text()), WPL_ITEMS)
 
 
-def check_stored(session: EmulatorSession) -> None:
+def check_stored(vehicle: EmulatedVehicle) -> None:
     """The vehicle holds the file's items (downloaded on the other ground-station link)."""
-    with connect(session.gcs_url, system_id=session.system_id, source_system=254, timeout_s=5.0) as other:
+    with connect(vehicle.gcs_url, system_id=vehicle.system_id, source_system=254, timeout_s=5.0) as other:
         stored = other.download_mission()
     want = [PlanItem(int(r[3]), int(r[2]), *map(float, r[4:8]), float(r[8]), float(r[9]), float(r[10]), bool(r[11]))
             for r in WPL_ITEMS]

@@ -1,19 +1,20 @@
 """The autopilot as MAVSDK 4.1 sees it (the ctypes library, ``mavsdk.asyncio``): connect, telemetry,
 parameters, missions, and flights, exactly as a user's MAVSDK script would do them.
 
-Each test body is async, run by ``asyncio.run`` under a bound (no pytest-asyncio). One emulator is
-shared by the ground tests; each flight gets a fresh one. Lockstep, as fast as possible.
+Each test body is async, run by ``asyncio.run`` under a bound (no pytest-asyncio). One emulator
+(``module_emulator_factory``, lockstep paced at real time: it lives on through the flights at a
+fraction of a core) is shared by the ground tests; each flight gets a fresh one (``emulator_factory``,
+lockstep as fast as possible).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import AsyncIterator, Awaitable, Callable
-from pathlib import Path
 from typing import TypeVar
 
 import pytest
-from mavlink_helpers import EmulatorSession, run_with_timeout, running_emulator
+from mavlink_helpers import link_to, run_with_timeout
 from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mission import MissionAsync, MissionItem, MissionPlan
@@ -22,6 +23,7 @@ from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
 from gcs_tools.client.vehicle_link import mavlink
+from gcs_tools.sitl.pytest_plugin import EmulatedVehicle
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame
 
 T = TypeVar("T")
@@ -88,12 +90,12 @@ class Drone:
                            what or f"landed state {state.name}", now=self.telemetry.landed_state)
 
 
-def with_drone(session: EmulatorSession, body: Callable[[Drone], object], bound_s: float = TEST_BOUND_S):
+def with_drone(vehicle: EmulatedVehicle, body: Callable[[Drone], object], bound_s: float = TEST_BOUND_S):
     """Run ``body(drone)`` with a freshly connected MAVSDK (destroyed afterwards) under ``bound_s``."""
     async def main():
         config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         async with Mavsdk(config) as m:
-            await m.add_any_connection(session.emulator.mavsdk_url())
+            await m.add_any_connection(vehicle.mavsdk_url)
             system = await m.first_autopilot(timeout_s=10.0)
             assert system is not None, "MAVSDK found no autopilot"
             return await body(Drone(m, system))
@@ -109,23 +111,25 @@ def waypoint(enu_m: tuple[float, float, float], *, acceptance_radius_m: float = 
                        is_fly_through=True, acceptance_radius_m=acceptance_radius_m, yaw_deg=yaw_deg)
 
 
+def with_home(vehicle: EmulatedVehicle) -> EmulatedVehicle:
+    """``vehicle`` once it announces its home; the link closed then: MAVSDK is the only ground station on
+    the API port from now on."""
+    with link_to(vehicle) as link:
+        link.wait_for("HOME_POSITION", timeout_s=10.0, include_latest=True)
+    return vehicle
+
+
 @pytest.fixture(scope="module")
-def ground(tmp_path_factory) -> EmulatorSession:
-    with running_emulator(tmp_path_factory.mktemp("mavsdk-ground"), start="0,0,0") as session:
-        session.link.wait_for("HOME_POSITION", timeout_s=10.0, include_latest=True)
-        session.link.close()  # MAVSDK is the only ground station on the API port from now on
-        yield session
+def ground(module_emulator_factory) -> EmulatedVehicle:
+    return with_home(module_emulator_factory(start="0,0,0", speed=1.0))
 
 
 @pytest.fixture
-def flight(tmp_path: Path) -> EmulatorSession:
-    with running_emulator(tmp_path, start="0,0,0") as session:
-        session.link.wait_for("HOME_POSITION", timeout_s=10.0, include_latest=True)
-        session.link.close()
-        yield session
+def flight(emulator_factory) -> EmulatedVehicle:
+    return with_home(emulator_factory(start="0,0,0"))
 
 
-def test_connect_and_telemetry(ground: EmulatorSession) -> None:
+def test_connect_and_telemetry(ground: EmulatedVehicle) -> None:
     async def body(d: Drone):
         assert await d.system.get_system_id() == ground.system_id
         assert await d.system.autopilot_type() == Autopilot.PX4
@@ -143,14 +147,14 @@ def test_connect_and_telemetry(ground: EmulatorSession) -> None:
                              now=t.landed_state)
         assert landed == LandedState.ON_GROUND
         mode = await first(t.subscribe_flight_mode(), lambda m: True, 5.0, "flight mode", now=t.flight_mode)
-        assert mode not in (FlightMode.UNKNOWN,)
+        assert mode == FlightMode.READY  # PX4's AUTO.READY: disarmed on the ground
         pv = await first(t.subscribe_position_velocity_ned(), lambda p: True, 5.0, "position_velocity_ned")
         assert abs(pv.position.north_m) < 0.2 and abs(pv.position.down_m) < 0.2
 
     with_drone(ground, body)
 
 
-def test_param_get_and_set(ground: EmulatorSession) -> None:
+def test_param_get_and_set(ground: EmulatedVehicle) -> None:
     async def body(d: Drone):
         p = d.param
         assert await p.get_param_float("MPC_XY_CRUISE") == pytest.approx(5.0)
@@ -173,7 +177,7 @@ def test_param_get_and_set(ground: EmulatorSession) -> None:
     with_drone(ground, body)
 
 
-def test_mission_upload_download_round_trip(ground: EmulatorSession) -> None:
+def test_mission_upload_download_round_trip(ground: EmulatedVehicle) -> None:
     async def body(d: Drone):
         plan = MissionPlan([waypoint((0.0, 0.0, 5.0)), waypoint((10.0, 0.0, 6.0), yaw_deg=90.0),
                             waypoint((10.0, 10.0, 7.0), acceptance_radius_m=2.0)])
@@ -198,7 +202,7 @@ def test_mission_upload_download_round_trip(ground: EmulatorSession) -> None:
     with_drone(ground, body)
 
 
-def test_arm_takeoff_and_land(flight: EmulatorSession) -> None:
+def test_arm_takeoff_and_land(flight: EmulatedVehicle) -> None:
     async def body(d: Drone):
         t = d.telemetry
         await first(t.subscribe_health_all_ok(), lambda ok: True, 5.0, "health")  # telemetry flowing
@@ -217,7 +221,7 @@ def test_arm_takeoff_and_land(flight: EmulatorSession) -> None:
     with_drone(flight, body)
 
 
-def test_mission_to_its_end_then_rtl(flight: EmulatorSession) -> None:
+def test_mission_to_its_end_then_rtl(flight: EmulatedVehicle) -> None:
     async def body(d: Drone):
         import asyncio
 

@@ -1,23 +1,23 @@
 """The autopilot's MAVLink edge, black box: what a ground station sees on the wire (pymavlink).
 
-One emulator is shared by the ground tests (wire, streams, parameters, the mission protocol: each
-test sets up what it needs and restores what it changes); it runs in lockstep paced at real time,
-so stream rates (scheduled on vehicle time, and capped on wall time) can be measured at their
-nominal values. Every flight gets a fresh emulator in lockstep as fast as possible.
+One emulator (``module_emulator_factory``) is shared by the ground tests (wire, streams, parameters,
+the mission protocol: each test sets up what it needs and restores what it changes); it runs in
+lockstep paced at real time, so stream rates (scheduled on vehicle time, and capped on wall time)
+can be measured at their nominal values. Every flight gets a fresh emulator (``emulator_factory``)
+in lockstep as fast as possible.
 """
 
 from __future__ import annotations
 
 import math
 import struct
-from pathlib import Path
 
 import pytest
 from mavlink_helpers import (
-    EmulatorSession,
+    Session,
     collect,
+    link_to,
     rate_hz,
-    running_emulator,
     wait_position_ned,
     wait_until,
     wait_vehicle_time,
@@ -53,12 +53,13 @@ FRAME = LocalFrame(DEFAULT_ORIGIN)
 
 
 @pytest.fixture(scope="module")
-def ground(tmp_path_factory) -> EmulatorSession:
+def ground(module_emulator_factory) -> Session:
     start = ",".join(f"{v:g}" for v in (*GROUND_START_ENU, GROUND_START_YAW_DEG))
-    with running_emulator(tmp_path_factory.mktemp("ground"), speed=1.0, start=start) as session:
-        session.link.wait_for("LOCAL_POSITION_NED", timeout_s=10.0)
-        wait_vehicle_time(session.link, 1.0)  # past the start-up
-        yield session
+    vehicle = module_emulator_factory(speed=1.0, start=start, gcs_link=True)
+    with link_to(vehicle) as link:
+        link.wait_for("LOCAL_POSITION_NED", timeout_s=10.0)
+        wait_vehicle_time(link, 1.0)  # past the start-up
+        yield Session(vehicle, link)
 
 
 def local_items(points_enu_m: list[tuple[float, float, float]], home_enu_m=(0.0, 0.0, 0.0)) -> list[PlanItem]:
@@ -79,7 +80,7 @@ def assert_same_items(got: list[PlanItem], sent: list[PlanItem], int_form: bool 
 # ---- wire: heartbeat, version, streams -----------------------------------------------------------------
 
 
-def test_heartbeat_fields_and_rate(ground: EmulatorSession) -> None:
+def test_heartbeat_fields_and_rate(ground: Session) -> None:
     link = ground.link
     beats = collect(link, "HEARTBEAT", vehicle_window_s=4.5)
     assert len(beats) >= 3
@@ -97,7 +98,7 @@ def test_heartbeat_fields_and_rate(ground: EmulatorSession) -> None:
     assert 0.8 <= rate_hz(beats, "wall") <= 1.25  # and of wall time (paced at real time)
 
 
-def test_autopilot_version_capabilities(ground: EmulatorSession) -> None:
+def test_autopilot_version_capabilities(ground: Session) -> None:
     version = ground.link.request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     caps = version.capabilities
     for bit in ("MISSION_INT", "COMMAND_INT", "MAVLINK2", "PARAM_FLOAT"):
@@ -109,7 +110,7 @@ def test_autopilot_version_capabilities(ground: EmulatorSession) -> None:
     assert encodings and encodings & (encodings - 1) == 0, "exactly one parameter encoding announced"
 
 
-def test_request_message_answers_exactly_once(ground: EmulatorSession) -> None:
+def test_request_message_answers_exactly_once(ground: Session) -> None:
     link = ground.link
     with link.subscribe("AUTOPILOT_VERSION") as versions, link.subscribe("COMMAND_ACK") as acks:
         link.send(mavlink.MAVLink_command_long_message(ground.system_id, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
@@ -121,11 +122,11 @@ def test_request_message_answers_exactly_once(ground: EmulatorSession) -> None:
         assert versions.drain() == []  # once, not a stream
 
 
-def test_every_stream_arrives_with_the_start_state(ground: EmulatorSession) -> None:
+def test_every_stream_arrives_with_the_start_state(ground: Session) -> None:
     link = ground.link
     for kind in STREAMS:
         link.wait_for(kind, timeout_s=5.0, include_latest=True)
-    wait_until(lambda: link.latest("SERVO_OUTPUT_RAW") or link.latest("ACTUATOR_OUTPUT_STATUS"), 5.0,
+    wait_until(link, lambda: link.latest("SERVO_OUTPUT_RAW") or link.latest("ACTUATOR_OUTPUT_STATUS"), 5.0,
                "SERVO_OUTPUT_RAW or ACTUATOR_OUTPUT_STATUS")
     e, n, u = GROUND_START_ENU
     start = FRAME.geodetic_from_enu(GROUND_START_ENU)
@@ -153,7 +154,7 @@ def test_every_stream_arrives_with_the_start_state(ground: EmulatorSession) -> N
     assert q.q1**2 + q.q2**2 + q.q3**2 + q.q4**2 == pytest.approx(1.0, abs=1e-3)
 
 
-def test_default_rate_and_set_message_interval(ground: EmulatorSession) -> None:
+def test_default_rate_and_set_message_interval(ground: Session) -> None:
     link = ground.link
     msg_id = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
     assert 40.0 <= rate_hz(collect(link, "LOCAL_POSITION_NED", 1.0), clock="own") <= 60.0  # 50 Hz default
@@ -170,13 +171,13 @@ def test_default_rate_and_set_message_interval(ground: EmulatorSession) -> None:
     assert 40.0 <= rate_hz(collect(link, "LOCAL_POSITION_NED", 1.0), clock="own") <= 60.0
 
 
-def test_unknown_command_is_unsupported_both_forms(ground: EmulatorSession) -> None:
+def test_unknown_command_is_unsupported_both_forms(ground: Session) -> None:
     link = ground.link
     assert link.command(mavlink.MAV_CMD_DO_SET_SERVO, 1, 1500) == MavResult.UNSUPPORTED
     assert link.command(31010, use_int=True) == MavResult.UNSUPPORTED  # MAV_CMD_USER_1... range
 
 
-def test_command_int_and_long_both_answered(ground: EmulatorSession) -> None:
+def test_command_int_and_long_both_answered(ground: Session) -> None:
     link = ground.link
     msg_id = mavlink.MAVLINK_MSG_ID_HOME_POSITION
     assert link.command(mavlink.MAV_CMD_REQUEST_MESSAGE, msg_id) == MavResult.ACCEPTED
@@ -186,7 +187,7 @@ def test_command_int_and_long_both_answered(ground: EmulatorSession) -> None:
 # ---- parameters --------------------------------------------------------------------------------------
 
 
-def test_parameter_list_is_complete_and_consistent(ground: EmulatorSession) -> None:
+def test_parameter_list_is_complete_and_consistent(ground: Session) -> None:
     params = ground.link.param_list()  # ProtocolError on a count or index inconsistency
     table = ParameterTable.with_gains()
     assert [p.index for p in params] == list(range(len(params)))
@@ -202,7 +203,7 @@ def test_parameter_list_is_complete_and_consistent(ground: EmulatorSession) -> N
     assert by_name["FCU_CONTROLLER"].value == 3.0  # hybrid
 
 
-def test_int32_parameters_travel_in_the_announced_encoding(ground: EmulatorSession) -> None:
+def test_int32_parameters_travel_in_the_announced_encoding(ground: Session) -> None:
     link = ground.link
     caps = link.request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION).capabilities
     raw = link.param_get("FCU_CONTROLLER").raw_value  # hybrid = 3
@@ -212,7 +213,7 @@ def test_int32_parameters_travel_in_the_announced_encoding(ground: EmulatorSessi
         assert raw == 3.0  # ArduPilot: the number cast to float
 
 
-def test_param_set_and_read_back(ground: EmulatorSession) -> None:
+def test_param_set_and_read_back(ground: Session) -> None:
     link = ground.link
     old = link.param_get("MPC_XY_CRUISE").value
     try:
@@ -227,26 +228,26 @@ def test_param_set_and_read_back(ground: EmulatorSession) -> None:
         link.param_set("NAV_DLL_ACT", 0)
 
 
-def test_param_out_of_range_is_refused_keeping_the_old_value(ground: EmulatorSession) -> None:
+def test_param_out_of_range_is_refused_keeping_the_old_value(ground: Session) -> None:
     link = ground.link
     old = link.param_get("MIS_TAKEOFF_ALT").value
     mark = len(link.statustexts())
     result = link.param_set("MIS_TAKEOFF_ALT", 1000.0)
     assert not result.accepted and result.value == old
     assert link.param_get("MIS_TAKEOFF_ALT").value == old
-    link.wait_statustext("MIS_TAKEOFF_ALT", 2.0, after=mark)
+    link.wait_statustext("MIS_TAKEOFF_ALT: refused", 2.0, after=mark)
 
 
-def test_param_of_the_wrong_type_is_refused(ground: EmulatorSession) -> None:
+def test_param_of_the_wrong_type_is_refused(ground: Session) -> None:
     link = ground.link
     mark = len(link.statustexts())
     result = link.param_set("FCU_CONTROLLER", 1.0, param_type=mavlink.MAV_PARAM_TYPE_REAL32)  # it is INT32
     assert not result.accepted and result.value == 3.0 and result.param_type == mavlink.MAV_PARAM_TYPE_INT32
-    link.wait_statustext("FCU_CONTROLLER", 2.0, after=mark)
+    link.wait_statustext("FCU_CONTROLLER: wrong type", 2.0, after=mark)
     mark = len(link.statustexts())
     result = link.param_set("FCU_CONTROLLER", 9)  # out of 0..3
     assert not result.accepted and result.value == 3.0
-    link.wait_statustext("FCU_CONTROLLER", 2.0, after=mark)
+    link.wait_statustext("FCU_CONTROLLER: refused", 2.0, after=mark)
     result = link.param_set("MPC_XY_CRUISE", 5.0, param_type=mavlink.MAV_PARAM_TYPE_INT32)  # it is REAL32
     assert not result.accepted and result.param_type == mavlink.MAV_PARAM_TYPE_REAL32
     assert link.param_get("FCU_CONTROLLER").value == 3.0
@@ -255,7 +256,7 @@ def test_param_of_the_wrong_type_is_refused(ground: EmulatorSession) -> None:
 # ---- the mission protocol ----------------------------------------------------------------------------
 
 
-def test_mission_round_trip_int(ground: EmulatorSession) -> None:
+def test_mission_round_trip_int(ground: Session) -> None:
     link = ground.link
     items = paper_mission_items()
     link.upload_mission(items)
@@ -263,7 +264,7 @@ def test_mission_round_trip_int(ground: EmulatorSession) -> None:
     assert_same_items(link.download_mission(), items)
 
 
-def test_mission_round_trip_legacy_float(ground: EmulatorSession) -> None:
+def test_mission_round_trip_legacy_float(ground: Session) -> None:
     link = ground.link
     items = local_items([(0, 0, 5), (10, 0, 5), (10, 10, 8)]) + [PlanItem.return_to_launch()]
     with link.subscribe(("MISSION_REQUEST", "MISSION_REQUEST_INT")) as requests:
@@ -279,7 +280,7 @@ def test_mission_round_trip_legacy_float(ground: EmulatorSession) -> None:
         assert g.z == pytest.approx(s.z, abs=1e-3)
 
 
-def test_mission_upload_tolerates_duplicates_and_rerequests(ground: EmulatorSession) -> None:
+def test_mission_upload_tolerates_duplicates_and_rerequests(ground: Session) -> None:
     link = ground.link
     items = local_items([(0, 0, 4), (5, 0, 4), (5, 5, 4)])
     sysid = ground.system_id
@@ -315,7 +316,7 @@ def test_mission_upload_tolerates_duplicates_and_rerequests(ground: EmulatorSess
     assert_same_items(link.download_mission(), items)
 
 
-def test_mission_with_an_unsupported_command_is_refused_naming_the_item(ground: EmulatorSession) -> None:
+def test_mission_with_an_unsupported_command_is_refused_naming_the_item(ground: Session) -> None:
     link = ground.link
     stored = local_items([(0, 0, 3), (3, 0, 3)])
     link.upload_mission(stored)
@@ -328,7 +329,7 @@ def test_mission_with_an_unsupported_command_is_refused_naming_the_item(ground: 
     assert_same_items(link.download_mission(), stored)  # the old mission stays
 
 
-def test_mission_with_an_unsupported_frame_is_refused(ground: EmulatorSession) -> None:
+def test_mission_with_an_unsupported_frame_is_refused(ground: Session) -> None:
     link = ground.link
     bad = local_items([(0, 0, 5), (1, 0, 5), (2, 0, 5)])
     bad[2] = PlanItem(mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_FRAME_BODY_FRD, z=5.0)
@@ -336,10 +337,10 @@ def test_mission_with_an_unsupported_frame_is_refused(ground: EmulatorSession) -
     with pytest.raises(MissionError) as info:
         link.upload_mission(bad)
     assert info.value.result_code == MissionResult.UNSUPPORTED_FRAME
-    assert "item 2" in link.wait_statustext("item 2", 2.0, after=mark).text
+    link.wait_statustext(f"item 2: unsupported frame {mavlink.MAV_FRAME_BODY_FRD}", 2.0, after=mark)  # saying why
 
 
-def test_local_frames_are_accepted(ground: EmulatorSession) -> None:
+def test_local_frames_are_accepted(ground: Session) -> None:
     link = ground.link
     items = [PlanItem(mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_FRAME_LOCAL_NED, x=2.0, y=1.0, z=-4.0),
              PlanItem(mavlink.MAV_CMD_NAV_WAYPOINT, mavlink.MAV_FRAME_LOCAL_ENU, x=1.0, y=2.0, z=4.0),
@@ -349,7 +350,7 @@ def test_local_frames_are_accepted(ground: EmulatorSession) -> None:
 
 
 @pytest.mark.parametrize("mission_type", [MissionType.FENCE, MissionType.RALLY])
-def test_fence_and_rally_uploads_are_refused(ground: EmulatorSession, mission_type: MissionType) -> None:
+def test_fence_and_rally_uploads_are_refused(ground: Session, mission_type: MissionType) -> None:
     link = ground.link
     p = FRAME.geodetic_from_enu((10.0, 10.0, 0.0))
     command = (mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION if mission_type == MissionType.FENCE
@@ -360,7 +361,7 @@ def test_fence_and_rally_uploads_are_refused(ground: EmulatorSession, mission_ty
     assert info.value.result_code == MissionResult.UNSUPPORTED
 
 
-def test_a_second_gcs_is_denied_while_an_upload_is_in_progress(ground: EmulatorSession) -> None:
+def test_a_second_gcs_is_denied_while_an_upload_is_in_progress(ground: Session) -> None:
     first = ground.link
     first_items = local_items([(0, 0, 6), (6, 0, 6), (6, 6, 6)])
     first.upload_mission(local_items([(0, 0, 2)]))
@@ -380,7 +381,7 @@ def test_a_second_gcs_is_denied_while_an_upload_is_in_progress(ground: EmulatorS
         assert_same_items(second.download_mission(), first_items)  # the second's upload never landed
 
 
-def test_clear_all(ground: EmulatorSession) -> None:
+def test_clear_all(ground: Session) -> None:
     link = ground.link
     link.upload_mission(local_items([(0, 0, 3), (3, 3, 3)]))
     link.clear_mission()
@@ -388,7 +389,7 @@ def test_clear_all(ground: EmulatorSession) -> None:
     assert link.download_mission() == []
 
 
-def test_set_current_both_ways(ground: EmulatorSession) -> None:
+def test_set_current_both_ways(ground: Session) -> None:
     link = ground.link
     link.upload_mission(paper_mission_items())
     assert link.set_current(3).seq == 3
@@ -399,7 +400,7 @@ def test_set_current_both_ways(ground: EmulatorSession) -> None:
         link.set_current(42, use_command=True)  # beyond the mission
 
 
-def test_arm_and_disarm_on_the_ground(ground: EmulatorSession) -> None:
+def test_arm_and_disarm_on_the_ground(ground: Session) -> None:
     link = ground.link
     try:
         assert link.arm() == MavResult.ACCEPTED
@@ -418,17 +419,18 @@ def test_arm_and_disarm_on_the_ground(ground: EmulatorSession) -> None:
 
 
 @pytest.fixture
-def flight(tmp_path: Path) -> EmulatorSession:
-    with running_emulator(tmp_path, start="0,0,0") as session:
-        session.link.wait_for("HOME_POSITION", timeout_s=10.0, include_latest=True)
-        yield session
+def flight(emulator_factory) -> Session:
+    vehicle = emulator_factory(start="0,0,0")
+    with link_to(vehicle) as link:
+        link.wait_for("HOME_POSITION", timeout_s=10.0, include_latest=True)
+        yield Session(vehicle, link)
 
 
-def home_amsl_m(session: EmulatorSession) -> float:
+def home_amsl_m(session: Session) -> float:
     return session.link.latest("HOME_POSITION").altitude / 1000.0
 
 
-def test_takeoff_hold_land_and_auto_disarm(flight: EmulatorSession) -> None:
+def test_takeoff_hold_land_and_auto_disarm(flight: Session) -> None:
     link = flight.link
     assert link.arm() == MavResult.ACCEPTED
     link.wait_armed(True, 2.0)
@@ -440,7 +442,7 @@ def test_takeoff_hold_land_and_auto_disarm(flight: EmulatorSession) -> None:
     assert link.latest("HEARTBEAT").system_status == mavlink.MAV_STATE_ACTIVE
     mark = len(link.statustexts())
     assert link.disarm() == MavResult.DENIED  # not in the air
-    link.wait_statustext("", 2.0, after=mark)  # saying why
+    link.wait_statustext("Disarm denied: in air", 2.0, after=mark)  # saying why
     assert link.is_armed()
     mark = len(link.statustexts())
     assert link.land() == MavResult.ACCEPTED
@@ -455,7 +457,7 @@ def test_takeoff_hold_land_and_auto_disarm(flight: EmulatorSession) -> None:
     assert link.latest("HEARTBEAT").system_status == mavlink.MAV_STATE_STANDBY
 
 
-def test_a_short_mission_flies_to_its_end(flight: EmulatorSession) -> None:
+def test_a_short_mission_flies_to_its_end(flight: Session) -> None:
     link = flight.link
     assert link.param_set("MIS_DURATION", 0.0).accepted  # from the cruise speed, not the paper's 25 s
     p1, p2 = FRAME.geodetic_from_enu((8.0, 0.0, 0.0)), FRAME.geodetic_from_enu((8.0, 8.0, 0.0))
@@ -479,11 +481,10 @@ def test_a_short_mission_flies_to_its_end(flight: EmulatorSession) -> None:
                   include_latest=True, what="MISSION_CURRENT saying MISSION_STATE_COMPLETE")  # MAVSDK needs it
 
 
-def test_rtl_returns_home_and_lands(tmp_path: Path) -> None:
+def test_rtl_returns_home_and_lands(emulator_factory) -> None:
     # GIVEN a vehicle standing away from the local origin: home is where it arms
     start_enu = (3.0, -4.0, 0.0)
-    with running_emulator(tmp_path, start="3,-4,0") as session:
-        link = session.link
+    with link_to(emulator_factory(start="3,-4,0")) as link:
         home_ned = (start_enu[1], start_enu[0], 0.0)
         wait_position_ned(link, home_ned, 0.1, timeout_s=5.0)
         assert link.arm() == MavResult.ACCEPTED
@@ -506,7 +507,7 @@ def test_rtl_returns_home_and_lands(tmp_path: Path) -> None:
         link.wait_armed(False, 5.0)
 
 
-def test_do_set_mode_is_reported_in_the_heartbeat(flight: EmulatorSession) -> None:
+def test_do_set_mode_is_reported_in_the_heartbeat(flight: Session) -> None:
     link = flight.link
     link.upload_mission(local_items([(0, 0, 3), (20, 0, 3), (20, 20, 3)]))
     assert link.arm() == MavResult.ACCEPTED
@@ -528,43 +529,37 @@ def test_do_set_mode_is_reported_in_the_heartbeat(flight: EmulatorSession) -> No
                            use_int=False) == MavResult.ACCEPTED
     wait_position_ned(link, (4.0, -6.0, -4.0), 0.5, timeout_s=15.0)
     assert link.set_px4_mode(*PX4_POSCTL) == MavResult.ACCEPTED
-    wait_until(lambda: link.mode() in (PX4_POSCTL, PX4_LOITER), 2.0, "POSCTL (or hold) reported")
+    wait_until(link, lambda: link.mode() in (PX4_POSCTL, PX4_LOITER), 2.0, "POSCTL (or hold) reported")
     assert link.set_px4_mode(*PX4_LAND) == MavResult.ACCEPTED
     link.wait_mode(PX4_LAND, 2.0)
     link.wait_landed_state(LandedState.ON_GROUND, timeout_s=20.0)
     assert link.set_px4_mode(4, 99) in (MavResult.DENIED, MavResult.UNSUPPORTED, MavResult.FAILED)
 
 
-def test_arming_is_refused_without_a_vehicle_state(tmp_path: Path) -> None:
-    with running_emulator(tmp_path, lockstep=False, start="0,0,0") as session:
-        link = session.link
-        session.emulator.kill("sim", 0)  # the autopilot loses the vehicle's state
-        mark = len(link.statustexts())
-
-        def refused() -> MavResult | None:
-            result = link.arm()
-            if result == MavResult.ACCEPTED:  # the loss not noticed yet
-                link.disarm(force=True)
-                return None
-            return result
-
-        result = wait_until(refused, 3.0, "arming refused once the vehicle state is stale", poll_s=0.1)
-        assert result in (MavResult.DENIED, MavResult.TEMPORARILY_REJECTED, MavResult.FAILED)
-        link.wait_statustext("", 2.0, after=mark)  # a refusal says why
+def test_arming_is_refused_without_a_vehicle_state(emulator_factory) -> None:
+    vehicle = emulator_factory(lockstep=False, start="0,0,0")
+    with link_to(vehicle) as link:
+        # GIVEN an autopilot that lost the vehicle's state (its heartbeat says so)
+        vehicle.kill_vehicle()
         link.wait_for("HEARTBEAT", lambda m: m.system_status == mavlink.MAV_STATE_CRITICAL, 3.0, include_latest=True,
                       what="HEARTBEAT with system_status CRITICAL without a vehicle")
+        mark = len(link.statustexts())
+        # WHEN asked to arm THEN it refuses for now (as PX4's pre-arm checks do), saying why, and stays disarmed
+        assert link.arm() == MavResult.TEMPORARILY_REJECTED
+        link.wait_statustext("Arming denied: state estimate not valid", 2.0, after=mark)
         assert not link.is_armed()
 
 
-def test_parameters_survive_a_restart(tmp_path: Path) -> None:
-    with running_emulator(tmp_path) as session:
-        assert session.link.param_set("NAV_ACC_RAD", 1.5).accepted
-        assert session.link.param_set("NAV_DLL_ACT", 2).accepted
-    with running_emulator(tmp_path) as session:  # same state directory
-        assert session.link.param_get("NAV_ACC_RAD").value == 1.5
-        assert session.link.param_get("NAV_DLL_ACT").value == 2.0
+def test_parameters_survive_a_restart(emulator) -> None:
+    with link_to(emulator) as link:
+        assert link.param_set("NAV_ACC_RAD", 1.5).accepted
+        assert link.param_set("NAV_DLL_ACT", 2).accepted
+    emulator.restart()  # both processes, the same state directory
+    with link_to(emulator) as link:
+        assert link.param_get("NAV_ACC_RAD").value == 1.5
+        assert link.param_get("NAV_DLL_ACT").value == 2.0
 
 
-def test_request_message_of_an_unknown_id_is_refused(ground: EmulatorSession) -> None:
+def test_request_message_of_an_unknown_id_is_refused(ground: Session) -> None:
     with pytest.raises(CommandRejectedError):
         ground.link.request_message(mavlink.MAVLINK_MSG_ID_CAMERA_INFORMATION, timeout_s=1.0)
