@@ -1,14 +1,13 @@
 """The autopilot's Rerun telemetry: a real vehicle/autopilot pair records a flight, read back with Rerun's reader.
 
-Every test starts its own processes on free ports and ends them (process groups) even when it fails;
-Rerun's config, data and cache stay in the test's temporary directory (no analytics state at home).
+Every test gets its processes from the plugin's ``emulator_factory`` (free ports, ended even when it
+fails, checked for leftovers: the autopilot's sink process too); Rerun's config, data and cache stay
+in the test's temporary directory (no analytics state at home).
 """
 
 from __future__ import annotations
 
 import collections
-import socket
-import threading
 import time
 from pathlib import Path
 
@@ -16,17 +15,11 @@ import numpy as np
 import pytest
 
 from fcu import rerun_log
-from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
+from gcs_tools.sitl.launcher import free_port
+from gcs_tools.sitl.pytest_plugin import LeftoverProcessError, check_nothing_left
 
 FLIGHT_S = 3.0
 POSITION_HZ = 100.0
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
 
 @pytest.fixture(autouse=True)
 def _private_rerun_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -34,18 +27,12 @@ def _private_rerun_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None
         monkeypatch.setenv(var, str(tmp_path / "xdg" / var.lower()))
 
 
-def fly_and_record(tmp_path: Path, rrd: Path, controller: str = "hybrid") -> None:
-    options = EmulatorOptions(lockstep=True, scripted="paper", controller=controller, gcs_base_port=0,
-                              api_base_port=0, zenoh_base_port=free_port(), state_dir=tmp_path / "state",
-                              log_dir=tmp_path / "logs", duration_s=FLIGHT_S, rerun=f"save:{rrd}")
-    emulator = Emulator(options)
-    try:
-        emulator.start()
-        emulator.wait_ready(30.0)
-        next(c for c in emulator.children if c.name == "sim").process.wait(60.0)
-    finally:
-        exits = emulator.stop(grace_s=20.0)  # SIGTERM: the autopilot closes its recorder, the sink flushes
-    assert exits["fcu[0]"] < 20.0, (tmp_path / "logs" / "fcu-0.log").read_text()
+def fly_and_record(emulator_factory, rrd: Path, controller: str = "hybrid") -> None:
+    vehicle = emulator_factory(lockstep=True, scripted="paper", controller=controller, mavlink=False,
+                               duration_s=FLIGHT_S, rerun=f"save:{rrd}", ready_timeout_s=30.0)
+    next(c for c in vehicle.process.children if c.name == "sim").process.wait(60.0)  # it ends after FLIGHT_S
+    exits = vehicle.stop(grace_s=20.0)  # SIGTERM: the autopilot closes its recorder, the sink flushes
+    assert exits["fcu[0]"] < 20.0, vehicle.logs()
 
 
 def read_rows(rrd: Path) -> tuple[collections.Counter, set[str], list]:
@@ -63,11 +50,11 @@ def read_rows(rrd: Path) -> tuple[collections.Counter, set[str], list]:
     return rows, static, reader.recordings()
 
 
-def test_a_recorded_flight_holds_every_entity_at_the_position_rate(tmp_path: Path) -> None:
+def test_a_recorded_flight_holds_every_entity_at_the_position_rate(emulator_factory, tmp_path: Path) -> None:
     # GIVEN the hybrid autopilot and the vehicle in lockstep, recording to a file
     rrd = tmp_path / "flight.rrd"
     # WHEN they fly the first 3 s of the paper's mission
-    fly_and_record(tmp_path, rrd)
+    fly_and_record(emulator_factory, rrd)
     # THEN the file holds one recording of the vehicle's subtree: every time series at the position rate
     rows, static, recordings = read_rows(rrd)
     assert len(recordings) == 1 and recordings[0].application_id == rerun_log.APPLICATION_ID
@@ -84,10 +71,10 @@ def test_a_recorded_flight_holds_every_entity_at_the_position_rate(tmp_path: Pat
     assert {"/vehicle/0/world/vehicle/shape/arms", "/vehicle/0/rotors"} <= static  # shape, series names
 
 
-def test_the_recorded_values_are_the_flight(tmp_path: Path) -> None:
+def test_the_recorded_values_are_the_flight(emulator_factory, tmp_path: Path) -> None:
     # GIVEN a recorded 3 s flight of the paper's mission (hybrid)
     rrd = tmp_path / "flight.rrd"
-    fly_and_record(tmp_path, rrd)
+    fly_and_record(emulator_factory, rrd)
     # WHEN its position error and rotor speeds are read back
     from rerun.chunk import RrdReader
 
@@ -107,6 +94,20 @@ def test_the_recorded_values_are_the_flight(tmp_path: Path) -> None:
     assert error[-1, 3] < 0.5 < error[0, 3]
     lo, hi = rotors[:, 4], rotors[:, 5]
     assert (rotors[:, :4] >= lo[:, None] - 1e-9).all() and (rotors[:, :4] <= hi[:, None] + 1e-9).all()
+
+
+@pytest.mark.xfail(strict=True, raises=LeftoverProcessError,
+                   reason="known defect: fcu.rerun_log.WebViewer starts the rerun CLI in a session of its own that "
+                          "does not die with the autopilot, so a killed autopilot leaves its viewer running")
+def test_a_killed_autopilot_leaves_no_web_viewer_behind(emulator_factory) -> None:
+    # GIVEN an autopilot serving the web viewer itself (--rerun serve)
+    vehicle = emulator_factory(scripted="paper", mavlink=False,
+                               rerun=f"serve:{free_port('tcp')}:{free_port('tcp')}")
+    # WHEN it is killed (-9) and the emulator stopped
+    vehicle.kill_autopilot()
+    vehicle.process.stop()
+    # THEN nothing it started outlives it (its sink dies with it; so should the viewer)
+    check_nothing_left(vehicle.tag, grace_s=2.0)
 
 
 def test_spec_parsing_says_what_is_allowed() -> None:
@@ -153,7 +154,7 @@ def test_the_recorder_never_raises_into_the_loop(caplog: pytest.LogCaptureFixtur
         recorder.record(0.0, None, (0.0, 0.0, 0.0, 0.0))
     recorder._flush()
     recorder.close()
-    # THEN nothing was raised, the errors were counted and logged once
+    # THEN nothing was raised, the errors were counted and logged once, and nothing counts as handed over
     assert recorder.stats.errors >= 3
     assert sum("rerun recorder: error" in r.message for r in caplog.records) == 1
-    assert threading.active_count() >= 1
+    assert recorder.stats.sent == 0

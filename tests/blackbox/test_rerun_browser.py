@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import os
 import shutil
-import socket
+import time
 from pathlib import Path
 
 import pytest
 
 from fcu import rerun_log
-from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
+from gcs_tools.sitl.launcher import free_port
+from gcs_tools.sitl.pytest_plugin import TAG_VARIABLE
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_FLAGS = [
@@ -25,6 +26,8 @@ CHROMIUM_FLAGS = [
     "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",  # the page calls fonts, GitHub, telemetry
 ]
 ARTIFACTS = Path(__file__).resolve().parents[2] / "out" / "test-artifacts"
+DRAWN_COLOURS = 200  # more distinct colours than this: a layout with data (plots, the 3D view, text)
+DRAW_TIMEOUT_S = 60.0  # app up at ~1 s, data by ~1.5 s (docs/field-notes.md), in a software renderer
 
 pytestmark = [pytest.mark.browser, pytest.mark.timeout(180)]  # about 45 s: the viewer's wasm in a software renderer
 
@@ -36,13 +39,7 @@ def _missing(what: str) -> None:
     pytest.skip(what)
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def test_the_web_viewer_shows_a_live_flight(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_the_web_viewer_shows_a_live_flight(emulator_factory, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     if not CHROMIUM.exists():
         _missing("Debian's chromium is not installed (/usr/bin/chromium; apt-get install chromium)")
     try:
@@ -51,34 +48,38 @@ def test_the_web_viewer_shows_a_live_flight(tmp_path: Path, monkeypatch: pytest.
         _missing("Playwright for Python is not installed (pip install -e '.[browser]')")
     for var in ("XDG_CONFIG_HOME", "XDG_DATA_HOME", "XDG_CACHE_HOME"):
         monkeypatch.setenv(var, str(tmp_path / "xdg" / var.lower()))
+    # the viewer and the browser carry the fixture's tag: its teardown checks that they have gone too
+    monkeypatch.setenv(TAG_VARIABLE, emulator_factory.environment()[TAG_VARIABLE])
     # GIVEN serve's web viewer on 127.0.0.1 and an autopilot flying the paper's mission, paced at real
     # time, streaming to it
-    with rerun_log.WebViewer(free_port(), free_port(), tmp_path / "viewer").start() as viewer:
-        options = EmulatorOptions(lockstep=True, speed=1.0, scripted="paper", gcs_base_port=0, api_base_port=0,
-                                  zenoh_base_port=free_port(), state_dir=tmp_path / "state",
-                                  log_dir=tmp_path / "logs", duration_s=30.0, rerun=f"connect:{viewer.grpc_url}")
-        with Emulator(options) as emulator:
-            emulator.wait_ready(30.0)
-            # WHEN a browser opens the page that serve prints
-            with sync_api.sync_playwright() as p:
-                browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_FLAGS)
-                try:
-                    page = browser.new_page(viewport={"width": 1600, "height": 900})
-                    page.goto(viewer.url, timeout=30_000)
-                    canvas = page.wait_for_selector("canvas", timeout=60_000)
-                    page.wait_for_timeout(8_000)  # app up at ~1 s, data by ~1.5 s (docs/field-notes.md); a few s of flight
-                    shot = tmp_path / "rerun_viewer.png"
+    with rerun_log.WebViewer(free_port("tcp"), free_port("tcp"), tmp_path / "viewer").start() as viewer:
+        vehicle = emulator_factory(speed=1.0, scripted="paper", mavlink=False, duration_s=30.0,
+                                   rerun=f"connect:{viewer.grpc_url}", ready_timeout_s=30.0)
+        # WHEN a browser opens the page that serve prints
+        with sync_api.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=CHROMIUM_FLAGS)
+            try:
+                page = browser.new_page(viewport={"width": 1600, "height": 900})
+                page.goto(viewer.url, timeout=30_000)
+                canvas = page.wait_for_selector("canvas", timeout=60_000)
+                shot = tmp_path / "rerun_viewer.png"
+                deadline = time.monotonic() + DRAW_TIMEOUT_S
+                while True:  # until it drew the flight (no event says so: look again every half second)
                     page.screenshot(path=str(shot))
-                    box = canvas.bounding_box()
-                finally:
-                    browser.close()
+                    colours = _distinct_colours(shot)
+                    if colours > DRAWN_COLOURS or time.monotonic() > deadline:
+                        break
+                    page.wait_for_timeout(500)
+                box = canvas.bounding_box()
+            finally:
+                browser.close()
+        vehicle.stop()  # while its viewer is still there to take the sink's last rows
     if ARTIFACTS.is_dir():
         shutil.copy(shot, ARTIFACTS / shot.name)
     # THEN the viewer's canvas fills the page and it drew a layout with data (many colours: plots,
     # the 3D view, text), not the one-colour loading screen
     assert box is not None and box["width"] > 800 and box["height"] > 400
-    colours = _distinct_colours(shot)
-    assert colours > 200, f"the page looks empty ({colours} colours); see {shot}"
+    assert colours > DRAWN_COLOURS, f"the page looks empty ({colours} colours after {DRAW_TIMEOUT_S:g} s); see {shot}"
 
 
 def _distinct_colours(png: Path) -> int:

@@ -1,48 +1,39 @@
 """The vehicle and the autopilot as two real processes over real zenoh sessions (loopback only).
 
-Every test starts its own processes on a free port and ends them (process groups) even when it
-fails. Lockstep results are compared with the in-process runner bit for bit.
+Every test gets its processes from the plugin's ``emulator_factory`` (free ports, ended and checked
+for leftovers even when it fails), flying the paper's reference (``scripted``), without MAVLink
+unless a test waits on the vehicle's clock through it. ``launch=False``: the test starts the
+processes itself, in the order it wants. Lockstep results are compared with the in-process runner
+bit for bit.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import socket
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from mavlink_helpers import link_to, wait_vehicle_time_reaches
 
-from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
+from gcs_tools.sitl.launcher import Emulator
+from gcs_tools.sitl.pytest_plugin import EmulatedVehicle
 from gcs_tools.studies.closed_loop import fly, paper_scenario
 
 SHORT_S = 2.0
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+ZENOH_MATCH_TIMEOUT_S = 5.0
 
 
 @pytest.fixture
-def emulator_factory(tmp_path: Path):
-    made: list[Emulator] = []
+def scripted(emulator_factory):
+    """``scripted(**options)``: an emulator flying the paper's reference from t = 0; not started, no MAVLink
+    unless the options say so."""
+    def make(**options) -> EmulatedVehicle:
+        return emulator_factory(**{"scripted": "paper", "mavlink": False, "launch": False, **options})
 
-    def make(**kwargs) -> Emulator:
-        port = free_port() if kwargs.get("vehicles", 1) == 1 else free_port()
-        kwargs = {"scripted": "paper", "gcs_base_port": 0, "api_base_port": 0, "state_dir": tmp_path / "state",
-                  **kwargs}
-        options = EmulatorOptions(zenoh_base_port=port - kwargs.get("first_instance", 0), log_dir=tmp_path / "logs",
-                                  **kwargs)
-        emulator = Emulator(options)
-        made.append(emulator)
-        return emulator
-
-    yield make
-    for emulator in made:
-        emulator.stop()
+    return make
 
 
 def in_process(controller: str, disturbed: bool, duration_s: float):
@@ -51,6 +42,7 @@ def in_process(controller: str, disturbed: bool, duration_s: float):
 
 
 def wait_exit(emulator: Emulator, module: str, timeout_s: float = 60.0) -> None:
+    """Every ``module`` process of ``emulator`` has exited (a vehicle with ``duration_s`` ends by itself)."""
     deadline = time.monotonic() + timeout_s
     for child in emulator.children:
         if child.name == module:
@@ -66,10 +58,10 @@ def assert_equal_to_in_process(trace_path: Path, controller: str, disturbed: boo
     np.testing.assert_array_equal(trace["final"][1:], expected_final)
 
 
-def test_lockstep_over_the_bus_equals_the_in_process_flight(emulator_factory, tmp_path: Path) -> None:
+def test_lockstep_over_the_bus_equals_the_in_process_flight(scripted, tmp_path: Path) -> None:
     # GIVEN the vehicle (case ii: disturbance and parameter error) and the hybrid autopilot in lockstep
     trace = tmp_path / "trace.npz"
-    emu = emulator_factory(lockstep=True, disturbance="case-ii", duration_s=SHORT_S, sim_args=("--trace", str(trace)))
+    emu = scripted(lockstep=True, disturbance="case-ii", duration_s=SHORT_S, sim_args=("--trace", str(trace))).process
     emu.start()
     # WHEN the vehicle has flown the first seconds of the paper mission
     wait_exit(emu, "sim")
@@ -77,12 +69,12 @@ def test_lockstep_over_the_bus_equals_the_in_process_flight(emulator_factory, tm
     assert_equal_to_in_process(trace, "hybrid", True, SHORT_S)
 
 
-def test_start_order_does_not_matter(emulator_factory, tmp_path: Path) -> None:
-    # GIVEN the autopilot started a second before the vehicle
+def test_start_order_does_not_matter(scripted, tmp_path: Path) -> None:
+    # GIVEN the autopilot up (it says READY before any vehicle state) before the vehicle is started
     trace = tmp_path / "trace.npz"
-    emu = emulator_factory(lockstep=True, duration_s=SHORT_S, sim_args=("--trace", str(trace)))
-    emu.spawn("fcu", 0)
-    time.sleep(1.0)
+    emu = scripted(lockstep=True, duration_s=SHORT_S, sim_args=("--trace", str(trace))).process
+    autopilot = emu.spawn("fcu", 0)
+    assert autopilot.ready.wait(20.0), "the autopilot did not say READY"
     emu.spawn("sim", 0)
     # WHEN the flight completes
     wait_exit(emu, "sim")
@@ -90,10 +82,10 @@ def test_start_order_does_not_matter(emulator_factory, tmp_path: Path) -> None:
     assert_equal_to_in_process(trace, "hybrid", False, SHORT_S)
 
 
-def test_two_vehicles_at_once_stay_independent(emulator_factory, tmp_path: Path) -> None:
+def test_two_vehicles_at_once_stay_independent(scripted, tmp_path: Path) -> None:
     # GIVEN two vehicles with different controllers, each with its own keys and port
-    emu = emulator_factory(vehicles=2, lockstep=True, duration_s=SHORT_S,
-                           sim_args=("--trace", str(tmp_path / "trace-{instance}.npz")))
+    emu = scripted(vehicles=2, lockstep=True, duration_s=SHORT_S,
+                   sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"))).process
     emu.spawn("sim", 0)
     emu.spawn("fcu", 0)
     emu.options = dataclasses.replace(emu.options, controller="pid")
@@ -105,14 +97,15 @@ def test_two_vehicles_at_once_stay_independent(emulator_factory, tmp_path: Path)
     assert_equal_to_in_process(tmp_path / "trace-1.npz", "pid", False, SHORT_S)
 
 
-def test_killing_the_autopilot_stops_the_rotors_within_100_ms_of_vehicle_time(emulator_factory, tmp_path: Path) -> None:
+def test_killing_the_autopilot_stops_the_rotors_within_100_ms_of_vehicle_time(scripted, tmp_path: Path) -> None:
     # GIVEN a lockstep flight paced at real time
     trace = tmp_path / "trace.npz"
-    emu = emulator_factory(lockstep=True, speed=1.0, duration_s=4.0, sim_args=("--trace", str(trace)))
-    emu.start()
-    emu.wait_ready()
-    # WHEN the autopilot is killed (-9) in flight
-    time.sleep(1.5)
+    vehicle = scripted(lockstep=True, speed=1.0, duration_s=4.0, sim_args=("--trace", str(trace)), mavlink=True,
+                       launch=True)
+    emu = vehicle.process
+    # WHEN the autopilot is killed (-9) in flight, 1.5 s into it (vehicle time)
+    with link_to(vehicle) as link:
+        wait_vehicle_time_reaches(link, 1.5)
     emu.kill("fcu", 0)
     wait_exit(emu, "sim")
     # THEN the vehicle applied its last command for at most 100 ms of vehicle time, then stopped the rotors
@@ -126,16 +119,15 @@ def test_killing_the_autopilot_stops_the_rotors_within_100_ms_of_vehicle_time(em
     assert np.all(commands[stopped[0]:] == 0.0)  # and stay stopped
 
 
-def test_the_autopilot_survives_a_vehicle_restart(emulator_factory, tmp_path: Path) -> None:
-    # GIVEN a lockstep flight paced at real time
-    emu = emulator_factory(lockstep=True, speed=1.0)
-    emu.start()
-    emu.wait_ready()
-    time.sleep(1.0)
+def test_the_autopilot_survives_a_vehicle_restart(scripted, tmp_path: Path) -> None:
+    # GIVEN a lockstep flight paced at real time, 1 s into it (vehicle time)
+    vehicle = scripted(lockstep=True, speed=1.0, mavlink=True, launch=True)
+    emu = vehicle.process
+    with link_to(vehicle) as link:
+        wait_vehicle_time_reaches(link, 1.0)
     fcu = next(c for c in emu.children if c.name == "fcu")
-    # WHEN the vehicle is killed (-9) and started again
+    # WHEN the vehicle is killed (-9: kill() returns once it has exited) and started again
     emu.kill("sim", 0)
-    time.sleep(0.5)
     trace = tmp_path / "after.npz"
     emu.options = dataclasses.replace(emu.options, duration_s=1.0, sim_args=("--trace", str(trace)))
     emu.spawn("sim", 0)
@@ -143,19 +135,19 @@ def test_the_autopilot_survives_a_vehicle_restart(emulator_factory, tmp_path: Pa
     # THEN the same autopilot process answered the new vehicle from its first tick: it flew the
     # mission's start again, as an autopilot started fresh would (the loop was reset)
     assert fcu.process.poll() is None
-    log = (tmp_path / "logs" / "fcu-0.log").read_text()
+    log = (vehicle.log_dir / "fcu-0.log").read_text()
     assert "vehicle restarted, autopilot reset" in log
     ticks = np.load(trace)["ticks"]
     assert len(ticks) == 500 and np.all(ticks[5:, 14:18] > 0.0)  # commanded throughout
 
 
-def test_real_time_flight_and_clean_shutdown(emulator_factory, tmp_path: Path) -> None:
-    # GIVEN the two processes in real time (each on its own deadline scheduler)
+def test_real_time_flight_and_clean_shutdown(scripted, tmp_path: Path) -> None:
+    # GIVEN the two processes in real time (each on its own deadline scheduler), 2 s into the flight
     trace = tmp_path / "trace.npz"
-    emu = emulator_factory(sim_args=("--trace", str(trace)))
-    emu.start()
-    emu.wait_ready()
-    time.sleep(2.0)
+    vehicle = scripted(lockstep=False, sim_args=("--trace", str(trace)), mavlink=True, launch=True)
+    emu = vehicle.process
+    with link_to(vehicle) as link:
+        wait_vehicle_time_reaches(link, 2.0)
     # WHEN they are asked to stop (SIGTERM to each process group)
     emu.stop(grace_s=5.0)
     # THEN both exited by themselves (exit code 0, not killed), leaving nothing behind
@@ -167,7 +159,7 @@ def test_real_time_flight_and_clean_shutdown(emulator_factory, tmp_path: Path) -
     assert ticks[-1, 3] > 0.05  # z [m]: it took off (the mission climbs from r1)
 
 
-def test_the_disturbance_can_be_set_over_the_bus(emulator_factory, tmp_path: Path) -> None:
+def test_the_disturbance_can_be_set_over_the_bus(scripted, tmp_path: Path) -> None:
     import json
 
     import zenoh
@@ -178,19 +170,24 @@ def test_the_disturbance_can_be_set_over_the_bus(emulator_factory, tmp_path: Pat
 
     # GIVEN a vehicle flying in lockstep paced at real time, and a third session on its port
     trace = tmp_path / "trace.npz"
-    emu = emulator_factory(lockstep=True, speed=1.0, duration_s=2.0, sim_args=("--trace", str(trace)))
-    emu.start()
-    emu.wait_ready()
+    vehicle = scripted(lockstep=True, speed=1.0, duration_s=2.0, sim_args=("--trace", str(trace)), launch=True)
+    emu = vehicle.process
     config = loopback_config([], [f"tcp/127.0.0.1:{emu.port(0)}"])
     with zenoh.open(zenoh.Config.from_json5(json.dumps(config))) as session:
-        # WHEN a ground tool publishes a disturbance sample (Eq. 30), and then a malformed one
+        # WHEN a ground tool publishes a disturbance sample (Eq. 30), and then a malformed one, once the
+        # vehicle's subscriber matches (a sample put before would reach nobody)
         pub = session.declare_publisher(VehicleKeys(0).disturbance)
-        time.sleep(0.3)
+        matched = threading.Event()
+        listener = pub.declare_matching_listener(lambda status: status.matching and matched.set())
+        if pub.matching_status.matching:  # matched before the listener was there
+            matched.set()
+        assert matched.wait(ZENOH_MATCH_TIMEOUT_S), "the vehicle's disturbance subscriber never matched"
+        listener.undeclare()
         pub.put(wire.encode_disturbance(1, 0.0, Vec3(0.0, 0.0, -3.0), Vec3(0.0, 0.0, 0.0), 1.0, 0.0))
         pub.put(b"\x51\x01\x03garbage")
         wait_exit(emu, "sim")
     # THEN the vehicle took the first, said so, and rejected the second keeping the first
-    log = (tmp_path / "logs" / "sim-0.log").read_text()
+    log = (vehicle.log_dir / "sim-0.log").read_text()
     assert "disturbance set at t = " in log
     assert "rejected a disturbance sample" in log
     # AND its flight is no longer the undisturbed one
