@@ -12,7 +12,7 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from gcs_tools.client.vehicle_link import MavResult, connect
+from gcs_tools.client.vehicle_link import PX4_LAND, MavResult, Px4Mode, connect
 
 
 def _fly_up(link, altitude_m: float = 3.0) -> None:
@@ -36,7 +36,7 @@ def test_a_dead_vehicle_is_reported_and_the_autopilot_lands_within_a_fraction_of
         print(f"vehicle killed -> failsafe STATUSTEXT after {1000 * reaction_s:.0f} ms wall ({text.text!r})")
         # THEN the failsafe is announced (LAND) well within a second: 50 ms stale timeout + one 100 ms service
         assert "landing" in text.text and reaction_s < 1.0
-        assert critical is not None and link.mode().name.endswith("LAND")
+        assert Px4Mode.from_custom_mode(critical.custom_mode) == PX4_LAND  # the CRITICAL heartbeat says LAND
         # the dead vehicle's process is gone; the autopilot still answers commands, refusing what needs a state
         assert link.takeoff() in (MavResult.TEMPORARILY_REJECTED, MavResult.DENIED)
 

@@ -25,6 +25,7 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from mavlink_helpers import wait_vehicle_time
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs_tools.bench import robustness as br
@@ -285,13 +286,13 @@ def test_structured_fuzz_of_every_handled_message(flying: Flying):
     def fuzz(messages):
         for msg in messages:
             peer.send(msg)
-        time.sleep(0.002)  # a bounded pace: about 2,000 messages/s, the autopilot keeps up
+        time.sleep(0.002)  # not a wait: the sender's pace (about 2,000 messages/s, the autopilot keeps up)
 
     # GIVEN the hovering autopilot WHEN ~2,000 generated messages of every handled type arrive
     with peer, br.HeartbeatWatch(flying.link) as watch:
         fuzz()
         sent = peer.sent
-        time.sleep(2.0)  # any upload the fuzz began times out (1.5 s) before the checks
+        wait_vehicle_time(flying.link, 2.0)  # any upload the fuzz began times out (1.5 s, vehicle time) first
     # THEN it answered on, no upload completed, and nothing was harmed
     texts = [t.text for t in flying.link.statustexts()[texts_from:]]
     assert not any(t.startswith(("Mission accepted", "Signing key set")) for t in texts), texts
@@ -329,7 +330,7 @@ def test_mission_protocol_abuse_leaves_the_stored_mission_intact(flying: Flying)
 
     with RawPeer(flying.port) as peer, br.HeartbeatWatch(flying.link) as watch:
         peer.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))  # so the autopilot answers us
-        time.sleep(0.1)
+        assert peer.expect("ATTITUDE") is not None, "the autopilot does not send to a peer it heard from"
         # absurd counts: more than fits, and the largest the field holds
         for count in (1001, 65535):
             peer.send(mavlink.MAVLink_mission_count_message(1, 1, count, 0))
@@ -348,8 +349,9 @@ def test_mission_protocol_abuse_leaves_the_stored_mission_intact(flying: Flying)
         assert peer.expect("MISSION_REQUEST_INT", lambda m: m.seq == 0) is not None
         # ... an item of another mission type inside the upload is not taken either
         peer.send(_item(0, good[0], mission_type=1))
+        mark = len(flying.link.statustexts())
         peer.send(mavlink.MAVLink_mission_ack_message(1, 1, 0, 0))  # and our ACK cancels the upload
-        time.sleep(0.2)
+        flying.link.wait_statustext("mission upload cancelled by the ground station", 2.0, after=mark)
         assert same_mission(flying.link.download_mission(), flying.mission)
         # items the validator refuses, each as the last of a complete upload: the ACK names what is wrong
         refused = {  # what: (item, its wire form, the ACK the spec asks for)

@@ -1,13 +1,14 @@
 """Every ground-station command against a running emulator, as a person runs them (subprocesses).
 
-GIVEN an emulator from the plugin's fixture, WHEN ``python -m gcs_tools COMMAND --url ...`` runs,
-THEN it does the job and its exit code says how it went (0 done, 1 refused, 2 bad file, 3 no vehicle).
+GIVEN an emulator from the plugin's fixtures (one shared by the mission and parameter tests, which
+read nothing the other changes, paced at real time as a person's would be; a fresh one to fly),
+WHEN ``python -m gcs_tools COMMAND --url ...`` runs, THEN it does the job and its exit code says how
+it went (0 done, 1 refused, 2 bad file, 3 no vehicle).
 """
 
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -15,6 +16,7 @@ from pathlib import Path
 import pytest
 
 from gcs_tools.client.plan_files import read_mission_file
+from gcs_tools.sitl.launcher import free_port
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -32,8 +34,13 @@ def paper_files(tmp_path_factory) -> Path:
     return base
 
 
-def test_plan_and_wpl_files_round_trip_through_the_vehicle(emulator, paper_files, tmp_path):
-    url = ["--url", emulator.mavlink_url]
+@pytest.fixture(scope="module")
+def vehicle(module_emulator_factory):
+    return module_emulator_factory(speed=1.0)  # paced: it idles through the other tests at a fraction of a core
+
+
+def test_plan_and_wpl_files_round_trip_through_the_vehicle(vehicle, paper_files, tmp_path):
+    url = ["--url", vehicle.mavlink_url]
     for suffix, back in ((".plan", "back.waypoints"), (".waypoints", "back.plan")):
         up = gcs("upload", str(paper_files) + suffix, *url)
         assert up.returncode == 0 and "uploaded 9 items" in up.stdout, up.stderr
@@ -52,8 +59,8 @@ def test_plan_and_wpl_files_round_trip_through_the_vehicle(emulator, paper_files
     assert gcs("download", *url).stdout.strip() == ""
 
 
-def test_param_commands_list_get_set_save_load_and_refuse(emulator, tmp_path):
-    url = ["--url", emulator.mavlink_url]
+def test_param_commands_list_get_set_save_load_and_refuse(vehicle, tmp_path):
+    url = ["--url", vehicle.mavlink_url]
     listed = gcs("param", "list", *url)
     assert listed.returncode == 0 and len(listed.stdout.splitlines()) == 42 and "FCU_CONTROLLER   3" in listed.stdout
     assert gcs("param", "set", "MPC_XY_CRUISE", "6.5", *url).returncode == 0
@@ -81,9 +88,7 @@ def test_fly_flies_the_paper_mission_to_its_landing_and_monitor_shows_the_vehicl
 
 
 def test_errors_a_person_can_act_on(tmp_path):
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_port("udp")  # where no autopilot sends
     silent = gcs("param", "list", "--url", f"udpin:127.0.0.1:{port}", "--connect-timeout", "1")
     assert silent.returncode == 3 and f"127.0.0.1:{port}" in silent.stderr and "sitl" in silent.stderr
     bad = tmp_path / "bad.plan"

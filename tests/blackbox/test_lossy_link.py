@@ -20,6 +20,7 @@ import threading
 import time
 
 import pytest
+from mavlink_helpers import wait_until, wait_vehicle_time
 
 from gcs_tools.client.vehicle_link import MavlinkClientError, PlanItem, VehicleLink, connect, paper_mission_items
 from gcs_tools.sitl.udp_proxy import Impairment, UdpProxy
@@ -28,9 +29,11 @@ CLEAN = Impairment()
 LOSSY = Impairment(loss=0.2, duplicate=0.05, reorder=0.05)
 UPLOAD_ATTEMPTS = 3  # whole uploads per mission (see the module docstring)
 CLIENT_RETRIES = 10  # per protocol step; 0.36^11 ~ 1e-5 per step at 20 % loss each way
-# Before a download: let datagrams still in flight arrive (reordered ones wait up to 30 ms), so what the
-# clean download sees is what the autopilot stored, not an impaired packet from the step before.
-SETTLE_S = 0.3
+# Before a download (and between timed uploads): nothing of the step before still on its way. Reordered
+# datagrams wait in the proxy up to 30 ms; then a telemetry message sent later than they (SETTLE_VEHICLE_S of
+# vehicle time) has arrived, so the autopilot read and the client heard all of the step before.
+SETTLE_VEHICLE_S = 0.1
+SETTLE_TIMEOUT_S = 5.0
 MISSIONS_PER_SEED = 3
 
 
@@ -73,7 +76,7 @@ def test_the_proxy_loses_duplicates_and_reorders_about_as_asked():
             for k in range(n):
                 autopilot.sendto(k.to_bytes(4, "little"), ("127.0.0.1", proxy.vehicle_port))
                 if k % 20 == 0:
-                    time.sleep(0.002)
+                    time.sleep(0.002)  # not a wait: the sender's pace (see read())
             reader.join(10.0)
             stats = proxy.stats()["to_client"]
     # THEN about 20 % are lost, the duplicates arrive twice, some arrive after later ones
@@ -84,18 +87,49 @@ def test_the_proxy_loses_duplicates_and_reorders_about_as_asked():
     assert sum(1 for a, b in zip(got, got[1:]) if b < a) > 0.02 * n  # overtaken by later datagrams
 
 
-@pytest.fixture
-def proxied(emulator_factory):
-    """A real-time emulator on the ground whose API link runs through a proxy; yields (proxy, link)."""
+@pytest.fixture(scope="module")
+def proxied_vehicle(module_emulator_factory):
+    """One real-time emulator on the ground for the module, its API link through a proxy; (proxy, link)."""
     with UdpProxy(seed=0) as proxy:
-        vehicle = emulator_factory(lockstep=False, fcu_args=("--api-port", str(proxy.vehicle_port)))
+        vehicle = module_emulator_factory(lockstep=False, fcu_args=("--api-port", str(proxy.vehicle_port)))
         with connect(proxy.client_url, system_id=vehicle.system_id, timeout_s=15.0) as link:
             yield proxy, link
 
 
+@pytest.fixture
+def proxied(proxied_vehicle):
+    """The module's emulator as a test's own: a clean link with nothing of the test before on its way, no
+    mission stored, the proxy's first loss pattern; yields (proxy, link)."""
+    proxy, link = proxied_vehicle
+    proxy.set_impairments(to_client=CLEAN, to_vehicle=CLEAN)
+    settle(proxy, link)
+    link.clear_mission()
+    proxy.reseed(0)
+    return proxy, link
+
+
+def stats_since(proxy: UdpProxy, before: dict[str, dict[str, int]]) -> dict[str, dict[str, int]]:
+    """The proxy's counters since ``before`` (an earlier ``proxy.stats()``)."""
+    return {d: {k: v - before[d][k] for k, v in counts.items()} for d, counts in proxy.stats().items()}
+
+
+def held_back(proxy: UdpProxy) -> int:
+    """Datagrams the proxy holds back now (reordered), from its counters: each one received is lost, dropped
+    from a full queue, sent on (or failed to be), or held; a duplicate counts once more."""
+    return sum(d["received"] - d["lost"] + d["duplicated"] - d["queue_dropped"] - d["forwarded"] - d["send_errors"]
+               - d["no_peer"] for d in proxy.stats().values())
+
+
+def settle(proxy: UdpProxy, link: VehicleLink) -> None:
+    """Until what the step before sent has arrived: the proxy holds nothing back, and the vehicle's clock
+    (in telemetry, which follows those datagrams) advanced SETTLE_VEHICLE_S after that."""
+    wait_until(link, lambda: held_back(proxy) == 0, SETTLE_TIMEOUT_S, "the proxy's reordered datagrams sent on")
+    wait_vehicle_time(link, SETTLE_VEHICLE_S, SETTLE_TIMEOUT_S)
+
+
 def clean_download(proxy: UdpProxy, link: VehicleLink) -> list[PlanItem]:
     proxy.set_impairments(to_client=CLEAN, to_vehicle=CLEAN)
-    time.sleep(SETTLE_S)
+    settle(proxy, link)
     try:
         return link.download_mission()
     finally:
@@ -106,7 +140,8 @@ def clean_download(proxy: UdpProxy, link: VehicleLink) -> list[PlanItem]:
 def test_missions_through_20_percent_loss_are_whole_or_not_at_all(proxied, seed):
     proxy, link = proxied
     proxy.reseed(seed)  # this run's loss pattern
-    stored: list[PlanItem] = []
+    before = proxy.stats()
+    stored: list[PlanItem] = []  # (the fixture cleared the mission)
     attempts = 0
     for mission in missions(random.Random(seed), MISSIONS_PER_SEED):
         proxy.set_impairments(to_client=LOSSY, to_vehicle=LOSSY)
@@ -129,9 +164,9 @@ def test_missions_through_20_percent_loss_are_whole_or_not_at_all(proxied, seed)
                 break
         assert stored is mission, f"not uploaded in {UPLOAD_ATTEMPTS} attempts"
         # AND the download through the lossy link gets the whole mission
-        time.sleep(SETTLE_S)
+        settle(proxy, link)
         assert same(link.download_mission(retries=CLIENT_RETRIES), mission)
-    stats = proxy.stats()
+    stats = stats_since(proxy, before)
     print(f"seed {seed}: {attempts} upload attempts for {MISSIONS_PER_SEED} missions; proxy {stats}")
     assert stats["to_vehicle"]["lost"] > 0 and stats["to_client"]["lost"] > 0  # the loss was real
     # duplication and reordering (5 %) are sure to show on the busy direction (about a thousand datagrams of
@@ -159,7 +194,7 @@ def test_upload_time_at_0_10_20_percent_loss(proxied):
                     continue
                 times_s.setdefault(loss, []).append(time.monotonic() - started)
                 break
-            time.sleep(SETTLE_S)
+            settle(proxy, link)
     print("upload of the 9-item paper mission [s]: " + "; ".join(
         f"{loss:.0%} loss: " + ", ".join(f"{t:.3f}" for t in ts) for loss, ts in times_s.items())
         + f"; failed attempts {failed}")

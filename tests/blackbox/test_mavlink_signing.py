@@ -25,7 +25,7 @@ def _client(url: str, key: bytes | None):
     conn = mavutil.mavlink_connection(url, source_system=245, source_component=190, dialect="common")
     if key is not None:
         conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=lambda mav, msg_id: False)
-    conn.wait_heartbeat(timeout=10)
+    assert conn.wait_heartbeat(timeout=10) is not None, "no heartbeat from the autopilot"
     return conn
 
 
@@ -41,6 +41,22 @@ def _set(conn, name: str, value: float) -> bytes:
     frame = msg.pack(conn.mav)
     conn.write(frame)
     return bytes(frame)
+
+
+def _replay_changes_nothing(conn, frame: bytes, name: str, value: float, fence: str = "MIS_DURATION") -> None:
+    """Send ``frame`` again and check it left ``name`` at ``value``. A read of another parameter (``fence``)
+    follows it on the same socket, and the autopilot handles a socket's datagrams in order: every PARAM_VALUE
+    before the fence's answer (a taken PARAM_SET is answered with one) and a read after it show ``value``."""
+    conn.write(frame)
+    conn.mav.param_request_read_send(1, 1, fence.encode(), -1)
+    while True:
+        answer = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=3.0)
+        assert answer is not None, f"no answer to the read of {fence}"
+        if answer.param_id == fence:
+            break
+        if answer.param_id == name:
+            assert answer.param_value == pytest.approx(value), f"the replayed frame set {name}"
+    assert _param(conn, name).param_value == pytest.approx(value)
 
 
 def _wait_value(conn, name: str, value: float, timeout_s: float = 3.0) -> float:
@@ -73,9 +89,7 @@ def test_signed_commands_work_unsigned_and_replayed_ones_are_dropped(emulator_fa
         _set(signed, "MIS_TAKEOFF_ALT", 4.0)
         assert _wait_value(signed, "MIS_TAKEOFF_ALT", 4.0) == pytest.approx(4.0)
         # WHEN the first (validly signed) frame is replayed THEN it is dropped: the value stays 4
-        signed.write(first)
-        time.sleep(0.3)
-        assert _param(signed, "MIS_TAKEOFF_ALT").param_value == pytest.approx(4.0)
+        _replay_changes_nothing(signed, first, "MIS_TAKEOFF_ALT", 4.0)
     finally:
         signed.close()
     # GIVEN an unsigned client, and one with the wrong key THEN the heartbeat passes but nothing else does
@@ -102,17 +116,18 @@ def test_setup_signing_is_refused_armed_and_the_key_and_timestamp_survive_a_rest
     vehicle = emulator_factory(fcu_args=("--signing-key", str(key_file)))
     conn = _client(vehicle.mavlink_url, KEY)
     try:
-        conn.wait_heartbeat(timeout=10)
-        conn.recv_match(type="HEARTBEAT", condition="HEARTBEAT.system_status==3", blocking=True, timeout=10)
+        assert conn.recv_match(type="HEARTBEAT", condition="HEARTBEAT.system_status==3", blocking=True,
+                               timeout=10) is not None, "no STANDBY heartbeat"
         # WHEN armed THEN a key change is refused, with a STATUSTEXT
         conn.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
         assert conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=3).result == 0
         conn.mav.setup_signing_send(1, 1, list(OTHER_KEY), 0)
-        text = conn.recv_match(type="STATUSTEXT", condition="'refused' in STATUSTEXT.text", blocking=True, timeout=3)
-        assert text is not None
+        assert conn.recv_match(type="STATUSTEXT", condition="'Signing key change refused: armed' in STATUSTEXT.text",
+                               blocking=True, timeout=3) is not None, "no refusal said"
         conn.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)
         assert conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=3).result == 0
-        conn.recv_match(type="HEARTBEAT", condition="HEARTBEAT.base_mode & 128 == 0", blocking=True, timeout=5)
+        assert conn.recv_match(type="HEARTBEAT", condition="HEARTBEAT.base_mode & 128 == 0", blocking=True,
+                               timeout=5) is not None, "no disarmed heartbeat"
         captured = _set(conn, "MIS_TAKEOFF_ALT", 5.0)
         assert _wait_value(conn, "MIS_TAKEOFF_ALT", 5.0) == pytest.approx(5.0)
         _set(conn, "MIS_TAKEOFF_ALT", 6.0)
@@ -126,12 +141,13 @@ def test_setup_signing_is_refused_armed_and_the_key_and_timestamp_survive_a_rest
     conn = _client(vehicle.mavlink_url, KEY)
     try:
         assert _param(conn, "MIS_TAKEOFF_ALT", 3.0).param_value == pytest.approx(6.0)
-        conn.write(captured)
-        time.sleep(0.3)
-        assert _param(conn, "MIS_TAKEOFF_ALT").param_value == pytest.approx(6.0)
-        # WHEN disarmed, a SETUP_SIGNING (signed with the current key) sets a new key THEN the new key rules
+        _replay_changes_nothing(conn, captured, "MIS_TAKEOFF_ALT", 6.0)
+        # WHEN disarmed, a SETUP_SIGNING (signed with the current key) sets a new key THEN the new key rules:
+        # the autopilot confirms it signed with the new key (a client still on the old one drops the answer)
         conn.mav.setup_signing_send(1, 1, list(OTHER_KEY), 0)
-        conn.recv_match(type="STATUSTEXT", condition="'Signing key set' in STATUSTEXT.text", blocking=True, timeout=3)
+        conn.setup_signing(OTHER_KEY, sign_outgoing=True, allow_unsigned_callback=lambda mav, msg_id: False)
+        assert conn.recv_match(type="STATUSTEXT", condition="'Signing key set' in STATUSTEXT.text", blocking=True,
+                               timeout=3) is not None, "the new key was not confirmed"
     finally:
         conn.close()
     assert key_file.read_text().strip() == OTHER_KEY.hex()

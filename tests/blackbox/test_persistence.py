@@ -49,7 +49,7 @@ def test_kill_9_during_mission_and_signing_saves_never_leaves_a_corrupt_file(tmp
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         try:
             assert proc.stdout.readline().strip() == "ready", proc.stderr.read()
-            time.sleep(rng.uniform(0.0, 0.05))
+            time.sleep(rng.uniform(0.0, 0.05))  # the sleep is the test: a kill at a random moment of a write
             proc.kill()
             proc.wait(timeout=5)
             kills += 1
