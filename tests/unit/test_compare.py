@@ -247,7 +247,12 @@ def test_compare_json_has_four_controllers_in_two_cases(tmp_path: Path, capsys: 
             assert "convergence_time_s" in fig["metrics"] and "wall_time_s" in fig
     assert len(doc["claims"]) == 8
     assert {c["verdict"] for c in doc["claims"]} <= {v.value for v in Verdict}
-    assert doc["wall_time"]["total_s"] > 0
+    # the wall time adds up: each controller's flight time filled in (0.0 is the field's default) and within the
+    # flights', those within the total; nothing spent on the outputs left out
+    walls = doc["wall_time"]
+    flown_s = sum(fig["wall_time_s"] for c in doc["cases"].values() for fig in c["controllers"].values())
+    assert 0.0 < flown_s <= walls["flights_s"] <= walls["total_s"]
+    assert walls["plots_s"] == walls["recording_s"] == walls["monte_carlo_s"] == 0.0
     assert doc["feasibility"]["warnings"] == []
     assert doc["outputs"] == {"plots": [], "rerun": None}
     assert not list(tmp_path.iterdir())

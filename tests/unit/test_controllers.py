@@ -26,7 +26,7 @@ from fcu.core.trajectory import MinimumSnapTrajectory, TrajectorySample
 from quadrotor import config
 from quadrotor.backend import BATCH, SCALAR
 from quadrotor.config import ConfigError
-from quadrotor.params import VehicleParams, allocation_matrix, load_vehicle
+from quadrotor.params import allocation_matrix, load_vehicle
 from quadrotor.rotation import Quat, euler_zxy_from_rotation, is_rotation, rotation_from_euler_zxy
 from quadrotor.state import VehicleState
 from quadrotor.vec import Mat3, Vec3
@@ -662,7 +662,6 @@ def test_shipped_gains_and_vehicle_load() -> None:
     # GIVEN the shipped files WHEN loaded THEN every controller builds (the hybrid's C > K holds)
     for name in CONTROLLER_NAMES:
         assert make_controller(name, VEHICLE).name == name
-    assert isinstance(VEHICLE, VehicleParams)
 
 
 def _produced(p, speeds) -> tuple:

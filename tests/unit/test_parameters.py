@@ -340,7 +340,7 @@ def test_kill_9_during_saves_never_leaves_a_corrupt_file(tmp_path):
         try:
             line = proc.stdout.readline()  # the first save of this child is complete
             assert line.strip() == "ready", proc.stderr.read() if proc.poll() is not None else line
-            time.sleep(rng.uniform(0.0, 0.05))  # then kill it somewhere in its loop
+            time.sleep(rng.uniform(0.0, 0.05))  # the sleep is the test: a kill somewhere in its loop
             proc.kill()  # SIGKILL on POSIX
             proc.wait(timeout=5)
             kills += 1

@@ -133,7 +133,9 @@ def test_tune_end_to_end_writes_loadable_gains_and_record(tmp_path):
         assert [p["name"] for p in record["bounds"][name]["parameters"]] == [p.name for p in space.parameters]
     assert record["objective"]["w_clip_per_s"] == tune.W_CLIP_PER_S
     assert {"numpy", "scipy"} <= set(record["versions"]) and record["date_utc"]
-    assert record["wall_time_s"]["total"] > 0.0
+    walls = record["wall_time_s"]  # [s], rounded to 0.1: the total covers each controller's tuning
+    assert set(walls) == {"total", *CONTROLLER_NAMES}
+    assert sum(walls[name] for name in CONTROLLER_NAMES) <= walls["total"] + 0.05 * (len(CONTROLLER_NAMES) + 1)
     assert "--seed 7" in record["command"]
     assert "gcs_tools/studies/closed_loop.py" in record["source_sha256"] and record["source_changed_during_run"] == []
 
