@@ -217,7 +217,7 @@ class EmulatedVehicle:
         return exits
 
 
-_live_vehicles: dict[int, EmulatedVehicle] = {}  # id -> vehicle: whose logs a failure report shows
+_live_vehicles: dict[int, EmulatedVehicle] = {}  # id -> the fixtures' vehicles not stopped yet
 
 
 def start_emulator(directory: Path, ready_timeout_s: float = READY_TIMEOUT_S, *, tag: str | None = None,
@@ -247,7 +247,6 @@ def start_emulator(directory: Path, ready_timeout_s: float = READY_TIMEOUT_S, *,
                               process.mavsdk_url() if mavlink else None, Emulator.system_id(first), zenoh_port,
                               directory / "logs", f"udpin:127.0.0.1:{gcs_port}" if gcs_port else None, tag)
     if not launch:
-        _live_vehicles[id(vehicle)] = vehicle
         return vehicle
     process.start()
     try:
@@ -258,7 +257,6 @@ def start_emulator(directory: Path, ready_timeout_s: float = READY_TIMEOUT_S, *,
         if isinstance(exc, TimeoutError):  # what the processes said, in the error
             raise TimeoutError(f"{exc}\n{tail}") from exc
         raise
-    _live_vehicles[id(vehicle)] = vehicle
     return vehicle
 
 
@@ -274,6 +272,7 @@ class EmulatorFactory:
     def __call__(self, **options) -> EmulatedVehicle:
         vehicle = start_emulator(self.directory / str(len(self.made)), tag=f"{self.tag}{len(self.made)}/", **options)
         self.made.append(vehicle)
+        _live_vehicles[id(vehicle)] = vehicle  # until its stop(): its logs go into a failed test's report
         return vehicle
 
     def environment(self) -> dict[str, str]:

@@ -235,7 +235,7 @@ def test_param_out_of_range_is_refused_keeping_the_old_value(ground: Session) ->
     result = link.param_set("MIS_TAKEOFF_ALT", 1000.0)
     assert not result.accepted and result.value == old
     assert link.param_get("MIS_TAKEOFF_ALT").value == old
-    link.wait_statustext("MIS_TAKEOFF_ALT: refused", 2.0, after=mark)
+    link.wait_statustext("MIS_TAKEOFF_ALT: must be a number in [0.5, 100]", 2.0, after=mark)  # saying why
 
 
 def test_param_of_the_wrong_type_is_refused(ground: Session) -> None:
@@ -247,7 +247,7 @@ def test_param_of_the_wrong_type_is_refused(ground: Session) -> None:
     mark = len(link.statustexts())
     result = link.param_set("FCU_CONTROLLER", 9)  # out of 0..3
     assert not result.accepted and result.value == 3.0
-    link.wait_statustext("FCU_CONTROLLER: refused", 2.0, after=mark)
+    link.wait_statustext("FCU_CONTROLLER: must be 0 pid, 1 geometric, 2 smc, 3 hybrid, got 9", 2.0, after=mark)
     result = link.param_set("MPC_XY_CRUISE", 5.0, param_type=mavlink.MAV_PARAM_TYPE_INT32)  # it is REAL32
     assert not result.accepted and result.param_type == mavlink.MAV_PARAM_TYPE_REAL32
     assert link.param_get("FCU_CONTROLLER").value == 3.0
