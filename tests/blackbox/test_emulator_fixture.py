@@ -79,9 +79,15 @@ def _gone(pid: int) -> bool:
     return stat[stat.rindex(b")") + 2:].split()[0] in (b"Z", b"X")
 
 
-def test_a_module_shares_one_emulator_and_a_failure_shows_its_logs(pytester: pytest.Pytester):
-    # GIVEN a user's test module sharing one emulator (module_emulator_factory) among three tests, the last failing
+def test_a_module_shares_one_emulator_a_failure_shows_its_logs_and_a_leftover_is_an_error(
+        pytester: pytest.Pytester, monkeypatch: pytest.MonkeyPatch):
+    monkeypatch.setattr(pytest_plugin, "LEFTOVER_GRACE_S", SHORT_GRACE_S)
+    # GIVEN a user's test module sharing one emulator (module_emulator_factory) among three tests, the last
+    # failing, and a test that starts a process with the fixture's environment (in a session of its own, as
+    # a viewer or MAVProxy does) and leaves it running
     pytester.makepyfile(test_user="""
+        import subprocess
+
         import pytest
 
         @pytest.fixture(scope="module")
@@ -98,35 +104,23 @@ def test_a_module_shares_one_emulator_and_a_failure_shows_its_logs(pytester: pyt
 
         def test_three_fails(vehicle):
             assert False, "on purpose"
-    """)
-    # WHEN pytest runs it
-    result = pytester.runpytest_inprocess(*PLUGIN_ARGS, "--basetemp", str(pytester.path / "base"))
-    # THEN the first two saw the same processes, the failure's report carries the emulator's logs
-    result.assert_outcomes(passed=2, failed=1)
-    result.stdout.fnmatch_lines(["*emulator logs (*logs)*", "*fcu-0.log (last *", "*sim-0.log (last *"])
-    # AND after the module the processes are gone
-    pids = [int(p) for p in (pytester.path / "base" / "pids").read_text().split()]
-    assert len(pids) == 2 and all(_gone(pid) for pid in pids)
-
-
-def test_a_process_left_running_errors_the_test_and_is_killed(pytester: pytest.Pytester, monkeypatch):
-    monkeypatch.setattr(pytest_plugin, "LEFTOVER_GRACE_S", SHORT_GRACE_S)
-    # GIVEN a user's test that starts a process with the fixture's environment (in a session of its own, as a
-    # viewer or MAVProxy does) and does not end it
-    pytester.makepyfile(test_user="""
-        import subprocess
 
         def test_leaves_a_process(emulator_factory, tmp_path_factory):
             p = subprocess.Popen(["sleep", "60"], env=emulator_factory.environment(), start_new_session=True)
-            (tmp_path_factory.getbasetemp() / "pid").write_text(str(p.pid))
+            (tmp_path_factory.getbasetemp() / "leftover").write_text(str(p.pid))
     """)
     # WHEN pytest runs it
     result = pytester.runpytest_inprocess(*PLUGIN_ARGS, "--basetemp", str(pytester.path / "base"))
-    # THEN the test passed but its teardown is an error naming the survivor, which is killed
-    result.assert_outcomes(passed=1, errors=1)
-    pid = int((pytester.path / "base" / "pid").read_text())
-    result.stdout.fnmatch_lines([f"*LeftoverProcessError*pid {pid} *sleep 60*"])
-    assert _gone(pid)
+    # THEN the first two saw the same processes; the failure's report carries the emulator's logs; the
+    # leftover's test passed but its teardown is an error naming the survivor, which is killed
+    result.assert_outcomes(passed=3, failed=1, errors=1)
+    result.stdout.fnmatch_lines(["*emulator logs (*logs)*", "*fcu-0.log (last *", "*sim-0.log (last *"])
+    leftover = int((pytester.path / "base" / "leftover").read_text())
+    result.stdout.fnmatch_lines([f"*LeftoverProcessError*pid {leftover} *sleep 60*"])
+    assert _gone(leftover)
+    # AND after the module the emulator's processes are gone
+    pids = [int(p) for p in (pytester.path / "base" / "pids").read_text().split()]
+    assert len(pids) == 2 and all(_gone(pid) for pid in pids)
 
 
 def test_a_process_an_emulator_started_that_outlives_it_fails_its_stop(emulator_factory):

@@ -100,14 +100,13 @@ def test_the_recorded_values_are_the_flight(emulator_factory, tmp_path: Path) ->
                    reason="known defect: fcu.rerun_log.WebViewer starts the rerun CLI in a session of its own that "
                           "does not die with the autopilot, so a killed autopilot leaves its viewer running")
 def test_a_killed_autopilot_leaves_no_web_viewer_behind(emulator_factory) -> None:
-    # GIVEN an autopilot serving the web viewer itself (--rerun serve)
-    vehicle = emulator_factory(scripted="paper", mavlink=False,
-                               rerun=f"serve:{free_port('tcp')}:{free_port('tcp')}")
-    # WHEN it is killed (-9) and the emulator stopped
+    # GIVEN an autopilot serving the web viewer itself (--rerun serve; no vehicle needed), up
+    vehicle = emulator_factory(mavlink=False, launch=False, rerun=f"serve:{free_port('tcp')}:{free_port('tcp')}")
+    assert vehicle.process.spawn("fcu", 0).ready.wait(30.0), vehicle.logs()
+    # WHEN it is killed (-9)
     vehicle.kill_autopilot()
-    vehicle.process.stop()
-    # THEN nothing it started outlives it (its sink dies with it; so should the viewer)
-    check_nothing_left(vehicle.tag, grace_s=2.0)
+    # THEN nothing it started outlives it for long (its sink dies with it; so should the viewer)
+    check_nothing_left(vehicle.tag, grace_s=1.0)
 
 
 def test_spec_parsing_says_what_is_allowed() -> None:
