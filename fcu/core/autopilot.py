@@ -98,7 +98,7 @@ class Autopilot:
             self.loop = ControlLoop(make_controller(name, self.vehicle, p.gains_for()), Mixer(self.vehicle), self.rates)
             self._loop_running = False
         else:
-            self.loop.controller.gains = p.gains_for()
+            self.loop.controller.set_gains(p.gains_for())
 
     def set_mission(self, mission: Mission) -> None:
         self.navigator.set_mission(mission)

@@ -166,3 +166,24 @@ def test_a_mission_paused_and_resumed_goes_on_from_its_current_item():
     reached = [e.seq for e in f.events if isinstance(e, ItemReached)]
     assert reached == list(range(9))
     assert f.max_speed_m_s < 4.0 * 2.0
+
+
+def test_a_hybrid_gain_set_in_flight_reaches_the_boundary_layer_at_once():
+    # GIVEN the hybrid hovering after a take-off, its position layer settled at (F + eta) / (C - K)
+    f = Flight()
+    f.request(Arm())
+    f.request(Takeoff(2.0))
+    f.run_until(lambda: f.mode is Mode.HOLD, 15.0)
+    f.run_for(3.0)
+    table = f.autopilot.params
+    # WHEN HYB_ETA_POS is tripled in flight (as a PARAM_SET does) and the loop runs 3 s more
+    eta, bound = 3.0 * table.get("HYB_ETA_POS"), table.get("HYB_F_POS")
+    assert table.set("HYB_ETA_POS", eta, on_ground=False).accepted
+    f.autopilot.apply_parameters()
+    f.run_for(3.0)
+    # THEN the controller flies the new gains, and its layer has moved to the new steady width, not the old
+    c, k = table.get("HYB_C_POS"), table.get("HYB_K_POS")
+    assert f.autopilot.loop.controller.gains.eta_position == pytest.approx(eta)
+    phi = f.autopilot.loop.controller.diagnostics().position_layer
+    assert phi == pytest.approx(((bound + eta) / (c - k),) * 3, rel=1e-3)
+    assert f.mode is Mode.HOLD

@@ -259,6 +259,37 @@ def test_hybrid_rejects_c_not_above_k(bad: dict) -> None:
         HybridController(VEHICLE, gains)
     # while plain SMC, with no boundary layer, accepts them
     SmcErlController(VEHICLE, gains)
+    # AND a hybrid in flight given them refuses them and keeps its gains
+    flying = HybridController(VEHICLE, HYBRID_GAINS)
+    with pytest.raises(ValueError, match="C > K"):
+        flying.set_gains(gains)
+    assert flying.gains == HYBRID_GAINS
+
+
+def test_a_hybrid_retuned_in_flight_flies_as_one_built_with_the_new_gains() -> None:
+    # GIVEN a hybrid 2 s into the mission with the shipped gains, and new gains (every boundary-layer constant
+    # changed: C, K, eta and F of both loops)
+    traj = paper_trajectory()
+    rng = np.random.default_rng(11)
+    retuned = HybridController(VEHICLE, HYBRID_GAINS)
+    for k in range(200):
+        ref = traj.sample(0.01 * k)
+        retuned.position_update(state_with_error(ref, rng.uniform(-0.2, 0.2, 3), rng.uniform(-0.5, 0.5, 3)), ref, 0.01)
+    new = dataclasses.replace(HYBRID_GAINS, c_position=1.5 * HYBRID_GAINS.c_position,
+                              k_position=0.5 * HYBRID_GAINS.k_position, eta_position=3.0 * HYBRID_GAINS.eta_position,
+                              bound_position=2.0 * HYBRID_GAINS.bound_position, eta_attitude=2.0 * HYBRID_GAINS.eta_attitude)
+    # WHEN its gains are changed in flight, and a fresh hybrid with the new gains starts from the same layer width
+    retuned.set_gains(new)
+    fresh = HybridController(VEHICLE, new)
+    fresh._layer_position.phi = retuned._layer_position.phi
+    # THEN both give the same thrust vector and layer from then on: nothing of the old gains is left
+    for k in range(200, 300):
+        ref = traj.sample(0.01 * k)
+        state = state_with_error(ref, rng.uniform(-0.2, 0.2, 3), rng.uniform(-0.5, 0.5, 3))
+        a, b = retuned.position_update(state, ref, 0.01), fresh.position_update(state, ref, 0.01)
+        np.testing.assert_array_equal(a.thrust_vector_n, b.thrust_vector_n)
+    steady = (new.bound_position + new.eta_position) / (new.c_position - new.k_position)
+    np.testing.assert_allclose(retuned.diagnostics().position_layer, steady, rtol=1e-3)
 
 
 # ----- desired attitude: Eq. 25 and Lee et al. ---------------------------------------------------

@@ -66,13 +66,32 @@ class Controller(abc.ABC):
 
     def __init__(self, vehicle: VehicleParams, gains: Any, ops: Backend = SCALAR) -> None:
         self.vehicle = vehicle  # the controller's model of the vehicle (nominal parameters)
-        self.gains = gains
+        self._check_gains(gains)
+        self._gains = gains
         self.ops = ops
         self.mass_kg = vehicle.mass_kg
         self.inertia = Vec3(*vehicle.inertia_kg_m2)
         self.gravity = vehicle.gravity_m_s2
         self.faults = 0  # updates where the safe output replaced the law's (vehicles x updates)
         self.reset()
+
+    @property
+    def gains(self) -> Any:
+        """The gains in force; changed only through :meth:`set_gains` (read-only here)."""
+        return self._gains
+
+    def set_gains(self, gains: Any) -> None:
+        """New gains, e.g. a PARAM_SET in flight: every value derived from them is rebuilt at once, the state
+        of the flight (integrators, boundary-layer widths) is kept. ValueError (old gains kept) if unusable."""
+        self._check_gains(gains)
+        self._gains = gains
+        self._derive_from_gains()
+
+    def _check_gains(self, gains: Any) -> None:
+        """Raise ValueError for gains the law cannot fly (subclasses with constraints)."""
+
+    def _derive_from_gains(self) -> None:
+        """Rebuild what is computed from the gains (subclasses that keep such values)."""
 
     def reset(self) -> None:
         """Forget integrators and boundary layers (before a new flight)."""

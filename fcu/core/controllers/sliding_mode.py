@@ -12,8 +12,7 @@ from fcu.core.controllers.base import AttitudeTarget, Controller, SlidingDiagnos
 from fcu.core.controllers.flatness import body_rates_from_flatness, rotation_des_zxy
 from fcu.core.controllers.gains import SlidingModeGains
 from fcu.core.trajectory import TrajectorySample
-from quadrotor.backend import SCALAR, Backend
-from quadrotor.params import VehicleParams
+from quadrotor.backend import Backend
 from quadrotor.rotation import log_map
 from quadrotor.state import VehicleState
 from quadrotor.vec import Mat3, Vec3, column3, cross, dot, mat_t_mat, mat_vec, mul
@@ -112,10 +111,15 @@ class BoundaryLayer:
 
     def __init__(self, c, k, eta, bound, ops: Backend) -> None:
         self.ops = ops
+        self.phi: Vec3 | None = None
+        self.set_constants(c, k, eta, bound)
+
+    def set_constants(self, c, k, eta, bound) -> None:
+        """Eq. 19's constants from the gains. phi, the layer's state, is kept: from here it follows Eq. 19
+        with the new constants towards the new steady width (no jump in the switching term)."""
         self.rate = c - k  # C - K > 0
         self.drive = bound + eta  # F + eta
         self.steady = self.drive / self.rate
-        self.phi: Vec3 | None = None
 
     def switching(self, s: Vec3, dt_s: float) -> Vec3:
         """(eta - phi_dot + gamma_1) sat(S / phi) with gamma_1 = F, then advance phi by dt."""
@@ -138,6 +142,12 @@ class BoundaryLayer:
         return out
 
 
+def _layer_constants(g: SlidingModeGains) -> tuple[tuple, tuple]:
+    """(C, K, eta, F) of the position and the attitude loop's boundary layers (Eq. 19)."""
+    return ((g.c_position, g.k_position, g.eta_position, g.bound_position),
+            (g.c_attitude, g.k_attitude, g.eta_attitude, g.bound_attitude))
+
+
 class HybridController(SlidingModeController):
     """The paper's robust hybrid: SMC + ERL with the time-varying boundary layer, GTC attitude
     error and nonlinear feedback (Eq. 13-26). Inside the layer the switching term plus K S is
@@ -145,20 +155,24 @@ class HybridController(SlidingModeController):
 
     name = "hybrid"
 
-    def __init__(self, vehicle: VehicleParams, gains: SlidingModeGains, ops: Backend = SCALAR) -> None:
+    def _check_gains(self, gains: SlidingModeGains) -> None:
         import numpy as np
 
         if np.any(np.asarray(gains.c_position) <= np.asarray(gains.k_position)) or np.any(
             np.asarray(gains.c_attitude) <= np.asarray(gains.k_attitude)
         ):
             raise ValueError("hybrid gains need C > K in both loops, or the boundary layer of Eq. 19 grows without bound")
-        super().__init__(vehicle, gains, ops)
 
     def reset(self) -> None:
         super().reset()
-        g = self.gains
-        self._layer_position = BoundaryLayer(g.c_position, g.k_position, g.eta_position, g.bound_position, self.ops)
-        self._layer_attitude = BoundaryLayer(g.c_attitude, g.k_attitude, g.eta_attitude, g.bound_attitude, self.ops)
+        position, attitude = _layer_constants(self.gains)
+        self._layer_position = BoundaryLayer(*position, self.ops)
+        self._layer_attitude = BoundaryLayer(*attitude, self.ops)
+
+    def _derive_from_gains(self) -> None:
+        position, attitude = _layer_constants(self.gains)
+        self._layer_position.set_constants(*position)
+        self._layer_attitude.set_constants(*attitude)
 
     def diagnostics(self) -> SlidingDiagnostics:
         lp, la = self._layer_position.phi, self._layer_attitude.phi
