@@ -1,5 +1,5 @@
-"""What the autopilot keeps on disk besides its parameters: the signing key and its newest timestamp,
-and the stored mission; all written atomically.
+"""What the autopilot keeps on disk: its parameters, the stored mission, the signing key and its newest
+timestamps; all written atomically, and one error type for a file that exists but cannot be used.
 
 :func:`write_atomic` writes a temporary file next to the target, fsyncs it, renames it over the
 target (``os.replace``, atomic on POSIX and Windows) and fsyncs the directory, so a kill -9 or a
@@ -12,15 +12,19 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import math
 import os
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 from fcu.core.mission_protocol import MissionItem
 
 
 class StoreError(ValueError):
-    """A stored file that exists but cannot be used (the message names the file)."""
+    """A stored file (parameters, mission, signing state) that exists but cannot be used; the message names
+    the file and what is wrong with it."""
 
 
 def _fsync_directory(directory: Path) -> None:
@@ -112,3 +116,61 @@ def load_mission(path: str | Path) -> tuple[MissionItem, ...]:
         return tuple(MissionItem(**{name: row[name] for name in _ITEM_FIELDS}) for row in data["items"])
     except (TypeError, KeyError) as exc:
         raise StoreError(f"{path}: corrupt mission item ({exc})") from None
+
+
+# ---- parameters -------------------------------------------------------------------------------
+# The I/O edge of fcu.core.parameters. JSON, one parameter a line (readable and diffable):
+#     {"format": "quadsitl-params", "version": 1, "values": {"FCU_CONTROLLER": 3, "MIS_TAKEOFF_ALT": 2.5, ...}}
+
+PARAMS_FORMAT = "quadsitl-params"
+PARAMS_VERSION = 1
+
+
+def _encode_params(values: Mapping[str, float]) -> str:
+    clean: dict[str, float] = {}
+    for name, value in values.items():
+        if not isinstance(name, str) or isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise TypeError(f"parameter {name!r}: only str -> int/float can be saved, got {value!r}")
+        if not math.isfinite(value):
+            raise ValueError(f"parameter {name!r}: {value!r} is not finite")
+        clean[name] = value
+    body = ",\n".join(f"    {json.dumps(n)}: {json.dumps(v)}" for n, v in clean.items())
+    return f'{{\n  "format": "{PARAMS_FORMAT}",\n  "version": {PARAMS_VERSION},\n  "values": {{\n{body}\n  }}\n}}\n'
+
+
+def save_params(path: str | Path, values: Mapping[str, float]) -> None:
+    """Write ``values`` (name -> int/float) to ``path`` atomically; a bad value raises before any write, so it
+    never replaces a good file."""
+    write_atomic(path, _encode_params(values))
+
+
+def load_params(path: str | Path) -> dict[str, Any]:
+    """The values saved in ``path``: {} when there is no file; StoreError when it is unusable."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return {}
+    except (OSError, UnicodeDecodeError) as exc:
+        raise StoreError(f"{path}: cannot read the parameter file: {exc}") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise StoreError(f"{path}: corrupt parameter file (not valid JSON: {exc})") from None
+    if not isinstance(data, dict) or data.get("format") != PARAMS_FORMAT:
+        raise StoreError(f"{path}: not a parameter file (expected a JSON object with format {PARAMS_FORMAT!r})")
+    if data.get("version") != PARAMS_VERSION:
+        raise StoreError(f"{path}: parameter file version {data.get('version')!r}, this build reads {PARAMS_VERSION}")
+    values = data.get("values")
+    if not isinstance(values, dict):
+        raise StoreError(f"{path}: corrupt parameter file ('values' is not an object)")
+    return values
+
+
+def load_params_into(table: Any, path: str | Path) -> list[str]:
+    """Load ``path`` into ``table`` (a :class:`fcu.core.parameters.ParameterTable`) at start.
+
+    Unknown or invalid entries keep their defaults; the returned warnings (one per skipped entry,
+    prefixed with the file) are for the operator's terminal or a STATUSTEXT. A corrupt file raises
+    StoreError (atomic saves never produce one: it was edited or damaged from outside)."""
+    return [f"{path}: {w}" for w in table.restore(load_params(path))]

@@ -2,7 +2,7 @@
 
 Pure: no file I/O, no clock, no pymavlink. The MAVLink edge turns PARAM_SET into
 :meth:`ParameterTable.set` and answers with PARAM_VALUE (``index_of``, ``len``) and, when a set is
-refused, a STATUSTEXT carrying :attr:`SetResult.reason`; :mod:`fcu.param_store` saves and loads
+refused, a STATUSTEXT carrying :attr:`SetResult.reason`; :mod:`fcu.storage` saves and loads
 :meth:`ParameterTable.snapshot`.
 
 Names follow PX4 (upper case, <= 16 characters, the MAVLink ``param_id`` size). Gains are generated
@@ -297,7 +297,7 @@ class ParameterTable:
 
     # --- store ---
     def snapshot(self) -> dict[str, float]:
-        """All values, name -> value, in table order (what :func:`fcu.param_store.save_atomic` writes)."""
+        """All values, name -> value, in table order (what :func:`fcu.storage.save_params` writes)."""
         return dict(self._values)
 
     def restore(self, values: Mapping[str, Any]) -> list[str]:

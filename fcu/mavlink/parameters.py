@@ -5,7 +5,7 @@ PARAM_REQUEST_LIST, PARAM_REQUEST_READ (by name or index) and PARAM_SET against
 int32's bytes as the float field; AUTOPILOT_VERSION announces PARAM_ENCODE_BYTEWISE). A refused set
 echoes the value in force and says why in a STATUSTEXT. Accepted sets reach the autopilot at once
 (``Autopilot.apply_parameters``), the vehicle's share (SIM_DIST_*) is forwarded, and the table is
-saved atomically (:mod:`fcu.param_store`).
+saved atomically (:mod:`fcu.storage`).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from fcu import param_store
+from fcu import storage
 from fcu.core.autopilot import Autopilot
 from fcu.core.modes import Mode
 from fcu.core.parameters import ParamType
@@ -60,8 +60,8 @@ class ParameterService:
         if self.path is None or not self.path.exists():
             return
         try:
-            problems = param_store.load_into(self.params, self.path)
-        except param_store.ParamStoreError as exc:
+            problems = storage.load_params_into(self.params, self.path)
+        except storage.StoreError as exc:
             log.warning("parameters not loaded: %s", exc)
             return
         for problem in problems:
@@ -124,6 +124,6 @@ class ParameterService:
         if self.path is None:
             return
         try:
-            param_store.save_atomic(self.path, self.params.snapshot())
+            storage.save_params(self.path, self.params.snapshot())
         except OSError as exc:
             self.statustext(mavlink.MAV_SEVERITY_ERROR, f"Parameters not saved: {exc.strerror}")

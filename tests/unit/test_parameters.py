@@ -1,4 +1,4 @@
-"""The parameter table (fcu.core.parameters) and its file (fcu.param_store)."""
+"""The parameter table (fcu.core.parameters) and its file (fcu.storage)."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fcu import param_store
+from fcu import storage
 from fcu.core.controllers.gains import GAIN_TYPES, load_gains
 from fcu.core.parameters import (
     CONTROLLERS,
@@ -251,20 +251,20 @@ def test_restore_accepts_a_consistent_hybrid_pair_in_any_order(table):
 def test_save_load_round_trip_is_exact(tmp_path, table):
     path = tmp_path / "params.json"
     table.set("MIS_DURATION", 40.0, on_ground=True)
-    param_store.save_atomic(path, table.snapshot())
-    loaded = param_store.load(path)
+    storage.save_params(path, table.snapshot())
+    loaded = storage.load_params(path)
     assert loaded == table.snapshot() and list(loaded) == list(table.names)
     fresh = ParameterTable.with_gains()
-    assert param_store.load_into(fresh, path) == []
+    assert storage.load_params_into(fresh, path) == []
     assert fresh.snapshot() == table.snapshot()
     assert fresh.gains_for("hybrid") == load_gains("hybrid")  # float64 survives the file bit for bit
     assert [p.name for p in tmp_path.iterdir()] == ["params.json"]  # no temporary file left
 
 
 def test_missing_file_loads_as_empty(tmp_path):
-    assert param_store.load(tmp_path / "none.json") == {}
+    assert storage.load_params(tmp_path / "none.json") == {}
     table = ParameterTable.with_gains()
-    assert param_store.load_into(table, tmp_path / "none.json") == []
+    assert storage.load_params_into(table, tmp_path / "none.json") == []
 
 
 @pytest.mark.parametrize("content", [
@@ -278,24 +278,24 @@ def test_missing_file_loads_as_empty(tmp_path):
 def test_corrupt_file_gives_a_clear_error_naming_the_file(tmp_path, content):
     path = tmp_path / "params.json"
     path.write_bytes(content)
-    with pytest.raises(param_store.ParamStoreError, match="params.json"):
-        param_store.load(path)
+    with pytest.raises(storage.StoreError, match="params.json"):
+        storage.load_params(path)
 
 
 def test_unsavable_values_never_replace_a_good_file(tmp_path):
     path = tmp_path / "params.json"
-    param_store.save_atomic(path, {"MIS_TAKEOFF_ALT": 2.5})
+    storage.save_params(path, {"MIS_TAKEOFF_ALT": 2.5})
     for bad in ({"MIS_TAKEOFF_ALT": math.nan}, {"MIS_TAKEOFF_ALT": "x"}):
         with pytest.raises((ValueError, TypeError)):
-            param_store.save_atomic(path, bad)
-    assert param_store.load(path) == {"MIS_TAKEOFF_ALT": 2.5}
+            storage.save_params(path, bad)
+    assert storage.load_params(path) == {"MIS_TAKEOFF_ALT": 2.5}
     assert [p.name for p in tmp_path.iterdir()] == ["params.json"]
 
 
 def test_load_into_reports_bad_entries_with_the_file_name(tmp_path, table):
     path = tmp_path / "params.json"
-    param_store.save_atomic(path, {"MIS_TAKEOFF_ALT": 1000.0, "GONE": 1})
-    warnings = param_store.load_into(table, path)
+    storage.save_params(path, {"MIS_TAKEOFF_ALT": 1000.0, "GONE": 1})
+    warnings = storage.load_params_into(table, path)
     assert len(warnings) == 2 and all(str(path) in w for w in warnings)
     assert table.get("MIS_TAKEOFF_ALT") == 2.5
 
@@ -304,12 +304,12 @@ def test_load_into_reports_bad_entries_with_the_file_name(tmp_path, table):
 # half-updated or mixed file would show.
 _WRITER = """
 import json, sys
-from fcu.param_store import save_atomic
+from fcu.storage import save_params
 path, base, start = sys.argv[1], json.loads(sys.argv[2]), int(sys.argv[3])
 i = start
 while True:
     values = dict(base, MIS_DURATION=float(i % 3600), MIS_TAKEOFF_ALT=0.5 + (i % 3600) % 99, NAV_DLL_ACT=i % 4)
-    save_atomic(path, values)
+    save_params(path, values)
     if i == start:
         print("ready", flush=True)
     i += 1
@@ -317,7 +317,7 @@ while True:
 
 
 def _assert_complete_and_consistent(path: Path, names: tuple[str, ...]) -> None:
-    values = param_store.load(path)
+    values = storage.load_params(path)
     assert list(values) == list(names)
     assert values["MIS_TAKEOFF_ALT"] == 0.5 + values["MIS_DURATION"] % 99
     assert values["NAV_DLL_ACT"] == int(values["MIS_DURATION"]) % 4  # 4 divides 3600
