@@ -87,23 +87,24 @@ def _rerun_spec(args: argparse.Namespace):
     """The parsed ``--rerun`` (None when off: rerun is then not even imported, it costs 0.3 s at start)."""
     if args.rerun == "off":
         return None
-    from fcu import rerun_log
+    from fcu.rerun.spec import parse_spec
 
     instances = None
     if args.rerun_instances:
         instances = tuple(int(i) for i in args.rerun_instances.split(","))
     args.rerun_instances = instances
-    return rerun_log.parse_spec(args.rerun)
+    return parse_spec(args.rerun)
 
 
 def _start_recorder(args: argparse.Namespace, spec, autopilot: Autopilot, state_dir: Path):
     """The running Rerun recorder of ``--rerun`` (a ``serve`` viewer's page URL printed), or None."""
     if spec is None:
         return None
-    from fcu import rerun_log
+    from fcu.rerun.recorder import make_recorder
 
-    recorder, viewer = rerun_log.make_recorder(spec, args.instance, autopilot, recording_id=args.rerun_recording_id,
-                                               home=state_dir / "rerun", instances=args.rerun_instances or ())
+    recorder, viewer = make_recorder(spec, args.instance, autopilot.vehicle, autopilot.params,
+                                     recording_id=args.rerun_recording_id, home=state_dir / "rerun",
+                                     instances=args.rerun_instances or ())
     if viewer is not None:
         log.info("rerun web viewer: open %s", viewer.url)
     return recorder.start()

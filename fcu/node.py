@@ -30,12 +30,13 @@ from typing import TYPE_CHECKING
 from bus import wire
 from bus.session import Receiver, VehicleKeys
 from bus.timing import DeadlineScheduler
-from fcu.core.autopilot import Autopilot, TickResult
+from fcu.core.autopilot import Autopilot
+from fcu.core.tick import TickInput, TickOutput
 from fcu.mavlink.edge import MAX_MESSAGES_BETWEEN_TICKS, MavlinkEdge
 from quadrotor.vec import along_diagonal
 
 if TYPE_CHECKING:
-    from fcu.rerun_log import FlightRecorder
+    from fcu.rerun.recorder import FlightRecorder
 
 log = logging.getLogger("fcu")
 
@@ -157,28 +158,26 @@ class AutopilotNode:
         self._mavlink_input.clear()  # served in this tick
         edge = self.edge
         wall = time.monotonic()
-        requests = self._guarded("MAVLink input", edge.handle_input, sample.time_s, wall) if edge is not None else []
-        valid = _finite(sample)
+        gcs = self._guarded("MAVLink input", edge.handle_input, sample.time_s, wall) if edge is not None else None
+        inp = TickInput(sample.vehicle, sample.time_s, sample.on_ground, _finite(sample),
+                        gcs.requests if gcs is not None else (), gcs.gcs_link_lost if gcs is not None else False)
         try:
-            result = self.autopilot.tick(sample.vehicle, sample.time_s, contact=sample.on_ground, state_valid=valid,
-                                         requests=requests or ())
+            result = self.autopilot.tick(inp)
         except Exception:  # a bug must not stop the loop: the safe command, said once per kind of error
             self._note_error("autopilot tick")
-            result = TickResult(self.autopilot.safe_command(), True, (), ())
+            result = self.autopilot.safe_output(inp)
         self._report_safe_output(result, sample.time_s)
         self._rotors_pub.put(wire.encode_rotors(sample.seq, sample.time_s, result.rotor_speed_rad_s,
                                                 result.safe_output))
         self.ticks += 1
         if edge is not None:
-            self._guarded("MAVLink output", edge.handle_output, sample.time_s, wall, result, sample.vehicle, valid,
-                          self.loop_load)
+            self._guarded("MAVLink output", edge.handle_output, wall, result, self.loop_load)
         recorder = self.recorder
         if recorder is not None:
             if result.events:
                 recorder.events(sample.time_s, result.events)
             if self.ticks % self.autopilot.rates.attitude_ticks_per_position == 0:
-                recorder.record(sample.time_s, sample.vehicle, result.rotor_speed_rad_s,
-                                self.scheduler.overruns if self.scheduler is not None else 0)
+                recorder.record(result.telemetry, self.scheduler.overruns if self.scheduler is not None else 0)
         busy = (time.perf_counter() - started) / self.autopilot.rates.attitude_dt_s
         self.loop_load += 0.01 * (busy - self.loop_load)
 
@@ -197,7 +196,7 @@ class AutopilotNode:
             self._errors_logged.add(kind)
             log.exception("%s failed (the loop goes on; later errors of this kind are counted, not logged)", what)
 
-    def _report_safe_output(self, result: TickResult, t_s: float) -> None:
+    def _report_safe_output(self, result: TickOutput, t_s: float) -> None:
         if result.safe_output != self.safe_output:  # say it once when it starts and once when it ends
             self.safe_output = result.safe_output
             if result.safe_output:
@@ -226,9 +225,10 @@ class AutopilotNode:
             edge.service_without_vehicle(wall)
             return
         t = self.last.time_s
-        requests = edge.handle_input(t, wall)
-        result = self.autopilot.tick_without_state(self.last.vehicle, t, requests)
-        edge.handle_output(t, wall, result, self.last.vehicle, False, self.loop_load)
+        gcs = edge.handle_input(t, wall)
+        result = self.autopilot.tick_without_state(TickInput(self.last.vehicle, t, requests=gcs.requests,
+                                                             gcs_link_lost=gcs.gcs_link_lost))
+        edge.handle_output(wall, result, self.loop_load)
         edge.service_without_vehicle(wall)
 
     def _run_realtime(self) -> None:

@@ -24,12 +24,17 @@ import numpy as np
 from bus import wire
 from bus.session import Receiver, VehicleKeys
 from bus.timing import DeadlineScheduler, Pacer
+from quadrotor.flight_sample import STATE_COLUMNS, VECTORS, FlightTable
 from quadrotor.rates import LoopRates
 from sim.disturbance import Disturbance
 from sim.dynamics import QuadrotorModel, SimState
 from sim.failsafe import RotorWatchdog
 
 log = logging.getLogger("sim")
+
+# The trace (--trace FILE.npz): per tick, before the step, the state and the rotor speeds applied; named
+# columns of the flight sample schema (read it with read_trace). "final" is the state after the last step.
+TRACE_COLUMNS = (*STATE_COLUMNS, *VECTORS["rotor_speed_rad_s"])
 
 
 @dataclass(frozen=True)
@@ -40,7 +45,7 @@ class VehicleNodeSettings:
     command_timeout_s: float = 0.05  # vehicle time without a rotor command before the rotors stop
     lockstep_wait_s: float = 0.5  # wall time a lockstep tick waits for its command before free-running
     duration_s: float | None = None  # stop at this vehicle time
-    trace_path: Path | None = None  # write the state at every tick here (npz) on exit
+    trace_path: Path | None = None  # write the state at every tick here (npz, TRACE_COLUMNS) on exit
 
 
 class VehicleNode:
@@ -191,7 +196,7 @@ class VehicleNode:
             log.warning("%s at t = %.3f s", event, t)
         if self.settings.trace_path is not None:
             v = self.state.vehicle
-            self._trace.append((t, *v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s, *command))
+            self._trace.append((t, *v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s, *command))  # TRACE_COLUMNS
         self.state = self.model.advance(self.state, command, t, rates.physics_steps_per_attitude, rates.physics_dt_s)
         self.tick += 1
 
@@ -208,5 +213,12 @@ class VehicleNode:
         if path is None:
             return
         v = self.state.vehicle
-        final = np.array([self.time_s, *v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s])
-        np.savez(path, ticks=np.array(self._trace, dtype=float).reshape(-1, 18), final=final)
+        ticks = FlightTable(np.array(self._trace, dtype=float).reshape(-1, len(TRACE_COLUMNS)), TRACE_COLUMNS)
+        final = FlightTable(np.array([[self.time_s, *v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s]]),
+                            STATE_COLUMNS)
+        np.savez(path, **ticks.npz_arrays("ticks"), **final.npz_arrays("final"))
+
+
+def read_trace(path: str | Path) -> tuple[FlightTable, FlightTable]:
+    """A trace written by ``--trace``: (every tick, the final state as a table of one row)."""
+    return FlightTable.from_npz(path, "ticks"), FlightTable.from_npz(path, "final")

@@ -1,8 +1,13 @@
 """The autopilot's core, one attitude-rate tick at a time: land detector, supervisor, navigator, loop.
 
-Pure and clock-free (the node passes vehicle time). Each tick::
+Pure and clock-free (the node passes vehicle time). Each tick is one typed value in, one out
+(:mod:`fcu.core.tick`)::
 
-    result = autopilot.tick(state, now_s, contact=..., state_valid=..., requests=...)
+    out = autopilot.tick(TickInput(state, now_s, contact, state_valid, requests, gcs_link_lost))
+    out.rotor_speed_rad_s, out.replies, out.events, out.telemetry
+
+The telemetry snapshot (and :attr:`Autopilot.status` between ticks) is all a reader gets: the
+supervisor, navigator and loop stay inside.
 
 At the position rate (and at once when requests arrive, so a command is answered within a tick)
 the land detector, the mode supervisor (:mod:`fcu.core.modes`) and the navigator
@@ -12,14 +17,15 @@ reset before each take-off so no integrator carries over from the last flight.
 
 Parameters (:class:`~fcu.core.parameters.ParameterTable`) reach the core through
 :meth:`Autopilot.apply_parameters`: gains in flight (the same controller, new gains), the controller
-itself on the ground (the table refuses that in the air), mission and landing settings.
+itself on the ground (the table refuses that in the air), mission and landing settings. A new
+mission and a new current item come through :meth:`set_mission` and :meth:`set_current`; each of
+these refreshes :attr:`status` at once.
 """
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Sequence
-from typing import NamedTuple
 
 from fcu.core.controllers import make_controller
 from fcu.core.loop import ControlLoop, Reference
@@ -31,30 +37,31 @@ from fcu.core.modes import (
     LandDetectorState,
     LinkLossAction,
     Mode,
-    ModeChanged,
     Reply,
     Request,
     SupervisorSettings,
     SupervisorState,
     detect_landed,
     initial_state,
+    landed_state,
     next_state,
 )
-from fcu.core.navigator import Navigator, NavigatorEvent
+from fcu.core.navigator import Navigator
 from fcu.core.parameters import LINK_LOSS_ACTIONS, ParameterTable
+from fcu.core.tick import (
+    GROUND_MODES,
+    FlightStatus,
+    PlannedReference,
+    Telemetry,
+    TickInput,
+    TickOutput,
+    ground_telemetry,
+)
 from fcu.core.trajectory import TimeAllocation
 from quadrotor.params import VehicleParams
 from quadrotor.rates import LoopRates
-from quadrotor.state import VehicleState
 
 IDLE_SPEED_FRACTION = 0.1  # armed on the ground: rotors at this fraction of their top speed (PX4 spins idle)
-
-
-class TickResult(NamedTuple):
-    rotor_speed_rad_s: tuple[float, float, float, float]
-    safe_output: bool  # the guard's safe output replaced the law's (non-finite value in the loop)
-    replies: tuple[Reply, ...]  # one per request, in order
-    events: tuple[ModeChanged | NavigatorEvent, ...]
 
 
 class Autopilot:
@@ -64,14 +71,13 @@ class Autopilot:
         self.params = params
         self.rates = rates
         self.allocation = allocation
-        self.supervisor: SupervisorState = initial_state()
-        self.land_detector = LandDetectorState()
-        self.navigator = Navigator()
-        self.loop = ControlLoop(make_controller(params.controller_name, vehicle, params.gains_for()), Mixer(vehicle),
-                                rates)
-        self.supervisor_settings = SupervisorSettings()
-        self.scripted = False
-        self.gcs_link_lost = False  # set by the MAVLink edge (COM_DL_LOSS_T on vehicle and wall time)
+        self._supervisor: SupervisorState = initial_state()
+        self._land_detector = LandDetectorState()
+        self._navigator = Navigator()
+        self._loop = ControlLoop(make_controller(params.controller_name, vehicle, params.gains_for()), Mixer(vehicle),
+                                 rates)
+        self._supervisor_settings = SupervisorSettings()
+        self._scripted = False
         self._ticks = 0
         self._home_set = False
         self._loop_running = False
@@ -80,121 +86,151 @@ class Autopilot:
         self._idle = (idle, idle, idle, idle)
         self.apply_parameters()
 
-    # ---- inputs besides the state ----------------------------------------------------------------
+    # ---- what a reader gets ----------------------------------------------------------------------
+
+    @property
+    def status(self) -> FlightStatus:
+        """Mode, arming, home and mission progress as of now (the last tick, or a later command)."""
+        return self._status
+
+    def _refresh_status(self) -> None:
+        sup, nav = self._supervisor, self._navigator
+        source, start_s = nav.planned_reference
+        flying = sup.mode not in GROUND_MODES
+        self._status = FlightStatus(
+            sup.mode, sup.armed, landed_state(sup), flying and sup.last_reason.startswith("Failsafe"),
+            tuple(sup.home_m), sup.target_position_m, nav.current_seq, nav.progress,
+            PlannedReference(source, start_s), self._loop.controller.name)
+
+    # ---- inputs besides the tick -----------------------------------------------------------------
 
     def apply_parameters(self) -> None:
         """Take the parameter table's current values (after a PARAM_SET or a load)."""
         p = self.params
         delay = p.get("COM_DISARM_LAND")
-        self.supervisor_settings = dataclasses.replace(
-            self.supervisor_settings, takeoff_alt_m=p.get("MIS_TAKEOFF_ALT"), acceptance_radius_m=p.get("NAV_ACC_RAD"),
+        self._supervisor_settings = dataclasses.replace(
+            self._supervisor_settings, takeoff_alt_m=p.get("MIS_TAKEOFF_ALT"), acceptance_radius_m=p.get("NAV_ACC_RAD"),
             disarm_land_delay_s=delay if delay > 0.0 else None,
             link_loss_action=LinkLossAction(LINK_LOSS_ACTIONS[int(p.get("NAV_DLL_ACT"))]))
         path = PathSettings(cruise_m_s=p.get("MPC_XY_CRUISE"), total_duration_s=p.get("MIS_DURATION"),
                             acceptance_radius_m=p.get("NAV_ACC_RAD"), allocation=self.allocation)
-        self.navigator.settings = dataclasses.replace(self.navigator.settings, path=path)
+        self._navigator.settings = dataclasses.replace(self._navigator.settings, path=path)
         name = p.controller_name
-        if name != self.loop.controller.name:
-            self.loop = ControlLoop(make_controller(name, self.vehicle, p.gains_for()), Mixer(self.vehicle), self.rates)
+        if name != self._loop.controller.name:
+            self._loop = ControlLoop(make_controller(name, self.vehicle, p.gains_for()), Mixer(self.vehicle),
+                                     self.rates)
             self._loop_running = False
         else:
-            self.loop.controller.set_gains(p.gains_for())
+            self._loop.controller.set_gains(p.gains_for())
+        self._refresh_status()
 
     def set_mission(self, mission: Mission) -> None:
-        self.navigator.set_mission(mission)
+        self._navigator.set_mission(mission)
+        self._refresh_status()
 
     def set_current(self, seq: int) -> None:
-        self.navigator.set_current(seq)
+        self._navigator.set_current(seq)
+        self._refresh_status()
 
     def fly_scripted(self, reference: Reference) -> None:
         """Fly ``reference`` from vehicle time 0 at once, outside the modes and commands (benchmarks and the
         bit-for-bit comparison with the in-process runner)."""
-        self.scripted = True
-        self.supervisor = SupervisorState(mode=Mode.MISSION, armed=True, landed=False, mission_available=True,
-                                          last_reason="Scripted flight")
-        self.navigator.fly_reference(reference, 0.0)
+        self._scripted = True
+        self._supervisor = SupervisorState(mode=Mode.MISSION, armed=True, landed=False, mission_available=True,
+                                           last_reason="Scripted flight")
+        self._navigator.fly_reference(reference, 0.0)
         self._loop_running = True
+        self._refresh_status()
 
     def vehicle_restarted(self) -> None:
         """The vehicle process started again (its time went back): it is on the ground at its start, so the
         autopilot is too: disarmed, landed, loop reset. Mission and parameters stay."""
-        self.supervisor = initial_state()
-        self.land_detector = LandDetectorState()
+        self._supervisor = initial_state()
+        self._land_detector = LandDetectorState()
         self._home_set = False
-        self.navigator.restart()
-        self.loop.reset()
+        self._navigator.restart()
+        self._loop.reset()
         self._ticks = 0
-        self._loop_running = self.scripted
-        if self.scripted:
-            self.fly_scripted(self.navigator.scripted_reference)
+        self._loop_running = self._scripted
+        if self._scripted:
+            self.fly_scripted(self._navigator.scripted_reference)
+        self._refresh_status()
 
-    def safe_command(self) -> tuple[float, float, float, float]:
+    def safe_output(self, inp: TickInput) -> TickOutput:
         """The rotor speeds of the guard's safe wrench (equal rotors, a little under hover): what the node
         sends if a tick itself fails, so the vehicle descends slowly rather than falls."""
-        return tuple(self.loop.mixer.mix(self.loop.controller.safe_wrench()).speed_rad_s)
+        speeds = tuple(self._loop.mixer.mix(self._loop.controller.safe_wrench()).speed_rad_s)
+        return TickOutput(speeds, True, (), (),
+                          ground_telemetry(self._status, inp.now_s, inp.state, inp.state_valid, speeds, True))
 
     @property
-    def on_ground(self) -> bool:
-        return self.land_detector.landed
-
-    @property
-    def thrust_fraction_of_hover(self) -> float:
-        wrench = self.loop.wrench
+    def _thrust_fraction_of_hover(self) -> float:
+        wrench = self._loop.wrench
         if not self._loop_running or wrench is None:
             return 0.0
         return float(wrench.thrust_n) / self.vehicle.weight_n
 
     # ---- the tick --------------------------------------------------------------------------------
 
-    def tick(self, state: VehicleState, now_s: float, *, contact: bool, state_valid: bool,
-             requests: Sequence[Request] = ()) -> TickResult:
-        """One attitude-rate tick at vehicle time ``now_s`` [s]; ``contact``: the vehicle reports ground
-        contact; ``state_valid``: the state is fresh and finite."""
+    def tick(self, inp: TickInput) -> TickOutput:
+        """One attitude-rate tick at vehicle time ``inp.now_s`` [s]."""
         replies: tuple[Reply, ...] = ()
         events: tuple = ()
-        if self.scripted:
-            replies = self._scripted_replies(requests)
-        elif requests or self._ticks % self.rates.attitude_ticks_per_position == 0:
-            replies, events = self._supervise(state, now_s, contact, state_valid, requests)
+        if self._scripted:
+            replies = self._scripted_replies(inp.requests)
+        elif inp.requests or self._ticks % self.rates.attitude_ticks_per_position == 0:
+            replies, events = self._supervise(inp, inp.contact, inp.state_valid)
         self._ticks += 1
-        mode = self.supervisor.mode
+        mode = self._supervisor.mode
         if mode is Mode.DISARMED or mode is Mode.IDLE:
             self._loop_running = False
-            return TickResult(self._stopped if mode is Mode.DISARMED else self._idle, False, replies, events)
+            speeds = self._stopped if mode is Mode.DISARMED else self._idle
+            return TickOutput(speeds, False, replies, events,
+                              ground_telemetry(self._status, inp.now_s, inp.state, inp.state_valid, speeds))
+        loop = self._loop
         if not self._loop_running:  # take-off: start the loop afresh
-            self.loop.reset()
+            loop.reset()
             self._loop_running = True
-        command = self.loop.tick(state, self.navigator, now_s)
-        return TickResult(command.speed_rad_s, not bool(self.loop.wrench.valid), replies, events)
+        command = loop.tick(inp.state, self._navigator, inp.now_s)
+        safe = not bool(loop.wrench.valid)
+        # The snapshot shares what the loop made this tick (nothing copied).
+        telemetry = Telemetry(inp.now_s, inp.state, inp.state_valid, self._status, loop.reference, loop.target,
+                              loop.wrench, loop.controller.diagnostics(), command, command.speed_rad_s, safe)
+        return TickOutput(command.speed_rad_s, safe, replies, events, telemetry)
 
-    def tick_without_state(self, last_state: VehicleState, now_s: float, requests: Sequence[Request] = ()) -> TickResult:
-        """No fresh vehicle state: the supervisor alone (failsafe, replies); nothing to command the rotors with."""
-        if self.scripted:
-            return TickResult(self._stopped, True, self._scripted_replies(requests), ())
-        replies, events = self._supervise(last_state, now_s, self.land_detector.landed, False, requests)
-        return TickResult(self._stopped, True, replies, events)
+    def tick_without_state(self, inp: TickInput) -> TickOutput:
+        """No fresh vehicle state (``inp.state`` is the last one received): the supervisor alone (failsafe,
+        replies); nothing to command the rotors with. ``inp.contact`` and ``inp.state_valid`` are not used."""
+        if self._scripted:
+            replies, events = self._scripted_replies(inp.requests), ()
+        else:
+            replies, events = self._supervise(inp, self._land_detector.landed, False)
+        return TickOutput(self._stopped, True, replies, events,
+                          ground_telemetry(self._status, inp.now_s, inp.state, False, self._stopped, True))
 
     @staticmethod
     def _scripted_replies(requests: Sequence[Request]) -> tuple[Reply, ...]:
         return tuple(Reply(r, CommandResult.TEMPORARILY_REJECTED, "Scripted flight: commands are off")
                      for r in requests)
 
-    def _supervise(self, state: VehicleState, now_s: float, contact: bool, state_valid: bool,
-                   requests: Sequence[Request]) -> tuple[tuple[Reply, ...], tuple]:
-        self.land_detector = detect_landed(self.land_detector, now_s, on_ground=contact,
-                                           velocity_mps=state.velocity_m_s,
-                                           thrust_fraction_of_hover=self.thrust_fraction_of_hover)
-        nav = self.navigator
+    def _supervise(self, inp: TickInput, contact: bool, state_valid: bool) -> tuple[tuple[Reply, ...], tuple]:
+        state, now_s = inp.state, inp.now_s
+        self._land_detector = detect_landed(self._land_detector, now_s, on_ground=contact,
+                                            velocity_mps=state.velocity_m_s,
+                                            thrust_fraction_of_hover=self._thrust_fraction_of_hover)
+        nav = self._navigator
         cond = Conditions(position_m=tuple(state.position_m), velocity_mps=tuple(state.velocity_m_s),
-                          on_ground=self.land_detector.landed, state_valid=state_valid,
+                          on_ground=self._land_detector.landed, state_valid=state_valid,
                           mission_count=len(nav.mission.legs), mission_finished=nav.mission_finished,
-                          mission_end=nav.mission_end(self.supervisor.home_m), gcs_link_lost=self.gcs_link_lost)
-        if not self._home_set and state_valid and self.land_detector.landed:
+                          mission_end=nav.mission_end(self._supervisor.home_m), gcs_link_lost=inp.gcs_link_lost)
+        if not self._home_set and state_valid and self._land_detector.landed:
             # PX4 sets home where the vehicle is once its position is valid; arming sets it again.
-            self.supervisor = dataclasses.replace(self.supervisor, home_m=tuple(state.position_m))
+            self._supervisor = dataclasses.replace(self._supervisor, home_m=tuple(state.position_m))
             self._home_set = True
-        step = next_state(self.supervisor, cond, now_s, requests, self.supervisor_settings)
-        self.supervisor = step.state
-        if not state_valid:  # plan nothing from a meaningless position; re-planned when it is valid again
-            return step.replies, step.events
-        return step.replies, step.events + nav.update(self.supervisor, state, now_s)
+        step = next_state(self._supervisor, cond, now_s, inp.requests, self._supervisor_settings)
+        self._supervisor = step.state
+        events = step.events
+        if state_valid:  # plan nothing from a meaningless position; re-planned when it is valid again
+            events += nav.update(self._supervisor, state, now_s)
+        self._refresh_status()
+        return step.replies, events

@@ -6,8 +6,14 @@ drive the pure mission protocol machine; supervisor requests (arm, takeoff, mode
 queued for the autopilot's next tick and acknowledged with its replies. Everything a person should
 see becomes a STATUSTEXT (and a log line). Called on the control thread only::
 
-    requests = edge.handle_input(now_s, wall_s)       # before the autopilot's tick
-    edge.handle_output(now_s, wall_s, result, ...)    # after it: ACKs, events, telemetry
+    gcs = edge.handle_input(now_s, wall_s)            # before the autopilot's tick: requests, link status
+    out = autopilot.tick(TickInput(..., gcs.requests, gcs.gcs_link_lost))
+    edge.handle_output(wall_s, out, loop_load)        # after it: ACKs, events, telemetry
+
+What the edge knows of the autopilot is the tick's telemetry snapshot and ``autopilot.status``
+between ticks (:mod:`fcu.core.tick`); it changes the autopilot only through its inputs: the tick's
+requests and link status, parameters (``apply_parameters``), the mission (``set_mission``,
+``set_current``).
 
 MAVLink's frames and units (NED, FRD, degrees, 1e7, AMSL altitudes) exist only here and in
 :mod:`fcu.mavlink.telemetry` / :mod:`fcu.mavlink.mission_items`.
@@ -15,7 +21,6 @@ MAVLink's frames and units (NED, FRD, degrees, 1e7, AMSL altitudes) exist only h
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 import math
 import time
@@ -28,7 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fcu import storage
 from fcu.core import mission_protocol as mp
-from fcu.core.autopilot import Autopilot, TickResult
+from fcu.core.autopilot import Autopilot
 from fcu.core.modes import (
     Arm,
     CommandResult,
@@ -36,25 +41,24 @@ from fcu.core.modes import (
     GoTo,
     Hold,
     Land,
-    Mode,
     ModeChanged,
     Request,
     ReturnToLaunch,
     SetMode,
     StartMission,
     Takeoff,
-    landed_state,
     mode_from_px4,
     px4_custom_mode_from_parts,
 )
 from fcu.core.navigator import ItemMissed, ItemReached, MissionProgress, MissionTracking
+from fcu.core.tick import Telemetry, TickOutput, ground_telemetry
 from fcu.mavlink import signing
 from fcu.mavlink.link import UdpLinks
 from fcu.mavlink.missions import MissionService
 from fcu.mavlink.parameters import ParameterService
 from fcu.mavlink.telemetry import Builders, StreamTable, VehicleView
 from quadrotor.geodesy import GeoPoint, LocalFrame, yaw_enu_from_heading_ned_rad
-from quadrotor.state import VehicleState, at_rest
+from quadrotor.state import at_rest
 
 log = logging.getLogger("fcu.mavlink")
 
@@ -90,6 +94,13 @@ class Command(NamedTuple):
     sender: mp.Peer
 
 
+class GcsInput(NamedTuple):
+    """What the ground station asks of the next tick."""
+
+    requests: tuple[Request, ...]  # supervisor requests since the last tick, acknowledged with its replies
+    gcs_link_lost: bool  # COM_DL_LOSS_T passed without a ground-station HEARTBEAT
+
+
 @dataclass
 class EdgeStats:
     commands: int = 0
@@ -117,6 +128,7 @@ class MavlinkEdge:
                                        state_dir / "mission.json" if state_dir else None)
         self.stats = EdgeStats()
         self.last_gcs_heartbeat_s: float | None = None  # vehicle time of the last ground-station HEARTBEAT
+        self.gcs_link_lost = False  # decided in handle_input (COM_DL_LOSS_T on vehicle and wall time)
         self._last_gcs_heartbeat_wall_s = 0.0
         self._wall_s = 0.0  # the wall time of the input being served
         self._pending: list[tuple[Command, Request]] = []  # handed to the autopilot, waiting for its reply
@@ -127,7 +139,7 @@ class MavlinkEdge:
         self._now_s = 0.0  # vehicle time of the input or output being handled, for the text sink
         self._last_heartbeat_wall_s = -math.inf
         self._view: VehicleView | None = None
-        self._last_progress = autopilot.navigator.progress
+        self._last_progress = autopilot.status.mission_progress
         self._handlers: dict[str, Callable[[Any, float], None]] = {
             "HEARTBEAT": self._on_heartbeat,
             "COMMAND_LONG": self._on_command_long,
@@ -165,13 +177,14 @@ class MavlinkEdge:
 
     # ==== per tick ================================================================================
 
-    def handle_input(self, now_s: float, wall_s: float) -> list[Request]:
+    def handle_input(self, now_s: float, wall_s: float) -> GcsInput:
         """Handle what arrived (at most ``MAX_MESSAGES_PER_TICK``) and the mission timeouts; the supervisor
-        requests that arrived since the last tick, for this tick."""
+        requests that arrived since the last tick and the ground-station link status, for this tick."""
         self.service_input(now_s, wall_s)
         self._update_link(now_s, wall_s)
         self.missions.poll(now_s)
-        return [request for _, request in self._pending]  # acknowledged in handle_output, in this order
+        # acknowledged in handle_output, in this order
+        return GcsInput(tuple(request for _, request in self._pending), self.gcs_link_lost)
 
     def service_input(self, now_s: float, wall_s: float, max_messages: int = MAX_MESSAGES_PER_TICK,
                       budget_s: float = INPUT_BUDGET_S) -> None:
@@ -197,10 +210,10 @@ class MavlinkEdge:
             if time.perf_counter() > ends:
                 break
 
-    def handle_output(self, now_s: float, wall_s: float, result: TickResult, state: VehicleState,
-                      state_valid: bool, loop_load: float) -> None:
+    def handle_output(self, wall_s: float, result: TickOutput, loop_load: float) -> None:
         """The tick's replies and events out, the mission's current item in step, telemetry when due."""
-        self._now_s = now_s
+        telemetry = result.telemetry
+        now_s = self._now_s = telemetry.time_s
         pending, self._pending = self._pending, []
         for (command, _), reply in zip(pending, result.replies):
             self._ack(command, reply.result)
@@ -210,12 +223,12 @@ class MavlinkEdge:
         for event in result.events:
             self._on_event(event)
             mode_changed |= isinstance(event, ModeChanged)
-        navigator_seq = self.autopilot.navigator.current_seq
+        navigator_seq = telemetry.status.mission_seq
         if navigator_seq != self.missions.current_seq and navigator_seq < len(self.missions.items()):
             self.missions.follow_navigator(now_s, navigator_seq)
         if self.links.signing is not None and wall_s - self._signing_saved_wall_s > SIGNING_SAVE_PERIOD_S:
             self.save_signing_state(wall_s)
-        progress = self.autopilot.navigator.progress
+        progress = telemetry.status.mission_progress
         progress_changed = progress is not self._last_progress
         self._last_progress = progress
         streams = self.streams.due(now_s, wall_s) if self.links.has_peers else ()
@@ -223,7 +236,7 @@ class MavlinkEdge:
         # run may skip: each stream is capped per wall second).
         heartbeat_late = mode_changed or wall_s - self._last_heartbeat_wall_s > 1.0
         if streams or heartbeat_late:
-            view = self._view = self.view(now_s, state, state_valid, result, loop_load)
+            view = self._view = self.view(telemetry, loop_load)
             for spec in streams:
                 self._send_stream(spec.build, view, wall_s)
             if heartbeat_late and not any(s.build == "heartbeat" for s in streams):
@@ -237,31 +250,30 @@ class MavlinkEdge:
         if wall_s - self._last_heartbeat_wall_s <= 1.0:
             return
         if self._view is None:
-            self._view = self.view(0.0, at_rest(tuple(self.autopilot.supervisor.home_m)), False,
-                                   TickResult((0.0, 0.0, 0.0, 0.0), False, (), ()), 0.0)
+            status = self.autopilot.status
+            self._view = self.view(ground_telemetry(status, 0.0, at_rest(status.home_m), False, (0.0, 0.0, 0.0, 0.0)),
+                                   0.0)
         else:
-            self._view = dataclasses.replace(self._view, state_valid=False)
+            self._view = self._view._replace(telemetry=self._view.telemetry._replace(state_valid=False))
         self._send_stream("heartbeat", self._view, wall_s)
 
     # ==== telemetry ===============================================================================
 
-    def view(self, now_s: float, state: VehicleState, state_valid: bool, result: TickResult,
-             loop_load: float) -> VehicleView:
-        ap = self.autopilot
-        sup = ap.supervisor
-        flying = sup.mode not in (Mode.DISARMED, Mode.IDLE)
-        return VehicleView(
-            time_s=now_s, state=state, state_valid=state_valid,
-            reference=ap.navigator.sample(now_s) if flying else None, mode=sup.mode, landed_state=landed_state(sup),
-            failsafe=sup.last_reason.startswith("Failsafe") and flying, home_m=tuple(sup.home_m),
-            rotor_speed_rad_s=tuple(result.rotor_speed_rad_s), rotor_speed_max_rad_s=ap.vehicle.rotor_speed_max_rad_s,
-            **self._mission_fields(), loop_load=loop_load)
+    def view(self, telemetry: Telemetry, loop_load: float) -> VehicleView:
+        """The snapshot for the builders, with the reference at its time and the mission protocol's state."""
+        status = telemetry.status
+        reference = status.plan.sample(telemetry.time_s) if status.flying else None
+        seq, total, state = self._mission_current()
+        return VehicleView(telemetry, reference, seq, total, state, loop_load,
+                           self.autopilot.vehicle.rotor_speed_max_rad_s)
 
-    def _mission_fields(self) -> dict:
-        """MISSION_CURRENT's content as of now (the protocol's current item, the navigator's progress)."""
+    def _mission_current(self) -> tuple[int, int, int]:
+        """MISSION_CURRENT's content as of now: the protocol's current item and count, the navigator's progress
+        (``autopilot.status`` is refreshed by a new mission at once, so this is never a tick old)."""
         items = self.missions.items()
-        state = MISSION_STATES[self.autopilot.navigator.progress] if items else mavlink.MISSION_STATE_NO_MISSION
-        return {"mission_seq": self.missions.current_seq, "mission_total": len(items), "mission_state": state}
+        progress = self.autopilot.status.mission_progress
+        state = MISSION_STATES[progress] if items else mavlink.MISSION_STATE_NO_MISSION
+        return self.missions.current_seq, len(items), state
 
     def _send_stream(self, build: str, view: VehicleView, wall_s: float) -> None:
         self.links.send(getattr(self.build, build)(view))
@@ -356,8 +368,8 @@ class MavlinkEdge:
             return
         timeout = self.autopilot.params.get("COM_DL_LOSS_T")
         lost = (now_s - self.last_gcs_heartbeat_s >= timeout and wall_s - self._last_gcs_heartbeat_wall_s >= timeout)
-        if lost != self.autopilot.gcs_link_lost:
-            self.autopilot.gcs_link_lost = lost
+        if lost != self.gcs_link_lost:
+            self.gcs_link_lost = lost
             if lost:
                 self.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Ground-station link lost ({timeout:g} s)")
             else:
@@ -405,7 +417,7 @@ class MavlinkEdge:
         return self._refuse(c, CommandResult.DENIED, f"Arm/disarm: param1 must be 0 or 1, got {arm!r}")
 
     def _home_amsl_m(self) -> float:
-        return self.frame.geodetic_from_enu(tuple(self.autopilot.supervisor.home_m)).alt_amsl_m
+        return self.frame.geodetic_from_enu(self.autopilot.status.home_m).alt_amsl_m
 
     def _altitude_above_home_m(self, c: Command, value: float) -> float | None:
         """A command's altitude: AMSL for COMMAND_LONG and global frames, relative in relative frames."""
@@ -438,7 +450,7 @@ class MavlinkEdge:
         return self._queue(c, StartMission() if c.params[0] == 1.0 else Hold())
 
     def _cmd_reposition(self, c: Command, now_s: float) -> CommandResult | None:
-        here = self.autopilot.supervisor.target_position_m or (0.0, 0.0, 0.0)
+        here = self.autopilot.status.target_position_m or (0.0, 0.0, 0.0)
         position = self._view.state.position_m if self._view is not None else here
         if c.frame is None:
             lat, lon = c.x, c.y
@@ -450,7 +462,7 @@ class MavlinkEdge:
                 return self._refuse(c, CommandResult.DENIED, "Reposition: latitude/longitude out of range")
             east, north, _ = self.frame.enu_from_geodetic(GeoPoint(lat, lon, self.frame.origin.alt_amsl_m))
         altitude = self._altitude_above_home_m(c, c.z)
-        up = position[2] if altitude is None else self.autopilot.supervisor.home_m[2] + altitude
+        up = position[2] if altitude is None else self.autopilot.status.home_m[2] + altitude
         yaw_deg = c.params[3]
         yaw = yaw_enu_from_heading_ned_rad(math.radians(yaw_deg)) if math.isfinite(yaw_deg) else None
         return self._queue(c, GoTo((east, north, up), yaw))
@@ -524,7 +536,7 @@ class MavlinkEdge:
     def _on_setup_signing(self, m: Any, now_s: float) -> None:
         """SETUP_SIGNING as PX4: refused while armed; an all-zero key switches signing off. With signing on,
         only a message signed with the current key gets here (the link drops the others)."""
-        if self.autopilot.supervisor.armed:
+        if self.autopilot.status.armed:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, "Signing key change refused: armed")
             return
         key = bytes(m.secret_key)
@@ -547,6 +559,4 @@ class MavlinkEdge:
 
     def _send_mission_current(self) -> None:
         """MISSION_CURRENT now, from the mission's state now (the last telemetry view may be older)."""
-        fields = self._mission_fields()
-        self.links.send(mavlink.MAVLink_mission_current_message(fields["mission_seq"], fields["mission_total"],
-                                                                fields["mission_state"]))
+        self.links.send(mavlink.MAVLink_mission_current_message(*self._mission_current()))

@@ -20,7 +20,6 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fcu import storage
 from fcu.core.autopilot import Autopilot
-from fcu.core.modes import Mode
 from fcu.core.parameters import ParamType
 
 log = logging.getLogger("fcu.mavlink")
@@ -109,7 +108,7 @@ class ParameterService:
             self.send(self.value_message(name))
             return
         value: float = int32_of_float_bits(m.param_value) if spec.type is ParamType.INT32 else m.param_value
-        on_ground = self.autopilot.supervisor.mode in (Mode.DISARMED, Mode.IDLE)  # ground-only parameters
+        on_ground = not self.autopilot.status.flying  # ground-only parameters
         result = self.params.set(name, value, on_ground=on_ground)
         if result.accepted:
             self.autopilot.apply_parameters()

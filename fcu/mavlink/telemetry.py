@@ -1,6 +1,7 @@
 """Outbound telemetry: what the vehicle looks like to a ground station, one builder per message.
 
-The node fills a :class:`VehicleView` (ENU/FLU, SI, as the core knows it); the builders here are
+The edge wraps the autopilot's telemetry snapshot (:class:`fcu.core.tick.Telemetry`, ENU/FLU, SI,
+as the core knows it) in a :class:`VehicleView`; the builders here are
 the only place that turns it into MAVLink's NED/FRD frames, degrees x 1e7, millimetres and
 centidegrees. :class:`StreamTable` keeps each stream's interval on vehicle time (changed by
 MAV_CMD_SET_MESSAGE_INTERVAL) and, so a lockstep run far faster than real time does not flood a
@@ -11,11 +12,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from fcu.core.modes import LandedState, Mode, px4_base_mode, px4_custom_mode
+from fcu.core.tick import Telemetry
 from fcu.core.trajectory import TrajectorySample
 from quadrotor.geodesy import LocalFrame, heading_ned_from_yaw_enu_rad, ned_from_enu
 from quadrotor.rotation import quat_from_rotation, rotation_from_quat
@@ -34,24 +36,50 @@ CAPABILITIES = (
 FLIGHT_SW_VERSION = (0 << 24) | (1 << 16) | (0 << 8) | 255  # 0.1.0, release (PX4's packing)
 
 
-@dataclass(frozen=True)
-class VehicleView:
-    """One instant of the vehicle for telemetry. ENU [m], [m/s]; attitude body FLU -> world ENU."""
+class VehicleView(NamedTuple):
+    """One instant of the vehicle for telemetry: the autopilot's snapshot of a tick (ENU/FLU, SI), and what
+    only the edge knows (the mission protocol's items, the node's loop load)."""
 
-    time_s: float  # vehicle time since the vehicle started
-    state: VehicleState
-    state_valid: bool
-    reference: TrajectorySample | None  # what the loop tracks now (None on the ground)
-    mode: Mode
-    landed_state: LandedState
-    failsafe: bool  # a failsafe is acting (system status CRITICAL)
-    home_m: tuple[float, float, float]
-    rotor_speed_rad_s: tuple[float, float, float, float]
-    rotor_speed_max_rad_s: float
-    mission_seq: int
+    telemetry: Telemetry
+    reference: TrajectorySample | None  # the reference at the view's time (POSITION_TARGET; None on the ground)
+    mission_seq: int  # MISSION_CURRENT: the protocol's current item, its item count and MISSION_STATE
     mission_total: int
-    mission_state: int  # MISSION_STATE
+    mission_state: int
     loop_load: float  # share of the tick budget the loop used [0, 1]
+    rotor_speed_max_rad_s: float
+
+    # The snapshot's fields the builders read, by their own names.
+    @property
+    def time_s(self) -> float:  # vehicle time since the vehicle started
+        return self.telemetry.time_s
+
+    @property
+    def state(self) -> VehicleState:
+        return self.telemetry.state
+
+    @property
+    def state_valid(self) -> bool:
+        return self.telemetry.state_valid
+
+    @property
+    def rotor_speed_rad_s(self) -> tuple[float, float, float, float]:
+        return self.telemetry.rotor_speed_rad_s
+
+    @property
+    def mode(self) -> Mode:
+        return self.telemetry.status.mode
+
+    @property
+    def landed_state(self) -> LandedState:
+        return self.telemetry.status.landed_state
+
+    @property
+    def failsafe(self) -> bool:
+        return self.telemetry.status.failsafe
+
+    @property
+    def home_m(self) -> tuple[float, float, float]:
+        return self.telemetry.status.home_m
 
 
 # FLU body -> FRD body and ENU world -> NED world are both axis flips: R_ned_frd = T R_enu_flu B.

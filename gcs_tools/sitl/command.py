@@ -33,14 +33,14 @@ def _rerun_option(spec_text: str, vehicles: int) -> tuple[str | None, object]:
     """The autopilots' --rerun and the spec (``serve``: one viewer started here, each autopilot connects)."""
     if spec_text == "off":
         return None, None
-    from fcu import rerun_log
+    from fcu.rerun.spec import grpc_url, parse_spec
 
-    spec = rerun_log.parse_spec(spec_text)
+    spec = parse_spec(spec_text)
     if spec.kind == "save" and vehicles > 1:
         path = Path(spec.target)
         return f"save:{path.with_name(f'{path.stem}-{{instance}}{path.suffix}')}", spec
     if spec.kind == "serve":
-        return f"connect:{rerun_log.grpc_url(spec.grpc_port)}", spec
+        return f"connect:{grpc_url(spec.grpc_port)}", spec
     return spec_text, spec
 
 
@@ -55,12 +55,12 @@ def run(args: argparse.Namespace) -> int:
                               rerun=rerun)
     with contextlib.ExitStack() as stack:
         if spec is not None and spec.kind == "serve":
-            from fcu import rerun_log
             from fcu.__main__ import default_state_dir
+            from fcu.rerun.viewer import WebViewer
 
             home = default_state_dir(0).parent / "rerun-viewer"  # its config (analytics off), data, cache
             try:
-                viewer = stack.enter_context(rerun_log.WebViewer(spec.grpc_port, spec.web_port, home))
+                viewer = stack.enter_context(WebViewer(spec.grpc_port, spec.web_port, home))
             except RuntimeError as exc:
                 print(f"sitl: {exc}", file=sys.stderr)
                 return 1

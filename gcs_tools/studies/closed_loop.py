@@ -7,22 +7,22 @@ n-th tick). With ``ops=BATCH`` the components are (N,) arrays: N vehicles at onc
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Any
 
 import numpy as np
 
 from fcu.core import paper_mission
 from fcu.core.controllers import Controller, make_controller
 from fcu.core.loop import ControlLoop, Reference
-from fcu.core.mixer import Mixer
+from fcu.core.mixer import Mixer, RotorCommand
+from fcu.core.tick import flight_sample
 from fcu.core.trajectory import MinimumSnapTrajectory
 from gcs_tools.studies.metrics import FlightMetrics, MetricsAccumulator
 from quadrotor.backend import BATCH, SCALAR, Backend
+from quadrotor.flight_sample import COLUMN, COLUMNS, VECTORS, FlightTable
 from quadrotor.params import VehicleParams, load_vehicle
 from quadrotor.rates import LoopRates
-from quadrotor.rotation import euler_zxy_from_rotation, rotation_from_quat
 from quadrotor.state import VehicleState, at_rest
 from quadrotor.vec import Vec3
 from sim.disturbance import EXACT_MODEL, NO_DISTURBANCE, Disturbance, Uncertainty, uniform_disturbance
@@ -57,34 +57,18 @@ CASE_II_AMPLITUDE = 3.0  # |A| of Eq. 30 [m/s^2 on position, rad/s^2 on attitude
 CASE_II_UNCERTAINTY = Uncertainty(mass_factor=1.1, inertia_factor=1.1)
 
 
-class FlightRecord(NamedTuple):
-    """Histories at the attitude rate, (ticks, ...) arrays, for plots and logs (one vehicle)."""
-
-    t_s: np.ndarray
-    position_m: np.ndarray  # (T, 3)
-    position_des_m: np.ndarray
-    velocity_m_s: np.ndarray
-    euler_zxy_rad: np.ndarray  # roll, pitch, yaw
-    euler_zxy_des_rad: np.ndarray
-    body_rate_rad_s: np.ndarray
-    body_rate_des_rad_s: np.ndarray
-    rotor_speed_rad_s: np.ndarray  # (T, 4) sent
-    rotor_speed_requested_rad_s: np.ndarray  # (T, 4) asked by Eq. 7
-    saturated: np.ndarray  # (T,)
-    thrust_n: np.ndarray  # (T,)
-    torque_nm: np.ndarray  # (T, 3)
-    position_surface: np.ndarray  # (T, 3) sliding surface S (zeros for PID and GTC)
-    position_layer: np.ndarray  # (T, 3) boundary layer phi (inf without one)
-    attitude_surface: np.ndarray
-    attitude_layer: np.ndarray
-    disturbance_m_s2: np.ndarray  # (T, 3) Delta_1
+# What a study records per attitude tick: the flight sample schema but the mission item (there is none) and
+# the desired velocity (the desired position is r_des(t), sampled by position_at; the full sample would cost
+# a second evaluation of the reference per tick).
+RECORD_COLUMNS: tuple[str, ...] = tuple(c for c in COLUMNS if c != "mission_seq" and c not in VECTORS["velocity_des_m_s"])
+_RECORD_INDEX = [COLUMN[c] for c in RECORD_COLUMNS]
 
 
 @dataclass
 class Flight:
     controller: str
     metrics: FlightMetrics | None  # None when flown with measure=False
-    record: FlightRecord | None
+    record: FlightTable | None  # every attitude tick, columns RECORD_COLUMNS of the flight sample schema
     wall_time_s: float = 0.0
     final_state: VehicleState | None = None
 
@@ -161,26 +145,12 @@ class _Recorder:
     def __init__(self) -> None:
         self.rows: list[tuple] = []
 
-    def add(self, t: float, v: VehicleState, desired_m: Vec3, loop: ControlLoop, command, disturbance: Vec3) -> None:
-        target, wrench = loop.target, loop.wrench
-        diag = loop.controller.diagnostics()
-        euler = euler_zxy_from_rotation(rotation_from_quat(v.attitude))
-        zero, inf = (0.0, 0.0, 0.0), (math.inf, math.inf, math.inf)
-        self.rows.append((
-            t, *v.position_m, *desired_m, *v.velocity_m_s, *euler, *target.euler_zxy,
-            *v.body_rate_rad_s, *target.body_rate_rad_s, *command.speed_rad_s, *command.requested_rad_s,
-            float(bool(command.saturated)), wrench.thrust_n, *wrench.torque_nm,
-            *(diag.position_surface if diag else zero), *(diag.position_layer if diag else inf),
-            *(diag.attitude_surface if diag else zero), *(diag.attitude_layer if diag else inf),
-            *disturbance,
-        ))  # fmt: skip
+    def add(self, t: float, v: VehicleState, desired_m: Vec3, loop: ControlLoop, command: RotorCommand,
+            disturbance: Vec3) -> None:
+        self.rows.append(flight_sample(t, v, position_des_m=desired_m, target=loop.target, wrench=loop.wrench,
+                                       sliding=loop.controller.diagnostics(), command=command,
+                                       disturbance_m_s2=disturbance))
 
-    def finish(self) -> FlightRecord:
-        a = np.array(self.rows, dtype=float)
-        widths = [1, 3, 3, 3, 3, 3, 3, 3, 4, 4, 1, 1, 3, 3, 3, 3, 3, 3]
-        cols, i = [], 0
-        for w in widths:
-            cols.append(a[:, i] if w == 1 else a[:, i : i + w])
-            i += w
-        cols[10] = cols[10] > 0.5
-        return FlightRecord(*cols)
+    def finish(self) -> FlightTable:
+        rows = np.array(self.rows, dtype=float).reshape(-1, len(COLUMNS))
+        return FlightTable(rows[:, _RECORD_INDEX], RECORD_COLUMNS)

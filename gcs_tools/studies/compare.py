@@ -27,9 +27,10 @@ from fcu.core import paper_mission
 from fcu.core.controllers import CONTROLLER_NAMES
 from fcu.core.mixer import MIXER_MODES
 from fcu.core.trajectory import MAX_TILT_DEG, FeasibilityReport, MinimumSnapTrajectory, TimeAllocation, feasibility
-from gcs_tools.studies.closed_loop import CASE_II_AMPLITUDE, Flight, FlightRecord, fly, paper_scenario
+from gcs_tools.studies.closed_loop import CASE_II_AMPLITUDE, Flight, fly, paper_scenario
 from gcs_tools.studies.metrics import CONVERGENCE_THRESHOLD_M, FlightMetrics
 from gcs_tools.studies.montecarlo import DEFAULT_CHUNK_SIZE
+from quadrotor.flight_sample import FlightTable
 from quadrotor.params import RPM_PER_RAD_S, VehicleParams, load_vehicle
 
 # ----- what the claims are judged by ----------------------------------------------------------
@@ -405,7 +406,7 @@ def _hybrid_steady_state(case: CaseResult, rotor_range: RotorRange, amplitude: f
 @dataclass
 class CaseRun:
     result: CaseResult
-    records: dict[str, FlightRecord] = field(default_factory=dict)
+    records: dict[str, FlightTable] = field(default_factory=dict)
 
 
 def fly_case(
@@ -417,7 +418,7 @@ def fly_case(
     if duration_s is not None:
         scenario = dataclasses.replace(scenario, duration_s=duration_s)
     figures: dict[str, ControllerFigures] = {}
-    records: dict[str, FlightRecord] = {}
+    records: dict[str, FlightTable] = {}
     for name in CONTROLLER_NAMES:
         flight = fly(name, scenario, record=True, mixer_mode=mixer_mode)
         figures[name] = figures_of(flight, trajectory, scenario.flight_time_s)
@@ -629,17 +630,17 @@ def run(args: argparse.Namespace) -> int:
     rrd_path: Path | None = None
     rerun_wall = 0.0
     if not args.no_rerun:
-        from gcs_tools.studies.recording import CONTROLLER_COLORS_RGB, flight_entity, log_flight, open_recording
+        from fcu.rerun.layout import CONTROLLER_COLORS
+        from gcs_tools.studies.recording import flight_entity, log_flight, open_recording, send_layout
 
         t0 = time.perf_counter()
         rrd_path = out_dir / "compare.rrd"
         with open_recording(rrd_path) as stream:
+            send_layout(stream, [flight_entity(key, name) for key, run_ in runs.items() for name in run_.records])
             for key, run_ in runs.items():
                 for name, rec in run_.records.items():
-                    log_flight(stream, flight_entity(key, name), rec,
-                               rotor_range_rad_s=(rotor_range.min_rad_s, rotor_range.max_rad_s),
-                               color=CONTROLLER_COLORS_RGB.get(name), stride=args.rerun_stride,
-                               reference_position_m=trajectory.sample_many(rec.t_s).position)
+                    log_flight(stream, flight_entity(key, name), rec, vehicle, label=f"{key} {name}",
+                               color=CONTROLLER_COLORS.get(name), stride=args.rerun_stride)
         rerun_wall = time.perf_counter() - t0
         log(f"compare: recording {rrd_path} ({rrd_path.stat().st_size / 1e6:.1f} MB, {rerun_wall:.1f} s)")
 

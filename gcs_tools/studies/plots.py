@@ -28,8 +28,8 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from fcu.core.trajectory import MinimumSnapTrajectory
-from gcs_tools.studies.closed_loop import FlightRecord
 from gcs_tools.studies.metrics import CONVERGENCE_THRESHOLD_M
+from quadrotor.flight_sample import FlightTable
 from quadrotor.params import RPM_PER_RAD_S
 
 # Same colours as the Rerun recording (gcs_tools.studies.recording.CONTROLLER_COLORS_RGB): tab10.
@@ -54,7 +54,7 @@ def _unwrap_deg(angles_rad: np.ndarray) -> np.ndarray:
     return np.degrees(out)
 
 
-def _reference_m(rec: FlightRecord, trajectory: MinimumSnapTrajectory | None) -> np.ndarray:
+def _reference_m(rec: FlightTable, trajectory: MinimumSnapTrajectory | None) -> np.ndarray:
     """Desired position (T, 3) [m] at each recorded tick.
 
     From the trajectory when given: the record's ``position_des_m`` is the position loop's 100 Hz
@@ -71,7 +71,7 @@ def _save(fig: Figure, path: Path) -> Path:
 
 
 def plot_paths_3d(
-    flights: Mapping[str, FlightRecord], trajectory: MinimumSnapTrajectory, title: str, path: Path
+    flights: Mapping[str, FlightTable], trajectory: MinimumSnapTrajectory, title: str, path: Path
 ) -> Path:
     """One 3D panel per controller: flown path (colour) against the desired path (dashed), waypoints."""
     names = list(flights)
@@ -99,7 +99,7 @@ def plot_paths_3d(
 
 
 def plot_positions(
-    flights: Mapping[str, FlightRecord], trajectory: MinimumSnapTrajectory | None, title: str, path: Path
+    flights: Mapping[str, FlightTable], trajectory: MinimumSnapTrajectory | None, title: str, path: Path
 ) -> Path:
     """x, y, z against time, all controllers overlaid, desired dashed (position scale: tens of m)."""
     first = next(iter(flights.values()))
@@ -108,7 +108,7 @@ def plot_positions(
 
 
 def plot_velocities(
-    flights: Mapping[str, FlightRecord], trajectory: MinimumSnapTrajectory, title: str, path: Path
+    flights: Mapping[str, FlightTable], trajectory: MinimumSnapTrajectory, title: str, path: Path
 ) -> Path:
     """Velocity components against time, overlaid, desired (from the trajectory) dashed."""
     first = next(iter(flights.values()))
@@ -116,7 +116,7 @@ def plot_velocities(
                      "v_{axis} [m/s]", f"{title}: linear velocity", path, linewidth=1.0)
 
 
-def _plot_xyz(flights: Mapping[str, FlightRecord], values, desired: np.ndarray, ylabel: str, title: str, path: Path,
+def _plot_xyz(flights: Mapping[str, FlightTable], values, desired: np.ndarray, ylabel: str, title: str, path: Path,
               linewidth: float) -> Path:
     """Three stacked axes (x, y, z), every controller overlaid, the desired value dashed."""
     fig = Figure(figsize=(11.0, 8.0), layout="constrained")
@@ -136,7 +136,7 @@ def _plot_xyz(flights: Mapping[str, FlightRecord], values, desired: np.ndarray, 
 
 
 def _grid_per_controller(
-    flights: Mapping[str, FlightRecord],
+    flights: Mapping[str, FlightTable],
     actual: Mapping[str, np.ndarray],
     desired: Mapping[str, np.ndarray] | None,
     column_labels: list[str],
@@ -167,7 +167,7 @@ def _grid_per_controller(
     return _save(fig, path)
 
 
-def plot_euler_angles(flights: Mapping[str, FlightRecord], title: str, path: Path) -> Path:
+def plot_euler_angles(flights: Mapping[str, FlightTable], title: str, path: Path) -> Path:
     """Roll, pitch, yaw (Z-X-Y, Eq. 2) in degrees per controller, with the desired angles of Eq. 25."""
     actual = {n: _unwrap_deg(r.euler_zxy_rad) for n, r in flights.items()}
     desired = {n: _unwrap_deg(r.euler_zxy_des_rad) for n, r in flights.items()}
@@ -175,7 +175,7 @@ def plot_euler_angles(flights: Mapping[str, FlightRecord], title: str, path: Pat
                                 f"{title}: Euler angles (Z-X-Y)", path)
 
 
-def plot_body_rates(flights: Mapping[str, FlightRecord], title: str, path: Path) -> Path:
+def plot_body_rates(flights: Mapping[str, FlightTable], title: str, path: Path) -> Path:
     """Body rates p, q, r [rad/s] per controller, with the desired rates."""
     actual = {n: r.body_rate_rad_s for n, r in flights.items()}
     desired = {n: r.body_rate_des_rad_s for n, r in flights.items()}
@@ -184,7 +184,7 @@ def plot_body_rates(flights: Mapping[str, FlightRecord], title: str, path: Path)
 
 
 def plot_position_error(
-    flights: Mapping[str, FlightRecord], trajectory: MinimumSnapTrajectory | None, title: str, path: Path,
+    flights: Mapping[str, FlightTable], trajectory: MinimumSnapTrajectory | None, title: str, path: Path,
     convergence_time_s: Mapping[str, float] | None = None,
 ) -> Path:
     """|x_des - x| [m]: linear scale on top, log scale below with the 0.1 m convergence threshold.
@@ -216,7 +216,7 @@ def plot_position_error(
 
 
 def plot_rotor_speeds(
-    flights: Mapping[str, FlightRecord], rotor_range_rad_s: tuple[float, float], title: str, path: Path,
+    flights: Mapping[str, FlightTable], rotor_range_rad_s: tuple[float, float], title: str, path: Path,
     hover_rad_s: float | None = None,
 ) -> Path:
     """Rotor speeds Eq. 7 asked for (before clipping), one panel per controller, design range drawn.
@@ -254,7 +254,7 @@ def plot_rotor_speeds(
 
 
 def plot_case(
-    flights: Mapping[str, FlightRecord],
+    flights: Mapping[str, FlightTable],
     trajectory: MinimumSnapTrajectory,
     rotor_range_rad_s: tuple[float, float],
     out_dir: Path,

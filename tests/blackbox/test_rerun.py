@@ -15,7 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fcu import rerun_log
+from fcu.rerun.recorder import FlightRecorder
+from fcu.rerun.ring import SampleRing
+from fcu.rerun.spec import APPLICATION_ID, DEFAULT_GRPC_PORT, RerunSpec, parse_spec
 from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
 
 FLIGHT_S = 3.0
@@ -70,7 +72,7 @@ def test_a_recorded_flight_holds_every_entity_at_the_position_rate(tmp_path: Pat
     fly_and_record(tmp_path, rrd)
     # THEN the file holds one recording of the vehicle's subtree: every time series at the position rate
     rows, static, recordings = read_rows(rrd)
-    assert len(recordings) == 1 and recordings[0].application_id == rerun_log.APPLICATION_ID
+    assert len(recordings) == 1 and recordings[0].application_id == APPLICATION_ID
     # Vehicle time 0 .. 2.998 s in 1500 ticks of 2 ms, one sample every 5th: exactly 300 (lockstep is
     # deterministic and the ring (8192 rows) cannot overflow in 3 s; a drop would show here).
     expected = round(FLIGHT_S * POSITION_HZ)
@@ -110,20 +112,20 @@ def test_the_recorded_values_are_the_flight(tmp_path: Path) -> None:
 
 
 def test_spec_parsing_says_what_is_allowed() -> None:
-    assert rerun_log.parse_spec("off") == rerun_log.RerunSpec("off")
-    assert rerun_log.parse_spec("save:out/a.rrd").target == "out/a.rrd"
-    spec = rerun_log.parse_spec("serve:9000:9001")
+    assert parse_spec("off") == RerunSpec("off")
+    assert parse_spec("save:out/a.rrd").target == "out/a.rrd"
+    spec = parse_spec("serve:9000:9001")
     assert (spec.kind, spec.grpc_port, spec.web_port) == ("serve", 9000, 9001)
-    assert rerun_log.parse_spec("serve").grpc_port == rerun_log.DEFAULT_GRPC_PORT
-    assert rerun_log.parse_spec("connect:rerun+http://127.0.0.1:9876/proxy").kind == "connect"
+    assert parse_spec("serve").grpc_port == DEFAULT_GRPC_PORT
+    assert parse_spec("connect:rerun+http://127.0.0.1:9876/proxy").kind == "connect"
     for bad in ("on", "save:", "serve:x", "connect:rerun+http://10.0.0.2:9876/proxy"):
         with pytest.raises(ValueError):
-            rerun_log.parse_spec(bad)
+            parse_spec(bad)
 
 
 def test_a_full_ring_drops_the_oldest_and_counts_without_blocking() -> None:
     # GIVEN a ring of 4 rows nobody takes from
-    ring = rerun_log.SampleRing(4, 2)
+    ring = SampleRing(4, 2)
     # WHEN 10 rows are pushed
     started = time.perf_counter()
     for i in range(10):
@@ -145,12 +147,12 @@ class _BrokenPipe:
 
 
 def test_the_recorder_never_raises_into_the_loop(caplog: pytest.LogCaptureFixture) -> None:
-    # GIVEN a recorder whose sink has gone, fed a malformed autopilot
-    recorder = rerun_log.FlightRecorder(_BrokenPipe(), 0, autopilot=object(), flush_period_s=0.01)
+    # GIVEN a recorder whose sink has gone, reading a malformed parameter table
+    recorder = FlightRecorder(_BrokenPipe(), 0, params=object(), flush_period_s=0.01)
     recorder._texts.append((0.0, "INFO", "x"))
-    # WHEN the loop records and the flusher flushes
+    # WHEN the loop records malformed telemetry and the flusher flushes
     for _ in range(3):
-        recorder.record(0.0, None, (0.0, 0.0, 0.0, 0.0))
+        recorder.record(None)
     recorder._flush()
     recorder.close()
     # THEN nothing was raised, the errors were counted and logged once

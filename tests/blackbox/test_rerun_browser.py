@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from fcu import rerun_log
+from fcu.rerun.viewer import WebViewer
 from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -53,7 +53,7 @@ def test_the_web_viewer_shows_a_live_flight(tmp_path: Path, monkeypatch: pytest.
         monkeypatch.setenv(var, str(tmp_path / "xdg" / var.lower()))
     # GIVEN serve's web viewer on 127.0.0.1 and an autopilot flying the paper's mission, paced at real
     # time, streaming to it
-    with rerun_log.WebViewer(free_port(), free_port(), tmp_path / "viewer").start() as viewer:
+    with WebViewer(free_port(), free_port(), tmp_path / "viewer").start() as viewer:
         options = EmulatorOptions(lockstep=True, speed=1.0, scripted="paper", gcs_base_port=0, api_base_port=0,
                                   zenoh_base_port=free_port(), state_dir=tmp_path / "state",
                                   log_dir=tmp_path / "logs", duration_s=30.0, rerun=f"connect:{viewer.grpc_url}")

@@ -16,6 +16,7 @@ import pytest
 
 from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
 from gcs_tools.studies.closed_loop import fly, paper_scenario
+from sim.node import read_trace
 
 SHORT_S = 2.0
 
@@ -58,12 +59,13 @@ def wait_exit(emulator: Emulator, module: str, timeout_s: float = 60.0) -> None:
 
 
 def assert_equal_to_in_process(trace_path: Path, controller: str, disturbed: bool, duration_s: float) -> None:
-    trace = np.load(trace_path)
+    ticks, final = read_trace(trace_path)
     ref = in_process(controller, disturbed, duration_s)
     fs = ref.final_state
-    expected_final = np.array([*fs.position_m, *fs.velocity_m_s, *fs.attitude, *fs.body_rate_rad_s])
-    np.testing.assert_array_equal(trace["ticks"][:, 1:4], ref.record.position_m)  # every tick, bit for bit
-    np.testing.assert_array_equal(trace["final"][1:], expected_final)
+    np.testing.assert_array_equal(ticks.position_m, ref.record.position_m)  # every tick, bit for bit
+    for vector, expected in (("position_m", fs.position_m), ("velocity_m_s", fs.velocity_m_s),
+                             ("attitude_wxyz", fs.attitude), ("body_rate_rad_s", fs.body_rate_rad_s)):
+        np.testing.assert_array_equal(final.vector(vector)[0], np.array(expected), err_msg=vector)
 
 
 def test_lockstep_over_the_bus_equals_the_in_process_flight(emulator_factory, tmp_path: Path) -> None:
@@ -116,8 +118,8 @@ def test_killing_the_autopilot_stops_the_rotors_within_100_ms_of_vehicle_time(em
     emu.kill("fcu", 0)
     wait_exit(emu, "sim")
     # THEN the vehicle applied its last command for at most 100 ms of vehicle time, then stopped the rotors
-    ticks = np.load(trace)["ticks"]
-    t, commands = ticks[:, 0], ticks[:, 14:18]
+    ticks, _ = read_trace(trace)
+    t, commands = ticks.t_s, ticks.rotor_speed_rad_s
     changed = np.flatnonzero(np.any(np.diff(commands, axis=0) != 0.0, axis=1))
     stopped = np.flatnonzero(np.all(commands == 0.0, axis=1) & (t > 0.5))
     assert len(stopped) > 0, "rotors never stopped"
@@ -145,8 +147,8 @@ def test_the_autopilot_survives_a_vehicle_restart(emulator_factory, tmp_path: Pa
     assert fcu.process.poll() is None
     log = (tmp_path / "logs" / "fcu-0.log").read_text()
     assert "vehicle restarted, autopilot reset" in log
-    ticks = np.load(trace)["ticks"]
-    assert len(ticks) == 500 and np.all(ticks[5:, 14:18] > 0.0)  # commanded throughout
+    ticks, _ = read_trace(trace)
+    assert len(ticks) == 500 and np.all(ticks.rotor_speed_rad_s[5:] > 0.0)  # commanded throughout
 
 
 def test_real_time_flight_and_clean_shutdown(emulator_factory, tmp_path: Path) -> None:
@@ -161,10 +163,10 @@ def test_real_time_flight_and_clean_shutdown(emulator_factory, tmp_path: Path) -
     # THEN both exited by themselves (exit code 0, not killed), leaving nothing behind
     assert [c.process.returncode for c in emu.children] == [0, 0]
     # AND the autopilot commanded the rotors and the vehicle left the ground along the mission
-    ticks = np.load(trace)["ticks"]
+    ticks, _ = read_trace(trace)
     assert len(ticks) > 500
-    assert np.all(ticks[-100:, 14:18] > 0.0)
-    assert ticks[-1, 3] > 0.05  # z [m]: it took off (the mission climbs from r1)
+    assert np.all(ticks.rotor_speed_rad_s[-100:] > 0.0)
+    assert ticks.z_m[-1] > 0.05  # it took off (the mission climbs from r1)
 
 
 def test_the_disturbance_can_be_set_over_the_bus(emulator_factory, tmp_path: Path) -> None:
@@ -195,4 +197,4 @@ def test_the_disturbance_can_be_set_over_the_bus(emulator_factory, tmp_path: Pat
     assert "rejected a disturbance sample" in log
     # AND its flight is no longer the undisturbed one
     clean = in_process("hybrid", False, 2.0)
-    assert not np.array_equal(np.load(trace)["final"][1:4], np.array(clean.final_state.position_m))
+    assert not np.array_equal(read_trace(trace)[1].position_m[0], np.array(clean.final_state.position_m))

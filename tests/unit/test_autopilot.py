@@ -29,6 +29,7 @@ from fcu.core.modes import (
 )
 from fcu.core.navigator import ItemReached, MissionTracking
 from fcu.core.parameters import ParameterTable
+from fcu.core.tick import TickInput
 from quadrotor.params import load_vehicle
 from quadrotor.rates import LoopRates
 from quadrotor.state import at_rest
@@ -53,20 +54,22 @@ class Flight:
         self.events: list = []
         self.replies: list = []
         self.max_speed_m_s = 0.0
+        self.telemetry = None  # the last tick's snapshot
 
     @property
     def mode(self) -> Mode:
-        return self.autopilot.supervisor.mode
+        return self.autopilot.status.mode
 
     @property
     def position(self) -> Vec3:
         return self.sim.vehicle.position_m
 
     def step(self, requests=()) -> None:
-        result = self.autopilot.tick(self.sim.vehicle, self.t_s, contact=bool(self.sim.on_ground), state_valid=True,
-                                     requests=requests)
+        result = self.autopilot.tick(TickInput(self.sim.vehicle, self.t_s, bool(self.sim.on_ground), True,
+                                               tuple(requests)))
         self.replies += result.replies
         self.events += result.events
+        self.telemetry = result.telemetry
         steps = RATES.physics_steps_per_attitude
         self.sim = self.model.advance(self.sim, result.rotor_speed_rad_s, self.t_s, steps, RATES.physics_dt_s)
         self.t_s += RATES.attitude_dt_s
@@ -110,7 +113,7 @@ def test_arm_takeoff_hold_land_and_auto_disarm():
     f.run_until(lambda: f.mode is Mode.DISARMED, 20.0)
     assert f.modes() == [Mode.IDLE, Mode.TAKEOFF, Mode.HOLD, Mode.LAND, Mode.IDLE, Mode.DISARMED]
     assert f.position.z == pytest.approx(0.0, abs=0.01)
-    stopped = f.autopilot.tick(f.sim.vehicle, f.t_s, contact=True, state_valid=True).rotor_speed_rad_s
+    stopped = f.autopilot.tick(TickInput(f.sim.vehicle, f.t_s, True, True)).rotor_speed_rad_s
     assert stopped == (0.0, 0.0, 0.0, 0.0)
 
 
@@ -181,9 +184,8 @@ def test_a_hybrid_gain_set_in_flight_reaches_the_boundary_layer_at_once():
     assert table.set("HYB_ETA_POS", eta, on_ground=False).accepted
     f.autopilot.apply_parameters()
     f.run_for(3.0)
-    # THEN the controller flies the new gains, and its layer has moved to the new steady width, not the old
+    # THEN the controller's layer (as the tick's telemetry shows it) has moved to the new steady width, not the old
     c, k = table.get("HYB_C_POS"), table.get("HYB_K_POS")
-    assert f.autopilot.loop.controller.gains.eta_position == pytest.approx(eta)
-    phi = f.autopilot.loop.controller.diagnostics().position_layer
+    phi = f.telemetry.sliding.position_layer
     assert phi == pytest.approx(((bound + eta) / (c - k),) * 3, rel=1e-3)
     assert f.mode is Mode.HOLD

@@ -221,16 +221,20 @@ def test_compare_end_to_end_writes_figures_recording_and_text(tmp_path: Path, ca
     for p in pngs:
         assert p.stat().st_size > 20_000
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    # AND the recording holds a subtree per case and controller
+    # AND the recording holds a subtree per case and controller, in the autopilot's layout (fcu.rerun.layout)
     from rerun.chunk import RrdReader
 
     rrd = out / "compare.rrd"
-    entities = {chunk.entity_path for chunk in RrdReader(rrd).stream()}
+    temporal = {chunk.entity_path for chunk in RrdReader(rrd).stream() if not chunk.is_static}
     for key in ("case_i", "case_ii"):
         for name in CONTROLLER_NAMES:
-            for leaf in ("world/path", "world/desired_path", "world/vehicle", "error/norm", "euler/actual",
-                         "euler/desired", "rotors/requested", "rotors/design_range"):
-                assert f"/{key}/{name}/{leaf}" in entities
+            for leaf in ("world/vehicle", "world/path", "world/desired", "world/desired_path", "error/position",
+                         "euler", "body_rate", "rotors", "rotors/requested", "wrench/thrust", "wrench/torque",
+                         "disturbance"):
+                assert f"/{key}/{name}/{leaf}" in temporal, (key, name, leaf)
+            # S and phi only for the sliding-mode laws; no desired velocity is recorded in-process
+            assert (f"/{key}/{name}/sliding/position" in temporal) == (name in ("smc", "hybrid"))
+            assert f"/{key}/{name}/error/velocity" not in temporal
 
 
 def test_compare_json_has_four_controllers_in_two_cases(tmp_path: Path, capsys: pytest.CaptureFixture):
