@@ -22,22 +22,31 @@ controller, e.g. ``case_i/hybrid``) both send rows of the flight sample schema
 - ``disturbance``             Delta_1 (Eq. 30) [m/s^2]
 - ``log``                     TextLog (the sink: STATUSTEXTs, items reached, overruns, drops)
 
-The timeline is ``sim_time``, vehicle time as a duration [s]. Cost: ``send_columns``, one call
-per entity and batch (0.17 us per scalar against 34 us per ``log`` call, docs/field-notes.md).
+The timeline is ``sim_time``, vehicle time as a duration [s]. Live rows also carry ``log_time``
+(the timeline Rerun's own ``log`` calls get): the wall-clock time the autopilot took each sample;
+their row ids carry it too, so the viewer's latency figure (now minus the row id's time) counts
+from the sample, not from when the sink got round to sending it. Cost: one ``send_columns`` (or
+one chunk) per entity and batch (0.17 us per scalar against 34 us per ``log`` call,
+docs/field-notes.md).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import secrets
+from collections.abc import Iterable, Sequence
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
+from rerun.chunk import Chunk
 
 from quadrotor.flight_sample import VECTORS, FlightTable
 
 TIMELINE = "sim_time"
+LOG_TIMELINE = "log_time"  # Rerun's name for the wall-clock time of a log call
+ROW_ID_COLUMN = "rerun.controls.RowId"
 
 RGB = tuple[int, int, int]
 AXIS_COLORS: list[RGB] = [(214, 39, 40), (44, 160, 44), (31, 119, 180)]  # x / roll / p red, y green, z blue
@@ -129,31 +138,69 @@ def send_planned_path(stream: rr.RecordingStream, root: str, start_s: float, str
         stream.log(f"{root}/world/desired_path", rr.Clear(recursive=False))
 
 
+class RowIds:
+    """Row ids stamped with given times: Rerun's TUID layout (nanoseconds since the Unix epoch, then a counter,
+    both big-endian), the counter starting at random like the SDK's, so several sinks never collide."""
+
+    def __init__(self) -> None:
+        self._next = secrets.randbits(62)
+
+    def stamped(self, unix_s: np.ndarray) -> pa.Array:
+        n = len(unix_s)
+        words = np.empty((n, 2), dtype=">u8")
+        words[:, 0] = np.round(np.asarray(unix_s, dtype=float) * 1e9).astype(np.uint64)
+        words[:, 1] = self._next + np.arange(n, dtype=np.uint64)
+        self._next += n
+        return pa.FixedSizeBinaryArray.from_buffers(pa.binary(16), n, [None, pa.py_buffer(words.tobytes())])
+
+
+class Rows:
+    """How one batch of rows goes out: on ``sim_time``, and when their log times are known (live rows) also on
+    ``log_time``, as chunks whose row ids carry those times."""
+
+    def __init__(self, stream: rr.RecordingStream, t_s: np.ndarray, log_time_s: np.ndarray | None = None,
+                 row_ids: RowIds | None = None) -> None:
+        self.stream, self.t_s, self.log_time_s = stream, t_s, log_time_s
+        self.row_ids = row_ids if row_ids is not None or log_time_s is None else RowIds()
+
+    def send(self, entity: str, columns: Iterable, rows: np.ndarray | None = None) -> None:
+        """``columns`` (an archetype's ``.columns(...)``) at every row, or at the rows where ``rows`` is True."""
+        t = self.t_s if rows is None else self.t_s[rows]
+        indexes = [rr.TimeColumn(TIMELINE, duration=t)]
+        if self.log_time_s is None:
+            rr.send_columns(entity, indexes=indexes, columns=columns, recording=self.stream)
+            return
+        log = self.log_time_s if rows is None else self.log_time_s[rows]
+        indexes.append(rr.TimeColumn(LOG_TIMELINE, timestamp=log))
+        batch = Chunk.from_columns(entity, indexes, columns).to_record_batch()
+        i = batch.schema.get_field_index(ROW_ID_COLUMN)
+        # An identified chunk (row ids and chunk id present) is kept as it is: the row ids go out as stamped.
+        self.stream.send_chunks(Chunk.from_record_batch(batch.set_column(i, batch.schema.field(i),
+                                                                         self.row_ids.stamped(log))))
+
+
 def send_samples(stream: rr.RecordingStream, root: str, table: FlightTable,
-                 rotor_range_rad_s: tuple[float, float]) -> None:
-    """One batch of rows as columns, one ``send_columns`` per entity (the entities of the module docstring
-    whose vectors ``table`` holds)."""
+                 rotor_range_rad_s: tuple[float, float], *, log_time_s: np.ndarray | None = None,
+                 row_ids: RowIds | None = None) -> None:
+    """One batch of rows as columns, one chunk per entity (the entities of the module docstring whose vectors
+    ``table`` holds); ``log_time_s``: the wall-clock time [s, Unix] each row was taken (live telemetry)."""
     t = table.t_s
-    times = [rr.TimeColumn(TIMELINE, duration=t)]
+    out = Rows(stream, t, log_time_s, row_ids)
 
     def scalars(entity: str, values: np.ndarray) -> None:
-        rr.send_columns(f"{root}/{entity}", indexes=times, columns=rr.Scalars.columns(scalars=values),
-                        recording=stream)
+        out.send(f"{root}/{entity}", rr.Scalars.columns(scalars=values))
 
     position = table.position_m
     if table.has("attitude_wxyz"):
         quat_wxyz = table.attitude_wxyz
-        rr.send_columns(f"{root}/world/vehicle", indexes=times,
-                        columns=rr.Transform3D.columns(translation=position, quaternion=quat_wxyz[:, [1, 2, 3, 0]]),
-                        recording=stream)
-    rr.send_columns(f"{root}/world/path", indexes=times, columns=rr.Points3D.columns(positions=position),
-                    recording=stream)
+        out.send(f"{root}/world/vehicle",
+                 rr.Transform3D.columns(translation=position, quaternion=quat_wxyz[:, [1, 2, 3, 0]]))
+    out.send(f"{root}/world/path", rr.Points3D.columns(positions=position))
     if table.has("position_des_m"):
         desired = table.position_des_m
         flying = np.isfinite(desired).all(axis=1)
         if flying.any():
-            rr.send_columns(f"{root}/world/desired", indexes=[rr.TimeColumn(TIMELINE, duration=t[flying])],
-                            columns=rr.Points3D.columns(positions=desired[flying]), recording=stream)
+            out.send(f"{root}/world/desired", rr.Points3D.columns(positions=desired[flying]), rows=flying)
     for entity, (desired_name, actual_name, _) in ERRORS.items():
         if table.has(desired_name) and table.has(actual_name):
             error = table.vector(desired_name) - table.vector(actual_name)

@@ -1,9 +1,10 @@
 """What the recorder (in the autopilot process) hands the sink process on its stdin.
 
 Messages: kind (1 byte), payload length (u32, little-endian), payload. The first is the
-:class:`SinkSetup` (JSON); then, in any order, batches of rows of the flight sample schema
-(:data:`quadrotor.flight_sample.COLUMNS`, float64, row-major), texts and plans (JSON).
-Standard library only: the autopilot never imports Rerun.
+:class:`SinkSetup` (JSON); then, in any order, batches of rows (float64, row-major,
+:data:`ROW_WIDTH` wide: the flight sample schema's :data:`~quadrotor.flight_sample.COLUMNS`,
+then the wall-clock time the autopilot took the sample), texts and plans (JSON). Nothing here
+imports Rerun: the autopilot never does.
 """
 
 from __future__ import annotations
@@ -11,8 +12,11 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
+from quadrotor.flight_sample import COLUMNS
+
 HEADER = struct.Struct("<cI")
 SETUP, ROWS, TEXTS, PLAN = b"S", b"R", b"T", b"P"
+ROW_WIDTH = len(COLUMNS) + 1  # a flight sample, then its log time: Unix time when it was taken [s]
 
 
 @dataclass(frozen=True)

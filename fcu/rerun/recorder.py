@@ -38,7 +38,6 @@ from fcu.rerun import pipe
 from fcu.rerun.ring import SampleRing
 from fcu.rerun.spec import RerunSpec, new_recording_id
 from fcu.rerun.viewer import WebViewer, rerun_environment
-from quadrotor.flight_sample import COLUMNS
 from quadrotor.params import VehicleParams
 from quadrotor.vec import along_diagonal
 
@@ -73,7 +72,7 @@ class FlightRecorder:
         self.where = where  # the sink, for a person: the file, the viewer's URL
         self.flush_period_s = flush_period_s
         self.stats = RecorderStats()
-        self._ring = SampleRing(capacity, len(COLUMNS))
+        self._ring = SampleRing(capacity, pipe.ROW_WIDTH)
         self._texts: deque[tuple[float, str, str]] = deque()  # (vehicle time [s], level, text); thread-safe
         self._plan: PlannedReference | None = None  # the latest planned reference, for the flusher
         self._plan_sent: PlannedReference | None = None
@@ -92,11 +91,12 @@ class FlightRecorder:
     # ---- loop side (must never raise, must stay cheap) ---------------------------------------
 
     def record(self, telemetry: Telemetry, overruns: int = 0) -> None:
-        """One position-rate sample (control thread): the tick's snapshot as a row into the ring, a new plan
-        noted."""
+        """One position-rate sample (control thread): the tick's snapshot as a row into the ring, with the wall
+        time it was taken (the viewer's latency is measured from it), a new plan noted."""
         try:
+            log_time_s = time.time()
             t_s = telemetry.time_s
-            self._ring.push(sample_of(telemetry, self._forwarded_disturbance(t_s)))
+            self._ring.push((*sample_of(telemetry, self._forwarded_disturbance(t_s)), log_time_s))
             self.stats.samples += 1
             planned = telemetry.status.plan
             if self._plan is None or planned.source is not self._plan.source or planned.start_s != self._plan.start_s:

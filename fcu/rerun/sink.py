@@ -22,7 +22,7 @@ import rerun as rr
 
 from fcu.rerun import layout, pipe
 from fcu.rerun.spec import APPLICATION_ID, parse_spec
-from quadrotor.flight_sample import COLUMNS, FlightTable
+from quadrotor.flight_sample import FlightTable
 
 log = logging.getLogger("fcu.rerun")
 
@@ -38,6 +38,7 @@ class RerunSink:
         self.root = layout.vehicle_root(setup.instance)
         self._passes: dict[int, tuple[float, float, float]] = {}
         self._end: tuple[float, float, float] | None = None
+        self._row_ids = layout.RowIds()
         self.batches = 0
         self.rows = 0
         self.send_s_total = 0.0  # wall time spent in Rerun's calls for row batches [s]
@@ -51,14 +52,16 @@ class RerunSink:
         layout.send_styles(stream, root, str(s.instance), color)
 
     def send_rows(self, rows: np.ndarray) -> None:
+        """Rows of :data:`pipe.ROW_WIDTH`: flight samples and the wall time each was taken."""
         started = time.perf_counter()
-        table = FlightTable(rows)
+        table, log_time_s = FlightTable(rows[:, :-1]), rows[:, -1]
         s = self.setup
-        layout.send_samples(self.stream, self.root, table, (s.rotor_speed_min_rad_s, s.rotor_speed_max_rad_s))
+        layout.send_samples(self.stream, self.root, table, (s.rotor_speed_min_rad_s, s.rotor_speed_max_rad_s),
+                            log_time_s=log_time_s, row_ids=self._row_ids)
         if self._end is not None:  # the item flown to, else the plan's end point
             targets = np.array([self._passes.get(int(seq), self._end) for seq in table.mission_seq], dtype=float)
-            rr.send_columns(f"{self.root}/world/target", indexes=[rr.TimeColumn(layout.TIMELINE, duration=table.t_s)],
-                            columns=rr.Points3D.columns(positions=targets), recording=self.stream)
+            layout.Rows(self.stream, table.t_s, log_time_s, self._row_ids).send(
+                f"{self.root}/world/target", rr.Points3D.columns(positions=targets))
         elapsed = time.perf_counter() - started
         self.batches += 1
         self.rows += len(rows)
@@ -96,7 +99,7 @@ class RerunSink:
                 if len(payload) < size:
                     break
                 if kind == pipe.ROWS:
-                    pending.append(np.frombuffer(payload, dtype=np.float64).reshape(-1, len(COLUMNS)))
+                    pending.append(np.frombuffer(payload, dtype=np.float64).reshape(-1, pipe.ROW_WIDTH))
                 elif kind == pipe.TEXTS:
                     self.send_texts(json.loads(payload))
                 elif kind == pipe.PLAN:

@@ -36,8 +36,8 @@ def _private_rerun_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None
         monkeypatch.setenv(var, str(tmp_path / "xdg" / var.lower()))
 
 
-def fly_and_record(tmp_path: Path, rrd: Path, controller: str = "hybrid") -> None:
-    options = EmulatorOptions(lockstep=True, scripted="paper", controller=controller, gcs_base_port=0,
+def fly_and_record(tmp_path: Path, rrd: Path, controller: str = "hybrid", speed: float = 0.0) -> None:
+    options = EmulatorOptions(lockstep=True, speed=speed, scripted="paper", controller=controller, gcs_base_port=0,
                               api_base_port=0, zenoh_base_port=free_port(), state_dir=tmp_path / "state",
                               log_dir=tmp_path / "logs", duration_s=FLIGHT_S, rerun=f"save:{rrd}")
     emulator = Emulator(options)
@@ -109,6 +109,37 @@ def test_the_recorded_values_are_the_flight(tmp_path: Path) -> None:
     assert error[-1, 3] < 0.5 < error[0, 3]
     lo, hi = rotors[:, 4], rotors[:, 5]
     assert (rotors[:, :4] >= lo[:, None] - 1e-9).all() and (rotors[:, :4] <= hi[:, None] + 1e-9).all()
+
+
+def test_live_rows_carry_the_wall_time_they_were_taken_and_the_viewer_measures_latency_from_it(tmp_path: Path) -> None:
+    # GIVEN a flight paced at real time, recorded (the viewer's latency figure is now minus the row id's time)
+    rrd = tmp_path / "flight.rrd"
+    before = time.time()
+    fly_and_record(tmp_path, rrd, speed=1.0)
+    after = time.time()
+    # WHEN its rows are read back
+    from rerun.chunk import RrdReader
+
+    log_time, sim_time, row_time = [], [], []
+    for chunk in RrdReader(rrd).stream():
+        if chunk.is_static or chunk.entity_path != "/vehicle/0/error/position":
+            continue
+        batch = chunk.to_record_batch()
+        assert "log_time" in batch.schema.names, "a live row without its log time"
+        log_time += [t.value / 1e9 for t in batch.column("log_time")]
+        sim_time += [t.value / 1e9 for t in batch.column("sim_time")]
+        row_time += [int.from_bytes(r[:8], "big") / 1e9 for r in batch.column("rerun.controls.RowId").to_pylist()]
+    log_time, sim_time, row_time = np.array(log_time), np.array(sim_time), np.array(row_time)
+    order = np.argsort(sim_time)
+    log_time, sim_time, row_time = log_time[order], sim_time[order], row_time[order]
+    # THEN every sample's log time is a wall time of the flight, advancing with vehicle time (paced at 1x: a
+    # second of vehicle time took at least most of a second of wall time, never less)
+    assert len(sim_time) == round(FLIGHT_S * POSITION_HZ)
+    assert before < log_time[0] and log_time[-1] < after
+    assert np.all(np.diff(log_time) >= 0.0)
+    assert log_time[-1] - log_time[0] >= 0.9 * (sim_time[-1] - sim_time[0])
+    # AND the row ids carry that same time (not when the sink got round to sending the batch, up to 1.2 s later)
+    np.testing.assert_allclose(row_time, log_time, atol=1e-6)
 
 
 def test_spec_parsing_says_what_is_allowed() -> None:
