@@ -36,9 +36,11 @@ def rerun_environment(home: Path) -> dict[str, str]:
 
 
 class WebViewer:
-    """``rerun --serve-web`` on 127.0.0.1 in its own process group, analytics off; a context manager.
+    """``rerun --serve-web`` on 127.0.0.1 in its own process group, analytics off; a context manager
+    (``with WebViewer(...) as viewer``, or ``with viewer.start()``: entering a running viewer uses it).
 
-    ``home`` keeps the CLI's config, data and cache (:func:`rerun_environment`)."""
+    ``home`` keeps the CLI's config, data and cache (:func:`rerun_environment`). One process per viewer:
+    starting a running one is refused (a second would lose the first, left running)."""
 
     def __init__(self, grpc_port: int, web_port: int, home: Path) -> None:
         self.grpc_port, self.web_port, self.home = grpc_port, web_port, home
@@ -52,7 +54,17 @@ class WebViewer:
     def grpc_url(self) -> str:
         return grpc_url(self.grpc_port)
 
+    @property
+    def running(self) -> bool:
+        return self.process is not None and self.process.poll() is None
+
     def start(self, timeout_s: float = 20.0) -> WebViewer:
+        """Start the viewer and wait until both ports listen; RuntimeError if it is running already or does not
+        come up (then nothing is left running)."""
+        if self.running:
+            raise RuntimeError(f"the rerun web viewer on 127.0.0.1:{self.grpc_port} / :{self.web_port} is already "
+                               f"running (pid {self.process.pid})")
+        self.stop()  # one that exited by itself: end what is left of its group
         env = rerun_environment(self.home)
         subprocess.run([rerun_cli(), "analytics", "disable"], env=env, stdin=subprocess.DEVNULL,
                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=30, check=False)
@@ -92,10 +104,26 @@ class WebViewer:
             break
 
     def __enter__(self) -> WebViewer:
-        return self.start()
+        return self if self.running else self.start()
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+def viewer_processes(home: Path) -> list[int]:
+    """The pids of web viewer processes (``--serve-web``) running with their config under ``home``, e.g. any
+    left behind by a test (Linux /proc; [] where there is none)."""
+    needles = tuple(f"XDG_CONFIG_HOME={h}".encode() for h in {str(home), str(Path(home).resolve())})
+    found = []
+    for entry in Path("/proc").glob("[0-9]*"):
+        try:
+            if b"--serve-web" not in (entry / "cmdline").read_bytes().split(b"\0"):
+                continue
+            if any(var.startswith(needles) for var in (entry / "environ").read_bytes().split(b"\0")):
+                found.append(int(entry.name))
+        except OSError:  # gone meanwhile, or not ours to read
+            continue
+    return sorted(found)
 
 
 def _listening(port: int) -> bool:

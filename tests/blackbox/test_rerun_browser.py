@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import socket
 from pathlib import Path
 
 import pytest
 
-from fcu.rerun.viewer import WebViewer
+from fcu.rerun.viewer import WebViewer, viewer_processes
 from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -36,6 +37,16 @@ def _missing(what: str) -> None:
     pytest.skip(what)
 
 
+@pytest.fixture(autouse=True)
+def _no_viewer_left_behind(tmp_path: Path):
+    """Every viewer this test started (its state is under tmp_path) is gone after it, or the test fails."""
+    yield
+    left = viewer_processes(tmp_path)
+    for pid in left:  # clean up first, then fail loudly
+        os.kill(pid, signal.SIGKILL)
+    assert not left, f"rerun viewer processes left running after the test: {left}"
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -53,7 +64,7 @@ def test_the_web_viewer_shows_a_live_flight(tmp_path: Path, monkeypatch: pytest.
         monkeypatch.setenv(var, str(tmp_path / "xdg" / var.lower()))
     # GIVEN serve's web viewer on 127.0.0.1 and an autopilot flying the paper's mission, paced at real
     # time, streaming to it
-    with WebViewer(free_port(), free_port(), tmp_path / "viewer").start() as viewer:
+    with WebViewer(free_port(), free_port(), tmp_path / "viewer") as viewer:
         options = EmulatorOptions(lockstep=True, speed=1.0, scripted="paper", gcs_base_port=0, api_base_port=0,
                                   zenoh_base_port=free_port(), state_dir=tmp_path / "state",
                                   log_dir=tmp_path / "logs", duration_s=30.0, rerun=f"connect:{viewer.grpc_url}")
