@@ -27,9 +27,9 @@ from fcu.core.modes import (
     StartMission,
     Takeoff,
 )
-from fcu.core.navigator import ItemReached, MissionTracking
+from fcu.core.navigator import ItemReached, MissionProgress, MissionTracking
 from fcu.core.parameters import ParameterTable
-from fcu.core.tick import TickInput
+from fcu.core.tick import TickInput, sample_of
 from quadrotor.params import load_vehicle
 from quadrotor.rates import LoopRates
 from quadrotor.state import at_rest
@@ -64,9 +64,11 @@ class Flight:
     def position(self) -> Vec3:
         return self.sim.vehicle.position_m
 
-    def step(self, requests=()) -> None:
+    def step(self, requests=(), gcs_link_lost: bool = False) -> None:
+        self.state_in = self.sim.vehicle
         result = self.autopilot.tick(TickInput(self.sim.vehicle, self.t_s, bool(self.sim.on_ground), True,
-                                               tuple(requests)))
+                                               tuple(requests), gcs_link_lost))
+        self.result = result
         self.replies += result.replies
         self.events += result.events
         self.telemetry = result.telemetry
@@ -189,3 +191,59 @@ def test_a_hybrid_gain_set_in_flight_reaches_the_boundary_layer_at_once():
     phi = f.telemetry.sliding.position_layer
     assert phi == pytest.approx(((bound + eta) / (c - k),) * 3, rel=1e-3)
     assert f.mode is Mode.HOLD
+
+
+def test_the_tick_snapshot_is_what_the_loop_computed_and_empty_on_the_ground():
+    # GIVEN the hybrid on the ground at (1, 2, 0)
+    f = Flight(start_m=(1.0, 2.0, 0.0))
+    f.step()
+    # THEN the snapshot says so: disarmed, rotors stopped, nothing of the loop, home where the vehicle is
+    t = f.result.telemetry
+    assert t.status.mode is Mode.DISARMED and not t.status.armed and not t.status.flying
+    assert t.rotor_speed_rad_s == (0.0, 0.0, 0.0, 0.0) and t.reference is t.wrench is t.command is t.sliding is None
+    assert t.status.home_m == (1.0, 2.0, 0.0) and t.state is f.state_in  # shared, not copied
+    # WHEN it takes off and climbs for a second
+    f.request(Arm())
+    f.request(Takeoff(3.0))
+    f.run_for(1.0)
+    f.step()
+    t = f.result.telemetry
+    # THEN the snapshot holds the loop's values of this tick: its command is what goes out, the reference and
+    # the attitude target of the last position update, S and phi of the hybrid
+    assert t.status.mode is Mode.TAKEOFF and t.status.flying and t.status.target_position_m == (1.0, 2.0, 3.0)
+    assert t.command.speed_rad_s == f.result.rotor_speed_rad_s == t.rotor_speed_rad_s
+    assert t.reference is not None and t.attitude_target is not None and t.wrench.thrust_n > 0.0
+    assert t.sliding is not None and all(math.isfinite(phi) for phi in t.sliding.position_layer)
+    assert t.status.controller == "hybrid" and not t.safe_output
+    # AND it reads as one row of the flight sample schema
+    row = sample_of(t)
+    assert (row.t_s, row.x_m, row.z_des_m, row.rotor1_rad_s) == (
+        t.time_s, t.state.position_m.x, t.reference.position.z, t.rotor_speed_rad_s[0])
+
+
+def test_a_lost_ground_station_link_is_an_input_of_the_tick():
+    # GIVEN the vehicle holding at 2 m, NAV_DLL_ACT = 2 (return to launch)
+    f = Flight(NAV_DLL_ACT=2)
+    f.request(Arm())
+    f.request(Takeoff(2.0))
+    f.run_until(lambda: f.mode is Mode.HOLD, 15.0)
+    # WHEN the ticks of one position period are told the link is lost THEN the failsafe returns home, said in the
+    # status
+    for _ in range(RATES.attitude_ticks_per_position):
+        f.step(gcs_link_lost=True)
+    assert f.mode is Mode.RTL and f.result.telemetry.status.failsafe
+
+
+def test_a_new_mission_shows_in_the_status_at_once_without_a_tick():
+    # GIVEN the paper's mission being flown (item 1 or later)
+    f = Flight(start_m=paper_mission.WAYPOINTS_M[0])
+    f.autopilot.set_mission(paper_legs())
+    f.request(Arm())
+    f.request(StartMission())
+    f.run_until(lambda: f.autopilot.status.mission_seq >= 1, 20.0)
+    assert f.autopilot.status.mission_progress is MissionProgress.ACTIVE
+    # WHEN a new mission is stored (a completed upload), before any further tick
+    f.autopilot.set_mission(paper_legs())
+    # THEN the status (what MISSION_CURRENT is built from) already says it has not started, from item 0
+    assert f.autopilot.status.mission_progress is MissionProgress.NOT_STARTED
+    assert f.autopilot.status.mission_seq == 0
