@@ -4,8 +4,9 @@ Logging never costs the control loop: at the position rate (100 Hz) the loop thr
 tick's telemetry snapshot (:class:`fcu.core.tick.Telemetry`) into one row of the flight sample
 schema (:mod:`quadrotor.flight_sample`) and copies it into a preallocated ring (a few
 microseconds); a flusher thread hands what accumulated every ``flush_period_s`` (0.2 s wall) as
-raw bytes to the sink process (:mod:`fcu.rerun.sink`), which sends each batch with
-``send_columns``. A full ring drops its oldest row and counts it rather than block the loop;
+raw bytes to the sink process (:mod:`fcu.rerun.sink`), which sends each batch, one chunk per
+entity (:mod:`fcu.rerun.layout`). Each row carries the wall time it was taken: the viewer's
+latency figure counts from it. A full ring drops its oldest row and counts it rather than block the loop;
 nothing raised in here reaches the loop (errors are counted, logged once). This module does not
 import Rerun: the autopilot's interpreter never pays for it.
 
