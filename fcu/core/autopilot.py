@@ -84,7 +84,7 @@ class Autopilot:
         self._stopped = (0.0, 0.0, 0.0, 0.0)
         idle = max(vehicle.rotor_speed_min_rad_s, IDLE_SPEED_FRACTION * vehicle.rotor_speed_max_rad_s)
         self._idle = (idle, idle, idle, idle)
-        self.apply_parameters()
+        self.apply_parameters()  # also the first status
 
     # ---- what a reader gets ----------------------------------------------------------------------
 
