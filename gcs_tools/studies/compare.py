@@ -33,9 +33,10 @@ from fcu.core.trajectory import (
     feasibility,
     paper_trajectory,
 )
-from gcs_tools.studies.closed_loop import Flight, FlightRecord, flight_setup, fly
+from gcs_tools.studies.closed_loop import Flight, flight_setup, fly
 from gcs_tools.studies.metrics import CONVERGENCE_THRESHOLD_M, FlightMetrics
 from gcs_tools.studies.montecarlo import DEFAULT_CHUNK_SIZE
+from quadrotor.flight_sample import FlightTable
 from quadrotor.params import RPM_PER_RAD_S, VehicleParams, load_vehicle
 from quadrotor.scenario import CASE_I, CASE_II, CASE_II_AMPLITUDE, PAPER_MISSION, Scenario, describe
 
@@ -409,7 +410,7 @@ def _hybrid_steady_state(case: CaseResult, rotor_range: RotorRange, amplitude: f
 @dataclass
 class CaseRun:
     result: CaseResult
-    records: dict[str, FlightRecord] = field(default_factory=dict)
+    records: dict[str, FlightTable] = field(default_factory=dict)
 
 
 def fly_case(
@@ -419,7 +420,7 @@ def fly_case(
     """Fly every controller in one case, recorded (scalar, one vehicle each)."""
     setup = dataclasses.replace(flight_setup(case, trajectory), duration_s=duration_s)
     figures: dict[str, ControllerFigures] = {}
-    records: dict[str, FlightRecord] = {}
+    records: dict[str, FlightTable] = {}
     for name in CONTROLLER_NAMES:
         flight = fly(name, setup, record=True, mixer_mode=mixer_mode)
         figures[name] = figures_of(flight, trajectory, setup.flight_time_s)
@@ -632,17 +633,17 @@ def run(args: argparse.Namespace) -> int:
     rrd_path: Path | None = None
     rerun_wall = 0.0
     if not args.no_rerun:
-        from gcs_tools.studies.recording import CONTROLLER_COLORS_RGB, flight_entity, log_flight, open_recording
+        from fcu.rerun.layout import CONTROLLER_COLORS
+        from gcs_tools.studies.recording import flight_entity, log_flight, open_recording, send_layout
 
         t0 = time.perf_counter()
         rrd_path = out_dir / "compare.rrd"
         with open_recording(rrd_path) as stream:
+            send_layout(stream, [flight_entity(key, name) for key, run_ in runs.items() for name in run_.records])
             for key, run_ in runs.items():
                 for name, rec in run_.records.items():
-                    log_flight(stream, flight_entity(key, name), rec,
-                               rotor_range_rad_s=(rotor_range.min_rad_s, rotor_range.max_rad_s),
-                               color=CONTROLLER_COLORS_RGB.get(name), stride=args.rerun_stride,
-                               reference_position_m=trajectory.sample_many(rec.t_s).position)
+                    log_flight(stream, flight_entity(key, name), rec, vehicle, label=f"{key} {name}",
+                               color=CONTROLLER_COLORS.get(name), stride=args.rerun_stride)
         rerun_wall = time.perf_counter() - t0
         log(f"compare: recording {rrd_path} ({rrd_path.stat().st_size / 1e6:.1f} MB, {rerun_wall:.1f} s)")
 

@@ -14,7 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fcu import rerun_log
+from fcu.rerun.recorder import FlightRecorder
+from fcu.rerun.ring import SampleRing
+from fcu.rerun.spec import APPLICATION_ID, DEFAULT_GRPC_PORT, RerunSpec, parse_spec
 from gcs_tools.sitl.launcher import free_port
 from gcs_tools.sitl.pytest_plugin import LeftoverProcessError, check_nothing_left
 
@@ -27,8 +29,8 @@ def _private_rerun_home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None
         monkeypatch.setenv(var, str(tmp_path / "xdg" / var.lower()))
 
 
-def fly_and_record(emulator_factory, rrd: Path, controller: str = "hybrid") -> None:
-    vehicle = emulator_factory(lockstep=True, scripted="paper", controller=controller, mavlink=False,
+def fly_and_record(emulator_factory, rrd: Path, controller: str = "hybrid", speed: float = 0.0) -> None:
+    vehicle = emulator_factory(lockstep=True, speed=speed, scripted="paper", controller=controller, mavlink=False,
                                duration_s=FLIGHT_S, rerun=f"save:{rrd}", ready_timeout_s=30.0)
     next(c for c in vehicle.process.children if c.name == "sim").process.wait(60.0)  # it ends after FLIGHT_S
     exits = vehicle.stop(grace_s=20.0)  # SIGTERM: the autopilot closes its recorder, the sink flushes
@@ -57,7 +59,7 @@ def test_a_recorded_flight_holds_every_entity_at_the_position_rate(emulator_fact
     fly_and_record(emulator_factory, rrd)
     # THEN the file holds one recording of the vehicle's subtree: every time series at the position rate
     rows, static, recordings = read_rows(rrd)
-    assert len(recordings) == 1 and recordings[0].application_id == rerun_log.APPLICATION_ID
+    assert len(recordings) == 1 and recordings[0].application_id == APPLICATION_ID
     # Vehicle time 0 .. 2.998 s in 1500 ticks of 2 ms, one sample every 5th: exactly 300 (lockstep is
     # deterministic and the ring (8192 rows) cannot overflow in 3 s; a drop would show here).
     expected = round(FLIGHT_S * POSITION_HZ)
@@ -97,7 +99,7 @@ def test_the_recorded_values_are_the_flight(emulator_factory, tmp_path: Path) ->
 
 
 @pytest.mark.xfail(strict=True, raises=LeftoverProcessError,
-                   reason="known defect: fcu.rerun_log.WebViewer starts the rerun CLI in a session of its own that "
+                   reason="known defect: fcu.rerun.viewer.WebViewer starts the rerun CLI in a session of its own that "
                           "does not die with the autopilot, so a killed autopilot leaves its viewer running")
 def test_a_killed_autopilot_leaves_no_web_viewer_behind(emulator_factory) -> None:
     # GIVEN an autopilot serving the web viewer itself (--rerun serve; no vehicle needed), up
@@ -109,21 +111,52 @@ def test_a_killed_autopilot_leaves_no_web_viewer_behind(emulator_factory) -> Non
     check_nothing_left(vehicle.tag, grace_s=1.0)
 
 
+def test_live_rows_carry_the_wall_time_they_were_taken_and_the_viewer_measures_latency_from_it(emulator_factory, tmp_path: Path) -> None:
+    # GIVEN a flight paced at real time, recorded (the viewer's latency figure is now minus the row id's time)
+    rrd = tmp_path / "flight.rrd"
+    before = time.time()
+    fly_and_record(emulator_factory, rrd, speed=1.0)
+    after = time.time()
+    # WHEN its rows are read back
+    from rerun.chunk import RrdReader
+
+    log_time, sim_time, row_time = [], [], []
+    for chunk in RrdReader(rrd).stream():
+        if chunk.is_static or chunk.entity_path != "/vehicle/0/error/position":
+            continue
+        batch = chunk.to_record_batch()
+        assert "log_time" in batch.schema.names, "a live row without its log time"
+        log_time += [t.value / 1e9 for t in batch.column("log_time")]
+        sim_time += [t.value / 1e9 for t in batch.column("sim_time")]
+        row_time += [int.from_bytes(r[:8], "big") / 1e9 for r in batch.column("rerun.controls.RowId").to_pylist()]
+    log_time, sim_time, row_time = np.array(log_time), np.array(sim_time), np.array(row_time)
+    order = np.argsort(sim_time)
+    log_time, sim_time, row_time = log_time[order], sim_time[order], row_time[order]
+    # THEN every sample's log time is a wall time of the flight, advancing with vehicle time (paced at 1x: a
+    # second of vehicle time took at least most of a second of wall time, never less)
+    assert len(sim_time) == round(FLIGHT_S * POSITION_HZ)
+    assert before < log_time[0] and log_time[-1] < after
+    assert np.all(np.diff(log_time) >= 0.0)
+    assert log_time[-1] - log_time[0] >= 0.9 * (sim_time[-1] - sim_time[0])
+    # AND the row ids carry that same time (not when the sink got round to sending the batch, up to 1.2 s later)
+    np.testing.assert_allclose(row_time, log_time, atol=1e-6)
+
+
 def test_spec_parsing_says_what_is_allowed() -> None:
-    assert rerun_log.parse_spec("off") == rerun_log.RerunSpec("off")
-    assert rerun_log.parse_spec("save:out/a.rrd").target == "out/a.rrd"
-    spec = rerun_log.parse_spec("serve:9000:9001")
+    assert parse_spec("off") == RerunSpec("off")
+    assert parse_spec("save:out/a.rrd").target == "out/a.rrd"
+    spec = parse_spec("serve:9000:9001")
     assert (spec.kind, spec.grpc_port, spec.web_port) == ("serve", 9000, 9001)
-    assert rerun_log.parse_spec("serve").grpc_port == rerun_log.DEFAULT_GRPC_PORT
-    assert rerun_log.parse_spec("connect:rerun+http://127.0.0.1:9876/proxy").kind == "connect"
+    assert parse_spec("serve").grpc_port == DEFAULT_GRPC_PORT
+    assert parse_spec("connect:rerun+http://127.0.0.1:9876/proxy").kind == "connect"
     for bad in ("on", "save:", "serve:x", "connect:rerun+http://10.0.0.2:9876/proxy"):
         with pytest.raises(ValueError):
-            rerun_log.parse_spec(bad)
+            parse_spec(bad)
 
 
 def test_a_full_ring_drops_the_oldest_and_counts_without_blocking() -> None:
     # GIVEN a ring of 4 rows nobody takes from
-    ring = rerun_log.SampleRing(4, 2)
+    ring = SampleRing(4, 2)
     # WHEN 10 rows are pushed
     started = time.perf_counter()
     for i in range(10):
@@ -145,12 +178,12 @@ class _BrokenPipe:
 
 
 def test_the_recorder_never_raises_into_the_loop(caplog: pytest.LogCaptureFixture) -> None:
-    # GIVEN a recorder whose sink has gone, fed a malformed autopilot
-    recorder = rerun_log.FlightRecorder(_BrokenPipe(), 0, autopilot=object(), flush_period_s=0.01)
+    # GIVEN a recorder whose sink has gone, reading a malformed parameter table
+    recorder = FlightRecorder(_BrokenPipe(), 0, params=object(), flush_period_s=0.01)
     recorder._texts.append((0.0, "INFO", "x"))
-    # WHEN the loop records and the flusher flushes
+    # WHEN the loop records malformed telemetry and the flusher flushes
     for _ in range(3):
-        recorder.record(0.0, None, (0.0, 0.0, 0.0, 0.0))
+        recorder.record(None)
     recorder._flush()
     recorder.close()
     # THEN nothing was raised, the errors were counted and logged once, and nothing counts as handed over

@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import time
 from pathlib import Path
 
 import pytest
 
-from fcu import rerun_log
+from fcu.rerun.viewer import WebViewer, viewer_processes
 from gcs_tools.sitl.launcher import free_port
 from gcs_tools.sitl.pytest_plugin import TAG_VARIABLE
 
@@ -39,6 +40,16 @@ def _missing(what: str) -> None:
     pytest.skip(what)
 
 
+@pytest.fixture(autouse=True)
+def _no_viewer_left_behind(tmp_path: Path):
+    """Every viewer this test started (its state is under tmp_path) is gone after it, or the test fails."""
+    yield
+    left = viewer_processes(tmp_path)
+    for pid in left:  # clean up first, then fail loudly
+        os.kill(pid, signal.SIGKILL)
+    assert not left, f"rerun viewer processes left running after the test: {left}"
+
+
 def test_the_web_viewer_shows_a_live_flight(emulator_factory, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     if not CHROMIUM.exists():
         _missing("Debian's chromium is not installed (/usr/bin/chromium; apt-get install chromium)")
@@ -52,7 +63,7 @@ def test_the_web_viewer_shows_a_live_flight(emulator_factory, tmp_path: Path, mo
     monkeypatch.setenv(TAG_VARIABLE, emulator_factory.environment()[TAG_VARIABLE])
     # GIVEN serve's web viewer on 127.0.0.1 and an autopilot flying the paper's mission, paced at real
     # time, streaming to it
-    with rerun_log.WebViewer(free_port("tcp"), free_port("tcp"), tmp_path / "viewer").start() as viewer:
+    with WebViewer(free_port("tcp"), free_port("tcp"), tmp_path / "viewer") as viewer:
         vehicle = emulator_factory(speed=1.0, scripted="paper", mavlink=False, duration_s=30.0,
                                    rerun=f"connect:{viewer.grpc_url}", ready_timeout_s=30.0)
         # WHEN a browser opens the page that serve prints
