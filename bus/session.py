@@ -42,6 +42,14 @@ class VehicleKeys:
     def disturbance(self) -> str:
         return f"{self.prefix}/sim/disturbance"
 
+    @property
+    def sensors(self) -> str:
+        return f"{self.prefix}/sensors"
+
+    @property
+    def failure(self) -> str:
+        return f"{self.prefix}/sim/failure"
+
 
 def zenoh_port(instance: int) -> int:
     return ZENOH_BASE_PORT + instance

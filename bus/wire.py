@@ -1,5 +1,10 @@
 """Wire format of the samples on the bus (little-endian, fixed size, version 1).
 
+Version 1 grows by new kinds on new keys only (SENSORS and FAILURE were added so): a sample of a
+kind keeps its layout for the life of the version, so an older receiver never meets a layout it
+does not know (it does not subscribe to the new keys), and a newer one works with an older peer
+(it simply never receives the new kinds).
+
 Every sample starts with the same 16-byte header::
 
     u8  magic    0x51 ('Q')
@@ -18,6 +23,12 @@ then the body of its kind, all f64 (SI units, world ENU / body FLU, as in the pu
              flags: 1 the autopilot's safe output replaced the law's
     DISTURB  (-> sim, quad/<id>/sim/disturbance) Eq. 30: linear amplitude (3) [m/s^2],
              angular amplitude (3) [rad/s^2], frequency [rad/s], phase [rad]
+    SENSORS  (sim -> fcu, quad/<id>/sensors)   battery: voltage [V], current [A], consumed [mAh],
+             state of charge [0, 1]; accelerometer: specific force, body FLU (3) [m/s^2]; gyroscope:
+             body rates FLU (3) [rad/s]; barometer: altitude above the start plane [m];
+             flags: 1 battery present (at the position rate: sim/sensors.py, sim/battery.py)
+    FAILURE  (fcu -> sim, quad/<id>/sim/failure) motor thrust factors (4) in [0, 1] (1 healthy,
+             0 off; sim/failures.py)
 
 A sample that is too short, has another magic or version, or a non-finite number where the
 kind forbids it is rejected with :class:`WireError` (the receiver counts it and keeps its last
@@ -42,17 +53,22 @@ _HEADER = struct.Struct("<BBBBId")
 _STATE = struct.Struct("<BBBBId17d")
 _ROTORS = struct.Struct("<BBBBId4d")
 _DISTURB = struct.Struct("<BBBBId8d")
+_SENSORS = struct.Struct("<BBBBId11d")
+_FAILURE = struct.Struct("<BBBBId4d")
 
 
 class Kind(enum.IntEnum):
     STATE = 1
     ROTORS = 2
     DISTURB = 3
+    SENSORS = 4
+    FAILURE = 5
 
 
 STATE_ON_GROUND = 1
 STATE_LOCKSTEP = 2
 ROTORS_SAFE_OUTPUT = 1
+SENSORS_BATTERY = 1
 
 
 class WireError(ValueError):
@@ -82,6 +98,25 @@ class DisturbanceSample(NamedTuple):
     angular_amplitude_rad_s2: Vec3
     frequency_rad_s: float
     phase_rad: float
+
+
+class SensorSample(NamedTuple):
+    seq: int
+    time_s: float
+    battery_voltage_v: float
+    battery_current_a: float
+    battery_consumed_mah: float
+    battery_soc: float
+    specific_force_m_s2: Vec3  # body FLU
+    body_rate_rad_s: Vec3  # body FLU (the gyroscope's, with its noise)
+    baro_altitude_m: float  # above the start plane
+    battery_present: bool
+
+
+class FailureSample(NamedTuple):
+    seq: int
+    time_s: float
+    motor_thrust_factor: tuple  # (4) in [0, 1]
 
 
 def encode_state(seq: int, time_s: float, vehicle: VehicleState, rotors: tuple, on_ground: bool, lockstep: bool) -> bytes:
@@ -129,3 +164,30 @@ def decode_rotors(data: bytes) -> RotorSample:
 def decode_disturbance(data: bytes) -> DisturbanceSample:
     _, _, _, _, seq, t, *f = _unpack(_DISTURB, Kind.DISTURB, data)
     return DisturbanceSample(seq, t, Vec3(f[0], f[1], f[2]), Vec3(f[3], f[4], f[5]), f[6], f[7])
+
+
+def encode_sensors(seq: int, time_s: float, battery: tuple[float, float, float, float] | None,
+                   specific_force_m_s2: Vec3, body_rate_rad_s: Vec3, baro_altitude_m: float) -> bytes:
+    """``battery``: (voltage [V], current [A], consumed [mAh], state of charge), or None without a battery."""
+    flags = SENSORS_BATTERY if battery is not None else 0
+    return _SENSORS.pack(MAGIC, WIRE_VERSION, Kind.SENSORS, flags, seq & 0xFFFFFFFF, time_s,
+                         *(battery if battery is not None else (0.0, 0.0, 0.0, 0.0)), *specific_force_m_s2,
+                         *body_rate_rad_s, baro_altitude_m)
+
+
+def decode_sensors(data: bytes) -> SensorSample:
+    _, _, _, flags, seq, t, *f = _unpack(_SENSORS, Kind.SENSORS, data)
+    return SensorSample(seq, t, f[0], f[1], f[2], f[3], Vec3(f[4], f[5], f[6]), Vec3(f[7], f[8], f[9]), f[10],
+                        bool(flags & SENSORS_BATTERY))
+
+
+def encode_failure(seq: int, time_s: float, motor_thrust_factor: tuple) -> bytes:
+    return _FAILURE.pack(MAGIC, WIRE_VERSION, Kind.FAILURE, 0, seq & 0xFFFFFFFF, time_s, *motor_thrust_factor)
+
+
+def decode_failure(data: bytes) -> FailureSample:
+    """A FAILURE sample; a factor outside [0, 1] is a :class:`WireError` too."""
+    _, _, _, _, seq, t, *f = _unpack(_FAILURE, Kind.FAILURE, data)
+    if not all(0.0 <= k <= 1.0 for k in f):
+        raise WireError(f"FAILURE sample with a thrust factor outside [0, 1]: {f}")
+    return FailureSample(seq, t, tuple(f))

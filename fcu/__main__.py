@@ -150,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
                            firmware=version, log_dir=args.log_dir or state_dir / "log")
         node = AutopilotNode(autopilot, edge, session, keys, AutopilotNodeSettings(args.state_timeout), stop)
         edge.parameters.forward_to_vehicle = node.forward_to_vehicle
+        edge.send_failure_to_vehicle = node.send_motor_failure
         links.on_receive = node.wake
         try:
             recorder = _start_recorder(args, rerun_spec, autopilot, state_dir)

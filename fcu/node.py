@@ -63,6 +63,9 @@ class AutopilotNode:
         self._states = Receiver(session, keys.state)
         self._rotors_pub = session.declare_publisher(keys.rotors, express=True)
         self._disturbance_pub = session.declare_publisher(keys.disturbance)
+        self._sensors = Receiver(session, keys.sensors)  # battery, IMU, barometer (kept: the latest)
+        self._failure_pub = session.declare_publisher(keys.failure)
+        self._failure_seq = 0
         self.ready = threading.Event()
         self.ticks = 0
         self.rejected = 0
@@ -108,6 +111,7 @@ class AutopilotNode:
                     self._run_realtime()
         finally:
             self._states.close()
+            self._sensors.close()
 
     # ---- vehicle state -------------------------------------------------------------------------
 
@@ -158,8 +162,13 @@ class AutopilotNode:
         self._mavlink_input.clear()  # served in this tick
         edge = self.edge
         wall = time.monotonic()
+        state, valid = sample.vehicle, _finite(sample)
+        if edge is not None:
+            self._take_sensors()
+            self._guarded("vehicle health", edge.observe_vehicle, sample.time_s, state, sample.rotor_speed_rad_s)
+            state, valid = edge.apply_faults(state, sample.time_s, valid)
         gcs = self._guarded("MAVLink input", edge.handle_input, sample.time_s, wall) if edge is not None else None
-        inp = TickInput(sample.vehicle, sample.time_s, sample.on_ground, _finite(sample),
+        inp = TickInput(state, sample.time_s, sample.on_ground, valid,
                         gcs.requests if gcs is not None else (), gcs.gcs_link_lost if gcs is not None else False)
         try:
             result = self.autopilot.tick(inp)
@@ -260,7 +269,26 @@ class AutopilotNode:
             if scheduler.ticks % report_every == 0:
                 log.info("real-time loop: %s", scheduler.report().line())
 
+    def _take_sensors(self) -> None:
+        latest = None
+        while (payload := self._sensors.try_recv()) is not None:
+            latest = payload
+        if latest is None:
+            return
+        try:
+            self.edge.sensors = wire.decode_sensors(latest)
+        except wire.WireError as exc:
+            self.rejected += 1
+            log.warning("rejected a sensor sample (%s); keeping the last good one", exc)
+
     # ---- to the vehicle ------------------------------------------------------------------------
+
+    def send_motor_failure(self, thrust_factor: tuple[float, float, float, float]) -> None:
+        """Injected motor failures (MAV_CMD_INJECT_FAILURE) to the vehicle, which applies them."""
+        self._failure_seq += 1
+        t = self.last.time_s if self.last is not None else 0.0
+        self._failure_pub.put(wire.encode_failure(self._failure_seq, t, thrust_factor))
+        log.warning("motor thrust factors sent to the vehicle: %s", thrust_factor)
 
     def forward_to_vehicle(self, values: dict[str, float]) -> None:
         """SIM_DIST_AMP / SIM_DIST_FREQ -> the vehicle's disturbance (Eq. 30, the same |A| on every axis

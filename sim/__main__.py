@@ -10,6 +10,8 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from bus.process import die_with_parent, pin_to_cpu, run_node, setup_logging, stop_on_signals
 from bus.session import VehicleKeys, open_session, vehicle_config, zenoh_port
 from quadrotor.config import ConfigError
@@ -20,8 +22,10 @@ from quadrotor.rotation import EulerZXY, quat_from_euler_zxy
 from quadrotor.scenario import CASE_II, PAPER_MISSION, SCENARIO_NAMES, Scenario, describe, scenario_named
 from quadrotor.state import at_rest
 from quadrotor.vec import Vec3
+from sim.battery import BatteryModel, BatteryParams
 from sim.dynamics import QuadrotorModel
 from sim.node import VehicleNode, VehicleNodeSettings
+from sim.sensors import SensorNoise, Sensors
 
 log = logging.getLogger("sim")
 
@@ -92,6 +96,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=float, default=0.0, help="lockstep pace, x real time (0: as fast as possible)")
     p.add_argument("--command-timeout", type=float, default=0.05, help="vehicle seconds without a command before rotors stop")
     p.add_argument("--duration", type=float, default=None, help="exit at this vehicle time [s]")
+    p.add_argument("--battery-capacity", type=_positive, default=BatteryParams.capacity_mah,
+                   help="battery capacity [mAh] (3S LiPo)")
+    p.add_argument("--battery-start", type=float, default=1.0, help="battery state of charge at start [0, 1]")
+    p.add_argument("--sensor-noise", type=str, default=None,
+                   help="ACCEL,GYRO,BARO noise standard deviations [m/s^2, rad/s, m] (default 0.02,0.002,0.05; 0,0,0 exact)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise generator")
     p.add_argument("--trace", type=Path, default=None, help="write the state at every tick to this .npz on exit")
     p.add_argument("--stats", type=Path, default=None, help="write loop figures as JSON here on exit")
     p.add_argument("--cpu", type=int, default=None, help="run on this core only (sitl pins a lockstep pair together)")
@@ -112,6 +122,16 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError) as exc:
         log.error("%s", exc)
         return 2
+    try:
+        battery = BatteryModel(BatteryParams(capacity_mah=args.battery_capacity, start_soc=args.battery_start),
+                               params.torque_coefficient)
+        noise = SensorNoise(**dict(zip(("accel_m_s2", "gyro_rad_s", "baro_m"),
+                                       (float(x) for x in args.sensor_noise.split(","))))) \
+            if args.sensor_noise else SensorNoise()
+    except (ValueError, TypeError) as exc:
+        log.error("%s", exc)
+        return 2
+    sensors = Sensors(noise, np.random.default_rng(args.seed), params.gravity_m_s2)
     scenario = vehicle_scenario(args)
     model = QuadrotorModel(params, scenario.disturbance, scenario.uncertainty)
     position, yaw = args.start
@@ -121,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     settings = VehicleNodeSettings(rates, args.lockstep, args.speed, args.command_timeout, duration_s=args.duration,
                                    trace_path=args.trace)
     with open_session(vehicle_config(args.instance, port), args.zenoh_config) as session:
-        node = VehicleNode(model, start, session, keys, settings, stop)
+        node = VehicleNode(model, start, session, keys, settings, stop, battery=battery, sensors=sensors)
         log.info("%s: %s", args.disturbance, describe(scenario))
         mode = "lockstep" + (f" x{args.speed:g}" if args.speed else " unpaced") if args.lockstep else "real time"
         run_node(node.run, node.interrupt, node.ready, stop,

@@ -8,6 +8,11 @@ the physics by ``physics_steps_per_attitude`` steps:
   unpaced, or paced at ``speed`` times real time. Before the autopilot first answers it waits
   (at t = 0); if the autopilot stops answering it free-runs at ``max(speed, 1)`` times real
   time, and the rotor watchdog stops the rotors after ``command_timeout_s`` of vehicle time.
+
+Besides the state it publishes, every ``sensor_period_ticks``, the battery (sim/battery.py,
+drained by the actual rotor speeds) and the sensors (sim/sensors.py: specific force, gyroscope,
+barometer with seeded noise), and it applies the motor failures the autopilot injects
+(sim/failures.py). None of these feeds back into the dynamics but the motor failures.
 """
 
 from __future__ import annotations
@@ -27,8 +32,11 @@ from bus.timing import DeadlineScheduler, Pacer
 from quadrotor.disturbance import Disturbance
 from quadrotor.flight_sample import STATE_COLUMNS, VECTORS, FlightTable
 from quadrotor.rates import LoopRates
+from sim.battery import BatteryModel
 from sim.dynamics import QuadrotorModel, SimState
 from sim.failsafe import RotorWatchdog
+from sim.failures import MotorFailures
+from sim.sensors import Sensors
 
 log = logging.getLogger("sim")
 
@@ -46,12 +54,18 @@ class VehicleNodeSettings:
     lockstep_wait_s: float = 0.5  # wall time a lockstep tick waits for its command before free-running
     duration_s: float | None = None  # stop at this vehicle time
     trace_path: Path | None = None  # write the state at every tick here (npz, TRACE_COLUMNS) on exit
+    sensor_period_ticks: int = 5  # battery and sensors published every this many ticks (100 Hz at 500 Hz)
 
 
 class VehicleNode:
     def __init__(self, model: QuadrotorModel, start: SimState, session, keys: VehicleKeys,
-                 settings: VehicleNodeSettings, stop: threading.Event) -> None:
+                 settings: VehicleNodeSettings, stop: threading.Event, *, battery: BatteryModel | None = None,
+                 sensors: Sensors | None = None) -> None:
         self.model = model
+        self.battery = battery
+        self.battery_state = battery.initial_state() if battery is not None else None
+        self.sensors = sensors
+        self.failures = MotorFailures()
         self.state = start
         self.settings = settings
         self.stop = stop
@@ -59,6 +73,8 @@ class VehicleNode:
         self._state_pub = session.declare_publisher(keys.state, express=True)
         self._rotors = Receiver(session, keys.rotors)
         self._disturbances = Receiver(session, keys.disturbance)
+        self._failure_commands = Receiver(session, keys.failure)
+        self._sensor_pub = session.declare_publisher(keys.sensors) if sensors is not None else None
         self.watchdog = RotorWatchdog(settings.command_timeout_s)
         self.tick = 0
         self.rejected = 0
@@ -77,6 +93,7 @@ class VehicleNode:
         """Wake a blocked read at once (on SIGINT/SIGTERM): the loop then sees ``stop`` and ends."""
         self._rotors.close()
         self._disturbances.close()
+        self._failure_commands.close()
 
     def run(self) -> None:
         try:
@@ -85,6 +102,7 @@ class VehicleNode:
             self.finished = time.monotonic()
             self._rotors.close()
             self._disturbances.close()
+            self._failure_commands.close()
             self._write_trace()
 
     def _done(self) -> bool:
@@ -187,18 +205,43 @@ class VehicleNode:
                                                    d.frequency_rad_s, d.phase_rad))
             log.info("disturbance set at t = %.3f s: %s", self.time_s, d)
 
+    def _take_failures(self) -> None:
+        while (payload := self._failure_commands.try_recv()) is not None:
+            try:
+                f = wire.decode_failure(payload)
+            except wire.WireError as exc:
+                self.rejected += 1
+                log.warning("rejected a failure sample (%s); keeping the motors as they were", exc)
+                continue
+            self.failures = MotorFailures(f.motor_thrust_factor)
+            log.warning("motor thrust factors set at t = %.3f s: %s", self.time_s, f.motor_thrust_factor)
+
+    def _publish_sensors(self, before, dt_s: float) -> None:
+        reading = self.sensors.read(before, self.state.vehicle, dt_s)
+        b = self.battery_state
+        battery = (b.voltage_v, b.current_a, b.consumed_mah, b.soc) if b is not None else None
+        self._sensor_pub.put(wire.encode_sensors(self.tick, self.time_s, battery, reading.specific_force_m_s2,
+                                                 reading.body_rate_rad_s, reading.baro_altitude_m))
+
     def _advance(self) -> None:
         self._take_disturbances()
+        self._take_failures()
         rates = self.settings.rates
         t = self.time_s
         command, event = self.watchdog.output(t)
         if event:
             log.warning("%s at t = %.3f s", event, t)
+        command = self.failures.apply(command)
+        before = self.state.vehicle
         if self.settings.trace_path is not None:
             v = self.state.vehicle
             self._trace.append((t, *v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s, *command))  # TRACE_COLUMNS
         self.state = self.model.advance(self.state, command, t, rates.physics_steps_per_attitude, rates.physics_dt_s)
         self.tick += 1
+        if self.battery is not None:
+            self.battery_state = self.battery.step(self.battery_state, self.state.rotor_speed_rad_s, rates.attitude_dt_s)
+        if self._sensor_pub is not None and self.tick % self.settings.sensor_period_ticks == 0:
+            self._publish_sensors(before, rates.attitude_dt_s)
 
     def stats(self) -> dict:
         out = {"ticks": self.tick, "time_s": self.time_s, "rejected": self.rejected}

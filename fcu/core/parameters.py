@@ -189,7 +189,7 @@ def _other_specs() -> list[ParamSpec]:
                   description="Disturbance |A| of Eq. 30 on every state (quadrotor.disturbance.uniform_disturbance)"),
         ParamSpec(name="SIM_DIST_FREQ", type=R, default=DEFAULT_FREQUENCY_RAD_S, low=0.0, high=20.0, unit="rad/s", to_vehicle=True,
                   description="Disturbance frequency w of Eq. 30"),
-    ] + _offboard_and_manual_specs()
+    ] + _offboard_and_manual_specs() + _health_specs()
 
 
 def _offboard_and_manual_specs() -> list[ParamSpec]:
@@ -240,6 +240,40 @@ def _offboard_and_manual_specs() -> list[ParamSpec]:
         ParamSpec(name="NAV_RCL_ACT", type=I, default=2, low=MANUAL_LOSS_ACTION_VALUES[0],
                   high=MANUAL_LOSS_ACTION_VALUES[-1], choices=MANUAL_LOSS_ACTIONS, enum_values=MANUAL_LOSS_ACTION_VALUES,
                   description="Action on manual control loss"),
+    ]
+
+
+# COM_LOW_BAT_ACT (PX4 commander): 0 warn only, 2 land at the critical level, 3 return at critical and land at
+# emergency; PX4's values (1 is unused there too).
+LOW_BATTERY_ACTIONS = ("Warning", "Land", "Return at critical level, land at emergency level")
+LOW_BATTERY_ACTION_VALUES = (0, 2, 3)
+
+
+def _health_specs() -> list[ParamSpec]:
+    """Battery failsafes, failure injection (PX4's names, defaults and ranges) and the stream wall-clock cap."""
+    R, I = ParamType.REAL32, ParamType.INT32  # noqa: E741
+    return [
+        ParamSpec(name="BAT_LOW_THR", type=R, default=0.15, low=0.12, high=0.5, unit="norm",
+                  description="Battery remaining below this: low-battery warning"),
+        ParamSpec(name="BAT_CRIT_THR", type=R, default=0.07, low=0.05, high=0.25, unit="norm",
+                  description="Battery remaining below this: critical (COM_LOW_BAT_ACT)"),
+        ParamSpec(name="BAT_EMERGEN_THR", type=R, default=0.05, low=0.03, high=0.1, unit="norm",
+                  description="Battery remaining below this: emergency (COM_LOW_BAT_ACT)"),
+        ParamSpec(name="COM_LOW_BAT_ACT", type=I, default=0, low=LOW_BATTERY_ACTION_VALUES[0],
+                  high=LOW_BATTERY_ACTION_VALUES[-1], choices=LOW_BATTERY_ACTIONS, enum_values=LOW_BATTERY_ACTION_VALUES,
+                  description="Battery failsafe mode"),
+        ParamSpec(name="SYS_FAILURE_EN", type=I, default=0, low=0, high=1, choices=("Disabled", "Enabled"),
+                  description="Enable failure injection (MAV_CMD_INJECT_FAILURE)"),
+        ParamSpec(name="FD_FAIL_R", type=I, default=60, low=60, high=180, unit="deg",
+                  description="Roll beyond this for FD_FAIL_R_TTRI: attitude failure announced"),
+        ParamSpec(name="FD_FAIL_P", type=I, default=60, low=60, high=180, unit="deg",
+                  description="Pitch beyond this for FD_FAIL_P_TTRI: attitude failure announced"),
+        ParamSpec(name="FD_FAIL_R_TTRI", type=R, default=0.3, low=0.02, high=5.0, unit="s",
+                  description="Roll failure trigger time"),
+        ParamSpec(name="FD_FAIL_P_TTRI", type=R, default=0.3, low=0.02, high=5.0, unit="s",
+                  description="Pitch failure trigger time"),
+        ParamSpec(name="MAV_WALL_CAP", type=I, default=0, low=0, high=1, choices=("Off", "On"),
+                  description="Also cap each stream per wall second (a fast lockstep run); off: vehicle time only, as PX4"),
     ]
 
 

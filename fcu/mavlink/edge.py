@@ -32,7 +32,10 @@ from typing import Any, NamedTuple
 from pymavlink.dialects.v20 import common as mavlink
 
 from fcu import storage
+from fcu.core import battery_monitor
 from fcu.core.autopilot import Autopilot
+from fcu.core.battery_monitor import BatteryMonitor, BatteryThresholds, FailsafeAction
+from fcu.core.injected_failures import NO_FAILURES, Fault, MotorFailureDetector, StateFaults, attitude_failed
 from fcu.core.modes import (
     Arm,
     CommandResult,
@@ -40,6 +43,7 @@ from fcu.core.modes import (
     GoTo,
     Hold,
     Land,
+    LandedState,
     ModeChanged,
     Request,
     ReturnToLaunch,
@@ -53,13 +57,15 @@ from fcu.firmware import UNKNOWN, FirmwareVersion
 from fcu.mavlink import mission_protocol as mp
 from fcu.mavlink import signing
 from fcu.mavlink.component_metadata import MSG_ID_COMPONENT_METADATA, ComponentMetadata
+from fcu.mavlink.failure_injection import inject
 from fcu.mavlink.ftp import FtpService
+from fcu.mavlink.health import HealthInputs, edge_prearm_failures
 from fcu.mavlink.link import UdpLinks
 from fcu.mavlink.log_transfer import LogService
 from fcu.mavlink.missions import MissionService
 from fcu.mavlink.mode_codec import MAV_RESULTS, mode_from_px4
 from fcu.mavlink.parameters import ParameterService
-from fcu.mavlink.telemetry import Builders, StreamTable, VehicleView
+from fcu.mavlink.telemetry import Builders, StreamTable, VehicleView, attitude_ned
 from fcu.mavlink.vocabulary import (
     FORCE_ARM_DISARM_MAGIC,
     GLOBAL_RELATIVE_ALT_FRAMES,
@@ -69,7 +75,7 @@ from fcu.mavlink.vocabulary import (
 )
 from fcu.served_files import LogDirectory, autopilot_files
 from quadrotor.geodesy import GeoPoint, LocalFrame, yaw_enu_from_heading_ned_rad
-from quadrotor.state import at_rest
+from quadrotor.state import VehicleState, at_rest
 
 log = logging.getLogger("fcu.mavlink")
 
@@ -153,6 +159,18 @@ class MavlinkEdge:
         self._last_heartbeat_wall_s = -math.inf
         self._view: VehicleView | None = None
         self._last_progress = autopilot.status.mission_progress
+        # Health, battery, sensors and injected failures (fcu.mavlink.health, fcu.core.battery_monitor,
+        # fcu.core.injected_failures): the node hands in the vehicle's samples (observe_vehicle, apply_faults).
+        self.sensors: Any = None  # the vehicle's latest bus.wire.SensorSample
+        self.battery = BatteryMonitor()
+        self.failures = NO_FAILURES
+        self.state_faults = StateFaults()
+        self.motor_detector = MotorFailureDetector()
+        self.send_failure_to_vehicle: Callable[[tuple[float, float, float, float]], None] | None = None
+        self._failsafe_requests: list[Request] = []  # the battery failsafe's, for the next tick
+        self._last_command_rad_s: tuple[float, ...] | None = None
+        self._attitude_over_since_s: float | None = None
+        self._attitude_failed = False
         self._handlers: dict[str, Callable[[Any, float], None]] = {
             "HEARTBEAT": self._on_heartbeat,
             "COMMAND_LONG": self._on_command_long,
@@ -191,6 +209,7 @@ class MavlinkEdge:
             mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self._cmd_request_capabilities,
             mavlink.MAV_CMD_GET_HOME_POSITION: self._cmd_get_home_position,
             mavlink.MAV_CMD_PREFLIGHT_STORAGE: self._cmd_preflight_storage,
+            mavlink.MAV_CMD_INJECT_FAILURE: self._cmd_inject_failure,
         }
 
     # ==== per tick ================================================================================
@@ -201,8 +220,9 @@ class MavlinkEdge:
         self.service_input(now_s, wall_s)
         self._update_link(now_s, wall_s)
         self.missions.poll(now_s)
-        # acknowledged in handle_output, in this order
-        return GcsInput(tuple(request for _, request in self._pending), self.gcs_link_lost)
+        # acknowledged in handle_output, in this order; the failsafes' requests after them (not acknowledged)
+        failsafe, self._failsafe_requests = tuple(self._failsafe_requests), []
+        return GcsInput(tuple(request for _, request in self._pending) + failsafe, self.gcs_link_lost)
 
     def service_input(self, now_s: float, wall_s: float, max_messages: int = MAX_MESSAGES_PER_TICK,
                       budget_s: float = INPUT_BUDGET_S) -> None:
@@ -237,6 +257,10 @@ class MavlinkEdge:
             self._ack(command, MAV_RESULTS[reply.result])
             if reply.result is not CommandResult.ACCEPTED:
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, reply.reason)
+        for reply in result.replies[len(pending):]:  # a failsafe's request the supervisor refused
+            if reply.result is not CommandResult.ACCEPTED:
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, reply.reason)
+        self._last_command_rad_s = result.rotor_speed_rad_s
         mode_changed = False
         for event in result.events:
             self._on_event(event)
@@ -249,10 +273,12 @@ class MavlinkEdge:
         progress = telemetry.status.mission_progress
         progress_changed = progress is not self._last_progress
         self._last_progress = progress
-        streams = self.streams.due(now_s, wall_s) if self.links.has_peers else ()
+        self.streams.wall_cap = bool(self.autopilot.params.get("MAV_WALL_CAP"))
+        telemetry_on = self.links.has_peers and not self.failures.telemetry_off
+        streams = self.streams.due(now_s, wall_s) if telemetry_on else ()
         # A mode or arming change goes out at once, not at the next 1 Hz heartbeat (which a fast lockstep
         # run may skip: each stream is capped per wall second).
-        heartbeat_late = mode_changed or wall_s - self._last_heartbeat_wall_s > 1.0
+        heartbeat_late = telemetry_on and (mode_changed or wall_s - self._last_heartbeat_wall_s > 1.0)
         if streams or heartbeat_late:
             view = self._view = self.view(telemetry, loop_load)
             for spec in streams:
@@ -287,7 +313,16 @@ class MavlinkEdge:
         reference = status.plan.sample(telemetry.time_s) if status.flying else None
         seq, total, state = self._mission_current()
         return VehicleView(telemetry, reference, seq, total, state, loop_load,
-                           self.autopilot.vehicle.rotor_speed_max_rad_s)
+                           self.autopilot.vehicle.rotor_speed_max_rad_s, self.health_inputs(telemetry), self.sensors)
+
+    def health_inputs(self, telemetry: Telemetry | None = None) -> HealthInputs:
+        """What SYS_STATUS's bits and the pre-arm check are made of, now."""
+        status = telemetry.status if telemetry is not None else self.autopilot.status
+        valid = telemetry.state_valid if telemetry is not None else (self._view is None or self._view.state_valid)
+        s = self.sensors
+        return HealthInputs(valid, status.landed_state is LandedState.ON_GROUND, status.armed,
+                            s is not None and s.battery_present, self.battery.warning, self.battery.remaining,
+                            self.failures, self.motor_detector.any_failed)
 
     def _mission_current(self) -> tuple[int, int, int]:
         """MISSION_CURRENT's content as of now: the protocol's current item and count, the navigator's progress
@@ -298,7 +333,10 @@ class MavlinkEdge:
         return self.missions.current_seq, len(items), state
 
     def _send_stream(self, build: str, view: VehicleView, wall_s: float) -> None:
-        self.links.send(getattr(self.build, build)(view))
+        message = getattr(self.build, build)(view)
+        if message is None:  # nothing to say yet (no battery or sensor sample from the vehicle)
+            return
+        self.links.send(message)
         if build == "heartbeat":
             self._last_heartbeat_wall_s = wall_s
 
@@ -316,7 +354,10 @@ class MavlinkEdge:
         elif message_id == MSG_ID_COMPONENT_METADATA:  # QGroundControl's first question: where the metadata is
             self.links.send(self.component_metadata.message(int(self._now_s * 1000)))
         else:
-            self.links.send(getattr(self.build, self.streams.specs[message_id].build)(self._view))
+            message = getattr(self.build, self.streams.specs[message_id].build)(self._view)
+            if message is None:
+                return False
+            self.links.send(message)
         return True
 
     def reject_requests(self, reason: str) -> None:
@@ -435,6 +476,9 @@ class MavlinkEdge:
     def _cmd_arm_disarm(self, c: Command, now_s: float) -> MavResult | None:
         arm = c.params[0]
         if arm == 1.0:
+            failed = edge_prearm_failures(self.health_inputs())
+            if failed and c.params[1] != FORCE_ARM_DISARM_MAGIC:
+                return self._refuse(c, MavResult.TEMPORARILY_REJECTED, "Arming denied: " + ", ".join(failed))
             return self._queue(c, Arm())
         if arm == 0.0:
             return self._queue(c, Disarm(force=c.params[1] == FORCE_ARM_DISARM_MAGIC))
@@ -501,8 +545,11 @@ class MavlinkEdge:
     def _cmd_set_message_interval(self, c: Command, now_s: float) -> MavResult:
         message_id, interval_us = c.params[0], c.params[1]
         if not (math.isfinite(message_id) and self.streams.knows(int(message_id))):
-            return MavResult.UNSUPPORTED
-        return MavResult.ACCEPTED if self.streams.set_interval(int(message_id), interval_us) else MavResult.DENIED
+            return self._refuse(c, MavResult.UNSUPPORTED, f"Message interval: message {message_id:g} is not streamed")
+        if not self.streams.set_interval(int(message_id), interval_us):
+            return self._refuse(c, MavResult.DENIED, f"Message interval: {interval_us!r} us is not an interval "
+                                                     "(-1 stop, 0 default, > 0 microseconds)")
+        return MavResult.ACCEPTED
 
     def _cmd_request_message(self, c: Command, now_s: float) -> MavResult | None:
         message_id = int(c.params[0]) if math.isfinite(c.params[0]) else -1
@@ -519,6 +566,70 @@ class MavlinkEdge:
     def _cmd_get_home_position(self, c: Command, now_s: float) -> MavResult:
         return MavResult.ACCEPTED if self._send_once(mavlink.MAVLINK_MSG_ID_HOME_POSITION) else \
             MavResult.TEMPORARILY_REJECTED
+
+    def _cmd_inject_failure(self, c: Command, now_s: float) -> MavResult:
+        """MAV_CMD_INJECT_FAILURE (fcu.mavlink.failure_injection); a motor failure goes to the vehicle."""
+        before = self.failures
+        outcome = inject(before, self.autopilot.params.get("SYS_FAILURE_EN") == 1, *c.params[:3])
+        if outcome.result is not MavResult.ACCEPTED:
+            return self._refuse(c, outcome.result, outcome.text)
+        self.failures = outcome.failures
+        if outcome.failures.motor_thrust_factor != before.motor_thrust_factor and self.send_failure_to_vehicle:
+            self.send_failure_to_vehicle(outcome.failures.motor_thrust_factor)
+        self.statustext(mavlink.MAV_SEVERITY_WARNING, outcome.text)
+        return MavResult.ACCEPTED
+
+    # ==== the vehicle's samples (called by the node before each tick) ==============================
+
+    def apply_faults(self, state: VehicleState, now_s: float, valid: bool) -> tuple[VehicleState, bool]:
+        """The state the autopilot is given under the injected sensor failures (as it is when none; a delayed
+        state is the one at the injection until the delay has passed)."""
+        if self.failures.gps is Fault.NONE and self.failures.imu is Fault.NONE:
+            return state, valid
+        return self.state_faults.apply(self.failures, state, now_s, valid)
+
+    def observe_vehicle(self, now_s: float, state: VehicleState, rotor_speed_rad_s: tuple) -> None:
+        """The vehicle's reported rotor speeds against the last command (motor failures), its attitude
+        (FD_FAIL_R / FD_FAIL_P) and the battery (BAT_*_THR, COM_LOW_BAT_ACT), each announced once."""
+        self._now_s = now_s
+        status = self.autopilot.status
+        if self._last_command_rad_s is not None:
+            for event in self.motor_detector.update(self._last_command_rad_s, rotor_speed_rad_s,
+                                                    self.autopilot.vehicle.rotor_speed_max_rad_s, status.flying, now_s):
+                if event.failed:
+                    self.statustext(mavlink.MAV_SEVERITY_CRITICAL, f"Motor {event.motor} failure detected")
+                else:
+                    self.statustext(mavlink.MAV_SEVERITY_INFO, f"Motor {event.motor} recovered")
+        self._check_attitude(now_s, state, status.flying)
+        s = self.sensors
+        if s is not None and s.battery_present:
+            decision = battery_monitor.step(self.battery, s.battery_soc, status.flying,
+                                            BatteryThresholds.from_parameters(self.autopilot.params))
+            self.battery = decision.monitor
+            if decision.announce is not None:
+                severity = mavlink.MAV_SEVERITY_WARNING if decision.action is FailsafeAction.NONE else \
+                    mavlink.MAV_SEVERITY_CRITICAL
+                self.statustext(severity, decision.announce)
+            if decision.action is FailsafeAction.RETURN:
+                self._failsafe_requests.append(ReturnToLaunch())
+            elif decision.action is FailsafeAction.LAND:
+                self._failsafe_requests.append(Land())
+
+    def _check_attitude(self, now_s: float, state: VehicleState, flying: bool) -> None:
+        params = self.autopilot.params
+        (roll, pitch, _), _ = attitude_ned(state)
+        over = flying and attitude_failed(roll, pitch, params.get("FD_FAIL_R"), params.get("FD_FAIL_P"))
+        if not over:
+            self._attitude_over_since_s = None
+            self._attitude_failed = False
+            return
+        since = self._attitude_over_since_s = self._attitude_over_since_s if self._attitude_over_since_s is not None \
+            else now_s
+        trigger = min(params.get("FD_FAIL_R_TTRI"), params.get("FD_FAIL_P_TTRI"))
+        if not self._attitude_failed and now_s - since >= trigger:
+            self._attitude_failed = True
+            self.statustext(mavlink.MAV_SEVERITY_CRITICAL,
+                            f"Attitude failure detected: roll {math.degrees(roll):.0f}, pitch {math.degrees(pitch):.0f} deg")
 
     def _cmd_preflight_storage(self, c: Command, now_s: float) -> MavResult:
         action = c.params[0]

@@ -4,28 +4,35 @@ The edge wraps the autopilot's telemetry snapshot (:class:`fcu.core.tick.Telemet
 as the core knows it) in a :class:`VehicleView`; the builders here are
 the only place that turns it into MAVLink's NED/FRD frames, degrees x 1e7, millimetres and
 centidegrees. :class:`StreamTable` keeps each stream's interval on vehicle time (changed by
-MAV_CMD_SET_MESSAGE_INTERVAL) and, so a lockstep run far faster than real time does not flood a
-ground station, never sends a stream faster than its interval in wall time either.
+MAV_CMD_SET_MESSAGE_INTERVAL), as PX4 paces its streams on the lockstep clock: a client sees, per
+vehicle second, the rates it asked for however fast the lockstep runs. With the wall-clock cap on
+(parameter MAV_WALL_CAP = 1, off by default) a stream is also never sent faster than its interval in
+wall time, so a lockstep run far faster than real time does not flood a slow ground station.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from fcu.core.battery_monitor import BatteryWarning
 from fcu.core.modes import LandedState, Mode
 from fcu.core.tick import Telemetry
 from fcu.core.trajectory import TrajectorySample
 from fcu.firmware import UNKNOWN, FirmwareVersion
+from fcu.mavlink.health import HealthInputs, sensor_bits
 from fcu.mavlink.mode_codec import MAV_LANDED_STATES, heartbeat_mode
 from fcu.mavlink.vocabulary import pack_sw_version, px4_custom_version
 from quadrotor.geodesy import LocalFrame, heading_ned_from_yaw_enu_rad, ned_from_enu
 from quadrotor.rotation import quat_from_rotation, rotation_from_quat
 from quadrotor.state import VehicleState
 from quadrotor.vec import Mat3
+
+if TYPE_CHECKING:
+    from bus.wire import SensorSample
 
 # Capabilities we really have (AUTOPILOT_VERSION): no fence, no rally, no FTP, no offboard setpoints.
 CAPABILITIES = (
@@ -50,6 +57,8 @@ class VehicleView(NamedTuple):
     mission_state: int
     loop_load: float  # share of the tick budget the loop used [0, 1]
     rotor_speed_max_rad_s: float
+    health: HealthInputs | None = None  # SYS_STATUS's sensor bits and the pre-arm check (None: from the state only)
+    sensors: SensorSample | None = None  # the vehicle's latest battery, IMU and barometer sample
 
     # The snapshot's fields the builders read, by their own names.
     @property
@@ -104,6 +113,37 @@ def attitude_ned(state: VehicleState) -> tuple[tuple[float, float, float], tuple
 def rates_frd(state: VehicleState) -> tuple[float, float, float]:
     p, q, r = state.body_rate_rad_s
     return p, -q, -r
+
+
+# The Earth's magnetic field at PX4's default origin (Zurich), NED [gauss] (WMM: 0.21 N, 0.01 E, 0.43 D):
+# what the simulated magnetometer reads, rotated into the body.
+MAG_FIELD_NED_GAUSS = (0.21, 0.01, 0.43)
+SEA_LEVEL_PRESSURE_PA = 101325.0
+SENSOR_TEMPERATURE_C = 20.0
+UINT16_MAX = 0xFFFF
+INT16_MAX = 0x7FFF
+CHARGE_STATES = {
+    BatteryWarning.NONE: mavlink.MAV_BATTERY_CHARGE_STATE_OK,
+    BatteryWarning.LOW: mavlink.MAV_BATTERY_CHARGE_STATE_LOW,
+    BatteryWarning.CRITICAL: mavlink.MAV_BATTERY_CHARGE_STATE_CRITICAL,
+    BatteryWarning.EMERGENCY: mavlink.MAV_BATTERY_CHARGE_STATE_EMERGENCY,
+}
+HIGHRES_IMU_FIELDS = 0x1BFF  # acc, gyro, mag (0-8), abs_pressure (9), pressure_alt (11), temperature (12)
+
+
+def pressure_pa(altitude_amsl_m: float) -> float:
+    """The ISA (troposphere) static pressure at an altitude above mean sea level [Pa]."""
+    return SEA_LEVEL_PRESSURE_PA * (1.0 - 2.25577e-5 * altitude_amsl_m) ** 5.25588
+
+
+def frd_from_flu(v) -> tuple[float, float, float]:
+    return v[0], -v[1], -v[2]
+
+
+def magnetic_field_frd_gauss(state: VehicleState) -> tuple[float, float, float]:
+    r = _ned_frd(rotation_from_quat(state.attitude))  # FRD -> NED; its transpose takes NED to FRD
+    n, e, d = MAG_FIELD_NED_GAUSS
+    return (r.m11 * n + r.m21 * e + r.m31 * d, r.m12 * n + r.m22 * e + r.m32 * d, r.m13 * n + r.m23 * e + r.m33 * d)
 
 
 def _ms(view: VehicleView) -> int:
@@ -172,14 +212,71 @@ class Builders:
                                                      round(home.alt_amsl_m * 1000.0), x, y, z, (1.0, 0.0, 0.0, 0.0),
                                                      0.0, 0.0, 0.0, _us(v))
 
+    def _health(self, v: VehicleView) -> HealthInputs:
+        if v.health is not None:
+            return v.health
+        return HealthInputs(v.state_valid, v.landed_state is LandedState.ON_GROUND, v.telemetry.status.armed)
+
     def sys_status(self, v: VehicleView) -> Any:
-        sensors = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                   | mavlink.MAV_SYS_STATUS_SENSOR_GPS | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-                   | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-                   | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
-        health = sensors if v.state_valid else 0
+        bits = sensor_bits(self._health(v))
         load = max(0, min(1000, round(v.loop_load * 1000)))
-        return mavlink.MAVLink_sys_status_message(sensors, sensors, health, load, 16800, -1, -1, 0, 0, 0, 0, 0, 0)
+        s = v.sensors
+        if s is not None and s.battery_present:  # mV, cA, % as MAVLink wants them
+            voltage, current, remaining = (min(UINT16_MAX - 1, round(s.battery_voltage_v * 1000)),
+                                           round(s.battery_current_a * 100), round(s.battery_soc * 100))
+        else:  # no battery heard: "not sent" as the spec says it
+            voltage, current, remaining = UINT16_MAX, -1, -1
+        return mavlink.MAVLink_sys_status_message(bits.present, bits.enabled, bits.health, load, voltage, current,
+                                                  remaining, 0, 0, 0, 0, 0, 0)
+
+    def battery_status(self, v: VehicleView) -> Any:
+        """One LiPo pack: its voltage in cell 0 (cell voltages are not measured), current, charge used,
+        remaining and PX4's warning level as the charge state; None until the vehicle reports a battery."""
+        s = v.sensors
+        if s is None or not s.battery_present:
+            return None
+        warning = v.health.battery_warning if v.health is not None else BatteryWarning.NONE
+        voltages = [min(UINT16_MAX - 1, round(s.battery_voltage_v * 1000))] + [UINT16_MAX] * 9
+        return mavlink.MAVLink_battery_status_message(
+            0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, INT16_MAX, voltages,
+            round(s.battery_current_a * 100), round(s.battery_consumed_mah), -1, round(s.battery_soc * 100), 0,
+            CHARGE_STATES[warning], [0, 0, 0, 0], mavlink.MAV_BATTERY_MODE_UNKNOWN, 0)
+
+    def _pressure_pa(self, s: SensorSample) -> float:
+        return pressure_pa(self.frame.origin.alt_amsl_m + s.baro_altitude_m)
+
+    def highres_imu(self, v: VehicleView) -> Any:
+        """The vehicle's accelerometer (specific force), gyroscope and barometer, FRD; the magnetometer from
+        the attitude (the Earth's field at the origin). None until the vehicle reports its sensors."""
+        s = v.sensors
+        if s is None:
+            return None
+        ax, ay, az = frd_from_flu(s.specific_force_m_s2)
+        gx, gy, gz = frd_from_flu(s.body_rate_rad_s)
+        mx, my, mz = magnetic_field_frd_gauss(v.state)
+        return mavlink.MAVLink_highres_imu_message(_us(v), ax, ay, az, gx, gy, gz, mx, my, mz,
+                                                   self._pressure_pa(s) / 100.0, 0.0,
+                                                   self.frame.origin.alt_amsl_m + s.baro_altitude_m,
+                                                   SENSOR_TEMPERATURE_C, HIGHRES_IMU_FIELDS, 0)
+
+    def scaled_imu(self, v: VehicleView) -> Any:
+        """The same in SCALED_IMU's units: mG, mrad/s, mgauss, cdegC."""
+        s = v.sensors
+        if s is None:
+            return None
+        g = 9.80665
+        acc = [round(a / g * 1000.0) for a in frd_from_flu(s.specific_force_m_s2)]
+        gyro = [round(w * 1000.0) for w in frd_from_flu(s.body_rate_rad_s)]
+        mag = [round(m * 1000.0) for m in magnetic_field_frd_gauss(v.state)]
+        return mavlink.MAVLink_scaled_imu_message(_ms(v), *acc, *gyro, *mag, round(SENSOR_TEMPERATURE_C * 100))
+
+    def scaled_pressure(self, v: VehicleView) -> Any:
+        """The barometer's static pressure [hPa] at the origin's altitude plus the vehicle's height."""
+        s = v.sensors
+        if s is None:
+            return None
+        return mavlink.MAVLink_scaled_pressure_message(_ms(v), self._pressure_pa(s) / 100.0, 0.0,
+                                                       round(SENSOR_TEMPERATURE_C * 100), 0)
 
     def extended_sys_state(self, v: VehicleView) -> Any:
         return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED,
@@ -220,7 +317,7 @@ class Builders:
 @dataclass(frozen=True)
 class StreamSpec:
     message_id: int
-    default_hz: float
+    default_hz: float  # 0: off until asked for (SET_MESSAGE_INTERVAL), as PX4's streams not configured
     build: str  # the Builders method
 
 
@@ -238,16 +335,28 @@ STREAMS: tuple[StreamSpec, ...] = (
     StreamSpec(mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, 10.0, "position_target_local_ned"),
     StreamSpec(mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 10.0, "servo_output_raw"),
     StreamSpec(mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, 10.0, "actuator_output_status"),
+    # PX4's rates on its normal and onboard links: BATTERY_STATUS 0.5 Hz, SCALED_PRESSURE 1 Hz; HIGHRES_IMU is
+    # not on the normal link (50 Hz on the onboard one), SCALED_IMU only on USB: off here until asked for.
+    StreamSpec(mavlink.MAVLINK_MSG_ID_BATTERY_STATUS, 0.5, "battery_status"),
+    StreamSpec(mavlink.MAVLINK_MSG_ID_SCALED_PRESSURE, 1.0, "scaled_pressure"),
+    StreamSpec(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, 0.0, "highres_imu"),
+    StreamSpec(mavlink.MAVLINK_MSG_ID_SCALED_IMU, 0.0, "scaled_imu"),
 )
 MAX_STREAM_HZ = 100.0  # streams are served at the position-loop rate at most
 
 
-class StreamTable:
-    """Intervals and due times of the streams; vehicle time [s] and wall time [s] passed in."""
+def _default_interval_s(spec: StreamSpec) -> float | None:
+    return 1.0 / spec.default_hz if spec.default_hz > 0 else None
 
-    def __init__(self, streams: tuple[StreamSpec, ...] = STREAMS) -> None:
+
+class StreamTable:
+    """Intervals and due times of the streams; vehicle time [s] and wall time [s] passed in. ``wall_cap``:
+    also at most once per interval of wall time (MAV_WALL_CAP; off: PX4's lockstep pacing)."""
+
+    def __init__(self, streams: tuple[StreamSpec, ...] = STREAMS, *, wall_cap: bool = False) -> None:
+        self.wall_cap = wall_cap
         self.specs = {s.message_id: s for s in streams}
-        self.interval_s: dict[int, float | None] = {s.message_id: 1.0 / s.default_hz for s in streams}
+        self.interval_s: dict[int, float | None] = {s.message_id: _default_interval_s(s) for s in streams}
         self._next_s = {s.message_id: 0.0 for s in streams}
         self._next_wall_s: dict[float, float] = {}  # per interval: streams of one rate share their wall gate
         self._earliest_s = 0.0  # no stream is due before this vehicle time (most ticks stop here)
@@ -264,7 +373,7 @@ class StreamTable:
         if interval_us == -1:
             self.interval_s[message_id] = None
         elif interval_us == 0:
-            self.interval_s[message_id] = 1.0 / spec.default_hz
+            self.interval_s[message_id] = _default_interval_s(spec)
         elif interval_us > 0:
             self.interval_s[message_id] = max(interval_us * 1e-6, 1.0 / MAX_STREAM_HZ)
         else:
@@ -274,7 +383,7 @@ class StreamTable:
         return True
 
     def due(self, now_s: float, wall_s: float) -> list[StreamSpec]:
-        """The streams to send now; each is then scheduled one interval later on both clocks."""
+        """The streams to send now; each is then scheduled one interval later (on both clocks with the cap)."""
         if now_s < self._earliest_s:
             return []
         out = []
@@ -283,7 +392,8 @@ class StreamTable:
         for message_id, interval in self.interval_s.items():
             if interval is None:
                 continue
-            gate_open = interval in opened or wall_s >= self._next_wall_s.get(interval, 0.0)
+            gate_open = (not self.wall_cap or interval in opened
+                         or wall_s >= self._next_wall_s.get(interval, 0.0))
             if now_s >= self._next_s[message_id] and gate_open:
                 # on a grid of the interval in vehicle time: streams of one rate go out in the same tick, so
                 # a position and its target describe the same instant

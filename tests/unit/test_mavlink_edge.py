@@ -87,8 +87,8 @@ def test_heartbeats_carry_the_px4_mode_and_the_armed_flag(mode):
     assert hb.system_status == expected
 
 
-def test_streams_run_on_vehicle_time_and_never_faster_than_their_rate_in_wall_time():
-    table = StreamTable()
+def test_streams_run_on_vehicle_time_and_with_the_cap_never_faster_than_their_rate_in_wall_time():
+    table = StreamTable(wall_cap=True)
     attitude = mavlink.MAVLINK_MSG_ID_ATTITUDE
 
     def sends(vehicle_s: float, wall_s: float, step_s: float = 0.002) -> int:
@@ -101,8 +101,12 @@ def test_streams_run_on_vehicle_time_and_never_faster_than_their_rate_in_wall_ti
     # real time: 50 Hz for 2 s -> about 100
     assert 95 <= sends(2.0, 2.0) <= 101
     # lockstep 10x faster than the wall: 20 s of vehicle time in 2 s of wall -> still about 100 (capped)
-    table = StreamTable()
+    table = StreamTable(wall_cap=True)
     assert 95 <= sends(20.0, 2.0) <= 115
+    # by default, as PX4 in lockstep: the rate per vehicle second, however fast the wall clock runs
+    table = StreamTable()
+    assert 999 <= sends(20.0, 2.0) <= 1001
+    assert 999 <= sends(40.0, 0.1) - sends(20.0, 0.05) <= 1001
     # a stream stopped with -1, back to default with 0; an unknown message is refused
     assert table.set_interval(attitude, -1) and table.interval_s[attitude] is None
     assert table.set_interval(attitude, 0) and table.interval_s[attitude] == pytest.approx(0.02)

@@ -44,6 +44,9 @@ EXPECTED_NAMES = (
     "MPC_MAN_Y_TAU", "MPC_HOLD_DZ", "MPC_XY_MAN_EXPO", "MPC_Z_MAN_EXPO", "MPC_YAW_EXPO", "MPC_HOLD_MAX_XY",
     "MPC_HOLD_MAX_Z", "MC_ROLLRATE_MAX", "MC_PITCHRATE_MAX", "MC_YAWRATE_MAX", "COM_OF_LOSS_T", "COM_OBL_RC_ACT",
     "COM_RC_LOSS_T", "NAV_RCL_ACT",
+    # battery failsafes, failure injection and detection, the stream wall-clock cap (appended)
+    "BAT_LOW_THR", "BAT_CRIT_THR", "BAT_EMERGEN_THR", "COM_LOW_BAT_ACT", "SYS_FAILURE_EN",
+    "FD_FAIL_R", "FD_FAIL_P", "FD_FAIL_R_TTRI", "FD_FAIL_P_TTRI", "MAV_WALL_CAP",
 )
 
 # PX4's defaults and ranges (mc_pos_control, mc_att_control and commander parameter files), units as PX4's.
