@@ -12,7 +12,8 @@ true state into what the autopilot is given under it:
 
 :class:`MotorFailureDetector` compares the rotor speeds the vehicle reports with those commanded
 (as PX4's failure detector reads ESC telemetry): a motor below ``ratio`` of its command for
-``trigger_s`` in flight is announced once, and again when it recovers. :func:`attitude_failed` is
+``trigger_s`` in flight is announced once, and again when it turns as commanded again (only
+commands above ``judged_above`` of the top speed are judged). :func:`attitude_failed` is
 PX4's FD_FAIL_R / FD_FAIL_P check.
 """
 
@@ -95,8 +96,10 @@ class MotorEvent(NamedTuple):
 
 
 class MotorFailureDetector:
-    def __init__(self, ratio: float = 0.85, trigger_s: float = 0.1, slack_rad_s: float = 5.0) -> None:
+    def __init__(self, ratio: float = 0.85, trigger_s: float = 0.1, slack_rad_s: float = 5.0,
+                 judged_above: float = 0.2) -> None:
         self.ratio, self.trigger_s, self.slack_rad_s = ratio, trigger_s, slack_rad_s
+        self.judged_above = judged_above  # share of the top speed a command needs to be judged by
         self._low_since: list[float | None] = [None] * 4
         self.failed = [False] * 4
 
@@ -105,6 +108,8 @@ class MotorFailureDetector:
         events = []
         for i, (cmd, actual) in enumerate(zip(commanded_rad_s, actual_rad_s)):
             expected = min(cmd, rotor_speed_max_rad_s)
+            if expected < self.judged_above * rotor_speed_max_rad_s:
+                continue  # a motor asked to (nearly) stop says nothing either way: its status stays
             low = flying and actual < self.ratio * expected - self.slack_rad_s
             if low:
                 since = self._low_since[i] = self._low_since[i] if self._low_since[i] is not None else now_s

@@ -59,7 +59,8 @@ def inject(current: InjectedFailures, enabled: bool, unit_param: float, type_par
         return Injection(MavResult.DENIED, current, "Failure injection disabled (set SYS_FAILURE_EN to 1)")
     unit, kind, instance = _whole(unit_param), _whole(type_param), _whole(instance_param)
     if unit is None or kind is None or instance is None:
-        return Injection(MavResult.DENIED, current, "Failure injection: unit, type and instance must be whole numbers")
+        return Injection(MavResult.DENIED, current, "Failure injection: unit, type and instance must be whole numbers "
+                                                    f"(got {unit_param:g}, {type_param:g}, {instance_param:g})")
     if unit not in UNIT_NAMES:
         return Injection(MavResult.UNSUPPORTED, current, f"Failure injection: unit {unit} not supported")
     if kind not in TYPE_NAMES:
