@@ -164,8 +164,9 @@ class AutopilotNode:
         wall = time.monotonic()
         state, valid = sample.vehicle, _finite(sample)
         if edge is not None:
-            self._take_sensors()
-            self._guarded("vehicle health", edge.observe_vehicle, sample.time_s, state, sample.rotor_speed_rad_s)
+            if self.ticks % self.autopilot.rates.attitude_ticks_per_position == 0:  # health at the position rate
+                self._take_sensors()
+                self._guarded("vehicle health", edge.observe_vehicle, sample.time_s, state, sample.rotor_speed_rad_s)
             state, valid = edge.apply_faults(state, sample.time_s, valid)
         gcs = self._guarded("MAVLink input", edge.handle_input, sample.time_s, wall) if edge is not None else None
         inp = TickInput(state, sample.time_s, sample.on_ground, valid,

@@ -28,6 +28,7 @@ LIPO_OCV_CURVE = (
     (0.0, 3.27), (0.05, 3.61), (0.1, 3.69), (0.2, 3.73), (0.3, 3.77), (0.4, 3.80),
     (0.5, 3.84), (0.6, 3.87), (0.7, 3.92), (0.8, 3.97), (0.9, 4.07), (1.0, 4.20),
 )  # fmt: skip
+_OCV_SOCS = tuple(point[0] for point in LIPO_OCV_CURVE)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -63,8 +64,7 @@ class BatteryState(NamedTuple):
 def open_circuit_voltage_v(soc: float) -> float:
     """One cell's OCV at ``soc`` (clamped to [0, 1]), linear between the points of :data:`LIPO_OCV_CURVE`."""
     soc = min(1.0, max(0.0, soc))
-    socs = [point[0] for point in LIPO_OCV_CURVE]
-    i = min(len(socs) - 1, max(1, bisect.bisect_left(socs, soc)))
+    i = min(len(_OCV_SOCS) - 1, max(1, bisect.bisect_left(_OCV_SOCS, soc)))
     (s0, v0), (s1, v1) = LIPO_OCV_CURVE[i - 1], LIPO_OCV_CURVE[i]
     return v0 + (v1 - v0) * (soc - s0) / (s1 - s0)
 
@@ -97,8 +97,13 @@ class BatteryModel:
         return (emf - math.sqrt(discriminant)) / (2.0 * resistance)
 
     def step(self, state: BatteryState, rotor_speed_rad_s, dt_s: float) -> BatteryState:
+        return self.step_power(state, rotor_shaft_power_w(rotor_speed_rad_s, self.torque_coefficient), dt_s)
+
+    def step_power(self, state: BatteryState, shaft_power_w: float, dt_s: float) -> BatteryState:
+        """``dt_s`` [s] at the rotors' mean shaft power ``shaft_power_w`` [W] (the vehicle steps its battery
+        at the sensor rate with the power averaged over the ticks between)."""
         p = self.params
-        power = rotor_shaft_power_w(rotor_speed_rad_s, self.torque_coefficient) / p.drive_efficiency
+        power = shaft_power_w / p.drive_efficiency
         current = self.load_current_a(state, power + p.avionics_power_w)
         consumed = state.consumed_mah + current * dt_s / 3.6  # A s -> mAh
         soc = max(0.0, 1.0 - consumed / p.capacity_mah)

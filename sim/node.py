@@ -66,6 +66,7 @@ class VehicleNode:
         self.battery_state = battery.initial_state() if battery is not None else None
         self.sensors = sensors
         self.failures = MotorFailures()
+        self._shaft_energy_j = 0.0  # rotor shaft energy since the battery's last step
         self.state = start
         self.settings = settings
         self.stop = stop
@@ -225,7 +226,8 @@ class VehicleNode:
 
     def _advance(self) -> None:
         self._take_disturbances()
-        self._take_failures()
+        if self.tick % self.settings.sensor_period_ticks == 0:  # injected failures at the sensor rate
+            self._take_failures()
         rates = self.settings.rates
         t = self.time_s
         command, event = self.watchdog.output(t)
@@ -238,9 +240,15 @@ class VehicleNode:
             self._trace.append((t, *v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s, *command))  # TRACE_COLUMNS
         self.state = self.model.advance(self.state, command, t, rates.physics_steps_per_attitude, rates.physics_dt_s)
         self.tick += 1
-        if self.battery is not None:
-            self.battery_state = self.battery.step(self.battery_state, self.state.rotor_speed_rad_s, rates.attitude_dt_s)
-        if self._sensor_pub is not None and self.tick % self.settings.sensor_period_ticks == 0:
+        every = self.settings.sensor_period_ticks
+        if self.battery is not None:  # the power of every tick, the battery stepped at the sensor rate
+            k_m = self.battery.torque_coefficient
+            self._shaft_energy_j += k_m * sum(w * w * abs(w) for w in self.state.rotor_speed_rad_s) * rates.attitude_dt_s
+            if self.tick % every == 0:
+                dt = every * rates.attitude_dt_s
+                self.battery_state = self.battery.step_power(self.battery_state, self._shaft_energy_j / dt, dt)
+                self._shaft_energy_j = 0.0
+        if self._sensor_pub is not None and self.tick % every == 0:
             self._publish_sensors(before, rates.attitude_dt_s)
 
     def stats(self) -> dict:

@@ -244,3 +244,27 @@ def test_a_motor_failure_in_hover_is_detected_and_announced(emulator_factory, co
             assert not announced
         assert not any("recovered" in t for t in texts)  # the motor never turned as commanded again
         assert _inject(link, mavlink.FAILURE_UNIT_SYSTEM_MOTOR, mavlink.FAILURE_TYPE_OK, 1) == MavResult.ACCEPTED
+
+
+def _attitude_rate_per_vehicle_second(link, count: int = 250) -> tuple[float, float]:
+    """(ATTITUDE per vehicle second, vehicle seconds per wall second) over ``count`` messages."""
+    with link.subscribe("ATTITUDE") as sub:
+        stamped = [sub.get_stamped(5.0) for _ in range(count)]
+    vehicle_s = (stamped[-1].msg.time_boot_ms - stamped[0].msg.time_boot_ms) / 1000.0
+    return (count - 1) / vehicle_s, vehicle_s / (stamped[-1].wall_s - stamped[0].wall_s)
+
+
+def test_in_fast_lockstep_a_client_sees_per_vehicle_second_the_rate_it_asked_for(emulator_factory):
+    # GIVEN a lockstep run as fast as it goes (several times real time)
+    vehicle = emulator_factory(start="0,0,0")
+    with link_to(vehicle) as link:
+        rate_hz, speed = _attitude_rate_per_vehicle_second(link)
+        print(f"ATTITUDE at {rate_hz:.1f} per vehicle second (50 asked), lockstep at {speed:.1f}x real time")
+        # THEN PX4's pacing: 50 per vehicle second however fast the vehicle time runs
+        assert rate_hz == pytest.approx(50.0, rel=0.05)
+        # AND with the wall-clock cap on (MAV_WALL_CAP = 1) a faster-than-real-time run sends fewer
+        assert link.param_set("MAV_WALL_CAP", 1).accepted
+        capped_hz, capped_speed = _attitude_rate_per_vehicle_second(link, 100)
+        print(f"with MAV_WALL_CAP = 1: {capped_hz:.1f} per vehicle second at {capped_speed:.1f}x real time")
+        if capped_speed > 1.5:
+            assert capped_hz < 50.0 / 1.2
