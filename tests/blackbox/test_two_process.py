@@ -71,13 +71,13 @@ def test_lockstep_over_the_bus_equals_the_in_process_flight(scripted, tmp_path: 
     assert_equal_to_in_process(trace, "hybrid", CASE_II, SHORT_S)
 
 
-def test_the_vehicle_told_case_ii_on_its_own_command_line_flies_the_in_process_case_ii(emulator_factory,
+def test_the_vehicle_told_case_ii_on_its_own_command_line_flies_the_in_process_case_ii(scripted,
                                                                                         tmp_path: Path) -> None:
     # GIVEN the vehicle started with nothing but `python -m sim --disturbance case-ii` (the launcher's own case
     # option left at none: the last --disturbance wins), the hybrid autopilot in lockstep
     trace = tmp_path / "trace.npz"
-    emu = emulator_factory(lockstep=True, duration_s=SHORT_S,
-                           sim_args=("--disturbance", CASE_II.name, "--trace", str(trace)))
+    emu = scripted(lockstep=True, duration_s=SHORT_S,
+                   sim_args=("--disturbance", CASE_II.name, "--trace", str(trace))).process
     emu.start()
     # WHEN it has flown the first seconds of the paper mission
     wait_exit(emu, "sim")
