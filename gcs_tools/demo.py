@@ -12,7 +12,6 @@ pairs of LOCAL_POSITION_NED and POSITION_TARGET_LOCAL_NED). A figure of the flig
 from __future__ import annotations
 
 import argparse
-import socket
 import sys
 import tempfile
 from pathlib import Path
@@ -20,7 +19,7 @@ from pathlib import Path
 from fcu.core.controllers import CONTROLLER_NAMES
 from gcs_tools.client import MavlinkClientError, connect, paper_mission_items
 from gcs_tools.client.cli import CommandFailedError, fly_mission, telemetry_pairs
-from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
+from gcs_tools.sitl.launcher import Emulator, EmulatorOptions, free_port
 from quadrotor.scenario import CASE_II, PAPER_MISSION, SCENARIO_NAMES, describe
 
 R1 = PAPER_MISSION.home_m  # the vehicle stands where the uploaded mission starts (its home)
@@ -36,18 +35,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timeout", type=float, default=120.0, help="give up after this many wall seconds")
 
 
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def run(args: argparse.Namespace) -> int:
     with tempfile.TemporaryDirectory(prefix="quadsitl-demo-") as tmp:
-        api_port = _free_port(socket.SOCK_DGRAM)
+        api_port = free_port("udp")
         options = EmulatorOptions(lockstep=True, speed=args.speed, controller=args.controller,
                                   disturbance=args.disturbance, start=",".join(str(c) for c in R1),
-                                  zenoh_base_port=_free_port(socket.SOCK_STREAM), api_base_port=api_port,
+                                  zenoh_base_port=free_port("tcp"), api_base_port=api_port,
                                   state_dir=Path(tmp) / "state", log_dir=Path(tmp) / "logs",
                                   rerun=f"save:{args.out / RECORDING}")
         with Emulator(options) as emulator:

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from gcs_tools.bench import transfers
 from gcs_tools.client import PlanItem, VehicleLink, connect, mavlink
-from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
+from gcs_tools.sitl.launcher import Emulator, EmulatorOptions, free_port
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame
 
 _ECHO_SERVER = """
@@ -55,10 +55,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                            "lockstep and real time"))
 
 
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _percentiles_ms(samples_s: list[float]) -> str:
@@ -151,8 +147,8 @@ def run(args: argparse.Namespace) -> int:
           f"{os.cpu_count()} cores, loopback UDP, autopilot in real time (no lockstep)")
     with tempfile.TemporaryDirectory(prefix="bench_mavlink_") as tmp:
         directory = Path(tmp)
-        options = EmulatorOptions(lockstep=False, controller=args.controller, zenoh_base_port=_free_port(socket.SOCK_STREAM),
-                                  gcs_base_port=_free_port(socket.SOCK_DGRAM), api_base_port=_free_port(socket.SOCK_DGRAM),
+        options = EmulatorOptions(lockstep=False, controller=args.controller, zenoh_base_port=free_port("tcp"),
+                                  gcs_base_port=free_port("udp"), api_base_port=free_port("udp"),
                                   state_dir=directory / "state", log_dir=args.log_dir or directory / "logs", start="0,0,0")
         emulator = Emulator(options)
         try:

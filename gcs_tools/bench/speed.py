@@ -23,6 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from gcs_tools.sitl.launcher import free_port
 from gcs_tools.studies.closed_loop import flight_setup, fly
 from quadrotor.backend import BATCH
 from quadrotor.scenario import CASE_II, PAPER_MISSION
@@ -155,7 +156,7 @@ def _round_trip(rounds: int) -> dict:
 
     from bus.session import loopback_config
 
-    port = _free_port()
+    port = free_port("tcp")
     child = subprocess.Popen([sys.executable, "-c", PONG, str(port), str(rounds + 200)], stdout=subprocess.PIPE,
                              text=True, start_new_session=True)
     try:
@@ -189,7 +190,7 @@ def lockstep_flight(controller: str, duration_s: float) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         stats = Path(tmp) / "sim.json"
         options = EmulatorOptions(lockstep=True, controller=controller, disturbance=CASE_II.name, duration_s=duration_s,
-                                  zenoh_base_port=_free_port(), sim_args=("--stats", str(stats)), log_dir=Path(tmp),
+                                  zenoh_base_port=free_port("tcp"), sim_args=("--stats", str(stats)), log_dir=Path(tmp),
                                   scripted="paper", gcs_base_port=0, api_base_port=0, state_dir=Path(tmp))
         with Emulator(options) as emulator:
             emulator.wait_ready(30.0)
@@ -202,12 +203,6 @@ def lockstep_flight(controller: str, duration_s: float) -> dict:
             "bus_cost_ratio": wall / in_process, "bus_overhead_per_tick_us": 1e6 * (wall - in_process) / ticks}
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        return sock.getsockname()[1]
 
 
 def realtime_flight(controller: str, seconds: float, rerun: bool = False) -> dict:
@@ -219,7 +214,7 @@ def realtime_flight(controller: str, seconds: float, rerun: bool = False) -> dic
     with tempfile.TemporaryDirectory() as tmp:
         stats = Path(tmp) / "fcu.json"
         rrd = Path(tmp) / "bench.rrd"
-        options = EmulatorOptions(controller=controller, zenoh_base_port=_free_port(), duration_s=seconds,
+        options = EmulatorOptions(controller=controller, zenoh_base_port=free_port("tcp"), duration_s=seconds,
                                   fcu_args=("--stats", str(stats)), log_dir=Path(tmp), scripted="paper",
                                   gcs_base_port=0, api_base_port=0, state_dir=Path(tmp),
                                   rerun=f"save:{rrd}" if rerun else None)

@@ -16,12 +16,11 @@ from __future__ import annotations
 import argparse
 import asyncio
 import os
-import socket
 import tempfile
 import time
 from pathlib import Path
 
-from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
+from gcs_tools.sitl.launcher import Emulator, EmulatorOptions, free_port
 
 LOG_PATH = "bench/flight.ulg"
 
@@ -32,10 +31,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-time", type=float, default=120.0, help="bound on each download, wall seconds")
 
 
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _line(what: str, size: int, seconds: float | None, ok: bool) -> str:
@@ -96,9 +91,9 @@ def run(args: argparse.Namespace) -> int:
             log = directory / "state" / "0" / "log" / LOG_PATH
             log.parent.mkdir(parents=True)
             log.write_bytes(content)
-            options = EmulatorOptions(lockstep=mode == "lockstep", zenoh_base_port=_free_port(socket.SOCK_STREAM),
+            options = EmulatorOptions(lockstep=mode == "lockstep", zenoh_base_port=free_port("tcp"),
                                       gcs_base_port=0,  # one client: MAVSDK on the API port
-                                      api_base_port=_free_port(socket.SOCK_DGRAM), state_dir=directory / "state",
+                                      api_base_port=free_port("udp"), state_dir=directory / "state",
                                       log_dir=directory / "logs", start="0,0,0")
             emulator = Emulator(options)
             try:

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import sys
 from pathlib import Path
 
@@ -16,6 +15,7 @@ import pytest
 
 from fcu.rerun import viewer as viewer_module
 from fcu.rerun.viewer import WebViewer, viewer_processes
+from gcs_tools.sitl.launcher import free_port
 
 FAKE_CLI = """#!{python}
 import socket, sys, time
@@ -32,10 +32,6 @@ time.sleep(600)
 """
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @pytest.fixture
@@ -58,7 +54,7 @@ def _no_viewer_left_behind(tmp_path: Path):
 
 def test_a_started_viewer_is_not_started_twice(fake_cli: Path, tmp_path: Path) -> None:
     # GIVEN a viewer started and used as a context manager, as the browser test does
-    viewer = WebViewer(free_port(), free_port(), tmp_path / "viewer")
+    viewer = WebViewer(free_port("tcp"), free_port("tcp"), tmp_path / "viewer")
     with viewer.start() as same:
         # THEN the with-statement used the running viewer: one process, the same object
         assert same is viewer
@@ -72,7 +68,7 @@ def test_a_started_viewer_is_not_started_twice(fake_cli: Path, tmp_path: Path) -
 
 
 def test_a_viewer_can_be_started_again_after_it_stopped(fake_cli: Path, tmp_path: Path) -> None:
-    viewer = WebViewer(free_port(), free_port(), tmp_path / "viewer")
+    viewer = WebViewer(free_port("tcp"), free_port("tcp"), tmp_path / "viewer")
     with viewer:
         first = viewer.process.pid
     with viewer:
