@@ -83,6 +83,7 @@ SIGNING_SAVE_PERIOD_S = 10.0  # wall time between saves of the newest signing ti
 MAX_MESSAGES_PER_TICK = 32  # inbound work per tick is bounded (a flood waits in the link's queue)
 MAX_MESSAGES_BETWEEN_TICKS = 8  # per wake-up between ticks
 INPUT_BUDGET_S = 0.0003  # CPU time for MAVLink input per tick or wake-up: a flood costs the loop this much
+HEARTBEAT_WALL_MAX_S = 2.0  # at most this much wall time between heartbeats while the vehicle ticks
 REPEAT_WINDOW_S = 1.0  # the same STATUSTEXT is sent at most once per this much wall time
 
 
@@ -276,15 +277,17 @@ class MavlinkEdge:
         self.streams.wall_cap = bool(self.autopilot.params.get("MAV_WALL_CAP"))
         telemetry_on = self.links.has_peers and not self.failures.telemetry_off
         streams = self.streams.due(now_s, wall_s) if telemetry_on else ()
-        # A mode or arming change goes out at once, not at the next 1 Hz heartbeat (which a fast lockstep
-        # run may skip: each stream is capped per wall second).
-        heartbeat_late = telemetry_on and (mode_changed or wall_s - self._last_heartbeat_wall_s > 1.0)
+        # A mode or arming change goes out at once, not at the next 1 Hz heartbeat; and a heartbeat at least
+        # every HEARTBEAT_WALL_MAX_S of wall time, so a ground station keeps the link on a lockstep run slower
+        # than real time (within its 3 s or so of link timeout, rarely enough not to double a real-time rate).
+        heartbeat_late = telemetry_on and (mode_changed or wall_s - self._last_heartbeat_wall_s > HEARTBEAT_WALL_MAX_S)
         if streams or heartbeat_late:
             view = self._view = self.view(telemetry, loop_load)
             for spec in streams:
                 self._send_stream(spec.build, view, wall_s)
             if heartbeat_late and not any(s.build == "heartbeat" for s in streams):
                 self._send_stream("heartbeat", view, wall_s)
+                self.streams.sent(mavlink.MAVLINK_MSG_ID_HEARTBEAT, now_s)  # the next one an interval later
         if progress_changed and self.links.has_peers:  # the mission started, paused or completed: say so now
             self._send_mission_current()
         self.files.send_pending()  # bursts, CRCs, log entries and data: a CPU budget each per tick

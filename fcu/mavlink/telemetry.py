@@ -405,6 +405,14 @@ class StreamTable:
         self._earliest_s = earliest
         return out
 
+    def sent(self, message_id: int, now_s: float) -> None:
+        """``message_id`` went out now outside its turn (a heartbeat on a mode change): its next turn is one
+        interval from now, so the out-of-turn message does not add to its rate."""
+        interval = self.interval_s.get(message_id)
+        if interval is not None:
+            self._next_s[message_id] = now_s + interval
+            self._earliest_s = min(self._earliest_s, self._next_s[message_id])
+
     def restart(self) -> None:
         """Vehicle time went back (the vehicle restarted): every stream is due again."""
         for message_id in self._next_s:

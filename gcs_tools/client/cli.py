@@ -165,7 +165,7 @@ class FlightSummary:
         return out
 
 
-TELEMETRY_HZ = 100.0  # asked for during a flight, on vehicle time (the autopilot caps each stream per wall second)
+TELEMETRY_HZ = 100.0  # asked for during a flight, per vehicle second (as PX4 paces streams in lockstep)
 
 
 def fly_mission(link: VehicleLink, items: list[PlanItem] | None, *, timeout_s: float = 300.0,
@@ -256,7 +256,7 @@ PAIR_TOLERANCE_MS = 2  # a position and a target this close in vehicle time are 
 
 def telemetry_pairs(messages: list) -> list[tuple]:
     """(LOCAL_POSITION_NED, POSITION_TARGET_LOCAL_NED) pairs of the same instant, in time order. Each stream is
-    paced on its own (and capped per wall second in fast lockstep), so they are matched by the nearest time."""
+    paced on its own (and, with MAV_WALL_CAP, capped per wall second), so they are matched by the nearest time."""
     import bisect
 
     targets = sorted((m.time_boot_ms, i, m) for i, m in enumerate(messages)

@@ -2,8 +2,8 @@
 
 One emulator (``module_emulator_factory``) is shared by the ground tests (wire, streams, parameters,
 the mission protocol: each test sets up what it needs and restores what it changes); it runs in
-lockstep paced at real time, so stream rates (scheduled on vehicle time, and capped on wall time)
-can be measured at their nominal values. Every flight gets a fresh emulator (``emulator_factory``)
+lockstep paced at real time, so stream rates (scheduled on vehicle time) can be measured at their
+nominal values in wall time too. Every flight gets a fresh emulator (``emulator_factory``)
 in lockstep as fast as possible.
 """
 
@@ -477,7 +477,7 @@ def test_takeoff_hold_land_and_auto_disarm(flight: Session) -> None:
     link.wait_mode(PX4_LAND, 2.0)
     link.wait_landed_state(MavLandedState.ON_GROUND, timeout_s=15.0)
     link.wait_armed(False, 5.0)
-    # events go out at once (the streams are capped on the wall clock, too coarse in fast lockstep)
+    # events go out at once, not at the next stream's turn
     landed = link.wait_statustext("landed", 1.0, after=mark)
     disarmed = link.wait_statustext("disarm", 1.0, after=mark)
     assert 1.0 <= disarmed.vehicle_s - landed.vehicle_s <= 3.5  # COM_DISARM_LAND = 2 s

@@ -332,3 +332,19 @@ def test_sensor_streams_are_off_until_asked_and_battery_and_pressure_stream_as_p
 def test_pressure_is_the_standard_atmospheres():
     assert pressure_pa(0.0) == pytest.approx(101325.0)
     assert pressure_pa(488.0) == pytest.approx(95_500.0, rel=0.002)
+
+
+# ---- the parameters (PX4's names, defaults and ranges) ---------------------------------------------
+
+def test_the_battery_and_failure_parameters_take_px4s_values_and_refuse_others():
+    from fcu.core.parameters import ParameterTable
+
+    table = ParameterTable.with_gains()
+    assert [table.get(n) for n in ("BAT_LOW_THR", "BAT_CRIT_THR", "BAT_EMERGEN_THR", "COM_LOW_BAT_ACT",
+                                   "SYS_FAILURE_EN", "FD_FAIL_R", "MAV_WALL_CAP")] == [0.15, 0.07, 0.05, 0, 0, 60, 0]
+    assert bm.BatteryThresholds.from_parameters(table) == bm.BatteryThresholds()
+    for name, bad in (("COM_LOW_BAT_ACT", 1), ("COM_LOW_BAT_ACT", 4), ("BAT_LOW_THR", 0.6), ("BAT_CRIT_THR", math.nan),
+                      ("SYS_FAILURE_EN", 2), ("FD_FAIL_R", 30), ("MAV_WALL_CAP", -1)):
+        result = table.set(name, bad, on_ground=True)
+        assert not result.accepted and result.reason, (name, bad)
+    assert table.set("COM_LOW_BAT_ACT", 3, on_ground=True).accepted

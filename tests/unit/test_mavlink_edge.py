@@ -107,6 +107,13 @@ def test_streams_run_on_vehicle_time_and_with_the_cap_never_faster_than_their_ra
     table = StreamTable()
     assert 999 <= sends(20.0, 2.0) <= 1001
     assert 999 <= sends(40.0, 0.1) - sends(20.0, 0.05) <= 1001
+    # a message sent out of its turn (a heartbeat on a mode change) moves its next turn an interval on
+    heartbeat = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+    table = StreamTable()
+    assert any(s.message_id == heartbeat for s in table.due(0.0, 0.0))
+    table.sent(heartbeat, 0.5)
+    assert not any(s.message_id == heartbeat for s in table.due(1.0, 1.0))
+    assert any(s.message_id == heartbeat for s in table.due(1.5, 1.5))
     # a stream stopped with -1, back to default with 0; an unknown message is refused
     assert table.set_interval(attitude, -1) and table.interval_s[attitude] is None
     assert table.set_interval(attitude, 0) and table.interval_s[attitude] == pytest.approx(0.02)
