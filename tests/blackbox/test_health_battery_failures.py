@@ -43,8 +43,8 @@ def ground(module_emulator_factory):
 def test_a_script_waiting_for_the_prearm_bit_can_arm_and_sees_the_sensors_px4_reports(ground):
     with link_to(ground) as link:
         # GIVEN a vehicle on the ground: WHEN a script waits to be armable as pymavlink tutorials do
-        status = link.wait_for("SYS_STATUS", lambda m: m.onboard_control_sensors_health & PREARM, 10.0,
-                               what="the pre-arm bit")
+        status = link.wait_for("SYS_STATUS", lambda m: m.onboard_control_sensors_health & PREARM
+                               and m.battery_remaining >= 0, 10.0, what="the pre-arm bit, the battery reported")
         # THEN PX4 SITL's sensors are present, enabled and healthy (the magnetometer too)
         for field in ("present", "enabled", "health"):
             bits = getattr(status, f"onboard_control_sensors_{field}")
