@@ -31,6 +31,7 @@ from bus import wire
 from bus.session import Receiver, VehicleKeys
 from bus.timing import DeadlineScheduler
 from fcu.core.autopilot import Autopilot
+from fcu.core.injected_failures import HEALTHY
 from fcu.core.tick import TickInput, TickOutput
 from fcu.mavlink.edge import MAX_MESSAGES_BETWEEN_TICKS, MavlinkEdge
 from quadrotor.disturbance import DEFAULT_FREQUENCY_RAD_S, uniform_disturbance
@@ -151,6 +152,10 @@ class AutopilotNode:
             log.info("vehicle state back at t = %.3f s: commanding", sample.time_s)
         if self.last is None and self.edge is not None:
             self.edge.parameters.forward_disturbance()  # the vehicle listens now
+        restarted = previous is not None and sample.time_s < previous.time_s
+        if (self.last is None or restarted) and self.edge is not None:
+            if self.edge.failures.motor_thrust_factor != HEALTHY:  # a new vehicle process keeps the injection
+                self.send_motor_failure(self.edge.failures.motor_thrust_factor)
         self.last = sample
         self.last_received = time.monotonic()
         return sample

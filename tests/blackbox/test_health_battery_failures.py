@@ -268,3 +268,21 @@ def test_in_fast_lockstep_a_client_sees_per_vehicle_second_the_rate_it_asked_for
         print(f"with MAV_WALL_CAP = 1: {capped_hz:.1f} per vehicle second at {capped_speed:.1f}x real time")
         if capped_speed > 1.5:
             assert capped_hz < 50.0 / 1.2
+
+
+def test_a_motor_failure_outlives_a_vehicle_restart(emulator_factory):
+    vehicle = emulator_factory(start="0,0,0")
+    with link_to(vehicle) as link:
+        assert link.param_set("SYS_FAILURE_EN", 1).accepted
+        # GIVEN motor 2 injected off on the ground
+        assert _inject(link, mavlink.FAILURE_UNIT_SYSTEM_MOTOR, mavlink.FAILURE_TYPE_OFF, 2) == MavResult.ACCEPTED
+        # WHEN the vehicle process restarts (a new one knows nothing of the injection)
+        vehicle.kill_vehicle()
+        vehicle.restart_vehicle()
+        link.wait_for("HEARTBEAT", lambda m: m.system_status == mavlink.MAV_STATE_STANDBY, 15.0)
+        mark = len(link.statustexts())
+        # THEN the autopilot gives it the injection again: the motor stays off at take-off, and is detected
+        link.wait_for("SYS_STATUS", lambda m: m.onboard_control_sensors_health & PREARM, 10.0, what="armable")
+        assert link.arm() == MavResult.ACCEPTED
+        assert link.takeoff() == MavResult.ACCEPTED
+        link.wait_statustext("Motor 2 failure detected", 10.0, after=mark)
