@@ -557,10 +557,17 @@ class MavlinkEdge:
     def _cmd_request_message(self, c: Command, now_s: float) -> MavResult | None:
         message_id = int(c.params[0]) if math.isfinite(c.params[0]) else -1
         if not self._can_send_once(message_id):
-            return MavResult.UNSUPPORTED
+            return self._refuse(c, MavResult.UNSUPPORTED, f"Request message: {c.params[0]:g} is not served")
+        if not self._available(message_id):  # a sensor or battery message before the vehicle reported one
+            return self._refuse(c, MavResult.TEMPORARILY_REJECTED,
+                                f"Request message: {message_id} not available yet (no sample from the vehicle)")
         self._ack(c, MavResult.ACCEPTED)  # PX4 acknowledges first, then sends
         self._send_once(message_id)
         return None
+
+    def _available(self, message_id: int) -> bool:
+        spec = self.streams.specs.get(message_id)
+        return spec is None or getattr(self.build, spec.build)(self._view) is not None
 
     def _cmd_request_capabilities(self, c: Command, now_s: float) -> MavResult:
         self._send_once(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)

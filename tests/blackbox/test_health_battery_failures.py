@@ -88,6 +88,17 @@ def test_highres_imu_on_request_reads_gravity_and_the_pressure_at_the_origin(gro
             assert link.set_message_interval(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, -1) == MavResult.ACCEPTED
 
 
+def test_scaled_imu_on_request_message_in_its_units(ground):
+    with link_to(ground) as link:
+        link.wait_for("SYS_STATUS", lambda m: m.battery_remaining >= 0, 10.0, what="the vehicle's samples")
+        imu = link.request_message(mavlink.MAVLINK_MSG_ID_SCALED_IMU)
+        assert imu.zacc == pytest.approx(-1000, abs=20) and abs(imu.xacc) < 20  # mG, FRD: gravity as -z
+        assert abs(imu.xgyro) < 20 and imu.xmag != 0  # mrad/s, mgauss
+        mark = len(link.statustexts())
+        assert link.command(mavlink.MAV_CMD_REQUEST_MESSAGE, math.nan) == MavResult.UNSUPPORTED
+        link.wait_statustext("Request message: nan", 2.0, after=mark)
+
+
 @pytest.mark.parametrize("message_id, interval_us, result", [
     (mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, math.nan, MavResult.DENIED),
     (mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, -5.0, MavResult.DENIED),
