@@ -11,7 +11,8 @@ What can be injected (and FAILURE_TYPE_OK ends each):
   acknowledged, so OK can end it).
 
 Anything else is UNSUPPORTED; a non-finite or fractional number, or an instance that does not
-exist, is DENIED. Each refusal has its reason, for a STATUSTEXT.
+exist, is DENIED. Each refusal has its reason, for a STATUSTEXT. (MAVSDK's Failure plugin reads
+SYS_FAILURE_EN when it starts: docs/field-notes.md, "Health, battery and failure injection".)
 """
 
 from __future__ import annotations

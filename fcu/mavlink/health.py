@@ -4,7 +4,8 @@ PX4 SITL marks present, enabled and healthy the gyroscope, accelerometer, magnet
 barometer, GPS, the AHRS (its estimator), the battery and the control stages, and the pre-arm
 check bit (MAV_SYS_STATUS_PREARM_CHECK) healthy while every pre-arm check passes. Clients read
 them: MAVSDK's ``health`` (gyro, accel and mag calibration, local and global position from the GPS
-bit) and ``health_all_ok``, ``is_armable`` from the pre-arm bit; pymavlink scripts wait on it.
+bit) and ``health_all_ok``, ``is_armable`` from the pre-arm bit; pymavlink scripts wait on it
+(docs/field-notes.md, "Health, battery and failure injection").
 
 Here the simulated sensors are healthy unless a failure is injected: GPS off clears GPS; a gyro or
 accelerometer off clears that sensor and the AHRS; no valid state estimate clears the AHRS and
