@@ -23,9 +23,13 @@ DISARMED    landed, motors off              AUTO.READY, disarmed
 IDLE        armed on the ground, idle       AUTO.READY, armed
 TAKEOFF     climb to the takeoff altitude   AUTO.TAKEOFF
 MISSION     fly the uploaded mission        AUTO.MISSION
-HOLD        hold position (loiter)          AUTO.LOITER (a POSCTL request also holds)
+HOLD        hold position (loiter)          AUTO.LOITER
 LAND        descend and land in place       AUTO.LAND
 RTL         climb, return home, land        AUTO.RTL
+OFFBOARD    fly a companion's setpoints     OFFBOARD
+POSCTL      sticks: velocity, climb, yaw    POSCTL
+ALTCTL      sticks: tilt, climb, yaw rate   ALTCTL
+STABILIZED  sticks: tilt, thrust, yaw rate  STABILIZED
 ==========  ==============================  ============================================
 
 Rules (PX4 behaviour unless noted):
@@ -55,6 +59,20 @@ Rules (PX4 behaviour unless noted):
 - Ground-station link lost (``Conditions.gcs_link_lost``, decided by the edge on COM_DL_LOSS_T): in the
   air, once per loss, NAV_DLL_ACT: continue, HOLD, RTL or LAND ("Failsafe: ground-station link lost, ...").
 - Requests wrong for the mode are DENIED with the reason; SetMode(DISARMED / IDLE) is UNSUPPORTED.
+- OFFBOARD and the stick modes (POSCTL, ALTCTL, STABILIZED; ``SELECTABLE_MODES``) are entered by SetMode
+  only when they can run (PX4's mode requirements, ``offboardCheck.cpp``): OFFBOARD needs a setpoint within
+  COM_OF_LOSS_T (``Conditions.offboard_signal``; PX4 asks for no longer stream) and a valid estimate; POSCTL
+  and ALTCTL need MANUAL_CONTROL within COM_RC_LOSS_T (``Conditions.manual_control``) and a valid estimate;
+  STABILIZED the sticks. Otherwise TEMPORARILY_REJECTED with what is missing (PX4's answer to a mode it
+  cannot switch to). Disarmed, the mode is selected (``selected_mode``, announced in HEARTBEAT) and arming
+  enters it, after the same check; armed on the ground they are entered at once (a setpoint or the
+  throttle takes off). On the ground they auto-disarm as IDLE does (COM_DISARM_PRFLT after arming,
+  COM_DISARM_LAND after a landing); a disarm keeps the selection, as PX4 keeps its mode.
+- Offboard loss: no setpoint for COM_OF_LOSS_T in OFFBOARD -> COM_OBL_RC_ACT (``offboard_loss_action``),
+  stick loss (COM_RC_LOSS_T) in a stick mode -> NAV_RCL_ACT (``manual_loss_action``), "Failsafe: ...". Once
+  per loss (the mode is left). A mode that cannot run falls back along PX4's chain (failsafe framework
+  ``getSelectedAction``): POSCTL -> ALTCTL -> STABILIZED -> HOLD -> RTL -> LAND, said in the reason;
+  terminate and disarm stop the motors (DISARMED). On the ground any action but those two is IDLE.
 
 Frames and units: ENU [m], [m/s]; time is vehicle time [s].
 """
@@ -77,9 +95,17 @@ class Mode(Enum):
     HOLD = "HOLD"
     LAND = "LAND"
     RTL = "RTL"
+    OFFBOARD = "OFFBOARD"
+    POSCTL = "POSCTL"
+    ALTCTL = "ALTCTL"
+    STABILIZED = "STABILIZED"
 
 
-AIRBORNE_MODES = frozenset({Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.LAND, Mode.RTL})
+AIRBORNE_MODES = frozenset({Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.LAND, Mode.RTL, Mode.OFFBOARD, Mode.POSCTL,
+                            Mode.ALTCTL, Mode.STABILIZED})
+STICK_MODES = frozenset({Mode.POSCTL, Mode.ALTCTL, Mode.STABILIZED})
+# Chosen by the ground station (SetMode) and flown from setpoints or sticks; may be selected while disarmed.
+SELECTABLE_MODES = STICK_MODES | {Mode.OFFBOARD}
 
 
 class CommandResult(Enum):
@@ -200,6 +226,31 @@ class Conditions:
     mission_end: MissionEnd = MissionEnd.HOLD
     target_reached: bool = False
     gcs_link_lost: bool = False  # a ground station was heard and then not for COM_DL_LOSS_T (the edge decides)
+    offboard_signal: bool = False  # an offboard setpoint arrived within COM_OF_LOSS_T (vehicle time)
+    manual_control: bool = False  # MANUAL_CONTROL arrived within COM_RC_LOSS_T (vehicle time)
+
+
+class OffboardLossAction(Enum):
+    """COM_OBL_RC_ACT (PX4's values 0..7, in this order)."""
+
+    POSITION = "position"
+    ALTITUDE = "altitude"
+    STABILIZED = "stabilized"
+    RETURN = "return"
+    LAND = "land"
+    HOLD = "hold"
+    TERMINATE = "terminate"
+    DISARM = "disarm"
+
+
+class ManualLossAction(Enum):
+    """NAV_RCL_ACT (PX4's values 1, 2, 3, 5, 6)."""
+
+    HOLD = "hold"
+    RETURN = "return"
+    LAND = "land"
+    TERMINATE = "terminate"
+    DISARM = "disarm"
 
 
 class LinkLossAction(Enum):
@@ -224,6 +275,8 @@ class SupervisorSettings:
     disarm_land_delay_s: float | None = 2.0  # COM_DISARM_LAND [s]; negative / None: never
     disarm_preflight_s: float | None = 10.0  # COM_DISARM_PRFLT [s]; negative / None: never
     link_loss_action: LinkLossAction = LinkLossAction.CONTINUE  # NAV_DLL_ACT
+    offboard_loss_action: OffboardLossAction = OffboardLossAction.POSITION  # COM_OBL_RC_ACT
+    manual_loss_action: ManualLossAction = ManualLossAction.RETURN  # NAV_RCL_ACT
 
 
 DEFAULT_SETTINGS = SupervisorSettings()
@@ -260,6 +313,7 @@ class SupervisorState:
     landed_since_s: float | None = None
     auto_disarm_after_s: float | None = None
     gcs_link_lost: bool = False  # the link-loss failsafe acted (once per loss; the ground station may override)
+    selected_mode: Mode | None = None  # OFFBOARD or a stick mode chosen while disarmed (arming enters it)
 
 
 @dataclass(frozen=True)
@@ -311,6 +365,10 @@ def _enter(state: SupervisorState, mode: Mode, now_s: float, reason: str, **chan
         "target_position_m": None,
         "target_yaw_rad": None,
     }
+    if mode in SELECTABLE_MODES:
+        base["selected_mode"] = mode
+    elif mode is not Mode.DISARMED:  # a disarm keeps the selection (PX4 keeps its mode)
+        base["selected_mode"] = None
     base.update(changes)
     return replace(state, **base)  # type: ignore[arg-type]
 
@@ -390,9 +448,17 @@ def _arm(state, request, cond, now_s, s):
         failed.append(_NO_STATE)
     if not cond.on_ground:
         failed.append("not on the ground")
+    selected = state.selected_mode
+    if selected is not None:
+        failed += [f"{selected.value}: {why}" for why in cannot_run(selected, cond)]
     if failed:
         return _refuse(state, CommandResult.TEMPORARILY_REJECTED, "Arming denied: " + ", ".join(failed))
-    new = _enter_idle(replace(state, home_m=cond.position_m), cond, now_s, "Armed", s.disarm_preflight_s)
+    armed = replace(state, home_m=cond.position_m)
+    if selected is not None:
+        reason = f"Armed in {selected.value}"
+        new = _enter(armed, selected, now_s, reason, landed_since_s=now_s, auto_disarm_after_s=s.disarm_preflight_s)
+        return _Outcome(CommandResult.ACCEPTED, reason, new)
+    new = _enter_idle(armed, cond, now_s, "Armed", s.disarm_preflight_s)
     return _Outcome(CommandResult.ACCEPTED, "Armed", new)
 
 
@@ -484,7 +550,42 @@ _SET_MODE_AS_REQUEST: dict[Mode, Request] = {
 }
 
 
+def cannot_run(mode: Mode, cond: Conditions) -> list[str]:
+    """What ``mode`` needs and does not have now (empty: it can run): PX4's mode requirements."""
+    missing = []
+    if mode in (Mode.OFFBOARD, Mode.POSCTL, Mode.ALTCTL) and not cond.state_valid:
+        missing.append(_NO_STATE)
+    if mode is Mode.OFFBOARD and not cond.offboard_signal:
+        missing.append("no offboard setpoints (none within COM_OF_LOSS_T)")
+    if mode in STICK_MODES and not cond.manual_control:
+        missing.append("no manual control (MANUAL_CONTROL within COM_RC_LOSS_T)")
+    return missing
+
+
+def _select(state, request, cond, now_s, s):
+    """SetMode(OFFBOARD or a stick mode): entered if it can run; selected for arming when disarmed."""
+    mode = request.mode
+    missing = cannot_run(mode, cond)
+    if missing:
+        return _refuse(state, CommandResult.TEMPORARILY_REJECTED,
+                       f"Switching to {mode.value} is currently not possible: {', '.join(missing)}")
+    if state.mode is mode:
+        return _accept(state, f"Already in {mode.value}")
+    if state.mode is Mode.DISARMED:
+        return _accept(replace(state, selected_mode=mode), f"{mode.value} selected (arm to fly)")
+    reason = f"Mode {mode.value}"
+    if state.mode is Mode.IDLE:  # on the ground: the idle timer runs on (arming's or landing's delay)
+        new = _enter(state, mode, now_s, reason, landed_since_s=state.landed_since_s,
+                     auto_disarm_after_s=state.auto_disarm_after_s)
+    else:
+        new = _enter(state, mode, now_s, reason, landed_since_s=now_s if cond.on_ground else None,
+                     auto_disarm_after_s=s.disarm_land_delay_s)
+    return _Outcome(CommandResult.ACCEPTED, reason, new)
+
+
 def _set_mode(state, request, cond, now_s, s):
+    if request.mode in SELECTABLE_MODES:
+        return _select(state, request, cond, now_s, s)
     equivalent = _SET_MODE_AS_REQUEST.get(request.mode)
     if equivalent is None:
         return _refuse(state, CommandResult.UNSUPPORTED, f"Mode {request.mode.value} cannot be set: use arm / disarm")
@@ -505,7 +606,17 @@ def _request_name(request: Request) -> str:
     }[type(request)]
 
 
-_FLYING = (Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.RTL)
+_FLYING = (Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.RTL, *sorted(SELECTABLE_MODES, key=lambda m: m.value))
+
+
+def _in_air(handler: Handler, reason: str) -> Handler:
+    """``handler`` in the air; DENIED with ``reason`` on the ground (the setpoint and stick modes may be there)."""
+    def guarded(state, request, cond, now_s, s):
+        if cond.on_ground:
+            return _refuse(state, CommandResult.DENIED, f"{_request_name(request)} denied: {reason}")
+        return handler(state, request, cond, now_s, s)
+
+    return guarded
 
 TRANSITIONS: dict[tuple[Mode, type], Handler] = {
     # --- DISARMED: only Arm does something
@@ -556,8 +667,13 @@ TRANSITIONS: dict[tuple[Mode, type], Handler] = {
     (Mode.RTL, StartMission): _start_mission,
     (Mode.RTL, Hold): _hold,
 }
+for _mode in SELECTABLE_MODES:  # as HOLD, but possibly on the ground
+    TRANSITIONS[(_mode, Takeoff)] = _takeoff
+    TRANSITIONS[(_mode, ReturnToLaunch)] = _rtl
+    TRANSITIONS[(_mode, StartMission)] = _start_mission
+    TRANSITIONS[(_mode, Hold)] = _hold
 for _mode in _FLYING:  # the same in every flying mode
-    TRANSITIONS[(_mode, GoTo)] = _goto
+    TRANSITIONS[(_mode, GoTo)] = _goto if _mode not in SELECTABLE_MODES else _in_air(_goto, "on the ground")
     TRANSITIONS[(_mode, Arm)] = _noop("Already armed")
     TRANSITIONS[(_mode, Disarm)] = _disarm
     TRANSITIONS[(_mode, Land)] = _land
@@ -639,6 +755,81 @@ def _tick_rtl(state, cond, now_s, s):
     return state
 
 
+def _tick_on_the_ground(state, cond, now_s, s):
+    """Auto-disarm in the setpoint and stick modes as in IDLE: COM_DISARM_PRFLT after arming until the first
+    lift-off, COM_DISARM_LAND after a landing."""
+    if not cond.on_ground:
+        return replace(state, landed_since_s=None, auto_disarm_after_s=s.disarm_land_delay_s)
+    since = state.landed_since_s if state.landed_since_s is not None else now_s
+    delay = state.auto_disarm_after_s
+    if delay is not None and delay >= 0.0 and now_s - since >= delay:
+        return _enter(state, Mode.DISARMED, now_s, f"Auto-disarmed after {delay:.1f} s on the ground")
+    return replace(state, landed_since_s=since)
+
+
+# PX4's fallback when a failsafe's mode cannot run (failsafe framework getSelectedAction): each mode falls to
+# the next one that can.
+_FALLBACK_CHAIN = (Mode.POSCTL, Mode.ALTCTL, Mode.STABILIZED, Mode.HOLD, Mode.RTL, Mode.LAND)
+_OFFBOARD_LOSS_MODES = {
+    OffboardLossAction.POSITION: Mode.POSCTL,
+    OffboardLossAction.ALTITUDE: Mode.ALTCTL,
+    OffboardLossAction.STABILIZED: Mode.STABILIZED,
+    OffboardLossAction.RETURN: Mode.RTL,
+    OffboardLossAction.LAND: Mode.LAND,
+    OffboardLossAction.HOLD: Mode.HOLD,
+    OffboardLossAction.TERMINATE: Mode.DISARMED,
+    OffboardLossAction.DISARM: Mode.DISARMED,
+}
+_MANUAL_LOSS_MODES = {
+    ManualLossAction.HOLD: Mode.HOLD,
+    ManualLossAction.RETURN: Mode.RTL,
+    ManualLossAction.LAND: Mode.LAND,
+    ManualLossAction.TERMINATE: Mode.DISARMED,
+    ManualLossAction.DISARM: Mode.DISARMED,
+}
+
+
+def _can_run_failsafe(mode: Mode, cond: Conditions) -> bool:
+    if mode in STICK_MODES:
+        return not cannot_run(mode, cond)
+    return cond.state_valid or mode is Mode.LAND
+
+
+def _failsafe(state: SupervisorState, cond: Conditions, now_s: float, s: SupervisorSettings, what: str,
+              action: Enum, mode: Mode) -> SupervisorState:
+    """Act on a lost input: enter ``mode`` (the action's) or the first of PX4's fallbacks that can run."""
+    reason = f"Failsafe: {what}, {action.value}"
+    if mode is Mode.DISARMED:  # terminate and disarm: motors off, in the air too
+        kind = "flight terminated" if action.value == "terminate" else "disarmed"
+        return _enter(state, Mode.DISARMED, now_s, f"{reason} ({kind}, motors off)")
+    if cond.on_ground:
+        return _enter_idle(state, cond, now_s, f"{reason} (on the ground: idle)", s.disarm_land_delay_s)
+    chosen = next(m for m in _FALLBACK_CHAIN[_FALLBACK_CHAIN.index(mode):] if _can_run_failsafe(m, cond))
+    if chosen is not mode:
+        reason += f" -> {chosen.value} ({', '.join(cannot_run(mode, cond)) or 'cannot run'})"
+    if chosen in STICK_MODES:
+        return _enter(state, chosen, now_s, reason, auto_disarm_after_s=s.disarm_land_delay_s)
+    if chosen is Mode.HOLD:
+        return _enter_hold(state, cond, now_s, reason)
+    if chosen is Mode.RTL:
+        return _enter_rtl(state, cond, now_s, s, reason)
+    return _enter_land(state, cond, now_s, reason)
+
+
+def _tick_offboard(state, cond, now_s, s):
+    if not cond.offboard_signal:
+        action = s.offboard_loss_action
+        return _failsafe(state, cond, now_s, s, "offboard setpoints lost", action, _OFFBOARD_LOSS_MODES[action])
+    return _tick_on_the_ground(state, cond, now_s, s)
+
+
+def _tick_sticks(state, cond, now_s, s):
+    if not cond.manual_control:
+        action = s.manual_loss_action
+        return _failsafe(state, cond, now_s, s, "manual control lost", action, _MANUAL_LOSS_MODES[action])
+    return _tick_on_the_ground(state, cond, now_s, s)
+
+
 TICKS: dict[Mode, TickHandler] = {
     Mode.DISARMED: _tick_disarmed,
     Mode.IDLE: _tick_idle,
@@ -647,6 +838,10 @@ TICKS: dict[Mode, TickHandler] = {
     Mode.HOLD: _tick_hold,
     Mode.LAND: _tick_land,
     Mode.RTL: _tick_rtl,
+    Mode.OFFBOARD: _tick_offboard,
+    Mode.POSCTL: _tick_sticks,
+    Mode.ALTCTL: _tick_sticks,
+    Mode.STABILIZED: _tick_sticks,
 }
 
 

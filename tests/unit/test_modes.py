@@ -22,8 +22,10 @@ from fcu.core.modes import (
     Land,
     LandedState,
     LinkLossAction,
+    ManualLossAction,
     MissionEnd,
     Mode,
+    OffboardLossAction,
     ReturnToLaunch,
     RtlPhase,
     SetMode,
@@ -31,6 +33,7 @@ from fcu.core.modes import (
     SupervisorSettings,
     SupervisorState,
     Takeoff,
+    cannot_run,
     initial_state,
     landed_state,
     next_state,
@@ -67,6 +70,10 @@ def state_in(mode: Mode) -> SupervisorState:
     assert s.mode is Mode.HOLD
     if mode is Mode.HOLD:
         return s
+    if mode in (Mode.OFFBOARD, Mode.POSCTL, Mode.ALTCTL, Mode.STABILIZED):
+        s = run(s, air(5.0, offboard_signal=True, manual_control=True), 0.4, SetMode(mode)).state
+        assert s.mode is mode
+        return s
     request = {Mode.MISSION: StartMission(), Mode.LAND: Land(), Mode.RTL: ReturnToLaunch()}[mode]
     s = run(s, air(5.0), 0.4, request).state
     assert s.mode is mode
@@ -92,6 +99,8 @@ CONDITIONS = [
     air(5.0, state_valid=False),
     Conditions(on_ground=True, state_valid=False),
     air(5.0, mission_count=0),
+    air(5.0, offboard_signal=True, manual_control=True),
+    Conditions(on_ground=True, offboard_signal=True, manual_control=True),
 ]
 
 
@@ -323,6 +332,8 @@ conditions_st = st.builds(
     mission_finished=st.booleans(),
     mission_end=st.sampled_from(list(MissionEnd)),
     target_reached=st.booleans(),
+    offboard_signal=st.booleans(),
+    manual_control=st.booleans(),
 )
 ticks_st = st.lists(st.tuples(st.floats(0.0, 3.0), conditions_st, st.lists(requests_st, max_size=3)), max_size=30)
 
@@ -343,7 +354,8 @@ def test_random_sequences_keep_the_invariants(ticks):
             assert state.takeoff_z_m is not None and math.isfinite(state.takeoff_z_m)
         if state.mode is Mode.RTL:
             assert state.rtl_phase is not None and state.rtl_z_m is not None
-        # never disarmed while airborne unless a forced disarm was accepted in this very tick
+        # never disarmed while airborne unless a forced disarm was accepted in this very tick (the default
+        # loss actions never disarm)
         if state.mode is Mode.DISARMED and before.mode is not Mode.DISARMED and not cond.on_ground:
             assert any(
                 isinstance(r.request, Disarm) and r.request.force and r.result is CommandResult.ACCEPTED
@@ -400,3 +412,144 @@ def test_a_lost_link_on_the_ground_does_nothing():
     state = run(initial_state(), GROUND, 0.0, Arm(), s=s).state
     step = run(state, Conditions(on_ground=True, mission_count=3, gcs_link_lost=True), 1.0, s=s)
     assert step.state.mode is Mode.IDLE and step.events == ()
+
+
+# --- offboard and the stick modes -----------------------------------------------------------------------------
+
+SIGNALS = {"offboard_signal": True, "manual_control": True}
+SETPOINT_MODES = (Mode.OFFBOARD, Mode.POSCTL, Mode.ALTCTL, Mode.STABILIZED)
+
+
+def test_what_each_mode_needs_to_run():
+    # GIVEN no setpoints and no sticks THEN offboard and the stick modes name what they miss
+    assert cannot_run(Mode.OFFBOARD, air()) == ["no offboard setpoints (none within COM_OF_LOSS_T)"]
+    for mode in (Mode.POSCTL, Mode.ALTCTL, Mode.STABILIZED):
+        assert cannot_run(mode, air()) == ["no manual control (MANUAL_CONTROL within COM_RC_LOSS_T)"]
+    # position and altitude need the estimate, STABILIZED only the sticks
+    assert "state estimate not valid" in cannot_run(Mode.OFFBOARD, air(state_valid=False, **SIGNALS))
+    assert "state estimate not valid" in cannot_run(Mode.POSCTL, air(state_valid=False, **SIGNALS))
+    assert cannot_run(Mode.STABILIZED, air(state_valid=False, **SIGNALS)) == []
+    assert all(cannot_run(m, air(**SIGNALS)) == [] for m in SETPOINT_MODES)
+
+
+@pytest.mark.parametrize("mode", SETPOINT_MODES)
+def test_a_switch_without_its_input_is_refused_with_the_reason_and_accepted_with_it(mode):
+    # GIVEN a vehicle holding in the air with neither setpoints nor sticks
+    hold = state_in(Mode.HOLD)
+    # WHEN the ground station switches THEN it is refused, saying what is missing, and the vehicle holds on
+    step = run(hold, air(), 1.0, SetMode(mode))
+    (reply,) = step.replies
+    assert reply.result is CommandResult.TEMPORARILY_REJECTED
+    assert reply.reason.startswith(f"Switching to {mode.value} is currently not possible: no ")
+    assert step.state.mode is Mode.HOLD
+    # WHEN the input is arriving THEN the mode is entered (not flown as something else)
+    step = run(hold, air(**SIGNALS), 1.0, SetMode(mode))
+    assert step.replies[0].result is CommandResult.ACCEPTED
+    assert step.state.mode is mode and step.events[0].mode is mode
+
+
+def test_position_mode_is_no_longer_hold():
+    step = run(state_in(Mode.HOLD), air(**SIGNALS), 1.0, SetMode(Mode.POSCTL))
+    assert step.state.mode is Mode.POSCTL
+
+
+def test_offboard_selected_while_disarmed_is_entered_by_arming():
+    # GIVEN a disarmed vehicle and a setpoint stream WHEN offboard is selected THEN accepted, still disarmed
+    ground = Conditions(on_ground=True, offboard_signal=True)
+    step = run(initial_state(), ground, 0.0, SetMode(Mode.OFFBOARD))
+    assert step.replies[0].result is CommandResult.ACCEPTED
+    assert step.state.mode is Mode.DISARMED and step.state.selected_mode is Mode.OFFBOARD
+    # WHEN it arms without the stream THEN arming is refused with the reason
+    (reply,) = run(step.state, GROUND, 0.5, Arm()).replies
+    assert reply.result is CommandResult.TEMPORARILY_REJECTED and "OFFBOARD: no offboard setpoints" in reply.reason
+    # WHEN it arms with the stream THEN it is armed in OFFBOARD, on the ground, home set
+    armed = run(step.state, ground, 1.0, Arm())
+    assert armed.replies[0].result is CommandResult.ACCEPTED
+    assert armed.state.mode is Mode.OFFBOARD and armed.state.armed and armed.state.home_m == (0.0, 0.0, 0.0)
+    # WHEN no setpoint lifts it off for COM_DISARM_PRFLT THEN it disarms, keeping offboard selected
+    later = run(armed.state, ground, 1.0 + 10.0, )
+    assert later.state.mode is Mode.DISARMED and later.state.selected_mode is Mode.OFFBOARD
+
+
+def test_offboard_from_idle_takes_off_by_setpoint_and_auto_disarms_after_landing():
+    # GIVEN armed on the ground WHEN offboard is switched to THEN entered on the ground
+    state = run(armed_idle(), Conditions(on_ground=True, offboard_signal=True), 0.5, SetMode(Mode.OFFBOARD)).state
+    assert state.mode is Mode.OFFBOARD
+    # WHEN a setpoint lifts it off and later lands it THEN it stays in OFFBOARD until COM_DISARM_LAND on the ground
+    state = run(state, air(2.0, offboard_signal=True), 3.0).state
+    assert state.mode is Mode.OFFBOARD and state.auto_disarm_after_s == 2.0
+    ground = Conditions(on_ground=True, offboard_signal=True)
+    state = run(state, ground, 20.0).state
+    assert state.mode is Mode.OFFBOARD
+    assert run(state, ground, 21.9).state.mode is Mode.OFFBOARD
+    assert run(run(state, ground, 21.9).state, ground, 22.0).state.mode is Mode.DISARMED
+
+
+@pytest.mark.parametrize("action, sticks, expected", [
+    (OffboardLossAction.POSITION, True, Mode.POSCTL),
+    (OffboardLossAction.POSITION, False, Mode.HOLD),  # PX4's fallback chain: no sticks -> Hold
+    (OffboardLossAction.ALTITUDE, True, Mode.ALTCTL),
+    (OffboardLossAction.ALTITUDE, False, Mode.HOLD),
+    (OffboardLossAction.STABILIZED, True, Mode.STABILIZED),
+    (OffboardLossAction.STABILIZED, False, Mode.HOLD),
+    (OffboardLossAction.RETURN, False, Mode.RTL),
+    (OffboardLossAction.LAND, False, Mode.LAND),
+    (OffboardLossAction.HOLD, False, Mode.HOLD),
+    (OffboardLossAction.TERMINATE, False, Mode.DISARMED),
+    (OffboardLossAction.DISARM, False, Mode.DISARMED),
+])
+def test_offboard_loss_acts_as_com_obl_rc_act_says_once(action, sticks, expected):
+    # GIVEN offboard in the air
+    settings = SupervisorSettings(offboard_loss_action=action)
+    state = run(state_in(Mode.HOLD), air(**SIGNALS), 1.0, SetMode(Mode.OFFBOARD), s=settings).state
+    assert state.mode is Mode.OFFBOARD
+    # WHEN the setpoints stop (older than COM_OF_LOSS_T: the caller's verdict)
+    lost = air(manual_control=sticks)
+    step = run(state, lost, 2.0, s=settings)
+    # THEN the configured action (or PX4's fallback, said in the reason), announced once
+    assert step.state.mode is expected
+    (event,) = step.events
+    assert event.reason.startswith(f"Failsafe: offboard setpoints lost, {action.value}")
+    fell_back = action in (OffboardLossAction.POSITION, OffboardLossAction.ALTITUDE,
+                           OffboardLossAction.STABILIZED) and not sticks
+    assert ("-> HOLD (no manual control" in event.reason) == fell_back
+    assert run(step.state, lost, 2.1, s=settings).events == ()
+
+
+def test_offboard_loss_on_the_ground_idles():
+    state = run(armed_idle(), Conditions(on_ground=True, offboard_signal=True), 0.5, SetMode(Mode.OFFBOARD)).state
+    step = run(state, GROUND, 1.0)
+    assert step.state.mode is Mode.IDLE and "on the ground" in step.events[0].reason
+
+
+@pytest.mark.parametrize("action, expected", [
+    (ManualLossAction.HOLD, Mode.HOLD), (ManualLossAction.RETURN, Mode.RTL), (ManualLossAction.LAND, Mode.LAND),
+    (ManualLossAction.TERMINATE, Mode.DISARMED), (ManualLossAction.DISARM, Mode.DISARMED),
+])
+@pytest.mark.parametrize("mode", (Mode.POSCTL, Mode.ALTCTL, Mode.STABILIZED))
+def test_stick_loss_acts_as_nav_rcl_act_says_once(mode, action, expected):
+    # GIVEN a stick mode in the air
+    settings = SupervisorSettings(manual_loss_action=action)
+    state = run(state_in(Mode.HOLD), air(**SIGNALS), 1.0, SetMode(mode), s=settings).state
+    # WHEN MANUAL_CONTROL stops for COM_RC_LOSS_T THEN NAV_RCL_ACT, once
+    step = run(state, air(offboard_signal=True), 2.0, s=settings)
+    assert step.state.mode is expected
+    assert step.events[0].reason.startswith(f"Failsafe: manual control lost, {action.value}")
+    assert run(step.state, air(), 2.1, s=settings).events == ()
+
+
+def test_the_default_stick_loss_returns():
+    state = run(state_in(Mode.HOLD), air(**SIGNALS), 1.0, SetMode(Mode.POSCTL)).state
+    assert run(state, air(), 2.0).state.mode is Mode.RTL
+
+
+@pytest.mark.parametrize("mode", SETPOINT_MODES)
+def test_setpoint_modes_take_commands_as_hold_does(mode):
+    state = state_in(mode)
+    assert run(state, air(**SIGNALS), 2.0, Land()).state.mode is Mode.LAND
+    assert run(state, air(**SIGNALS), 2.0, Hold()).state.mode is Mode.HOLD
+    assert run(state, air(**SIGNALS), 2.0, ReturnToLaunch()).state.mode is Mode.RTL
+    assert run(state, air(**SIGNALS), 2.0, GoTo((1.0, 2.0, 3.0))).state.mode is Mode.HOLD
+    # a reposition on the ground is refused
+    on_ground = run(state, Conditions(on_ground=True, **SIGNALS), 2.0, GoTo((1.0, 2.0, 3.0)))
+    assert on_ground.replies[0].result is CommandResult.DENIED
