@@ -60,7 +60,7 @@ class ParamSpec:
     """One parameter: its name, type, default, inclusive range [low, high] and unit.
 
     ``choices`` labels the values 0..n-1 of an enumerated INT32 parameter, or the values ``enum_values``
-    (ascending) where PX4's enumeration has gaps (NAV_RCL_ACT: 1, 2, 3, 5, 6, 7). ``on_ground_only``
+    (ascending) where PX4's enumeration has gaps (NAV_RCL_ACT: 1, 2, 3, 5, 6). ``on_ground_only``
     parameters are refused while in the air; ``to_vehicle`` parameters are forwarded to the
     simulated vehicle (not used by the autopilot itself).
     """
@@ -142,8 +142,9 @@ LINK_LOSS_ACTIONS = ("continue", "hold", "rtl", "land")
 # COM_OBL_RC_ACT (PX4 commander): the mode taken when the offboard setpoints stop for COM_OF_LOSS_T.
 OFFBOARD_LOSS_ACTIONS = ("position", "altitude", "stabilized", "return", "land", "hold", "terminate", "disarm")
 # NAV_RCL_ACT (PX4 commander): what losing the sticks for COM_RC_LOSS_T in a manual mode does; PX4's values.
-MANUAL_LOSS_ACTION_VALUES = (1, 2, 3, 5, 6, 7)
-MANUAL_LOSS_ACTIONS = ("hold", "return", "land", "terminate", "disarm", "hold without failsafe")
+# PX4 1.14+ commander_params.c: @value 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm, @min 1 @max 6.
+MANUAL_LOSS_ACTION_VALUES = (1, 2, 3, 5, 6)
+MANUAL_LOSS_ACTIONS = ("hold", "return", "land", "terminate", "disarm")
 
 
 def gain_param_name(controller: str, field_name: str) -> str:

@@ -11,31 +11,42 @@ DISARMED    AUTO.READY (4, 1), SAFETY_ARMED flag clear
 IDLE        AUTO.READY (4, 1), SAFETY_ARMED flag set
 TAKEOFF     AUTO.TAKEOFF (4, 2)
 MISSION     AUTO.MISSION (4, 4)
-HOLD        AUTO.LOITER (4, 3); POSCTL (3, any) decodes here
+HOLD        AUTO.LOITER (4, 3)
 LAND        AUTO.LAND (4, 6)
 RTL         AUTO.RTL (4, 5)
+OFFBOARD    OFFBOARD (6, 0)
+POSCTL      POSCTL (3, 0)
+ALTCTL      ALTCTL (2, 0)
+STABILIZED  STABILIZED (7, 0)
 ==========  ==================================================
+
+Disarmed with OFFBOARD or a stick mode selected, HEARTBEAT announces that mode (SAFETY_ARMED clear), as
+PX4 keeps its navigation state on the ground.
 
 DO_SET_MODE carries param1 = base mode (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1; MAVSDK also sets
 SAFETY_ARMED when armed), param2 = main mode, param3 = sub mode: MAVSDK sends (1, 4, 4) for
 AUTO.MISSION (``start_mission``) and (1, 4, 3) for AUTO.LOITER (``pause_mission`` / ``hold``).
-``mode_from_px4`` gives ``None`` for a mode the autopilot does not fly (MANUAL, ALTCTL, OFFBOARD, ...):
-the edge answers it UNSUPPORTED.
+MAVSDK's Offboard.start sends (1, 6, 0), ManualControl.start_position_control (1, 3, 0) and
+start_altitude_control (1, 2, 0). ``mode_from_px4`` gives ``None`` for a mode the autopilot does not fly
+(MANUAL, ACRO, POSCTL's ORBIT and SLOW sub modes, AUTO.FOLLOW_TARGET, ...): the edge answers it UNSUPPORTED.
 """
 
 from __future__ import annotations
 
 from fcu.core.modes import CommandResult, LandedState, Mode
 from fcu.mavlink.vocabulary import (
+    PX4_ALTCTL,
     PX4_LAND,
     PX4_LOITER,
     PX4_MISSION,
+    PX4_OFFBOARD,
+    PX4_POSCTL,
     PX4_READY,
     PX4_RTL,
+    PX4_STABILIZED,
     PX4_TAKEOFF,
     MavLandedState,
     MavResult,
-    Px4MainMode,
     Px4Mode,
     is_armed,
     is_custom_mode,
@@ -50,6 +61,10 @@ PX4_MODES: dict[Mode, Px4Mode] = {
     Mode.HOLD: PX4_LOITER,
     Mode.LAND: PX4_LAND,
     Mode.RTL: PX4_RTL,
+    Mode.OFFBOARD: PX4_OFFBOARD,
+    Mode.POSCTL: PX4_POSCTL,
+    Mode.ALTCTL: PX4_ALTCTL,
+    Mode.STABILIZED: PX4_STABILIZED,
 }
 _FLYING_MODE_OF_PX4 = {px4: mode for mode, px4 in PX4_MODES.items() if mode not in (Mode.DISARMED, Mode.IDLE)}
 
@@ -68,21 +83,20 @@ MAV_LANDED_STATES: dict[LandedState, MavLandedState] = {
 }
 
 
-def heartbeat_mode(mode: Mode) -> tuple[int, int]:
-    """HEARTBEAT (base_mode, custom_mode) for ``mode``, as PX4 sends them (SAFETY_ARMED when armed)."""
-    px4 = PX4_MODES[mode]
+def heartbeat_mode(mode: Mode, selected: Mode | None = None) -> tuple[int, int]:
+    """HEARTBEAT (base_mode, custom_mode) for ``mode``, as PX4 sends them (SAFETY_ARMED when armed);
+    ``selected``: the mode chosen while disarmed, announced instead of AUTO.READY."""
+    px4 = PX4_MODES[selected if mode is Mode.DISARMED and selected is not None else mode]
     return px4_base_mode(px4.main, armed=mode is not Mode.DISARMED), px4.custom_mode
 
 
 def mode_from_px4(base_mode: int, px4: Px4Mode) -> Mode | None:
     """The ``Mode`` a PX4 mode names (DO_SET_MODE's base mode, main and sub mode); ``None`` without the custom
     mode flag or for a mode the autopilot does not fly. AUTO.READY is DISARMED or IDLE after the SAFETY_ARMED
-    flag; POSCTL (any sub mode) is HOLD."""
+    flag. Outside AUTO the sub mode must be 0 (POSCTL's ORBIT and SLOW are not flown)."""
     if not is_custom_mode(base_mode):
         return None
     px4 = Px4Mode.from_custom_mode(px4.custom_mode)  # each part is one byte on the wire
-    if px4.main == Px4MainMode.POSCTL:
-        return Mode.HOLD
     if px4 == PX4_READY:
         return Mode.IDLE if is_armed(base_mode) else Mode.DISARMED
     return _FLYING_MODE_OF_PX4.get(px4)

@@ -203,6 +203,9 @@ class Px4Mode(NamedTuple):
 
 
 PX4_POSCTL = Px4Mode(Px4MainMode.POSCTL)
+PX4_ALTCTL = Px4Mode(Px4MainMode.ALTCTL)
+PX4_STABILIZED = Px4Mode(Px4MainMode.STABILIZED)
+PX4_OFFBOARD = Px4Mode(Px4MainMode.OFFBOARD)
 PX4_READY = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.READY)
 PX4_TAKEOFF = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.TAKEOFF)
 PX4_LOITER = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.LOITER)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from fcu.core.modes import CommandResult, LandedState, Mode
+from fcu.core.modes import SELECTABLE_MODES, STICK_MODES, CommandResult, LandedState, Mode
 from fcu.mavlink.mode_codec import MAV_LANDED_STATES, MAV_RESULTS, PX4_MODES, heartbeat_mode, mode_from_px4
 from fcu.mavlink.vocabulary import MavLandedState, Px4AutoSubMode, Px4MainMode, Px4Mode
 
@@ -41,7 +41,11 @@ def test_the_heartbeat_mode_decodes_back_to_the_mode(mode):
     base_mode, custom_mode = heartbeat_mode(mode)
     assert mode_from_px4(base_mode, Px4Mode.from_custom_mode(custom_mode)) is mode
     assert bool(base_mode & ARMED) == (mode is not Mode.DISARMED)
-    assert Px4Mode.from_custom_mode(custom_mode).main == Px4MainMode.AUTO
+    main = Px4Mode.from_custom_mode(custom_mode).main
+    assert main == (Px4MainMode.AUTO if mode not in SELECTABLE_MODES else PX4_MODES[mode].main)
+    # PX4's flags: the stick modes say manual input, offboard and the AUTO modes guided and auto
+    assert bool(base_mode & mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED) == (mode in STICK_MODES)
+    assert bool(base_mode & mavlink.MAV_MODE_FLAG_AUTO_ENABLED) == (mode not in STICK_MODES)
     assert set(PX4_MODES) == set(Mode)
 
 
@@ -57,15 +61,18 @@ def test_heartbeat_of_an_auto_mode_carries_px4s_flags_and_packing():
     (CUSTOM, 4, 4, Mode.MISSION),  # MAVSDK start_mission
     (CUSTOM, 4, 3, Mode.HOLD),  # MAVSDK pause / hold
     (CUSTOM | ARMED, 4, 4, Mode.MISSION),  # MAVSDK sets SAFETY_ARMED when armed
-    (CUSTOM, 3, 0, Mode.HOLD),  # POSCTL
-    (CUSTOM, 3, 1, Mode.HOLD),  # POSCTL, any sub mode
+    (CUSTOM, 3, 0, Mode.POSCTL),  # MAVSDK ManualControl.start_position_control
+    (CUSTOM, 3, 1, None),  # POSCTL.ORBIT: not flown, so refused (not flown as something else)
+    (CUSTOM, 2, 0, Mode.ALTCTL),  # start_altitude_control
+    (CUSTOM, 7, 0, Mode.STABILIZED),
+    (CUSTOM | ARMED, 6, 0, Mode.OFFBOARD),  # MAVSDK Offboard.start
     (CUSTOM, 4, 2, Mode.TAKEOFF),
     (CUSTOM, 4, 5, Mode.RTL),
     (CUSTOM, 4, 6, Mode.LAND),
     (CUSTOM, 4, 1, Mode.DISARMED),  # AUTO.READY: armed or not after the flag
     (CUSTOM | ARMED, 4, 1, Mode.IDLE),
     (CUSTOM, 1, 0, None),  # MANUAL
-    (CUSTOM, 6, 0, None),  # OFFBOARD
+    (CUSTOM, 5, 0, None),  # ACRO
     (CUSTOM, 4, 9, None),  # PRECLAND
     (0, 4, 6, None),  # no custom mode flag
     (CUSTOM, 4 + 256, 4, Mode.MISSION),  # each part is one byte on the wire
@@ -73,3 +80,14 @@ def test_heartbeat_of_an_auto_mode_carries_px4s_flags_and_packing():
 def test_do_set_mode_decodes_as_px4_names_it(base_mode, main, sub, expected):
     assert mode_from_px4(base_mode, Px4Mode(main, sub)) is expected
 
+
+
+@pytest.mark.parametrize("mode", [Mode.OFFBOARD, Mode.POSCTL, Mode.ALTCTL, Mode.STABILIZED])
+def test_a_mode_selected_while_disarmed_is_announced_disarmed(mode):
+    # GIVEN disarmed with a mode selected THEN HEARTBEAT names that mode without SAFETY_ARMED (as PX4)
+    base_mode, custom_mode = heartbeat_mode(Mode.DISARMED, selected=mode)
+    assert Px4Mode.from_custom_mode(custom_mode) == PX4_MODES[mode]
+    assert not base_mode & ARMED
+    # and armed, the same custom mode with the flag
+    armed_base, armed_custom = heartbeat_mode(mode)
+    assert armed_custom == custom_mode and armed_base & ARMED

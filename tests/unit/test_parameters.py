@@ -145,18 +145,18 @@ def test_loss_actions_are_px4_s_enumerations(table):
     assert obl.choices[:6] == ("position", "altitude", "stabilized", "return", "land", "hold")
     # NAV_RCL_ACT: PX4's values have a gap (no 0 and no 4); the default is return
     rcl = table.spec("NAV_RCL_ACT")
-    assert table.get("NAV_RCL_ACT") == 2 and rcl.allowed_values == (1, 2, 3, 5, 6, 7)
+    assert table.get("NAV_RCL_ACT") == 2 and rcl.allowed_values == (1, 2, 3, 5, 6)
     assert rcl.describe_range().startswith("1 hold, 2 return, 3 land, 5 terminate")
 
 
-@pytest.mark.parametrize("value", [0, 4, 8, 2.5])
+@pytest.mark.parametrize("value", [0, 4, 7, 2.5])
 def test_a_value_in_the_gap_of_a_sparse_enumeration_is_refused(table, value):
     result = table.set("NAV_RCL_ACT", value, on_ground=True)
     assert not result.accepted and result.value == 2 and "1 hold" in result.reason
 
 
 def test_every_value_of_a_sparse_enumeration_is_accepted(table):
-    for value in (1, 2, 3, 5, 6, 7):
+    for value in (1, 2, 3, 5, 6):
         assert table.set("NAV_RCL_ACT", value, on_ground=False).accepted and table.get("NAV_RCL_ACT") == value
 
 
