@@ -21,17 +21,20 @@ import dataclasses
 from collections.abc import Sequence
 from typing import NamedTuple
 
-from fcu.core.controllers import make_controller
+from fcu.core.controllers import TiltLimit, make_controller
 from fcu.core.land_detector import LandDetectorState, detect_landed
 from fcu.core.loop import ControlLoop, Reference
 from fcu.core.mission import Mission, PathSettings
 from fcu.core.mixer import Mixer
 from fcu.core.modes import (
+    SELECTABLE_MODES,
     CommandResult,
     Conditions,
     LinkLossAction,
+    ManualLossAction,
     Mode,
     ModeChanged,
+    OffboardLossAction,
     Reply,
     Request,
     SupervisorSettings,
@@ -40,7 +43,14 @@ from fcu.core.modes import (
     next_state,
 )
 from fcu.core.navigator import Navigator, NavigatorEvent
-from fcu.core.parameters import LINK_LOSS_ACTIONS, ParameterTable
+from fcu.core.parameters import (
+    LINK_LOSS_ACTIONS,
+    MANUAL_LOSS_ACTION_VALUES,
+    MANUAL_LOSS_ACTIONS,
+    OFFBOARD_LOSS_ACTIONS,
+    ParameterTable,
+)
+from fcu.core.setpoint_flight import SetpointFlight
 from fcu.core.trajectory import TimeAllocation
 from quadrotor.params import VehicleParams
 from quadrotor.rates import LoopRates
@@ -66,10 +76,10 @@ class Autopilot:
         self.supervisor: SupervisorState = initial_state()
         self.land_detector = LandDetectorState()
         self.navigator = Navigator()
-        self.loop = ControlLoop(make_controller(params.controller_name, vehicle, params.gains_for()), Mixer(vehicle),
-                                rates)
-        self.supervisor_settings = SupervisorSettings()
         self.scripted = False
+        self.setpoints = SetpointFlight(params, rates)  # OFFBOARD and the stick modes
+        self.loop = ControlLoop(self._make_controller(params.controller_name), Mixer(vehicle), rates)
+        self.supervisor_settings = SupervisorSettings()
         self.gcs_link_lost = False  # set by the MAVLink edge (COM_DL_LOSS_T on vehicle and wall time)
         self._ticks = 0
         self._home_set = False
@@ -81,23 +91,36 @@ class Autopilot:
 
     # ---- inputs besides the state ----------------------------------------------------------------
 
+    def _tilt_limit(self) -> TiltLimit | None:
+        """MPC_TILTMAX_AIR in every flight over MAVLink; off in a scripted flight (the paper's laws, bit for bit
+        as the in-process comparison flies them)."""
+        return None if self.scripted else TiltLimit.from_parameters(self.params, self.vehicle.max_thrust_n)
+
+    def _make_controller(self, name: str):
+        return make_controller(name, self.vehicle, self.params.gains_for(), tilt_limit=self._tilt_limit())
+
     def apply_parameters(self) -> None:
         """Take the parameter table's current values (after a PARAM_SET or a load)."""
         p = self.params
         delay = p.get("COM_DISARM_LAND")
+        manual_loss = MANUAL_LOSS_ACTIONS[MANUAL_LOSS_ACTION_VALUES.index(int(p.get("NAV_RCL_ACT")))]
         self.supervisor_settings = dataclasses.replace(
             self.supervisor_settings, takeoff_alt_m=p.get("MIS_TAKEOFF_ALT"), acceptance_radius_m=p.get("NAV_ACC_RAD"),
             disarm_land_delay_s=delay if delay > 0.0 else None,
-            link_loss_action=LinkLossAction(LINK_LOSS_ACTIONS[int(p.get("NAV_DLL_ACT"))]))
+            link_loss_action=LinkLossAction(LINK_LOSS_ACTIONS[int(p.get("NAV_DLL_ACT"))]),
+            offboard_loss_action=OffboardLossAction(OFFBOARD_LOSS_ACTIONS[int(p.get("COM_OBL_RC_ACT"))]),
+            manual_loss_action=ManualLossAction(manual_loss))
+        self.setpoints.apply_parameters(p)
         path = PathSettings(cruise_m_s=p.get("MPC_XY_CRUISE"), total_duration_s=p.get("MIS_DURATION"),
                             acceptance_radius_m=p.get("NAV_ACC_RAD"), allocation=self.allocation)
         self.navigator.settings = dataclasses.replace(self.navigator.settings, path=path)
         name = p.controller_name
         if name != self.loop.controller.name:
-            self.loop = ControlLoop(make_controller(name, self.vehicle, p.gains_for()), Mixer(self.vehicle), self.rates)
+            self.loop = ControlLoop(self._make_controller(name), Mixer(self.vehicle), self.rates)
             self._loop_running = False
         else:
             self.loop.controller.gains = p.gains_for()
+            self.loop.controller.set_tilt_limit(self._tilt_limit())
 
     def set_mission(self, mission: Mission) -> None:
         self.navigator.set_mission(mission)
@@ -109,6 +132,7 @@ class Autopilot:
         """Fly ``reference`` from vehicle time 0 at once, outside the modes and commands (benchmarks and the
         bit-for-bit comparison with the in-process runner)."""
         self.scripted = True
+        self.loop.controller.set_tilt_limit(None)
         self.supervisor = SupervisorState(mode=Mode.MISSION, armed=True, landed=False, mission_available=True,
                                           last_reason="Scripted flight")
         self.navigator.fly_reference(reference, 0.0)
@@ -121,6 +145,7 @@ class Autopilot:
         self.land_detector = LandDetectorState()
         self._home_set = False
         self.navigator.restart()
+        self.setpoints.forget()
         self.loop.reset()
         self._ticks = 0
         self._loop_running = self.scripted
@@ -163,7 +188,11 @@ class Autopilot:
         if not self._loop_running:  # take-off: start the loop afresh
             self.loop.reset()
             self._loop_running = True
-        command = self.loop.tick(state, self.navigator, now_s)
+        if mode in SELECTABLE_MODES:
+            command = self.setpoints.tick(mode, self.supervisor.entered_s, self.loop, state, now_s,
+                                          self.land_detector.landed)
+        else:
+            command = self.loop.tick(state, self.navigator, now_s)
         return TickResult(command.speed_rad_s, not bool(self.loop.wrench.valid), replies, events)
 
     def tick_without_state(self, last_state: VehicleState, now_s: float, requests: Sequence[Request] = ()) -> TickResult:
@@ -187,7 +216,9 @@ class Autopilot:
         cond = Conditions(position_m=tuple(state.position_m), velocity_mps=tuple(state.velocity_m_s),
                           on_ground=self.land_detector.landed, state_valid=state_valid,
                           mission_count=len(nav.mission.legs), mission_finished=nav.mission_finished,
-                          mission_end=nav.mission_end(self.supervisor.home_m), gcs_link_lost=self.gcs_link_lost)
+                          mission_end=nav.mission_end(self.supervisor.home_m), gcs_link_lost=self.gcs_link_lost,
+                          offboard_signal=self.setpoints.offboard_signal(now_s),
+                          manual_control=self.setpoints.manual_control(now_s))
         if not self._home_set and state_valid and self.land_detector.landed:
             # PX4 sets home where the vehicle is once its position is valid; arming sets it again.
             self.supervisor = dataclasses.replace(self.supervisor, home_m=tuple(state.position_m))

@@ -1,0 +1,178 @@
+"""OFFBOARD and the stick modes flown by the autopilot core in-process, against the vehicle model.
+
+GIVEN the pure autopilot and the model, WHEN setpoints and sticks arrive as the MAVLink edge hands them
+over (already in ENU), THEN the vehicle flies them, the modes change as PX4's would, on vehicle time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from fcu.core.modes import Arm, CommandResult, Mode, SetMode
+from fcu.core.setpoints import AttitudeSetpoint, Rejected, TrajectorySetpoint
+from quadrotor.rotation import rotation_from_quat
+from quadrotor.vec import Vec3
+from tests.unit.test_autopilot import Flight
+
+STREAM_PERIOD_S = 0.02  # 50 Hz, a MAVSDK script's
+
+
+def tilt_deg(flight: Flight) -> float:
+    return math.degrees(math.acos(max(-1.0, min(1.0, rotation_from_quat(flight.sim.vehicle.attitude).m33))))
+
+
+def stream(flight: Flight, setpoint, duration_s: float, each=None) -> None:
+    end = flight.t_s + duration_s - 1e-9
+    next_s = flight.t_s
+    while flight.t_s < end:
+        if flight.t_s >= next_s - 1e-9:
+            sp = setpoint(flight.t_s) if callable(setpoint) else setpoint
+            assert not isinstance(flight.autopilot.setpoints.set_offboard(sp, flight.t_s), Rejected)
+            next_s += STREAM_PERIOD_S
+        flight.step()
+        if each is not None:
+            each(flight)
+
+
+def run(flight: Flight, duration_s: float, each=None) -> None:
+    end = flight.t_s + duration_s - 1e-9
+    while flight.t_s < end:
+        if each is not None:
+            each(flight)
+        flight.step()
+
+
+def hover_at(z: float) -> TrajectorySetpoint:
+    return TrajectorySetpoint.from_vectors(position_m=Vec3(0.0, 0.0, z), yaw_rad=0.0)
+
+
+def offboard_in_the_air(z: float = 2.0, **params) -> Flight:
+    """Armed in OFFBOARD on the ground, taken off by a position setpoint and hovering at ``z``."""
+    flight = Flight(**params)
+    flight.autopilot.setpoints.set_offboard(hover_at(z), 0.0)
+    assert flight.request(SetMode(Mode.OFFBOARD)) is CommandResult.ACCEPTED
+    assert flight.mode is Mode.DISARMED
+    assert flight.request(Arm()) is CommandResult.ACCEPTED and flight.mode is Mode.OFFBOARD
+    stream(flight, hover_at(z), 6.0)
+    return flight
+
+
+def test_arming_in_offboard_takes_off_by_setpoint_and_holds_it():
+    flight = offboard_in_the_air(2.0)
+    assert flight.mode is Mode.OFFBOARD and not flight.autopilot.on_ground
+    assert flight.position.z == pytest.approx(2.0, abs=0.05)
+    assert math.hypot(flight.position.x, flight.position.y) < 0.05
+
+
+def test_the_switch_to_offboard_is_refused_without_a_stream():
+    flight = Flight()
+    assert flight.request(Arm()) is CommandResult.ACCEPTED
+    assert flight.request(SetMode(Mode.OFFBOARD)) is CommandResult.TEMPORARILY_REJECTED
+    assert flight.mode is Mode.IDLE
+
+
+def test_a_velocity_setpoint_is_flown_and_a_far_position_approached_at_the_speed_limit():
+    flight = offboard_in_the_air(2.0, MPC_XY_VEL_MAX=3.0)
+    # WHEN 1 m/s east is streamed for 3 s THEN the vehicle moves east at about 1 m/s, at its altitude
+    velocity = TrajectorySetpoint(velocity_xy_m_s=(1.0, 0.0), position_z_m=2.0, yaw_rad=0.0)
+    start_x = flight.position.x
+    stream(flight, velocity, 3.0)
+    assert flight.sim.vehicle.velocity_m_s.x == pytest.approx(1.0, abs=0.1)
+    assert flight.position.x - start_x > 2.0 and flight.position.z == pytest.approx(2.0, abs=0.1)
+    # WHEN a position 30 m away is given THEN approached no faster than MPC_XY_VEL_MAX
+    far = TrajectorySetpoint.from_vectors(position_m=Vec3(30.0, 0.0, 2.0), yaw_rad=0.0)
+    flight.max_speed_m_s = 0.0
+    stream(flight, far, 15.0)
+    assert flight.max_speed_m_s < 3.0 * 1.05
+    assert flight.position.x == pytest.approx(30.0, abs=0.1)
+
+
+def test_an_attitude_and_thrust_setpoint_is_flown():
+    flight = offboard_in_the_air(3.0)
+    # WHEN level at the hover thrust (MPC_THR_HOVER 0.5 for this vehicle) THEN it stays level and nearly at
+    # its altitude
+    hover = AttitudeSetpoint(0.5, attitude=(1.0, 0.0, 0.0, 0.0))
+    z0 = flight.position.z
+    stream(flight, hover, 2.0)
+    assert tilt_deg(flight) < 1.0 and abs(flight.position.z - z0) < 0.3
+    # WHEN more thrust THEN it climbs
+    stream(flight, AttitudeSetpoint(0.6, attitude=(1.0, 0.0, 0.0, 0.0)), 1.0)
+    assert flight.sim.vehicle.velocity_m_s.z > 0.5
+
+
+def test_lost_setpoints_hold_within_com_of_loss_t_and_one_position_tick():
+    flight = offboard_in_the_air(2.0)
+    last_s = flight.t_s - STREAM_PERIOD_S
+    flight.run_until(lambda: flight.mode is not Mode.OFFBOARD, 3.0)
+    # default COM_OBL_RC_ACT position mode, no sticks: PX4's fallback, hold
+    assert flight.mode is Mode.HOLD
+    assert flight.t_s - last_s <= 1.0 + 0.01 + 0.02 + 1e-6
+    run(flight, 2.0)
+    texts = [e.reason for e in flight.events if hasattr(e, "reason")]
+    assert sum("Failsafe: offboard setpoints lost" in t for t in texts) == 1
+
+
+@pytest.mark.parametrize("controller", [0, 1, 2, 3])  # pid, geometric, smc, hybrid
+def test_the_tilt_limit_holds_in_offboard(controller):
+    # GIVEN MPC_TILTMAX_AIR 20 deg, MPC_ACC_HOR 5 m/s^2 (the reference alone would tilt 27 deg)
+    flight = Flight(MPC_TILTMAX_AIR=20.0, MPC_ACC_HOR=5.0, FCU_CONTROLLER=controller)
+    flight.autopilot.setpoints.set_offboard(hover_at(3.0), 0.0)
+    flight.request(SetMode(Mode.OFFBOARD))
+    flight.request(Arm())
+    stream(flight, hover_at(3.0), 5.0)
+    vehicle, desired = [0.0], [0.0]
+
+    def watch(f):
+        vehicle[0] = max(vehicle[0], tilt_deg(f))
+        desired[0] = max(desired[0], math.degrees(math.acos(f.autopilot.loop.target.attitude.m33)))
+
+    # WHEN a position 20 m away is asked for
+    stream(flight, TrajectorySetpoint.from_vectors(position_m=Vec3(20.0, 0.0, 3.0), yaw_rad=0.0), 6.0, watch)
+    # THEN the desired tilt reaches the limit and no further; the vehicle follows within its attitude transient
+    assert desired[0] == pytest.approx(20.0, abs=1e-6)
+    assert vehicle[0] < 20.0 + 3.0
+
+
+def test_a_controller_change_keeps_the_tilt_limit():
+    flight = Flight(FCU_CONTROLLER=3)
+    assert flight.autopilot.params.set("FCU_CONTROLLER", 0, on_ground=True).accepted
+    assert flight.autopilot.params.set("MPC_TILTMAX_AIR", 30.0, on_ground=True).accepted
+    flight.autopilot.apply_parameters()
+    controller = flight.autopilot.loop.controller
+    assert controller.name == "pid" and controller.tilt_limit.max_tilt_rad == pytest.approx(math.radians(30.0))
+    # and a new MPC_TILTMAX_AIR reaches the same controller in flight
+    assert flight.autopilot.params.set("MPC_TILTMAX_AIR", 40.0, on_ground=False).accepted
+    flight.autopilot.apply_parameters()
+    assert flight.autopilot.loop.controller is controller
+    assert controller.tilt_limit.max_tilt_rad == pytest.approx(math.radians(40.0))
+
+
+def test_position_mode_moves_with_the_stick_and_holds_when_centred():
+    flight = offboard_in_the_air(2.0)
+    sp = flight.autopilot.setpoints
+    sp.set_sticks(0, 0, 500, 0, flight.t_s)
+    assert flight.request(SetMode(Mode.POSCTL)) is CommandResult.ACCEPTED and flight.mode is Mode.POSCTL
+
+    def sticks(x, z=500):
+        return lambda f: sp.set_sticks(x, 0, z, 0, f.t_s)
+
+    # WHEN the pitch stick is half forward for 3 s (heading east) THEN it flies east
+    x0 = flight.position.x
+    run(flight, 3.0, sticks(500))
+    assert flight.position.x - x0 > 1.0 and flight.mode is Mode.POSCTL
+    # WHEN centred THEN it brakes and holds where it stopped
+    run(flight, 4.0, sticks(0))
+    held = flight.position
+    run(flight, 2.0, sticks(0))
+    assert math.dist(flight.position, held) < 0.05 and flight.position.z == pytest.approx(2.0, abs=0.15)
+
+
+def test_stick_loss_returns_by_default():
+    flight = offboard_in_the_air(2.0)
+    flight.autopilot.setpoints.set_sticks(0, 0, 500, 0, flight.t_s)
+    flight.request(SetMode(Mode.POSCTL))
+    last = flight.t_s
+    flight.run_until(lambda: flight.mode is not Mode.POSCTL, 2.0)
+    assert flight.mode is Mode.RTL and flight.t_s - last <= 0.5 + 0.02
