@@ -29,6 +29,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from fcu import storage
 from fcu.core.autopilot import Autopilot, TickResult
 from fcu.core.modes import (
+    SELECTABLE_MODES,
     Arm,
     CommandResult,
     Disarm,
@@ -54,8 +55,10 @@ from fcu.mavlink.link import UdpLinks
 from fcu.mavlink.log_transfer import LogService
 from fcu.mavlink.missions import MissionService
 from fcu.mavlink.mode_codec import MAV_RESULTS, mode_from_px4
+from fcu.mavlink.offboard import OffboardInputs
 from fcu.mavlink.parameters import ParameterService
-from fcu.mavlink.telemetry import Builders, StreamTable, VehicleView
+from fcu.mavlink.setpoint_decoding import Here
+from fcu.mavlink.telemetry import AttitudeEcho, Builders, StreamTable, VehicleView
 from fcu.mavlink.vocabulary import (
     FORCE_ARM_DISARM_MAGIC,
     GLOBAL_RELATIVE_ALT_FRAMES,
@@ -82,6 +85,10 @@ MISSION_STATES = {
     MissionProgress.PAUSED: mavlink.MISSION_STATE_PAUSED,
     MissionProgress.COMPLETE: mavlink.MISSION_STATE_COMPLETE,
 }
+
+
+def _norm(v) -> float:
+    return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
 
 
 class Command(NamedTuple):
@@ -129,6 +136,10 @@ class MavlinkEdge:
                                 self.statustext)
         self.logs = LogService(LogDirectory(log_dir), links.send, self.statustext, lambda: autopilot.supervisor.armed)
         self.stats = EdgeStats()
+        self._state = at_rest(tuple(autopilot.supervisor.home_m))  # the latest vehicle state (body frames)
+        self.offboard = OffboardInputs(autopilot, frame, self.system_id, self.statustext,
+                                       lambda: Here(self._state.position_m, self._state.attitude))
+        self._announced = (autopilot.supervisor.mode, autopilot.supervisor.selected_mode)
         self.last_gcs_heartbeat_s: float | None = None  # vehicle time of the last ground-station HEARTBEAT
         self._last_gcs_heartbeat_wall_s = 0.0
         self._wall_s = 0.0  # the wall time of the input being served
@@ -163,6 +174,7 @@ class MavlinkEdge:
             "LOG_REQUEST_DATA": self.logs.on_request_data,
             "LOG_REQUEST_END": self.logs.on_request_end,
             "LOG_ERASE": self.logs.on_erase,
+            **self.offboard.handlers(),
         }
         self._commands: dict[int, Callable[[Command, float], MavResult | None]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
@@ -219,12 +231,16 @@ class MavlinkEdge:
                       state_valid: bool, loop_load: float) -> None:
         """The tick's replies and events out, the mission's current item in step, telemetry when due."""
         self._now_s = now_s
+        self._state = state
         pending, self._pending = self._pending, []
         for (command, _), reply in zip(pending, result.replies):
             self._ack(command, MAV_RESULTS[reply.result])
             if reply.result is not CommandResult.ACCEPTED:
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, reply.reason)
-        mode_changed = False
+        sup = self.autopilot.supervisor
+        announced = (sup.mode, sup.selected_mode)
+        mode_changed = announced != self._announced  # also a mode selected while disarmed
+        self._announced = announced
         for event in result.events:
             self._on_event(event)
             mode_changed |= isinstance(event, ModeChanged)
@@ -272,12 +288,23 @@ class MavlinkEdge:
         ap = self.autopilot
         sup = ap.supervisor
         flying = sup.mode not in (Mode.DISARMED, Mode.IDLE)
+        if not flying:
+            reference = None
+        elif sup.mode in SELECTABLE_MODES:
+            reference = ap.loop.reference  # the shaper's sample (None while an attitude setpoint is flown)
+        else:
+            reference = ap.navigator.sample(now_s)
+        target = ap.loop.target if flying else None
+        attitude_target = None if target is None else AttitudeEcho(
+            target.attitude, target.body_rate_rad_s, ap.setpoints.tracked_thrust if sup.mode in SELECTABLE_MODES
+            else _norm(target.thrust_vector_n) / ap.vehicle.max_thrust_n)
         return VehicleView(
             time_s=now_s, state=state, state_valid=state_valid,
-            reference=ap.navigator.sample(now_s) if flying else None, mode=sup.mode, landed_state=landed_state(sup),
+            reference=reference, mode=sup.mode, landed_state=landed_state(sup),
             failsafe=sup.last_reason.startswith("Failsafe") and flying, home_m=tuple(sup.home_m),
             rotor_speed_rad_s=tuple(result.rotor_speed_rad_s), rotor_speed_max_rad_s=ap.vehicle.rotor_speed_max_rad_s,
-            **self._mission_fields(), loop_load=loop_load)
+            **self._mission_fields(), loop_load=loop_load, selected_mode=sup.selected_mode,
+            attitude_target=attitude_target)
 
     def _mission_fields(self) -> dict:
         """MISSION_CURRENT's content as of now (the protocol's current item, the navigator's progress)."""
@@ -286,7 +313,10 @@ class MavlinkEdge:
         return {"mission_seq": self.missions.current_seq, "mission_total": len(items), "mission_state": state}
 
     def _send_stream(self, build: str, view: VehicleView, wall_s: float) -> None:
-        self.links.send(getattr(self.build, build)(view))
+        message = getattr(self.build, build)(view)
+        if message is None:  # nothing to say now (a target on the ground)
+            return
+        self.links.send(message)
         if build == "heartbeat":
             self._last_heartbeat_wall_s = wall_s
 
@@ -304,7 +334,7 @@ class MavlinkEdge:
         elif message_id == MSG_ID_COMPONENT_METADATA:  # QGroundControl's first question: where the metadata is
             self.links.send(self.component_metadata.message(int(self._now_s * 1000)))
         else:
-            self.links.send(getattr(self.build, self.streams.specs[message_id].build)(self._view))
+            self._send_stream(self.streams.specs[message_id].build, self._view, self._wall_s)
         return True
 
     def reject_requests(self, reason: str) -> None:

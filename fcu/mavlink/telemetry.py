@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -19,13 +19,14 @@ from fcu.core.modes import LandedState, Mode
 from fcu.core.trajectory import TrajectorySample
 from fcu.firmware import UNKNOWN, FirmwareVersion
 from fcu.mavlink.mode_codec import MAV_LANDED_STATES, heartbeat_mode
+from fcu.mavlink.setpoint_decoding import attitude_target_ned, global_target_int
 from fcu.mavlink.vocabulary import pack_sw_version, px4_custom_version
 from quadrotor.geodesy import LocalFrame, heading_ned_from_yaw_enu_rad, ned_from_enu
 from quadrotor.rotation import quat_from_rotation, rotation_from_quat
 from quadrotor.state import VehicleState
-from quadrotor.vec import Mat3
+from quadrotor.vec import Mat3, Vec3
 
-# Capabilities we really have (AUTOPILOT_VERSION): no fence, no rally, no FTP, no offboard setpoints.
+# Capabilities we really have (AUTOPILOT_VERSION): no fence, no rally; offboard position and attitude targets.
 CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
     | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
@@ -34,7 +35,18 @@ CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE  # INT32 values travel bit for bit, as PX4's
     | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     | mavlink.MAV_PROTOCOL_CAPABILITY_FTP  # read-only: fcu.mavlink.ftp
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET  # fcu.mavlink.offboard
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
 )
+
+
+class AttitudeEcho(NamedTuple):
+    """The attitude the loop flies (ATTITUDE_TARGET): body FLU -> ENU, body rates FLU [rad/s], thrust 0..1."""
+
+    attitude: Mat3
+    body_rate_rad_s: Vec3
+    thrust: float
 
 
 @dataclass(frozen=True)
@@ -55,6 +67,8 @@ class VehicleView:
     mission_total: int
     mission_state: int  # MISSION_STATE
     loop_load: float  # share of the tick budget the loop used [0, 1]
+    selected_mode: Mode | None = None  # OFFBOARD or a stick mode selected while disarmed (HEARTBEAT shows it)
+    attitude_target: AttitudeEcho | None = None  # None on the ground
 
 
 # FLU body -> FRD body and ENU world -> NED world are both axis flips: R_ned_frd = T R_enu_flu B.
@@ -101,7 +115,7 @@ class Builders:
             status = mavlink.MAV_STATE_STANDBY
         else:
             status = mavlink.MAV_STATE_ACTIVE
-        base_mode, custom_mode = heartbeat_mode(v.mode)
+        base_mode, custom_mode = heartbeat_mode(v.mode, v.selected_mode)
         return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base_mode,
                                                  custom_mode, status, 3)
 
@@ -171,6 +185,21 @@ class Builders:
                                                                  *ned_from_enu(p), *ned_from_enu(vel),
                                                                  *ned_from_enu(acc), yaw, -rate)
 
+    def position_target_global_int(self, v: VehicleView) -> Any:
+        if v.reference is None:
+            return None
+        lat, lon, alt, t = global_target_int(v.reference, self.frame)
+        return mavlink.MAVLink_position_target_global_int_message(_ms(v), mavlink.MAV_FRAME_GLOBAL_INT, t.type_mask,
+                                                                  lat, lon, alt, *t.velocity_m_s,
+                                                                  *t.acceleration_m_s2, t.yaw_rad, t.yaw_rate_rad_s)
+
+    def attitude_target(self, v: VehicleView) -> Any:
+        if v.attitude_target is None:
+            return None
+        echo = v.attitude_target
+        q, rates, thrust = attitude_target_ned(echo.attitude, echo.body_rate_rad_s, echo.thrust)
+        return mavlink.MAVLink_attitude_target_message(_ms(v), 0, q, *rates, thrust)
+
     def servo_output_raw(self, v: VehicleView) -> Any:
         top = v.rotor_speed_max_rad_s
         pwm = [1000 + round(1000.0 * max(0.0, min(1.0, w / top))) for w in v.rotor_speed_rad_s]
@@ -208,6 +237,8 @@ STREAMS: tuple[StreamSpec, ...] = (
     StreamSpec(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0, "extended_sys_state"),
     StreamSpec(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 1.0, "mission_current"),
     StreamSpec(mavlink.MAVLINK_MSG_ID_POSITION_TARGET_LOCAL_NED, 10.0, "position_target_local_ned"),
+    StreamSpec(mavlink.MAVLINK_MSG_ID_POSITION_TARGET_GLOBAL_INT, 10.0, "position_target_global_int"),
+    StreamSpec(mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET, 10.0, "attitude_target"),
     StreamSpec(mavlink.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 10.0, "servo_output_raw"),
     StreamSpec(mavlink.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, 10.0, "actuator_output_status"),
 )

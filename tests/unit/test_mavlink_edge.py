@@ -76,13 +76,15 @@ def test_positions_go_out_in_ned_and_geodetic_around_the_origin():
 @pytest.mark.parametrize("mode", list(Mode))
 def test_heartbeats_carry_the_px4_mode_and_the_armed_flag(mode):
     class View:
-        failsafe, state_valid = False, True
+        failsafe, state_valid, selected_mode = False, True, None
 
     View.mode = mode
     hb = Builders(LocalFrame(DEFAULT_ORIGIN)).heartbeat(View)
     assert hb.type == mavlink.MAV_TYPE_QUADROTOR and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
     assert bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == (mode is not Mode.DISARMED)
-    assert Px4Mode.from_custom_mode(hb.custom_mode).main == Px4MainMode.AUTO
+    main = {Mode.OFFBOARD: Px4MainMode.OFFBOARD, Mode.POSCTL: Px4MainMode.POSCTL, Mode.ALTCTL: Px4MainMode.ALTCTL,
+            Mode.STABILIZED: Px4MainMode.STABILIZED}.get(mode, Px4MainMode.AUTO)
+    assert Px4Mode.from_custom_mode(hb.custom_mode).main == main
     expected = mavlink.MAV_STATE_STANDBY if mode in (Mode.DISARMED, Mode.IDLE) else mavlink.MAV_STATE_ACTIVE
     assert hb.system_status == expected
 
