@@ -12,6 +12,7 @@ import asyncio
 import math
 
 import pytest
+from mavlink_helpers import run_with_timeout
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.manual_control import ManualControlAsync
 from mavsdk.asyncio.plugins.offboard import (
@@ -23,7 +24,6 @@ from mavsdk.asyncio.plugins.offboard import (
     VelocityNedYaw,
 )
 from mavsdk.asyncio.plugins.telemetry import FlightMode
-from mavlink_helpers import run_with_timeout
 from test_mavlink_mavsdk import Drone, first
 
 pytestmark = [pytest.mark.timeout(150), pytest.mark.emulator(start="0,0,0", lockstep=True, speed=1.0)]
