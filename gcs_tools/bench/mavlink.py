@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from gcs_tools.bench import transfers
+from gcs_tools.bench import offboard, transfers
 from gcs_tools.client import PlanItem, VehicleLink, connect, mavlink
 from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame
@@ -50,9 +50,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-time", type=float, default=120.0, help="bound on the whole run, wall seconds")
     parser.add_argument("--controller", default="hybrid", help="the autopilot's controller (default hybrid)")
     parser.add_argument("--log-dir", type=Path, default=None, help="keep the processes' logs here")
-    sub = parser.add_subparsers(dest="bench", metavar="transfers", required=False)
+    sub = parser.add_subparsers(dest="bench", metavar="transfers|offboard", required=False)
     transfers.add_arguments(sub.add_parser("transfers", help="download speed of a log and a file (FTP), "
                                            "lockstep and real time"))
+    offboard.add_arguments(sub.add_parser("offboard", help="offboard tracking per controller, setpoint latency, "
+                                          "loop period error with a setpoint stream"))
 
 
 def _free_port(kind: int) -> int:
@@ -145,6 +147,8 @@ def _grid_mission(count: int) -> list[PlanItem]:
 def run(args: argparse.Namespace) -> int:
     if getattr(args, "bench", None) == "transfers":
         return transfers.run(args)
+    if getattr(args, "bench", None) == "offboard":
+        return offboard.run(args)
     started = time.monotonic()
     bench = _Bench(started + args.max_time)
     print(f"bench-mavlink: {platform.python_implementation()} {platform.python_version()}, "

@@ -14,7 +14,7 @@ from fcu.core.modes import Arm, CommandResult, Mode, SetMode
 from fcu.core.setpoints import AttitudeSetpoint, Rejected, TrajectorySetpoint
 from quadrotor.rotation import rotation_from_quat
 from quadrotor.vec import Vec3
-from tests.unit.test_autopilot import Flight
+from tests.unit.test_autopilot import RATES, Flight
 
 STREAM_PERIOD_S = 0.02  # 50 Hz, a MAVSDK script's
 
@@ -176,3 +176,20 @@ def test_stick_loss_returns_by_default():
     last = flight.t_s
     flight.run_until(lambda: flight.mode is not Mode.POSCTL, 2.0)
     assert flight.mode is Mode.RTL and flight.t_s - last <= 0.5 + 0.02
+
+
+@pytest.mark.parametrize("phase", range(5))  # the arrival at each attitude tick of a position period
+def test_a_setpoint_is_used_by_the_next_position_tick(phase):
+    # GIVEN hovering in offboard
+    flight = offboard_in_the_air(2.0)
+    for _ in range(phase):
+        flight.step()
+    # WHEN a velocity setpoint arrives (before this tick, as the edge hands it over)
+    arrived = flight.t_s
+    flight.autopilot.setpoints.set_offboard(TrajectorySetpoint(velocity_xy_m_s=(1.0, 0.0), position_z_m=2.0), arrived)
+    # THEN the position loop's reference answers it (its jerk) within one position period (10 ms)
+    while abs(flight.autopilot.loop.reference.jerk.x) < 1e-9:
+        flight.step()
+        assert flight.t_s - arrived < 0.02, "the setpoint was not used within a position period"
+    used = flight.t_s - RATES.attitude_dt_s  # the tick that sampled it
+    assert used - arrived <= 0.01 - RATES.attitude_dt_s + 1e-9
