@@ -554,8 +554,12 @@ def test_do_set_mode_is_reported_in_the_heartbeat(flight: EmulatorSession) -> No
     assert link.reposition(target.lat_deg, target.lon_deg, home_amsl_m(flight) + 4.0, relative_alt=False,
                            use_int=False) == MavResult.ACCEPTED
     wait_position_ned(link, (4.0, -6.0, -4.0), 0.5, timeout_s=15.0)
-    assert link.set_px4_mode(*PX4_POSCTL) == MavResult.ACCEPTED
-    wait_until(lambda: link.mode() in (PX4_POSCTL, PX4_LOITER), 2.0, "POSCTL (or hold) reported")
+    # POSCTL flies the sticks: without MANUAL_CONTROL it is refused, saying why, and the vehicle holds on
+    # (it is never accepted and flown as Hold)
+    mark = len(link.statustexts())
+    assert link.set_px4_mode(*PX4_POSCTL) == MavResult.TEMPORARILY_REJECTED
+    assert "no manual control" in link.wait_statustext("Switching to POSCTL", 2.0, after=mark).text
+    assert link.mode() == PX4_LOITER
     assert link.set_px4_mode(*PX4_LAND) == MavResult.ACCEPTED
     link.wait_mode(PX4_LAND, 2.0)
     link.wait_landed_state(MavLandedState.ON_GROUND, timeout_s=20.0)
