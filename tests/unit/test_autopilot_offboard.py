@@ -193,3 +193,34 @@ def test_a_setpoint_is_used_by_the_next_position_tick(phase):
         assert flight.t_s - arrived < 0.02, "the setpoint was not used within a position period"
     used = flight.t_s - RATES.attitude_dt_s  # the tick that sampled it
     assert used - arrived <= 0.01 - RATES.attitude_dt_s + 1e-9
+
+
+def in_stick_mode(mode: Mode) -> Flight:
+    flight = offboard_in_the_air(3.0)
+    flight.autopilot.setpoints.set_sticks(0, 0, 500, 0, flight.t_s)
+    assert flight.request(SetMode(mode)) is CommandResult.ACCEPTED and flight.mode is mode
+    return flight
+
+
+def test_altitude_mode_tilts_with_the_stick_and_holds_the_altitude():
+    flight = in_stick_mode(Mode.ALTCTL)
+    sp = flight.autopilot.setpoints
+    # WHEN the roll stick is a quarter right for 2 s (MPC_MAN_TILT_MAX 35 deg: about 9 deg), throttle centred
+    run(flight, 2.0, lambda f: sp.set_sticks(0, 250, 500, 0, f.t_s))
+    # THEN it tilts towards its right (south, heading east) and keeps its altitude
+    assert tilt_deg(flight) == pytest.approx(35.0 * 0.25, abs=1.5)
+    assert flight.sim.vehicle.velocity_m_s.y < -0.5 and flight.position.z == pytest.approx(3.0, abs=0.2)
+    # WHEN the throttle is pushed up THEN it climbs
+    run(flight, 1.5, lambda f: sp.set_sticks(0, 0, 1000, 0, f.t_s))
+    assert flight.sim.vehicle.velocity_m_s.z > 1.0
+
+
+def test_stabilized_flies_the_throttle_as_thrust():
+    flight = in_stick_mode(Mode.STABILIZED)
+    sp = flight.autopilot.setpoints
+    # centred throttle is MPC_THR_HOVER (0.5, this vehicle's hover): nearly level flight, no large climb or fall
+    run(flight, 2.0, lambda f: sp.set_sticks(0, 0, 500, 0, f.t_s))
+    assert tilt_deg(flight) < 1.0 and abs(flight.sim.vehicle.velocity_m_s.z) < 0.3
+    # throttle down: it descends
+    run(flight, 1.0, lambda f: sp.set_sticks(0, 0, 200, 0, f.t_s))
+    assert flight.sim.vehicle.velocity_m_s.z < -0.5
