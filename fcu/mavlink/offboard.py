@@ -5,7 +5,7 @@ SET_POSITION_TARGET_LOCAL_NED, SET_POSITION_TARGET_GLOBAL_INT, SET_ATTITUDE_TARG
 :class:`~fcu.core.setpoint_flight.SetpointFlight`, which keeps the latest good one, stamped with vehicle
 time. The edge's inbound switch has already dropped setpoints for another system or component (PX4
 takes its own ids or 0); MANUAL_CONTROL names its system in ``target`` and is dropped here unless it is
-ours, as PX4 does.
+ours or 0, as PX4 does.
 
 Bad input gets a clear answer and loses nothing: a setpoint that cannot be flown (non-finite field, a
 type_mask or frame PX4 would not fly) is counted and said in a STATUSTEXT, the last good setpoint stays;
@@ -99,7 +99,7 @@ class OffboardInputs:
         self.statustext(mavlink.MAV_SEVERITY_WARNING, f"Setpoint ignored: {reason}")
 
     def on_manual_control(self, m: Any, now_s: float) -> None:
-        if m.target != self.system_id:  # PX4 takes only its own id here, not 0
+        if m.target not in (0, self.system_id):  # PX4: its own id or 0 (mavlink_receiver "Check target")
             self.stats.foreign_sticks += 1
             return
         result = self.autopilot.setpoints.set_sticks(m.x, m.y, m.z, m.r, now_s)

@@ -76,14 +76,16 @@ def test_attitude_targets_and_sticks():
                                                body_roll_rate=0.0, body_pitch_rate=0.0, body_yaw_rate=0.0,
                                                thrust=0.5), 2.0)
     assert autopilot.setpoints.offboard.thrust_normalised == 0.5
-    # MANUAL_CONTROL: only ours (PX4 takes target == its id), NaN refused, the last good sticks kept
+    # MANUAL_CONTROL: ours or 0 (as PX4), not another's; NaN refused, the last good sticks kept
     service.on_manual_control(SimpleNamespace(target=1, x=500, y=0, z=500, r=0), 2.0)
     service.on_manual_control(SimpleNamespace(target=2, x=-500, y=0, z=500, r=0), 2.1)
     service.on_manual_control(SimpleNamespace(target=1, x=math.nan, y=0, z=500, r=0), 2.2)
     sp = autopilot.setpoints
     assert sp.sticks.pitch == 0.5 and sp.sticks_time_s == 2.0
     assert service.stats.foreign_sticks == 1 and service.stats.rejected == 1
-    assert sp.manual_control(2.0 + 0.49) and not sp.manual_control(2.0 + 0.5)  # COM_RC_LOSS_T 0.5 s
+    service.on_manual_control(SimpleNamespace(target=0, x=-250, y=0, z=500, r=0), 2.3)
+    assert sp.sticks.pitch == -0.25 and sp.sticks_time_s == 2.3
+    assert sp.manual_control(2.3 + 0.49) and not sp.manual_control(2.3 + 0.5)  # COM_RC_LOSS_T 0.5 s
 
 
 def test_a_trajectory_setpoint_given_in_process_is_the_same_value():
