@@ -894,7 +894,7 @@ def _link_loss(state: SupervisorState, cond: Conditions, now_s: float, s: Superv
         return replace(state, gcs_link_lost=False, last_reason="Ground-station link regained")
     state = replace(state, gcs_link_lost=True)
     action = s.link_loss_action
-    if state.mode not in _FLYING and state.mode is not Mode.LAND or action is LinkLossAction.CONTINUE:
+    if state.mode not in _FLYING and state.mode is not Mode.LAND or action is LinkLossAction.CONTINUE or cond.on_ground:
         return replace(state, last_reason="Ground-station link lost")
     reason = f"Failsafe: ground-station link lost, {action.value}"
     if action is LinkLossAction.HOLD:

@@ -553,3 +553,11 @@ def test_setpoint_modes_take_commands_as_hold_does(mode):
     # a reposition on the ground is refused
     on_ground = run(state, Conditions(on_ground=True, **SIGNALS), 2.0, GoTo((1.0, 2.0, 3.0)))
     assert on_ground.replies[0].result is CommandResult.DENIED
+
+
+def test_a_lost_link_in_offboard_on_the_ground_does_nothing():
+    settings = SupervisorSettings(link_loss_action=LinkLossAction.HOLD)
+    state = run(armed_idle(), Conditions(on_ground=True, offboard_signal=True), 0.5, SetMode(Mode.OFFBOARD),
+                s=settings).state
+    step = run(state, Conditions(on_ground=True, offboard_signal=True, gcs_link_lost=True), 1.0, s=settings)
+    assert step.state.mode is Mode.OFFBOARD and step.events == ()
