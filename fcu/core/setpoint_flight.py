@@ -72,7 +72,6 @@ class SetpointFlight:
         self._hold = ManualHold()
         self._tracker: AttitudeSetpointTracker | None = None
         self._target: AttitudeTarget | None = None
-        self.tracked_thrust = 0.0  # normalised collective of the attitude flown (ATTITUDE_TARGET's echo)
         self.apply_parameters(params)
 
     def apply_parameters(self, params) -> None:
@@ -150,7 +149,6 @@ class SetpointFlight:
         if mode is Mode.OFFBOARD and isinstance(self.offboard, AttitudeSetpoint):
             if due:
                 self._target = self._tracker.target(self.offboard, dt)
-                self.tracked_thrust = self.offboard.thrust_normalised
             return loop.tick_attitude(state, self._target)
         if mode is Mode.OFFBOARD:  # a trajectory setpoint (or none yet: the shaper stops and holds)
             return self._track(loop, state, now_s)
@@ -169,23 +167,13 @@ class SetpointFlight:
                 vertical = self.shaper.sample(now_s)
                 self._target = altitude_hold_target(loop.controller, state, vertical, out.setpoint.attitude,
                                                     out.setpoint.yaw_rate_rad_s, dt)
-                self.tracked_thrust = self._thrust_normalised(loop)
             else:  # STABILIZED
                 out = stabilized_mode(sticks, state, self._hold, dt, settings, landed=on_ground)
                 self._target = self._tracker.target(out.setpoint, dt)
-                self.tracked_thrust = out.setpoint.thrust_normalised
             self._hold = out.hold
         return loop.tick_attitude(state, self._target)
 
     def _track(self, loop: ControlLoop, state: VehicleState, now_s: float) -> RotorCommand:
         command = loop.tick(state, self.shaper, now_s)
         self._target = loop.target
-        self.tracked_thrust = self._thrust_normalised(loop)
         return command
-
-    def _thrust_normalised(self, loop: ControlLoop) -> float:
-        target = self._target if self._target is not None else loop.target
-        if target is None:
-            return 0.0
-        h = target.thrust_vector_n
-        return math.sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]) / loop.controller.vehicle.max_thrust_n

@@ -2,8 +2,8 @@
 
 SET_POSITION_TARGET_LOCAL_NED, SET_POSITION_TARGET_GLOBAL_INT, SET_ATTITUDE_TARGET (decoded by
 :mod:`fcu.mavlink.setpoint_decoding`) and MANUAL_CONTROL go to the autopilot's
-:class:`~fcu.core.setpoint_flight.SetpointFlight`, which keeps the latest good one, stamped with vehicle
-time. The edge's inbound switch has already dropped setpoints for another system or component (PX4
+:class:`~fcu.core.setpoint_flight.SetpointFlight` (through :meth:`Autopilot.offboard_setpoint` and
+:meth:`Autopilot.manual_control`), which keeps the latest good one, stamped with vehicle time. The edge's inbound switch has already dropped setpoints for another system or component (PX4
 takes its own ids or 0); MANUAL_CONTROL names its system in ``target`` and is dropped here unless it is
 ours or 0, as PX4 does.
 
@@ -69,7 +69,7 @@ class OffboardInputs:
         self._take("SET_POSITION_TARGET_LOCAL_NED", decoded, now_s)
 
     def on_global_int(self, m: Any, now_s: float) -> None:
-        home_amsl = self.frame.geodetic_from_enu(tuple(self.autopilot.supervisor.home_m)).alt_amsl_m
+        home_amsl = self.frame.geodetic_from_enu(tuple(self.autopilot.status.home_m)).alt_amsl_m
         decoded = sd.decode_global_int(m.type_mask, m.coordinate_frame, m.lat_int, m.lon_int, m.alt,
                                        (m.vx, m.vy, m.vz), (m.afx, m.afy, m.afz), m.yaw, m.yaw_rate, self.frame,
                                        home_amsl)
@@ -84,7 +84,7 @@ class OffboardInputs:
         if isinstance(decoded, Rejected):
             self._reject(decoded.reason)
             return
-        result = self.autopilot.setpoints.set_offboard(decoded, now_s)
+        result = self.autopilot.offboard_setpoint(decoded, now_s)
         if isinstance(result, Rejected):
             self._reject(f"{name}: {result.reason}")
             return
@@ -102,7 +102,7 @@ class OffboardInputs:
         if m.target not in (0, self.system_id):  # PX4: its own id or 0 (mavlink_receiver "Check target")
             self.stats.foreign_sticks += 1
             return
-        result = self.autopilot.setpoints.set_sticks(m.x, m.y, m.z, m.r, now_s)
+        result = self.autopilot.manual_control(m.x, m.y, m.z, m.r, now_s)
         if isinstance(result, Accepted):
             self.stats.sticks += 1
             if result.clamped:

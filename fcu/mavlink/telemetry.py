@@ -1,6 +1,7 @@
 """Outbound telemetry: what the vehicle looks like to a ground station, one builder per message.
 
-The node fills a :class:`VehicleView` (ENU/FLU, SI, as the core knows it); the builders here are
+The edge wraps the autopilot's telemetry snapshot (:class:`fcu.core.tick.Telemetry`, ENU/FLU, SI,
+as the core knows it) in a :class:`VehicleView`; the builders here are
 the only place that turns it into MAVLink's NED/FRD frames, degrees x 1e7, millimetres and
 centidegrees. :class:`StreamTable` keeps each stream's interval on vehicle time (changed by
 MAV_CMD_SET_MESSAGE_INTERVAL) and, so a lockstep run far faster than real time does not flood a
@@ -16,6 +17,7 @@ from typing import Any, NamedTuple
 from pymavlink.dialects.v20 import common as mavlink
 
 from fcu.core.modes import LandedState, Mode
+from fcu.core.tick import Telemetry
 from fcu.core.trajectory import TrajectorySample
 from fcu.firmware import UNKNOWN, FirmwareVersion
 from fcu.mavlink.mode_codec import MAV_LANDED_STATES, heartbeat_mode
@@ -24,7 +26,7 @@ from fcu.mavlink.vocabulary import pack_sw_version, px4_custom_version
 from quadrotor.geodesy import LocalFrame, heading_ned_from_yaw_enu_rad, ned_from_enu
 from quadrotor.rotation import quat_from_rotation, rotation_from_quat
 from quadrotor.state import VehicleState
-from quadrotor.vec import Mat3, Vec3
+from quadrotor.vec import Mat3
 
 # Capabilities we really have (AUTOPILOT_VERSION): no fence, no rally; offboard position and attitude targets.
 CAPABILITIES = (
@@ -41,34 +43,55 @@ CAPABILITIES = (
 )
 
 
-class AttitudeEcho(NamedTuple):
-    """The attitude the loop flies (ATTITUDE_TARGET): body FLU -> ENU, body rates FLU [rad/s], thrust 0..1."""
+class VehicleView(NamedTuple):
+    """One instant of the vehicle for telemetry: the autopilot's snapshot of a tick (ENU/FLU, SI), and what
+    only the edge knows (the mission protocol's items, the node's loop load)."""
 
-    attitude: Mat3
-    body_rate_rad_s: Vec3
-    thrust: float
-
-
-@dataclass(frozen=True)
-class VehicleView:
-    """One instant of the vehicle for telemetry. ENU [m], [m/s]; attitude body FLU -> world ENU."""
-
-    time_s: float  # vehicle time since the vehicle started
-    state: VehicleState
-    state_valid: bool
-    reference: TrajectorySample | None  # what the loop tracks now (None on the ground)
-    mode: Mode
-    landed_state: LandedState
-    failsafe: bool  # a failsafe is acting (system status CRITICAL)
-    home_m: tuple[float, float, float]
-    rotor_speed_rad_s: tuple[float, float, float, float]
-    rotor_speed_max_rad_s: float
-    mission_seq: int
+    telemetry: Telemetry
+    reference: TrajectorySample | None  # the reference at the view's time (POSITION_TARGET; None on the ground)
+    mission_seq: int  # MISSION_CURRENT: the protocol's current item, its item count and MISSION_STATE
     mission_total: int
-    mission_state: int  # MISSION_STATE
+    mission_state: int
     loop_load: float  # share of the tick budget the loop used [0, 1]
-    selected_mode: Mode | None = None  # OFFBOARD or a stick mode selected while disarmed (HEARTBEAT shows it)
-    attitude_target: AttitudeEcho | None = None  # None on the ground
+    rotor_speed_max_rad_s: float
+    max_thrust_n: float = math.nan  # the vehicle's maximum collective thrust (ATTITUDE_TARGET's thrust 0..1)
+
+    # The snapshot's fields the builders read, by their own names.
+    @property
+    def time_s(self) -> float:  # vehicle time since the vehicle started
+        return self.telemetry.time_s
+
+    @property
+    def state(self) -> VehicleState:
+        return self.telemetry.state
+
+    @property
+    def state_valid(self) -> bool:
+        return self.telemetry.state_valid
+
+    @property
+    def rotor_speed_rad_s(self) -> tuple[float, float, float, float]:
+        return self.telemetry.rotor_speed_rad_s
+
+    @property
+    def mode(self) -> Mode:
+        return self.telemetry.status.mode
+
+    @property
+    def landed_state(self) -> LandedState:
+        return self.telemetry.status.landed_state
+
+    @property
+    def failsafe(self) -> bool:
+        return self.telemetry.status.failsafe
+
+    @property
+    def home_m(self) -> tuple[float, float, float]:
+        return self.telemetry.status.home_m
+
+    @property
+    def selected_mode(self) -> Mode | None:
+        return self.telemetry.status.selected_mode
 
 
 # FLU body -> FRD body and ENU world -> NED world are both axis flips: R_ned_frd = T R_enu_flu B.
@@ -186,7 +209,7 @@ class Builders:
                                                                  *ned_from_enu(acc), yaw, -rate)
 
     def position_target_global_int(self, v: VehicleView) -> Any:
-        if v.reference is None:
+        if v.reference is None:  # nothing tracked on the ground (nor while an attitude setpoint is flown)
             return None
         lat, lon, alt, t = global_target_int(v.reference, self.frame)
         return mavlink.MAVLink_position_target_global_int_message(_ms(v), mavlink.MAV_FRAME_GLOBAL_INT, t.type_mask,
@@ -194,10 +217,12 @@ class Builders:
                                                                   *t.acceleration_m_s2, t.yaw_rad, t.yaw_rate_rad_s)
 
     def attitude_target(self, v: VehicleView) -> Any:
-        if v.attitude_target is None:
+        target = v.telemetry.attitude_target
+        if target is None:
             return None
-        echo = v.attitude_target
-        q, rates, thrust = attitude_target_ned(echo.attitude, echo.body_rate_rad_s, echo.thrust)
+        h = target.thrust_vector_n
+        thrust = math.sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2]) / v.max_thrust_n
+        q, rates, thrust = attitude_target_ned(target.attitude, target.body_rate_rad_s, thrust)
         return mavlink.MAVLink_attitude_target_message(_ms(v), 0, q, *rates, thrust)
 
     def servo_output_raw(self, v: VehicleView) -> Any:

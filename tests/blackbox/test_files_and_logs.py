@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
-from mavlink_helpers import EmulatorSession, run_with_timeout, running_emulator
+from mavlink_helpers import link_to, run_with_timeout
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.component_metadata import ComponentMetadataAsync, MetadataType
 from mavsdk.asyncio.plugins.ftp import FtpAsync, FtpError, FtpResult
@@ -30,6 +30,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from fcu.mavlink.component_metadata import MSG_ID_COMPONENT_METADATA, ComponentMetadataMessage
 from fcu.mavlink.ftp import crc32_mavlink
 from gcs_tools.client import MavResult, VehicleLink, connect
+from gcs_tools.sitl.pytest_plugin import EmulatedVehicle
 
 pytestmark = pytest.mark.timeout(120)
 BOUND_S = 45.0
@@ -51,20 +52,27 @@ def plant_logs(state: Path) -> Path:
     return log_dir
 
 
+def started_with_logs(vehicle: EmulatedVehicle, logs: bool = True) -> EmulatedVehicle:
+    """Start an emulator made with ``launch=False``, the two logs planted first; ready when it has a home."""
+    if logs:
+        plant_logs(vehicle.state_dir)
+    vehicle.process.start()
+    vehicle.process.wait_ready(20.0)
+    with link_to(vehicle) as link:
+        link.wait_for("HOME_POSITION", timeout_s=10.0, include_latest=True)
+    return vehicle
+
+
 @pytest.fixture(scope="module")
-def served(tmp_path_factory) -> EmulatorSession:
-    directory = tmp_path_factory.mktemp("files")
-    plant_logs(directory / "state" / "0")
-    with running_emulator(directory, start="0,0,0") as session:
-        session.link.wait_for("HOME_POSITION", timeout_s=10.0, include_latest=True)
-        session.link.close()  # MAVSDK on the API port; pymavlink tests use the ground-station port
-        yield session
+def served(module_emulator_factory) -> EmulatedVehicle:
+    """MAVSDK on the API port; the pymavlink tests on the ground-station port (gcs_link)."""
+    return started_with_logs(module_emulator_factory(start="0,0,0", gcs_link=True, launch=False))
 
 
-def with_mavsdk(session: EmulatorSession, body, bound_s: float = BOUND_S):
+def with_mavsdk(session: EmulatedVehicle, body, bound_s: float = BOUND_S):
     async def main():
         async with Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION)) as m:
-            await m.add_any_connection(session.emulator.mavsdk_url())
+            await m.add_any_connection(session.mavsdk_url)
             system = await m.first_autopilot(timeout_s=10.0)
             assert system is not None, "MAVSDK found no autopilot"
             return await body(system)
@@ -72,11 +80,11 @@ def with_mavsdk(session: EmulatorSession, body, bound_s: float = BOUND_S):
     return run_with_timeout(main, bound_s)
 
 
-def gcs_link(session: EmulatorSession) -> VehicleLink:
+def gcs_link(session: EmulatedVehicle) -> VehicleLink:
     return connect(session.gcs_url, system_id=session.system_id, timeout_s=10.0, heartbeat_period_s=0.25)
 
 
-def mavftp_client(session: EmulatorSession):
+def mavftp_client(session: EmulatedVehicle):
     """pymavlink's mavftp on the ground-station port (as MAVProxy's ftp module uses it)."""
     conn = mavutil.mavlink_connection(session.gcs_url, source_system=246, source_component=190, dialect="common")
     conn.wait_heartbeat(timeout=10)
@@ -130,7 +138,7 @@ def test_mavsdk_compares_files_by_the_autopilots_crc32(served, tmp_path):
 def test_mavsdk_writes_are_refused_file_protected_and_change_nothing(served, tmp_path):
     upload = tmp_path / "new.txt"
     upload.write_text("must not arrive")
-    before = sorted(p.relative_to(served.directory) for p in (served.directory / "state").rglob("*"))
+    before = sorted(p.relative_to(served.state_dir) for p in served.state_dir.rglob("*"))
 
     async def body(system):
         ftp = FtpAsync(system)
@@ -154,7 +162,7 @@ def test_mavsdk_writes_are_refused_file_protected_and_change_nothing(served, tmp
 
     results = with_mavsdk(served, body)
     assert all(r == FtpResult.FILE_PROTECTED for r in results.values()), results
-    after = sorted(p.relative_to(served.directory) for p in (served.directory / "state").rglob("*"))
+    after = sorted(p.relative_to(served.state_dir) for p in served.state_dir.rglob("*"))
     assert [p for p in after if "log" in p.parts] == [p for p in before if "log" in p.parts]
 
 
@@ -252,27 +260,27 @@ def test_mavftp_lists_reads_and_checks_the_crc(served):
         conn.close()
 
 
-def test_mavftp_paths_out_of_the_root_are_refused_and_said(served):
+def test_mavftp_paths_out_of_the_root_are_refused_and_said(served, tmp_path):
     # the STATUSTEXT is heard on the API port (mavftp has the ground-station port)
-    with connect(served.emulator.mavlink_url(), system_id=served.system_id, timeout_s=10.0) as link:
+    with link_to(served) as link:
         texts_from = len(link.statustexts())
         conn, ftp = mavftp_client(served)
         try:
             ret = ftp.cmd_list(["/log/../../"])
             assert (ret.error_code, ret.system_error) == (mavftp.FtpError.FailErrno, 13)  # EACCES
-            ftp.cmd_get(["/../signing.key", str(served.directory / "stolen")])
+            ftp.cmd_get(["/../signing.key", str(tmp_path / "stolen")])
             ret = ftp.process_ftp_reply("OpenFileRO")
-            assert ret.error_code == mavftp.FtpError.FailErrno and not (served.directory / "stolen").exists()
+            assert ret.error_code == mavftp.FtpError.FailErrno and not (tmp_path / "stolen").exists()
             assert ftp.cmd_rm(["/params.json"]).error_code == mavftp.FtpError.FileProtected
         finally:
             conn.close()
         link.wait_statustext("FTP: refused '/log/../../'", timeout_s=3.0, after=texts_from)
 
 
-def test_mavproxys_first_question_param_pck_is_file_not_found_as_on_px4(served):
+def test_mavproxys_first_question_param_pck_is_file_not_found_as_on_px4(served, tmp_path):
     conn, ftp = mavftp_client(served)
     try:
-        ftp.cmd_getparams([str(served.directory / "params.parm")])
+        ftp.cmd_getparams([str(tmp_path / "params.parm")])
         ret = ftp.process_ftp_reply("getparams")
         assert ret.error_code == mavftp.FtpError.FileNotFound  # MAVProxy then falls back to PARAM_REQUEST_LIST
     finally:
@@ -301,14 +309,14 @@ def test_log_requests_out_of_range_are_said_and_the_end_of_a_log_is_a_zero_count
     assert (last.ofs, last.count, bytes(last.data[:last.count])) == (12_330, 15, EARLIER_LOG[12_330:])
 
 
-def test_no_logs_is_one_entry_with_num_logs_0_and_erase_is_refused_while_armed(tmp_path):
-    with running_emulator(tmp_path, start="0,0,0") as session:
-        link = session.link
+def test_no_logs_is_one_entry_with_num_logs_0_and_erase_is_refused_while_armed(emulator_factory):
+    session = started_with_logs(emulator_factory(start="0,0,0", launch=False), logs=False)
+    with link_to(session) as link:
         with link.subscribe("LOG_ENTRY") as entries:
             link.send(mavlink.MAVLink_log_request_list_message(session.system_id, 1, 0, 0xFFFF))
             none = entries.get(3.0, "LOG_ENTRY")
         assert (none.id, none.num_logs, none.size) == (0, 0, 0)
-        log_dir = plant_logs(tmp_path / "state" / "0")
+        log_dir = plant_logs(session.state_dir)
         link.wait_for("HOME_POSITION", timeout_s=10.0, include_latest=True)
         assert link.arm() == MavResult.ACCEPTED and link.takeoff() == MavResult.ACCEPTED
         link.wait_for("LOCAL_POSITION_NED", lambda m: m.z < -1.0, 20.0, what="in the air")
@@ -369,33 +377,34 @@ class RawClient:
         self.sock.close()
 
 
-def test_a_1_mb_log_download_in_real_time_goes_out_over_many_ticks_and_telemetry_keeps_its_rate(tmp_path):
+def test_a_1_mb_log_download_in_real_time_goes_out_over_many_ticks_and_telemetry_keeps_its_rate(emulator_factory):
     big = os.urandom(1_000_000)
-    log_dir = tmp_path / "state" / "0" / "log"
+    session = emulator_factory(lockstep=False, start="0,0,0", launch=False)
+    log_dir = session.state_dir / "log"
     log_dir.mkdir(parents=True)
     (log_dir / "big.ulg").write_bytes(big)
-    with running_emulator(tmp_path, lockstep=False, start="0,0,0") as session:
-        session.link.close()
-        client = RawClient(session.emulator.api_port(0))
-        try:
-            client.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, 8, 0, 0, 4, 3))
-            client.send(mavlink.MAVLink_log_request_list_message(session.system_id, 1, 0, 0xFFFF))
-            received: dict[int, bytes] = {}
-            attitudes, heartbeats = 0, []
-            started = time.monotonic()
-            client.send(mavlink.MAVLink_log_request_data_message(session.system_id, 1, 0, 0, 0xFFFFFFFF))
-            while len(received) * 90 < len(big) and time.monotonic() - started < 30.0:
-                for m in client.messages():
-                    kind = m.get_type()
-                    if kind == "LOG_DATA":
-                        received[m.ofs] = bytes(m.data[:m.count])
-                    elif kind == "ATTITUDE":
-                        attitudes += 1
-                    elif kind == "HEARTBEAT":
-                        heartbeats.append(time.monotonic())
-            seconds = time.monotonic() - started
-        finally:
-            client.close()
+    session.process.start()
+    session.process.wait_ready(20.0)
+    client = RawClient(int(session.mavlink_url.rsplit(":", 1)[1]))
+    try:
+        client.send(mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_GCS, 8, 0, 0, 4, 3))
+        client.send(mavlink.MAVLink_log_request_list_message(session.system_id, 1, 0, 0xFFFF))
+        received: dict[int, bytes] = {}
+        attitudes, heartbeats = 0, []
+        started = time.monotonic()
+        client.send(mavlink.MAVLink_log_request_data_message(session.system_id, 1, 0, 0, 0xFFFFFFFF))
+        while len(received) * 90 < len(big) and time.monotonic() - started < 30.0:
+            for m in client.messages():
+                kind = m.get_type()
+                if kind == "LOG_DATA":
+                    received[m.ofs] = bytes(m.data[:m.count])
+                elif kind == "ATTITUDE":
+                    attitudes += 1
+                elif kind == "HEARTBEAT":
+                    heartbeats.append(time.monotonic())
+        seconds = time.monotonic() - started
+    finally:
+        client.close()
     assert b"".join(received[ofs] for ofs in sorted(received)) == big
     gaps = [b - a for a, b in zip([started, *heartbeats], heartbeats)]
     print(f"1 MB log in real time: {seconds:.2f} s ({len(big) / seconds / 1e3:.0f} kB/s), "

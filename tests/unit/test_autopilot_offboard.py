@@ -10,7 +10,7 @@ import math
 
 import pytest
 
-from fcu.core.modes import Arm, CommandResult, Mode, SetMode
+from fcu.core.modes import Arm, CommandResult, LandedState, Mode, SetMode
 from fcu.core.setpoints import AttitudeSetpoint, Rejected, TrajectorySetpoint
 from quadrotor.rotation import rotation_from_quat
 from quadrotor.vec import Vec3
@@ -29,7 +29,7 @@ def stream(flight: Flight, setpoint, duration_s: float, each=None) -> None:
     while flight.t_s < end:
         if flight.t_s >= next_s - 1e-9:
             sp = setpoint(flight.t_s) if callable(setpoint) else setpoint
-            assert not isinstance(flight.autopilot.setpoints.set_offboard(sp, flight.t_s), Rejected)
+            assert not isinstance(flight.autopilot.offboard_setpoint(sp, flight.t_s), Rejected)
             next_s += STREAM_PERIOD_S
         flight.step()
         if each is not None:
@@ -51,7 +51,7 @@ def hover_at(z: float) -> TrajectorySetpoint:
 def offboard_in_the_air(z: float = 2.0, **params) -> Flight:
     """Armed in OFFBOARD on the ground, taken off by a position setpoint and hovering at ``z``."""
     flight = Flight(**params)
-    flight.autopilot.setpoints.set_offboard(hover_at(z), 0.0)
+    flight.autopilot.offboard_setpoint(hover_at(z), 0.0)
     assert flight.request(SetMode(Mode.OFFBOARD)) is CommandResult.ACCEPTED
     assert flight.mode is Mode.DISARMED
     assert flight.request(Arm()) is CommandResult.ACCEPTED and flight.mode is Mode.OFFBOARD
@@ -61,7 +61,7 @@ def offboard_in_the_air(z: float = 2.0, **params) -> Flight:
 
 def test_arming_in_offboard_takes_off_by_setpoint_and_holds_it():
     flight = offboard_in_the_air(2.0)
-    assert flight.mode is Mode.OFFBOARD and not flight.autopilot.on_ground
+    assert flight.mode is Mode.OFFBOARD and flight.autopilot.status.landed_state is LandedState.IN_AIR
     assert flight.position.z == pytest.approx(2.0, abs=0.05)
     assert math.hypot(flight.position.x, flight.position.y) < 0.05
 
@@ -118,7 +118,7 @@ def test_lost_setpoints_hold_within_com_of_loss_t_and_one_position_tick():
 def test_the_tilt_limit_holds_in_offboard(controller):
     # GIVEN MPC_TILTMAX_AIR 20 deg, MPC_ACC_HOR 5 m/s^2 (the reference alone would tilt 27 deg)
     flight = Flight(MPC_TILTMAX_AIR=20.0, MPC_ACC_HOR=5.0, FCU_CONTROLLER=controller)
-    flight.autopilot.setpoints.set_offboard(hover_at(3.0), 0.0)
+    flight.autopilot.offboard_setpoint(hover_at(3.0), 0.0)
     flight.request(SetMode(Mode.OFFBOARD))
     flight.request(Arm())
     stream(flight, hover_at(3.0), 5.0)
@@ -126,7 +126,7 @@ def test_the_tilt_limit_holds_in_offboard(controller):
 
     def watch(f):
         vehicle[0] = max(vehicle[0], tilt_deg(f))
-        desired[0] = max(desired[0], math.degrees(math.acos(f.autopilot.loop.target.attitude.m33)))
+        desired[0] = max(desired[0], math.degrees(math.acos(f.telemetry.attitude_target.attitude.m33)))
 
     # WHEN a position 20 m away is asked for
     stream(flight, TrajectorySetpoint.from_vectors(position_m=Vec3(20.0, 0.0, 3.0), yaw_rad=0.0), 6.0, watch)
@@ -135,28 +135,43 @@ def test_the_tilt_limit_holds_in_offboard(controller):
     assert vehicle[0] < 20.0 + 3.0
 
 
+def desired_tilt_deg(flight: Flight) -> float:
+    return math.degrees(math.acos(flight.telemetry.attitude_target.attitude.m33))
+
+
 def test_a_controller_change_keeps_the_tilt_limit():
-    flight = Flight(FCU_CONTROLLER=3)
-    assert flight.autopilot.params.set("FCU_CONTROLLER", 0, on_ground=True).accepted
-    assert flight.autopilot.params.set("MPC_TILTMAX_AIR", 30.0, on_ground=True).accepted
+    # GIVEN the hybrid controller, then PID and MPC_TILTMAX_AIR 25 set on the ground (a rebuilt controller)
+    flight = Flight(FCU_CONTROLLER=3, MPC_ACC_HOR=5.0)
+    for name, value in (("FCU_CONTROLLER", 0), ("MPC_TILTMAX_AIR", 25.0)):
+        assert flight.autopilot.params.set(name, value, on_ground=True).accepted
     flight.autopilot.apply_parameters()
-    controller = flight.autopilot.loop.controller
-    assert controller.name == "pid" and controller.tilt_limit.max_tilt_rad == pytest.approx(math.radians(30.0))
-    # and a new MPC_TILTMAX_AIR reaches the same controller in flight
-    assert flight.autopilot.params.set("MPC_TILTMAX_AIR", 40.0, on_ground=False).accepted
+    assert flight.autopilot.status.controller == "pid"
+    flight.autopilot.offboard_setpoint(hover_at(3.0), 0.0)
+    flight.request(SetMode(Mode.OFFBOARD))
+    flight.request(Arm())
+    stream(flight, hover_at(3.0), 5.0)
+    # WHEN a far point is asked for THEN the desired tilt stops at the limit
+    most = [0.0]
+    far = TrajectorySetpoint.from_vectors(position_m=Vec3(20.0, 0.0, 3.0), yaw_rad=0.0)
+    stream(flight, far, 3.0, lambda f: most.__setitem__(0, max(most[0], desired_tilt_deg(f))))
+    assert most[0] == pytest.approx(25.0, abs=1e-6)
+    # WHEN MPC_TILTMAX_AIR changes in flight THEN the same controller takes it
+    assert flight.autopilot.params.set("MPC_TILTMAX_AIR", 20.0, on_ground=False).accepted
     flight.autopilot.apply_parameters()
-    assert flight.autopilot.loop.controller is controller
-    assert controller.tilt_limit.max_tilt_rad == pytest.approx(math.radians(40.0))
+    most[0] = 0.0
+    back = TrajectorySetpoint.from_vectors(position_m=Vec3(0.0, 0.0, 3.0), yaw_rad=0.0)
+    stream(flight, back, 3.0, lambda f: most.__setitem__(0, max(most[0], desired_tilt_deg(f))))
+    assert most[0] == pytest.approx(20.0, abs=1e-6)
 
 
 def test_position_mode_moves_with_the_stick_and_holds_when_centred():
     flight = offboard_in_the_air(2.0)
-    sp = flight.autopilot.setpoints
-    sp.set_sticks(0, 0, 500, 0, flight.t_s)
+    sp = flight.autopilot
+    sp.manual_control(0, 0, 500, 0, flight.t_s)
     assert flight.request(SetMode(Mode.POSCTL)) is CommandResult.ACCEPTED and flight.mode is Mode.POSCTL
 
     def sticks(x, z=500):
-        return lambda f: sp.set_sticks(x, 0, z, 0, f.t_s)
+        return lambda f: sp.manual_control(x, 0, z, 0, f.t_s)
 
     # WHEN the pitch stick is half forward for 3 s (heading east) THEN it flies east
     x0 = flight.position.x
@@ -171,7 +186,7 @@ def test_position_mode_moves_with_the_stick_and_holds_when_centred():
 
 def test_stick_loss_returns_by_default():
     flight = offboard_in_the_air(2.0)
-    flight.autopilot.setpoints.set_sticks(0, 0, 500, 0, flight.t_s)
+    flight.autopilot.manual_control(0, 0, 500, 0, flight.t_s)
     flight.request(SetMode(Mode.POSCTL))
     last = flight.t_s
     flight.run_until(lambda: flight.mode is not Mode.POSCTL, 2.0)
@@ -186,9 +201,9 @@ def test_a_setpoint_is_used_by_the_next_position_tick(phase):
         flight.step()
     # WHEN a velocity setpoint arrives (before this tick, as the edge hands it over)
     arrived = flight.t_s
-    flight.autopilot.setpoints.set_offboard(TrajectorySetpoint(velocity_xy_m_s=(1.0, 0.0), position_z_m=2.0), arrived)
+    flight.autopilot.offboard_setpoint(TrajectorySetpoint(velocity_xy_m_s=(1.0, 0.0), position_z_m=2.0), arrived)
     # THEN the position loop's reference answers it (its jerk) within one position period (10 ms)
-    while abs(flight.autopilot.loop.reference.jerk.x) < 1e-9:
+    while abs(flight.telemetry.reference.jerk.x) < 1e-9:
         flight.step()
         assert flight.t_s - arrived < 0.02, "the setpoint was not used within a position period"
     used = flight.t_s - RATES.attitude_dt_s  # the tick that sampled it
@@ -197,30 +212,30 @@ def test_a_setpoint_is_used_by_the_next_position_tick(phase):
 
 def in_stick_mode(mode: Mode) -> Flight:
     flight = offboard_in_the_air(3.0)
-    flight.autopilot.setpoints.set_sticks(0, 0, 500, 0, flight.t_s)
+    flight.autopilot.manual_control(0, 0, 500, 0, flight.t_s)
     assert flight.request(SetMode(mode)) is CommandResult.ACCEPTED and flight.mode is mode
     return flight
 
 
 def test_altitude_mode_tilts_with_the_stick_and_holds_the_altitude():
     flight = in_stick_mode(Mode.ALTCTL)
-    sp = flight.autopilot.setpoints
+    sp = flight.autopilot
     # WHEN the roll stick is a quarter right for 2 s (MPC_MAN_TILT_MAX 35 deg: about 9 deg), throttle centred
-    run(flight, 2.0, lambda f: sp.set_sticks(0, 250, 500, 0, f.t_s))
+    run(flight, 2.0, lambda f: sp.manual_control(0, 250, 500, 0, f.t_s))
     # THEN it tilts towards its right (south, heading east) and keeps its altitude
     assert tilt_deg(flight) == pytest.approx(35.0 * 0.25, abs=1.5)
     assert flight.sim.vehicle.velocity_m_s.y < -0.5 and flight.position.z == pytest.approx(3.0, abs=0.2)
     # WHEN the throttle is pushed up THEN it climbs
-    run(flight, 1.5, lambda f: sp.set_sticks(0, 0, 1000, 0, f.t_s))
+    run(flight, 1.5, lambda f: sp.manual_control(0, 0, 1000, 0, f.t_s))
     assert flight.sim.vehicle.velocity_m_s.z > 1.0
 
 
 def test_stabilized_flies_the_throttle_as_thrust():
     flight = in_stick_mode(Mode.STABILIZED)
-    sp = flight.autopilot.setpoints
+    sp = flight.autopilot
     # centred throttle is MPC_THR_HOVER (0.5, this vehicle's hover): nearly level flight, no large climb or fall
-    run(flight, 2.0, lambda f: sp.set_sticks(0, 0, 500, 0, f.t_s))
+    run(flight, 2.0, lambda f: sp.manual_control(0, 0, 500, 0, f.t_s))
     assert tilt_deg(flight) < 1.0 and abs(flight.sim.vehicle.velocity_m_s.z) < 0.3
     # throttle down: it descends
-    run(flight, 1.0, lambda f: sp.set_sticks(0, 0, 200, 0, f.t_s))
+    run(flight, 1.0, lambda f: sp.manual_control(0, 0, 200, 0, f.t_s))
     assert flight.sim.vehicle.velocity_m_s.z < -0.5

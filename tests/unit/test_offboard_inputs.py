@@ -9,22 +9,35 @@ from __future__ import annotations
 import math
 from types import SimpleNamespace
 
-from fcu.core.autopilot import Autopilot
 from fcu.core.parameters import ParameterTable
+from fcu.core.setpoint_flight import SetpointFlight
 from fcu.core.setpoints import TrajectorySetpoint
 from fcu.mavlink import setpoint_decoding as sd
 from fcu.mavlink.offboard import OffboardInputs
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame
-from quadrotor.params import load_vehicle
 from quadrotor.rotation import Quat
 from quadrotor.vec import Vec3
 
 POSITION_ONLY = sd.VELOCITY_IGNORE | sd.ACCELERATION_IGNORE | sd.YAW_RATE
 
 
+class Core:
+    """The autopilot's two input methods over the core's SetpointFlight (what Autopilot does), to read back."""
+
+    def __init__(self) -> None:
+        self.setpoints = SetpointFlight(ParameterTable.with_gains())
+        self.status = SimpleNamespace(home_m=(0.0, 0.0, 0.0))
+
+    def offboard_setpoint(self, setpoint, now_s):
+        return self.setpoints.set_offboard(setpoint, now_s)
+
+    def manual_control(self, x, y, z, r, now_s):
+        return self.setpoints.set_sticks(x, y, z, r, now_s)
+
+
 def inputs():
     texts: list[str] = []
-    autopilot = Autopilot(load_vehicle(), ParameterTable.with_gains())
+    autopilot = Core()
     here = sd.Here(Vec3(0.0, 0.0, 0.0), Quat(1.0, 0.0, 0.0, 0.0))
     service = OffboardInputs(autopilot, LocalFrame(DEFAULT_ORIGIN), 1, lambda sev, text: texts.append(text),
                              lambda: here)
