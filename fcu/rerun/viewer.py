@@ -15,11 +15,22 @@ import sys
 import time
 from pathlib import Path
 
+from bus.process import die_with_parent
 from fcu.rerun.spec import grpc_url, viewer_page_url
 
 
 def rerun_cli() -> str:
-    """The ``rerun`` CLI of this environment (next to the interpreter), else the one on PATH."""
+    """The ``rerun`` viewer binary itself where rerun-sdk ships it (``rerun_cli/rerun``), so the process started is
+    the viewer and no Python wrapper stands between (a killed wrapper leaves its native child running); else the
+    ``rerun`` command next to the interpreter, else the one on PATH."""
+    try:
+        import rerun_cli as package
+
+        native = Path(package.__file__).with_name("rerun")
+        if native.is_file() and os.access(native, os.X_OK):
+            return str(native)
+    except ImportError:
+        pass
     local = Path(sys.executable).with_name("rerun")
     return str(local) if local.exists() else (shutil.which("rerun") or "rerun")
 
@@ -72,7 +83,7 @@ class WebViewer:
             [rerun_cli(), "--serve-web", "--bind", "127.0.0.1", "--port", str(self.grpc_port),
              "--web-viewer-port", str(self.web_port)],
             env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-            start_new_session=True)
+            start_new_session=True, preexec_fn=die_with_parent)  # noqa: PLW1509 (prctl only: async-signal-safe)
         deadline = time.monotonic() + timeout_s
         while not (_listening(self.grpc_port) and _listening(self.web_port)):
             if self.process.poll() is not None or time.monotonic() > deadline:

@@ -18,7 +18,7 @@ from fcu.rerun.recorder import FlightRecorder
 from fcu.rerun.ring import SampleRing
 from fcu.rerun.spec import APPLICATION_ID, DEFAULT_GRPC_PORT, RerunSpec, parse_spec
 from gcs_tools.sitl.launcher import free_port
-from gcs_tools.sitl.pytest_plugin import LeftoverProcessError, check_nothing_left
+from gcs_tools.sitl.pytest_plugin import check_nothing_left
 
 FLIGHT_S = 3.0
 POSITION_HZ = 100.0
@@ -98,9 +98,6 @@ def test_the_recorded_values_are_the_flight(emulator_factory, tmp_path: Path) ->
     assert (rotors[:, :4] >= lo[:, None] - 1e-9).all() and (rotors[:, :4] <= hi[:, None] + 1e-9).all()
 
 
-@pytest.mark.xfail(strict=True, raises=LeftoverProcessError,
-                   reason="known defect: fcu.rerun.viewer.WebViewer starts the rerun CLI in a session of its own that "
-                          "does not die with the autopilot, so a killed autopilot leaves its viewer running")
 def test_a_killed_autopilot_leaves_no_web_viewer_behind(emulator_factory) -> None:
     # GIVEN an autopilot serving the web viewer itself (--rerun serve; no vehicle needed), up
     vehicle = emulator_factory(mavlink=False, launch=False, rerun=f"serve:{free_port('tcp')}:{free_port('tcp')}")
