@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import socket
 import tempfile
 import threading
 import time
@@ -29,7 +28,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs_tools.client import MavResult, connect
-from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
+from gcs_tools.sitl.launcher import Emulator, EmulatorOptions, free_port
 
 OFFBOARD = 6
 SIDE_M, SPEED_M_S, ALTITUDE_M = 5.0, 1.0, 2.0
@@ -44,16 +43,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=20.0, help="real-time window of the period figures")
 
 
-def _free_port(kind: int) -> int:
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _options(tmp: Path, controller: str, lockstep: bool, **more) -> EmulatorOptions:
     return EmulatorOptions(controller=controller, lockstep=lockstep, speed=1.0 if lockstep else 0.0,
-                           zenoh_base_port=_free_port(socket.SOCK_STREAM), gcs_base_port=0,
-                           api_base_port=_free_port(socket.SOCK_DGRAM), state_dir=tmp / "state", log_dir=tmp,
+                           zenoh_base_port=free_port("tcp"), gcs_base_port=0,
+                           api_base_port=free_port("udp"), state_dir=tmp / "state", log_dir=tmp,
                            start="0,0,0", **more)
 
 

@@ -11,7 +11,6 @@ import asyncio
 import json
 import math
 import os
-import socket
 import sys
 from pathlib import Path
 
@@ -19,15 +18,10 @@ from mavsdk_grpc import System
 from mavsdk_grpc.offboard import PositionNedYaw, VelocityNedYaw
 from mavsdk_grpc.telemetry import FlightMode
 
+from gcs_tools.sitl.launcher import free_port
 from gcs_tools.sitl.pytest_plugin import start_emulator
 
 ALTITUDE_M = 2.0
-
-
-def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 async def first(stream, predicate, timeout_s: float, what: str):
@@ -44,7 +38,7 @@ async def first(stream, predicate, timeout_s: float, what: str):
 
 
 async def fly(url: str, out: dict) -> None:
-    drone = System(port=free_tcp_port())
+    drone = System(port=free_port("tcp"))
     try:
         await flight(drone, url, out)
     finally:
