@@ -68,6 +68,7 @@ class FlightStatus(NamedTuple):
     mission_progress: MissionProgress
     plan: PlannedReference
     controller: str  # pid, geometric, smc, hybrid
+    selected_mode: Mode | None = None  # OFFBOARD or a stick mode chosen while disarmed (HEARTBEAT announces it)
 
     @property
     def flying(self) -> bool:

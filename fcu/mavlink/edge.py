@@ -37,6 +37,7 @@ from fcu.core.autopilot import Autopilot
 from fcu.core.battery_monitor import BatteryMonitor, BatteryThresholds, FailsafeAction
 from fcu.core.injected_failures import NO_FAILURES, Fault, MotorFailureDetector, StateFaults, attitude_failed
 from fcu.core.modes import (
+    SELECTABLE_MODES,
     Arm,
     CommandResult,
     Disarm,
@@ -64,7 +65,9 @@ from fcu.mavlink.link import UdpLinks
 from fcu.mavlink.log_transfer import LogService
 from fcu.mavlink.missions import MissionService
 from fcu.mavlink.mode_codec import MAV_RESULTS, mode_from_px4
+from fcu.mavlink.offboard import OffboardInputs
 from fcu.mavlink.parameters import ParameterService
+from fcu.mavlink.setpoint_decoding import Here
 from fcu.mavlink.telemetry import Builders, StreamTable, VehicleView, attitude_ned
 from fcu.mavlink.vocabulary import (
     FORCE_ARM_DISARM_MAGIC,
@@ -147,6 +150,10 @@ class MavlinkEdge:
                                 self.statustext)
         self.logs = LogService(LogDirectory(log_dir), links.send, self.statustext, lambda: autopilot.status.armed)
         self.stats = EdgeStats()
+        self._state = at_rest(tuple(autopilot.status.home_m))  # the latest vehicle state (body frames)
+        self.offboard = OffboardInputs(autopilot, frame, self.system_id, self.statustext,
+                                       lambda: Here(self._state.position_m, self._state.attitude))
+        self._announced = (autopilot.status.mode, autopilot.status.selected_mode)
         self.last_gcs_heartbeat_s: float | None = None  # vehicle time of the last ground-station HEARTBEAT
         self.gcs_link_lost = False  # decided in handle_input (COM_DL_LOSS_T on vehicle and wall time)
         self._last_gcs_heartbeat_wall_s = 0.0
@@ -194,6 +201,7 @@ class MavlinkEdge:
             "LOG_REQUEST_DATA": self.logs.on_request_data,
             "LOG_REQUEST_END": self.logs.on_request_end,
             "LOG_ERASE": self.logs.on_erase,
+            **self.offboard.handlers(),
         }
         self._commands: dict[int, Callable[[Command, float], MavResult | None]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
@@ -253,6 +261,7 @@ class MavlinkEdge:
         """The tick's replies and events out, the mission's current item in step, telemetry when due."""
         telemetry = result.telemetry
         now_s = self._now_s = telemetry.time_s
+        self._state = telemetry.state
         pending, self._pending = self._pending, []
         for (command, _), reply in zip(pending, result.replies):
             self._ack(command, MAV_RESULTS[reply.result])
@@ -262,7 +271,10 @@ class MavlinkEdge:
             if reply.result is not CommandResult.ACCEPTED:
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, reply.reason)
         self._last_command_rad_s = result.rotor_speed_rad_s
-        mode_changed = False
+        status = telemetry.status
+        announced = (status.mode, status.selected_mode)
+        mode_changed = announced != self._announced  # also a mode selected while disarmed
+        self._announced = announced
         for event in result.events:
             self._on_event(event)
             mode_changed |= isinstance(event, ModeChanged)
@@ -313,10 +325,16 @@ class MavlinkEdge:
     def view(self, telemetry: Telemetry, loop_load: float) -> VehicleView:
         """The snapshot for the builders, with the reference at its time and the mission protocol's state."""
         status = telemetry.status
-        reference = status.plan.sample(telemetry.time_s) if status.flying else None
+        if not status.flying:
+            reference = None
+        elif status.mode in SELECTABLE_MODES:  # the shaper's last sample (None while an attitude setpoint is flown)
+            reference = telemetry.reference
+        else:
+            reference = status.plan.sample(telemetry.time_s)
         seq, total, state = self._mission_current()
         return VehicleView(telemetry, reference, seq, total, state, loop_load,
-                           self.autopilot.vehicle.rotor_speed_max_rad_s, self.health_inputs(telemetry), self.sensors)
+                           self.autopilot.vehicle.rotor_speed_max_rad_s, self.autopilot.vehicle.max_thrust_n,
+                           self.health_inputs(telemetry), self.sensors)
 
     def health_inputs(self, telemetry: Telemetry | None = None) -> HealthInputs:
         """What SYS_STATUS's bits and the pre-arm check are made of, now."""
@@ -337,7 +355,7 @@ class MavlinkEdge:
 
     def _send_stream(self, build: str, view: VehicleView, wall_s: float) -> None:
         message = getattr(self.build, build)(view)
-        if message is None:  # nothing to say yet (no battery or sensor sample from the vehicle)
+        if message is None:  # nothing to say now (a target on the ground, no sample from the vehicle yet)
             return
         self.links.send(message)
         if build == "heartbeat":
@@ -357,10 +375,7 @@ class MavlinkEdge:
         elif message_id == MSG_ID_COMPONENT_METADATA:  # QGroundControl's first question: where the metadata is
             self.links.send(self.component_metadata.message(int(self._now_s * 1000)))
         else:
-            message = getattr(self.build, self.streams.specs[message_id].build)(self._view)
-            if message is None:
-                return False
-            self.links.send(message)
+            self._send_stream(self.streams.specs[message_id].build, self._view, self._wall_s)
         return True
 
     def reject_requests(self, reason: str) -> None:
