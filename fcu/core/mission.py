@@ -26,6 +26,8 @@ class LegKind(Enum):
     TAKEOFF = "TAKEOFF"  # climb straight up to the leg's altitude
     LAND = "LAND"  # fly above the point (or stay), then the LAND mode descends
     RETURN = "RETURN"  # the RTL mode takes over
+    DELAY = "DELAY"  # stay where the previous leg ended for ``hold_s`` (NAV_DELAY)
+    LOITER = "LOITER"  # fly to the point and stay there, the mission never finishing (NAV_LOITER_UNLIM)
 
 
 @dataclass(frozen=True)
@@ -42,6 +44,8 @@ class MissionLeg:
     hold_s: time to stay at rest at the point before going on [s].
     acceptance_radius_m: reached within this distance; ``None`` = NAV_ACC_RAD.
     cruise_m_s: horizontal speed towards this leg set by a DO_CHANGE_SPEED before it; ``None`` = MPC_XY_CRUISE.
+    roi_m: a region of interest (DO_SET_ROI) before it, ENU [m]: the yaw at this leg faces it (it overrides
+    ``yaw_rad``); ``None`` = no ROI.
     """
 
     seq: int
@@ -53,6 +57,7 @@ class MissionLeg:
     hold_s: float = 0.0
     acceptance_radius_m: float | None = None
     cruise_m_s: float | None = None
+    roi_m: Vec3 | None = None
 
 
 @dataclass(frozen=True)
@@ -159,7 +164,7 @@ class MissionPath:
         self._end = end
         self.duration_s = duration_s
         self.passes = passes
-        self.end_kind = end_kind  # LAND or RETURN when one of them cut the path, else None
+        self.end_kind = end_kind  # LAND, RETURN or LOITER when one of them cut the path, else None
 
     def __repr__(self) -> str:
         return f"MissionPath(legs={len(self.passes)}, duration_s={self.duration_s:.6g}, end_kind={self.end_kind})"
@@ -263,8 +268,10 @@ def _check_leg(leg: MissionLeg) -> None:
     where = f"mission leg {leg.seq} ({leg.kind.value})"
     if leg.position_m is not None:
         _finite_vec3(f"{where}: position_m", leg.position_m)
-    elif leg.kind in (LegKind.WAYPOINT, LegKind.TAKEOFF):
+    elif leg.kind in (LegKind.WAYPOINT, LegKind.TAKEOFF, LegKind.LOITER):
         raise ValueError(f"{where} needs a position")
+    if leg.roi_m is not None:
+        _finite_vec3(f"{where}: roi_m", leg.roi_m)
     if leg.yaw_rad is not None and not math.isfinite(leg.yaw_rad):
         raise ValueError(f"{where}: yaw_rad must be finite or None, got {leg.yaw_rad!r}")
     if not (math.isfinite(leg.hold_s) and leg.hold_s >= 0.0):
@@ -278,7 +285,7 @@ def _check_leg(leg: MissionLeg) -> None:
 def _resolve(leg: MissionLeg, previous_m: Vec3, home_z_m: float) -> Vec3:
     """The leg's point [m, ENU]; TAKEOFF: the top of the vertical climb above ``previous_m``."""
     p = leg.position_m
-    if p is None:  # LAND in place
+    if p is None:  # LAND in place, DELAY
         return previous_m
     z = home_z_m + p[2] if leg.alt_above_home else p[2]
     if leg.kind is LegKind.TAKEOFF:
@@ -316,7 +323,9 @@ def plan_path(
     ``hold_s``; TAKEOFF climbs straight up from the point before it as a piece of its own, then
     (if it has a horizontal position, as PX4 flies it) goes on to it with the next waypoints.
     LAND ends the path above its point at the altitude before it (the LAND mode descends),
-    RETURN ends it at the point before it (the RTL mode takes over); later legs are not flown.
+    RETURN ends it at the point before it (the RTL mode takes over), LOITER at its point (the vehicle
+    stays there); later legs are not flown. DELAY rests ``hold_s`` where the path is. A leg with
+    ``roi_m`` faces it (yaw at the leg's knot towards the point).
     ``home_m`` [m, ENU] resolves ``alt_above_home`` altitudes.
 
     Segment times: ``settings.total_duration_s`` == 0: each from the speeds, x 1.5 where a piece
@@ -350,7 +359,9 @@ def plan_path(
             end_kind = leg.kind
             break
         point = _resolve(leg, previous, home[2])
-        if leg.yaw_rad is not None:
+        if leg.roi_m is not None and math.hypot(leg.roi_m[0] - point[0], leg.roi_m[1] - point[1]) > _COINCIDENT_M:
+            yaw = _unwrap_near(math.atan2(leg.roi_m[1] - point[1], leg.roi_m[0] - point[0]), yaw)
+        elif leg.yaw_rad is not None:
             yaw = _unwrap_near(leg.yaw_rad, yaw)
         cruise = settings.cruise_m_s if leg.cruise_m_s is None else leg.cruise_m_s
         if leg.kind is LegKind.TAKEOFF:
@@ -362,7 +373,7 @@ def plan_path(
         pieces[-1].extend(point, yaw, cruise)
         reached.append((leg, point, len(pieces) - 1, len(pieces[-1].points) - 1))
         previous = pieces[-1].points[-1]  # the knot: a coincident leg may lie up to 1 cm from it
-        if leg.kind is LegKind.LAND:
+        if leg.kind in (LegKind.LAND, LegKind.LOITER):
             end_kind = leg.kind
             break
         if leg.hold_s > 0.0:

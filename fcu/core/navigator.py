@@ -327,7 +327,8 @@ class Navigator:
                 events.append(ItemMissed(target.seq, run.closest_m))
                 events.extend(self._commands_after(target.seq))
                 self._advance(run)
-        if run.next_pass >= len(run.passes) and t >= run.path.duration_s:
+        # NAV_LOITER_UNLIM ends the path but not the mission: it loiters there in MISSION, as PX4 does
+        if run.next_pass >= len(run.passes) and t >= run.path.duration_s and run.path.end_kind is not LegKind.LOITER:
             run.finished = True
             self.progress = MissionProgress.COMPLETE
             events.extend(self._mission_tracking(now_s))

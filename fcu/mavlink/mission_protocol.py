@@ -12,6 +12,11 @@ Protocol (docs/field-notes.md "Mission protocol (MAVLink spec)"):
   timeout or a cancel leaves it intact. COUNT 0 clears. A request is re-sent every
   ``item_timeout_s`` (250 ms) without progress, at most ``max_retries`` (5) times; after
   ``transaction_timeout_s`` (1500 ms) without progress the upload is cancelled.
+- The wire form (PX4's ``_int_mode``): requests go out in the form the peer last used (an ITEM or a
+  REQUEST, INT or legacy); a peer not heard yet is asked in the INT form. As PX4 falls back, a
+  MISSION_ACK UNSUPPORTED to a request during an upload switches the form and asks again, and so
+  does a re-request of item 0 of a peer whose form is unknown: a float-only client that waits for
+  MISSION_REQUEST (pymavlink scripts) is asked so 250 ms later and served in that form throughout.
 - Download: MISSION_REQUEST_LIST -> MISSION_COUNT; each MISSION_REQUEST(_INT) is answered with the
   item in the form asked; any number of requests in any order; the GCS's ACK (or nothing) ends it.
 - MISSION_CLEAR_ALL, MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT (answered with MISSION_CURRENT).
@@ -193,6 +198,7 @@ class _Upload:
     last_request_s: float
     received: list[MissionItem] = field(default_factory=list)
     retries: int = 0
+    form_known: bool = True  # the peer's wire form was seen; if not, re-requests of item 0 alternate forms
 
 
 class _Finished(NamedTuple):
@@ -269,7 +275,8 @@ class MissionProtocol:
             self._finished = _Finished(peer, mission_type, 0, MissionResult.ACCEPTED)
             return (*self._store(mission_type, ()), ack(MissionResult.ACCEPTED))
         int_form = self._peer_int_form.get(peer, True)
-        self._upload = _Upload(peer, mission_type, count, int_form, last_progress_s=now_s, last_request_s=now_s)
+        self._upload = _Upload(peer, mission_type, count, int_form, last_progress_s=now_s, last_request_s=now_s,
+                               form_known=peer in self._peer_int_form)
         self._finished = None
         return (SendRequest(0, peer.system, peer.component, mission_type, int_form),)
 
@@ -285,6 +292,7 @@ class MissionProtocol:
                 return (_acker(peer, fin.mission_type)(fin.result),)
             return (Ignored(f"mission item {item.seq!r} from {peer} outside an upload"),)
         up.int_form = item.int_form  # answer in the form the peer uses
+        up.form_known = True
         expected = len(up.received)
         if item.seq != expected:
             what = "duplicate" if _is_index(item.seq) and item.seq < expected else "out-of-order"
@@ -342,6 +350,8 @@ class MissionProtocol:
             )
         if now_s - up.last_request_s >= t.item_timeout_s:
             up.retries += 1
+            if not up.form_known and not up.received:  # maybe a client of the other form: ask in it
+                up.int_form = not up.int_form
             return (self._request(now_s, up),)
         return ()
 
@@ -388,6 +398,11 @@ class MissionProtocol:
         """MISSION_ACK from a peer: ends its download, or cancels its own upload."""
         up = self._upload
         if up is not None and up.peer == peer and up.mission_type == mission_type:
+            if result == MissionResult.UNSUPPORTED:  # "not this form" (MAVSDK NACKs a legacy request so): switch
+                up.int_form = not up.int_form
+                up.form_known = True
+                self._peer_int_form[peer] = up.int_form
+                return (self._request(now_s, up),)
             self._upload = None
             return (Rejected(f"mission upload cancelled by the ground station (result {result!r})"),)
         if self._downloads.pop((peer, mission_type), None) is not None:
