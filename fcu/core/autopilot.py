@@ -22,6 +22,7 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 from fcu.core.controllers import make_controller
+from fcu.core.geofence import FenceArea, FenceBreached, Geofence, nearest_point
 from fcu.core.land_detector import LandDetectorState, detect_landed
 from fcu.core.loop import ControlLoop, Reference
 from fcu.core.mission import Mission, PathSettings
@@ -29,6 +30,7 @@ from fcu.core.mixer import Mixer
 from fcu.core.modes import (
     CommandResult,
     Conditions,
+    GeofenceAction,
     LinkLossAction,
     Mode,
     ModeChanged,
@@ -40,7 +42,7 @@ from fcu.core.modes import (
     next_state,
 )
 from fcu.core.navigator import Navigator, NavigatorEvent
-from fcu.core.parameters import LINK_LOSS_ACTIONS, ParameterTable
+from fcu.core.parameters import GEOFENCE_ACTION_VALUES, GEOFENCE_ACTIONS, LINK_LOSS_ACTIONS, ParameterTable
 from fcu.core.trajectory import TimeAllocation
 from quadrotor.params import VehicleParams
 from quadrotor.rates import LoopRates
@@ -53,7 +55,7 @@ class TickResult(NamedTuple):
     rotor_speed_rad_s: tuple[float, float, float, float]
     safe_output: bool  # the guard's safe output replaced the law's (non-finite value in the loop)
     replies: tuple[Reply, ...]  # one per request, in order
-    events: tuple[ModeChanged | NavigatorEvent, ...]
+    events: tuple[ModeChanged | NavigatorEvent | FenceBreached, ...]
 
 
 class Autopilot:
@@ -71,6 +73,10 @@ class Autopilot:
         self.supervisor_settings = SupervisorSettings()
         self.scripted = False
         self.gcs_link_lost = False  # set by the MAVLink edge (COM_DL_LOSS_T on vehicle and wall time)
+        self.geofence = Geofence()  # the uploaded areas (set_geofence_areas) and GF_MAX_HOR/VER_DIST
+        self.rally_points_m: tuple[tuple[float, float], ...] = ()  # (east, north) [m] (set_rally_points)
+        self._rtl_type = 0
+        self._fence_breach: str | None = None
         self._ticks = 0
         self._home_set = False
         self._loop_running = False
@@ -88,7 +94,13 @@ class Autopilot:
         self.supervisor_settings = dataclasses.replace(
             self.supervisor_settings, takeoff_alt_m=p.get("MIS_TAKEOFF_ALT"), acceptance_radius_m=p.get("NAV_ACC_RAD"),
             disarm_land_delay_s=delay if delay > 0.0 else None,
-            link_loss_action=LinkLossAction(LINK_LOSS_ACTIONS[int(p.get("NAV_DLL_ACT"))]))
+            link_loss_action=LinkLossAction(LINK_LOSS_ACTIONS[int(p.get("NAV_DLL_ACT"))]),
+            rtl_return_alt_m=p.get("RTL_RETURN_ALT"), rtl_descend_alt_m=p.get("RTL_DESCEND_ALT"),
+            rtl_land_delay_s=p.get("RTL_LAND_DELAY"),
+            geofence_action=GeofenceAction(GEOFENCE_ACTIONS[GEOFENCE_ACTION_VALUES.index(int(p.get("GF_ACTION")))]))
+        self.geofence = dataclasses.replace(self.geofence, max_horizontal_distance_m=p.get("GF_MAX_HOR_DIST"),
+                                            max_vertical_distance_m=p.get("GF_MAX_VER_DIST"))
+        self._rtl_type = int(p.get("RTL_TYPE"))
         path = PathSettings(cruise_m_s=p.get("MPC_XY_CRUISE"), total_duration_s=p.get("MIS_DURATION"),
                             acceptance_radius_m=p.get("NAV_ACC_RAD"), allocation=self.allocation)
         self.navigator.settings = dataclasses.replace(self.navigator.settings, path=path)
@@ -104,6 +116,25 @@ class Autopilot:
 
     def set_current(self, seq: int) -> None:
         self.navigator.set_current(seq)
+
+    def set_geofence_areas(self, areas: tuple[FenceArea, ...]) -> None:
+        """The uploaded fence (empty: cleared); checked from the next position tick."""
+        self.geofence = dataclasses.replace(self.geofence, areas=tuple(areas))
+
+    def set_rally_points(self, points_m: tuple[tuple[float, float], ...]) -> None:
+        """The uploaded rally points (east, north) [m, ENU] (empty: cleared): return destinations."""
+        self.rally_points_m = tuple(points_m)
+
+    def rtl_destination_m(self, position_m) -> tuple[float, float, float] | None:
+        """Where a return goes from ``position_m`` (RTL_TYPE): None = home. 0: the nearest of home and the
+        rally points; 1 and 5: the nearest rally point (home when there is none)."""
+        home = self.supervisor.home_m
+        rally = tuple((e, n, home[2]) for e, n in self.rally_points_m)
+        if not rally:
+            return None
+        candidates = rally if self._rtl_type in (1, 5) else (tuple(home), *rally)
+        nearest = nearest_point(tuple(position_m), candidates)
+        return None if nearest is None or nearest is candidates[0] and self._rtl_type == 0 else nearest
 
     def fly_scripted(self, reference: Reference) -> None:
         """Fly ``reference`` from vehicle time 0 at once, outside the modes and commands (benchmarks and the
@@ -184,10 +215,12 @@ class Autopilot:
                                            velocity_mps=state.velocity_m_s,
                                            thrust_fraction_of_hover=self.thrust_fraction_of_hover)
         nav = self.navigator
+        fence_events = self._check_fence(state, state_valid)
         cond = Conditions(position_m=tuple(state.position_m), velocity_mps=tuple(state.velocity_m_s),
                           on_ground=self.land_detector.landed, state_valid=state_valid,
                           mission_count=len(nav.mission.legs), mission_finished=nav.mission_finished,
-                          mission_end=nav.mission_end(self.supervisor.home_m), gcs_link_lost=self.gcs_link_lost)
+                          mission_end=nav.mission_end(self.supervisor.home_m), gcs_link_lost=self.gcs_link_lost,
+                          fence_breach=self._fence_breach, rtl_destination_m=self.rtl_destination_m(state.position_m))
         if not self._home_set and state_valid and self.land_detector.landed:
             # PX4 sets home where the vehicle is once its position is valid; arming sets it again.
             self.supervisor = dataclasses.replace(self.supervisor, home_m=tuple(state.position_m))
@@ -195,5 +228,20 @@ class Autopilot:
         step = next_state(self.supervisor, cond, now_s, requests, self.supervisor_settings)
         self.supervisor = step.state
         if not state_valid:  # plan nothing from a meaningless position; re-planned when it is valid again
-            return step.replies, step.events
-        return step.replies, step.events + nav.update(self.supervisor, state, now_s)
+            return step.replies, fence_events + step.events
+        return step.replies, fence_events + step.events + nav.update(self.supervisor, state, now_s)
+
+    def _check_fence(self, state: VehicleState, state_valid: bool) -> tuple[FenceBreached, ...]:
+        """The geofence at this position tick: the breach (in the air, with a valid state; PX4's breach
+        check), and an event when one begins and GF_ACTION is not none."""
+        breach = None
+        airborne = self.supervisor.armed and not self.land_detector.landed
+        if state_valid and airborne and self.geofence.enabled:
+            breach = self.geofence.breach(tuple(state.position_m), self.supervisor.home_m)
+        described = None if breach is None else breach.describe()
+        began = described is not None and self._fence_breach is None
+        self._fence_breach = described
+        action = self.supervisor_settings.geofence_action
+        if began and action is not GeofenceAction.NONE:
+            return (FenceBreached(breach, action.value),)
+        return ()

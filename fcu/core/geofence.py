@@ -125,15 +125,11 @@ class Geofence:
         return None
 
 
-class GeofenceAction(Enum):
-    """GF_ACTION, PX4's values: what a breach does (TERMINATE is refused: no flight termination here)."""
+class FenceBreached(NamedTuple):
+    """Event: the vehicle in the air left the fence (the supervisor takes GF_ACTION; the edge says so)."""
 
-    NONE = 0
-    WARNING = 1
-    HOLD = 2
-    RETURN = 3
-    TERMINATE = 4
-    LAND = 5
+    breach: Breach
+    action: str  # GF_ACTION's label, for the text
 
 
 def nearest_point(position_m: Vec3, candidates_m: tuple[Vec3, ...]) -> Vec3 | None:
@@ -146,3 +142,15 @@ def nearest_point(position_m: Vec3, candidates_m: tuple[Vec3, ...]) -> Vec3 | No
         if distance_m < best_m:
             best, best_m = point, distance_m
     return best
+
+
+def first_mission_breach(points_m: tuple[tuple[int, Vec3], ...], fence: Geofence, home_m: Vec3) -> tuple[int, Breach] | None:
+    """PX4's geofence feasibility check: the first (item seq, breach) of mission points (seq, ENU [m]) outside
+    the fence, or None. Only with fence areas or limits (an empty fence admits everything)."""
+    if not fence.enabled:
+        return None
+    for seq, point in points_m:
+        breach = fence.breach(point, home_m)
+        if breach is not None:
+            return seq, breach
+    return None

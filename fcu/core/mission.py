@@ -421,3 +421,15 @@ def plan_path(
         passes=passes,
         end_kind=end_kind,
     )
+
+
+def leg_points_m(mission: Mission, home_m: Sequence[float]) -> tuple[tuple[int, Vec3], ...]:
+    """(seq, ENU [m]) of each leg that names a point (altitudes above home resolved against ``home_m``):
+    what a geofence feasibility check looks at. TAKEOFF without a position and LAND in place have none."""
+    points = []
+    for leg in mission.legs:
+        p = leg.position_m
+        if p is None or leg.alt_only:
+            continue
+        points.append((leg.seq, Vec3(p[0], p[1], home_m[2] + p[2] if leg.alt_above_home else p[2])))
+    return tuple(points)

@@ -46,8 +46,15 @@ Rules (PX4 behaviour unless noted):
   then auto-disarm after ``disarm_land_delay_s`` (COM_DISARM_LAND, 2 s) on the ground; after arming
   without a takeoff after ``disarm_preflight_s`` (COM_DISARM_PRFLT, 10 s). A negative or ``None`` delay
   disables it.
-- RTL: CLIMB to ``home z + rtl_return_alt_m`` if lower (else keep the altitude), RETURN above home,
-  then LAND at home (mode stays RTL, as PX4 reports AUTO.RTL until landed), landed -> IDLE.
+- RTL (PX4's return mode): the destination is home or, when the caller gives one
+  (``Conditions.rtl_destination_m``: the nearest rally point, RTL_TYPE), that point. CLIMB to
+  ``rtl_return_alt_m`` (RTL_RETURN_ALT) above it if lower (else keep the altitude), RETURN above it,
+  DESCEND to ``rtl_descend_alt_m`` (RTL_DESCEND_ALT) above it if higher, LOITER there
+  ``rtl_land_delay_s`` (RTL_LAND_DELAY; negative: for ever), then LAND (the mode stays RTL, as PX4
+  reports AUTO.RTL until landed), landed -> IDLE.
+- Geofence breach (``Conditions.fence_breach``, decided by the caller at each position tick): in the
+  air, once per breach, ``geofence_action`` (GF_ACTION): none or warning (the mode stays), HOLD, RTL
+  or LAND ("Failsafe: geofence breached, ...").
 - GoTo (reposition): in the air -> HOLD at the given point (flown to); on the ground DENIED.
 - Hold / SetMode(HOLD): hold the current position; on the ground (e.g. a takeoff not yet lifted off) -> IDLE.
 - Failsafe: state estimate not valid in TAKEOFF / MISSION / HOLD / RTL -> LAND with a reason; commands
@@ -103,7 +110,19 @@ class LandedState(Enum):
 class RtlPhase(Enum):
     CLIMB = "CLIMB"
     RETURN = "RETURN"
+    DESCEND = "DESCEND"  # to RTL_DESCEND_ALT above the destination
+    LOITER = "LOITER"  # RTL_LAND_DELAY there
     LAND = "LAND"
+
+
+class GeofenceAction(Enum):
+    """GF_ACTION: what a geofence breach does in flight (PX4's values; terminate is not offered)."""
+
+    NONE = "none"
+    WARNING = "warning"
+    HOLD = "hold"
+    RTL = "return"
+    LAND = "land"
 
 
 class MissionEnd(Enum):
@@ -200,6 +219,8 @@ class Conditions:
     mission_end: MissionEnd = MissionEnd.HOLD
     target_reached: bool = False
     gcs_link_lost: bool = False  # a ground station was heard and then not for COM_DL_LOSS_T (the edge decides)
+    fence_breach: str | None = None  # the geofence limit the position breaks (what it is), None inside
+    rtl_destination_m: Vec3 | None = None  # where a return goes now: None = home (RTL_TYPE, rally points)
 
 
 class LinkLossAction(Enum):
@@ -218,12 +239,15 @@ class SupervisorSettings:
     takeoff_alt_m: float = 2.5  # MIS_TAKEOFF_ALT [m above home]
     takeoff_alt_min_m: float = 0.5  # [m] below this a takeoff is DENIED
     takeoff_alt_max_m: float = 120.0  # [m] above this a takeoff is DENIED
-    rtl_return_alt_m: float = 10.0  # RTL_RETURN_ALT [m above home] (PX4 default 60 m; a small sim area here)
+    rtl_return_alt_m: float = 10.0  # RTL_RETURN_ALT [m above the destination] (the autopilot sets PX4's)
+    rtl_descend_alt_m: float | None = None  # RTL_DESCEND_ALT [m above the destination]; None: no descent phase
+    rtl_land_delay_s: float = 0.0  # RTL_LAND_DELAY [s] loitering before the landing; negative: for ever
     altitude_acceptance_m: float = 0.3  # [m] takeoff / RTL climb done at target - this
     acceptance_radius_m: float = 1.0  # NAV_ACC_RAD [m] horizontal, RTL return done inside this
     disarm_land_delay_s: float | None = 2.0  # COM_DISARM_LAND [s]; negative / None: never
     disarm_preflight_s: float | None = 10.0  # COM_DISARM_PRFLT [s]; negative / None: never
     link_loss_action: LinkLossAction = LinkLossAction.CONTINUE  # NAV_DLL_ACT
+    geofence_action: GeofenceAction = GeofenceAction.HOLD  # GF_ACTION (PX4's default: hold)
 
 
 DEFAULT_SETTINGS = SupervisorSettings()
@@ -260,6 +284,9 @@ class SupervisorState:
     landed_since_s: float | None = None
     auto_disarm_after_s: float | None = None
     gcs_link_lost: bool = False  # the link-loss failsafe acted (once per loss; the ground station may override)
+    fence_breached: bool = False  # the geofence action was taken (once per breach)
+    rtl_destination_m: Vec3 | None = None  # RTL: where it returns to (home or a rally point), ENU [m]
+    rtl_phase_since_s: float | None = None  # RTL: vehicle time the phase began [s] (the LOITER delay)
 
 
 @dataclass(frozen=True)
@@ -305,6 +332,8 @@ def _enter(state: SupervisorState, mode: Mode, now_s: float, reason: str, **chan
         "last_reason": reason,
         "rtl_phase": None,
         "rtl_z_m": None,
+        "rtl_destination_m": None,
+        "rtl_phase_since_s": None,
         "landed_since_s": None,
         "auto_disarm_after_s": None,
         "takeoff_z_m": None,
@@ -335,20 +364,17 @@ def _horizontal_distance(a: Vec3, b: Vec3) -> float:
 
 def _enter_rtl(state: SupervisorState, cond: Conditions, now_s: float, s: SupervisorSettings, reason: str):
     x, y, z = cond.position_m
-    rtl_z = max(z, state.home_m[2] + s.rtl_return_alt_m)
+    home = state.home_m
+    # A rally point is on the ground as home is (its altitude is home's): the return altitude is above it.
+    dx, dy = cond.rtl_destination_m[:2] if cond.rtl_destination_m is not None else home[:2]
+    destination = (dx, dy, home[2])
+    rtl_z = max(z, home[2] + s.rtl_return_alt_m)
+    common = dict(rtl_z_m=rtl_z, rtl_destination_m=destination, rtl_phase_since_s=now_s)
     if z < rtl_z - s.altitude_acceptance_m:
-        return _enter(
-            state, Mode.RTL, now_s, reason, rtl_phase=RtlPhase.CLIMB, rtl_z_m=rtl_z, target_position_m=(x, y, rtl_z)
-        )
-    return _enter(
-        state,
-        Mode.RTL,
-        now_s,
-        reason,
-        rtl_phase=RtlPhase.RETURN,
-        rtl_z_m=rtl_z,
-        target_position_m=(state.home_m[0], state.home_m[1], rtl_z),
-    )
+        return _enter(state, Mode.RTL, now_s, reason, rtl_phase=RtlPhase.CLIMB, target_position_m=(x, y, rtl_z),
+                      **common)
+    return _enter(state, Mode.RTL, now_s, reason, rtl_phase=RtlPhase.RETURN, target_position_m=(dx, dy, rtl_z),
+                  **common)
 
 
 def _enter_hold(state: SupervisorState, cond: Conditions, now_s: float, reason: str) -> SupervisorState:
@@ -619,24 +645,42 @@ def _tick_land(state, cond, now_s, s):
 
 
 def _tick_rtl(state, cond, now_s, s):
-    home = state.home_m
-    if state.rtl_phase is RtlPhase.CLIMB:
+    destination = state.rtl_destination_m or state.home_m
+    phase = state.rtl_phase
+    if phase is RtlPhase.CLIMB:
         if cond.target_reached or cond.position_m[2] >= state.rtl_z_m - s.altitude_acceptance_m:
-            reason = "Return: climbed, returning home"
-            return replace(
-                state,
-                rtl_phase=RtlPhase.RETURN,
-                target_position_m=(home[0], home[1], state.rtl_z_m),
-                last_reason=reason,
-            )
-    elif state.rtl_phase is RtlPhase.RETURN:
-        if cond.target_reached or _horizontal_distance(cond.position_m, home) <= s.acceptance_radius_m:
-            return replace(
-                state, rtl_phase=RtlPhase.LAND, target_position_m=home, last_reason="Return: above home, landing"
-            )
+            return _rtl_phase(state, now_s, RtlPhase.RETURN, (destination[0], destination[1], state.rtl_z_m),
+                              "Return: climbed, returning")
+    elif phase is RtlPhase.RETURN:
+        if cond.target_reached or _horizontal_distance(cond.position_m, destination) <= s.acceptance_radius_m:
+            descend_z = None if s.rtl_descend_alt_m is None else destination[2] + s.rtl_descend_alt_m
+            if descend_z is not None and cond.position_m[2] > descend_z + s.altitude_acceptance_m:
+                return _rtl_phase(state, now_s, RtlPhase.DESCEND, (destination[0], destination[1], descend_z),
+                                  "Return: at the destination, descending")
+            return _after_descent(state, now_s, s)
+    elif phase is RtlPhase.DESCEND:
+        if cond.target_reached or cond.position_m[2] <= state.target_position_m[2] + s.altitude_acceptance_m:
+            return _after_descent(state, now_s, s)
+    elif phase is RtlPhase.LOITER:
+        delay = s.rtl_land_delay_s
+        if delay >= 0.0 and now_s - state.rtl_phase_since_s >= delay:
+            return _rtl_phase(state, now_s, RtlPhase.LAND, destination, "Return: landing")
     elif cond.on_ground:
         return _enter_idle(state, cond, now_s, "Landed at home", s.disarm_land_delay_s)
     return state
+
+
+def _rtl_phase(state: SupervisorState, now_s: float, phase: RtlPhase, target: Vec3, reason: str) -> SupervisorState:
+    return replace(state, rtl_phase=phase, target_position_m=target, rtl_phase_since_s=now_s, last_reason=reason)
+
+
+def _after_descent(state: SupervisorState, now_s: float, s: SupervisorSettings) -> SupervisorState:
+    """Above the destination at the descent altitude: loiter RTL_LAND_DELAY (if any), else land."""
+    destination = state.rtl_destination_m or state.home_m
+    if s.rtl_land_delay_s != 0.0:
+        x, y, z = state.target_position_m
+        return _rtl_phase(state, now_s, RtlPhase.LOITER, (x, y, z), "Return: waiting before landing")
+    return _rtl_phase(state, now_s, RtlPhase.LAND, destination, "Return: above the destination, landing")
 
 
 TICKS: dict[Mode, TickHandler] = {
@@ -687,6 +731,8 @@ def tick(
         new = _enter_land(new, cond, now_s, f"Failsafe: {_NO_STATE}, landing")
     elif cond.gcs_link_lost != new.gcs_link_lost:
         new = _link_loss(new, cond, now_s, settings)
+    elif (cond.fence_breach is not None) != new.fence_breached:
+        new = _fence_breach(new, cond, now_s, settings)
     else:
         new = TICKS[new.mode](new, cond, now_s, settings)
     return Step(new, (), _event(state, new, now_s))
@@ -708,6 +754,23 @@ def _link_loss(state: SupervisorState, cond: Conditions, now_s: float, s: Superv
         return _enter_rtl(state, cond, now_s, s, reason)
     if state.mode is Mode.LAND:
         return replace(state, last_reason="Ground-station link lost (already landing)")
+    return _enter_land(state, cond, now_s, reason)
+
+
+def _fence_breach(state: SupervisorState, cond: Conditions, now_s: float, s: SupervisorSettings) -> SupervisorState:
+    """The position left the geofence or came back: act once per breach (GF_ACTION) in the air; the ground
+    station may then take over (PX4 likewise). NONE and WARNING keep the mode (the caller warns)."""
+    if cond.fence_breach is None:
+        return replace(state, fence_breached=False, last_reason="Geofence: back inside")
+    state = replace(state, fence_breached=True)
+    action = s.geofence_action
+    if state.mode not in _FLYING or action in (GeofenceAction.NONE, GeofenceAction.WARNING):
+        return replace(state, last_reason=f"Geofence breached: {cond.fence_breach}")
+    reason = f"Failsafe: geofence breached ({cond.fence_breach}), {action.value}"
+    if action is GeofenceAction.HOLD:
+        return _enter_hold(state, cond, now_s, reason)
+    if action is GeofenceAction.RTL:
+        return _enter_rtl(state, cond, now_s, s, reason)
     return _enter_land(state, cond, now_s, reason)
 
 

@@ -144,6 +144,12 @@ OFFBOARD_LOSS_ACTIONS = ("position", "altitude", "stabilized", "return", "land",
 # NAV_RCL_ACT (PX4 commander): what losing the sticks for COM_RC_LOSS_T in a manual mode does; PX4's values.
 MANUAL_LOSS_ACTION_VALUES = (1, 2, 3, 5, 6, 7)
 MANUAL_LOSS_ACTIONS = ("hold", "return", "land", "terminate", "disarm", "hold without failsafe")
+# GF_ACTION (PX4 navigator): PX4's values; 4 (terminate) is refused, there is no flight termination here.
+GEOFENCE_ACTION_VALUES = (0, 1, 2, 3, 5)
+GEOFENCE_ACTIONS = ("none", "warning", "hold", "return", "land")
+# RTL_TYPE (PX4 navigator): the destinations offered here (no mission landing patterns, no battery estimate).
+RTL_TYPE_VALUES = (0, 1, 5)
+RTL_TYPES = ("home or rally point", "rally point, else home", "rally point only")
 
 
 def gain_param_name(controller: str, field_name: str) -> str:
@@ -189,7 +195,31 @@ def _other_specs() -> list[ParamSpec]:
                   description="Disturbance |A| of Eq. 30 on every state (quadrotor.disturbance.uniform_disturbance)"),
         ParamSpec(name="SIM_DIST_FREQ", type=R, default=DEFAULT_FREQUENCY_RAD_S, low=0.0, high=20.0, unit="rad/s", to_vehicle=True,
                   description="Disturbance frequency w of Eq. 30"),
-    ] + _offboard_and_manual_specs()
+    ] + _offboard_and_manual_specs() + _geofence_and_return_specs()  # appended: earlier indices stay
+
+
+def _geofence_and_return_specs() -> list[ParamSpec]:
+    """Geofence and return mode: PX4's names and units (navigator's geofence_params, rtl_params); the RTL
+    defaults are PX4 SITL's (ROMFS init.d-posix/rcS: 30 m, 5 m, 5 s), the upper bounds PX4's older ones."""
+    R, I = ParamType.REAL32, ParamType.INT32
+    return [
+        ParamSpec(name="GF_ACTION", type=I, default=2, low=GEOFENCE_ACTION_VALUES[0], high=GEOFENCE_ACTION_VALUES[-1],
+                  choices=GEOFENCE_ACTIONS, enum_values=GEOFENCE_ACTION_VALUES,
+                  description="Geofence violation action (4, terminate, is not offered)"),
+        ParamSpec(name="GF_MAX_HOR_DIST", type=R, default=0.0, low=0.0, high=10000.0, unit="m",
+                  description="Maximum horizontal distance from home; 0 disables it"),
+        ParamSpec(name="GF_MAX_VER_DIST", type=R, default=0.0, low=0.0, high=10000.0, unit="m",
+                  description="Maximum height above home; 0 disables it"),
+        ParamSpec(name="RTL_RETURN_ALT", type=R, default=30.0, low=0.0, high=150.0, unit="m",
+                  description="Return altitude above the destination (climbed to unless higher)"),
+        ParamSpec(name="RTL_DESCEND_ALT", type=R, default=5.0, low=0.0, high=100.0, unit="m",
+                  description="Altitude above the destination the return descends to before the delay"),
+        ParamSpec(name="RTL_LAND_DELAY", type=R, default=5.0, low=-1.0, high=300.0, unit="s",
+                  description="Wait at RTL_DESCEND_ALT before landing; -1: wait for ever"),
+        ParamSpec(name="RTL_TYPE", type=I, default=0, low=RTL_TYPE_VALUES[0], high=RTL_TYPE_VALUES[-1],
+                  choices=RTL_TYPES, enum_values=RTL_TYPE_VALUES,
+                  description="Return destination: nearest of home and the rally points, or a rally point"),
+    ]
 
 
 def _offboard_and_manual_specs() -> list[ParamSpec]:

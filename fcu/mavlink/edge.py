@@ -28,6 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fcu import storage
 from fcu.core.autopilot import Autopilot, TickResult
+from fcu.core.geofence import FenceBreached
 from fcu.core.modes import (
     Arm,
     CommandResult,
@@ -352,6 +353,9 @@ class MavlinkEdge:
         elif isinstance(event, ItemMissed):
             self.statustext(mavlink.MAV_SEVERITY_WARNING,
                             f"Mission item {event.seq} missed (closest {event.closest_m:.1f} m)")
+        elif isinstance(event, FenceBreached):
+            self.statustext(mavlink.MAV_SEVERITY_CRITICAL,
+                            f"Geofence breached: {event.breach.describe()} (GF_ACTION {event.action})")
         elif isinstance(event, MissionTracking):
             self.statustext(mavlink.MAV_SEVERITY_INFO, f"Mission tracking: RMS {event.rms_error_m:.3f} m, "
                             f"max {event.max_error_m:.3f} m over {event.duration_s:.1f} s")
@@ -442,7 +446,14 @@ class MavlinkEdge:
     def _cmd_takeoff(self, c: Command, now_s: float) -> MavResult | None:
         return self._queue(c, Takeoff(self._altitude_above_home_m(c, c.z)))
 
+    def _mission_refused(self, c: Command) -> MavResult | None:
+        """A mission with a point outside the geofence does not start (PX4's feasibility check)."""
+        violation = self.missions.fence_violation()
+        return None if violation is None else self._refuse(c, MavResult.DENIED, f"Mission denied: {violation}")
+
     def _cmd_mission_start(self, c: Command, now_s: float) -> MavResult | None:
+        if (refused := self._mission_refused(c)) is not None:
+            return refused
         first = c.params[0]
         if math.isfinite(first) and first > 0:
             if not self.missions.set_current(now_s, int(first)):
@@ -456,9 +467,13 @@ class MavlinkEdge:
         mode = mode_from_px4(int(base), Px4Mode(int(main), int(sub)))
         if mode is None:
             return self._refuse(c, MavResult.UNSUPPORTED, f"Mode {int(main)}.{int(sub)} not supported")
+        if mode is Mode.MISSION and (refused := self._mission_refused(c)) is not None:
+            return refused
         return self._queue(c, SetMode(mode))
 
     def _cmd_pause_continue(self, c: Command, now_s: float) -> MavResult | None:
+        if c.params[0] == 1.0 and (refused := self._mission_refused(c)) is not None:
+            return refused
         return self._queue(c, StartMission() if c.params[0] == 1.0 else Hold())
 
     def _cmd_reposition(self, c: Command, now_s: float) -> MavResult | None:

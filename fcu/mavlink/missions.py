@@ -4,6 +4,10 @@ Decodes the MISSION_* messages into calls of the pure :class:`~fcu.mavlink.missi
 and turns its outputs into messages, STATUSTEXTs and changes of the flown mission: a complete, valid
 upload is parsed (:mod:`fcu.mavlink.mission_items`) and handed to the autopilot, and kept on disk
 (restored at the next start). Flying it is the navigator's business, not this module's.
+
+The three mission types (mission, fence, rally points) are kept in one file, each item with its type;
+a fence upload becomes the autopilot's geofence areas, a rally upload its rally points
+(:mod:`fcu.mavlink.fence_items`).
 """
 
 from __future__ import annotations
@@ -17,12 +21,19 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fcu import storage
 from fcu.core.autopilot import Autopilot
-from fcu.core.mission import Mission
+from fcu.core.geofence import first_mission_breach
+from fcu.core.mission import Mission, leg_points_m
 from fcu.mavlink import mission_protocol as mp
+from fcu.mavlink.fence_items import parse_fence, parse_rally
 from fcu.mavlink.mission_items import make_validator, parse_mission
+from fcu.mavlink.vocabulary import MissionType
 from quadrotor.geodesy import LocalFrame
 
 log = logging.getLogger("fcu.mavlink")
+
+
+# What is stored and served, with the name a STATUSTEXT gives it.
+STORED_TYPES = {MissionType.MISSION: "Mission", MissionType.FENCE: "Geofence", MissionType.RALLY: "Rally points"}
 
 
 def _peer(message: Any) -> mp.Peer:
@@ -39,16 +50,27 @@ class MissionService:
         self.statustext = statustext
         self.send_current = send_current  # MISSION_CURRENT with the edge's view of the mission state
         self.path = path
-        self.protocol = mp.MissionProtocol(make_validator(frame))
+        self.protocol = mp.MissionProtocol(make_validator(frame), supported_types=frozenset(STORED_TYPES))
 
     # ---- read-only ---------------------------------------------------------------------------------
 
-    def items(self) -> tuple[mp.MissionItem, ...]:
-        return self.protocol.items()
+    def items(self, mission_type: int = MissionType.MISSION) -> tuple[mp.MissionItem, ...]:
+        return self.protocol.items(mission_type)
 
     @property
     def current_seq(self) -> int:
         return self.protocol.current_seq
+
+    def fence_violation(self) -> str | None:
+        """PX4's mission feasibility check against the geofence: why the stored mission may not start (a
+        point outside the fence, as from home now), or None."""
+        ap = self.autopilot
+        found = first_mission_breach(leg_points_m(ap.navigator.mission, ap.supervisor.home_m), ap.geofence,
+                                     ap.supervisor.home_m)
+        if found is None:
+            return None
+        seq, breach = found
+        return f"Geofence violation for waypoint {seq}: {breach.describe()}"
 
     # ---- inbound -----------------------------------------------------------------------------------
 
@@ -106,18 +128,20 @@ class MissionService:
         except storage.StoreError as exc:
             log.warning("mission not loaded: %s", exc)
             return
-        if items:
-            self._outputs(self.protocol.restore(items))
+        for mission_type in STORED_TYPES:
+            of_type = tuple(item for item in items if item.mission_type == mission_type)
+            if of_type:
+                self._outputs(self.protocol.restore(of_type, mission_type), saving=False)
 
     def _save(self) -> None:
         if self.path is None:
             return
         try:
-            storage.save_mission(self.path, self.protocol.items())
+            storage.save_mission(self.path, tuple(item for t in STORED_TYPES for item in self.protocol.items(t)))
         except OSError as exc:
             self.statustext(mavlink.MAV_SEVERITY_ERROR, f"Mission not saved: {exc.strerror}")
 
-    def _outputs(self, outputs: mp.Outputs) -> None:
+    def _outputs(self, outputs: mp.Outputs, saving: bool = True) -> None:
         for out in outputs:
             if isinstance(out, mp.SendRequest):
                 cls = mavlink.MAVLink_mission_request_int_message if out.int_form else mavlink.MAVLink_mission_request_message
@@ -135,19 +159,31 @@ class MissionService:
                               i.autocontinue, i.param1, i.param2, i.param3, i.param4, i.x, i.y, i.z, i.mission_type))
             elif isinstance(out, mp.SendCurrent):
                 self.send_current()
-            elif isinstance(out, mp.MissionReplaced):
-                if out.mission_type == mp.MissionType.MISSION:
-                    self.autopilot.set_mission(parse_mission(out.items, self.frame))
+            elif isinstance(out, (mp.MissionReplaced, mp.MissionCleared)):
+                items = out.items if isinstance(out, mp.MissionReplaced) else ()
+                self._hand_over(out.mission_type, items)
+                if saving:
                     self._save()
-                    self.statustext(mavlink.MAV_SEVERITY_INFO, f"Mission accepted: {len(out.items)} items")
-            elif isinstance(out, mp.MissionCleared):
-                if out.mission_type == mp.MissionType.MISSION:
-                    self.autopilot.set_mission(Mission())
-                    self._save()
-                    log.info("mission cleared")
+                if items:
+                    what = STORED_TYPES[out.mission_type]
+                    self.statustext(mavlink.MAV_SEVERITY_INFO, f"{what} accepted: {len(items)} items")
+                else:
+                    log.info("%s cleared", STORED_TYPES[out.mission_type].lower())
+                violation = self.fence_violation() if out.mission_type != MissionType.RALLY else None
+                if violation is not None:  # PX4 stores it and refuses to start it
+                    self.statustext(mavlink.MAV_SEVERITY_WARNING, violation)
             elif isinstance(out, mp.CurrentChanged):
                 self.autopilot.set_current(out.seq)
             elif isinstance(out, mp.Rejected):
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, out.reason)
             elif isinstance(out, mp.Ignored):
                 log.debug("mission protocol: %s", out.reason)
+
+    def _hand_over(self, mission_type: int, items: tuple[mp.MissionItem, ...]) -> None:
+        """A stored mission, fence or rally list (empty: cleared) to the autopilot."""
+        if mission_type == MissionType.MISSION:
+            self.autopilot.set_mission(parse_mission(items, self.frame) if items else Mission())
+        elif mission_type == MissionType.FENCE:
+            self.autopilot.set_geofence_areas(parse_fence(items, self.frame))
+        elif mission_type == MissionType.RALLY:
+            self.autopilot.set_rally_points(parse_rally(items, self.frame))

@@ -34,6 +34,8 @@ CAPABILITIES = (
     | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE  # INT32 values travel bit for bit, as PX4's
     | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
     | mavlink.MAV_PROTOCOL_CAPABILITY_FTP  # read-only: fcu.mavlink.ftp
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE  # mission type 1: fcu.mavlink.fence_items
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY  # mission type 2
 )
 
 

@@ -44,6 +44,9 @@ EXPECTED_NAMES = (
     "MPC_MAN_Y_TAU", "MPC_HOLD_DZ", "MPC_XY_MAN_EXPO", "MPC_Z_MAN_EXPO", "MPC_YAW_EXPO", "MPC_HOLD_MAX_XY",
     "MPC_HOLD_MAX_Z", "MC_ROLLRATE_MAX", "MC_PITCHRATE_MAX", "MC_YAWRATE_MAX", "COM_OF_LOSS_T", "COM_OBL_RC_ACT",
     "COM_RC_LOSS_T", "NAV_RCL_ACT",
+    # geofence and return mode (appended)
+    "GF_ACTION", "GF_MAX_HOR_DIST", "GF_MAX_VER_DIST", "RTL_RETURN_ALT", "RTL_DESCEND_ALT", "RTL_LAND_DELAY",
+    "RTL_TYPE",
 )
 
 # PX4's defaults and ranges (mc_pos_control, mc_att_control and commander parameter files), units as PX4's.
