@@ -80,7 +80,7 @@ def _polygon_error(items: tuple[MissionItem, ...], start: int) -> ItemError | No
     first = items[start]
     count = first.param1
     if not (math.isfinite(count) and count == int(count) and count >= 3):
-        return ItemError(start, MissionResult.ERROR, f"polygon needs >= 3 vertices, got {count:g}")
+        return ItemError(start, MissionResult.ERROR, f"polygon needs 3+ vertices, got {count:g}")
     count = int(count)
     if start + count > len(items):
         return ItemError(len(items) - 1, MissionResult.ERROR, f"polygon of {count} does not close")

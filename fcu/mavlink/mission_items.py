@@ -156,7 +156,7 @@ def _item_problem(item: MissionItem, frame: LocalFrame) -> _Problem | None:
     """Why this item (legacy float form) is refused, or None."""
     command = item.command
     if command in FENCE_COMMANDS or command == RALLY_POINT:  # PX4: a fence or rally item in a mission
-        return MissionResult.ERROR, f"command {command} belongs in a fence/rally"
+        return MissionResult.ERROR, f"fence/rally item {command} in mission"
     if command not in _NAV_KINDS and command not in _OTHER_COMMANDS:
         return MissionResult.UNSUPPORTED, f"unsupported command {command}"
     at_point = command in _NAV_KINDS or command == DO_SET_ROI_LOCATION or (

@@ -327,3 +327,113 @@ def test_accepted_missions_parse_and_plan(raw):
     assert [leg.seq for leg in mission.legs] == [i for i, item in enumerate(items) if item.command != DO_CHANGE_SPEED]
     if mission.legs:
         plan_path(mission.legs, (0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0))
+
+
+# ---- items PX4 accepts besides the navigation ones ------------------------------------------------------
+
+
+def mission_frame_item(seq: int, command: int, **params) -> MissionItem:
+    return MissionItem(seq=seq, frame=mavlink.MAV_FRAME_MISSION, command=command, **params)
+
+
+def test_camera_and_gimbal_items_are_accepted_and_fly_nothing():
+    # GIVEN a MAVSDK-like mission: waypoints with gimbal and camera items between them
+    items = (
+        waypoint_item(seq=0),
+        mission_frame_item(1, mavlink.MAV_CMD_DO_GIMBAL_MANAGER_PITCHYAW, param1=-45.0, param2=30.0, param3=NAN,
+                           param4=NAN),
+        mission_frame_item(2, mavlink.MAV_CMD_IMAGE_START_CAPTURE, param3=1.0),
+        mission_frame_item(3, mavlink.MAV_CMD_DO_MOUNT_CONTROL, param1=-90.0),
+        mission_frame_item(4, mavlink.MAV_CMD_VIDEO_START_CAPTURE),
+        mission_frame_item(5, mavlink.MAV_CMD_VIDEO_STOP_CAPTURE),
+        mission_frame_item(6, mavlink.MAV_CMD_DO_SET_CAM_TRIGG_DIST, param1=5.0),
+        mission_frame_item(7, mavlink.MAV_CMD_DO_DIGICAM_CONTROL),
+        mission_frame_item(8, mavlink.MAV_CMD_DO_GIMBAL_MANAGER_CONFIGURE, param1=-2.0, param2=-2.0),
+        mission_frame_item(9, mavlink.MAV_CMD_IMAGE_STOP_CAPTURE),
+        waypoint_item(seq=10, x=round((LAT0 + 0.0002) * 1e7)),
+    )
+    # WHEN validated and parsed THEN accepted, and only the waypoints are legs (the items between are counted)
+    assert validate_items(items, FRAME) is None
+    mission = parse_mission(items, FRAME)
+    assert [leg.seq for leg in mission.legs] == [0, 10] and mission.item_count == 11
+
+
+def test_delay_and_loiter_items():
+    items = (
+        waypoint_item(seq=0),
+        mission_frame_item(1, mavlink.MAV_CMD_NAV_DELAY, param1=4.0, param2=-1.0, param3=-1.0, param4=-1.0),
+        waypoint_item(seq=2, command=mavlink.MAV_CMD_NAV_LOITER_TIME, param1=6.0, param4=1.0,
+                      x=round((LAT0 + 0.0002) * 1e7)),
+        waypoint_item(seq=3, command=mavlink.MAV_CMD_NAV_LOITER_UNLIM, x=round((LAT0 + 0.0004) * 1e7)),
+    )
+    assert validate_items(items, FRAME) is None
+    legs = parse_mission(items, FRAME).legs
+    # THEN NAV_DELAY rests 4 s where the vehicle is, LOITER_TIME is a waypoint held 6 s (its p4 is no yaw),
+    # LOITER_UNLIM a point the mission stays at
+    assert [(leg.kind, leg.hold_s) for leg in legs] == [(LegKind.WAYPOINT, 0.0), (LegKind.DELAY, 4.0),
+                                                        (LegKind.WAYPOINT, 6.0), (LegKind.LOITER, 0.0)]
+    assert legs[1].position_m is None and legs[2].yaw_rad is None
+    path = plan_path(legs, (0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0))
+    assert path.end_kind is LegKind.LOITER
+    assert path.end_position_m[1] == pytest.approx(0.4 * NORTH_M_PER_MDEG, abs=0.05)
+    # AND the delay is a rest at the first point: the reference stays there for 4 s
+    t_first = path.passes[0].time_s
+    assert path.position_at(t_first + 3.9) == pytest.approx(path.position_at(t_first), abs=1e-9)
+    refused = validate_items((mission_frame_item(0, mavlink.MAV_CMD_NAV_DELAY, param1=-1.0),), FRAME)
+    assert refused.result == MissionResult.INVALID_PARAM1
+
+
+def test_do_jump_is_flown_its_repeat_count_then_passed():
+    # GIVEN 0 wp, 1 wp, 2 jump to 1 twice, 3 wp
+    items = (waypoint_item(seq=0), waypoint_item(seq=1, x=round((LAT0 + 0.0002) * 1e7)),
+             mission_frame_item(2, mavlink.MAV_CMD_DO_JUMP, param1=1.0, param2=2.0),
+             waypoint_item(seq=3, y=round((LON0 + 0.0002) * 1e7)))
+    assert validate_items(items, FRAME) is None
+    # THEN items 1 is flown three times (once, then two jumps back), then 3
+    assert [leg.seq for leg in parse_mission(items, FRAME).legs] == [0, 1, 1, 1, 3]
+
+
+@pytest.mark.parametrize(("jump", "result"), [
+    (dict(param1=7.0, param2=1.0), MissionResult.INVALID_PARAM1),  # a jump to a missing item
+    (dict(param1=-1.0, param2=1.0), MissionResult.INVALID_PARAM1),
+    (dict(param1=1.0, param2=1.0), MissionResult.INVALID_PARAM1),  # to itself
+    (dict(param1=NAN, param2=1.0), MissionResult.INVALID_PARAM1),
+    (dict(param1=0.0, param2=-1.0), MissionResult.INVALID_PARAM2),
+    (dict(param1=0.0, param2=NAN), MissionResult.INVALID_PARAM2),
+    (dict(param1=0.0, param2=20000.0), MissionResult.NO_SPACE),  # unrolls beyond MAX_FLOWN_LEGS
+])
+def test_bad_jumps_are_refused(jump, result):
+    items = (waypoint_item(seq=0), mission_frame_item(1, mavlink.MAV_CMD_DO_JUMP, **jump))
+    error = validate_items(items, FRAME)
+    assert error is not None and error.result == result and len(error.message) <= STATUSTEXT_ROOM
+
+
+def test_roi_turns_the_yaw_towards_the_point_until_cleared():
+    # GIVEN an ROI 100 m east of the origin, two waypoints north of the origin, ROI_NONE, a third with yaw 0 (north)
+    roi_lat, roi_lon = LAT0, LON0 + 100.0 / EAST_M_PER_MDEG / 1000.0
+    items = (
+        global_item(0, mavlink.MAV_CMD_DO_SET_ROI_LOCATION, roi_lat, roi_lon, 0.0),
+        waypoint_item(seq=1, x=round((LAT0 + 0.0001) * 1e7)),
+        waypoint_item(seq=2, x=round((LAT0 + 0.0009) * 1e7)),
+        mission_frame_item(3, mavlink.MAV_CMD_DO_SET_ROI_NONE),
+        waypoint_item(seq=4, param4=0.0),
+        global_item(5, mavlink.MAV_CMD_DO_SET_ROI, roi_lat, roi_lon, 0.0, param1=3.0),
+        waypoint_item(seq=6),
+    )
+    assert validate_items(items, FRAME) is None
+    legs = parse_mission(items, FRAME).legs
+    assert [leg.roi_m is not None for leg in legs] == [True, True, False, True]
+    path = plan_path(legs, (0.0, 0.0, 10.0), 0.0, (0.0, 0.0, 0.0))
+    yaws = [path.sample(p.time_s).yaw_rad for p in path.passes]
+    north1, north2 = 0.1 * NORTH_M_PER_MDEG, 0.9 * NORTH_M_PER_MDEG
+    # THEN at each ROI leg the yaw (ENU) points from the leg to the ROI; after ROI_NONE the item's own yaw
+    assert math.remainder(yaws[0] - math.atan2(-north1, 100.0), math.tau) == pytest.approx(0.0, abs=1e-3)
+    assert math.remainder(yaws[1] - math.atan2(-north2, 100.0), math.tau) == pytest.approx(0.0, abs=1e-3)
+    assert math.remainder(yaws[2] - math.pi / 2, math.tau) == pytest.approx(0.0, abs=1e-3)
+    bad_mode = global_item(0, mavlink.MAV_CMD_DO_SET_ROI, roi_lat, roi_lon, 0.0, param1=4.0)
+    assert validate_items((bad_mode,), FRAME).result == MissionResult.INVALID_PARAM1
+
+
+def test_fence_and_rally_items_in_a_mission_are_an_error_as_in_px4():
+    stray = global_item(0, mavlink.MAV_CMD_NAV_RALLY_POINT, LAT0, LON0, 10.0)
+    assert validate_items((stray,), FRAME).result == MissionResult.ERROR

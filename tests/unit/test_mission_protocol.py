@@ -450,3 +450,43 @@ def test_random_sequences_never_raise_nor_store_partial_missions(events: list[tu
                 assert (o.target_system, o.target_component) in (GCS, OTHER)
     event(f"missions replaced: {min(replaced, 2)}")
     event(f"validator rejections: {min(rejected, 1)}")
+
+
+# ---- the legacy form, as PX4 falls back ---------------------------------------------------------------
+
+
+def test_a_float_only_client_is_asked_in_the_legacy_form_after_the_first_re_request(m: MissionProtocol) -> None:
+    # GIVEN a client never heard before, that answers only MISSION_REQUEST (a pymavlink script)
+    first = m.on_count(0.0, GCS, 2)
+    assert first[0].int_form is True
+    # WHEN it does not answer the MISSION_REQUEST_INT THEN item 0 is asked again in the legacy form
+    again = of(m.poll(0.25), SendRequest)
+    assert again == [SendRequest(0, 255, 190, 0, False)]
+    # AND once it answers in that form, the whole upload is in it and the next upload starts in it
+    out = m.on_item(0.3, GCS, wp(0, int_form=False))
+    assert of(out, SendRequest) == [SendRequest(1, 255, 190, 0, False)]
+    assert of(m.on_item(0.4, GCS, wp(1, int_form=False)), SendAck)[0].result == MissionResult.ACCEPTED
+    assert m.on_count(1.0, GCS, 1)[0].int_form is False
+
+
+def test_a_peer_whose_form_is_known_is_not_switched_by_re_requests(m: MissionProtocol) -> None:
+    upload(m, [wp(0)])  # an INT client
+    m.on_count(1.0, GCS, 2)
+    assert [r.int_form for r in of(m.poll(1.25), SendRequest) + of(m.poll(1.5), SendRequest)] == [True, True]
+
+
+def test_ack_unsupported_to_a_request_switches_the_form_as_px4(m: MissionProtocol) -> None:
+    # GIVEN a legacy request outstanding (the peer used the legacy form before)
+    upload(m, [wp(0, int_form=False)])
+    assert m.on_count(1.0, GCS, 1)[0].int_form is False
+    # WHEN the peer NACKs it with MAV_MISSION_UNSUPPORTED (MAVSDK does so) THEN it is asked in the INT form
+    out = m.on_ack(1.1, GCS, MissionResult.UNSUPPORTED)
+    assert of(out, SendRequest) == [SendRequest(0, 255, 190, 0, True)] and m.upload_in_progress
+    assert of(m.on_item(1.2, GCS, wp(0)), SendAck)[0].result == MissionResult.ACCEPTED
+
+
+def test_legacy_download_is_served_in_the_legacy_form(m: MissionProtocol) -> None:
+    upload(m, [wp(0), wp(1)])
+    assert of(m.on_request_list(1.0, GCS), SendCount)[0].count == 2
+    (sent,) = of(m.on_request(1.1, GCS, 1, int_form=False), SendItem)
+    assert sent.int_form is False and sent.item.x == pytest.approx(47.4001, abs=1e-7)

@@ -17,6 +17,7 @@ from fcu.core.modes import (
     CommandResult,
     Conditions,
     Disarm,
+    GeofenceAction,
     GoTo,
     Hold,
     Land,
@@ -400,3 +401,63 @@ def test_a_lost_link_on_the_ground_does_nothing():
     state = run(initial_state(), GROUND, 0.0, Arm(), s=s).state
     step = run(state, Conditions(on_ground=True, mission_count=3, gcs_link_lost=True), 1.0, s=s)
     assert step.state.mode is Mode.IDLE and step.events == ()
+
+
+# --- return mode with PX4's descent and delay, to a rally point ------------------------------------------------
+
+
+def test_rtl_descends_waits_then_lands_at_the_destination_a_rally_point():
+    # GIVEN RTL_RETURN_ALT 10, RTL_DESCEND_ALT 4, RTL_LAND_DELAY 3 and a rally point at (20, 0) nearer than home
+    s = SupervisorSettings(rtl_return_alt_m=10.0, rtl_descend_alt_m=4.0, rtl_land_delay_s=3.0)
+    rally = (20.0, 0.0, 0.0)
+    state = run(state_in(Mode.HOLD), air(5.0, x=30.0, rtl_destination_m=rally), 1.0, ReturnToLaunch(), s=s).state
+    assert state.rtl_phase is RtlPhase.CLIMB and state.rtl_destination_m == rally
+    state = run(state, air(9.8, x=30.0), 2.0, s=s).state
+    # THEN it returns above the rally point, not home
+    assert state.rtl_phase is RtlPhase.RETURN and state.target_position_m == (20.0, 0.0, 10.0)
+    state = run(state, air(10.0, x=20.2), 3.0, s=s).state
+    assert state.rtl_phase is RtlPhase.DESCEND and state.target_position_m == (20.0, 0.0, 4.0)
+    state = run(state, air(4.1, x=20.0), 4.0, s=s).state
+    assert state.rtl_phase is RtlPhase.LOITER
+    # AND waits RTL_LAND_DELAY there before landing at the rally point
+    assert run(state, air(4.0, x=20.0), 6.9, s=s).state.rtl_phase is RtlPhase.LOITER
+    state = run(state, air(4.0, x=20.0), 7.0, s=s).state
+    assert state.rtl_phase is RtlPhase.LAND and state.target_position_m == rally and state.mode is Mode.RTL
+    assert run(state, GROUND, 8.0, s=s).state.mode is Mode.IDLE
+
+
+def test_rtl_land_delay_negative_loiters_for_ever_and_no_descent_when_already_low():
+    s = SupervisorSettings(rtl_return_alt_m=3.0, rtl_descend_alt_m=4.0, rtl_land_delay_s=-1.0)
+    state = run(state_in(Mode.HOLD), air(3.0, x=0.5), 1.0, ReturnToLaunch(), s=s).state
+    state = run(state, air(3.0, x=0.5), 2.0, s=s).state  # above home already, below RTL_DESCEND_ALT: no descent
+    assert state.rtl_phase is RtlPhase.LOITER
+    assert run(state, air(3.0), 1000.0, s=s).state.rtl_phase is RtlPhase.LOITER
+
+
+# --- geofence breach --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("action", "mode"), [(GeofenceAction.NONE, Mode.MISSION), (GeofenceAction.WARNING, Mode.MISSION),
+                                              (GeofenceAction.HOLD, Mode.HOLD), (GeofenceAction.RTL, Mode.RTL),
+                                              (GeofenceAction.LAND, Mode.LAND)])
+def test_a_geofence_breach_acts_once_as_gf_action_says(action, mode):
+    s = SupervisorSettings(geofence_action=action)
+    # GIVEN a mission in flight WHEN the position breaks the fence
+    step = run(state_in(Mode.MISSION), air(5.0, fence_breach="outside the inclusion fence"), 2.0, s=s)
+    # THEN GF_ACTION's mode, announced as a failsafe when the mode changes
+    assert step.state.mode is mode and step.state.fence_breached
+    if mode is not Mode.MISSION:
+        assert "Failsafe: geofence breached (outside the inclusion fence)" in step.events[0].reason
+    # AND once per breach: the ground station can take over while still outside
+    state = run(step.state, air(5.0, fence_breach="outside the inclusion fence"), 2.1, StartMission(), s=s).state
+    assert state.mode is Mode.MISSION
+    # AND back inside clears it, so that the next breach acts again
+    state = run(state, air(5.0), 2.2, s=s).state
+    assert not state.fence_breached
+    assert run(state, air(5.0, fence_breach="x"), 2.3, s=s).state.mode is mode
+
+
+def test_a_breach_on_the_ground_does_nothing():
+    s = SupervisorSettings(geofence_action=GeofenceAction.LAND)
+    state = run(armed_idle(), Conditions(on_ground=True, mission_count=3, fence_breach="x"), 1.0, s=s).state
+    assert state.mode is Mode.IDLE
