@@ -492,6 +492,8 @@ class MavlinkEdge:
         up = position[2] if altitude is None else self.autopilot.supervisor.home_m[2] + altitude
         yaw_deg = c.params[3]
         yaw = yaw_enu_from_heading_ned_rad(math.radians(yaw_deg)) if math.isfinite(yaw_deg) else None
+        if self.autopilot.geofence.breach((east, north, up), self.autopilot.supervisor.home_m) is not None:
+            return self._refuse(c, MavResult.DENIED, "Reposition is outside geofence")  # PX4's navigator
         return self._queue(c, GoTo((east, north, up), yaw))
 
 
