@@ -20,7 +20,14 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from fcu.mavlink.vocabulary import GLOBAL_AMSL_FRAMES, GLOBAL_RELATIVE_ALT_FRAMES, MavResult, Px4Mode, is_armed
+from fcu.mavlink.vocabulary import (
+    GLOBAL_AMSL_FRAMES,
+    GLOBAL_RELATIVE_ALT_FRAMES,
+    MavResult,
+    MissionType,
+    Px4Mode,
+    is_armed,
+)
 from gcs_tools.client.link import LinkOpenError, LinkTimeoutError, MavlinkClientError
 from gcs_tools.client.missions import MissionError, PlanItem
 from gcs_tools.client.plan_files import PlanFileError, read_mission_file, write_mission_file
@@ -95,6 +102,10 @@ def run_upload(args: argparse.Namespace) -> int:
         started = time.monotonic()
         link.upload_mission(plan.items)
         print(f"uploaded {len(plan.items)} items from {args.file} in {1000 * (time.monotonic() - started):.0f} ms")
+        if plan.has_fence_and_rally:  # as QGroundControl: a plan's fence and rally points (empty: cleared) too
+            link.upload_mission(plan.fence, MissionType.FENCE)
+            link.upload_mission(plan.rally, MissionType.RALLY)
+            print(f"uploaded the geofence ({len(plan.fence)} items) and {len(plan.rally)} rally points")
     return EXIT_OK
 
 
@@ -107,14 +118,22 @@ def add_download_arguments(parser: argparse.ArgumentParser) -> None:
 def run_download(args: argparse.Namespace) -> int:
     with _connect(args) as link:
         items = link.download_mission()
+        fence = link.download_mission(MissionType.FENCE)
+        rally = link.download_mission(MissionType.RALLY)
         home = _home(link)
     if args.file is None:
-        for i, item in enumerate(items):
-            print(f"{i:4d} cmd {item.command:3d} frame {item.frame} params {item.p1:g} {item.p2:g} {item.p3:g} "
-                  f"{item.p4:g}  x {item.x:.7f} y {item.y:.7f} z {item.z:.2f}")
+        titled = bool(fence or rally)  # a mission alone is listed as before, one line per item
+        for title, of_type in (("mission", items), ("geofence", fence), ("rally points", rally)):
+            if titled and (of_type or title == "mission"):
+                print(f"{title}:")
+            for i, item in enumerate(of_type):
+                print(f"{i:4d} cmd {item.command:3d} frame {item.frame} params {item.p1:g} {item.p2:g} {item.p3:g} "
+                      f"{item.p4:g}  x {item.x:.7f} y {item.y:.7f} z {item.z:.2f}")
     else:
-        write_mission_file(args.file, items, home)
-        print(f"downloaded {len(items)} items to {args.file}")
+        write_mission_file(args.file, items, home, fence=fence, rally=rally)
+        kept = " (the geofence and rally points: only in a .plan)" if args.file.suffix != ".plan" else ""
+        print(f"downloaded {len(items)} items, {len(fence)} fence items and {len(rally)} rally points "
+              f"to {args.file}{kept}")
     return EXIT_OK
 
 
@@ -132,8 +151,8 @@ add_clear_arguments = add_connection_arguments
 @_guarded
 def run_clear(args: argparse.Namespace) -> int:
     with _connect(args) as link:
-        link.clear_mission()
-    print("mission cleared")
+        link.clear_mission(MissionType.ALL)
+    print("mission, geofence and rally points cleared")
     return EXIT_OK
 
 

@@ -6,8 +6,12 @@ is a :class:`PlanFileError` that names the file, the line (or the item) and what
 
 - ``.plan``: ``mission.items[]`` of ``SimpleItem`` (command, frame, ``params[7]`` with lat/lon in
   degrees and NaN written as ``null``), ``mission.plannedHomePosition`` [lat, lon, alt AMSL].
-  Complex items (surveys, corridor scans) are refused by index; fences and rally points are
-  ignored with a note (the autopilot supports neither).
+  Complex items (surveys, corridor scans) are refused by index. ``geoFence``: ``polygons[]``
+  (``{"inclusion": bool, "polygon": [[lat, lon], ...]}``, at least 3 vertices) and ``circles[]``
+  (``{"inclusion": bool, "circle": {"center": [lat, lon], "radius": m}}``); ``rallyPoints.points[]``
+  ``[lat, lon, alt above home]``, as QGroundControl writes them. They become the items of mission
+  types 1 and 2 (:attr:`Plan.fence`, :attr:`Plan.rally`: NAV_FENCE_* with the vertex count or the
+  radius in param1, NAV_RALLY_POINT), as QGroundControl uploads them.
 - WPL 110 (QGroundControl and MAVProxy ``wp save``): ``QGC WPL 110`` then tab-separated
   ``INDEX CURRENT FRAME COMMAND P1 P2 P3 P4 X Y Z AUTOCONTINUE``; line 0 is the home.
 - Local waypoints, for scripts: one ``x y z [yaw_deg]`` per line (spaces or commas), metres in the
@@ -43,7 +47,14 @@ class PlanFileError(ValueError):
 class Plan:
     items: tuple[PlanItem, ...]
     home: GeoPoint | None = None
-    notes: tuple[str, ...] = field(default_factory=tuple)  # what was read but not used (fences, rally)
+    notes: tuple[str, ...] = field(default_factory=tuple)  # what was read but not used
+    fence: tuple[PlanItem, ...] = ()  # mission type 1 (a .plan's geoFence)
+    rally: tuple[PlanItem, ...] = ()  # mission type 2 (a .plan's rallyPoints)
+    has_fence_and_rally: bool = False  # a .plan: its (maybe empty) fence and rally points replace the vehicle's
+
+
+FENCE_FRAME = mavlink.MAV_FRAME_GLOBAL  # what QGroundControl uploads fence items in
+RALLY_FRAME = mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT
 
 
 def _number(value, path, where: str, what: str) -> float:
@@ -93,22 +104,103 @@ def read_plan(path: str | Path) -> Plan:
             raise PlanFileError(path, "mission.plannedHomePosition", "must be [lat, lon, alt]")
         lat, lon, alt = (_number(v, path, "mission.plannedHomePosition", "a coordinate") for v in planned)
         home = _geo_point(path, "mission.plannedHomePosition", lat, lon, alt)
-    notes = []
-    for key, label in (("geoFence", "geofence"), ("rallyPoints", "rally points")):
-        section = doc.get(key) or {}
-        if any(section.get(k) for k in ("polygons", "circles", "points")):
-            notes.append(f"{label} in the file ignored: the autopilot supports none")
-    return Plan(tuple(items), home, tuple(notes))
+    return Plan(tuple(items), home, fence=_read_fence(path, doc.get("geoFence")),
+                rally=_read_rally(path, doc.get("rallyPoints")), has_fence_and_rally=True)
 
 
-def write_plan(path: str | Path, items: Sequence[PlanItem], home: GeoPoint | None = None) -> None:
+def _lat_lon(path, where: str, value) -> tuple[float, float]:
+    if not isinstance(value, list) or len(value) < 2:
+        raise PlanFileError(path, where, "must be [lat, lon]")
+    lat, lon = (_number(v, path, where, "a coordinate") for v in value[:2])
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):  # also refuses NaN (null)
+        raise PlanFileError(path, where, f"latitude/longitude out of range: {lat}, {lon}")
+    return lat, lon
+
+
+def _inclusion(path, where: str, area: dict) -> bool:
+    inclusion = area.get("inclusion", True)
+    if not isinstance(inclusion, bool):
+        raise PlanFileError(path, f"{where}.inclusion", f"must be true or false, got {inclusion!r}")
+    return inclusion
+
+
+def _read_fence(path, section) -> tuple[PlanItem, ...]:
+    if section is None:
+        return ()
+    if not isinstance(section, dict):
+        raise PlanFileError(path, "geoFence", "must be an object")
+    items: list[PlanItem] = []
+    for index, area in enumerate(section.get("polygons") or []):
+        where = f"geoFence.polygons[{index}]"
+        if not isinstance(area, dict) or not isinstance(area.get("polygon"), list):
+            raise PlanFileError(path, where, 'needs a "polygon" list of [lat, lon]')
+        vertices = [_lat_lon(path, f"{where}.polygon[{i}]", v) for i, v in enumerate(area["polygon"])]
+        if len(vertices) < 3:
+            raise PlanFileError(path, where, f"a polygon needs at least 3 vertices, got {len(vertices)}")
+        command = (mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION if _inclusion(path, where, area)
+                   else mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_EXCLUSION)
+        items += [PlanItem(command, FENCE_FRAME, p1=float(len(vertices)), x=lat, y=lon) for lat, lon in vertices]
+    for index, area in enumerate(section.get("circles") or []):
+        where = f"geoFence.circles[{index}]"
+        circle = area.get("circle") if isinstance(area, dict) else None
+        if not isinstance(circle, dict):
+            raise PlanFileError(path, where, 'needs a "circle" with "center" and "radius"')
+        lat, lon = _lat_lon(path, f"{where}.circle.center", circle.get("center"))
+        radius = _number(circle.get("radius"), path, f"{where}.circle.radius", "radius")
+        if not (math.isfinite(radius) and radius > 0.0):
+            raise PlanFileError(path, f"{where}.circle.radius", f"must be > 0 m, got {radius}")
+        command = (mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION if _inclusion(path, where, area)
+                   else mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION)
+        items.append(PlanItem(command, FENCE_FRAME, p1=radius, x=lat, y=lon))
+    return tuple(items)
+
+
+def _read_rally(path, section) -> tuple[PlanItem, ...]:
+    if section is None:
+        return ()
+    if not isinstance(section, dict):
+        raise PlanFileError(path, "rallyPoints", "must be an object")
+    items = []
+    for index, point in enumerate(section.get("points") or []):
+        where = f"rallyPoints.points[{index}]"
+        lat, lon = _lat_lon(path, where, point)
+        if len(point) != 3:
+            raise PlanFileError(path, where, "must be [lat, lon, alt]")
+        alt = _number(point[2], path, where, "altitude")
+        if not math.isfinite(alt):
+            raise PlanFileError(path, where, "altitude must be a number")
+        items.append(PlanItem(mavlink.MAV_CMD_NAV_RALLY_POINT, RALLY_FRAME, x=lat, y=lon, z=alt))
+    return tuple(items)
+
+
+def _fence_json(fence: Sequence[PlanItem]) -> dict:
+    """QGroundControl's geoFence section of fence items (polygons: runs of their vertex count)."""
+    polygons, circles = [], []
+    index = 0
+    while index < len(fence):
+        item = fence[index]
+        if item.command in (mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION):
+            circles.append({"circle": {"center": [item.x, item.y], "radius": item.p1},
+                            "inclusion": item.command == mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, "version": 1})
+            index += 1
+            continue
+        count = max(int(item.p1), 1)
+        polygons.append({"inclusion": item.command == mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION,
+                         "polygon": [[v.x, v.y] for v in fence[index:index + count]], "version": 1})
+        index += count
+    return {"circles": circles, "polygons": polygons, "version": 2}
+
+
+def write_plan(path: str | Path, items: Sequence[PlanItem], home: GeoPoint | None = None, *,
+               fence: Sequence[PlanItem] = (), rally: Sequence[PlanItem] = ()) -> None:
+    """A QGroundControl plan of the mission ``items``, the ``fence`` items and the ``rally`` points."""
     def finite_or_null(v: float):
         return v if math.isfinite(v) else None
 
     doc = {
         "fileType": "Plan", "version": 1, "groundStation": "quadsitl",
-        "geoFence": {"circles": [], "polygons": [], "version": 2},
-        "rallyPoints": {"points": [], "version": 2},
+        "geoFence": _fence_json(fence),
+        "rallyPoints": {"points": [[r.x, r.y, r.z] for r in rally], "version": 2},
         "mission": {
             "version": 2, "firmwareType": mavlink.MAV_AUTOPILOT_PX4, "vehicleType": mavlink.MAV_TYPE_QUADROTOR,
             "cruiseSpeed": 5, "hoverSpeed": 5,
@@ -221,9 +313,10 @@ def read_mission_file(path: str | Path) -> Plan:
     return read_local_waypoints(path)
 
 
-def write_mission_file(path: str | Path, items: Sequence[PlanItem], home: GeoPoint | None = None) -> None:
-    """``.plan`` by extension, else WPL 110."""
+def write_mission_file(path: str | Path, items: Sequence[PlanItem], home: GeoPoint | None = None, *,
+                       fence: Sequence[PlanItem] = (), rally: Sequence[PlanItem] = ()) -> None:
+    """``.plan`` by extension (with the fence and rally points), else WPL 110 (the mission only)."""
     if Path(path).suffix == ".plan":
-        write_plan(path, items, home)
+        write_plan(path, items, home, fence=fence, rally=rally)
     else:
         write_wpl(path, items, home)

@@ -107,3 +107,33 @@ def test_a_taken_udp_port_is_named_with_what_to_do(command):
     assert "Traceback" not in done.stderr, done.stderr
     assert f"127.0.0.1:{port}" in done.stderr and "already in use" in done.stderr, done.stderr
     assert "--url" in done.stderr, done.stderr
+
+
+def test_a_plans_geofence_and_rally_points_are_uploaded_and_downloaded(emulator, paper_files, tmp_path):
+    url = ["--url", emulator.mavlink_url]
+    # GIVEN the paper's plan with a QGroundControl geoFence (inclusion polygon, exclusion circle) and rally points
+    doc = json.loads(Path(str(paper_files) + ".plan").read_text())
+    doc["geoFence"] = {"version": 2, "polygons": [{"inclusion": True, "version": 1, "polygon": [
+        [47.3970, 8.5440], [47.3970, 8.5470], [47.3990, 8.5470], [47.3990, 8.5440]]}],
+        "circles": [{"inclusion": False, "version": 1, "circle": {"center": [47.3985, 8.5445], "radius": 5.0}}]}
+    doc["rallyPoints"] = {"version": 2, "points": [[47.3978, 8.5458, 12.0]]}
+    plan = tmp_path / "fenced.plan"
+    plan.write_text(json.dumps(doc))
+    # WHEN uploaded and downloaded again as a .plan
+    up = gcs("upload", str(plan), *url)
+    assert up.returncode == 0 and "geofence (5 items) and 1 rally points" in up.stdout, up.stdout + up.stderr
+    down = gcs("download", str(tmp_path / "back.plan"), *url)
+    assert down.returncode == 0 and "5 fence items and 1 rally points" in down.stdout, down.stderr
+    # THEN the sections come back as they were (to the wire's 1e-7 degrees)
+    back = json.loads((tmp_path / "back.plan").read_text())
+    got = back["geoFence"]["polygons"][0]
+    assert got["inclusion"] is True and len(got["polygon"]) == 4
+    for a, b in zip(got["polygon"], doc["geoFence"]["polygons"][0]["polygon"], strict=True):
+        assert abs(a[0] - b[0]) < 2e-7 and abs(a[1] - b[1]) < 2e-7
+    circle = back["geoFence"]["circles"][0]
+    assert circle["inclusion"] is False and circle["circle"]["radius"] == 5.0
+    (rally,) = back["rallyPoints"]["points"]
+    assert abs(rally[0] - 47.3978) < 2e-7 and rally[2] == pytest.approx(12.0)
+    # AND clear removes all three
+    assert gcs("clear", *url).returncode == 0
+    assert gcs("download", *url).stdout.strip() == ""

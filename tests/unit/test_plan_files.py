@@ -108,3 +108,63 @@ def test_local_waypoints_become_local_enu_items_with_ned_headings(tmp_path):
 def test_plan_items_are_plain_values():
     item = PlanItem.waypoint(47.0, 8.0, 10.0, yaw_deg=45.0)
     assert item.command == mavlink.MAV_CMD_NAV_WAYPOINT and item.p4 == 45.0
+
+
+# ---- geoFence and rallyPoints, as QGroundControl writes them ---------------------------------------------
+
+QGC_FENCE = {
+    "circles": [{"circle": {"center": [47.3980, 8.5460], "radius": 25.5}, "inclusion": False, "version": 1}],
+    "polygons": [{"inclusion": True, "version": 1,
+                  "polygon": [[47.3970, 8.5440], [47.3970, 8.5470], [47.3990, 8.5470], [47.3990, 8.5440]]}],
+    "version": 2,
+}
+QGC_RALLY = {"points": [[47.3985, 8.5450, 20.0], [47.3972, 8.5465, 15.0]], "version": 2}
+
+
+def test_a_plans_fence_and_rally_points_become_the_items_qgroundcontrol_uploads(tmp_path):
+    path = tmp_path / "f.plan"
+    path.write_text(json.dumps({**QGC_PLAN, "geoFence": QGC_FENCE, "rallyPoints": QGC_RALLY}))
+    plan = read_plan(path)
+    # THEN the polygon is 4 vertex items carrying the count, then the circle with its radius; rally points
+    assert [i.command for i in plan.fence] == [mavlink.MAV_CMD_NAV_FENCE_POLYGON_VERTEX_INCLUSION] * 4 + [
+        mavlink.MAV_CMD_NAV_FENCE_CIRCLE_EXCLUSION]
+    assert [i.p1 for i in plan.fence] == [4.0, 4.0, 4.0, 4.0, 25.5]
+    assert (plan.fence[2].x, plan.fence[2].y) == (47.3990, 8.5470)
+    assert [(r.command, r.x, r.y, r.z) for r in plan.rally] == [
+        (mavlink.MAV_CMD_NAV_RALLY_POINT, 47.3985, 8.5450, 20.0), (mavlink.MAV_CMD_NAV_RALLY_POINT, 47.3972, 8.5465, 15.0)]
+    assert plan.has_fence_and_rally
+    # AND written back, the same sections come out
+    out = tmp_path / "out.plan"
+    write_mission_file(out, plan.items, plan.home, fence=plan.fence, rally=plan.rally)
+    doc = json.loads(out.read_text())
+    assert doc["geoFence"]["polygons"][0]["polygon"] == QGC_FENCE["polygons"][0]["polygon"]
+    assert doc["geoFence"]["polygons"][0]["inclusion"] is True
+    assert doc["geoFence"]["circles"][0]["circle"] == QGC_FENCE["circles"][0]["circle"]
+    assert doc["geoFence"]["circles"][0]["inclusion"] is False
+    assert doc["rallyPoints"]["points"] == QGC_RALLY["points"]
+    again = read_plan(out)
+    assert again.fence == plan.fence and again.rally == plan.rally
+
+
+@pytest.mark.parametrize(("fence", "rally", "where", "what"), [
+    ({"polygons": [{"inclusion": True, "polygon": [[47.4, 8.5], [47.41, 8.5]]}]}, None,
+     "geoFence.polygons[0]", "at least 3 vertices"),
+    ({"polygons": [{"inclusion": "yes", "polygon": [[47.4, 8.5], [47.41, 8.5], [47.41, 8.51]]}]}, None,
+     "geoFence.polygons[0].inclusion", "true or false"),
+    ({"circles": [{"circle": {"center": [47.4, 8.5], "radius": 0}, "inclusion": True}]}, None,
+     "geoFence.circles[0].circle.radius", "> 0 m"),
+    ({"circles": [{"circle": {"center": [95.0, 8.5], "radius": 5}, "inclusion": True}]}, None,
+     "geoFence.circles[0].circle.center", "out of range"),
+    (None, {"points": [[47.4, None, 10.0]]}, "rallyPoints.points[0]", "out of range"),
+    (None, {"points": [[47.4, 8.5]]}, "rallyPoints.points[0]", "[lat, lon, alt]"),
+])
+def test_a_bad_fence_or_rally_point_in_a_plan_is_named(tmp_path, fence, rally, where, what):
+    doc = dict(QGC_PLAN)
+    if fence is not None:
+        doc["geoFence"] = fence
+    if rally is not None:
+        doc["rallyPoints"] = rally
+    path = tmp_path / "bad.plan"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(PlanFileError, match=rf"bad.plan:{where}: .*{what}".replace("[", r"\[").replace("]", r"\]")):
+        read_plan(path)
