@@ -200,7 +200,8 @@ def _other_specs() -> list[ParamSpec]:
 
 def _geofence_and_return_specs() -> list[ParamSpec]:
     """Geofence and return mode: PX4's names and units (navigator's geofence_params, rtl_params); the RTL
-    defaults are PX4 SITL's (ROMFS init.d-posix/rcS: 30 m, 5 m, 5 s), the upper bounds PX4's older ones."""
+    defaults are PX4 SITL's, 30 m, 5 m, 5 s, the upper bounds PX4's older ones
+    (docs/field-notes.md "Geofence, rally points and the legacy form (PX4)")."""
     R, I = ParamType.REAL32, ParamType.INT32
     return [
         ParamSpec(name="GF_ACTION", type=I, default=2, low=GEOFENCE_ACTION_VALUES[0], high=GEOFENCE_ACTION_VALUES[-1],

@@ -12,7 +12,7 @@ Protocol (docs/field-notes.md "Mission protocol (MAVLink spec)"):
   timeout or a cancel leaves it intact. COUNT 0 clears. A request is re-sent every
   ``item_timeout_s`` (250 ms) without progress, at most ``max_retries`` (5) times; after
   ``transaction_timeout_s`` (1500 ms) without progress the upload is cancelled.
-- The wire form (PX4's ``_int_mode``): requests go out in the form the peer last used (an ITEM or a
+- The wire form (PX4's ``_int_mode``; docs/field-notes.md "Geofence, rally points and the legacy form (PX4)"): requests go out in the form the peer last used (an ITEM or a
   REQUEST, INT or legacy); a peer not heard yet is asked in the INT form. As PX4 falls back, a
   MISSION_ACK UNSUPPORTED to a request during an upload switches the form and asks again, and so
   does a re-request of item 0 of a peer whose form is unknown: a float-only client that waits for

@@ -16,7 +16,7 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink
 
 from fcu import storage
-from gcs_tools.client import PlanItem, connect, paper_mission_items
+from gcs_tools.client import MissionType, PlanItem, connect, paper_mission_items
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -87,3 +87,26 @@ def test_a_restarted_autopilot_serves_the_mission_and_parameters_it_had(emulator
             [(i.command, i.frame, i.x, i.y, i.z, i.p4) for i in before]
         assert link.param_get("MPC_XY_CRUISE").value == 7.5
         assert link.param_get("FCU_CONTROLLER").value == 1
+
+
+def test_a_restarted_autopilot_keeps_its_geofence_and_rally_points(emulator):
+    origin = paper_mission_items()[0]
+    fence = [PlanItem(mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION, mavlink.MAV_FRAME_GLOBAL_INT, p1=50.0, x=origin.x,
+                      y=origin.y)]
+    rally = [PlanItem(mavlink.MAV_CMD_NAV_RALLY_POINT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, x=origin.x + 1e-4,
+                      y=origin.y, z=10.0)]
+    with connect(emulator.mavlink_url, system_id=emulator.system_id, timeout_s=10.0) as link:
+        link.upload_mission(paper_mission_items())
+        link.upload_mission(fence, MissionType.FENCE)
+        link.upload_mission(rally, MissionType.RALLY)
+    # WHEN the autopilot is killed without warning and started again
+    emulator.kill_autopilot()
+    emulator.restart_autopilot()
+    emulator.process.wait_ready(15.0)
+    with connect(emulator.mavlink_url, system_id=emulator.system_id, timeout_s=10.0) as link:
+        link.wait_for("HEARTBEAT", lambda m: m.system_status == mavlink.MAV_STATE_STANDBY, 10.0)
+        # THEN the fence and the rally points are there beside the mission (one mission.json holds all three)
+        for sent, mission_type in ((fence, MissionType.FENCE), (rally, MissionType.RALLY)):
+            got = link.download_mission(mission_type)
+            assert len(got) == 1 and got[0].same_as(sent[0].quantized())
+        assert len(link.download_mission()) == len(paper_mission_items())
