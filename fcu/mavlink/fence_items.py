@@ -5,7 +5,8 @@ checks of those types (nothing is stored unless the whole upload passes); ``pars
 ``parse_rally`` turn accepted items into :class:`fcu.core.geofence.Geofence` areas and rally points in
 the local ENU frame.
 
-Items (MAV_CMD, as PX4's MavlinkMissionManager reads them; docs/field-notes.md "Geofence, rally points and the legacy form (PX4)"):
+Items (MAV_CMD, as PX4's MavlinkMissionManager reads them, see
+docs/field-notes.md "Geofence, rally points and the legacy form (PX4)"):
 - NAV_FENCE_POLYGON_VERTEX_INCLUSION 5001 / _EXCLUSION 5002: param1 the polygon's vertex count, x / y
   one vertex (lat / lon). A polygon is that many consecutive items of one command, all with the same
   count. Fewer than 3 vertices is MAV_MISSION_ERROR (PX4's "Fence: too few vertices"), and so is a

@@ -12,16 +12,12 @@ Protocol (docs/field-notes.md "Mission protocol (MAVLink spec)"):
   timeout or a cancel leaves it intact. COUNT 0 clears. A request is re-sent every
   ``item_timeout_s`` (250 ms) without progress, at most ``max_retries`` (5) times; after
   ``transaction_timeout_s`` (1500 ms) without progress the upload is cancelled.
-- The wire form (PX4's ``_int_mode``; docs/field-notes.md "Geofence, rally points and the legacy form (PX4)"): requests go out in the form the peer last used (an ITEM or a
+- The wire form (PX4's ``_int_mode``): requests go out in the form the peer last used (an ITEM or a
   REQUEST, INT or legacy); a peer not heard yet is asked in the INT form. As PX4 falls back, a
   MISSION_ACK UNSUPPORTED to a request during an upload switches the form and asks again, and so
   does a re-request of item 0 of a peer whose form is unknown: a float-only client that waits for
-  MISSION_REQUEST (pymavlink scripts) is asked so 250 ms later and served in that form throughout.
-- Download: MISSION_REQUEST_LIST -> MISSION_COUNT; each MISSION_REQUEST(_INT) is answered with the
-  item in the form asked; any number of requests in any order; the GCS's ACK (or nothing) ends it.
-- MISSION_CLEAR_ALL, MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT (answered with MISSION_CURRENT).
-
-Target filtering (target_system / target_component of the incoming message) is the edge's job.
+  MISSION_REQUEST (pymavlink scripts) is asked so 250 ms later and served in that form throughout
+  (docs/field-notes.md "Geofence, rally points and the legacy form (PX4)").
 """
 
 from __future__ import annotations
