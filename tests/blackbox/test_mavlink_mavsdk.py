@@ -223,6 +223,10 @@ def test_mission_to_its_end_then_rtl(flight: EmulatorSession) -> None:
 
         t = d.telemetry
         await d.param.set_param_float("MIS_DURATION", 0.0)  # from the cruise speed
+        # a short return for this small flight (PX4 SITL's 30 m / 5 m / 5 s would take a minute and a half)
+        await d.action.set_return_to_launch_altitude(10.0)
+        await d.param.set_param_float("RTL_DESCEND_ALT", 10.0)
+        await d.param.set_param_float("RTL_LAND_DELAY", 0.0)
         plan = MissionPlan([waypoint((0.0, 0.0, 4.0)), waypoint((8.0, 0.0, 4.0)), waypoint((8.0, 8.0, 5.0))])
         await d.mission.upload_mission(plan)
         progress: list[tuple[int, int]] = []

@@ -104,10 +104,8 @@ def test_heartbeat_fields_and_rate(ground: EmulatorSession) -> None:
 def test_autopilot_version_capabilities(ground: EmulatorSession) -> None:
     version = ground.link.request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     caps = version.capabilities
-    for bit in ("MISSION_INT", "COMMAND_INT", "MAVLINK2", "PARAM_FLOAT", "FTP"):
+    for bit in ("MISSION_INT", "COMMAND_INT", "MAVLINK2", "PARAM_FLOAT", "FTP", "MISSION_FENCE", "MISSION_RALLY"):
         assert caps & getattr(mavlink, f"MAV_PROTOCOL_CAPABILITY_{bit}"), f"{bit} not announced"
-    for bit in ("MISSION_FENCE", "MISSION_RALLY"):
-        assert not caps & getattr(mavlink, f"MAV_PROTOCOL_CAPABILITY_{bit}"), f"{bit} announced but not served"
     encodings = caps & (mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                         | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
     assert encodings and encodings & (encodings - 1) == 0, "exactly one parameter encoding announced"
@@ -376,15 +374,20 @@ def test_local_frames_are_accepted(ground: EmulatorSession) -> None:
 
 
 @pytest.mark.parametrize("mission_type", [MissionType.FENCE, MissionType.RALLY])
-def test_fence_and_rally_uploads_are_refused(ground: EmulatorSession, mission_type: MissionType) -> None:
+def test_fence_and_rally_uploads_are_stored_apart_from_the_mission(ground: EmulatorSession,
+                                                                   mission_type: MissionType) -> None:
+    # (tests/blackbox/test_fence_rally_and_items.py tests them in depth)
     link = ground.link
     p = FRAME.geodetic_from_enu((10.0, 10.0, 0.0))
     command = (mavlink.MAV_CMD_NAV_FENCE_CIRCLE_INCLUSION if mission_type == MissionType.FENCE
                else mavlink.MAV_CMD_NAV_RALLY_POINT)
-    with pytest.raises(MissionError) as info:
-        link.upload_mission([PlanItem(command, mavlink.MAV_FRAME_GLOBAL_INT, 50.0, x=p.lat_deg, y=p.lon_deg)],
-                            mission_type=mission_type)
-    assert info.value.result_code == MissionResult.UNSUPPORTED
+    item = PlanItem(command, mavlink.MAV_FRAME_GLOBAL_INT, 50.0, x=p.lat_deg, y=p.lon_deg)
+    link.upload_mission([item], mission_type=mission_type)
+    try:
+        (got,) = link.download_mission(mission_type)
+        assert got.same_as(item.quantized())
+    finally:
+        link.clear_mission(mission_type)
 
 
 def test_a_second_gcs_is_denied_while_an_upload_is_in_progress(ground: EmulatorSession) -> None:
@@ -521,7 +524,10 @@ def test_rtl_returns_home_and_lands(tmp_path: Path) -> None:
                                                                           abs=2e-7), "home is set at arming"
         assert (home.x, home.y) == pytest.approx(home_ned[:2], abs=0.05)
         wait_position_ned(link, (*home_ned[:2], -2.5), 0.3, timeout_s=10.0)
-        # WHEN it is sent elsewhere with DO_REPOSITION (COMMAND_INT, relative altitude), then RTL
+        # WHEN it is sent elsewhere with DO_REPOSITION (COMMAND_INT, relative altitude), then RTL (a short one
+        # for this small flight: 10 m up, no descent phase, no delay)
+        for name, value in (("RTL_RETURN_ALT", 10.0), ("RTL_DESCEND_ALT", 10.0), ("RTL_LAND_DELAY", 0.0)):
+            assert link.param_set(name, value).accepted
         target = FRAME.geodetic_from_enu((12.0, 6.0, 0.0))
         assert link.reposition(target.lat_deg, target.lon_deg, 5.0) == MavResult.ACCEPTED
         wait_position_ned(link, (6.0, 12.0, -5.0), 0.5, timeout_s=20.0)
