@@ -22,7 +22,7 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 from fcu.core.controllers import make_controller
-from fcu.core.geofence import FenceArea, FenceBreached, Geofence, nearest_point
+from fcu.core.geofence import Breach, FenceArea, FenceBreached, Geofence, nearest_point
 from fcu.core.land_detector import LandDetectorState, detect_landed
 from fcu.core.loop import ControlLoop, Reference
 from fcu.core.mission import Mission, PathSettings
@@ -76,7 +76,7 @@ class Autopilot:
         self.geofence = Geofence()  # the uploaded areas (set_geofence_areas) and GF_MAX_HOR/VER_DIST
         self.rally_points_m: tuple[tuple[float, float], ...] = ()  # (east, north) [m] (set_rally_points)
         self._rtl_type = 0
-        self._fence_breach: str | None = None
+        self._fence_breach: Breach | None = None
         self._ticks = 0
         self._home_set = False
         self._loop_running = False
@@ -128,13 +128,12 @@ class Autopilot:
     def rtl_destination_m(self, position_m) -> tuple[float, float, float] | None:
         """Where a return goes from ``position_m`` (RTL_TYPE): None = home. 0: the nearest of home and the
         rally points; 1 and 5: the nearest rally point (home when there is none)."""
-        home = self.supervisor.home_m
+        home = tuple(self.supervisor.home_m)
         rally = tuple((e, n, home[2]) for e, n in self.rally_points_m)
         if not rally:
             return None
-        candidates = rally if self._rtl_type in (1, 5) else (tuple(home), *rally)
-        nearest = nearest_point(tuple(position_m), candidates)
-        return None if nearest is None or nearest is candidates[0] and self._rtl_type == 0 else nearest
+        nearest = nearest_point(tuple(position_m), rally if self._rtl_type in (1, 5) else (home, *rally))
+        return None if nearest == home else nearest
 
     def fly_scripted(self, reference: Reference) -> None:
         """Fly ``reference`` from vehicle time 0 at once, outside the modes and commands (benchmarks and the
@@ -238,9 +237,8 @@ class Autopilot:
         airborne = self.supervisor.armed and not self.land_detector.landed
         if state_valid and airborne and self.geofence.enabled:
             breach = self.geofence.breach(tuple(state.position_m), self.supervisor.home_m)
-        described = None if breach is None else breach.describe()
-        began = described is not None and self._fence_breach is None
-        self._fence_breach = described
+        began = breach is not None and self._fence_breach is None
+        self._fence_breach = breach
         action = self.supervisor_settings.geofence_action
         if began and action is not GeofenceAction.NONE:
             return (FenceBreached(breach, action.value),)

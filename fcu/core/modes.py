@@ -73,6 +73,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from enum import Enum
 
+from fcu.core.geofence import Breach
+
 Vec3 = tuple[float, float, float]
 
 
@@ -219,7 +221,7 @@ class Conditions:
     mission_end: MissionEnd = MissionEnd.HOLD
     target_reached: bool = False
     gcs_link_lost: bool = False  # a ground station was heard and then not for COM_DL_LOSS_T (the edge decides)
-    fence_breach: str | None = None  # the geofence limit the position breaks (what it is), None inside
+    fence_breach: Breach | None = None  # the geofence limit the position breaks, None inside (or on the ground)
     rtl_destination_m: Vec3 | None = None  # where a return goes now: None = home (RTL_TYPE, rally points)
 
 
@@ -765,8 +767,8 @@ def _fence_breach(state: SupervisorState, cond: Conditions, now_s: float, s: Sup
     state = replace(state, fence_breached=True)
     action = s.geofence_action
     if state.mode not in _FLYING or action in (GeofenceAction.NONE, GeofenceAction.WARNING):
-        return replace(state, last_reason=f"Geofence breached: {cond.fence_breach}")
-    reason = f"Failsafe: geofence breached ({cond.fence_breach}), {action.value}"
+        return replace(state, last_reason=f"Geofence breached: {cond.fence_breach.describe()}")
+    reason = f"Failsafe: geofence breached ({cond.fence_breach.describe()}), {action.value}"
     if action is GeofenceAction.HOLD:
         return _enter_hold(state, cond, now_s, reason)
     if action is GeofenceAction.RTL:

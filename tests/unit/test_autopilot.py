@@ -12,6 +12,7 @@ import math
 import pytest
 
 from fcu.core.autopilot import Autopilot
+from fcu.core.geofence import BreachKind, FenceBreached, FenceCircle
 from fcu.core.mission import LegKind, Mission, MissionLeg
 from fcu.core.modes import (
     Arm,
@@ -166,3 +167,35 @@ def test_a_mission_paused_and_resumed_goes_on_from_its_current_item():
     reached = [e.seq for e in f.events if isinstance(e, ItemReached)]
     assert reached == list(range(9))
     assert f.max_speed_m_s < 4.0 * 2.0
+
+
+def test_a_fence_crossed_in_flight_holds_near_it_and_says_so():
+    # GIVEN an inclusion circle of 8 m around home (GF_ACTION hold, PX4's default)
+    f = Flight(MPC_XY_CRUISE=3.0)
+    f.autopilot.set_geofence_areas((FenceCircle((0.0, 0.0), 8.0),))
+    f.request(Arm())
+    f.request(Takeoff(3.0))
+    f.run_until(lambda: f.mode is Mode.HOLD, 15.0)
+    # WHEN sent to a point 20 m east
+    assert f.request(GoTo((20.0, 0.0, 3.0))) == CommandResult.ACCEPTED
+    f.run_until(lambda: any(isinstance(e, FenceBreached) for e in f.events), 20.0)
+    # THEN the breach is an event once, the mode holds (again) where it crossed, and it stays near there
+    (breach,) = [e for e in f.events if isinstance(e, FenceBreached)]
+    assert breach.breach.kind is BreachKind.OUTSIDE_INCLUSION and breach.action == "hold"
+    assert 7.9 < f.position.x < 9.5
+    for _ in range(int(8.0 / RATES.attitude_dt_s)):
+        f.step()
+    assert f.mode is Mode.HOLD and f.position.x < 11.0
+
+
+def test_rtl_lands_at_the_nearest_rally_point_not_at_home():
+    f = Flight(MPC_XY_CRUISE=3.0, RTL_RETURN_ALT=4.0, RTL_DESCEND_ALT=3.0, RTL_LAND_DELAY=1.0)
+    f.autopilot.set_rally_points(((15.0, 0.0), (-20.0, 0.0)))
+    f.request(Arm())
+    f.request(Takeoff(3.0))
+    f.run_until(lambda: f.mode is Mode.HOLD, 15.0)
+    assert f.request(GoTo((10.0, 0.0, 3.0))) == CommandResult.ACCEPTED
+    f.run_until(lambda: math.dist(f.position, (10.0, 0.0, 3.0)) < 0.3, 20.0)
+    assert f.request(ReturnToLaunch()) == CommandResult.ACCEPTED
+    f.run_until(lambda: f.mode is Mode.DISARMED, 60.0)
+    assert math.hypot(f.position.x - 15.0, f.position.y) < 0.5

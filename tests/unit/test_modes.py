@@ -9,6 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from fcu.core.geofence import Breach, BreachKind
 from fcu.core.modes import (
     REQUEST_TYPES,
     TICKS,
@@ -443,21 +444,23 @@ def test_rtl_land_delay_negative_loiters_for_ever_and_no_descent_when_already_lo
 def test_a_geofence_breach_acts_once_as_gf_action_says(action, mode):
     s = SupervisorSettings(geofence_action=action)
     # GIVEN a mission in flight WHEN the position breaks the fence
-    step = run(state_in(Mode.MISSION), air(5.0, fence_breach="outside the inclusion fence"), 2.0, s=s)
+    outside = Breach(BreachKind.OUTSIDE_INCLUSION)
+    step = run(state_in(Mode.MISSION), air(5.0, fence_breach=outside), 2.0, s=s)
     # THEN GF_ACTION's mode, announced as a failsafe when the mode changes
     assert step.state.mode is mode and step.state.fence_breached
     if mode is not Mode.MISSION:
         assert "Failsafe: geofence breached (outside the inclusion fence)" in step.events[0].reason
     # AND once per breach: the ground station can take over while still outside
-    state = run(step.state, air(5.0, fence_breach="outside the inclusion fence"), 2.1, StartMission(), s=s).state
+    state = run(step.state, air(5.0, fence_breach=outside), 2.1, StartMission(), s=s).state
     assert state.mode is Mode.MISSION
     # AND back inside clears it, so that the next breach acts again
     state = run(state, air(5.0), 2.2, s=s).state
     assert not state.fence_breached
-    assert run(state, air(5.0, fence_breach="x"), 2.3, s=s).state.mode is mode
+    assert run(state, air(5.0, fence_breach=outside), 2.3, s=s).state.mode is mode
 
 
 def test_a_breach_on_the_ground_does_nothing():
     s = SupervisorSettings(geofence_action=GeofenceAction.LAND)
-    state = run(armed_idle(), Conditions(on_ground=True, mission_count=3, fence_breach="x"), 1.0, s=s).state
+    breach = Breach(BreachKind.MAX_VERTICAL_DISTANCE)
+    state = run(armed_idle(), Conditions(on_ground=True, mission_count=3, fence_breach=breach), 1.0, s=s).state
     assert state.mode is Mode.IDLE
