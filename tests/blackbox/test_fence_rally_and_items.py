@@ -340,15 +340,19 @@ def test_a_fence_breach_takes_gf_action(tmp_path, action, mode) -> None:
             assert 11.0 < east_m(link) < 18.0
 
 
-def test_a_fence_warning_only_warns(tmp_path) -> None:
-    with running_emulator(tmp_path / "breach-warn", start="0,0,0") as session:
+@pytest.mark.parametrize("action", [1, 0], ids=["warning", "none"])
+def test_a_fence_warning_only_warns_and_none_does_nothing(tmp_path, action) -> None:
+    with running_emulator(tmp_path / f"breach-{action}", start="0,0,0") as session:
         link = session.link
         texts_from = len(link.statustexts())
-        takeoff_and_fly_out(session, 1)
-        assert "GF_ACTION warning" in link.wait_statustext("Geofence breached", 30.0, after=texts_from).text
-        # THEN the mission goes on to its end beyond the fence
+        takeoff_and_fly_out(session, action)
+        if action == 1:
+            assert "GF_ACTION warning" in link.wait_statustext("Geofence breached", 30.0, after=texts_from).text
+        # THEN the mission goes on to its end beyond the fence, with no failsafe (and GF_ACTION 0: not a word)
         wait_position_ned(link, (0.0, 30.0, -4.0), 1.0, timeout_s=30.0)
-        assert not any("Failsafe: geofence" in t.text for t in link.statustexts()[texts_from:])
+        texts = [t.text for t in link.statustexts()[texts_from:]]
+        assert not any("Failsafe: geofence" in t for t in texts)
+        assert action == 1 or not any("Geofence breached" in t for t in texts), texts
 
 
 def test_rtl_returns_to_the_nearest_rally_point(tmp_path) -> None:
