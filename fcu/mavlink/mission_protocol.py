@@ -14,9 +14,10 @@ Protocol (docs/field-notes.md "Mission protocol (MAVLink spec)"):
   ``transaction_timeout_s`` (1500 ms) without progress the upload is cancelled.
 - The wire form (PX4's ``_int_mode``): requests go out in the form the peer last used (an ITEM or a
   REQUEST, INT or legacy); a peer not heard yet is asked in the INT form. As PX4 falls back, a
-  MISSION_ACK UNSUPPORTED to a request during an upload switches the form and asks again, and so
-  does a re-request of item 0 of a peer whose form is unknown: a float-only client that waits for
-  MISSION_REQUEST (pymavlink scripts) is asked so 250 ms later and served in that form throughout
+  MISSION_ACK UNSUPPORTED to a request during an upload switches the form and asks again; item 0
+  of a peer whose form is unknown is re-requested alternately in the INT and the legacy form (INT
+  at 250 ms, legacy at 500 ms, ...): a float-only client that waits for MISSION_REQUEST (pymavlink
+  scripts) is asked so 500 ms after its MISSION_COUNT and served in that form throughout
   (docs/field-notes.md "Geofence, rally points and the legacy form (PX4)").
 """
 
@@ -346,8 +347,10 @@ class MissionProtocol:
             )
         if now_s - up.last_request_s >= t.item_timeout_s:
             up.retries += 1
-            if not up.form_known and not up.received:  # maybe a client of the other form: ask in it
-                up.int_form = not up.int_form
+            if not up.form_known and not up.received:
+                # Maybe a client of the other form: every second re-request of item 0 asks in the legacy form
+                # (an INT client that lost one request is asked in its form again first).
+                up.int_form = up.retries % 2 == 1
             return (self._request(now_s, up),)
         return ()
 

@@ -174,9 +174,10 @@ class MissionsMixin(CommandsMixin):
     def upload_mission(self, items: Sequence[PlanItem], mission_type: int = MissionType.MISSION, *,
                        item_form: str = "auto", item_timeout_s: float = 0.5, retries: int = 5,
                        timeout_s: float | None = None) -> None:
-        """Upload ``items`` (the client side of the mission protocol). ``item_form``: ``"auto"`` answers
-        MISSION_REQUEST_INT with MISSION_ITEM_INT and legacy MISSION_REQUEST with MISSION_ITEM; ``"int"``
-        / ``"float"`` always send that form. COUNT or the last item is re-sent after ``item_timeout_s``
+        """Upload ``items`` (the client side of the mission protocol). ``item_form``: ``"auto"`` and
+        ``"int"`` answer either request with MISSION_ITEM_INT (1e-7 degrees; an autopilot that asked with a
+        legacy MISSION_REQUEST takes it and goes on in that form, as PX4 does), ``"float"`` always sends
+        the legacy MISSION_ITEM (float32 degrees: about 0.4 m). COUNT or the last item is re-sent after ``item_timeout_s``
         [s] without an answer (at most ``retries`` times in a row); re-requested items are re-sent.
         MissionError on a non-ACCEPTED MISSION_ACK, LinkTimeoutError when the autopilot stops answering."""
         if item_form not in ("auto", "int", "float"):
@@ -213,7 +214,7 @@ class MissionsMixin(CommandsMixin):
                 seq = msg.seq
                 if not 0 <= seq < n:
                     raise ProtocolError(f"mission upload: the autopilot asked for item {seq} of {n}")
-                int_form = {"auto": msg.get_type() == "MISSION_REQUEST_INT", "int": True, "float": False}[item_form]
+                int_form = item_form != "float"
                 item_msg = items[seq].to_message(seq, self.target_system, self.target_component,
                                                  mission_type=mission_type, int_form=int_form)
 

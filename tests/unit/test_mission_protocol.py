@@ -455,18 +455,21 @@ def test_random_sequences_never_raise_nor_store_partial_missions(events: list[tu
 # ---- the legacy form, as PX4 falls back ---------------------------------------------------------------
 
 
-def test_a_float_only_client_is_asked_in_the_legacy_form_after_the_first_re_request(m: MissionProtocol) -> None:
+def test_a_float_only_client_is_asked_in_the_legacy_form_at_every_second_re_request(m: MissionProtocol) -> None:
     # GIVEN a client never heard before, that answers only MISSION_REQUEST (a pymavlink script)
     first = m.on_count(0.0, GCS, 2)
     assert first[0].int_form is True
-    # WHEN it does not answer the MISSION_REQUEST_INT THEN item 0 is asked again in the legacy form
-    again = of(m.poll(0.25), SendRequest)
-    assert again == [SendRequest(0, 255, 190, 0, False)]
+    # WHEN it does not answer the MISSION_REQUEST_INT THEN item 0 is asked again in the INT form (a lost
+    # request), then in the legacy form, alternately
+    assert of(m.poll(0.25), SendRequest) == [SendRequest(0, 255, 190, 0, True)]
+    assert of(m.poll(0.5), SendRequest) == [SendRequest(0, 255, 190, 0, False)]
+    assert of(m.poll(0.75), SendRequest) == [SendRequest(0, 255, 190, 0, True)]
+    assert of(m.poll(1.0), SendRequest) == [SendRequest(0, 255, 190, 0, False)]
     # AND once it answers in that form, the whole upload is in it and the next upload starts in it
-    out = m.on_item(0.3, GCS, wp(0, int_form=False))
+    out = m.on_item(1.1, GCS, wp(0, int_form=False))
     assert of(out, SendRequest) == [SendRequest(1, 255, 190, 0, False)]
-    assert of(m.on_item(0.4, GCS, wp(1, int_form=False)), SendAck)[0].result == MissionResult.ACCEPTED
-    assert m.on_count(1.0, GCS, 1)[0].int_form is False
+    assert of(m.on_item(1.2, GCS, wp(1, int_form=False)), SendAck)[0].result == MissionResult.ACCEPTED
+    assert m.on_count(2.0, GCS, 1)[0].int_form is False
 
 
 def test_a_peer_whose_form_is_known_is_not_switched_by_re_requests(m: MissionProtocol) -> None:
