@@ -51,6 +51,7 @@ class MissionService:
         self.send_current = send_current  # MISSION_CURRENT with the edge's view of the mission state
         self.path = path
         self.protocol = mp.MissionProtocol(make_validator(frame), supported_types=frozenset(STORED_TYPES))
+        self._saved: tuple[mp.MissionItem, ...] | None = None  # what the file holds (None: not known)
 
     # ---- read-only ---------------------------------------------------------------------------------
 
@@ -132,12 +133,17 @@ class MissionService:
             of_type = tuple(item for item in items if item.mission_type == mission_type)
             if of_type:
                 self._outputs(self.protocol.restore(of_type, mission_type), saving=False)
+        self._saved = items
 
     def _save(self) -> None:
         if self.path is None:
             return
+        items = tuple(item for t in STORED_TYPES for item in self.protocol.items(t))
+        if items == self._saved:  # nothing changed (a clear of an empty list): no write, no fsync on this thread
+            return
         try:
-            storage.save_mission(self.path, tuple(item for t in STORED_TYPES for item in self.protocol.items(t)))
+            storage.save_mission(self.path, items)
+            self._saved = items
         except OSError as exc:
             self.statustext(mavlink.MAV_SEVERITY_ERROR, f"Mission not saved: {exc.strerror}")
 

@@ -352,8 +352,8 @@ def test_mission_protocol_abuse_leaves_the_stored_mission_intact(flying: Flying)
         for count in (1001, 65535):
             peer.send(mavlink.MAVLink_mission_count_message(1, 1, count, 0))
             assert ack(peer) == MissionResult.NO_SPACE
-        # wrong mission types: fence, rally, a type that does not exist
-        for mission_type in (1, 2, 77):
+        # wrong mission types: ones that do not exist (fence 1 and rally 2 are served: test_fence_rally_and_items.py)
+        for mission_type in (3, 77):
             peer.send(mavlink.MAVLink_mission_count_message(1, 1, 3, mission_type))
             assert ack(peer) == MissionResult.UNSUPPORTED
             peer.send(mavlink.MAVLink_mission_request_list_message(1, 1, mission_type))
