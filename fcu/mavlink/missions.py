@@ -21,8 +21,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fcu import storage
 from fcu.core.autopilot import Autopilot
-from fcu.core.geofence import first_mission_breach
-from fcu.core.mission import Mission, leg_points_m
+from fcu.core.mission import Mission
 from fcu.mavlink import mission_protocol as mp
 from fcu.mavlink.fence_items import parse_fence, parse_rally
 from fcu.mavlink.mission_items import make_validator, parse_mission
@@ -65,9 +64,7 @@ class MissionService:
     def fence_violation(self) -> str | None:
         """PX4's mission feasibility check against the geofence: why the stored mission may not start (a
         point outside the fence, as from home now), or None."""
-        ap = self.autopilot
-        found = first_mission_breach(leg_points_m(ap.navigator.mission, ap.supervisor.home_m), ap.geofence,
-                                     ap.supervisor.home_m)
+        found = self.autopilot.mission_fence_violation()
         if found is None:
             return None
         seq, breach = found
