@@ -19,8 +19,10 @@ Parameters (:class:`~fcu.core.parameters.ParameterTable`) reach the core through
 :meth:`Autopilot.apply_parameters`: gains in flight (the same controller, new gains), the controller
 itself on the ground (the table refuses that in the air), mission and landing settings. A new
 mission and a new current item come through :meth:`set_mission` and :meth:`set_current`; each of
-these refreshes :attr:`status` at once. The geofence areas and rally points come through
-:meth:`set_geofence_areas` and :meth:`set_rally_points`; :meth:`fence_breach_at` and
+these refreshes :attr:`status` at once. Offboard setpoints and sticks, which arrive between ticks with
+their own vehicle time, come through :meth:`offboard_setpoint` and :meth:`manual_control`, answered at
+once (taken, clamped or refused: :mod:`fcu.core.setpoint_flight`). The geofence areas and rally points
+come through :meth:`set_geofence_areas` and :meth:`set_rally_points`; :meth:`fence_breach_at` and
 :meth:`mission_fence_violation` answer the MAVLink edge's feasibility checks.
 """
 
@@ -29,18 +31,21 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 
-from fcu.core.controllers import make_controller
+from fcu.core.controllers import TiltLimit, make_controller
 from fcu.core.geofence import Breach, FenceArea, FenceBreached, Geofence, first_mission_breach, nearest_point
 from fcu.core.land_detector import LandDetectorState, detect_landed
 from fcu.core.loop import ControlLoop, Reference
 from fcu.core.mission import Mission, PathSettings, leg_points_m
 from fcu.core.mixer import Mixer
 from fcu.core.modes import (
+    SELECTABLE_MODES,
     CommandResult,
     Conditions,
     GeofenceAction,
     LinkLossAction,
+    ManualLossAction,
     Mode,
+    OffboardLossAction,
     Reply,
     Request,
     SupervisorSettings,
@@ -50,7 +55,17 @@ from fcu.core.modes import (
     next_state,
 )
 from fcu.core.navigator import Navigator
-from fcu.core.parameters import GEOFENCE_ACTION_VALUES, GEOFENCE_ACTIONS, LINK_LOSS_ACTIONS, ParameterTable
+from fcu.core.parameters import (
+    GEOFENCE_ACTION_VALUES,
+    GEOFENCE_ACTIONS,
+    LINK_LOSS_ACTIONS,
+    MANUAL_LOSS_ACTION_VALUES,
+    MANUAL_LOSS_ACTIONS,
+    OFFBOARD_LOSS_ACTIONS,
+    ParameterTable,
+)
+from fcu.core.setpoint_flight import OffboardSetpoint, SetpointFlight
+from fcu.core.setpoints import CheckResult
 from fcu.core.tick import (
     GROUND_MODES,
     FlightStatus,
@@ -77,10 +92,10 @@ class Autopilot:
         self._supervisor: SupervisorState = initial_state()
         self._land_detector = LandDetectorState()
         self._navigator = Navigator()
-        self._loop = ControlLoop(make_controller(params.controller_name, vehicle, params.gains_for()), Mixer(vehicle),
-                                 rates)
-        self._supervisor_settings = SupervisorSettings()
         self._scripted = False
+        self._setpoints = SetpointFlight(params, rates)  # OFFBOARD and the stick modes
+        self._loop = ControlLoop(self._make_controller(params.controller_name), Mixer(vehicle), rates)
+        self._supervisor_settings = SupervisorSettings()
         self._geofence = Geofence()  # the uploaded areas (set_geofence_areas) and GF_MAX_HOR/VER_DIST
         self._rally_points_m: tuple[tuple[float, float], ...] = ()  # (east, north) [m] (set_rally_points)
         self._rtl_type = 0  # RTL_TYPE
@@ -107,34 +122,46 @@ class Autopilot:
         self._status = FlightStatus(
             sup.mode, sup.armed, landed_state(sup), flying and sup.last_reason.startswith("Failsafe"),
             tuple(sup.home_m), sup.target_position_m, nav.current_seq, nav.progress,
-            PlannedReference(source, start_s), self._loop.controller.name)
+            PlannedReference(source, start_s), self._loop.controller.name, sup.selected_mode)
 
     # ---- inputs besides the tick -----------------------------------------------------------------
+
+    def _tilt_limit(self) -> TiltLimit | None:
+        """MPC_TILTMAX_AIR in every flight over MAVLink; off in a scripted flight (the paper's laws, bit for bit
+        as the in-process comparison flies them)."""
+        return None if self._scripted else TiltLimit.from_parameters(self.params, self.vehicle.max_thrust_n)
+
+    def _make_controller(self, name: str):
+        return make_controller(name, self.vehicle, self.params.gains_for(), tilt_limit=self._tilt_limit())
 
     def apply_parameters(self) -> None:
         """Take the parameter table's current values (after a PARAM_SET or a load)."""
         p = self.params
         delay = p.get("COM_DISARM_LAND")
+        manual_loss = MANUAL_LOSS_ACTIONS[MANUAL_LOSS_ACTION_VALUES.index(int(p.get("NAV_RCL_ACT")))]
         self._supervisor_settings = dataclasses.replace(
             self._supervisor_settings, takeoff_alt_m=p.get("MIS_TAKEOFF_ALT"), acceptance_radius_m=p.get("NAV_ACC_RAD"),
             disarm_land_delay_s=delay if delay > 0.0 else None,
             link_loss_action=LinkLossAction(LINK_LOSS_ACTIONS[int(p.get("NAV_DLL_ACT"))]),
             rtl_return_alt_m=p.get("RTL_RETURN_ALT"), rtl_descend_alt_m=p.get("RTL_DESCEND_ALT"),
             rtl_land_delay_s=p.get("RTL_LAND_DELAY"),
-            geofence_action=GeofenceAction(GEOFENCE_ACTIONS[GEOFENCE_ACTION_VALUES.index(int(p.get("GF_ACTION")))]))
+            geofence_action=GeofenceAction(GEOFENCE_ACTIONS[GEOFENCE_ACTION_VALUES.index(int(p.get("GF_ACTION")))]),
+            offboard_loss_action=OffboardLossAction(OFFBOARD_LOSS_ACTIONS[int(p.get("COM_OBL_RC_ACT"))]),
+            manual_loss_action=ManualLossAction(manual_loss))
         self._geofence = dataclasses.replace(self._geofence, max_horizontal_distance_m=p.get("GF_MAX_HOR_DIST"),
                                              max_vertical_distance_m=p.get("GF_MAX_VER_DIST"))
         self._rtl_type = int(p.get("RTL_TYPE"))
+        self._setpoints.apply_parameters(p)
         path = PathSettings(cruise_m_s=p.get("MPC_XY_CRUISE"), total_duration_s=p.get("MIS_DURATION"),
                             acceptance_radius_m=p.get("NAV_ACC_RAD"), allocation=self.allocation)
         self._navigator.settings = dataclasses.replace(self._navigator.settings, path=path)
         name = p.controller_name
         if name != self._loop.controller.name:
-            self._loop = ControlLoop(make_controller(name, self.vehicle, p.gains_for()), Mixer(self.vehicle),
-                                     self.rates)
+            self._loop = ControlLoop(self._make_controller(name), Mixer(self.vehicle), self.rates)
             self._loop_running = False
         else:
             self._loop.controller.set_gains(p.gains_for())
+            self._loop.controller.set_tilt_limit(self._tilt_limit())
         self._refresh_status()
 
     def set_mission(self, mission: Mission) -> None:
@@ -144,6 +171,15 @@ class Autopilot:
     def set_current(self, seq: int) -> None:
         self._navigator.set_current(seq)
         self._refresh_status()
+
+    def offboard_setpoint(self, setpoint: OffboardSetpoint, now_s: float) -> CheckResult:
+        """A companion computer's trajectory or attitude setpoint, arrived at vehicle time ``now_s``: kept if good
+        (the last good one stays otherwise), used from the next position tick in OFFBOARD."""
+        return self._setpoints.set_offboard(setpoint, now_s)
+
+    def manual_control(self, x: float, y: float, z: float, r: float, now_s: float) -> CheckResult:
+        """MANUAL_CONTROL's axes (x, y, r -1000..1000, z 0..1000) arrived at vehicle time ``now_s``."""
+        return self._setpoints.set_sticks(x, y, z, r, now_s)
 
     def set_geofence_areas(self, areas: tuple[FenceArea, ...]) -> None:
         """The uploaded fence (empty: cleared); checked from the next position tick."""
@@ -178,6 +214,7 @@ class Autopilot:
         """Fly ``reference`` from vehicle time 0 at once, outside the modes and commands (benchmarks and the
         bit-for-bit comparison with the in-process runner)."""
         self._scripted = True
+        self._loop.controller.set_tilt_limit(None)
         self._supervisor = SupervisorState(mode=Mode.MISSION, armed=True, landed=False, mission_available=True,
                                            last_reason="Scripted flight")
         self._navigator.fly_reference(reference, 0.0)
@@ -191,6 +228,7 @@ class Autopilot:
         self._land_detector = LandDetectorState()
         self._home_set = False
         self._navigator.restart()
+        self._setpoints.forget()
         self._loop.reset()
         self._ticks = 0
         self._loop_running = self._scripted
@@ -233,7 +271,11 @@ class Autopilot:
         if not self._loop_running:  # take-off: start the loop afresh
             loop.reset()
             self._loop_running = True
-        command = loop.tick(inp.state, self._navigator, inp.now_s)
+        if mode in SELECTABLE_MODES:
+            command = self._setpoints.tick(mode, self._supervisor.entered_s, loop, inp.state, inp.now_s,
+                                           self._land_detector.landed)
+        else:
+            command = loop.tick(inp.state, self._navigator, inp.now_s)
         safe = not bool(loop.wrench.valid)
         # The snapshot shares what the loop made this tick (nothing copied).
         telemetry = Telemetry(inp.now_s, inp.state, inp.state_valid, self._status, loop.reference, loop.target,
@@ -266,7 +308,9 @@ class Autopilot:
                           on_ground=self._land_detector.landed, state_valid=state_valid,
                           mission_count=len(nav.mission.legs), mission_finished=nav.mission_finished,
                           mission_end=nav.mission_end(self._supervisor.home_m), gcs_link_lost=inp.gcs_link_lost,
-                          fence_breach=self._fence_breach, rtl_destination_m=self._rtl_destination_m(state.position_m))
+                          fence_breach=self._fence_breach, rtl_destination_m=self._rtl_destination_m(state.position_m),
+                          offboard_signal=self._setpoints.offboard_signal(now_s),
+                          manual_control=self._setpoints.manual_control(now_s))
         if not self._home_set and state_valid and self._land_detector.landed:
             # PX4 sets home where the vehicle is once its position is valid; arming sets it again.
             self._supervisor = dataclasses.replace(self._supervisor, home_m=tuple(state.position_m))

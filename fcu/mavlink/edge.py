@@ -35,6 +35,7 @@ from fcu import storage
 from fcu.core.autopilot import Autopilot
 from fcu.core.geofence import FenceBreached
 from fcu.core.modes import (
+    SELECTABLE_MODES,
     Arm,
     CommandResult,
     Disarm,
@@ -60,7 +61,9 @@ from fcu.mavlink.link import UdpLinks
 from fcu.mavlink.log_transfer import LogService
 from fcu.mavlink.missions import MissionService
 from fcu.mavlink.mode_codec import MAV_RESULTS, mode_from_px4
+from fcu.mavlink.offboard import OffboardInputs
 from fcu.mavlink.parameters import ParameterService
+from fcu.mavlink.setpoint_decoding import Here
 from fcu.mavlink.telemetry import Builders, StreamTable, VehicleView
 from fcu.mavlink.vocabulary import (
     FORCE_ARM_DISARM_MAGIC,
@@ -142,6 +145,10 @@ class MavlinkEdge:
                                 self.statustext)
         self.logs = LogService(LogDirectory(log_dir), links.send, self.statustext, lambda: autopilot.status.armed)
         self.stats = EdgeStats()
+        self._state = at_rest(tuple(autopilot.status.home_m))  # the latest vehicle state (body frames)
+        self.offboard = OffboardInputs(autopilot, frame, self.system_id, self.statustext,
+                                       lambda: Here(self._state.position_m, self._state.attitude))
+        self._announced = (autopilot.status.mode, autopilot.status.selected_mode)
         self.last_gcs_heartbeat_s: float | None = None  # vehicle time of the last ground-station HEARTBEAT
         self.gcs_link_lost = False  # decided in handle_input (COM_DL_LOSS_T on vehicle and wall time)
         self._last_gcs_heartbeat_wall_s = 0.0
@@ -177,6 +184,7 @@ class MavlinkEdge:
             "LOG_REQUEST_DATA": self.logs.on_request_data,
             "LOG_REQUEST_END": self.logs.on_request_end,
             "LOG_ERASE": self.logs.on_erase,
+            **self.offboard.handlers(),
         }
         self._commands: dict[int, Callable[[Command, float], MavResult | None]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
@@ -234,12 +242,16 @@ class MavlinkEdge:
         """The tick's replies and events out, the mission's current item in step, telemetry when due."""
         telemetry = result.telemetry
         now_s = self._now_s = telemetry.time_s
+        self._state = telemetry.state
         pending, self._pending = self._pending, []
         for (command, _), reply in zip(pending, result.replies):
             self._ack(command, MAV_RESULTS[reply.result])
             if reply.result is not CommandResult.ACCEPTED:
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, reply.reason)
-        mode_changed = False
+        status = telemetry.status
+        announced = (status.mode, status.selected_mode)
+        mode_changed = announced != self._announced  # also a mode selected while disarmed
+        self._announced = announced
         for event in result.events:
             self._on_event(event)
             mode_changed |= isinstance(event, ModeChanged)
@@ -286,10 +298,15 @@ class MavlinkEdge:
     def view(self, telemetry: Telemetry, loop_load: float) -> VehicleView:
         """The snapshot for the builders, with the reference at its time and the mission protocol's state."""
         status = telemetry.status
-        reference = status.plan.sample(telemetry.time_s) if status.flying else None
+        if not status.flying:
+            reference = None
+        elif status.mode in SELECTABLE_MODES:  # the shaper's last sample (None while an attitude setpoint is flown)
+            reference = telemetry.reference
+        else:
+            reference = status.plan.sample(telemetry.time_s)
         seq, total, state = self._mission_current()
         return VehicleView(telemetry, reference, seq, total, state, loop_load,
-                           self.autopilot.vehicle.rotor_speed_max_rad_s)
+                           self.autopilot.vehicle.rotor_speed_max_rad_s, self.autopilot.vehicle.max_thrust_n)
 
     def _mission_current(self) -> tuple[int, int, int]:
         """MISSION_CURRENT's content as of now: the protocol's current item and count, the navigator's progress
@@ -300,7 +317,10 @@ class MavlinkEdge:
         return self.missions.current_seq, len(items), state
 
     def _send_stream(self, build: str, view: VehicleView, wall_s: float) -> None:
-        self.links.send(getattr(self.build, build)(view))
+        message = getattr(self.build, build)(view)
+        if message is None:  # nothing to say now (a target on the ground)
+            return
+        self.links.send(message)
         if build == "heartbeat":
             self._last_heartbeat_wall_s = wall_s
 
@@ -318,7 +338,7 @@ class MavlinkEdge:
         elif message_id == MSG_ID_COMPONENT_METADATA:  # QGroundControl's first question: where the metadata is
             self.links.send(self.component_metadata.message(int(self._now_s * 1000)))
         else:
-            self.links.send(getattr(self.build, self.streams.specs[message_id].build)(self._view))
+            self._send_stream(self.streams.specs[message_id].build, self._view, self._wall_s)
         return True
 
     def reject_requests(self, reason: str) -> None:
