@@ -10,6 +10,7 @@ import math
 
 import pytest
 
+from fcu.core.geofence import FenceBreached, FenceCircle
 from fcu.core.modes import Arm, CommandResult, LandedState, Mode, SetMode
 from fcu.core.setpoints import AttitudeSetpoint, Rejected, TrajectorySetpoint
 from quadrotor.rotation import rotation_from_quat
@@ -239,3 +240,18 @@ def test_stabilized_flies_the_throttle_as_thrust():
     # throttle down: it descends
     run(flight, 1.0, lambda f: sp.manual_control(0, 0, 200, 0, f.t_s))
     assert flight.sim.vehicle.velocity_m_s.z < -0.5
+
+
+def test_an_offboard_setpoint_outside_the_geofence_meets_the_breach_action():
+    # GIVEN a hover in OFFBOARD inside an inclusion circle of 6 m (GF_ACTION 3, return)
+    flight = offboard_in_the_air(2.0, GF_ACTION=3, RTL_RETURN_ALT=3.0, RTL_DESCEND_ALT=3.0, RTL_LAND_DELAY=0.0)
+    flight.autopilot.set_geofence_areas((FenceCircle((0.0, 0.0), 6.0),))
+    # WHEN the companion streams a position 15 m east (PX4 flies it and its breach check acts)
+    far = TrajectorySetpoint.from_vectors(position_m=Vec3(15.0, 0.0, 2.0), yaw_rad=0.0)
+    stream(flight, far, 8.0)
+    # THEN the breach is said once, OFFBOARD is left for RTL where it crossed, and it comes back home
+    breaches = [e for e in flight.events if isinstance(e, FenceBreached)]
+    assert len(breaches) == 1 and breaches[0].action == "return"
+    assert Mode.RTL in flight.modes() and flight.mode is not Mode.OFFBOARD
+    run(flight, 40.0)
+    assert flight.mode is Mode.DISARMED and math.hypot(flight.position.x, flight.position.y) < 0.5
