@@ -21,7 +21,9 @@ itself on the ground (the table refuses that in the air), mission and landing se
 mission and a new current item come through :meth:`set_mission` and :meth:`set_current`; each of
 these refreshes :attr:`status` at once. Offboard setpoints and sticks, which arrive between ticks with
 their own vehicle time, come through :meth:`offboard_setpoint` and :meth:`manual_control`, answered at
-once (taken, clamped or refused: :mod:`fcu.core.setpoint_flight`).
+once (taken, clamped or refused: :mod:`fcu.core.setpoint_flight`). The geofence areas and rally points
+come through :meth:`set_geofence_areas` and :meth:`set_rally_points`; :meth:`fence_breach_at` and
+:meth:`mission_fence_violation` answer the MAVLink edge's feasibility checks.
 """
 
 from __future__ import annotations
@@ -30,14 +32,16 @@ import dataclasses
 from collections.abc import Sequence
 
 from fcu.core.controllers import TiltLimit, make_controller
+from fcu.core.geofence import Breach, FenceArea, FenceBreached, Geofence, first_mission_breach, nearest_point
 from fcu.core.land_detector import LandDetectorState, detect_landed
 from fcu.core.loop import ControlLoop, Reference
-from fcu.core.mission import Mission, PathSettings
+from fcu.core.mission import Mission, PathSettings, leg_points_m
 from fcu.core.mixer import Mixer
 from fcu.core.modes import (
     SELECTABLE_MODES,
     CommandResult,
     Conditions,
+    GeofenceAction,
     LinkLossAction,
     ManualLossAction,
     Mode,
@@ -52,6 +56,8 @@ from fcu.core.modes import (
 )
 from fcu.core.navigator import Navigator
 from fcu.core.parameters import (
+    GEOFENCE_ACTION_VALUES,
+    GEOFENCE_ACTIONS,
     LINK_LOSS_ACTIONS,
     MANUAL_LOSS_ACTION_VALUES,
     MANUAL_LOSS_ACTIONS,
@@ -90,6 +96,10 @@ class Autopilot:
         self._setpoints = SetpointFlight(params, rates)  # OFFBOARD and the stick modes
         self._loop = ControlLoop(self._make_controller(params.controller_name), Mixer(vehicle), rates)
         self._supervisor_settings = SupervisorSettings()
+        self._geofence = Geofence()  # the uploaded areas (set_geofence_areas) and GF_MAX_HOR/VER_DIST
+        self._rally_points_m: tuple[tuple[float, float], ...] = ()  # (east, north) [m] (set_rally_points)
+        self._rtl_type = 0  # RTL_TYPE
+        self._fence_breach: Breach | None = None  # the breach of the last position tick
         self._ticks = 0
         self._home_set = False
         self._loop_running = False
@@ -133,8 +143,14 @@ class Autopilot:
             self._supervisor_settings, takeoff_alt_m=p.get("MIS_TAKEOFF_ALT"), acceptance_radius_m=p.get("NAV_ACC_RAD"),
             disarm_land_delay_s=delay if delay > 0.0 else None,
             link_loss_action=LinkLossAction(LINK_LOSS_ACTIONS[int(p.get("NAV_DLL_ACT"))]),
+            rtl_return_alt_m=p.get("RTL_RETURN_ALT"), rtl_descend_alt_m=p.get("RTL_DESCEND_ALT"),
+            rtl_land_delay_s=p.get("RTL_LAND_DELAY"),
+            geofence_action=GeofenceAction(GEOFENCE_ACTIONS[GEOFENCE_ACTION_VALUES.index(int(p.get("GF_ACTION")))]),
             offboard_loss_action=OffboardLossAction(OFFBOARD_LOSS_ACTIONS[int(p.get("COM_OBL_RC_ACT"))]),
             manual_loss_action=ManualLossAction(manual_loss))
+        self._geofence = dataclasses.replace(self._geofence, max_horizontal_distance_m=p.get("GF_MAX_HOR_DIST"),
+                                             max_vertical_distance_m=p.get("GF_MAX_VER_DIST"))
+        self._rtl_type = int(p.get("RTL_TYPE"))
         self._setpoints.apply_parameters(p)
         path = PathSettings(cruise_m_s=p.get("MPC_XY_CRUISE"), total_duration_s=p.get("MIS_DURATION"),
                             acceptance_radius_m=p.get("NAV_ACC_RAD"), allocation=self.allocation)
@@ -164,6 +180,35 @@ class Autopilot:
     def manual_control(self, x: float, y: float, z: float, r: float, now_s: float) -> CheckResult:
         """MANUAL_CONTROL's axes (x, y, r -1000..1000, z 0..1000) arrived at vehicle time ``now_s``."""
         return self._setpoints.set_sticks(x, y, z, r, now_s)
+
+    def set_geofence_areas(self, areas: tuple[FenceArea, ...]) -> None:
+        """The uploaded fence (empty: cleared); checked from the next position tick."""
+        self._geofence = dataclasses.replace(self._geofence, areas=tuple(areas))
+
+    def set_rally_points(self, points_m: tuple[tuple[float, float], ...]) -> None:
+        """The uploaded rally points (east, north) [m, ENU] (empty: cleared): return destinations."""
+        self._rally_points_m = tuple(points_m)
+
+    def fence_breach_at(self, position_m: Sequence[float]) -> Breach | None:
+        """The geofence limit ``position_m`` (ENU [m]) would break, as from home now (PX4 refuses a
+        reposition there), or None."""
+        return self._geofence.breach(tuple(position_m), tuple(self._supervisor.home_m))
+
+    def mission_fence_violation(self) -> tuple[int, Breach] | None:
+        """PX4's feasibility check of the stored mission against the geofence, as from home now: the first
+        (item seq, breach) outside it, or None (then the mission may start)."""
+        home = tuple(self._supervisor.home_m)
+        return first_mission_breach(leg_points_m(self._navigator.mission, home), self._geofence, home)
+
+    def _rtl_destination_m(self, position_m: Sequence[float]) -> tuple[float, float, float] | None:
+        """Where a return goes from ``position_m`` (RTL_TYPE): None = home. 0: the nearest of home and the
+        rally points; 1 and 5: the nearest rally point (home when there is none)."""
+        home = tuple(self._supervisor.home_m)
+        rally = tuple((e, n, home[2]) for e, n in self._rally_points_m)
+        if not rally:
+            return None
+        nearest = nearest_point(tuple(position_m), rally if self._rtl_type in (1, 5) else (home, *rally))
+        return None if nearest == home else nearest
 
     def fly_scripted(self, reference: Reference) -> None:
         """Fly ``reference`` from vehicle time 0 at once, outside the modes and commands (benchmarks and the
@@ -258,10 +303,12 @@ class Autopilot:
                                             velocity_mps=state.velocity_m_s,
                                             thrust_fraction_of_hover=self._thrust_fraction_of_hover)
         nav = self._navigator
+        fence_events = self._check_fence(state, state_valid)
         cond = Conditions(position_m=tuple(state.position_m), velocity_mps=tuple(state.velocity_m_s),
                           on_ground=self._land_detector.landed, state_valid=state_valid,
                           mission_count=len(nav.mission.legs), mission_finished=nav.mission_finished,
                           mission_end=nav.mission_end(self._supervisor.home_m), gcs_link_lost=inp.gcs_link_lost,
+                          fence_breach=self._fence_breach, rtl_destination_m=self._rtl_destination_m(state.position_m),
                           offboard_signal=self._setpoints.offboard_signal(now_s),
                           manual_control=self._setpoints.manual_control(now_s))
         if not self._home_set and state_valid and self._land_detector.landed:
@@ -270,8 +317,22 @@ class Autopilot:
             self._home_set = True
         step = next_state(self._supervisor, cond, now_s, inp.requests, self._supervisor_settings)
         self._supervisor = step.state
-        events = step.events
+        events = fence_events + step.events
         if state_valid:  # plan nothing from a meaningless position; re-planned when it is valid again
             events += nav.update(self._supervisor, state, now_s)
         self._refresh_status()
         return step.replies, events
+
+    def _check_fence(self, state, state_valid: bool) -> tuple[FenceBreached, ...]:
+        """The geofence at this position tick: the breach (in the air, with a valid state; PX4's breach
+        check), and an event when one begins and GF_ACTION is not none."""
+        breach = None
+        airborne = self._supervisor.armed and not self._land_detector.landed
+        if state_valid and airborne and self._geofence.enabled:
+            breach = self._geofence.breach(tuple(state.position_m), tuple(self._supervisor.home_m))
+        began = breach is not None and self._fence_breach is None
+        self._fence_breach = breach
+        action = self._supervisor_settings.geofence_action
+        if began and action is not GeofenceAction.NONE:
+            return (FenceBreached(breach, action.value),)
+        return ()

@@ -12,6 +12,7 @@ import math
 import pytest
 
 from fcu.core.autopilot import Autopilot
+from fcu.core.geofence import BreachKind, FenceBreached, FenceCircle
 from fcu.core.mission import LegKind, Mission, MissionLeg
 from fcu.core.modes import (
     Arm,
@@ -247,3 +248,34 @@ def test_a_new_mission_shows_in_the_status_at_once_without_a_tick():
     # THEN the status (what MISSION_CURRENT is built from) already says it has not started, from item 0
     assert f.autopilot.status.mission_progress is MissionProgress.NOT_STARTED
     assert f.autopilot.status.mission_seq == 0
+
+
+def test_a_fence_crossed_in_flight_holds_near_it_and_says_so():
+    # GIVEN an inclusion circle of 8 m around home (GF_ACTION hold, PX4's default)
+    f = Flight(MPC_XY_CRUISE=3.0)
+    f.autopilot.set_geofence_areas((FenceCircle((0.0, 0.0), 8.0),))
+    f.request(Arm())
+    f.request(Takeoff(3.0))
+    f.run_until(lambda: f.mode is Mode.HOLD, 15.0)
+    # WHEN sent to a point 20 m east
+    assert f.request(GoTo((20.0, 0.0, 3.0))) == CommandResult.ACCEPTED
+    f.run_until(lambda: any(isinstance(e, FenceBreached) for e in f.events), 20.0)
+    # THEN the breach is an event once, the mode holds (again) where it crossed, and it stays near there
+    (breach,) = [e for e in f.events if isinstance(e, FenceBreached)]
+    assert breach.breach.kind is BreachKind.OUTSIDE_INCLUSION and breach.action == "hold"
+    assert 7.9 < f.position.x < 9.5
+    f.run_for(8.0)
+    assert f.mode is Mode.HOLD and f.position.x < 11.0
+
+
+def test_rtl_lands_at_the_nearest_rally_point_not_at_home():
+    f = Flight(MPC_XY_CRUISE=3.0, RTL_RETURN_ALT=4.0, RTL_DESCEND_ALT=3.0, RTL_LAND_DELAY=1.0)
+    f.autopilot.set_rally_points(((15.0, 0.0), (-20.0, 0.0)))
+    f.request(Arm())
+    f.request(Takeoff(3.0))
+    f.run_until(lambda: f.mode is Mode.HOLD, 15.0)
+    assert f.request(GoTo((10.0, 0.0, 3.0))) == CommandResult.ACCEPTED
+    f.run_until(lambda: math.dist(f.position, (10.0, 0.0, 3.0)) < 0.3, 20.0)
+    assert f.request(ReturnToLaunch()) == CommandResult.ACCEPTED
+    f.run_until(lambda: f.mode is Mode.DISARMED, 60.0)
+    assert math.hypot(f.position.x - 15.0, f.position.y) < 0.5

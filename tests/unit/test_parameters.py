@@ -47,6 +47,9 @@ EXPECTED_NAMES = (
     # battery failsafes, failure injection and detection, the stream wall-clock cap (appended)
     "BAT_LOW_THR", "BAT_CRIT_THR", "BAT_EMERGEN_THR", "COM_LOW_BAT_ACT", "SYS_FAILURE_EN",
     "FD_FAIL_R", "FD_FAIL_P", "FD_FAIL_R_TTRI", "FD_FAIL_P_TTRI", "MAV_WALL_CAP",
+    # geofence and return mode (appended)
+    "GF_ACTION", "GF_MAX_HOR_DIST", "GF_MAX_VER_DIST", "RTL_RETURN_ALT", "RTL_DESCEND_ALT", "RTL_LAND_DELAY",
+    "RTL_TYPE",
 )
 
 # PX4's defaults and ranges (mc_pos_control, mc_att_control and commander parameter files), units as PX4's.
