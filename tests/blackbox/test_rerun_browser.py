@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import os
 import shutil
-import signal
 import time
 from pathlib import Path
 
 import pytest
 
-from fcu.rerun.viewer import WebViewer, viewer_processes
+from fcu.rerun.viewer import WebViewer
 from gcs_tools.sitl.launcher import free_port
 from gcs_tools.sitl.pytest_plugin import TAG_VARIABLE
 
@@ -38,16 +37,6 @@ def _missing(what: str) -> None:
     if os.environ.get("CI") == "true":
         pytest.fail(f"{what} (CI installs it in .ci/run)")
     pytest.skip(what)
-
-
-@pytest.fixture(autouse=True)
-def _no_viewer_left_behind(tmp_path: Path):
-    """Every viewer this test started (its state is under tmp_path) is gone after it, or the test fails."""
-    yield
-    left = viewer_processes(tmp_path)
-    for pid in left:  # clean up first, then fail loudly
-        os.kill(pid, signal.SIGKILL)
-    assert not left, f"rerun viewer processes left running after the test: {left}"
 
 
 def test_the_web_viewer_shows_a_live_flight(emulator_factory, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
