@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+PRIVATE_NOTES = "/".join(("shared", "notes"))  # the team's own notes, which users of the repository lack
 ROOT = Path(__file__).resolve().parents[2]
 # docs/paper.md "Mission", docs/paper.md, "Mission", (docs/paper.md, "Mission"), docs/paper.md ("Mission")
 CITATION = re.compile(r'docs/([\w-]+\.md)\)?[,:]?\s*\(?"([^"\n]+)"')
@@ -52,4 +53,4 @@ def test_every_cited_section_exists(texts) -> None:
 
 def test_the_docs_cite_no_notes_a_user_does_not_have() -> None:
     for doc in (ROOT / "docs").glob("*.md"):
-        assert "shared/notes" not in doc.read_text(), doc.name
+        assert PRIVATE_NOTES not in doc.read_text(), doc.name
