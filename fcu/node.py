@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING
 from bus import wire
 from bus.session import Receiver, VehicleKeys
 from bus.timing import DeadlineScheduler
+from fcu.core.arming_checks import HEALTHY_VEHICLE
 from fcu.core.autopilot import Autopilot
 from fcu.core.injected_failures import HEALTHY
 from fcu.core.tick import TickInput, TickOutput
@@ -175,7 +176,8 @@ class AutopilotNode:
             state, valid = edge.apply_faults(state, sample.time_s, valid)
         gcs = self._guarded("MAVLink input", edge.handle_input, sample.time_s, wall) if edge is not None else None
         inp = TickInput(state, sample.time_s, sample.on_ground, valid,
-                        gcs.requests if gcs is not None else (), gcs.gcs_link_lost if gcs is not None else False)
+                        gcs.requests if gcs is not None else (), gcs.gcs_link_lost if gcs is not None else False,
+                        gcs.health if gcs is not None else HEALTHY_VEHICLE)
         try:
             result = self.autopilot.tick(inp)
         except Exception:  # a bug must not stop the loop: the safe command, said once per kind of error
@@ -242,7 +244,7 @@ class AutopilotNode:
         t = self.last.time_s
         gcs = edge.handle_input(t, wall)
         result = self.autopilot.tick_without_state(TickInput(self.last.vehicle, t, requests=gcs.requests,
-                                                             gcs_link_lost=gcs.gcs_link_lost))
+                                                             gcs_link_lost=gcs.gcs_link_lost, health=gcs.health))
         edge.handle_output(wall, result, self.loop_load)
         edge.service_without_vehicle(wall)
 

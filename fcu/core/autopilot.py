@@ -31,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 
+from fcu.core.arming_checks import ArmingFailure, health_failures, supervisor_failures
 from fcu.core.controllers import TiltLimit, make_controller
 from fcu.core.geofence import Breach, FenceArea, FenceBreached, Geofence, first_mission_breach, nearest_point
 from fcu.core.land_detector import LandDetectorState, detect_landed
@@ -100,6 +101,8 @@ class Autopilot:
         self._rally_points_m: tuple[tuple[float, float], ...] = ()  # (east, north) [m] (set_rally_points)
         self._rtl_type = 0  # RTL_TYPE
         self._fence_breach: Breach | None = None  # the breach of the last position tick
+        # The pre-arm checks failing at the last position tick (no state has been seen yet at start).
+        self._arming_failures: tuple[ArmingFailure, ...] = supervisor_failures(False, True)
         self._ticks = 0
         self._home_set = False
         self._loop_running = False
@@ -122,7 +125,7 @@ class Autopilot:
         self._status = FlightStatus(
             sup.mode, sup.armed, landed_state(sup), flying and sup.last_reason.startswith("Failsafe"),
             tuple(sup.home_m), sup.target_position_m, nav.current_seq, nav.progress,
-            PlannedReference(source, start_s), self._loop.controller.name, sup.selected_mode)
+            PlannedReference(source, start_s), self._loop.controller.name, sup.selected_mode, self._arming_failures)
 
     # ---- inputs besides the tick -----------------------------------------------------------------
 
@@ -302,26 +305,38 @@ class Autopilot:
         self._land_detector = detect_landed(self._land_detector, now_s, on_ground=contact,
                                             velocity_mps=state.velocity_m_s,
                                             thrust_fraction_of_hover=self._thrust_fraction_of_hover)
+        if not self._home_set and state_valid and self._land_detector.landed:
+            # PX4 sets home where the vehicle is once its position is valid; arming sets it again.
+            self._supervisor = dataclasses.replace(self._supervisor, home_m=tuple(state.position_m))
+            self._home_set = True
         nav = self._navigator
         fence_events = self._check_fence(state, state_valid)
+        health = self._health_failures(inp, state_valid)
         cond = Conditions(position_m=tuple(state.position_m), velocity_mps=tuple(state.velocity_m_s),
                           on_ground=self._land_detector.landed, state_valid=state_valid,
                           mission_count=len(nav.mission.legs), mission_finished=nav.mission_finished,
                           mission_end=nav.mission_end(self._supervisor.home_m), gcs_link_lost=inp.gcs_link_lost,
                           fence_breach=self._fence_breach, rtl_destination_m=self._rtl_destination_m(state.position_m),
                           offboard_signal=self._setpoints.offboard_signal(now_s),
-                          manual_control=self._setpoints.manual_control(now_s))
-        if not self._home_set and state_valid and self._land_detector.landed:
-            # PX4 sets home where the vehicle is once its position is valid; arming sets it again.
-            self._supervisor = dataclasses.replace(self._supervisor, home_m=tuple(state.position_m))
-            self._home_set = True
+                          manual_control=self._setpoints.manual_control(now_s), health_failures=health)
         step = next_state(self._supervisor, cond, now_s, inp.requests, self._supervisor_settings)
         self._supervisor = step.state
+        self._arming_failures = supervisor_failures(state_valid, self._land_detector.landed,
+                                                    self._supervisor.armed) + health
         events = fence_events + step.events
         if state_valid:  # plan nothing from a meaningless position; re-planned when it is valid again
             events += nav.update(self._supervisor, state, now_s)
         self._refresh_status()
         return step.replies, events
+
+    def _health_failures(self, inp: TickInput, state_valid: bool) -> tuple[ArmingFailure, ...]:
+        """The health pre-arm checks now (fcu.core.arming_checks): battery and GPS as the node reports them, and
+        the geofence at this position, on the ground too (PX4's GeofenceChecks refuse arming outside it)."""
+        breach = None
+        if state_valid and self._geofence.enabled:
+            breach = self._geofence.breach(tuple(inp.state.position_m), tuple(self._supervisor.home_m))
+        enforced = self._supervisor_settings.geofence_action is not GeofenceAction.NONE
+        return health_failures(inp.health, breach, enforced)
 
     def _check_fence(self, state, state_valid: bool) -> tuple[FenceBreached, ...]:
         """The geofence at this position tick: the breach (in the air, with a valid state; PX4's breach

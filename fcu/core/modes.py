@@ -91,6 +91,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from enum import Enum
 
+from fcu.core.arming_checks import ArmingCheck, ArmingFailure, refusal, supervisor_failures
 from fcu.core.geofence import Breach
 
 Vec3 = tuple[float, float, float]
@@ -168,7 +169,10 @@ class MissionEnd(Enum):
 
 @dataclass(frozen=True)
 class Arm:
-    """Arm the motors (after the pre-arm checks)."""
+    """Arm the motors (after the pre-arm checks, :mod:`fcu.core.arming_checks`); ``force``: without the health
+    checks (PX4's forced arming), never without what the supervisor needs."""
+
+    force: bool = False
 
 
 @dataclass(frozen=True)
@@ -253,6 +257,7 @@ class Conditions:
 
     offboard_signal: bool = False  # an offboard setpoint arrived within COM_OF_LOSS_T (vehicle time)
     manual_control: bool = False  # MANUAL_CONTROL arrived within COM_RC_LOSS_T (vehicle time)
+    health_failures: tuple[ArmingFailure, ...] = ()  # the failed health checks (fcu.core.arming_checks)
 
 
 class OffboardLossAction(Enum):
@@ -356,6 +361,7 @@ class Reply:
     request: Request
     result: CommandResult
     reason: str
+    arming_failures: tuple[ArmingFailure, ...] = ()  # a refused Arm: each failed pre-arm check
 
 
 @dataclass(frozen=True)
@@ -383,6 +389,7 @@ class _Outcome:
     result: CommandResult
     reason: str
     state: SupervisorState
+    arming_failures: tuple[ArmingFailure, ...] = ()
 
 
 def _enter(state: SupervisorState, mode: Mode, now_s: float, reason: str, **changes: object) -> SupervisorState:
@@ -477,16 +484,16 @@ def _deny(reason: str, result: CommandResult = CommandResult.DENIED) -> Handler:
 
 
 def _arm(state, request, cond, now_s, s):
-    failed = []
-    if not cond.state_valid:
-        failed.append(_NO_STATE)
-    if not cond.on_ground:
-        failed.append("not on the ground")
+    failed = list(supervisor_failures(cond.state_valid, cond.on_ground))
     selected = state.selected_mode
     if selected is not None:
-        failed += [f"{selected.value}: {why}" for why in cannot_run(selected, cond)]
+        failed += [ArmingFailure(ArmingCheck.MODE_REQUIREMENT, f"{selected.value}: {why}")
+                   for why in cannot_run(selected, cond)]
+    if not request.force:
+        failed += cond.health_failures
     if failed:
-        return _refuse(state, CommandResult.TEMPORARILY_REJECTED, "Arming denied: " + ", ".join(failed))
+        reason = refusal(tuple(failed))
+        return _Outcome(CommandResult.TEMPORARILY_REJECTED, reason, replace(state, last_reason=reason), tuple(failed))
     armed = replace(state, home_m=cond.position_m)
     if selected is not None:
         reason = f"Armed in {selected.value}"
@@ -922,7 +929,8 @@ def handle(
 ) -> Step:
     """One request against the current conditions: the new state, its ``Reply`` and any ``ModeChanged``."""
     out = TRANSITIONS[(state.mode, type(request))](state, request, cond, now_s, settings)
-    return Step(out.state, (Reply(request, out.result, out.reason),), _event(state, out.state, now_s))
+    return Step(out.state, (Reply(request, out.result, out.reason, out.arming_failures),),
+                _event(state, out.state, now_s))
 
 
 def tick(

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+from fcu.core.arming_checks import HEALTHY_VEHICLE, ArmingFailure, VehicleHealth
 from fcu.core.controllers.base import AttitudeTarget, SlidingDiagnostics, Wrench
 from fcu.core.geofence import FenceBreached
 from fcu.core.loop import Reference
@@ -43,6 +44,7 @@ class TickInput(NamedTuple):
     state_valid: bool = True  # the state is fresh and finite
     requests: tuple[Request, ...] = ()  # supervisor requests since the last tick, answered in order
     gcs_link_lost: bool = False  # no ground-station HEARTBEAT for COM_DL_LOSS_T (the edge decides)
+    health: VehicleHealth = HEALTHY_VEHICLE  # battery level, injected sensor failures (for the pre-arm checks)
 
 
 class PlannedReference(NamedTuple):
@@ -70,6 +72,8 @@ class FlightStatus(NamedTuple):
     plan: PlannedReference
     controller: str  # pid, geometric, smc, hybrid
     selected_mode: Mode | None = None  # OFFBOARD or a stick mode chosen while disarmed (HEARTBEAT announces it)
+    # The pre-arm checks failing now (fcu.core.arming_checks; empty: armable): SYS_STATUS's pre-arm bit.
+    arming_failures: tuple[ArmingFailure, ...] = ()
 
     @property
     def flying(self) -> bool:

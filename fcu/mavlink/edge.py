@@ -33,6 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fcu import storage
 from fcu.core import battery_monitor
+from fcu.core.arming_checks import VehicleHealth
 from fcu.core.autopilot import Autopilot
 from fcu.core.battery_monitor import BatteryMonitor, BatteryThresholds, FailsafeAction
 from fcu.core.geofence import FenceBreached
@@ -45,7 +46,6 @@ from fcu.core.modes import (
     GoTo,
     Hold,
     Land,
-    LandedState,
     Mode,
     ModeChanged,
     Request,
@@ -62,7 +62,7 @@ from fcu.mavlink import signing
 from fcu.mavlink.component_metadata import MSG_ID_COMPONENT_METADATA, ComponentMetadata
 from fcu.mavlink.failure_injection import inject
 from fcu.mavlink.ftp import FtpService
-from fcu.mavlink.health import HealthInputs, edge_prearm_failures
+from fcu.mavlink.health import HealthInputs, arming_refusal_texts
 from fcu.mavlink.link import UdpLinks
 from fcu.mavlink.log_transfer import LogService
 from fcu.mavlink.missions import MissionService
@@ -118,6 +118,7 @@ class GcsInput(NamedTuple):
 
     requests: tuple[Request, ...]  # supervisor requests since the last tick, acknowledged with its replies
     gcs_link_lost: bool  # COM_DL_LOSS_T passed without a ground-station HEARTBEAT
+    health: VehicleHealth = VehicleHealth()  # the battery monitor's level, the injected GPS loss (pre-arm checks)
 
 
 @dataclass
@@ -233,7 +234,8 @@ class MavlinkEdge:
         self.missions.poll(now_s)
         # acknowledged in handle_output, in this order; the failsafes' requests after them (not acknowledged)
         failsafe, self._failsafe_requests = tuple(self._failsafe_requests), []
-        return GcsInput(tuple(request for _, request in self._pending) + failsafe, self.gcs_link_lost)
+        return GcsInput(tuple(request for _, request in self._pending) + failsafe, self.gcs_link_lost,
+                        self.vehicle_health())
 
     def service_input(self, now_s: float, wall_s: float, max_messages: int = MAX_MESSAGES_PER_TICK,
                       budget_s: float = INPUT_BUDGET_S) -> None:
@@ -267,7 +269,10 @@ class MavlinkEdge:
         pending, self._pending = self._pending, []
         for (command, _), reply in zip(pending, result.replies):
             self._ack(command, MAV_RESULTS[reply.result])
-            if reply.result is not CommandResult.ACCEPTED:
+            if reply.arming_failures:  # the core's pre-arm checks, worded as PX4 words them
+                for severity, text in arming_refusal_texts(reply.arming_failures):
+                    self.statustext(severity, text)
+            elif reply.result is not CommandResult.ACCEPTED:
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, reply.reason)
         for reply in result.replies[len(pending):]:  # a failsafe's request the supervisor refused
             if reply.result is not CommandResult.ACCEPTED:
@@ -339,13 +344,18 @@ class MavlinkEdge:
                            self.health_inputs(telemetry), self.sensors)
 
     def health_inputs(self, telemetry: Telemetry | None = None) -> HealthInputs:
-        """What SYS_STATUS's bits and the pre-arm check are made of, now."""
+        """What SYS_STATUS's bits are made of, now (the pre-arm bit: the core's checks, in its status)."""
         status = telemetry.status if telemetry is not None else self.autopilot.status
         valid = telemetry.state_valid if telemetry is not None else (self._view is None or self._view.state_valid)
         s = self.sensors
-        return HealthInputs(valid, status.landed_state is LandedState.ON_GROUND, status.armed,
-                            s is not None and s.battery_present, self.battery.warning, self.battery.remaining,
+        return HealthInputs(valid, status.arming_failures, s is not None and s.battery_present, self.battery.warning,
                             self.failures, self.motor_detector.any_failed)
+
+    def vehicle_health(self) -> VehicleHealth:
+        """The battery and sensors as this edge knows them, for the core's pre-arm checks."""
+        s = self.sensors
+        return VehicleHealth(s is not None and s.battery_present, self.battery.warning, self.battery.remaining,
+                             self.failures.gps is Fault.OFF)
 
     def _mission_current(self) -> tuple[int, int, int]:
         """MISSION_CURRENT's content as of now: the protocol's current item and count, the navigator's progress
@@ -498,11 +508,8 @@ class MavlinkEdge:
 
     def _cmd_arm_disarm(self, c: Command, now_s: float) -> MavResult | None:
         arm = c.params[0]
-        if arm == 1.0:
-            failed = edge_prearm_failures(self.health_inputs())
-            if failed and c.params[1] != FORCE_ARM_DISARM_MAGIC:
-                return self._refuse(c, MavResult.TEMPORARILY_REJECTED, "Arming denied: " + ", ".join(failed))
-            return self._queue(c, Arm())
+        if arm == 1.0:  # the core's pre-arm checks decide (fcu.core.arming_checks); forced: the health ones skipped
+            return self._queue(c, Arm(force=c.params[1] == FORCE_ARM_DISARM_MAGIC))
         if arm == 0.0:
             return self._queue(c, Disarm(force=c.params[1] == FORCE_ARM_DISARM_MAGIC))
         return self._refuse(c, MavResult.DENIED, f"Arm/disarm: param1 must be 0 or 1, got {arm!r}")

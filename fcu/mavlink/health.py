@@ -9,7 +9,9 @@ bit) and ``health_all_ok``, ``is_armable`` from the pre-arm bit; pymavlink scrip
 
 Here the simulated sensors are healthy unless a failure is injected: GPS off clears GPS; a gyro or
 accelerometer off clears that sensor and the AHRS; no valid state estimate clears the AHRS and
-the GPS; a battery at LOW or worse clears BATTERY; a detected motor failure clears MOTOR_OUTPUTS.
+the GPS; a battery at LOW or worse clears BATTERY; a detected motor failure clears MOTOR_OUTPUTS. The
+pre-arm bit is the core's answer (:mod:`fcu.core.arming_checks`, in the telemetry's status): cleared while
+any pre-arm check fails; :func:`arming_refusal_texts` words a refused arm as PX4 does.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from typing import NamedTuple
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from fcu.core.arming_checks import ArmingCheck, ArmingFailure
 from fcu.core.battery_monitor import BatteryWarning
 from fcu.core.injected_failures import Fault, InjectedFailures
 
@@ -37,11 +40,9 @@ SENSORS = GYRO | ACCEL | MAG | BARO | GPS | AHRS
 
 class HealthInputs(NamedTuple):
     state_valid: bool
-    on_ground: bool
-    armed: bool
+    arming_failures: tuple[ArmingFailure, ...] = ()  # the core's pre-arm checks failing now (FlightStatus)
     battery_present: bool = False
     battery_warning: BatteryWarning = BatteryWarning.NONE
-    battery_remaining: float | None = None
     failures: InjectedFailures = InjectedFailures()
     motor_failed: bool = False
 
@@ -52,26 +53,32 @@ class SensorBits(NamedTuple):
     health: int
 
 
-def prearm_failures(h: HealthInputs) -> list[str]:
-    """What stops arming now (empty: armable): the supervisor's checks (fcu.core.modes: a valid state
-    estimate, on the ground; armed, the latter no longer applies) and :func:`edge_prearm_failures`."""
-    failed = []
-    if not h.state_valid:
-        failed.append("no valid state estimate")
-    if not h.armed and not h.on_ground:
-        failed.append("not on the ground")
-    return failed + edge_prearm_failures(h)
+# How PX4 says each failed pre-arm check in a STATUSTEXT (its HealthAndArmingChecks' mavlink_log lines, or
+# "Preflight Fail: " and the check's event text where it has no line of its own), and the severity.
+PREFLIGHT_TEXTS: dict[ArmingCheck, tuple[int, str]] = {
+    ArmingCheck.STATE_ESTIMATE: (mavlink.MAV_SEVERITY_CRITICAL, "Preflight Fail: No valid local position estimate"),
+    ArmingCheck.NOT_LANDED: (mavlink.MAV_SEVERITY_CRITICAL, "Preflight Fail: vehicle not landed"),
+    ArmingCheck.MODE_REQUIREMENT: (mavlink.MAV_SEVERITY_CRITICAL, "Preflight Fail:"),  # + the mode's need
+    ArmingCheck.LOW_BATTERY: (mavlink.MAV_SEVERITY_EMERGENCY, "Preflight Fail: low battery"),
+    ArmingCheck.GPS: (mavlink.MAV_SEVERITY_CRITICAL, "Preflight Fail: Estimator not using GPS"),
+    ArmingCheck.GEOFENCE_MAX_DISTANCE: (mavlink.MAV_SEVERITY_CRITICAL, "Geofence: exceeding maximum distance to Home"),
+    ArmingCheck.GEOFENCE_MAX_ALTITUDE: (mavlink.MAV_SEVERITY_CRITICAL,
+                                        "Geofence: exceeding maximum altitude above Home"),
+    ArmingCheck.GEOFENCE: (mavlink.MAV_SEVERITY_CRITICAL, "Geofence: approaching or outside geofence"),
+}
+ARMING_DENIED = "Arming denied: Resolve system health failures first"  # PX4 commander's, after the checks' lines
 
 
-def edge_prearm_failures(h: HealthInputs) -> list[str]:
-    """The pre-arm checks of what only the edge knows (battery, injected GPS loss), as the refusal says them."""
-    failed = []
-    if h.failures.gps is Fault.OFF:
-        failed.append("GPS lost")
-    if h.battery_present and h.battery_warning >= BatteryWarning.LOW:
-        pct = f" ({100.0 * h.battery_remaining:.0f} %)" if h.battery_remaining is not None else ""
-        failed.append(f"low battery{pct}")
-    return failed
+def arming_refusal_texts(failures: tuple[ArmingFailure, ...]) -> list[tuple[int, str]]:
+    """A refused arm as PX4 says it: a line per failed check, then commander's "Arming denied" line."""
+    texts = []
+    for failure in failures:
+        severity, text = PREFLIGHT_TEXTS[failure.check]
+        if failure.detail:
+            text = f"{text} {failure.detail}" if failure.check is ArmingCheck.MODE_REQUIREMENT \
+                else f"{text} ({failure.detail})"
+        texts.append((severity, text))
+    return texts + [(mavlink.MAV_SEVERITY_CRITICAL, ARMING_DENIED)]
 
 
 def sensor_bits(h: HealthInputs) -> SensorBits:
@@ -88,6 +95,6 @@ def sensor_bits(h: HealthInputs) -> SensorBits:
         health &= ~BATTERY
     if h.motor_failed:
         health &= ~MOTORS
-    if prearm_failures(h):
+    if h.arming_failures:  # one source of truth: the core's checks (fcu.core.arming_checks)
         health &= ~PREARM
     return SensorBits(present, present, health)

@@ -226,7 +226,7 @@ class Builders:
     def _health(self, v: VehicleView) -> HealthInputs:
         if v.health is not None:
             return v.health
-        return HealthInputs(v.state_valid, v.landed_state is LandedState.ON_GROUND, v.telemetry.status.armed)
+        return HealthInputs(v.state_valid, v.telemetry.status.arming_failures)
 
     def sys_status(self, v: VehicleView) -> Any:
         bits = sensor_bits(self._health(v))

@@ -13,6 +13,7 @@ import time
 
 import pytest
 from mavlink_helpers import Session, link_to, wait_position_ned, wait_until
+from mavsdk.asyncio.plugins.action import ActionError
 from mavsdk.asyncio.plugins.geofence import Circle, FenceType, GeofenceAsync, GeofenceData, Point, Polygon
 from mavsdk.asyncio.plugins.mission import MissionItem, MissionPlan
 from mavsdk.asyncio.plugins.mission_raw import MissionItem as RawItem
@@ -186,6 +187,32 @@ def test_a_mission_outside_the_fence_is_stored_but_not_started_as_px4(ground: Se
     link.clear_mission()
 
 
+def test_arming_inside_an_exclusion_area_is_refused_as_px4s_geofence_check(ground: Session) -> None:
+    link = ground.link
+    prearm = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    # GIVEN a vehicle on the ground inside an exclusion circle, GF_ACTION hold (PX4's default)
+    link.upload_mission([circle_item(0.0, 0.0, 5.0, inclusion=False)], MissionType.FENCE)
+    try:
+        # THEN SYS_STATUS's pre-arm bit clears (the same check that refuses arming)
+        link.wait_for("SYS_STATUS", lambda m: not m.onboard_control_sensors_health & prearm, 5.0,
+                      what="the pre-arm bit cleared")
+        # WHEN asked to arm THEN refused for now, in PX4's words, and it stays disarmed
+        texts_from = len(link.statustexts())
+        assert link.arm() == MavResult.TEMPORARILY_REJECTED
+        link.wait_statustext("Geofence: approaching or outside geofence", 2.0, after=texts_from)
+        link.wait_statustext("Arming denied: Resolve system health failures first", 2.0, after=texts_from)
+        assert not link.is_armed()
+        # WHEN GF_ACTION is none THEN PX4 does not check the fence: armable, and it arms
+        assert link.param_set("GF_ACTION", 0).accepted
+        link.wait_for("SYS_STATUS", lambda m: m.onboard_control_sensors_health & prearm, 5.0, what="armable")
+        assert link.arm() == MavResult.ACCEPTED
+        assert link.disarm() == MavResult.ACCEPTED
+    finally:
+        assert link.param_set("GF_ACTION", 2).accepted
+        link.clear_mission(MissionType.FENCE)
+    link.wait_for("SYS_STATUS", lambda m: m.onboard_control_sensors_health & prearm, 5.0, what="armable again")
+
+
 # ---- the legacy form: a pymavlink script that knows only MISSION_REQUEST / MISSION_ITEM ------------------------
 
 
@@ -257,6 +284,29 @@ def test_mavsdk_geofence_upload_download_clear(mavsdk_ground: Session) -> None:
             await fence.clear_geofence()
             cleared = await fence.download_geofence()
             assert not cleared.polygons and not cleared.circles
+        finally:
+            fence.destroy()
+
+    with_drone(mavsdk_ground, body)
+
+
+def test_mavsdk_is_armable_follows_the_geofence_check(mavsdk_ground: Session) -> None:
+    outside = Polygon([Point(geo(e, n).lat_deg, geo(e, n).lon_deg) for e, n in ((20, 20), (40, 20), (40, 40))],
+                      FenceType.INCLUSION)
+
+    async def body(d):
+        fence = GeofenceAsync(d.system)
+        try:
+            # GIVEN an inclusion fence that leaves the vehicle out THEN MAVSDK says it is not armable
+            await fence.upload_geofence(GeofenceData([outside], []))
+            await first(d.telemetry.subscribe_health(), lambda h: not h.is_armable, 5.0, "not armable")
+            with pytest.raises(ActionError):  # WHEN it arms anyway THEN refused
+                await d.action.arm()
+            # WHEN the fence is cleared THEN armable again, and it arms
+            await fence.clear_geofence()
+            await first(d.telemetry.subscribe_health(), lambda h: h.is_armable, 5.0, "armable")
+            await d.action.arm()
+            await d.action.disarm()
         finally:
             fence.destroy()
 

@@ -151,7 +151,8 @@ def test_a_low_battery_clears_the_prearm_bit_and_arming_is_refused(emulator_fact
         assert not status.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
         mark = len(link.statustexts())
         assert link.arm() == MavResult.TEMPORARILY_REJECTED
-        link.wait_statustext("low battery (10 %)", 2.0, after=mark)
+        link.wait_statustext("Preflight Fail: low battery (10 %)", 2.0, after=mark)  # PX4's words
+        link.wait_statustext("Arming denied: Resolve system health failures first", 2.0, after=mark)
         assert link.wait_for("BATTERY_STATUS", timeout_s=5.0).charge_state == mavlink.MAV_BATTERY_CHARGE_STATE_LOW
 
 

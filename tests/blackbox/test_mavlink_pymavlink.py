@@ -583,7 +583,7 @@ def test_arming_is_refused_without_a_vehicle_state(emulator_factory) -> None:
         mark = len(link.statustexts())
         # WHEN asked to arm THEN it refuses for now (as PX4's pre-arm checks do), saying why, and stays disarmed
         assert link.arm() == MavResult.TEMPORARILY_REJECTED
-        link.wait_statustext("Arming denied: state estimate not valid", 2.0, after=mark)
+        link.wait_statustext("Preflight Fail: No valid local position estimate", 2.0, after=mark)
         assert not link.is_armed()
 
 

@@ -1,6 +1,7 @@
 """The pure pieces of health, battery, sensors and failure injection: the battery model, the sensor model,
 the motor failures the vehicle applies, the battery monitor, the injected state faults and the motor
-failure detector, SYS_STATUS's bits and the pre-arm check, MAV_CMD_INJECT_FAILURE's decoding, the wire."""
+failure detector, SYS_STATUS's bits, MAV_CMD_INJECT_FAILURE's decoding, the wire (the pre-arm checks:
+test_arming_checks.py)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from bus import wire
 from fcu.core import battery_monitor as bm
+from fcu.core.arming_checks import ArmingCheck, ArmingFailure
 from fcu.core.injected_failures import (
     Fault,
     InjectedFailures,
@@ -251,33 +253,32 @@ def test_attitude_failure_is_px4s_roll_or_pitch_beyond_the_limit():
 # ---- SYS_STATUS's bits and the pre-arm check (fcu/mavlink/health.py) -------------------------------
 
 def test_a_healthy_vehicle_reports_px4s_sensors_and_is_armable():
-    h = health.HealthInputs(state_valid=True, on_ground=True, armed=False, battery_present=True)
+    h = health.HealthInputs(state_valid=True, battery_present=True)
     bits = health.sensor_bits(h)
     wanted = health.SENSORS | health.BATTERY | health.PREARM
     assert bits.present & wanted == wanted and bits.enabled == bits.present and bits.health == bits.present
-    assert bits.present & mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG and health.prearm_failures(h) == []
+    assert bits.present & mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
 
 
-@pytest.mark.parametrize("changes, cleared, reason", [
-    (dict(state_valid=False), health.AHRS | health.GPS | health.CONTROL | health.PREARM, "no valid state estimate"),
-    (dict(on_ground=False), health.PREARM, "not on the ground"),
-    (dict(battery_warning=bm.BatteryWarning.LOW, battery_remaining=0.12), health.BATTERY | health.PREARM,
-     "low battery (12 %)"),
-    (dict(failures=InjectedFailures(gps=Fault.OFF)), health.GPS | health.PREARM, "GPS lost"),
-    (dict(failures=InjectedFailures(imu=Fault.OFF)), health.GYRO | health.ACCEL | health.AHRS, None),
-    (dict(motor_failed=True), health.MOTORS, None),
+LOW_BATTERY = ArmingFailure(ArmingCheck.LOW_BATTERY, "12 %")
+NO_ESTIMATE = ArmingFailure(ArmingCheck.STATE_ESTIMATE)
+
+
+@pytest.mark.parametrize("changes, cleared", [
+    (dict(state_valid=False, arming_failures=(NO_ESTIMATE,)), health.AHRS | health.GPS | health.CONTROL | health.PREARM),
+    (dict(arming_failures=(ArmingFailure(ArmingCheck.NOT_LANDED),)), health.PREARM),
+    (dict(battery_warning=bm.BatteryWarning.LOW, arming_failures=(LOW_BATTERY,)), health.BATTERY | health.PREARM),
+    (dict(failures=InjectedFailures(gps=Fault.OFF), arming_failures=(ArmingFailure(ArmingCheck.GPS),)),
+     health.GPS | health.PREARM),
+    (dict(arming_failures=(ArmingFailure(ArmingCheck.GEOFENCE),)), health.PREARM),
+    (dict(failures=InjectedFailures(imu=Fault.OFF)), health.GYRO | health.ACCEL | health.AHRS),
+    (dict(motor_failed=True), health.MOTORS),
 ])
-def test_each_fault_clears_its_bits_and_the_prearm_bit_while_a_check_fails(changes, cleared, reason):
-    h = health.HealthInputs(state_valid=True, on_ground=True, armed=False, battery_present=True)._replace(**changes)
+def test_each_fault_clears_its_bits_and_the_prearm_bit_follows_the_cores_checks(changes, cleared):
+    h = health.HealthInputs(state_valid=True, battery_present=True)._replace(**changes)
     bits = health.sensor_bits(h)
     assert bits.health & cleared == 0
     assert bits.health | cleared == bits.present  # nothing else cleared
-    assert (reason in health.prearm_failures(h)) if reason else health.prearm_failures(h) == []
-
-
-def test_armed_in_the_air_the_prearm_bit_says_whether_it_could_arm_again():
-    h = health.HealthInputs(state_valid=True, on_ground=False, armed=True)
-    assert health.sensor_bits(h).health & health.PREARM
 
 
 # ---- MAV_CMD_INJECT_FAILURE (fcu/mavlink/failure_injection.py) -------------------------------------
