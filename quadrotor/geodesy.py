@@ -1,8 +1,8 @@
-"""The local ENU frame and geodetic coordinates (WGS84 through pymap3d), NED/ENU and heading helpers.
+"""The local ENU frame and geodetic coordinates (WGS84 through pymap3d), NED/ENU, FRD/FLU and heading helpers.
 
 Pure: no clock, no I/O. The autopilot flies in one local frame, ENU [m] around an origin (home at
-boot); latitude / longitude / altitude and NED / heading exist only at the MAVLink edges
-(autopilot and ground tools), which convert with the functions here so that both agree.
+boot); latitude / longitude / altitude and NED / heading exist only at the edges (MAVLink for autopilot
+and ground tools, the flight log's ULog), which convert with the functions here so that all agree.
 
 ENU z is pymap3d's ellipsoidal "up" from the origin: within a few km it equals altitude AMSL minus
 the origin's altitude to within the Earth's curvature (d**2 / 2R, 8 cm at 1 km). Altitudes AMSL
@@ -17,7 +17,9 @@ from dataclasses import dataclass
 
 import pymap3d
 
-from quadrotor.vec import Vec3
+from quadrotor.rotation import quat_from_rotation, rotation_from_quat
+from quadrotor.state import VehicleState
+from quadrotor.vec import Mat3, Vec3
 
 
 @dataclass(frozen=True)
@@ -114,3 +116,30 @@ def yaw_enu_from_heading_ned_rad(heading_rad: float) -> float:
 def heading_ned_from_yaw_enu_rad(yaw_rad: float) -> float:
     """NED heading (0 = north, clockwise) [rad] of an ENU yaw (0 = east, counter-clockwise) [rad], in (-pi, pi]."""
     return wrap_pi(math.pi / 2.0 - yaw_rad)
+
+
+def ned_frd_from_enu_flu(r: Mat3) -> Mat3:
+    """R_ned_frd = T R_enu_flu B (T: ENU -> NED, B: FRD -> FLU, both axis flips): its own inverse."""
+    a, b, c, d, e, f, g, h, i = r
+    # rows of ENU->NED: (0 1 0), (1 0 0), (0 0 -1); columns of FRD->FLU: diag(1, -1, -1)
+    return Mat3(d, -e, -f, a, -b, -c, -g, h, i)
+
+
+def attitude_ned(state: VehicleState) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """(roll, pitch, yaw) Z-Y-X [rad] and quaternion (w, x, y, z) of the FRD body in NED, MAVLink's convention."""
+    r = ned_frd_from_enu_flu(rotation_from_quat(state.attitude))
+    roll = math.atan2(r.m32, r.m33)
+    pitch = -math.asin(max(-1.0, min(1.0, r.m31)))
+    yaw = math.atan2(r.m21, r.m11)
+    return (roll, pitch, yaw), tuple(quat_from_rotation(r))
+
+
+def rates_frd(state: VehicleState) -> tuple[float, float, float]:
+    """The body rates about FRD's axes [rad/s]."""
+    p, q, r = state.body_rate_rad_s
+    return p, -q, -r
+
+
+def frd_from_flu(v) -> tuple[float, float, float]:
+    """A body FLU vector in FRD (the same axis flip): any unit."""
+    return v[0], -v[1], -v[2]

@@ -70,7 +70,7 @@ from fcu.mavlink.mode_codec import MAV_RESULTS, mode_from_px4
 from fcu.mavlink.offboard import OffboardInputs
 from fcu.mavlink.parameters import ParameterService
 from fcu.mavlink.setpoint_decoding import Here
-from fcu.mavlink.telemetry import Builders, StreamTable, VehicleView, attitude_ned
+from fcu.mavlink.telemetry import Builders, StreamTable, VehicleView
 from fcu.mavlink.vocabulary import (
     FORCE_ARM_DISARM_MAGIC,
     GLOBAL_RELATIVE_ALT_FRAMES,
@@ -79,7 +79,7 @@ from fcu.mavlink.vocabulary import (
     Px4Mode,
 )
 from fcu.served_files import LogDirectory, autopilot_files
-from quadrotor.geodesy import GeoPoint, LocalFrame, yaw_enu_from_heading_ned_rad
+from quadrotor.geodesy import GeoPoint, LocalFrame, attitude_ned, yaw_enu_from_heading_ned_rad
 from quadrotor.state import VehicleState, at_rest
 
 log = logging.getLogger("fcu.mavlink")

@@ -35,7 +35,14 @@ from typing import NamedTuple
 
 from fcu.core.setpoints import QUATERNION_NORM_TOLERANCE, AttitudeSetpoint, Rejected, TrajectorySetpoint
 from fcu.core.trajectory import TrajectorySample
-from quadrotor.geodesy import GeoPoint, LocalFrame, enu_from_ned, heading_ned_from_yaw_enu_rad, ned_from_enu
+from quadrotor.geodesy import (
+    GeoPoint,
+    LocalFrame,
+    enu_from_ned,
+    heading_ned_from_yaw_enu_rad,
+    ned_frd_from_enu_flu,
+    ned_from_enu,
+)
 from quadrotor.geodesy import yaw_enu_from_heading_ned_rad as yaw_enu
 from quadrotor.rotation import Quat, quat_from_rotation, rotation_from_quat
 from quadrotor.vec import Mat3, Vec3
@@ -69,12 +76,6 @@ class Here(NamedTuple):
 
     position_m: Vec3
     attitude: Quat
-
-
-def ned_frd_from_enu_flu(r: Mat3) -> Mat3:
-    """R_ned_frd = T R_enu_flu B (T: ENU -> NED, B: FRD -> FLU, both axis flips): its own inverse."""
-    a, b, c, d, e, f, g, h, i = r
-    return Mat3(d, -e, -f, a, -b, -c, -g, h, i)
 
 
 def flu_from_frd(v) -> Vec3:

@@ -27,10 +27,17 @@ from fcu.mavlink.health import HealthInputs, sensor_bits
 from fcu.mavlink.mode_codec import MAV_LANDED_STATES, heartbeat_mode
 from fcu.mavlink.setpoint_decoding import attitude_target_ned, global_target_int
 from fcu.mavlink.vocabulary import pack_sw_version, px4_custom_version
-from quadrotor.geodesy import LocalFrame, heading_ned_from_yaw_enu_rad, ned_from_enu
-from quadrotor.rotation import quat_from_rotation, rotation_from_quat
+from quadrotor.geodesy import (
+    LocalFrame,
+    attitude_ned,
+    frd_from_flu,
+    heading_ned_from_yaw_enu_rad,
+    ned_frd_from_enu_flu,
+    ned_from_enu,
+    rates_frd,
+)
+from quadrotor.rotation import rotation_from_quat
 from quadrotor.state import VehicleState
-from quadrotor.vec import Mat3
 
 if TYPE_CHECKING:
     from bus.wire import SensorSample
@@ -105,27 +112,6 @@ class VehicleView(NamedTuple):
         return self.telemetry.status.selected_mode
 
 
-# FLU body -> FRD body and ENU world -> NED world are both axis flips: R_ned_frd = T R_enu_flu B.
-def _ned_frd(r: Mat3) -> Mat3:
-    a, b, c, d, e, f, g, h, i = r
-    # rows of ENU->NED: (0 1 0), (1 0 0), (0 0 -1); columns of FRD->FLU: diag(1, -1, -1)
-    return Mat3(d, -e, -f, a, -b, -c, -g, h, i)
-
-
-def attitude_ned(state: VehicleState) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
-    """(roll, pitch, yaw) Z-Y-X [rad] and quaternion (w, x, y, z) of the FRD body in NED, MAVLink's convention."""
-    r = _ned_frd(rotation_from_quat(state.attitude))
-    roll = math.atan2(r.m32, r.m33)
-    pitch = -math.asin(max(-1.0, min(1.0, r.m31)))
-    yaw = math.atan2(r.m21, r.m11)
-    return (roll, pitch, yaw), tuple(quat_from_rotation(r))
-
-
-def rates_frd(state: VehicleState) -> tuple[float, float, float]:
-    p, q, r = state.body_rate_rad_s
-    return p, -q, -r
-
-
 # The Earth's magnetic field at PX4's default origin (Zurich), NED [gauss] (WMM: 0.21 N, 0.01 E, 0.43 D):
 # what the simulated magnetometer reads, rotated into the body.
 MAG_FIELD_NED_GAUSS = (0.21, 0.01, 0.43)
@@ -147,12 +133,8 @@ def pressure_pa(altitude_amsl_m: float) -> float:
     return SEA_LEVEL_PRESSURE_PA * (1.0 - 2.25577e-5 * altitude_amsl_m) ** 5.25588
 
 
-def frd_from_flu(v) -> tuple[float, float, float]:
-    return v[0], -v[1], -v[2]
-
-
 def magnetic_field_frd_gauss(state: VehicleState) -> tuple[float, float, float]:
-    r = _ned_frd(rotation_from_quat(state.attitude))  # FRD -> NED; its transpose takes NED to FRD
+    r = ned_frd_from_enu_flu(rotation_from_quat(state.attitude))  # FRD -> NED; its transpose takes NED to FRD
     n, e, d = MAG_FIELD_NED_GAUSS
     return (r.m11 * n + r.m21 * e + r.m31 * d, r.m12 * n + r.m22 * e + r.m32 * d, r.m13 * n + r.m23 * e + r.m33 * d)
 

@@ -18,9 +18,9 @@ from fcu.core.parameters import ParameterTable
 from fcu.firmware import parse_version
 from fcu.mavlink.link import Endpoint, LinkError, parse_endpoint
 from fcu.mavlink.parameters import ParameterService
-from fcu.mavlink.telemetry import Builders, StreamTable, attitude_ned, rates_frd
+from fcu.mavlink.telemetry import Builders, StreamTable
 from fcu.mavlink.vocabulary import Px4MainMode, Px4Mode
-from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame
+from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame, attitude_ned, rates_frd
 from quadrotor.rotation import EulerZXY, quat_from_euler_zxy
 from quadrotor.state import VehicleState
 from quadrotor.vec import Vec3

@@ -15,8 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from fcu.core.setpoints import Rejected, TrajectorySetpoint
 from fcu.core.trajectory import TrajectorySample
 from fcu.mavlink import setpoint_decoding as sd
-from fcu.mavlink.telemetry import attitude_ned
-from quadrotor.geodesy import DEFAULT_ORIGIN, GeoPoint, LocalFrame
+from quadrotor.geodesy import DEFAULT_ORIGIN, GeoPoint, LocalFrame, attitude_ned
 from quadrotor.rotation import EulerZXY, quat_from_euler_zxy, rotation_from_quat
 from quadrotor.state import VehicleState
 from quadrotor.vec import Vec3
