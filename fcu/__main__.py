@@ -17,6 +17,7 @@ from fcu.core.autopilot import Autopilot
 from fcu.core.controllers import CONTROLLER_NAMES, load_gains
 from fcu.core.parameters import CONTROLLER_PARAM, CONTROLLERS, ParameterTable
 from fcu.core.trajectory import MAX_TILT_DEG, TimeAllocation, feasibility, paper_trajectory
+from fcu.flight_log import FlightLog
 from fcu.mavlink.edge import MavlinkEdge
 from fcu.mavlink.link import Endpoint, LinkError, UdpLinks, parse_endpoint
 from fcu.node import AutopilotNode, AutopilotNodeSettings
@@ -112,6 +113,15 @@ def _start_recorder(args: argparse.Namespace, spec, autopilot: Autopilot, state_
     return recorder.start()
 
 
+def _both(first, second):
+    """A STATUSTEXT sink that hands each text to two (the Rerun recorder and the flight log)."""
+    def sink(time_s: float, severity: int, text: str) -> None:
+        first(time_s, severity, text)
+        second(time_s, severity, text)
+
+    return sink
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging("fcu", args.instance, args.verbose)
@@ -146,8 +156,9 @@ def main(argv: list[str] | None = None) -> int:
     version = firmware.detect()  # once, at start: AUTOPILOT_VERSION says which build this is
     log.info("quadsitl %s", version.describe())
     with open_session(autopilot_config(args.instance, port), args.zenoh_config) as session:
+        log_dir = args.log_dir or state_dir / "log"
         edge = MavlinkEdge(links, autopilot, frame, state_dir=state_dir, signing_key_path=args.signing_key,
-                           firmware=version, log_dir=args.log_dir or state_dir / "log")
+                           firmware=version, log_dir=log_dir)
         node = AutopilotNode(autopilot, edge, session, keys, AutopilotNodeSettings(args.state_timeout), stop)
         edge.parameters.forward_to_vehicle = node.forward_to_vehicle
         edge.send_failure_to_vehicle = node.send_motor_failure
@@ -159,8 +170,12 @@ def main(argv: list[str] | None = None) -> int:
             links.close()
             return 2
         if recorder is not None:
-            edge.text_sink = recorder.text
             node.recorder = recorder
+        # One ULog per flight (SDLOG_MODE) where log download serves them; the STATUSTEXTs go in it too.
+        flight_log = node.flight_log = FlightLog(log_dir, params, origin=frame.origin,
+                                                 software_version=version.git_hash or version.text,
+                                                 position_period_s=1.0 / rates.position_hz).start()
+        edge.text_sink = _both(recorder.text, flight_log.text) if recorder is not None else flight_log.text
         try:
             edge.load_stored(time.time())
         except ValueError as exc:
@@ -180,6 +195,7 @@ def main(argv: list[str] | None = None) -> int:
             links.close()
             if recorder is not None:
                 recorder.close()
+            flight_log.close()
     log.info("stopped after %d ticks (%d samples rejected)", node.ticks, node.rejected)
     if node.scheduler is not None:
         log.info("real-time loop: %s", node.scheduler.report().line())

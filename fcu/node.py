@@ -38,6 +38,7 @@ from fcu.mavlink.edge import MAX_MESSAGES_BETWEEN_TICKS, MavlinkEdge
 from quadrotor.disturbance import DEFAULT_FREQUENCY_RAD_S, uniform_disturbance
 
 if TYPE_CHECKING:
+    from fcu.flight_log import FlightLog
     from fcu.rerun.recorder import FlightRecorder
 
 log = logging.getLogger("fcu")
@@ -83,6 +84,7 @@ class AutopilotNode:
         self.errors = 0  # exceptions caught around the tick (bugs); see _note_error
         self._errors_logged: set[tuple[str, type]] = set()
         self.recorder: FlightRecorder | None = None  # Rerun telemetry (--rerun), fed at the position rate
+        self.flight_log: FlightLog | None = None  # the ULog per flight (SDLOG_MODE), fed at the position rate
 
     def wake(self) -> None:
         """MAVLink input arrived (receiver thread): serve it now rather than at the next tick. Edge-triggered,
@@ -195,6 +197,10 @@ class AutopilotNode:
                 recorder.events(sample.time_s, result.events)
             if self.ticks % self.autopilot.rates.attitude_ticks_per_position == 0:
                 recorder.record(result.telemetry, self.scheduler.overruns if self.scheduler is not None else 0)
+        flight_log = self.flight_log
+        if flight_log is not None and self.ticks % self.autopilot.rates.attitude_ticks_per_position == 0:
+            self._guarded("flight log", flight_log.record, result.telemetry, edge.sensors if edge is not None else None,
+                          edge.battery.warning if edge is not None else 0)
         busy = (time.perf_counter() - started) / self.autopilot.rates.attitude_dt_s
         self.loop_load += 0.01 * (busy - self.loop_load)
 

@@ -196,7 +196,23 @@ def _other_specs() -> list[ParamSpec]:
                   description="Disturbance |A| of Eq. 30 on every state (quadrotor.disturbance.uniform_disturbance)"),
         ParamSpec(name="SIM_DIST_FREQ", type=R, default=DEFAULT_FREQUENCY_RAD_S, low=0.0, high=20.0, unit="rad/s", to_vehicle=True,
                   description="Disturbance frequency w of Eq. 30"),
-    ] + _offboard_and_manual_specs() + _health_specs() + _geofence_and_return_specs()  # appended: indices stay
+    ] + _offboard_and_manual_specs() + _health_specs() + _geofence_and_return_specs() \
+        + _logging_specs()  # appended: indices stay
+
+
+# SDLOG_MODE (PX4 logger): when a flight log is written; PX4's values. 3 (by an AUX1 RC channel) is refused:
+# there are no RC channels here.
+SDLOG_MODE_VALUES = (-1, 0, 1, 2)
+SDLOG_MODES = ("disabled", "from arming until disarm", "from start until disarm", "from start until shutdown")
+
+
+def _logging_specs() -> list[ParamSpec]:
+    """The flight log (fcu.flight_log): PX4's SDLOG_MODE, its default and values."""
+    return [
+        ParamSpec(name="SDLOG_MODE", type=ParamType.INT32, default=0, low=SDLOG_MODE_VALUES[0],
+                  high=SDLOG_MODE_VALUES[-1], choices=SDLOG_MODES, enum_values=SDLOG_MODE_VALUES,
+                  description="When a flight log (ULog) is written (taken at the next log start)"),
+    ]
 
 
 def _geofence_and_return_specs() -> list[ParamSpec]:

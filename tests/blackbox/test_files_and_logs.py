@@ -413,3 +413,54 @@ def test_a_1_mb_log_download_in_real_time_goes_out_over_many_ticks_and_telemetry
     assert seconds > len(big) / (32 * 90) * 0.002 * 0.9
     assert attitudes / seconds > 40.0  # 50 Hz asked: the loop and its telemetry were not starved
     assert max(gaps, default=0.0) < 1.5
+
+
+# ---- the flight log: written per flight, downloaded by MAVSDK's LogFiles, read by PX4's pyulog -------------
+
+
+def test_a_flight_is_logged_as_a_ulog_mavsdk_downloads_and_pyulog_reads(emulator_factory, tmp_path):
+    from pyulog import ULog
+    from test_mavlink_mavsdk import Drone, first, with_drone, with_home
+
+    vehicle = with_home(emulator_factory(start="0,0,0"))
+    downloaded = tmp_path / "flight.ulg"
+
+    async def body(d: Drone):
+        logs = LogFilesAsync(d.system)
+        with pytest.raises(LogFilesError):  # GIVEN no flight yet: no log (SDLOG_MODE 0: from arming to disarm)
+            await logs.get_entries()
+        # WHEN it flies a short flight: up to 3 m, down, disarmed by the land detector
+        await d.action.set_takeoff_altitude(3.0)
+        await d.action.arm()
+        await d.action.takeoff()
+        await first(d.telemetry.subscribe_position(), lambda p: p.relative_altitude_m > 2.7, 20.0, "3 m up")
+        await d.action.land()
+        await d.wait_armed(False, 30.0, "disarmed after landing")
+        # THEN the log appears in LOG_REQUEST_LIST once written (the writer moves it in after the disarm)
+        deadline = time.monotonic() + 10.0
+        while True:
+            try:
+                entries = await logs.get_entries()
+                break
+            except LogFilesError:
+                assert time.monotonic() < deadline, "no log listed 10 s after the disarm"
+                await asyncio.sleep(0.2)
+        last = None
+        async for result, _ in logs.download_log_file(entries[-1], str(downloaded)):
+            last = result
+        return entries, last
+
+    entries, last = with_drone(vehicle, body)
+    assert len(entries) == 1 and last == LogFilesResult.SUCCESS
+    (on_disk,) = (vehicle.state_dir / "log").rglob("*.ulg")
+    assert downloaded.read_bytes() == on_disk.read_bytes() and entries[0].size_bytes == on_disk.stat().st_size
+    # AND pyulog reads the flight in it: the altitude reached, the armed span, the battery
+    parsed = ULog(str(downloaded))
+    topics = {d.name: d.data for d in parsed.data_list}
+    position, status = topics["vehicle_local_position"], topics["vehicle_status"]
+    assert -position["z"].max() == pytest.approx(0.0, abs=0.1) and -position["z"].min() > 2.7
+    assert status["arming_state"][0] == 2 and status["arming_state"][-1] == 1  # from arming to the disarm
+    armed_s = (status["timestamp"][-1] - status["timestamp"][0]) * 1e-6
+    assert 5.0 < armed_s < 30.0
+    assert topics["battery_status"]["remaining"][0] == pytest.approx(1.0, abs=0.01)
+    assert any("Armed" in m.message for m in parsed.logged_messages)  # the STATUSTEXTs are in it

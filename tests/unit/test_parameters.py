@@ -50,6 +50,8 @@ EXPECTED_NAMES = (
     # geofence and return mode (appended)
     "GF_ACTION", "GF_MAX_HOR_DIST", "GF_MAX_VER_DIST", "RTL_RETURN_ALT", "RTL_DESCEND_ALT", "RTL_LAND_DELAY",
     "RTL_TYPE",
+    # the flight log (appended)
+    "SDLOG_MODE",
 )
 
 # PX4's defaults and ranges (mc_pos_control, mc_att_control and commander parameter files), units as PX4's.
