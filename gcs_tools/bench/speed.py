@@ -30,7 +30,9 @@ from quadrotor.scenario import CASE_II, PAPER_MISSION
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("suite", choices=["core", "loop"], help="core: the pure core; loop: the two processes")
+    parser.add_argument("suite", choices=["core", "loop", "flightlog"],
+                        help="core: the pure core; loop: the two processes; flightlog: the flight log's cost")
+    parser.add_argument("--flightlog-seconds", type=float, default=60.0, help="flightlog: vehicle seconds flown")
     parser.add_argument("--realtime-seconds", type=float, default=60.0, help="loop: length of the real-time run")
     parser.add_argument("--controller", default="hybrid")
     parser.add_argument("--repeat", type=int, default=3, help="single-vehicle runs (best is reported)")
@@ -91,6 +93,9 @@ def memory(controller: str, vehicles: int) -> dict:
 def run(args: argparse.Namespace) -> int:
     if args.suite == "loop":
         return run_loop(args)
+    if args.suite == "flightlog":
+        from gcs_tools.bench.flight_log import run_flight_log
+        return run_flight_log(args)
     sizes = [int(v) for v in args.batch_sizes.split(",") if v]
     started = time.perf_counter()
     result = {
