@@ -10,7 +10,6 @@ what the vehicle applies by building the same :func:`uniform_disturbance` and ca
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -73,40 +72,3 @@ def uniform_disturbance(amplitude, frequency_rad_s=DEFAULT_FREQUENCY_RAD_S, phas
     SIM_DIST_AMP / SIM_DIST_FREQ."""
     axes = along_diagonal(amplitude)
     return Disturbance(axes, axes, frequency_rad_s, phase_rad)
-
-
-@dataclass(frozen=True)
-class DisturbanceDraws:
-    """N random vehicles for a Monte Carlo study."""
-
-    disturbance: Disturbance  # fields are (N,) arrays
-    uncertainty: Uncertainty  # fields are (N,) arrays
-
-
-def draw_disturbances(
-    rng: np.random.Generator,
-    count: int,
-    magnitude: float,
-    parameter_error: float,
-    frequency_range_rad_s: tuple[float, float] = (0.5, 2.0),
-) -> DisturbanceDraws:
-    """Random direction (uniform on the sphere, separately for Delta_1 and Delta_2) with |A| = ``magnitude``,
-    frequency, phase, and mass and inertia factors uniform in [1 - parameter_error, 1 + parameter_error]."""
-
-    def directions() -> np.ndarray:
-        v = rng.normal(size=(count, 3))
-        return v / np.linalg.norm(v, axis=1, keepdims=True)
-
-    lin = magnitude * directions()
-    ang = magnitude * directions()
-    disturbance = Disturbance(
-        Vec3(*lin.T),
-        Vec3(*ang.T),
-        rng.uniform(*frequency_range_rad_s, size=count),
-        rng.uniform(0.0, 2.0 * math.pi, size=count),
-    )
-    uncertainty = Uncertainty(
-        rng.uniform(1.0 - parameter_error, 1.0 + parameter_error, size=count),
-        rng.uniform(1.0 - parameter_error, 1.0 + parameter_error, size=count),
-    )
-    return DisturbanceDraws(disturbance, uncertainty)

@@ -8,6 +8,7 @@ n-th tick). With ``ops=BATCH`` the components are (N,) arrays: N vehicles at onc
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
@@ -15,7 +16,7 @@ import numpy as np
 
 from fcu.core.controllers import Controller, make_controller
 from fcu.core.loop import ControlLoop, Reference
-from fcu.core.mixer import Mixer
+from fcu.core.mixer import Mixer, RotorCommand
 from fcu.core.trajectory import MinimumSnapTrajectory, paper_trajectory
 from gcs_tools.studies.metrics import FlightMetrics, MetricsAccumulator
 from quadrotor.backend import BATCH, SCALAR, Backend
@@ -52,6 +53,10 @@ def flight_setup(scenario: Scenario = CASE_I, trajectory: MinimumSnapTrajectory 
     trajectory = trajectory or paper_trajectory(mission=scenario.mission)
     start = at_rest(scenario.mission.start_position_m)
     return FlightSetup(trajectory, start, scenario.disturbance, scenario.uncertainty)
+
+
+# Sees one attitude tick: vehicle time [s], the vehicle's state, r_des(t) [m], the rotor command.
+TickObserver = Callable[[float, VehicleState, Vec3, RotorCommand], None]
 
 
 class FlightRecord(NamedTuple):
@@ -98,18 +103,23 @@ def fly(
     record: bool = False,
     measure: bool = True,
     mixer_mode: str = "desaturate",
+    observer: TickObserver | None = None,
 ) -> Flight:
     """Fly ``setup`` with ``controller`` and return its metrics (and its record if asked).
 
     ``mixer_mode``: how the rotor range is met, ``desaturate`` (as the autopilot) or ``clip`` (see
     :mod:`fcu.core.mixer`).
 
+    ``observer`` (if given) sees every attitude tick after the command is made: ``observer(t_s, vehicle_state,
+    reference_position_m, command)``, e.g. to accumulate figures the metrics do not have.
+
     ``measure=False`` flies the closed loop alone (no metrics: ``Flight.metrics`` is None), as
     the autopilot and the vehicle would, for benchmarks.
 
     For a batch (``ops=BATCH``) every component is an (N,) array: pass ``batch_size`` N (the
     start state is broadcast), and disturbances, uncertainty or gains as (N,) arrays where they
-    differ between vehicles. A record is only kept for a single vehicle.
+    differ between vehicles; the start state's components may be (N,) arrays too. A record is only kept
+    for a single vehicle.
     """
     import time
 
@@ -121,7 +131,8 @@ def fly(
     start = setup.start
     if ops is BATCH:
         n = batch_size or 1
-        start = VehicleState(*(type(part)(*(np.full(n, float(v)) for v in part)) for part in start))
+        start = VehicleState(*(type(part)(*(np.broadcast_to(np.asarray(v, dtype=float), (n,)).copy() for v in part))
+                                for part in start))
     state = model.initial_state(start)
     reference: Reference = setup.trajectory
     duration = setup.flight_time_s
@@ -147,6 +158,8 @@ def fly(
                                command.saturated, v.body_rate_rad_s)
                 if rec is not None:
                     rec.add(t, v, ref, loop, command, setup.disturbance.linear(t))
+            if observer is not None:
+                observer(t, v, reference.position_at(t), command)
             state = model.advance(state, command.speed_rad_s, t, substeps, dt_phys)
     wall = time.perf_counter() - started
     result = metrics.result(controller.faults) if metrics is not None else None

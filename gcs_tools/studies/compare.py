@@ -1,17 +1,30 @@
-"""``python -m gcs_tools compare``: the four controllers on the paper's mission, cases (i) and (ii).
+"""``python -m gcs_tools compare``: the four controllers on the paper's mission, judged as the paper claims and beyond.
 
 Flies PID, GTC, SMC (ERL) and the hybrid (section 5) on the minimum-snap mission, case (i) clean
 and case (ii) with |Delta| <= 3 and +10 % mass and inertia (``quadrotor.scenario``); prints a
-table per case, then each claim of docs/paper.md ("Claims to reproduce") with a verdict computed from the numbers
-(:func:`judge_claims`, a pure function over the metrics). Writes the paper-like PNG figures
-(:mod:`gcs_tools.studies.plots`) and a Rerun recording (:mod:`gcs_tools.studies.recording`), and optionally runs
-a Monte Carlo study (:mod:`gcs_tools.studies.montecarlo`).
+table per case, then each claim of docs/paper.md ("Claims to reproduce") with a verdict computed
+from the numbers (:func:`judge_claims`, a pure function over the figures), and the same claims
+under the other readings the paper leaves open (``gcs_tools.studies.verdicts``: convergence
+threshold, steady state as max or RMS, with and without the lift-off, the disturbance along the
+diagonal or at full amplitude per axis, nominal or out of sample).
+
+Beside the nominal cases it flies, in batches spread over ``--workers`` processes: a held-out
+Monte Carlo set (``--monte-carlo N``, on by default; never the tuner's training conditions), sweeps
+of the disturbance frequency and amplitude with each controller's breaking point
+(``gcs_tools.studies.sweeps``), the readings' flights, and an ablation that is not in the paper
+(the hybrid with an integral term in its surface, ``fcu.core.controllers.hybrid_integral``). From
+the recorded nominal flights: the error per axis split into bias, periodic part and rest, and when
+the hybrid's boundary layer acts (``gcs_tools.studies.analysis``).
+
+Writes the paper-like PNG figures (:mod:`gcs_tools.studies.plots`), a Rerun recording
+(:mod:`gcs_tools.studies.recording`) and one self-contained HTML page with every table, verdict and
+figure (``report.html``, :mod:`gcs_tools.studies.report`); ``--json`` prints the same content.
+Ctrl-C keeps what finished: the report covers the flights that were done and says what was not.
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import sys
@@ -23,26 +36,31 @@ from typing import Any
 
 import numpy as np
 
-from fcu.core.controllers import CONTROLLER_NAMES
 from fcu.core.mixer import MIXER_MODES
 from fcu.core.trajectory import (
     MAX_TILT_DEG,
     FeasibilityReport,
     MinimumSnapTrajectory,
     TimeAllocation,
-    feasibility,
-    paper_trajectory,
 )
-from gcs_tools.studies.closed_loop import Flight, FlightRecord, flight_setup, fly
+from gcs_tools.studies.claim_figures import (
+    MIN_SETTLED_S,
+    TRANSIENT_S,
+    TURN_HALF_WINDOW_S,
+    ClaimFigures,
+    ClaimFiguresAccumulator,
+)
+from gcs_tools.studies.closed_loop import FlightRecord, fly
+from gcs_tools.studies.conditions import HELD_OUT_SEED, Conditions
 from gcs_tools.studies.metrics import CONVERGENCE_THRESHOLD_M, FlightMetrics
-from gcs_tools.studies.montecarlo import DEFAULT_CHUNK_SIZE
+from gcs_tools.studies.montecarlo import DEFAULT_CHUNK_SIZE, ControllerSpec
+from gcs_tools.studies.parallel import DEFAULT_WORKERS
 from quadrotor.params import RPM_PER_RAD_S, VehicleParams, load_vehicle
+from quadrotor.rates import LoopRates
 from quadrotor.scenario import CASE_I, CASE_II, CASE_II_AMPLITUDE, PAPER_MISSION, Scenario, describe
 
 # ----- what the claims are judged by ----------------------------------------------------------
 
-TRANSIENT_S = 3.0  # figures "after the transient" ignore the first 3 s (initial error 2.83 m)
-TURN_HALF_WINDOW_S = 1.0  # "at a turn": within 1 s of an interior waypoint r2..r8
 PAPER_HYBRID_CONVERGENCE_S = 6.5  # case (i), section 5
 PAPER_GTC_CONVERGENCE_S = 12.5
 CONVERGENCE_TOLERANCE = 0.5  # "about T": within [0.5 T, 1.5 T] (for the hybrid: at most 1.5 T)
@@ -51,6 +69,7 @@ PAPER_PID_CASE_II_ERROR_M = 1.5
 PAPER_HYBRID_STEADY_PERCENT = 6.6
 MIN_CHATTER_WINDOW_S = TRANSIENT_S + 2.0  # shorter windows are all start-up transient
 RANGE_TOLERANCE_RAD_S = 1e-6
+DEFAULT_MONTE_CARLO = 256  # held-out vehicles per controller: one chunk (its cost is mostly per tick, not per vehicle)
 
 CASES: tuple[tuple[Scenario, int], ...] = (
     # the case (quadrotor.scenario), the paper's figure number of its 3D plot
@@ -81,13 +100,17 @@ class RotorRange:
         return (lowest_rad_s >= self.min_rad_s - RANGE_TOLERANCE_RAD_S
                 and highest_rad_s <= self.max_rad_s + RANGE_TOLERANCE_RAD_S)
 
+    def excess(self, lowest_rad_s: float, highest_rad_s: float) -> float:
+        """How far the requests leave the range [rad/s]: positive outside, negative = the room left inside."""
+        return max(highest_rad_s - self.max_rad_s, self.min_rad_s - lowest_rad_s)
+
 
 @dataclass(frozen=True)
 class ControllerFigures:
-    """One controller in one case: the flight's metrics and figures read off its record.
+    """One controller in one case: the flight's metrics and the figures the claims read besides.
 
-    The record-derived figures measure the error against the reference at every attitude tick,
-    as the metrics do. NaN where the window has no sample after ``TRANSIENT_S``.
+    The figures measure the error against the reference at every attitude tick, as the metrics
+    do. NaN where the window has no sample after ``TRANSIENT_S``.
     """
 
     metrics: FlightMetrics
@@ -99,11 +122,29 @@ class ControllerFigures:
     rotor_speed_max_after_transient_rad_s: float = math.nan  # highest requested Omega for t >= TRANSIENT_S
     rotor_speed_min_after_transient_rad_s: float = math.nan
     wall_time_s: float = 0.0
+    # the other readings (gcs_tools.studies.verdicts)
+    convergence_time_by_threshold_s: dict[float, float] = field(default_factory=dict)
+    steady_state_rms_m: float = math.nan  # RMS |e| over the second half, m
+    time_clipped_after_transient_s: float = math.nan
+    lost: bool = False
+
+    @classmethod
+    def of(cls, metrics: FlightMetrics, claims: ClaimFigures, wall_time_s: float = 0.0) -> ControllerFigures:
+        """One flight's figures (floats) from its metrics and its claim figures."""
+        names = ("max_error_after_transient_m", "max_error_after_transient_time_s", "max_error_at_turns_m",
+                 "max_error_at_turns_time_s", "max_error_between_turns_m", "rotor_speed_max_after_transient_rad_s",
+                 "rotor_speed_min_after_transient_rad_s", "time_clipped_after_transient_s")
+        return cls(metrics, wall_time_s=wall_time_s, steady_state_rms_m=float(claims.steady_state_rms_m),
+                   convergence_time_by_threshold_s={k: float(v) for k, v in claims.convergence_time_s.items()},
+                   lost=bool(claims.lost), **{n: float(getattr(claims, n)) for n in names})
 
 
 @dataclass(frozen=True)
 class CaseResult:
-    """One case: the controllers flown in it over a window of ``window_s`` of a ``mission_s`` mission."""
+    """One case: the controllers flown in it over a window of ``window_s`` of a ``mission_s`` mission.
+
+    The reading fields say how the figures were read (``gcs_tools.studies.verdicts`` changes them).
+    """
 
     key: str  # "case_i" / "case_ii"
     title: str
@@ -112,6 +153,9 @@ class CaseResult:
     mission_s: float
     controllers: dict[str, ControllerFigures]
     waypoint_times_s: tuple[float, ...] = ()
+    convergence_threshold_m: float = CONVERGENCE_THRESHOLD_M
+    steady_state: str = "max over the second half"
+    rotor_window: str = "over the whole flight"
 
     @property
     def covers_mission(self) -> bool:
@@ -124,38 +168,25 @@ class Claim:
     claim: str
     verdict: Verdict
     reason: str
+    key: str = ""  # which claim (see CLAIM_KEYS)
+    rule: str = ""  # how it is judged, thresholds included (asymmetric ones say so)
+    margin: float = math.nan  # how far from flipping, in margin_unit: positive holds, negative fails
+    margin_unit: str = ""
 
-    def as_dict(self) -> dict[str, str]:
-        return {"case": self.case, "claim": self.claim, "verdict": self.verdict.value, "reason": self.reason}
+    def as_dict(self) -> dict[str, Any]:
+        return {"case": self.case, "claim": self.claim, "verdict": self.verdict.value, "reason": self.reason,
+                "key": self.key, "rule": self.rule, "margin": self.margin, "margin_unit": self.margin_unit}
+
+    @property
+    def margin_text(self) -> str:
+        if not math.isfinite(self.margin):
+            return {math.inf: "never flips", -math.inf: "no figure"}.get(self.margin, "")
+        return f"{self.margin:+.3g} {self.margin_unit}".rstrip()
 
 
-def figures_of(flight: Flight, trajectory: MinimumSnapTrajectory, window_s: float) -> ControllerFigures:
-    """Metrics plus the record-derived figures of a recorded scalar flight (NaN without a record)."""
-    rec = flight.record
-    if rec is None:
-        return ControllerFigures(flight.metrics, wall_time_s=flight.wall_time_s)
-    t = rec.t_s
-    error = np.linalg.norm(trajectory.sample_many(t).position - rec.position_m, axis=1)
-    late = t >= TRANSIENT_S
-    turns = np.asarray(trajectory.waypoint_times_s[1:-1])
-    near = (np.min(np.abs(t[:, None] - turns[None, :]), axis=1) <= TURN_HALF_WINDOW_S) if len(turns) else np.zeros_like(late)
-    extra: dict[str, float] = {}
-
-    def peak(mask: np.ndarray, value: str, when: str | None = None) -> None:
-        if np.any(mask):
-            i = int(np.argmax(np.where(mask, error, -np.inf)))
-            extra[value] = float(error[i])
-            if when is not None:
-                extra[when] = float(t[i])
-
-    peak(late, "max_error_after_transient_m", "max_error_after_transient_time_s")
-    peak(late & near, "max_error_at_turns_m", "max_error_at_turns_time_s")
-    peak(late & ~near, "max_error_between_turns_m")
-    if np.any(late):
-        w = rec.rotor_speed_requested_rad_s[late]
-        extra["rotor_speed_max_after_transient_rad_s"] = float(np.max(w))
-        extra["rotor_speed_min_after_transient_rad_s"] = float(np.min(w))
-    return ControllerFigures(flight.metrics, wall_time_s=flight.wall_time_s, **extra)
+CLAIM_KEYS = ("hybrid_convergence", "gtc_convergence", "pid_turns", "smc_chatter", "pid_error", "smc_range",
+              "smc_attitude", "hybrid_steady_state")
+CASE_II_CLAIMS = frozenset(CLAIM_KEYS[4:])
 
 
 # ----- the claims (pure) ----------------------------------------------------------------------
@@ -166,26 +197,29 @@ def judge_claims(
 ) -> list[Claim]:
     """Verdict on each claim of docs/paper.md "Claims to reproduce", from the figures alone.
 
-    Rules (thresholds are the module constants):
+    Rules (thresholds are the module constants; the reading fields of the cases say which figures):
 
     - convergence (case i) needs the whole mission flown (convergence = the error stays below
-      0.1 m to the end). Hybrid: holds if it converges by 1.5 x 6.5 s (sooner is at least as
-      good). GTC: holds if it converges within [0.5, 1.5] x 12.5 s and after the hybrid.
+      the threshold, 0.1 m, to the end, and for MIN_SETTLED_S = 5 s at least: a dip in the last
+      seconds does not settle). Hybrid: holds if it converges by 1.5 x 6.5 s (sooner is at least
+      as good: one-sided). GTC: holds if it converges within [0.5, 1.5] x 12.5 s (two-sided) and
+      after the hybrid.
     - "PID error is large at sharp turns": PID's max error within 1 s of an interior waypoint
       (r2..r8, after the first 3 s) more than 3x the hybrid's and above 0.1 m; needs the whole
       mission (the turns are spread over it). Not the max over all of t >= 3 s: that one picks
-      the tail of the hybrid's own start-up transient (it converges at ~3.3 s), not a turn; the
-      reason still quotes it.
+      the tail of the hybrid's own start-up transient, not a turn; the reason still quotes it.
     - "SMC chatters" (case i) / "its attitude oscillates" (case ii): SMC's chattering indices
       more than 3x the hybrid's (rotor-speed change per ms and total variation of p, q, r);
       needs a window of at least 5 s (shorter ones are all start-up transient).
     - case (ii) "PID error above 1.5 m": PID's max error after 3 s; a short window can show it
       holds, only the whole mission can show it fails.
-    - "SMC rotor speeds leave the design range": the requested speeds over the whole window;
+    - "SMC rotor speeds leave the design range": the requested speeds over the window;
       leaving in a short window shows it, staying in range needs the whole mission.
     - hybrid steady state below 6.6 % of |A| with rotor speeds in range: the steady-state error
-      (max over the second half of the flight) and the requested speeds over the whole flight;
-      needs the whole mission.
+      (max over the second half of the flight) and the requested speeds; needs the whole mission.
+
+    Each claim carries its rule and a margin: how far the deciding figure is from flipping the
+    verdict (positive: holds by that much).
     """
     return [
         _hybrid_convergence(case_i),
@@ -204,63 +238,91 @@ def _case_label(case: CaseResult) -> str:
     return case.title[:1].lower() + case.title[1:]
 
 
-def _missing(case: CaseResult, text: str, *names: str) -> Claim | None:
+def _claim(case: CaseResult, key: str, text: str, rule: str, verdict: Verdict, reason: str, margin: float = math.nan,
+           unit: str = "") -> Claim:
+    return Claim(_case_label(case), text, verdict, reason, key, rule, margin, unit)
+
+
+def _missing(case: CaseResult, key: str, text: str, rule: str, *names: str) -> Claim | None:
     absent = [n for n in names if n not in case.controllers]
     if absent:
-        return Claim(_case_label(case), text, Verdict.CANNOT_JUDGE, f"{', '.join(absent)} not flown")
+        return _claim(case, key, text, rule, Verdict.CANNOT_JUDGE, f"{', '.join(absent)} not flown")
     return None
 
 
-def _short_window(case: CaseResult, text: str, needed: str) -> Claim:
-    return Claim(_case_label(case), text, Verdict.CANNOT_JUDGE,
-                 f"only {case.window_s:.1f} s of the {case.mission_s:.1f} s mission flown; {needed}")
+def _short_window(case: CaseResult, key: str, text: str, rule: str, needed: str) -> Claim:
+    return _claim(case, key, text, rule, Verdict.CANNOT_JUDGE,
+                  f"only {case.window_s:.1f} s of the {case.mission_s:.1f} s mission flown; {needed}")
 
 
 def _fmt_t(t: float) -> str:
     return f"{t:.2f} s" if math.isfinite(t) else "never"
 
 
+def _convergence(case: CaseResult, name: str) -> tuple[float, str]:
+    """(settled convergence time or inf, how it reads): a dip below the threshold that does not last
+    MIN_SETTLED_S before the window ends is shown as such, not as a time."""
+    t = float(case.controllers[name].metrics.convergence_time_s)
+    thr = case.convergence_threshold_m
+    if not math.isfinite(t):
+        return math.inf, f"never stays below {thr:g} m"
+    left = case.window_s - t
+    if left < MIN_SETTLED_S:
+        return math.inf, (f"does not settle: below {thr:g} m only from {t:.2f} s, {left:.2f} s before the end "
+                          f"(needs {MIN_SETTLED_S:g} s)")
+    return t, f"converges at {t:.2f} s"
+
+
 def _hybrid_convergence(case: CaseResult) -> Claim:
-    text = f"hybrid error converges after about {PAPER_HYBRID_CONVERGENCE_S:g} s"
-    if (c := _missing(case, text, "hybrid")) is not None:
+    key, text = "hybrid_convergence", f"hybrid error converges after about {PAPER_HYBRID_CONVERGENCE_S:g} s"
+    limit = (1.0 + CONVERGENCE_TOLERANCE) * PAPER_HYBRID_CONVERGENCE_S
+    rule = (f"holds if the error settles below {case.convergence_threshold_m:g} m by {limit:.2f} s = "
+            f"{1 + CONVERGENCE_TOLERANCE:g} x {PAPER_HYBRID_CONVERGENCE_S:g} s (one-sided: sooner holds too) and stays "
+            f"below for {MIN_SETTLED_S:g} s or more")
+    if (c := _missing(case, key, text, rule, "hybrid")) is not None:
         return c
     if not case.covers_mission:
-        return _short_window(case, text, "convergence means staying below 0.1 m to the end of the mission")
-    t = float(case.controllers["hybrid"].metrics.convergence_time_s)
-    limit = (1.0 + CONVERGENCE_TOLERANCE) * PAPER_HYBRID_CONVERGENCE_S
+        return _short_window(case, key, text, rule, "convergence means staying below the threshold to the end of the mission")
+    t, how = _convergence(case, "hybrid")
     if not math.isfinite(t):
-        return Claim(_case_label(case), text, Verdict.FAILS,
-                     f"hybrid never stays below {CONVERGENCE_THRESHOLD_M:g} m (paper: ~{PAPER_HYBRID_CONVERGENCE_S:g} s)")
+        return _claim(case, key, text, rule, Verdict.FAILS,
+                      f"hybrid {how} (paper: ~{PAPER_HYBRID_CONVERGENCE_S:g} s)", -math.inf, "s")
     if t <= limit:
         faster = " - sooner than the paper" if t < (1.0 - CONVERGENCE_TOLERANCE / 2) * PAPER_HYBRID_CONVERGENCE_S else ""
-        return Claim(_case_label(case), text, Verdict.HOLDS,
-                     f"hybrid converges at {t:.2f} s (paper: ~{PAPER_HYBRID_CONVERGENCE_S:g} s){faster}")
-    return Claim(_case_label(case), text, Verdict.FAILS,
-                 f"hybrid converges only at {t:.2f} s (paper: ~{PAPER_HYBRID_CONVERGENCE_S:g} s, limit {limit:.2f} s)")
+        return _claim(case, key, text, rule, Verdict.HOLDS,
+                      f"hybrid converges at {t:.2f} s (paper: ~{PAPER_HYBRID_CONVERGENCE_S:g} s){faster}", limit - t, "s")
+    return _claim(case, key, text, rule, Verdict.FAILS,
+                  f"hybrid converges only at {t:.2f} s (paper: ~{PAPER_HYBRID_CONVERGENCE_S:g} s, limit {limit:.2f} s)",
+                  limit - t, "s")
 
 
 def _gtc_convergence(case: CaseResult) -> Claim:
-    text = f"GTC error converges after about {PAPER_GTC_CONVERGENCE_S:g} s, later than the hybrid"
-    if (c := _missing(case, text, "geometric", "hybrid")) is not None:
+    key, text = "gtc_convergence", f"GTC error converges after about {PAPER_GTC_CONVERGENCE_S:g} s, later than the hybrid"
+    lo, hi = ((1.0 - CONVERGENCE_TOLERANCE) * PAPER_GTC_CONVERGENCE_S, (1.0 + CONVERGENCE_TOLERANCE) * PAPER_GTC_CONVERGENCE_S)
+    rule = (f"holds if GTC settles below {case.convergence_threshold_m:g} m within [{lo:.2f}, {hi:.2f}] s = "
+            f"[{1 - CONVERGENCE_TOLERANCE:g}, {1 + CONVERGENCE_TOLERANCE:g}] x {PAPER_GTC_CONVERGENCE_S:g} s (two-sided, "
+            f"unlike the hybrid's) and later than the hybrid")
+    if (c := _missing(case, key, text, rule, "geometric", "hybrid")) is not None:
         return c
     if not case.covers_mission:
-        return _short_window(case, text, "convergence means staying below 0.1 m to the end of the mission")
-    t_g = float(case.controllers["geometric"].metrics.convergence_time_s)
-    t_h = float(case.controllers["hybrid"].metrics.convergence_time_s)
-    lo, hi = ((1.0 - CONVERGENCE_TOLERANCE) * PAPER_GTC_CONVERGENCE_S, (1.0 + CONVERGENCE_TOLERANCE) * PAPER_GTC_CONVERGENCE_S)
-    numbers = f"GTC converges at {_fmt_t(t_g)}, hybrid at {_fmt_t(t_h)} (paper: ~{PAPER_GTC_CONVERGENCE_S:g} s and ~{PAPER_HYBRID_CONVERGENCE_S:g} s)"
+        return _short_window(case, key, text, rule, "convergence means staying below the threshold to the end of the mission")
+    t_g, how_g = _convergence(case, "geometric")
+    t_h, how_h = _convergence(case, "hybrid")
+    numbers = (f"GTC {how_g}, hybrid {how_h} (paper: ~{PAPER_GTC_CONVERGENCE_S:g} s and "
+               f"~{PAPER_HYBRID_CONVERGENCE_S:g} s)")
     if not math.isfinite(t_g):
-        return Claim(_case_label(case), text, Verdict.FAILS, numbers + "; GTC never converges")
+        return _claim(case, key, text, rule, Verdict.FAILS, numbers + "; GTC never converges", -math.inf, "s")
     in_band = lo <= t_g <= hi
     later = t_g > t_h
+    margin = min(t_g - lo, hi - t_g, t_g - t_h)
     if in_band and later:
-        return Claim(_case_label(case), text, Verdict.HOLDS, numbers)
+        return _claim(case, key, text, rule, Verdict.HOLDS, numbers, margin, "s")
     why = []
     if not in_band:
         why.append(f"outside [{lo:.2f}, {hi:.2f}] s")
     if not later:
         why.append("GTC is not slower than the hybrid")
-    return Claim(_case_label(case), text, Verdict.FAILS, f"{numbers}; {', '.join(why)}")
+    return _claim(case, key, text, rule, Verdict.FAILS, f"{numbers}; {', '.join(why)}", margin, "s")
 
 
 def _nearest_waypoint(case: CaseResult, t: float) -> str:
@@ -272,15 +334,17 @@ def _nearest_waypoint(case: CaseResult, t: float) -> str:
 
 
 def _pid_sharp_turns(case: CaseResult) -> Claim:
-    text = "PID error is large at sharp turns"
-    if (c := _missing(case, text, "pid", "hybrid")) is not None:
+    key, text = "pid_turns", "PID error is large at sharp turns"
+    rule = (f"holds if PID's max error within {TURN_HALF_WINDOW_S:g} s of r2..r8 (after {TRANSIENT_S:g} s) is more "
+            f"than {RATIO_THRESHOLD:g} x the hybrid's and above {CONVERGENCE_THRESHOLD_M:g} m")
+    if (c := _missing(case, key, text, rule, "pid", "hybrid")) is not None:
         return c
     if not case.covers_mission:
-        return _short_window(case, text, "the turns are spread over the whole mission")
+        return _short_window(case, key, text, rule, "the turns are spread over the whole mission")
     pid, hyb = case.controllers["pid"], case.controllers["hybrid"]
     e_p, e_h = pid.max_error_at_turns_m, hyb.max_error_at_turns_m
     if not (math.isfinite(e_p) and math.isfinite(e_h)):
-        return Claim(_case_label(case), text, Verdict.CANNOT_JUDGE, "no error figure at the turns after the first 3 s")
+        return _claim(case, key, text, rule, Verdict.CANNOT_JUDGE, "no error figure at the turns after the first 3 s")
     ratio = _ratio(e_p, e_h)
     t_p = pid.max_error_at_turns_time_s
     numbers = (f"max error within {TURN_HALF_WINDOW_S:g} s of r2..r8 (t >= {TRANSIENT_S:g} s): PID {e_p:.3f} m at "
@@ -290,7 +354,7 @@ def _pid_sharp_turns(case: CaseResult) -> Claim:
                f"{hyb.max_error_after_transient_m:.3f} m at t = {hyb.max_error_after_transient_time_s:.1f} s "
                f"({_ratio(pid.max_error_after_transient_m, hyb.max_error_after_transient_m):.1f}x)")
     verdict = Verdict.HOLDS if ratio > RATIO_THRESHOLD and e_p > CONVERGENCE_THRESHOLD_M else Verdict.FAILS
-    return Claim(_case_label(case), text, verdict, numbers)
+    return _claim(case, key, text, rule, verdict, numbers, ratio - RATIO_THRESHOLD, "x")
 
 
 def _chatter_ratios(case: CaseResult) -> tuple[float, float, str]:
@@ -311,46 +375,54 @@ def _ratio(a: float, b: float) -> float:
 
 
 def _smc_chatter(case: CaseResult) -> Claim:
-    text = "SMC chatters in p, q, r and in the rotor speeds"
-    if (c := _missing(case, text, "smc", "hybrid")) is not None:
+    key, text = "smc_chatter", "SMC chatters in p, q, r and in the rotor speeds"
+    rule = (f"holds if SMC's mean |dOmega| per ms and its total variation of p, q, r are both more than "
+            f"{RATIO_THRESHOLD:g} x the hybrid's")
+    if (c := _missing(case, key, text, rule, "smc", "hybrid")) is not None:
         return c
     if case.window_s < MIN_CHATTER_WINDOW_S:
-        return _short_window(case, text, f"chattering needs at least {MIN_CHATTER_WINDOW_S:g} s (else it is start-up transient)")
+        return _short_window(case, key, text, rule,
+                             f"chattering needs at least {MIN_CHATTER_WINDOW_S:g} s (else it is start-up transient)")
     r_rot, r_pqr, numbers = _chatter_ratios(case)
-    if r_rot > RATIO_THRESHOLD and r_pqr > RATIO_THRESHOLD:
-        return Claim(_case_label(case), text, Verdict.HOLDS, numbers)
-    return Claim(_case_label(case), text, Verdict.FAILS, numbers)
+    verdict = Verdict.HOLDS if r_rot > RATIO_THRESHOLD and r_pqr > RATIO_THRESHOLD else Verdict.FAILS
+    return _claim(case, key, text, rule, verdict, numbers, min(r_rot, r_pqr) - RATIO_THRESHOLD, "x")
 
 
 def _smc_attitude(case: CaseResult) -> Claim:
-    text = "SMC attitude oscillates (sign switching)"
-    if (c := _missing(case, text, "smc", "hybrid")) is not None:
+    key, text = "smc_attitude", "SMC attitude oscillates (sign switching)"
+    rule = f"holds if SMC's total variation of p, q, r is more than {RATIO_THRESHOLD:g} x the hybrid's"
+    if (c := _missing(case, key, text, rule, "smc", "hybrid")) is not None:
         return c
     if case.window_s < MIN_CHATTER_WINDOW_S:
-        return _short_window(case, text, f"oscillation needs at least {MIN_CHATTER_WINDOW_S:g} s (else it is start-up transient)")
+        return _short_window(case, key, text, rule,
+                             f"oscillation needs at least {MIN_CHATTER_WINDOW_S:g} s (else it is start-up transient)")
     smc, hyb = case.controllers["smc"].metrics, case.controllers["hybrid"].metrics
     r = _ratio(float(smc.body_rate_variation_rad_s), float(hyb.body_rate_variation_rad_s))
     numbers = (f"total variation of p,q,r: SMC {float(smc.body_rate_variation_rad_s):.1f} vs hybrid "
                f"{float(hyb.body_rate_variation_rad_s):.1f} rad/s ({r:.1f}x, threshold {RATIO_THRESHOLD:g}x)")
-    return Claim(_case_label(case), text, Verdict.HOLDS if r > RATIO_THRESHOLD else Verdict.FAILS, numbers)
+    return _claim(case, key, text, rule, Verdict.HOLDS if r > RATIO_THRESHOLD else Verdict.FAILS, numbers,
+                  r - RATIO_THRESHOLD, "x")
 
 
 def _pid_large_error(case: CaseResult) -> Claim:
-    text = f"PID error above {PAPER_PID_CASE_II_ERROR_M:g} m"
-    if (c := _missing(case, text, "pid")) is not None:
+    key, text = "pid_error", f"PID error above {PAPER_PID_CASE_II_ERROR_M:g} m"
+    rule = f"holds if PID's max error after {TRANSIENT_S:g} s exceeds {PAPER_PID_CASE_II_ERROR_M:g} m"
+    if (c := _missing(case, key, text, rule, "pid")) is not None:
         return c
     pid = case.controllers["pid"]
     e = pid.max_error_after_transient_m
     if not math.isfinite(e):
-        return Claim(_case_label(case), text, Verdict.CANNOT_JUDGE,
-                     f"window {case.window_s:.1f} s ends before the transient ({TRANSIENT_S:g} s: initial error 2.83 m)")
+        return _claim(case, key, text, rule, Verdict.CANNOT_JUDGE,
+                      f"window {case.window_s:.1f} s ends before the transient ({TRANSIENT_S:g} s: initial error 2.83 m)")
     numbers = (f"PID max error after {TRANSIENT_S:g} s: {e:.3f} m at t = {pid.max_error_after_transient_time_s:.1f} s "
                f"(steady state {float(pid.metrics.steady_state_error_m):.3f} m)")
+    margin = e - PAPER_PID_CASE_II_ERROR_M
     if e > PAPER_PID_CASE_II_ERROR_M:
-        return Claim(_case_label(case), text, Verdict.HOLDS, numbers)
+        return _claim(case, key, text, rule, Verdict.HOLDS, numbers, margin, "m")
     if not case.covers_mission:
-        return _short_window(case, text, f"so far {e:.3f} m; the rest of the mission could still exceed {PAPER_PID_CASE_II_ERROR_M:g} m")
-    return Claim(_case_label(case), text, Verdict.FAILS, numbers + f" <= {PAPER_PID_CASE_II_ERROR_M:g} m")
+        return _short_window(case, key, text, rule,
+                             f"so far {e:.3f} m; the rest of the mission could still exceed {PAPER_PID_CASE_II_ERROR_M:g} m")
+    return _claim(case, key, text, rule, Verdict.FAILS, numbers + f" <= {PAPER_PID_CASE_II_ERROR_M:g} m", margin, "m")
 
 
 def _speeds(lo: float, hi: float) -> str:
@@ -362,30 +434,37 @@ def _range_text(rotor_range: RotorRange) -> str:
 
 
 def _smc_rotor_range(case: CaseResult, rotor_range: RotorRange) -> Claim:
-    text = "SMC rotor speeds leave the design range"
-    if (c := _missing(case, text, "smc")) is not None:
+    key, text = "smc_range", "SMC rotor speeds leave the design range"
+    rule = (f"holds if SMC asks for a rotor speed outside {rotor_range.min_rad_s:.0f} .. {rotor_range.max_rad_s:.2f} "
+            f"rad/s {case.rotor_window}")
+    if (c := _missing(case, key, text, rule, "smc")) is not None:
         return c
     smc = case.controllers["smc"]
     lo, hi = float(smc.metrics.rotor_speed_min_rad_s), float(smc.metrics.rotor_speed_max_rad_s)
-    numbers = (f"SMC asks for {_speeds(lo, hi)}, {_range_text(rotor_range)}; clipped "
+    numbers = (f"SMC asks for {_speeds(lo, hi)} {case.rotor_window}, {_range_text(rotor_range)}; clipped "
                f"{float(smc.metrics.time_clipped_s):.2f} s")
     if "hybrid" in case.controllers:
         h = case.controllers["hybrid"].metrics
         numbers += (f" (hybrid: {_speeds(float(h.rotor_speed_min_rad_s), float(h.rotor_speed_max_rad_s))}, "
                     f"clipped {float(h.time_clipped_s):.2f} s)")
+    margin = rotor_range.excess(lo, hi)
     if not rotor_range.contains(lo, hi):
-        return Claim(_case_label(case), text, Verdict.HOLDS, numbers)
+        return _claim(case, key, text, rule, Verdict.HOLDS, numbers, margin, "rad/s")
     if not case.covers_mission:
-        return _short_window(case, text, "in range so far")
-    return Claim(_case_label(case), text, Verdict.FAILS, numbers)
+        return _short_window(case, key, text, rule, "in range so far")
+    return _claim(case, key, text, rule, Verdict.FAILS, numbers, margin, "rad/s")
 
 
 def _hybrid_steady_state(case: CaseResult, rotor_range: RotorRange, amplitude: float) -> Claim:
+    key = "hybrid_steady_state"
     text = f"hybrid steady-state error below {PAPER_HYBRID_STEADY_PERCENT:g} % of |A| with rotor speeds in range"
-    if (c := _missing(case, text, "hybrid")) is not None:
+    rule = (f"holds if the hybrid's steady-state error ({case.steady_state}) is below {PAPER_HYBRID_STEADY_PERCENT:g} % "
+            f"of |A| = {amplitude:g} and every rotor speed it asks for {case.rotor_window} is inside "
+            f"{rotor_range.min_rad_s:.0f} .. {rotor_range.max_rad_s:.2f} rad/s")
+    if (c := _missing(case, key, text, rule, "hybrid")) is not None:
         return c
     if not case.covers_mission:
-        return _short_window(case, text, "the steady state is the second half of the mission")
+        return _short_window(case, key, text, rule, "the steady state is the second half of the mission")
     hyb = case.controllers["hybrid"]
     m = hyb.metrics
     pct = float(m.steady_state_percent_of(amplitude))
@@ -400,36 +479,82 @@ def _hybrid_steady_state(case: CaseResult, rotor_range: RotorRange, amplitude: f
     if not in_range and math.isfinite(late_lo) and math.isfinite(late_hi):
         inside_late = rotor_range.contains(late_lo, late_hi)
         reason += f"; after {TRANSIENT_S:g} s: {_speeds(late_lo, late_hi)} ({'inside' if inside_late else 'outside'})"
-    return Claim(_case_label(case), text, Verdict.HOLDS if small and in_range else Verdict.FAILS, reason)
+    # the deciding part: the one that fails, else the error's room (in % of |A|)
+    if not small:
+        margin, unit = PAPER_HYBRID_STEADY_PERCENT - pct, "% of |A|"
+    elif not in_range:
+        margin, unit = -rotor_range.excess(lo, hi), "rad/s"
+    else:
+        margin, unit = PAPER_HYBRID_STEADY_PERCENT - pct, "% of |A|"
+        reason += f"; {-rotor_range.excess(lo, hi):.1f} rad/s of room in the range"
+    return _claim(case, key, text, rule, Verdict.HOLDS if small and in_range else Verdict.FAILS, reason, margin, unit)
 
 
 # ----- flying ---------------------------------------------------------------------------------
 
 
-@dataclass
-class CaseRun:
-    result: CaseResult
-    records: dict[str, FlightRecord] = field(default_factory=dict)
+@dataclass(frozen=True)
+class RecordedFlights:
+    """One controller in the paper's two cases, recorded (one vehicle each): figures and records."""
+
+    controller: str
+    figures: dict[str, ControllerFigures]  # case key -> figures
+    records: dict[str, FlightRecord]
+
+
+@dataclass(frozen=True)
+class RecordTask:
+    """Fly one controller in case (i) and case (ii), recorded (a task of ``parallel.run_tasks``)."""
+
+    spec: ControllerSpec
+    trajectory: MinimumSnapTrajectory
+    duration_s: float | None
+    mixer_mode: str = "desaturate"
+
+    def run(self) -> RecordedFlights:
+        vehicle, rates = load_vehicle(), LoopRates()
+        figures, records = {}, {}
+        for case, _ in CASES:
+            i = 1 if case is CASE_II else 0
+            setup = _NOMINAL.single_setup(i, self.trajectory, self.duration_s)
+            claims = ClaimFiguresAccumulator(setup.flight_time_s, rates.attitude_dt_s,
+                                             self.trajectory.waypoint_times_s[1:-1])
+            flight = fly(self.spec.build(vehicle), setup, vehicle=vehicle, rates=rates, record=True,
+                         mixer_mode=self.mixer_mode, observer=claims)
+            figures[case.key] = ControllerFigures.of(flight.metrics, claims.result(), flight.wall_time_s)
+            if flight.record is not None:
+                records[case.key] = flight.record
+        return RecordedFlights(self.spec.name, figures, records)
+
+    def __str__(self) -> str:
+        return f"{self.spec.name}, recorded"
+
+
+_NOMINAL = Conditions.concat([Conditions.of(CASE_I), Conditions.of(CASE_II)])
+
+
+def case_result(case: Scenario, trajectory: MinimumSnapTrajectory, window_s: float,
+                controllers: dict[str, ControllerFigures]) -> CaseResult:
+    return CaseResult(case.key, case.title, case.disturbed, window_s, trajectory.duration_s, controllers,
+                      trajectory.waypoint_times_s)
 
 
 def fly_case(
     case: Scenario, trajectory: MinimumSnapTrajectory, duration_s: float | None,
     *, log: Any = None, mixer_mode: str = "desaturate",
-) -> CaseRun:
-    """Fly every controller in one case, recorded (scalar, one vehicle each)."""
-    setup = dataclasses.replace(flight_setup(case, trajectory), duration_s=duration_s)
-    figures: dict[str, ControllerFigures] = {}
-    records: dict[str, FlightRecord] = {}
+) -> tuple[CaseResult, dict[str, FlightRecord]]:
+    """Fly the four controllers in one case, recorded (scalar, one vehicle each), in this process."""
+    from fcu.core.controllers import CONTROLLER_NAMES
+
+    figures, records = {}, {}
     for name in CONTROLLER_NAMES:
-        flight = fly(name, setup, record=True, mixer_mode=mixer_mode)
-        figures[name] = figures_of(flight, trajectory, setup.flight_time_s)
-        if flight.record is not None:
-            records[name] = flight.record
+        flown = RecordTask(ControllerSpec(name), trajectory, duration_s, mixer_mode).run()
+        figures[name] = flown.figures[case.key]
+        records[name] = flown.records[case.key]
         if log is not None:
-            log(f"  {case.title} {name:<9} flown in {flight.wall_time_s:.2f} s wall")
-    result = CaseResult(case.key, case.title, case.disturbed, setup.flight_time_s, trajectory.duration_s, figures,
-                        trajectory.waypoint_times_s)
-    return CaseRun(result, records)
+            log(f"  {case.title} {name:<9} flown in {figures[name].wall_time_s:.2f} s wall")
+    window = duration_s if duration_s is not None else trajectory.duration_s
+    return case_result(case, trajectory, window, figures), records
 
 
 # ----- text output ----------------------------------------------------------------------------
@@ -444,29 +569,45 @@ def _f(v: Any, digits: int = 3, width: int = 8) -> str:
     return f"{v:>{width}.{digits}f}"
 
 
+def convergence_text(fig: ControllerFigures, window_s: float) -> str:
+    """The convergence time as a reader should take it: 'never', or 'unsettled (24.3)' for a late dip."""
+    t = float(fig.metrics.convergence_time_s)
+    if not math.isfinite(t):
+        return "never"
+    if window_s - t < MIN_SETTLED_S:
+        return f"unsettled ({t:.1f})"
+    return f"{t:.2f}"
+
+
 def format_case(case: CaseResult, rotor_range: RotorRange, amplitude: float = CASE_II_AMPLITUDE) -> str:
-    """Two tables for one case (tracking; rotors and chattering), one row per controller, and a
-    check of the tracking figures against the per-tick reference."""
+    """Two tables for one case (tracking; rotors and chattering), one row per controller."""
     desc = CASE_DESCRIPTIONS.get(case.key, "")
     window = f"{case.window_s:.1f} s of the {case.mission_s:.1f} s mission"
     tr = f"{TRANSIENT_S:g} s"
     lines = [f"{case.title}: {desc} [{window}]", ""]
-    lines.append(f"  Tracking      conv.  RMS after  max after  max after {tr:<4}   max at turns   steady   steady     ITAE")
-    lines.append("  controller    time   conv.      conv.      (at)                (at)         state    state")
-    lines.append("                 [s]     [m]        [m]        [m]     [s]       [m]     [s]     [m]   [% |A|]  [m s^2]")
+    lines.append(f"  Tracking      conv.        RMS after  max after  max after {tr:<4}   max at turns   steady   steady   "
+                 "steady     ITAE")
+    lines.append("  controller    time         conv.      conv.      (at)                (at)         max      max      "
+                 "RMS")
+    lines.append("                 [s]          [m]        [m]        [m]     [s]       [m]     [s]     [m]   [% |A|]  "
+                 "  [m]    [m s^2]")
     for name, fig in case.controllers.items():
         m = fig.metrics
         lines.append(
-            f"  {name:<10} {_f(m.convergence_time_s, 2, 7)} {_f(m.rms_error_after_convergence_m, 4, 8)}"
+            f"  {name:<10} {convergence_text(fig, case.window_s):>13} {_f(m.rms_error_after_convergence_m, 4, 8)}"
             f" {_f(m.max_error_after_convergence_m, 4, 10)} {_f(fig.max_error_after_transient_m, 3, 10)}"
             f" {_f(fig.max_error_after_transient_time_s, 1, 5)} {_f(fig.max_error_at_turns_m, 3, 9)}"
             f" {_f(fig.max_error_at_turns_time_s, 1, 5)} {_f(m.steady_state_error_m, 3, 8)}"
-            f" {_f(m.steady_state_percent_of(amplitude), 1, 7)} {_f(m.itae_m_s2, 2, 9)}"
+            f" {_f(m.steady_state_percent_of(amplitude), 1, 7)} {_f(fig.steady_state_rms_m, 3, 8)}"
+            f" {_f(m.itae_m_s2, 2, 9)}"
         )
     lines.append("")
-    lines.append("  Rotors and    highest requested      lowest requested       time     chattering")
-    lines.append("  chattering    Omega                  Omega                  clipped  mean |dOmega|  TV(p,q,r)")
-    lines.append("                [rad/s]  [rpm]         [rad/s]  [rpm]         [s]      [rad/s/ms]     [rad/s]")
+    lines.append("  Rotors and    highest requested      lowest requested       time     after the lift-off (t >= 3 s)   "
+                 "chattering")
+    lines.append("  chattering    Omega                  Omega                  clipped  highest   lowest   clipped     "
+                 "mean |dOmega|  TV(p,q,r)")
+    lines.append("                [rad/s]  [rpm]         [rad/s]  [rpm]         [s]      [rad/s]   [rad/s]  [s]         "
+                 "[rad/s/ms]     [rad/s]")
     for name, fig in case.controllers.items():
         m = fig.metrics
         hi, lo = float(m.rotor_speed_max_rad_s), float(m.rotor_speed_min_rad_s)
@@ -475,18 +616,20 @@ def format_case(case: CaseResult, rotor_range: RotorRange, amplitude: float = CA
         lines.append(
             f"  {name:<10} {_f(hi, 1, 9)} {_f(hi * RPM_PER_RAD_S, 0, 6)} {hi_flag:<5}"
             f" {_f(lo, 1, 9)} {_f(lo * RPM_PER_RAD_S, 0, 6)} {lo_flag:<5}"
-            f" {_f(m.time_clipped_s, 3, 8)} {_f(m.rotor_speed_change_rad_s_per_ms, 3, 11)}"
-            f" {_f(m.body_rate_variation_rad_s, 1, 12)}"
+            f" {_f(m.time_clipped_s, 3, 8)} {_f(fig.rotor_speed_max_after_transient_rad_s, 1, 9)}"
+            f" {_f(fig.rotor_speed_min_after_transient_rad_s, 1, 8)} {_f(fig.time_clipped_after_transient_s, 3, 8)}"
+            f" {_f(m.rotor_speed_change_rad_s_per_ms, 3, 14)} {_f(m.body_rate_variation_rad_s, 1, 12)}"
         )
     lines.append("")
     lines.append(f"  Design rotor range {_speeds(rotor_range.min_rad_s, rotor_range.max_rad_s)}. Requested = what Eq. 7 "
                  "asks before clipping; negative = a negative Omega^2 (signed root).")
     lines.append(f"  conv. time: error below {CONVERGENCE_THRESHOLD_M:g} m from then to the end ('never': it does not stay "
-                 "below). steady state: max error over the second half of the window.")
+                 f"below; 'unsettled (t)': below only for the last {MIN_SETTLED_S:g} s or less, not convergence). "
+                 "steady state: over the second half of the window.")
     lines.append(f"  % |A|: of |A| = {amplitude:g} m/s^2" + (" (case (i) is undisturbed: the same |A| serves only as a scale)."
                                                             if not case.disturbed else "."))
-    lines.append(f"  'max after {tr}' and 'at turns' (within {TURN_HALF_WINDOW_S:g} s of r2..r8) are read off the record "
-                 "against the reference at every tick, like the other columns.")
+    lines.append(f"  'max after {tr}' and 'at turns' (within {TURN_HALF_WINDOW_S:g} s of r2..r8) are taken against the "
+                 "reference at every tick, like the other columns.")
     return "\n".join(lines)
 
 
@@ -494,8 +637,11 @@ def format_claims(claims: list[Claim]) -> str:
     width = max(len(c.verdict.value) for c in claims) + 2
     lines = ['Claims of the paper (docs/paper.md, "Claims to reproduce")']
     for c in claims:
-        lines.append(f"  {('[' + c.verdict.value + ']'):<{width}} {c.case}: {c.claim}")
+        margin = f" (margin {c.margin_text})" if c.margin_text else ""
+        lines.append(f"  {('[' + c.verdict.value + ']'):<{width}} {c.case}: {c.claim}{margin}")
         lines.append(f"  {'':<{width}}   {c.reason}")
+        if c.rule:
+            lines.append(f"  {'':<{width}}   rule: {c.rule}")
     return "\n".join(lines)
 
 
@@ -518,7 +664,7 @@ def _json_safe(v: Any) -> Any:
         return {str(k): _json_safe(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
         return [_json_safe(x) for x in v]
-    if isinstance(v, (np.floating, np.integer)):
+    if isinstance(v, (np.floating, np.integer, np.bool_)):
         v = v.item()
     if isinstance(v, float) and not math.isfinite(v):
         return None
@@ -527,26 +673,33 @@ def _json_safe(v: Any) -> Any:
     return v
 
 
+def figures_as_dict(fig: ControllerFigures, window_s: float, amplitude: float = CASE_II_AMPLITUDE) -> dict[str, Any]:
+    t = float(fig.metrics.convergence_time_s)
+    return {
+        "metrics": fig.metrics.as_dict(),
+        "converged": bool(math.isfinite(t)),
+        "settled": bool(math.isfinite(t) and window_s - t >= MIN_SETTLED_S),
+        "steady_state_percent_of_A": float(fig.metrics.steady_state_percent_of(amplitude)),
+        "steady_state_rms_m": fig.steady_state_rms_m,
+        "convergence_time_by_threshold_s": fig.convergence_time_by_threshold_s,
+        "max_error_after_transient_m": fig.max_error_after_transient_m,
+        "max_error_after_transient_time_s": fig.max_error_after_transient_time_s,
+        "max_error_at_turns_m": fig.max_error_at_turns_m,
+        "max_error_at_turns_time_s": fig.max_error_at_turns_time_s,
+        "max_error_between_turns_m": fig.max_error_between_turns_m,
+        "rotor_speed_max_after_transient_rad_s": fig.rotor_speed_max_after_transient_rad_s,
+        "rotor_speed_min_after_transient_rad_s": fig.rotor_speed_min_after_transient_rad_s,
+        "time_clipped_after_transient_s": fig.time_clipped_after_transient_s,
+        "lost": fig.lost,
+        "wall_time_s": fig.wall_time_s,
+    }
+
+
 def case_as_dict(case: CaseResult, amplitude: float = CASE_II_AMPLITUDE) -> dict[str, Any]:
     return {
         "title": case.title, "disturbed": case.disturbed, "window_s": case.window_s, "mission_s": case.mission_s,
-        "controllers": {
-            name: {
-                "metrics": fig.metrics.as_dict(),
-                "converged": bool(math.isfinite(float(fig.metrics.convergence_time_s))),
-                "steady_state_percent_of_A": float(fig.metrics.steady_state_percent_of(amplitude)),
-                "max_error_after_transient_m": fig.max_error_after_transient_m,
-                "max_error_after_transient_time_s": fig.max_error_after_transient_time_s,
-                "max_error_at_turns_m": fig.max_error_at_turns_m,
-                "max_error_at_turns_time_s": fig.max_error_at_turns_time_s,
-                "max_error_between_turns_m": fig.max_error_between_turns_m,
-                "rotor_speed_max_after_transient_rad_s": fig.rotor_speed_max_after_transient_rad_s,
-                "rotor_speed_min_after_transient_rad_s": fig.rotor_speed_min_after_transient_rad_s,
-                "wall_time_s": fig.wall_time_s,
-            }
-            for name, fig in case.controllers.items()
-        },
-    }  # fmt: skip
+        "controllers": {name: figures_as_dict(fig, case.window_s, amplitude) for name, fig in case.controllers.items()},
+    }
 
 
 # ----- CLI ------------------------------------------------------------------------------------
@@ -555,13 +708,15 @@ def case_as_dict(case: CaseResult, amplitude: float = CASE_II_AMPLITUDE) -> dict
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, default=Path("out/compare"), help="output directory (default out/compare)")
     parser.add_argument("--json", action="store_true", help="print one JSON document instead of the text report")
-    parser.add_argument("--monte-carlo", type=int, default=0, metavar="N",
-                        help="also fly N random disturbed vehicles per controller (batched)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the Monte Carlo draws (default 0)")
+    parser.add_argument("--monte-carlo", type=int, default=DEFAULT_MONTE_CARLO, metavar="N",
+                        help=f"held-out vehicles per controller, flown in batches (default {DEFAULT_MONTE_CARLO}; 0: none)")
+    parser.add_argument("--seed", type=int, default=HELD_OUT_SEED,
+                        help=f"seed of the held-out draws (default {HELD_OUT_SEED}; never the tuner's training seed)")
     parser.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK_SIZE, metavar="K",
-                        help=f"Monte Carlo vehicles per batch flight (default {DEFAULT_CHUNK_SIZE}; larger chunks are "
-                             "faster, the per-tick Python cost dominates: 1024 vehicles take ~2x less wall time in one "
-                             "chunk than in four)")
+                        help=f"vehicles per batch flight (default {DEFAULT_CHUNK_SIZE}; a batch costs mostly per tick, "
+                             "so fewer, larger chunks are faster)")
+    parser.add_argument("--workers", type=int, default=DEFAULT_WORKERS, metavar="W",
+                        help=f"processes flying at once (default {DEFAULT_WORKERS}; 1: all in this process)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="fly only the first S seconds of the mission (quick checks; claims that need the whole "
                              "mission then say 'cannot be judged')")
@@ -572,13 +727,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="fly the paper's waypoints in S seconds instead of 25 (shorter: harder, the rotors saturate)")
     parser.add_argument("--allocation", choices=[a.value for a in TimeAllocation], default=TimeAllocation.SNAP_OPTIMAL.value,
                         help="time allocation of the minimum-snap reference (default snap_optimal)")
+    parser.add_argument("--no-sweeps", action="store_true", help="do not fly the frequency and amplitude sweeps")
+    parser.add_argument("--no-ablation", action="store_true",
+                        help="do not fly the ablation (the hybrid with an integral term, not in the paper)")
     parser.add_argument("--no-plots", action="store_true", help="do not write the PNG figures")
     parser.add_argument("--no-rerun", action="store_true", help="do not write compare.rrd")
+    parser.add_argument("--no-report", action="store_true", help="do not write report.html")
     parser.add_argument("--rerun-stride", type=int, default=1, metavar="N",
                         help="keep every N-th 500 Hz tick in the recording (default 1: all)")
 
 
 def run(args: argparse.Namespace) -> int:
+    from gcs_tools.studies import report as report_module
+    from gcs_tools.studies.study import StudyOptions, run_study
+
     def log(msg: str) -> None:
         print(msg, file=sys.stderr, flush=True)
 
@@ -588,108 +750,47 @@ def run(args: argparse.Namespace) -> int:
     if args.monte_carlo < 0:
         log(f"compare: --monte-carlo must be >= 0, got {args.monte_carlo}")
         return 2
-    started = time.perf_counter()
-    vehicle = load_vehicle()
-    rotor_range = RotorRange.of(vehicle)
+    if args.chunk_size < 1 or args.workers < 1:
+        log(f"compare: --chunk-size and --workers must be >= 1, got {args.chunk_size} and {args.workers}")
+        return 2
     if not (math.isfinite(args.mission_duration) and args.mission_duration > 0):
         log(f"compare: --mission-duration must be a positive number of seconds, got {args.mission_duration}")
         return 2
-    trajectory = paper_trajectory(args.allocation, args.mission_duration)
-    duration = None if args.duration is None or args.duration >= trajectory.duration_s else float(args.duration)
-
-    report = feasibility(trajectory, vehicle.gravity_m_s2)
-    warnings = report.violations(vehicle.max_thrust_to_weight, MAX_TILT_DEG)
-    feas_text = format_feasibility(report, vehicle, warnings)
-    for w in warnings:  # always on stderr too, so that --json users see them
-        log(f"compare: WARNING: {w} (peak thrust/weight {report.peak_thrust_to_weight:.2f}, "
-            f"peak tilt {report.peak_tilt_deg:.1f} deg)")
-
-    runs: dict[str, CaseRun] = {}
-    t0 = time.perf_counter()
-    for case, _ in CASES:
-        runs[case.key] = fly_case(case, trajectory, duration, log=log, mixer_mode=args.mixer)
-    flights_wall = time.perf_counter() - t0
-    case_i, case_ii = runs["case_i"].result, runs["case_ii"].result
-    claims = judge_claims(case_i, case_ii, rotor_range, CASE_II_AMPLITUDE)
+    try:
+        options = StudyOptions(
+            allocation=args.allocation, mission_duration_s=args.mission_duration, duration_s=args.duration,
+            mixer_mode=args.mixer, monte_carlo=args.monte_carlo, seed=args.seed, chunk_size=args.chunk_size,
+            workers=args.workers, sweeps=not args.no_sweeps, ablation=not args.no_ablation,
+        )
+    except ValueError as exc:
+        log(f"compare: {exc}")
+        return 2
+    started = time.perf_counter()
+    vehicle = load_vehicle()
+    study = run_study(options, vehicle, log=log)
+    for w in study.feasibility_warnings:  # always on stderr too, so that --json users see them
+        log(f"compare: WARNING: {w} (peak thrust/weight {study.feasibility.peak_thrust_to_weight:.2f}, "
+            f"peak tilt {study.feasibility.peak_tilt_deg:.1f} deg)")
 
     out_dir: Path = args.out
-    plot_paths: list[Path] = []
-    plots_wall = 0.0
-    if not args.no_plots:
-        from gcs_tools.studies.plots import plot_case
-
+    outputs = study.write_outputs(out_dir, plots=not args.no_plots, rerun=not args.no_rerun,
+                                  rerun_stride=args.rerun_stride, log=log)
+    page = report_module.build(study)
+    report_path = None
+    if not args.no_report:
         t0 = time.perf_counter()
-        for case, first_fig in CASES:
-            key, title = case.key, case.title
-            run_ = runs[key]
-            conv = {n: float(f.metrics.convergence_time_s) for n, f in run_.result.controllers.items()}
-            plot_paths += plot_case(run_.records, trajectory, (rotor_range.min_rad_s, rotor_range.max_rad_s), out_dir,
-                                    key, title, first_fig, convergence_time_s=conv,
-                                    hover_rad_s=vehicle.hover_rotor_speed_rad_s)
-        plots_wall = time.perf_counter() - t0
-        log(f"compare: {len(plot_paths)} figures in {out_dir} ({plots_wall:.1f} s)")
-
-    rrd_path: Path | None = None
-    rerun_wall = 0.0
-    if not args.no_rerun:
-        from gcs_tools.studies.recording import CONTROLLER_COLORS_RGB, flight_entity, log_flight, open_recording
-
-        t0 = time.perf_counter()
-        rrd_path = out_dir / "compare.rrd"
-        with open_recording(rrd_path) as stream:
-            for key, run_ in runs.items():
-                for name, rec in run_.records.items():
-                    log_flight(stream, flight_entity(key, name), rec,
-                               rotor_range_rad_s=(rotor_range.min_rad_s, rotor_range.max_rad_s),
-                               color=CONTROLLER_COLORS_RGB.get(name), stride=args.rerun_stride,
-                               reference_position_m=trajectory.sample_many(rec.t_s).position)
-        rerun_wall = time.perf_counter() - t0
-        log(f"compare: recording {rrd_path} ({rrd_path.stat().st_size / 1e6:.1f} MB, {rerun_wall:.1f} s)")
-
-    mc = None
-    mc_wall = 0.0
-    if args.monte_carlo > 0:
-        from gcs_tools.studies.montecarlo import run_monte_carlo
-
-        t0 = time.perf_counter()
-        mc = run_monte_carlo(args.monte_carlo, args.seed, trajectory=trajectory, duration_s=duration,
-                             chunk_size=args.chunk_size, progress=True)
-        mc_wall = time.perf_counter() - t0
-
-    total_wall = time.perf_counter() - started
-    walls = {"flights_s": flights_wall, "plots_s": plots_wall, "recording_s": rerun_wall, "monte_carlo_s": mc_wall,
-             "total_s": total_wall}
+        report_path = report_module.write_html(page, out_dir / "report.html", images=outputs.plots)
+        study.wall["report_s"] = time.perf_counter() - t0
+        log(f"compare: report {report_path}")
+    study.wall["total_s"] = time.perf_counter() - started
     if args.json:
-        doc = {
-            "vehicle": {"rotor_speed_min_rad_s": rotor_range.min_rad_s, "rotor_speed_max_rad_s": rotor_range.max_rad_s,
-                        "max_thrust_to_weight": vehicle.max_thrust_to_weight,
-                        "hover_rotor_speed_rad_s": vehicle.hover_rotor_speed_rad_s},
-            "amplitude_m_s2": CASE_II_AMPLITUDE,
-            "trajectory": {"allocation": str(args.allocation), "duration_s": trajectory.duration_s, "window_s": case_i.window_s},
-            "feasibility": {**dataclasses.asdict(report), "max_tilt_deg": MAX_TILT_DEG, "warnings": warnings},
-            "cases": {key: case_as_dict(r.result) for key, r in runs.items()},
-            "claims": [c.as_dict() for c in claims],
-            "outputs": {"plots": [str(p) for p in plot_paths], "rerun": str(rrd_path) if rrd_path else None},
-            "monte_carlo": mc.as_dict() if mc else None,
-            "wall_time": walls,
-        }  # fmt: skip
+        doc = study.as_dict()
+        doc["outputs"] = {"plots": [str(p) for p in outputs.plots],
+                          "rerun": str(outputs.rerun) if outputs.rerun else None,
+                          "report": str(report_path) if report_path else None}
+        doc["report"] = report_module.as_dict(page)
+        doc["wall_time"] = dict(study.wall)
         print(json.dumps(_json_safe(doc), indent=2, allow_nan=False))
-        return 0
-
-    from gcs_tools.studies.montecarlo import format_monte_carlo
-
-    sections = [feas_text, format_case(case_i, rotor_range), format_case(case_ii, rotor_range), format_claims(claims)]
-    if mc is not None:
-        sections.append(format_monte_carlo(mc))
-    outputs = []
-    if plot_paths:
-        outputs.append(f"figures: {len(plot_paths)} PNG in {out_dir}")
-    if rrd_path:
-        outputs.append(f"rerun: {rrd_path} (open with: rerun {rrd_path})")
-    if outputs:
-        sections.append("Outputs: " + "; ".join(outputs))
-    sections.append(f"Wall time: flights {flights_wall:.1f} s, plots {plots_wall:.1f} s, recording {rerun_wall:.1f} s"
-                    + (f", Monte Carlo {mc_wall:.1f} s" if mc else "") + f"; total {total_wall:.1f} s")
-    print("\n\n".join(sections))
-    return 0
-
+        return 130 if study.interrupted else 0
+    print(report_module.render_text(study, page, outputs, report_path))
+    return 130 if study.interrupted else 0

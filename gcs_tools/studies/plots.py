@@ -284,3 +284,119 @@ def plot_case(
         plot_position_error(flights, trajectory, title, name(5, "position_error"), convergence_time_s),
         plot_rotor_speeds(flights, rotor_range_rad_s, title, name(6, "rotor_speeds"), hover_rad_s),
     ]
+
+
+# ----- beyond the paper's figures -------------------------------------------------------------
+
+_LOOP_LABELS = {"position": "position loop (S_P, phi_P) [m/s]", "attitude": "attitude loop (S_R, phi_R) [rad/s]"}
+_AXIS_COLORS = ("#d62728", "#2ca02c", "#1f77b4")
+
+
+def _label_any(name: str) -> str:
+    return "Hybrid + integral (not in the paper)" if name == "hybrid_integral" else _label(name)
+
+
+def plot_sliding(flights: Mapping[str, FlightRecord], title: str, path: Path) -> Path:
+    """The sliding variables per controller and loop: S against phi (phase portrait, the layer |S| = phi
+    dashed) and |S|, phi over time (log scale; shaded where S is outside the layer). SMC has no layer
+    (phi = inf): only its |S| is drawn."""
+    names = list(flights)
+    fig = Figure(figsize=(12.0, 2.6 * 2 * len(names) + 0.8), layout="constrained")
+    axes = fig.subplots(2 * len(names), 2, squeeze=False, gridspec_kw={"width_ratios": [1, 2]})
+    for i, name in enumerate(names):
+        rec = flights[name]
+        for j, loop in enumerate(("position", "attitude")):
+            portrait, series = axes[2 * i + j]
+            s = np.asarray(getattr(rec, f"{loop}_surface"))
+            phi = np.asarray(getattr(rec, f"{loop}_layer"))
+            has_layer = bool(np.all(np.isfinite(phi)))
+            t = rec.t_s
+            for k, axis in enumerate("xyz"):
+                color = _AXIS_COLORS[k]
+                series.semilogy(t, np.maximum(np.abs(s[:, k]), 1e-6), color=color, linewidth=0.7, label=f"|S_{axis}|")
+                if has_layer:
+                    series.semilogy(t, phi[:, k], color=color, linestyle="--", linewidth=0.9, label=f"phi_{axis}")
+                    portrait.plot(s[:, k], phi[:, k], color=color, linewidth=0.7, label=axis)
+                    outside = np.abs(s[:, k]) > phi[:, k]
+                    if np.any(outside):
+                        series.fill_between(t, 1e-6, 1e6, where=outside, color=color, alpha=0.12, linewidth=0)
+            if has_layer:
+                top = float(np.nanmax(phi)) * 1.05
+                portrait.plot([-top, 0.0, top], [top, 0.0, top], color="grey", linestyle="--", linewidth=0.8,
+                              label="|S| = phi")
+                portrait.set_xlabel("S")
+                portrait.set_ylabel("phi")
+                portrait.legend(fontsize=7, loc="upper center")
+            else:
+                portrait.text(0.5, 0.5, "no boundary layer\n(sign(S): phi = inf)", ha="center", va="center",
+                              transform=portrait.transAxes)
+                portrait.set_xticks([])
+                portrait.set_yticks([])
+            series.set_ylim(1e-5, max(10.0, float(np.nanmax(np.abs(s))) * 2.0 if np.isfinite(np.nanmax(np.abs(s))) else 10.0))
+            series.set_title(f"{_label_any(name)}: {_LOOP_LABELS[loop]}", fontsize=9, loc="left")
+            series.grid(alpha=0.3, which="both")
+            series.legend(ncol=6, fontsize=7, loc="upper right")
+    axes[-1, 1].set_xlabel("time [s]")
+    fig.suptitle(f"{title}: sliding variables (shaded: S outside the boundary layer, the switching term saturated)")
+    return _save(fig, path)
+
+
+def plot_sweeps(sweeps: Mapping[str, list], rotor_range_rad_s: tuple[float, float], out_dir: Path) -> list[Path]:
+    """Per sweep (frequency, amplitude): max error after the transient and highest rotor request per controller,
+    the breaking point marked (x)."""
+    from gcs_tools.studies.sweeps import BREAK_ERROR_M
+
+    out = []
+    for key, xlabel, log_x in (("frequency", "disturbance frequency w [rad/s] (|A| = 3)", True),
+                               ("amplitude", "disturbance amplitude |A| [m/s^2, rad/s^2] (w = 1 rad/s)", False)):
+        if key not in sweeps or not any(math.isfinite(p.max_error_m) for s in sweeps[key] for p in s.points):
+            continue  # nothing to draw (a window shorter than the transient)
+        fig = Figure(figsize=(11.0, 7.0), layout="constrained")
+        top, bottom = fig.subplots(2, 1, sharex=True)
+        for sweep in sweeps[key]:
+            x = [p.value for p in sweep.points]
+            color = _color(sweep.controller) or ("#9467bd" if sweep.controller == "hybrid_integral" else None)
+            style = "--" if sweep.controller == "hybrid_integral" else "-"
+            top.plot(x, [max(p.max_error_m, 1e-4) for p in sweep.points], style, marker="o", markersize=3, color=color,
+                     label=_label_any(sweep.controller))
+            bottom.plot(x, [p.rotor_speed_max_rad_s for p in sweep.points], style, marker="o", markersize=3, color=color)
+            b = sweep.breaking_point
+            if b is not None:
+                top.plot([b.value], [max(b.max_error_m, 1e-4)], "x", color=color, markersize=11, markeredgewidth=2)
+        top.axhline(BREAK_ERROR_M, color="grey", linestyle="--", linewidth=1.0, label=f"{BREAK_ERROR_M:g} m")
+        top.set_yscale("log")
+        top.set_ylabel("max |e| after 3 s [m] (log)")
+        bottom.axhline(rotor_range_rad_s[1], color="red", linestyle="--", linewidth=1.0, label="design max")
+        bottom.set_ylabel("highest request after 3 s [rad/s]")
+        bottom.set_xlabel(xlabel)
+        for ax in (top, bottom):
+            ax.grid(alpha=0.3, which="both")
+            if log_x:
+                ax.set_xscale("log")
+        top.legend(fontsize=8, ncol=3)
+        bottom.legend(fontsize=8)
+        fig.suptitle(f"{key.capitalize()} sweep (x: breaking point - lost, clips or beyond {BREAK_ERROR_M:g} m, after 3 s)")
+        out.append(_save(fig, Path(out_dir) / f"sweep_{key}.png"))
+    return out
+
+
+def plot_held_out(fleets: Mapping[str, object], path: Path) -> Path:
+    """Distributions over the held-out vehicles: steady-state error and max error after 3 s (empirical CDFs)."""
+    fig = Figure(figsize=(11.0, 4.5), layout="constrained")
+    left, right = fig.subplots(1, 2, sharey=True)
+    for name, fleet in fleets.items():
+        color = _color(name) or "#9467bd"
+        style = "--" if name == "hybrid_integral" else "-"
+        for ax, values in ((left, fleet.metrics.steady_state_error_m), (right, fleet.claims.max_error_after_transient_m)):
+            v = np.sort(np.asarray(values, dtype=float)[np.isfinite(values)])
+            if len(v):
+                ax.step(v, np.arange(1, len(v) + 1) / len(v), style, where="post", color=color, label=_label_any(name))
+    left.set_xlabel("steady-state error (max over the second half) [m]")
+    right.set_xlabel("max error after 3 s [m]")
+    left.set_ylabel("share of held-out vehicles")
+    for ax in (left, right):
+        ax.set_xscale("log")
+        ax.grid(alpha=0.3, which="both")
+    left.legend(fontsize=8)
+    fig.suptitle("Held-out conditions (out of sample): empirical distributions per controller")
+    return _save(fig, path)

@@ -205,22 +205,29 @@ def _quiet_rerun(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.M
         monkeypatch.setenv(var, str(base / var.lower()))
 
 
-def test_compare_end_to_end_writes_figures_recording_and_text(tmp_path: Path, capsys: pytest.CaptureFixture):
-    # GIVEN a short budget WHEN compare runs with figures and recording
+def test_compare_end_to_end_writes_figures_recording_report_and_text(tmp_path: Path, capsys: pytest.CaptureFixture):
+    # GIVEN a short budget WHEN compare runs with figures, recording and report, on two worker processes
     out = tmp_path / "compare"
-    code, text = _run(["--duration", str(SHORT_S), "--out", str(out)], capsys)
-    # THEN it succeeds and prints both tables, every controller and every claim
+    code, text = _run(["--duration", str(SHORT_S), "--monte-carlo", "8", "--workers", "2", "--out", str(out)], capsys)
+    # THEN it succeeds and prints both tables, every controller, every claim and every reading
     assert code == 0
-    for needle in ("Case (i)", "Case (ii)", "Feasibility", "Claims of the paper", *CONTROLLER_NAMES):
+    for needle in ("Case (i)", "Case (ii)", "Feasibility", "Claims of the paper", "Claims under every reading",
+                   "Monte Carlo (held out): 8 of 8", *CONTROLLER_NAMES):
         assert needle in text
     assert text.count("[cannot be judged]") >= 6  # 3 s cannot show convergence, turns, steady state
-    # AND 7 figures per case, each a real image
+    # AND 7 paper figures per case, the sliding variables per case and the held-out distribution, each a real image
+    # (no sweep figure: a 3 s window ends with the transient, before any sweep figure exists)
     pngs = sorted(out.glob("*.png"))
-    assert len(pngs) == 14
-    assert {p.name.split("_fig")[0] for p in pngs} == {"case_i", "case_ii"}
+    names = {p.name for p in pngs}
+    assert len([n for n in names if "_fig" in n]) == 14
+    assert {p.name.split("_fig")[0] for p in pngs if "_fig" in p.name} == {"case_i", "case_ii"}
+    assert {"case_i_sliding_variables.png", "case_ii_sliding_variables.png", "held_out_distribution.png"} <= names
     for p in pngs:
         assert p.stat().st_size > 20_000
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # AND the report embeds every one of them
+    page = (out / "report.html").read_text()
+    assert page.count("data:image/png;base64,") == len(pngs)
     # AND the recording holds a subtree per case and controller
     from rerun.chunk import RrdReader
 
@@ -235,7 +242,8 @@ def test_compare_end_to_end_writes_figures_recording_and_text(tmp_path: Path, ca
 
 def test_compare_json_has_four_controllers_in_two_cases(tmp_path: Path, capsys: pytest.CaptureFixture):
     # GIVEN --json on a short budget without outputs WHEN compare runs
-    code, text = _run(["--duration", str(SHORT_S), "--json", "--no-plots", "--no-rerun", "--out", str(tmp_path)], capsys)
+    code, text = _run(["--duration", str(SHORT_S), "--json", "--no-plots", "--no-rerun", "--no-report",
+                       "--monte-carlo", "4", "--workers", "1", "--out", str(tmp_path)], capsys)
     # THEN stdout is one strict JSON document (no NaN / Infinity)
     assert code == 0
     doc = json.loads(text, parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))
@@ -245,12 +253,50 @@ def test_compare_json_has_four_controllers_in_two_cases(tmp_path: Path, capsys: 
         assert c["window_s"] == SHORT_S
         for fig in c["controllers"].values():
             assert "convergence_time_s" in fig["metrics"] and "wall_time_s" in fig
+            assert set(fig["convergence_time_by_threshold_s"]) == {"0.02", "0.05", "0.1", "0.2"}
     assert len(doc["claims"]) == 8
     assert {c["verdict"] for c in doc["claims"]} <= {v.value for v in Verdict}
+    assert all(c["rule"] for c in doc["claims"])
+    # AND the claims under every reading, the held-out set, the sweeps and the ablation are there
+    assert [v["key"] for v in doc["verdicts"]["claims"]] == list(compare.CLAIM_KEYS)
+    assert {r["key"] for r in doc["verdicts"]["readings"]} >= {"baseline", "air", "per_axis", "held_out_median"}
+    assert doc["monte_carlo"]["vehicles"] == 4 and set(doc["monte_carlo"]["controllers"]) >= set(CONTROLLER_NAMES)
+    assert set(doc["sweeps"]) == {"frequency", "amplitude"}
+    assert doc["ablation"]["not_in_the_paper"] is True
     assert doc["wall_time"]["total_s"] > 0
     assert doc["feasibility"]["warnings"] == []
-    assert doc["outputs"] == {"plots": [], "rerun": None}
+    assert doc["outputs"] == {"plots": [], "rerun": None, "report": None}
     assert not list(tmp_path.iterdir())
+
+
+def test_compare_report_holds_what_the_json_holds(tmp_path: Path, capsys: pytest.CaptureFixture):
+    # GIVEN --json with the report on (no figures) WHEN compare runs
+    code, text = _run(["--duration", str(SHORT_S), "--json", "--no-plots", "--no-rerun", "--monte-carlo", "4",
+                       "--workers", "1", "--no-ablation", "--out", str(tmp_path)], capsys)
+    assert code == 0
+    doc = json.loads(text)
+    page = (tmp_path / "report.html").read_text()
+    # THEN the page holds every table of the JSON's report, cell by cell, and nothing from outside itself
+    import html
+
+    tables = [t for s in doc["report"]["sections"] for t in s["tables"]]
+    assert {t["key"] for t in tables} >= {"claims", "readings", "case_i_tracking", "case_ii_rotors", "held_out"}
+    for t in tables:
+        assert html.escape(t["title"]) in page
+        for cell in [*t["columns"], *(c for r in t["rows"] for c in r)]:
+            assert html.escape(cell) in page, (t["key"], cell)
+    assert "http://" not in page and "https://" not in page and "<script" not in page
+    assert doc["outputs"]["report"] == str(tmp_path / "report.html")
+    assert "ablation" not in {s["key"] for s in doc["report"]["sections"]}
+
+
+def test_compare_refuses_the_training_seed_for_the_held_out_set(tmp_path: Path, capsys: pytest.CaptureFixture):
+    from gcs_tools.studies.conditions import TRAINING_SEED
+
+    parser = argparse.ArgumentParser()
+    compare.add_arguments(parser)
+    assert compare.run(parser.parse_args(["--duration", "1", "--seed", str(TRAINING_SEED), "--out", str(tmp_path)])) == 2
+    assert "training seed" in capsys.readouterr().err
 
 
 # ----- Monte Carlo ----------------------------------------------------------------------------
@@ -275,7 +321,7 @@ def test_monte_carlo_reports_median_and_p95_for_every_controller():
             assert not math.isnan(q.median) or key == "rms_error_after_convergence_m", key
             assert q.p95 >= q.median or math.isnan(q.median)
         assert study.figures["itae_m_s2"].median > 0
-    assert "Monte Carlo: 4 of 4 vehicles" in montecarlo.format_monte_carlo(result)
+    assert "Monte Carlo (held out): 4 of 4 vehicles" in montecarlo.format_monte_carlo(result)
     json.dumps(compare._json_safe(result.as_dict()), allow_nan=False)
 
 

@@ -17,15 +17,15 @@ from quadrotor.config import spec
 class PidGains:
     """Near-hover position PID (per unit mass) and attitude PD on Z-X-Y angles (per unit inertia)."""
 
-    kp_xy: float = spec(low=0.0, high=100.0, unit="1/s^2")
-    kd_xy: float = spec(low=0.0, high=50.0, unit="1/s")
+    kp_xy: float = spec(low=0.0, high=300.0, unit="1/s^2")
+    kd_xy: float = spec(low=0.0, high=100.0, unit="1/s")
     ki_xy: float = spec(0.0, low=0.0, high=50.0, unit="1/s^3")
-    kp_z: float = spec(low=0.0, high=100.0, unit="1/s^2")
-    kd_z: float = spec(low=0.0, high=50.0, unit="1/s")
+    kp_z: float = spec(low=0.0, high=300.0, unit="1/s^2")
+    kd_z: float = spec(low=0.0, high=100.0, unit="1/s")
     ki_z: float = spec(0.0, low=0.0, high=50.0, unit="1/s^3")
-    kp_attitude: float = spec(low=0.0, high=10000.0, unit="1/s^2")
+    kp_attitude: float = spec(low=0.0, high=30000.0, unit="1/s^2")
     kd_attitude: float = spec(low=0.0, high=500.0, unit="1/s")
-    kp_yaw: float = spec(low=0.0, high=10000.0, unit="1/s^2")
+    kp_yaw: float = spec(low=0.0, high=30000.0, unit="1/s^2")
     kd_yaw: float = spec(low=0.0, high=500.0, unit="1/s")
     integral_limit_m_s: float = spec(2.0, low=0.0, high=100.0, unit="m s (per-axis integral clamp)")
     max_tilt_rad: float = spec(0.8, low=0.05, high=1.5, unit="rad (roll/pitch command clamp)")
