@@ -53,7 +53,7 @@ from gcs_tools.studies.claim_figures import (
 from gcs_tools.studies.closed_loop import FlightRecord, fly
 from gcs_tools.studies.conditions import HELD_OUT_SEED, Conditions
 from gcs_tools.studies.metrics import CONVERGENCE_THRESHOLD_M, FlightMetrics
-from gcs_tools.studies.montecarlo import DEFAULT_CHUNK_SIZE, ControllerSpec
+from gcs_tools.studies.montecarlo import DEFAULT_CHUNK_SIZE, ControllerSpec, MissionReference
 from gcs_tools.studies.parallel import DEFAULT_WORKERS
 from quadrotor.params import RPM_PER_RAD_S, VehicleParams, load_vehicle
 from quadrotor.rates import LoopRates
@@ -507,18 +507,18 @@ class RecordTask:
     """Fly one controller in case (i) and case (ii), recorded (a task of ``parallel.run_tasks``)."""
 
     spec: ControllerSpec
-    trajectory: MinimumSnapTrajectory
+    reference: MissionReference
     duration_s: float | None
     mixer_mode: str = "desaturate"
 
     def run(self) -> RecordedFlights:
         vehicle, rates = load_vehicle(), LoopRates()
+        trajectory = self.reference.trajectory()
         figures, records = {}, {}
         for case, _ in CASES:
             i = 1 if case is CASE_II else 0
-            setup = _NOMINAL.single_setup(i, self.trajectory, self.duration_s)
-            claims = ClaimFiguresAccumulator(setup.flight_time_s, rates.attitude_dt_s,
-                                             self.trajectory.waypoint_times_s[1:-1])
+            setup = _NOMINAL.single_setup(i, trajectory, self.duration_s)
+            claims = ClaimFiguresAccumulator(setup.flight_time_s, rates.attitude_dt_s, trajectory.waypoint_times_s[1:-1])
             flight = fly(self.spec.build(vehicle), setup, vehicle=vehicle, rates=rates, record=True,
                          mixer_mode=self.mixer_mode, observer=claims)
             figures[case.key] = ControllerFigures.of(flight.metrics, claims.result(), flight.wall_time_s)
@@ -540,15 +540,16 @@ def case_result(case: Scenario, trajectory: MinimumSnapTrajectory, window_s: flo
 
 
 def fly_case(
-    case: Scenario, trajectory: MinimumSnapTrajectory, duration_s: float | None,
+    case: Scenario, reference: MissionReference, duration_s: float | None,
     *, log: Any = None, mixer_mode: str = "desaturate",
 ) -> tuple[CaseResult, dict[str, FlightRecord]]:
     """Fly the four controllers in one case, recorded (scalar, one vehicle each), in this process."""
     from fcu.core.controllers import CONTROLLER_NAMES
 
+    trajectory = reference.trajectory()
     figures, records = {}, {}
     for name in CONTROLLER_NAMES:
-        flown = RecordTask(ControllerSpec(name), trajectory, duration_s, mixer_mode).run()
+        flown = RecordTask(ControllerSpec(name), reference, duration_s, mixer_mode).run()
         figures[name] = flown.figures[case.key]
         records[name] = flown.records[case.key]
         if log is not None:
@@ -585,16 +586,16 @@ def format_case(case: CaseResult, rotor_range: RotorRange, amplitude: float = CA
     window = f"{case.window_s:.1f} s of the {case.mission_s:.1f} s mission"
     tr = f"{TRANSIENT_S:g} s"
     lines = [f"{case.title}: {desc} [{window}]", ""]
-    lines.append(f"  Tracking      conv.        RMS after  max after  max after {tr:<4}   max at turns   steady   steady   "
-                 "steady     ITAE")
-    lines.append("  controller    time         conv.      conv.      (at)                (at)         max      max      "
-                 "RMS")
-    lines.append("                 [s]          [m]        [m]        [m]     [s]       [m]     [s]     [m]   [% |A|]  "
-                 "  [m]    [m s^2]")
+    lines.append(f"  Tracking      conv.              RMS after  max after  max after {tr:<4}   max at turns   steady   "
+                 "steady   steady     ITAE")
+    lines.append("  controller    time               conv.      conv.      (at)                (at)         max      "
+                 "max      RMS")
+    lines.append("                 [s]                [m]        [m]        [m]     [s]       [m]     [s]     [m]   "
+                 "[% |A|]    [m]    [m s^2]")
     for name, fig in case.controllers.items():
         m = fig.metrics
         lines.append(
-            f"  {name:<10} {convergence_text(fig, case.window_s):>13} {_f(m.rms_error_after_convergence_m, 4, 8)}"
+            f"  {name:<10} {convergence_text(fig, case.window_s):>16} {_f(m.rms_error_after_convergence_m, 4, 11)}"
             f" {_f(m.max_error_after_convergence_m, 4, 10)} {_f(fig.max_error_after_transient_m, 3, 10)}"
             f" {_f(fig.max_error_after_transient_time_s, 1, 5)} {_f(fig.max_error_at_turns_m, 3, 9)}"
             f" {_f(fig.max_error_at_turns_time_s, 1, 5)} {_f(m.steady_state_error_m, 3, 8)}"

@@ -20,6 +20,7 @@ Ctrl-C (KeyboardInterrupt) stops at once; the result covers the chunks that fini
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import time
 import warnings
@@ -32,7 +33,7 @@ import numpy as np
 from fcu.core.controllers import CONTROLLER_NAMES, Controller, load_gains, make_controller
 from fcu.core.controllers.hybrid_integral import NAME as HYBRID_INTEGRAL
 from fcu.core.controllers.hybrid_integral import HybridIntegralController, HybridIntegralGains
-from fcu.core.trajectory import MinimumSnapTrajectory, paper_trajectory
+from fcu.core.trajectory import MinimumSnapTrajectory, TimeAllocation, paper_trajectory
 from gcs_tools.studies.claim_figures import ClaimFigures, ClaimFiguresAccumulator
 from gcs_tools.studies.closed_loop import fly
 from gcs_tools.studies.conditions import HELD_OUT_SEED, PAPER_DISTRIBUTION, Conditions, held_out_set
@@ -41,7 +42,7 @@ from gcs_tools.studies.parallel import DEFAULT_WORKERS, run_task, run_tasks
 from quadrotor.backend import BATCH, SCALAR, Backend
 from quadrotor.params import VehicleParams, load_vehicle
 from quadrotor.rates import LoopRates
-from quadrotor.scenario import CASE_II_AMPLITUDE
+from quadrotor.scenario import CASE_II_AMPLITUDE, PAPER_MISSION
 
 DEFAULT_CHUNK_SIZE = 512
 # Figures summarised per controller: FlightMetrics field -> (label, unit). Larger is worse for each.
@@ -56,6 +57,25 @@ FIGURES: dict[str, tuple[str, str]] = {
 }
 
 
+# ----- which reference, which controllers -----------------------------------------------------
+
+@dataclass(frozen=True)
+class MissionReference:
+    """The paper's reference by its recipe: a worker process plans it again (once: it is cached), because a
+    planned trajectory does not pickle."""
+
+    allocation: str = TimeAllocation.SNAP_OPTIMAL.value
+    duration_s: float = PAPER_MISSION.duration_s
+
+    def trajectory(self) -> MinimumSnapTrajectory:
+        return _planned(str(self.allocation), float(self.duration_s))
+
+
+@functools.lru_cache(maxsize=8)
+def _planned(allocation: str, duration_s: float) -> MinimumSnapTrajectory:
+    return paper_trajectory(allocation, duration_s)
+
+
 # ----- which controllers --------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -66,8 +86,8 @@ class ControllerSpec:
     gains: Any = None
 
     def build(self, vehicle: VehicleParams, ops: Backend = SCALAR) -> Controller:
-        if self.name == HYBRID_INTEGRAL:  # not in the paper: the hybrid's shipped gains, K_I = C^2 / 4
-            gains = self.gains or HybridIntegralGains.critically_damped(load_gains("hybrid"))
+        if self.name == HYBRID_INTEGRAL:  # not in the paper: the shipped hybrid gains and its own K_I
+            gains = self.gains or HybridIntegralGains.shipped(load_gains("hybrid"))
             return HybridIntegralController(vehicle, gains, ops)
         return make_controller(self.name, vehicle, self.gains, ops)
 
@@ -147,29 +167,62 @@ def _broadcast_claims(c: ClaimFigures, n: int) -> ClaimFigures:
 
 @dataclass(frozen=True)
 class ChunkTask:
-    """One batch flight: a controller in some conditions (a task of ``parallel.run_tasks``)."""
+    """One batch flight: one controller in some conditions, or the hybrid and its ablation together
+    (a task of ``parallel.run_tasks``)."""
 
-    spec: ControllerSpec
+    specs: tuple[ControllerSpec, ...]
     chunk: int
     first: int  # index of its first condition in the whole set
     conditions: Conditions
-    trajectory: MinimumSnapTrajectory
+    reference: MissionReference
     duration_s: float | None
     mixer_mode: str
 
-    def run(self) -> FleetFigures:
+    def run(self) -> dict[str, FleetFigures]:
         vehicle = load_vehicle()
         rates = LoopRates()
-        setup = self.conditions.setup(self.trajectory, self.duration_s)
-        claims = ClaimFiguresAccumulator(setup.flight_time_s, rates.attitude_dt_s,
-                                         self.trajectory.waypoint_times_s[1:-1], BATCH)
+        trajectory = self.reference.trajectory()
+        n, copies = len(self.conditions), len(self.specs)
+        setup = self.conditions.setup(trajectory, self.duration_s, repeat=copies)
+        claims = ClaimFiguresAccumulator(setup.flight_time_s, rates.attitude_dt_s, trajectory.waypoint_times_s[1:-1],
+                                         BATCH)
+        controller = self.specs[0].build(vehicle, BATCH) if copies == 1 else _hybrid_with_ablation(self.specs, n, vehicle)
         started = time.perf_counter()
-        flight = fly(self.spec.build(vehicle, BATCH), setup, vehicle=vehicle, rates=rates, ops=BATCH,
-                     batch_size=len(self.conditions), mixer_mode=self.mixer_mode, observer=claims)
-        return FleetFigures(flight.metrics, claims.result(), time.perf_counter() - started)
+        flight = fly(controller, setup, vehicle=vehicle, rates=rates, ops=BATCH, batch_size=n * copies,
+                     mixer_mode=self.mixer_mode, observer=claims)
+        fleet = FleetFigures(flight.metrics, claims.result(), (time.perf_counter() - started) / copies)
+        return {spec.name: fleet.take(slice(k * n, (k + 1) * n)) for k, spec in enumerate(self.specs)}
 
     def __str__(self) -> str:
-        return f"{self.spec.name}, vehicles {self.first}-{self.first + len(self.conditions) - 1}"
+        return f"{'+'.join(s.name for s in self.specs)}, vehicles {self.first}-{self.first + len(self.conditions) - 1}"
+
+
+def batch_groups(controllers: Sequence[ControllerSpec]) -> list[tuple[ControllerSpec, ...]]:
+    """Which controllers fly in one batch: each alone, but the hybrid with its ablation when both fly. The
+    ablation with K_I = 0 is the hybrid exactly, so one batch of the ablation's law flies both, for the cost
+    of one (a batch costs mostly per tick)."""
+    by_name = {s.name: s for s in controllers}
+    together = "hybrid" in by_name and HYBRID_INTEGRAL in by_name
+    groups: list[tuple[ControllerSpec, ...]] = []
+    for s in controllers:
+        if together and s.name == HYBRID_INTEGRAL:
+            continue
+        groups.append((s, by_name[HYBRID_INTEGRAL]) if together and s.name == "hybrid" else (s,))
+    return groups
+
+
+def _hybrid_with_ablation(specs: tuple[ControllerSpec, ...], n: int, vehicle: VehicleParams) -> Controller:
+    """One controller for 2 n vehicles: the hybrid's (K_I = 0) for the first n, the ablation's for the others."""
+    hybrid, ablation = specs
+    if (hybrid.name, ablation.name) != ("hybrid", HYBRID_INTEGRAL):
+        raise ValueError(f"only the hybrid and its ablation fly together, not {hybrid.name} and {ablation.name}")
+    h = hybrid.gains or load_gains("hybrid")
+    a = ablation.gains or HybridIntegralGains.shipped(load_gains("hybrid"))
+    as_ablation = HybridIntegralGains(**dataclasses.asdict(h), ki_position=0.0, integral_limit_m_s=a.integral_limit_m_s)
+    gains = HybridIntegralGains(**{f.name: np.concatenate([np.full(n, float(getattr(as_ablation, f.name))),
+                                                             np.full(n, float(getattr(a, f.name)))])
+                                   for f in fields(HybridIntegralGains)})
+    return HybridIntegralController(vehicle, gains, BATCH)
 
 
 @dataclass(frozen=True)
@@ -194,39 +247,39 @@ class FleetResult:
                            self.chunks_done, self.chunks_total, stop - first < wanted, wanted)
 
 
-def plan_chunks(conditions: Conditions, controllers: Sequence[ControllerSpec], *, trajectory: MinimumSnapTrajectory,
-                duration_s: float | None = None, chunk_size: int = DEFAULT_CHUNK_SIZE,
-                mixer_mode: str = "desaturate") -> list[ChunkTask]:
+def plan_chunks(conditions: Conditions, controllers: Sequence[ControllerSpec], *,
+                reference: MissionReference = MissionReference(), duration_s: float | None = None,
+                chunk_size: int = DEFAULT_CHUNK_SIZE, mixer_mode: str = "desaturate") -> list[ChunkTask]:
     """The batch flights that fly ``conditions`` with every controller, chunk after chunk."""
     if chunk_size < 1:
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
-    return [ChunkTask(spec, k, lo, conditions.take(slice(lo, min(lo + chunk_size, len(conditions)))), trajectory,
+    return [ChunkTask(group, k, lo, conditions.take(slice(lo, min(lo + chunk_size, len(conditions)))), reference,
                       duration_s, mixer_mode)
-            for k, lo in enumerate(range(0, len(conditions), chunk_size)) for spec in controllers]
+            for k, lo in enumerate(range(0, len(conditions), chunk_size)) for group in batch_groups(controllers)]
 
 
-def collect_chunks(conditions: Conditions, tasks: Sequence[ChunkTask], results: dict[int, FleetFigures],
+def collect_chunks(conditions: Conditions, tasks: Sequence[ChunkTask], results: dict[int, dict[str, FleetFigures]],
                    interrupted: bool) -> FleetResult:
-    """The chunks every controller finished (``results``: task index -> figures), from the first on."""
-    names = list(dict.fromkeys(t.spec.name for t in tasks))
-    flown = {(t.spec.name, t.chunk): results[i] for i, t in enumerate(tasks) if i in results}
+    """The chunks every controller finished (``results``: task index -> figures per controller), from the first on."""
+    names = list(dict.fromkeys(s.name for t in tasks for s in t.specs))
+    flown = {(name, t.chunk): fleet for i, t in enumerate(tasks) if i in results for name, fleet in results[i].items()}
     chunks = sorted({t.chunk for t in tasks})
     done = 0
     while done < len(chunks) and all((n, done) in flown for n in names):
         done += 1
     figures = {n: FleetFigures.concat([flown[(n, k)] for k in range(done)]) for n in names} if done else {}
-    end = sum(len(t.conditions) for t in tasks if t.chunk < done and t.spec.name == names[0]) if names else 0
+    end = sum(len(t.conditions) for t in tasks if t.chunk < done and t.specs[0].name == names[0]) if names else 0
     return FleetResult(conditions.take(slice(0, end)), figures, done, len(chunks), interrupted or done < len(chunks),
                        len(conditions))
 
 
 def fly_conditions(conditions: Conditions, controllers: Sequence[ControllerSpec] = PAPER_CONTROLLERS, *,
-                   trajectory: MinimumSnapTrajectory | None = None, duration_s: float | None = None,
+                   reference: MissionReference = MissionReference(), duration_s: float | None = None,
                    chunk_size: int = DEFAULT_CHUNK_SIZE, workers: int = DEFAULT_WORKERS,
                    mixer_mode: str = "desaturate", progress: bool = True) -> FleetResult:
     """Fly ``conditions`` with every controller (module docstring); ``duration_s`` shortens every flight."""
-    tasks = plan_chunks(conditions, controllers, trajectory=trajectory or paper_trajectory(), duration_s=duration_s,
-                        chunk_size=chunk_size, mixer_mode=mixer_mode)
+    tasks = plan_chunks(conditions, controllers, reference=reference, duration_s=duration_s, chunk_size=chunk_size,
+                        mixer_mode=mixer_mode)
     done = run_tasks(run_task, tasks, workers=workers, desc="batch flights", progress=progress)
     return collect_chunks(conditions, tasks, done.results, done.interrupted)
 
@@ -320,7 +373,7 @@ def run_monte_carlo(
     count: int,
     seed: int = HELD_OUT_SEED,
     *,
-    trajectory: MinimumSnapTrajectory | None = None,
+    reference: MissionReference = MissionReference(),
     duration_s: float | None = None,
     controllers: Sequence[str | ControllerSpec] = CONTROLLER_NAMES,
     chunk_size: int = DEFAULT_CHUNK_SIZE,
@@ -334,11 +387,10 @@ def run_monte_carlo(
     """
     if count < 1:
         raise ValueError(f"count must be >= 1, got {count}")
-    trajectory = trajectory or paper_trajectory()
     specs = [c if isinstance(c, ControllerSpec) else ControllerSpec(c) for c in controllers]
-    fleet = fly_conditions(held_out_set(count, seed), specs, trajectory=trajectory, duration_s=duration_s,
+    fleet = fly_conditions(held_out_set(count, seed), specs, reference=reference, duration_s=duration_s,
                            chunk_size=chunk_size, workers=workers, progress=progress)
-    return monte_carlo_result(fleet, seed, duration_s if duration_s is not None else trajectory.duration_s)
+    return monte_carlo_result(fleet, seed, duration_s if duration_s is not None else reference.duration_s)
 
 
 def monte_carlo_result(fleet: FleetResult, seed: int, window_s: float) -> MonteCarloResult:

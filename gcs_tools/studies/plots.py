@@ -322,11 +322,14 @@ def plot_sliding(flights: Mapping[str, FlightRecord], title: str, path: Path) ->
                         series.fill_between(t, 1e-6, 1e6, where=outside, color=color, alpha=0.12, linewidth=0)
             if has_layer:
                 top = float(np.nanmax(phi)) * 1.05
+                reach = max(float(np.nanmax(np.abs(s))) * 1.1, 1e-3)
                 portrait.plot([-top, 0.0, top], [top, 0.0, top], color="grey", linestyle="--", linewidth=0.8,
                               label="|S| = phi")
+                portrait.set_xlim(-reach, reach)  # zoomed on S: a wide, steady layer would squeeze it to a dot
+                portrait.set_ylim(0.0, top)
                 portrait.set_xlabel("S")
                 portrait.set_ylabel("phi")
-                portrait.legend(fontsize=7, loc="upper center")
+                portrait.legend(fontsize=7, loc="lower right")
             else:
                 portrait.text(0.5, 0.5, "no boundary layer\n(sign(S): phi = inf)", ha="center", va="center",
                               transform=portrait.transAxes)

@@ -293,8 +293,10 @@ def _ablation_section(study: Any) -> Section | None:
     table = _table("ablation", "The hybrid with an integral term in its surface, beside PID and the hybrid",
                    ("controller", "case (i) convergence [s]", "case (ii) steady state max [m]", "steady state RMS [m]",
                     "z bias [m]", "max after 3 s [m]", "highest request [rad/s]", "held out steady state median / p95 [m]"),
-                   rows, ["NOT IN THE PAPER: S_I = e_dot + C e + K_I integral(e) in the position loop, K_I = C^2 / 4 with "
-                          "the shipped hybrid gains (fcu/core/controllers/hybrid_integral.py)"])
+                   rows, [f"NOT IN THE PAPER: S_I = e_dot + C e + K_I integral(e) in the position loop "
+                          f"(fcu/core/controllers/hybrid_integral.py), the shipped hybrid gains and K_I = "
+                          f"{study.ablation_gains.ki_position:.3g} 1/s^2 (= {study.ablation_gains.ki_position / study.ablation_gains.c_position ** 2:.3g} C^2, "
+                          "chosen by the tuner's objective: gcs_tools/studies/ablation.py)"])
     return Section("ablation", "Ablation (not in the paper): how much of PID's advantage is its integrator", (), (table,))
 
 
@@ -346,8 +348,9 @@ img{max-width:100%;border:1px solid #eee;margin:.5em 0}nav a{margin-right:1em}
 
 
 def _cell_class(text: str) -> str:
+    """A verdict cell ("holds", "fails (-1.2 m)", "depends") is coloured; a rule ("holds if ...") is not."""
     for word in ("depends", "holds", "fails"):
-        if text.startswith(word):
+        if text == word or text.startswith(word + " ("):
             return f' class="{word}"'
     return ""
 

@@ -27,7 +27,7 @@ import numpy as np
 
 from fcu.core.controllers import CONTROLLER_NAMES
 from fcu.core.controllers.hybrid_integral import NAME as HYBRID_INTEGRAL
-from fcu.core.trajectory import MAX_TILT_DEG, FeasibilityReport, MinimumSnapTrajectory, feasibility, paper_trajectory
+from fcu.core.trajectory import MAX_TILT_DEG, FeasibilityReport, MinimumSnapTrajectory, feasibility
 from gcs_tools.studies import conditions as cond
 from gcs_tools.studies import sweeps as sw
 from gcs_tools.studies.analysis import AxisError, LayerActivity, decompose_error, layer_activity
@@ -48,6 +48,7 @@ from gcs_tools.studies.montecarlo import (
     DEFAULT_CHUNK_SIZE,
     PAPER_CONTROLLERS,
     FleetResult,
+    MissionReference,
     MonteCarloResult,
     collect_chunks,
     monte_carlo_result,
@@ -91,6 +92,7 @@ class FigureTask:
 
         out: list[Path] = []
         for function, args, kwargs in self.calls:
+            args = tuple(a.trajectory() if isinstance(a, MissionReference) else a for a in args)
             drawn = getattr(plots, function)(*args, **kwargs)
             out += drawn if isinstance(drawn, list) else [drawn]
         return out
@@ -132,6 +134,17 @@ class Study:
     tuning: dict[str, Any] | None
 
     @property
+    def ablation_gains(self) -> Any:
+        from fcu.core.controllers import load_gains
+        from fcu.core.controllers.hybrid_integral import HybridIntegralGains
+
+        return HybridIntegralGains.shipped(load_gains("hybrid"))
+
+    @property
+    def reference(self) -> MissionReference:
+        return MissionReference(self.options.allocation, self.options.mission_duration_s)
+
+    @property
     def rotor_range(self) -> RotorRange:
         return RotorRange.of(self.vehicle)
 
@@ -157,7 +170,7 @@ class Study:
                 if self.ablation is not None and case.key in self.ablation.records:
                     sliding[HYBRID_INTEGRAL] = self.ablation.records[case.key]
                 tasks.append(FigureTask((
-                    ("plot_case", (flights, self.trajectory, (rr.min_rad_s, rr.max_rad_s), out_dir, case.key, case.title,
+                    ("plot_case", (flights, self.reference, (rr.min_rad_s, rr.max_rad_s), out_dir, case.key, case.title,
                                    first_fig), {"convergence_time_s": conv,
                                                 "hover_rad_s": self.vehicle.hover_rotor_speed_rad_s}),
                     ("plot_sliding", (sliding, case.title, out_dir / f"{case.key}_sliding_variables.png"), {}),
@@ -240,7 +253,8 @@ def _groups(options: StudyOptions) -> tuple[cond.Conditions | None, dict[str, tu
 def run_study(options: StudyOptions, vehicle: VehicleParams, *, log: Callable[[str], None] = lambda _: None) -> Study:
     """Fly everything compare reports and work out its figures (module docstring)."""
     started = time.perf_counter()
-    trajectory = paper_trajectory(options.allocation, options.mission_duration_s)
+    reference = MissionReference(options.allocation, options.mission_duration_s)
+    trajectory = reference.trajectory()
     duration = (None if options.duration_s is None or options.duration_s >= trajectory.duration_s
                 else float(options.duration_s))
     window = duration if duration is not None else trajectory.duration_s
@@ -249,9 +263,9 @@ def run_study(options: StudyOptions, vehicle: VehicleParams, *, log: Callable[[s
 
     specs = list(PAPER_CONTROLLERS) + ([ABLATION] if options.ablation else [])
     batch, groups = _groups(options)
-    chunk_tasks = plan_chunks(batch, specs, trajectory=trajectory, duration_s=duration, chunk_size=options.chunk_size,
+    chunk_tasks = plan_chunks(batch, specs, reference=reference, duration_s=duration, chunk_size=options.chunk_size,
                               mixer_mode=options.mixer_mode)
-    record_tasks = [RecordTask(s, trajectory, duration, options.mixer_mode) for s in specs]
+    record_tasks = [RecordTask(s, reference, duration, options.mixer_mode) for s in specs]
     tasks: list[Any] = [*chunk_tasks, *record_tasks]  # the long ones first: the workers end together
     log(f"compare: {len(record_tasks)} recorded flights and {len(chunk_tasks)} batch flights of up to "
         f"{min(options.chunk_size, len(batch))} vehicles on {options.workers} process(es)")

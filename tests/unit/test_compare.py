@@ -205,6 +205,7 @@ def _quiet_rerun(tmp_path_factory: pytest.TempPathFactory, monkeypatch: pytest.M
         monkeypatch.setenv(var, str(base / var.lower()))
 
 
+@pytest.mark.slow
 def test_compare_end_to_end_writes_figures_recording_report_and_text(tmp_path: Path, capsys: pytest.CaptureFixture):
     # GIVEN a short budget WHEN compare runs with figures, recording and report, on two worker processes
     out = tmp_path / "compare"
@@ -348,3 +349,28 @@ def test_monte_carlo_interrupt_reports_finished_chunks(monkeypatch: pytest.Monke
     assert result.interrupted and (result.chunks_done, result.chunks_total, result.vehicles) == (1, 2, 2)
     assert all(s.vehicles == 2 for s in result.controllers.values())
     assert "INTERRUPTED" in montecarlo.format_monte_carlo(result)
+
+
+def test_compare_interrupted_reports_what_finished(tmp_path: Path, capsys: pytest.CaptureFixture,
+                                                   monkeypatch: pytest.MonkeyPatch):
+    # GIVEN a Ctrl-C while SMC's recorded flights are flown (the batches and PID's and GTC's are done)
+    real_run = compare.RecordTask.run
+
+    def interrupted(self):
+        if self.spec.name == "smc":
+            raise KeyboardInterrupt
+        return real_run(self)
+
+    monkeypatch.setattr(compare.RecordTask, "run", interrupted)
+    # WHEN compare runs
+    code, text = _run(["--duration", "1", "--json", "--no-plots", "--no-rerun", "--monte-carlo", "4", "--workers", "1",
+                       "--out", str(tmp_path)], capsys)
+    # THEN it says so (exit 130) and reports what finished: the claims that need SMC or the hybrid cannot be judged
+    assert code == 130
+    doc = json.loads(text)
+    assert doc["interrupted"] is True and "smc (recorded)" in doc["not_flown"]
+    assert set(doc["cases"]["case_i"]["controllers"]) == {"pid", "geometric"}
+    assert {c["verdict"] for c in doc["claims"]} == {Verdict.CANNOT_JUDGE.value}
+    assert doc["monte_carlo"]["vehicles"] == 4  # the batches had finished: the held-out set is there
+    page = (tmp_path / "report.html").read_text()
+    assert "INTERRUPTED" in page and "smc (recorded)" in page

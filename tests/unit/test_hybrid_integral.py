@@ -59,3 +59,21 @@ def test_the_integral_removes_the_bias_of_the_mass_error():
     assert z_bias(a) == pytest.approx(0.1 * VEHICLE.gravity_m_s2 / 1.1 / c**2, rel=0.5)
     assert abs(z_bias(b)) < 0.2 * abs(z_bias(a))
     assert ablation.ki_position == pytest.approx(c * c / 4.0)
+
+
+def test_one_batch_flies_the_hybrid_and_its_ablation_as_each_alone():
+    # GIVEN the hybrid flown alone, and with its ablation in one batch (the ablation's law with K_I = 0 for it)
+    from gcs_tools.studies.conditions import nominal
+    from gcs_tools.studies.montecarlo import ABLATION, ControllerSpec, batch_groups, fly_conditions
+
+    hybrid = ControllerSpec("hybrid")
+    assert batch_groups([hybrid, ABLATION]) == [(hybrid, ABLATION)]
+    alone = fly_conditions(nominal(), [hybrid], duration_s=1.5, workers=1, progress=False)
+    together = fly_conditions(nominal(), [hybrid, ABLATION], duration_s=1.5, workers=1, progress=False)
+    ablation_alone = fly_conditions(nominal(), [ABLATION], duration_s=1.5, workers=1, progress=False)
+    # THEN the hybrid's figures are the same bit for bit, and so are the ablation's
+    for name, flown in (("hybrid", alone), (NAME, ablation_alone)):
+        a, b = flown.figures[name].metrics, together.figures[name].metrics
+        for f in ("itae_m_s2", "max_error_m", "rotor_speed_max_rad_s", "body_rate_variation_rad_s"):
+            np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    assert not np.array_equal(together.figures["hybrid"].metrics.itae_m_s2, together.figures[NAME].metrics.itae_m_s2)

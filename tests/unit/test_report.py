@@ -112,3 +112,23 @@ def test_an_interrupt_keeps_the_tasks_that_finished():
 def test_tasks_run_on_two_processes():
     done = parallel.run_tasks(parallel.run_task, [_Task(k) for k in range(5)], workers=2, progress=False)
     assert not done.interrupted and done.results == {k: k * k for k in range(5)}
+
+
+def test_the_tasks_handed_to_workers_survive_pickling():
+    # GIVEN the tasks compare hands to its worker processes (a planned trajectory does not pickle: the tasks
+    # carry its recipe) WHEN pickled and unpickled as the pool does
+    import pickle
+
+    from gcs_tools.studies.compare import RecordTask
+    from gcs_tools.studies.conditions import nominal
+    from gcs_tools.studies.montecarlo import PAPER_CONTROLLERS, MissionReference, plan_chunks
+    from gcs_tools.studies.study import FigureTask
+
+    reference = MissionReference("snap_optimal", 25.0)
+    tasks = [RecordTask(PAPER_CONTROLLERS[0], reference, 1.0), *plan_chunks(nominal(), PAPER_CONTROLLERS[:1]),
+             FigureTask((("plot_sweeps", ({}, (0.0, 1.0), "/nowhere"), {}),), "sweeps")]
+    for task in tasks:
+        copy = pickle.loads(pickle.dumps(task))
+        # THEN each arrives whole, and the reference plans the same trajectory
+        assert copy == task or str(copy) == str(task)
+    assert pickle.loads(pickle.dumps(reference)).trajectory().waypoint_times_s == reference.trajectory().waypoint_times_s

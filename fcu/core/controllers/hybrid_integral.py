@@ -15,23 +15,28 @@ one of the four controllers (``fcu.core.controllers.CONTROLLERS``).
 
 Written once, through the hybrid's own law: a reference with velocity v_des + K_I I and acceleration
 a_des + K_I e - C K_I I (I the integral of e) gives the hybrid S_I as its surface and exactly the
-feedback C e_dot + K_I e, with no second copy of Eq. 20-23. The integral is clamped to
-``integral_limit_m_s`` per axis as PID's is (anti-windup on the ground at lift-off).
+feedback C e_dot + K_I e, with no second copy of Eq. 20-23. Anti-windup: the error is integrated only
+while S_I is inside the boundary layer (|S_I| <= phi per axis, where the law is the linear one), so the
+reaching phase (the lift-off, 2.83 m off) winds nothing up, and the integral is clamped to
+``integral_limit_m_s`` per axis as PID's is.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from importlib import resources
 
 from fcu.core.controllers.base import AttitudeTarget
 from fcu.core.controllers.gains import SlidingModeGains
 from fcu.core.controllers.sliding_mode import HybridController
 from fcu.core.trajectory import TrajectorySample
+from quadrotor import config
 from quadrotor.config import spec
 from quadrotor.state import VehicleState
 from quadrotor.vec import Mat3, Vec3
 
 NAME = "hybrid_integral"
+SHIPPED_GAINS_FILE = "hybrid_integral_gains.toml"  # next to this module: written by gcs_tools/studies/ablation.py
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -40,6 +45,15 @@ class HybridIntegralGains(SlidingModeGains):
 
     ki_position: float = spec(low=0.0, high=500.0, unit="1/s^2 (K_I of S_I, not in the paper)")
     integral_limit_m_s: float = spec(2.0, low=0.0, high=100.0, unit="m s (per-axis integral clamp, as PID's)")
+
+    @classmethod
+    def shipped(cls, hybrid: SlidingModeGains) -> HybridIntegralGains:
+        """The shipped ablation gains (``SHIPPED_GAINS_FILE``, K_I chosen by the tuner's objective), or, without
+        that file, ``hybrid``'s gains with K_I = C^2 / 4."""
+        with resources.as_file(resources.files("fcu.core.controllers") / SHIPPED_GAINS_FILE) as path:
+            if not path.is_file():
+                return cls.critically_damped(hybrid)
+            return config.load(cls, path, table=NAME)
 
     @classmethod
     def critically_damped(cls, hybrid: SlidingModeGains) -> HybridIntegralGains:
@@ -61,15 +75,25 @@ class HybridIntegralController(HybridController):
 
     def _position_law(self, state: VehicleState, rotation: Mat3, ref: TrajectorySample, dt_s: float) -> AttitudeTarget:
         ops, g = self.ops, self.gains
-        p = state.position_m
-        e = Vec3(ref.position.x - p.x, ref.position.y - p.y, ref.position.z - p.z)
-        lim = g.integral_limit_m_s
-        i = Vec3(*(ops.clip(old + ei * dt_s, -lim, lim) for old, ei in zip(self._integral, e)))
-        # Keep the last good integral where the error is not finite (a batch vehicle the guard rejects).
-        ok = ops.all_finite(e.x, e.y, e.z)
-        i = self._integral = Vec3(*(ops.select(ok, new, old) for new, old in zip(i, self._integral)))
         ki, c = g.ki_position, g.c_position
+        p, vel = state.position_m, state.velocity_m_s
         v, a = ref.velocity, ref.acceleration
+        e = Vec3(ref.position.x - p.x, ref.position.y - p.y, ref.position.z - p.z)
+        phi = self._layer_position.phi
+        if phi is not None:  # no layer before the first update: nothing integrated yet
+            # Conditional integration (anti-windup): only while S_I is inside the boundary layer, where the law is
+            # the linear one; the reaching phase (the lift-off from 2.83 m off) winds nothing up.
+            lim, old = g.integral_limit_m_s, self._integral
+            e_dot = Vec3(v.x - vel.x, v.y - vel.y, v.z - vel.z)
+            grown = []
+            for k in range(3):
+                s_k = e_dot[k] + c * e[k] + ki * old[k]
+                step = ops.select(ops.fabs(s_k) <= phi[k], e[k] * dt_s, 0.0 * e[k])
+                grown.append(ops.clip(old[k] + step, -lim, lim))
+            # Keep the last good integral where the error is not finite (a batch vehicle the guard rejects).
+            ok = ops.all_finite(e.x, e.y, e.z, *e_dot)
+            self._integral = Vec3(*(ops.select(ok, new, prev) for new, prev in zip(grown, old)))
+        i = self._integral
         # S_I = (v_des + K_I I - v) + C e: the hybrid's surface of this reference; its feedback C e_dot' plus
         # the shifted a_des' gives C e_dot + K_I e, the derivative of S_I's non-acceleration terms.
         shifted = ref._replace(
