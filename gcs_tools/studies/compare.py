@@ -179,8 +179,8 @@ class Claim:
 
     @property
     def margin_text(self) -> str:
-        if not math.isfinite(self.margin):
-            return {math.inf: "never flips", -math.inf: "no figure"}.get(self.margin, "")
+        if not math.isfinite(self.margin):  # -inf: the deciding figure does not exist (it never converges)
+            return {math.inf: "never flips", -math.inf: "never"}.get(self.margin, "")
         return f"{self.margin:+.3g} {self.margin_unit}".rstrip()
 
 

@@ -295,9 +295,32 @@ def _ablation_section(study: Any) -> Section | None:
                     "z bias [m]", "max after 3 s [m]", "highest request [rad/s]", "held out steady state median / p95 [m]"),
                    rows, [f"NOT IN THE PAPER: S_I = e_dot + C e + K_I integral(e) in the position loop "
                           f"(fcu/core/controllers/hybrid_integral.py), the shipped hybrid gains and K_I = "
-                          f"{study.ablation_gains.ki_position:.3g} 1/s^2 (= {study.ablation_gains.ki_position / study.ablation_gains.c_position ** 2:.3g} C^2, "
-                          "chosen by the tuner's objective: gcs_tools/studies/ablation.py)"])
-    return Section("ablation", "Ablation (not in the paper): how much of PID's advantage is its integrator", (), (table,))
+                          f"{study.ablation_gains.ki_position:.3g} 1/s^2 = "
+                          f"{study.ablation_gains.ki_position / study.ablation_gains.c_position ** 2:.3g} C^2"])
+    tables = [table]
+    grid = _ablation_grid()
+    if grid:
+        tables.append(_table("ablation_grid", "The integral gain against the tuner's objective (training set)",
+                             ("K_I / C^2", "K_I [1/s^2]", "objective", "mean ITAE [m s^2]", "mean time clipped [s]"),
+                             [(f"{g['factor']:g}", num(g["ki_position"], 3), num(g["cost"], 2), num(g["mean_itae_m_s2"], 2),
+                               num(g["mean_time_clipped_s"], 3)) for g in grid],
+                             ["the hybrid's gains were tuned up to the rotor ceiling without an integrator: integral action "
+                              "buys ITAE with clipping, so the objective's own minimum is K_I = 0 (no ablation); the "
+                              "ablation flies K_I = C^2 / 4, the added pair critically damped (gcs_tools/studies/ablation.py)"]))
+    return Section("ablation", "Ablation (not in the paper): how much of PID's advantage is its integrator", (),
+                   tuple(tables))
+
+
+def _ablation_grid() -> list[dict[str, Any]]:
+    """The K_I grid of the shipped ablation's record (fcu/core/controllers/hybrid_integral_gains.json)."""
+    import json
+    from importlib import resources
+
+    try:
+        with resources.as_file(resources.files("fcu.core.controllers") / "hybrid_integral_gains.json") as path:
+            return list(json.loads(Path(path).read_text()).get("grid", []))
+    except (OSError, ValueError):
+        return []
 
 
 def _tuning_section(study: Any) -> Section | None:

@@ -192,6 +192,15 @@ class SearchSpace:
             values = {k: float(v) for k, v in values.items()}
         return GAIN_TYPES[self.controller](**values)
 
+    def point(self, gains: dict[str, float]) -> np.ndarray:
+        """The search point (dim,) of a gain set (the inverse of :meth:`values`)."""
+        derived = {ratio: (gain, base) for gain, (ratio, base) in self.ratios.items()}
+        out = []
+        for p in self.parameters:
+            value = gains[derived[p.name][0]] / gains[derived[p.name][1]] if p.name in derived else gains[p.name]
+            out.append(math.log10(value) if p.log else value)
+        return np.array(out)
+
     def near_bounds(self, x: np.ndarray) -> list[dict[str, Any]]:
         """The searched values of the point ``x`` within NEAR_BOUND_FRACTION of a bound, with what is done."""
         out = []
@@ -358,6 +367,38 @@ def evaluate(controller: str, gains: Any, count: int, training: Training, vehicl
                       diverged.reshape(shape))
 
 
+FLAT_RELATIVE = 1e-9  # the objective counts as flat past a bound when the costs differ by less than this
+
+
+def review_near_bounds(space: SearchSpace, x: np.ndarray, training: Training,
+                       vehicle: VehicleParams | None = None) -> list[dict[str, Any]]:
+    """``space.near_bounds(x)``, where each bound without a reason is tried: the gain at its value, at the
+    bound and a decade (a half range, on a linear scale) past it, flown in one batch over ``training``. If
+    the cost does not move (the gain has stopped mattering: e.g. a boundary layer so wide that the surface
+    never leaves it, where eta no longer enters the law), the bound is kept with that measurement;
+    otherwise it is to be widened and the run repeated."""
+    found = space.near_bounds(x)
+    for entry in found:
+        if entry["kept"] or entry["parameter"] not in {f.name for f in dataclasses.fields(GAIN_TYPES[space.controller])}:
+            continue
+        p = next(q for q in space.parameters if q.name == entry["parameter"])
+        bound = entry["bound_value"]
+        past = (bound * 10.0 if entry["bound"] == "high" else bound / 10.0) if p.log else (
+            bound + (0.5 if entry["bound"] == "high" else -0.5) * (p.high - p.low))
+        tried = [entry["value"], bound, past]
+        values = {k: float(v) for k, v in space.values(np.asarray(x, dtype=float)).items()}
+        gains = GAIN_TYPES[space.controller](**{k: np.array([v] * len(tried)) for k, v in values.items()})
+        gains = dataclasses.replace(gains, **{p.name: np.array(tried)})
+        cost = evaluate(space.controller, gains, len(tried), training, vehicle).cost
+        spread = float((np.max(cost) - np.min(cost)) / max(abs(float(np.min(cost))), 1e-300))
+        entry["review"] = {"values": tried, "costs": [float(c) for c in cost], "relative_spread": spread}
+        if spread < FLAT_RELATIVE:
+            entry["kept"] = True
+            entry["action"] = (f"kept: the objective is flat past this bound (cost {cost[0]:.6g} at {tried[0]:.4g}, at the "
+                               f"bound {bound:g} and at {past:g}): beyond it the gain changes nothing")
+    return found
+
+
 # -- the searches ----------------------------------------------------------------------------
 
 @dataclass
@@ -434,6 +475,7 @@ class ControllerResult:
     wall_time_s: float = 0.0
     cpu_time_s: float = 0.0
     batch_wall_s: list[float] = field(default_factory=list)
+    bound_review: list[dict[str, Any]] | None = None  # review_near_bounds of the shipped seed, once done
 
     @property
     def status(self) -> str:
@@ -476,7 +518,8 @@ class ControllerResult:
         return {
             "status": self.status, "shipped_seed": best.seed if best else None,
             "best_cost": best.cost if best else None, "gains": dataclasses.asdict(gains) if gains else None,
-            "near_bounds": space.near_bounds(best.best_x) if best else [],
+            "near_bounds": (self.bound_review if self.bound_review is not None
+                            else space.near_bounds(best.best_x) if best else []),
             "population": self.population, "evaluations": self.evaluations,
             "evaluations_per_seed": [s.evaluations for s in self.seeds],
             "wall_time_s": round(self.wall_time_s, 1), "cpu_time_s": round(self.cpu_time_s, 1),
@@ -697,6 +740,8 @@ def tune(controllers: Sequence[str], budget: Budget, training: Training, *, prog
         result = tune_controller(search_space(name), training, population=budget.population,
                                  generations=budget.generations, seeds=budget.seeds, vehicle=vehicle,
                                  progress=progress, evaluate_fn=evaluate)
+        if result.status == "finished" and result.best is not None:
+            result.bound_review = review_near_bounds(search_space(name), result.best.best_x, training, vehicle)
         run_.results.append(result)
         run_.interrupted = result.status == "interrupted"
         for seed in result.seeds:
@@ -895,6 +940,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--target-minutes", type=_positive_float, default=None,
                         help="with --measure: how many generations fit in this much of one core")
     parser.add_argument("--plan", type=Path, default=None, help="a --measure output to keep in the record")
+    parser.add_argument("--review-record", type=Path, default=None, metavar="RECORD",
+                        help="review the gains of RECORD left near a bound (review_near_bounds) and write the result "
+                             "into it, then stop")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -906,6 +954,8 @@ def _training(args: argparse.Namespace) -> Training:
 def run(args: argparse.Namespace) -> int:
     budget = Budget(args.population, args.generations, tuple(args.seed + k for k in range(args.seeds)))
     training = _training(args)
+    if args.review_record is not None:
+        return review_record(args.review_record)
     if args.measure:
         target = args.target_minutes * 60.0 if args.target_minutes else None
         print(json.dumps(measure(args.controllers, budget, training, target_s=target, progress=not args.quiet), indent=2))
@@ -935,6 +985,33 @@ def run(args: argparse.Namespace) -> int:
     if any(r.status == "failed" for r in run_.results):
         return 1
     return 130 if run_.interrupted else 0
+
+
+def review_record(path: Path) -> int:
+    """``--review-record``: :func:`review_near_bounds` on the shipped gains of a finished run's record, on the
+    record's own training set; the record gets the reviewed entries and a note of when and how."""
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        print(f"tune: cannot read {path}: {exc}", file=sys.stderr)
+        return 2
+    t = record["training"]
+    training = Training.paper(t["size"], t["seed"], airborne=all(c["start"] == "air" for c in t["conditions"]),
+                              duration_s=None if t["duration_s"] == paper_trajectory().duration_s else t["duration_s"])
+    for name, c in record["controllers"].items():
+        if c.get("status") != "finished" or not c.get("gains"):
+            continue
+        space = search_space(name)
+        c["near_bounds"] = review_near_bounds(space, space.point(c["gains"]), training)
+        for nb in c["near_bounds"]:
+            print(f"{name}: {nb['parameter']} = {nb['value']:.4g} at its {nb['bound']} bound: {nb['action']}")
+    record["bound_review"] = {"date_utc": datetime.now(UTC).isoformat(timespec="seconds"),
+                              "command": f"python -m gcs_tools tune --review-record {path}",
+                              "note": "the shipped gains' near-bound entries reviewed after the run by review_near_bounds "
+                                      "(the objective flown at the gain, at the bound and past it); the gains themselves "
+                                      "are the run's, unchanged"}
+    path.write_text(json.dumps(record, indent=2, default=_json_default) + "\n")
+    return 0
 
 
 def command_line(args: argparse.Namespace, record: Path) -> str:

@@ -244,3 +244,29 @@ def test_measure_says_what_a_run_costs():
     assert plan["cpu_s_per_generation"]["geometric"]["cpu_s"] > 0.0
     assert "(9 generations + the initial population)" in plan["arithmetic"]
     assert plan["generations_that_fit"] >= 1
+
+
+def test_a_bound_past_which_the_objective_is_flat_is_kept_and_another_is_to_be_widened():
+    # GIVEN the shipped hybrid with eta_attitude near its ceiling (its attitude surface never leaves the
+    # layer, so eta does not enter the law) and GTC with k_position near its floor (it matters)
+    training = short_training(2)
+    hybrid_space, gtc_space = tune.search_space("hybrid"), tune.search_space("geometric")
+    hybrid = dataclasses.asdict(load_gains("hybrid"))
+    x = hybrid_space.point(hybrid)
+    x[[p.name for p in hybrid_space.parameters].index("eta_attitude")] = np.log10(900.0)
+    y = gtc_space.point(dataclasses.asdict(load_gains("geometric")))
+    y[0] = np.log10(0.31)
+    # WHEN reviewed
+    eta = next(b for b in tune.review_near_bounds(hybrid_space, x, training) if b["parameter"] == "eta_attitude")
+    k = next(b for b in tune.review_near_bounds(gtc_space, y, training) if b["parameter"] == "k_position")
+    # THEN the flat one is kept with its measurement, the other stays to be widened, its costs recorded
+    assert eta["kept"] and "flat" in eta["action"] and eta["review"]["relative_spread"] < tune.FLAT_RELATIVE
+    assert eta["review"]["values"] == [pytest.approx(900.0), 1000.0, 10000.0]
+    assert not k["kept"] and "widen" in k["action"] and k["review"]["relative_spread"] > 1e-6
+
+
+def test_a_search_point_round_trips_through_its_gains():
+    for name in CONTROLLER_NAMES:
+        space = tune.search_space(name)
+        x = np.array([np.mean(b) for b in space.bounds])
+        np.testing.assert_allclose(space.point({k: float(v) for k, v in space.values(x).items()}), x)
