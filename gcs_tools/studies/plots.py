@@ -335,7 +335,8 @@ def plot_sliding(flights: Mapping[str, FlightRecord], title: str, path: Path) ->
                               transform=portrait.transAxes)
                 portrait.set_xticks([])
                 portrait.set_yticks([])
-            series.set_ylim(1e-5, max(10.0, float(np.nanmax(np.abs(s))) * 2.0 if np.isfinite(np.nanmax(np.abs(s))) else 10.0))
+            highest = [10.0, 2.0 * float(np.nanmax(np.abs(s)))] + ([1.5 * float(np.nanmax(phi))] if has_layer else [])
+            series.set_ylim(1e-5, max(h for h in highest if np.isfinite(h)))  # the layer's width in view
             series.set_title(f"{_label_any(name)}: {_LOOP_LABELS[loop]}", fontsize=9, loc="left")
             series.grid(alpha=0.3, which="both")
             series.legend(ncol=6, fontsize=7, loc="upper right")
