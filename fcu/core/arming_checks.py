@@ -12,7 +12,8 @@ Two kinds of check:
 
 - what the supervisor needs to fly at all (:func:`supervisor_failures`): a valid state estimate, on the
   ground (disarmed). A forced arm does not skip these: without a state there is nothing to fly on.
-- health (:func:`health_failures`): the battery at BAT_LOW_THR or below, the GPS lost, and, as PX4's
+- health (:func:`health_failures`): the battery at BAT_LOW_THR or below (PX4 refuses from BAT_CRIT_THR and
+  only warns at low; kept as it was here, docs/field-notes.md), the GPS lost, and, as PX4's
   ``GeofenceChecks``, the vehicle outside the geofence or beyond GF_MAX_HOR_DIST / GF_MAX_VER_DIST from
   home while GF_ACTION is not none. A forced arm (MAV_CMD_COMPONENT_ARM_DISARM's magic param2) skips them,
   as PX4's forced arming skips its preflight checks.

@@ -54,7 +54,8 @@ class SensorBits(NamedTuple):
 
 
 # How PX4 says each failed pre-arm check in a STATUSTEXT (its HealthAndArmingChecks' mavlink_log lines, or
-# "Preflight Fail: " and the check's event text where it has no line of its own), and the severity.
+# "Preflight Fail: " and the check's event text where it has no line of its own), and the severity
+# (docs/field-notes.md, "Pre-arm checks and flight logs (PX4)").
 PREFLIGHT_TEXTS: dict[ArmingCheck, tuple[int, str]] = {
     ArmingCheck.STATE_ESTIMATE: (mavlink.MAV_SEVERITY_CRITICAL, "Preflight Fail: No valid local position estimate"),
     ArmingCheck.NOT_LANDED: (mavlink.MAV_SEVERITY_CRITICAL, "Preflight Fail: vehicle not landed"),
