@@ -4,7 +4,9 @@ Default topology per vehicle instance i: the vehicle (sim) listens on
 ``tcp/127.0.0.1:(ZENOH_BASE_PORT + i)``, the autopilot connects there and listens nowhere.
 Multicast and gossip scouting are off, so nothing leaves the machine; the connecting side
 retries every 50-100 ms, so either process may start first and a restarted peer is found again.
-A deployment across hosts passes its own json5 file instead (``--zenoh-config``, README).
+A deployment across hosts passes its own json5 file instead (``--zenoh-config``, README), or names
+a zenoh router that both sides reach as clients (``--zenoh-router``: :func:`client_config`; the
+router itself is ``python -m bus.router``, :func:`router_config`).
 """
 
 from __future__ import annotations
@@ -55,20 +57,54 @@ def zenoh_port(instance: int) -> int:
     return ZENOH_BASE_PORT + instance
 
 
+# The zenoh default backs off to seconds; a restarted peer (or router) must be found at once.
+CONNECT_RETRY = {"period_init_ms": 50, "period_max_ms": 100, "period_increase_factor": 1.0}
+# Low-latency transport: no batching or priority queues between the processes. Every side of a link
+# (peers, clients, the router) must agree on it (a json5 config of a deployment must say the same).
+LOW_LATENCY_TRANSPORT = {"unicast": {"lowlatency": True, "qos": {"enabled": False}}}
+NO_SCOUTING = {"multicast": {"enabled": False}, "gossip": {"enabled": False}}
+
+
 def loopback_config(listen: list[str], connect: list[str]) -> dict:
     """Peer mode, no scouting, only the given endpoints (all on 127.0.0.1)."""
     return {
         "mode": "peer",
-        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "scouting": NO_SCOUTING,
         "listen": {"endpoints": listen},
-        # Low-latency transport: no batching or priority queues between the two processes.
-        # Both sides must agree on it (a json5 config of a deployment must say the same).
-        "transport": {"unicast": {"lowlatency": True, "qos": {"enabled": False}}},
-        "connect": {
-            "endpoints": connect,
-            # The zenoh default backs off to seconds; a restarted peer must be found at once.
-            "retry": {"period_init_ms": 50, "period_max_ms": 100, "period_increase_factor": 1.0},
-        },
+        "transport": LOW_LATENCY_TRANSPORT,
+        "connect": {"endpoints": connect, "retry": CONNECT_RETRY},
+    }
+
+
+def client_config(router_endpoints: list[str]) -> dict:
+    """Client mode: every sample goes through the router at ``router_endpoints``; nothing listens.
+
+    A client's session opens only once it reaches a router (``timeout_ms`` -1: it waits, so either
+    side may start first); after that a lost router is looked for again every 50-100 ms
+    (``retry``), and the samples flow again as soon as it is back (measured: docs/field-notes.md,
+    "Zenoh router").
+    """
+    return {
+        "mode": "client",
+        "scouting": NO_SCOUTING,
+        "listen": {"endpoints": []},
+        "transport": LOW_LATENCY_TRANSPORT,
+        "connect": {"endpoints": router_endpoints, "timeout_ms": -1, "retry": CONNECT_RETRY},
+    }
+
+
+def router_config(listen: list[str]) -> dict:
+    """Router mode on the given endpoints only (no scouting, no plugins, no admin space).
+
+    ``scouting.delay`` 0: the router opens at once rather than waiting 500 ms (the default) for
+    peers it will never scout, which is half of a restarted router's outage otherwise.
+    """
+    return {
+        "mode": "router",
+        "scouting": {**NO_SCOUTING, "delay": 0},
+        "listen": {"endpoints": listen},
+        "transport": LOW_LATENCY_TRANSPORT,
+        "connect": {"endpoints": []},
     }
 
 

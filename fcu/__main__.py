@@ -10,8 +10,9 @@ import sys
 import time
 from pathlib import Path
 
+from bus.endpoints import endpoint_argument
 from bus.process import die_with_parent, pin_to_cpu, run_node, setup_logging, stop_on_signals
-from bus.session import VehicleKeys, autopilot_config, open_session, zenoh_port
+from bus.session import VehicleKeys, autopilot_config, client_config, open_session, zenoh_port
 from fcu import firmware
 from fcu.core.autopilot import Autopilot
 from fcu.core.controllers import CONTROLLER_NAMES, load_gains
@@ -37,7 +38,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m fcu", description=__doc__)
     p.add_argument("--instance", type=int, default=0, help="vehicle i: MAVLink system id 1 + i, zenoh port 17447 + i")
     p.add_argument("--zenoh-port", type=int, default=None, help="the vehicle's port (default 17447 + instance)")
-    p.add_argument("--zenoh-config", type=Path, default=None, help="json5 zenoh config instead of the loopback default")
+    zenoh = p.add_mutually_exclusive_group()
+    zenoh.add_argument("--zenoh-config", type=Path, default=None, help="json5 zenoh config instead of the loopback default")
+    zenoh.add_argument("--zenoh-router", type=endpoint_argument, default=None, metavar="tcp/ADDRESS:PORT",
+                       help="a zenoh client of the router there (python -m bus.router) instead of the loopback default")
     p.add_argument("--vehicle", type=Path, default=None, help="the vehicle the controller assumes (TOML)")
     p.add_argument("--controller", choices=CONTROLLER_NAMES, default=None,
                    help="controller at start (default: the stored FCU_CONTROLLER, else hybrid)")
@@ -145,7 +149,8 @@ def main(argv: list[str] | None = None) -> int:
     frame = LocalFrame(args.origin)
     version = firmware.detect()  # once, at start: AUTOPILOT_VERSION says which build this is
     log.info("quadsitl %s", version.describe())
-    with open_session(autopilot_config(args.instance, port), args.zenoh_config) as session:
+    with open_session(client_config([args.zenoh_router]) if args.zenoh_router else autopilot_config(args.instance, port),
+                      args.zenoh_config) as session:
         edge = MavlinkEdge(links, autopilot, frame, state_dir=state_dir, signing_key_path=args.signing_key,
                            firmware=version, log_dir=args.log_dir or state_dir / "log")
         node = AutopilotNode(autopilot, edge, session, keys, AutopilotNodeSettings(args.state_timeout), stop)
@@ -170,10 +175,11 @@ def main(argv: list[str] | None = None) -> int:
             params.set(CONTROLLER_PARAM, CONTROLLERS.index(args.controller), on_ground=True)
             autopilot.apply_parameters()
         links.start()
+        where = f"router:{args.zenoh_router}" if args.zenoh_router else args.zenoh_config or f"tcp/127.0.0.1:{port}"
         try:
             run_node(node.run, node.interrupt, node.ready, stop,
                      lambda: f"fcu instance={args.instance} controller={params.controller_name} "
-                             f"vehicle=tcp/127.0.0.1:{port} mavlink={links.describe()} sysid={1 + args.instance}"
+                             f"vehicle={where} mavlink={links.describe()} sysid={1 + args.instance}"
                              + (f" rerun={recorder.where}" if recorder is not None else ""))
         finally:
             edge.save_signing_state(time.monotonic())

@@ -12,8 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
+from bus.endpoints import endpoint_argument
 from bus.process import die_with_parent, pin_to_cpu, run_node, setup_logging, stop_on_signals
-from bus.session import VehicleKeys, open_session, vehicle_config, zenoh_port
+from bus.session import VehicleKeys, client_config, open_session, vehicle_config, zenoh_port
 from quadrotor.config import ConfigError
 from quadrotor.disturbance import Uncertainty, uniform_disturbance
 from quadrotor.params import load_vehicle
@@ -79,7 +80,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m sim", description=__doc__)
     p.add_argument("--instance", type=int, default=0, help="vehicle instance: zenoh keys quad/<i>/..., port base + i")
     p.add_argument("--zenoh-port", type=int, default=None, help="listen port (default 17447 + instance)")
-    p.add_argument("--zenoh-config", type=Path, default=None, help="json5 zenoh config instead of the loopback default")
+    zenoh = p.add_mutually_exclusive_group()
+    zenoh.add_argument("--zenoh-config", type=Path, default=None, help="json5 zenoh config instead of the loopback default")
+    zenoh.add_argument("--zenoh-router", type=endpoint_argument, default=None, metavar="tcp/ADDRESS:PORT",
+                       help="a zenoh client of the router there (python -m bus.router) instead of the loopback default")
     p.add_argument("--vehicle", type=Path, default=None, help="vehicle TOML (default: the paper's)")
     p.add_argument("--start", type=parse_start, default=parse_start("paper"), help="'paper' or x,y,z[,yaw_deg]")
     p.add_argument("--disturbance", choices=SCENARIO_NAMES, default="none",
@@ -140,12 +144,14 @@ def main(argv: list[str] | None = None) -> int:
     port = args.zenoh_port or zenoh_port(args.instance)
     settings = VehicleNodeSettings(rates, args.lockstep, args.speed, args.command_timeout, duration_s=args.duration,
                                    trace_path=args.trace)
-    with open_session(vehicle_config(args.instance, port), args.zenoh_config) as session:
+    with open_session(client_config([args.zenoh_router]) if args.zenoh_router else vehicle_config(args.instance, port),
+                      args.zenoh_config) as session:
         node = VehicleNode(model, start, session, keys, settings, stop, battery=battery, sensors=sensors)
         log.info("%s: %s", args.disturbance, describe(scenario))
         mode = "lockstep" + (f" x{args.speed:g}" if args.speed else " unpaced") if args.lockstep else "real time"
+        where = f"router:{args.zenoh_router}" if args.zenoh_router else args.zenoh_config or f"tcp/127.0.0.1:{port}"
         run_node(node.run, node.interrupt, node.ready, stop,
-                 lambda: f"sim instance={args.instance} zenoh=tcp/127.0.0.1:{port} keys={keys.prefix}/* mode={mode}")
+                 lambda: f"sim instance={args.instance} zenoh={where} keys={keys.prefix}/* mode={mode}")
     log.info("stopped at t = %.3f s (%d ticks, %d samples rejected)", node.time_s, node.tick, node.rejected)
     if args.stats is not None:
         args.stats.write_text(json.dumps(node.stats(), indent=2))
