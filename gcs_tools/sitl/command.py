@@ -10,6 +10,7 @@ import threading
 import time
 from pathlib import Path
 
+from bus.endpoints import endpoint_argument
 from fcu.core.controllers import CONTROLLER_NAMES
 from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
 from quadrotor.scenario import CASE_II, SCENARIO_NAMES, describe
@@ -25,6 +26,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"the vehicles' case (quadrotor.scenario): case-ii = {describe(CASE_II).replace('%', '%%')}")
     parser.add_argument("--duration", type=float, default=None, help="stop after this much vehicle time [s]")
     parser.add_argument("--ready-timeout", type=float, default=10.0)
+    parser.add_argument("--zenoh-router", type=endpoint_argument, default=None, metavar="tcp/ADDRESS:PORT",
+                        help="vehicles and autopilots as zenoh clients of the router there (python -m bus.router), "
+                             "e.g. on another host, instead of the loopback links")
     parser.add_argument("--rerun", default="off", metavar="SPEC",
                         help="telemetry of every vehicle in one Rerun recording: off, save:FILE.rrd (one file per "
                              "vehicle, FILE-<i>.rrd when several; open them together), connect:URL, or serve (one "
@@ -54,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     options = EmulatorOptions(vehicles=args.vehicles, lockstep=args.lockstep, speed=args.speed,
                               controller=args.controller, disturbance=args.disturbance, duration_s=args.duration,
-                              rerun=rerun)
+                              rerun=rerun, zenoh_router=args.zenoh_router)
     with contextlib.ExitStack() as stack:
         if spec is not None and spec.kind == "serve":
             from fcu.__main__ import default_state_dir

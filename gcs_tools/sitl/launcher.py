@@ -72,6 +72,7 @@ class EmulatorOptions:
     disturbance: str = "none"  # the vehicle's case, quadrotor.scenario.scenario_named: none, case-i, case-ii
     duration_s: float | None = None
     zenoh_base_port: int | None = None  # default: bus.session.ZENOH_BASE_PORT
+    zenoh_router: str | None = None  # tcp/ADDRESS:PORT: every process a client of that router (python -m bus.router)
     sim_args: tuple[str, ...] = ()  # extra arguments; "{instance}" is replaced by the instance
     fcu_args: tuple[str, ...] = ()
     log_dir: Path | None = None  # children's stderr to files here (default: this process's stderr)
@@ -146,6 +147,8 @@ class Emulator:
         cmd = [sys.executable, "-m", module, "--instance", str(instance), "--zenoh-port", str(self.port(instance))]
         if o.lockstep and o.pin_lockstep_pairs:
             cmd += ["--cpu", str(instance % (os.cpu_count() or 1))]
+        if o.zenoh_router is not None:
+            cmd += ["--zenoh-router", o.zenoh_router]
         if module == "sim":
             if o.lockstep:
                 cmd += ["--lockstep", "--speed", str(o.speed)]
