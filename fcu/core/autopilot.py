@@ -56,6 +56,7 @@ from fcu.core.modes import (
 )
 from fcu.core.navigator import Navigator
 from fcu.core.parameters import (
+    FLIGHT_TERMINATION_DISABLED,
     GEOFENCE_ACTION_VALUES,
     GEOFENCE_ACTIONS,
     LINK_LOSS_ACTIONS,
@@ -147,14 +148,16 @@ class Autopilot:
             rtl_land_delay_s=p.get("RTL_LAND_DELAY"),
             geofence_action=GeofenceAction(GEOFENCE_ACTIONS[GEOFENCE_ACTION_VALUES.index(int(p.get("GF_ACTION")))]),
             offboard_loss_action=OffboardLossAction(OFFBOARD_LOSS_ACTIONS[int(p.get("COM_OBL_RC_ACT"))]),
-            manual_loss_action=ManualLossAction(manual_loss))
+            manual_loss_action=ManualLossAction(manual_loss),
+            flight_termination_enabled=int(p.get("CBRK_FLIGHTTERM")) != FLIGHT_TERMINATION_DISABLED)
         self._geofence = dataclasses.replace(self._geofence, max_horizontal_distance_m=p.get("GF_MAX_HOR_DIST"),
                                              max_vertical_distance_m=p.get("GF_MAX_VER_DIST"))
         self._rtl_type = int(p.get("RTL_TYPE"))
         self._setpoints.apply_parameters(p)
         path = PathSettings(cruise_m_s=p.get("MPC_XY_CRUISE"), total_duration_s=p.get("MIS_DURATION"),
                             acceptance_radius_m=p.get("NAV_ACC_RAD"), allocation=self.allocation)
-        self._navigator.settings = dataclasses.replace(self._navigator.settings, path=path)
+        self._navigator.settings = dataclasses.replace(self._navigator.settings, path=path,
+                                                       acceleration_m_s2=p.get("MPC_ACC_HOR"))
         name = p.controller_name
         if name != self._loop.controller.name:
             self._loop = ControlLoop(self._make_controller(name), Mixer(self.vehicle), self.rates)
@@ -171,6 +174,30 @@ class Autopilot:
     def set_current(self, seq: int) -> None:
         self._navigator.set_current(seq)
         self._refresh_status()
+
+    @property
+    def flight_termination_enabled(self) -> bool:
+        """CBRK_FLIGHTTERM is 0: DO_FLIGHTTERMINATION and GF_ACTION terminate may stop the rotors."""
+        return self._supervisor_settings.flight_termination_enabled
+
+    def set_home(self, position_m: Sequence[float], manual: bool) -> None:
+        """DO_SET_HOME: home at ``position_m`` (ENU [m]); ``manual`` (given coordinates, PX4's manual home): kept
+        at arming, which otherwise sets home where the vehicle is. A return flown from then goes there."""
+        self._supervisor = dataclasses.replace(self._supervisor, home_m=tuple(float(v) for v in position_m),
+                                               home_manual=manual)
+        self._home_set = True
+        self._refresh_status()
+
+    def change_speed(self, speed_m_s: float | None) -> None:
+        """DO_CHANGE_SPEED as a command: the horizontal speed [m/s] of the leg flown (mission, reposition,
+        return) from the next position tick; None: back to MPC_XY_CRUISE."""
+        self._navigator.set_cruise_speed(speed_m_s)
+
+    @property
+    def cruise_speed_m_s(self) -> float:
+        """The horizontal speed the legs are flown at now [m/s] (a DO_CHANGE_SPEED's or MPC_XY_CRUISE)."""
+        override = self._navigator.cruise_override_m_s
+        return self._navigator.settings.path.cruise_m_s if override is None else override
 
     def offboard_setpoint(self, setpoint: OffboardSetpoint, now_s: float) -> CheckResult:
         """A companion computer's trajectory or attitude setpoint, arrived at vehicle time ``now_s``: kept if good
@@ -224,7 +251,11 @@ class Autopilot:
     def vehicle_restarted(self) -> None:
         """The vehicle process started again (its time went back): it is on the ground at its start, so the
         autopilot is too: disarmed, landed, loop reset. Mission and parameters stay."""
+        terminated = self._supervisor.mode is Mode.TERMINATION
         self._supervisor = initial_state()
+        if terminated:  # latched until the autopilot itself restarts (PX4: until reboot)
+            self._supervisor = dataclasses.replace(self._supervisor, mode=Mode.TERMINATION,
+                                                   last_reason="Flight terminated")
         self._land_detector = LandDetectorState()
         self._home_set = False
         self._navigator.restart()
@@ -262,9 +293,9 @@ class Autopilot:
             replies, events = self._supervise(inp, inp.contact, inp.state_valid)
         self._ticks += 1
         mode = self._supervisor.mode
-        if mode is Mode.DISARMED or mode is Mode.IDLE:
+        if mode in GROUND_MODES:
             self._loop_running = False
-            speeds = self._stopped if mode is Mode.DISARMED else self._idle
+            speeds = self._idle if mode is Mode.IDLE else self._stopped
             return TickOutput(speeds, False, replies, events,
                               ground_telemetry(self._status, inp.now_s, inp.state, inp.state_valid, speeds))
         loop = self._loop

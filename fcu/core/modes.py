@@ -92,6 +92,7 @@ from dataclasses import dataclass, replace
 from enum import Enum
 
 from fcu.core.geofence import Breach
+from fcu.core.orbit import Orbit
 
 Vec3 = tuple[float, float, float]
 
@@ -108,10 +109,12 @@ class Mode(Enum):
     POSCTL = "POSCTL"
     ALTCTL = "ALTCTL"
     STABILIZED = "STABILIZED"
+    ORBIT = "ORBIT"  # PX4's orbit (POSCTL.ORBIT): fcu.core.orbit
+    TERMINATION = "TERMINATION"  # flight terminated: rotors stopped, latched until the autopilot restarts
 
 
 AIRBORNE_MODES = frozenset({Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.LAND, Mode.RTL, Mode.OFFBOARD, Mode.POSCTL,
-                            Mode.ALTCTL, Mode.STABILIZED})
+                            Mode.ALTCTL, Mode.STABILIZED, Mode.ORBIT})
 STICK_MODES = frozenset({Mode.POSCTL, Mode.ALTCTL, Mode.STABILIZED})
 # Chosen by the ground station (SetMode) and flown from setpoints or sticks; may be selected while disarmed.
 SELECTABLE_MODES = STICK_MODES | {Mode.OFFBOARD}
@@ -151,6 +154,7 @@ class GeofenceAction(Enum):
     HOLD = "hold"
     RTL = "return"
     LAND = "land"
+    TERMINATE = "terminate"  # only when flight termination is enabled (CBRK_FLIGHTTERM 0); else it lands
 
 
 class MissionEnd(Enum):
@@ -221,8 +225,21 @@ class GoTo:
     yaw_rad: float | None = None
 
 
-Request = Arm | Disarm | Takeoff | Land | ReturnToLaunch | StartMission | SetMode | Hold | GoTo
-REQUEST_TYPES: tuple[type, ...] = (Arm, Disarm, Takeoff, Land, ReturnToLaunch, StartMission, SetMode, Hold, GoTo)
+@dataclass(frozen=True)
+class StartOrbit:
+    """MAV_CMD_DO_ORBIT: fly ``orbit`` (resolved by the caller with PX4's limits, fcu.core.orbit)."""
+
+    orbit: Orbit
+
+
+@dataclass(frozen=True)
+class Terminate:
+    """MAV_CMD_DO_FLIGHTTERMINATION (the caller checked CBRK_FLIGHTTERM): rotors off, latched."""
+
+
+Request = Arm | Disarm | Takeoff | Land | ReturnToLaunch | StartMission | SetMode | Hold | GoTo | StartOrbit | Terminate
+REQUEST_TYPES: tuple[type, ...] = (Arm, Disarm, Takeoff, Land, ReturnToLaunch, StartMission, SetMode, Hold, GoTo,
+                                   StartOrbit, Terminate)
 
 
 @dataclass(frozen=True)
@@ -303,6 +320,7 @@ class SupervisorSettings:
     disarm_preflight_s: float | None = 10.0  # COM_DISARM_PRFLT [s]; negative / None: never
     link_loss_action: LinkLossAction = LinkLossAction.CONTINUE  # NAV_DLL_ACT
     geofence_action: GeofenceAction = GeofenceAction.HOLD  # GF_ACTION (PX4's default: hold)
+    flight_termination_enabled: bool = False  # CBRK_FLIGHTTERM 0 (PX4's default 121212: disabled)
 
 
     offboard_loss_action: OffboardLossAction = OffboardLossAction.POSITION  # COM_OBL_RC_ACT
@@ -349,6 +367,9 @@ class SupervisorState:
 
 
     selected_mode: Mode | None = None  # OFFBOARD or a stick mode chosen while disarmed (arming enters it)
+    orbit: Orbit | None = None  # ORBIT (or ORBIT selected while disarmed): the circle flown
+    selected_takeoff_alt_m: float | None = None  # TAKEOFF selected while disarmed: its altitude [m above home]
+    home_manual: bool = False  # home set by DO_SET_HOME with coordinates: arming keeps it (PX4's manual home)
 
 
 @dataclass(frozen=True)
@@ -401,6 +422,8 @@ def _enter(state: SupervisorState, mode: Mode, now_s: float, reason: str, **chan
         "takeoff_z_m": None,
         "target_position_m": None,
         "target_yaw_rad": None,
+        "orbit": None,
+        "selected_takeoff_alt_m": None,
     }
     if mode in SELECTABLE_MODES:
         base["selected_mode"] = mode
@@ -483,11 +506,19 @@ def _arm(state, request, cond, now_s, s):
     if not cond.on_ground:
         failed.append("not on the ground")
     selected = state.selected_mode
-    if selected is not None:
+    if selected is Mode.ORBIT:  # PX4's mode requirement: ORBIT prevents arming
+        failed.append("ORBIT does not allow arming, switch to another mode first")
+    elif selected is not None and selected is not Mode.TAKEOFF:
         failed += [f"{selected.value}: {why}" for why in cannot_run(selected, cond)]
     if failed:
         return _refuse(state, CommandResult.TEMPORARILY_REJECTED, "Arming denied: " + ", ".join(failed))
-    armed = replace(state, home_m=cond.position_m)
+    armed = state if state.home_manual else replace(state, home_m=cond.position_m)
+    if selected is Mode.TAKEOFF:  # a takeoff asked for while disarmed: arming takes off (PX4's AUTO.TAKEOFF)
+        idle = _enter_idle(armed, cond, now_s, "Armed", s.disarm_preflight_s)
+        out = _takeoff(idle, Takeoff(state.selected_takeoff_alt_m), cond, now_s, s)
+        if out.result is CommandResult.ACCEPTED:
+            return _Outcome(CommandResult.ACCEPTED, f"Armed, {out.reason.lower()}", out.state)
+        return _Outcome(CommandResult.ACCEPTED, "Armed", idle)
     if selected is not None:
         reason = f"Armed in {selected.value}"
         new = _enter(armed, selected, now_s, reason, landed_since_s=now_s, auto_disarm_after_s=s.disarm_preflight_s)
@@ -575,6 +606,48 @@ def _goto(state, request, cond, now_s, s):
                                                            target_yaw_rad=request.yaw_rad))
 
 
+def _select_takeoff(state, request, cond, now_s, s):
+    """Takeoff while disarmed: PX4 switches to AUTO.TAKEOFF (any mode change is allowed disarmed) and
+    acknowledges ACCEPTED; arming then takes off to the altitude asked for."""
+    alt = request.altitude_m
+    if alt is not None and math.isfinite(alt) and not s.takeoff_alt_min_m <= alt <= s.takeoff_alt_max_m:
+        return _refuse(state, CommandResult.DENIED, f"Takeoff denied: altitude {alt:.1f} m outside "
+                                                    f"[{s.takeoff_alt_min_m:.1f}, {s.takeoff_alt_max_m:.1f}] m")
+    alt = alt if alt is not None and math.isfinite(alt) else None
+    reason = "Takeoff selected (arm to take off)"
+    return _accept(replace(state, selected_mode=Mode.TAKEOFF, selected_takeoff_alt_m=alt, orbit=None), reason)
+
+
+def _orbit(state, request, cond, now_s, s):
+    """DO_ORBIT (PX4's commander: a mode change to ORBIT). Disarmed it is selected, as PX4 allows any mode
+    change disarmed (and ORBIT then prevents arming); armed it needs a valid estimate and to be in the air."""
+    if state.mode is Mode.DISARMED:
+        return _accept(replace(state, selected_mode=Mode.ORBIT, orbit=request.orbit, selected_takeoff_alt_m=None),
+                       "ORBIT selected (it does not allow arming)")
+    if not cond.state_valid:
+        return _refuse(state, CommandResult.TEMPORARILY_REJECTED, f"Orbit command rejected: {_NO_STATE}")
+    if cond.on_ground:
+        return _refuse(state, CommandResult.DENIED, "Orbit command rejected: on the ground; take off first")
+    if state.mode is Mode.ORBIT:
+        return _accept(replace(state, orbit=request.orbit), "Orbit changed")
+    return _Outcome(CommandResult.ACCEPTED, "Orbiting", _enter(state, Mode.ORBIT, now_s, "Orbiting",
+                                                               orbit=request.orbit))
+
+
+def _terminate(state, request, cond, now_s, s):
+    """Flight termination (PX4: only when armed, DENIED otherwise): rotors off wherever the vehicle is."""
+    reason = "Flight termination active: rotors off"
+    return _Outcome(CommandResult.ACCEPTED, reason, _enter(state, Mode.TERMINATION, now_s, reason, armed=False))
+
+
+def _terminated(what: str) -> Handler:
+    def handler(state, request, cond, now_s, s):
+        result = CommandResult.TEMPORARILY_REJECTED if isinstance(request, Arm) else CommandResult.DENIED
+        return _refuse(state, result, f"{what} denied: flight terminated (restart the autopilot)")
+
+    return handler
+
+
 _SET_MODE_AS_REQUEST: dict[Mode, Request] = {
     Mode.TAKEOFF: Takeoff(None),
     Mode.MISSION: StartMission(),
@@ -637,10 +710,13 @@ def _request_name(request: Request) -> str:
         SetMode: "Mode change",
         Hold: "Hold",
         GoTo: "Reposition",
+        StartOrbit: "Orbit",
+        Terminate: "Flight termination",
     }[type(request)]
 
 
-_FLYING = (Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.RTL, *sorted(SELECTABLE_MODES, key=lambda m: m.value))
+_FLYING = (Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.RTL, Mode.ORBIT,
+           *sorted(SELECTABLE_MODES, key=lambda m: m.value))
 
 
 def _in_air(handler: Handler, reason: str) -> Handler:
@@ -656,7 +732,7 @@ TRANSITIONS: dict[tuple[Mode, type], Handler] = {
     # --- DISARMED: only Arm does something
     (Mode.DISARMED, Arm): _arm,
     (Mode.DISARMED, Disarm): _noop("Already disarmed"),
-    (Mode.DISARMED, Takeoff): _deny("not armed"),
+    (Mode.DISARMED, Takeoff): _select_takeoff,
     (Mode.DISARMED, Land): _deny("not armed"),
     (Mode.DISARMED, ReturnToLaunch): _deny("not armed"),
     (Mode.DISARMED, StartMission): _deny("not armed"),
@@ -700,19 +776,37 @@ TRANSITIONS: dict[tuple[Mode, type], Handler] = {
     (Mode.RTL, ReturnToLaunch): _noop("Already returning"),
     (Mode.RTL, StartMission): _start_mission,
     (Mode.RTL, Hold): _hold,
+    # --- ORBIT (PX4's POSCTL.ORBIT)
+    (Mode.ORBIT, Takeoff): _deny("orbiting; switch to hold first"),
+    (Mode.ORBIT, ReturnToLaunch): _rtl,
+    (Mode.ORBIT, StartMission): _start_mission,
+    (Mode.ORBIT, Hold): _hold,
+    (Mode.DISARMED, Terminate): _deny("not armed"),
+    (Mode.IDLE, StartOrbit): _orbit,
+    (Mode.LAND, StartOrbit): _orbit,
 }
+for _request_type in REQUEST_TYPES:  # terminated: nothing but the restart of the autopilot ends it
+    TRANSITIONS[(Mode.TERMINATION, _request_type)] = _terminated(
+        "Arming" if _request_type is Arm else "Command")
+TRANSITIONS[(Mode.TERMINATION, Disarm)] = _noop("Flight terminated: rotors off")
+for _mode in Mode:  # armed, anywhere: termination stops the rotors
+    if _mode not in (Mode.DISARMED, Mode.TERMINATION):
+        TRANSITIONS[(_mode, Terminate)] = _terminate
 for _mode in SELECTABLE_MODES:  # as HOLD, but possibly on the ground
     TRANSITIONS[(_mode, Takeoff)] = _takeoff
     TRANSITIONS[(_mode, ReturnToLaunch)] = _rtl
     TRANSITIONS[(_mode, StartMission)] = _start_mission
     TRANSITIONS[(_mode, Hold)] = _hold
+TRANSITIONS[(Mode.DISARMED, StartOrbit)] = _orbit
 for _mode in _FLYING:  # the same in every flying mode
+    TRANSITIONS[(_mode, StartOrbit)] = _orbit
     TRANSITIONS[(_mode, GoTo)] = _goto if _mode not in SELECTABLE_MODES else _in_air(_goto, "on the ground")
     TRANSITIONS[(_mode, Arm)] = _noop("Already armed")
     TRANSITIONS[(_mode, Disarm)] = _disarm
     TRANSITIONS[(_mode, Land)] = _land
 for _mode in Mode:  # DO_SET_MODE maps onto the request of the same meaning
-    TRANSITIONS[(_mode, SetMode)] = _set_mode
+    if _mode is not Mode.TERMINATION:
+        TRANSITIONS[(_mode, SetMode)] = _set_mode
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -894,6 +988,8 @@ TICKS: dict[Mode, TickHandler] = {
     Mode.POSCTL: _tick_sticks,
     Mode.ALTCTL: _tick_sticks,
     Mode.STABILIZED: _tick_sticks,
+    Mode.ORBIT: _tick_hold,  # the navigator flies the circle; failsafes act as in every flying mode
+    Mode.TERMINATION: _tick_disarmed,
 }
 
 
@@ -970,6 +1066,10 @@ def _fence_breach(state: SupervisorState, cond: Conditions, now_s: float, s: Sup
     if state.mode not in _FLYING or action in (GeofenceAction.NONE, GeofenceAction.WARNING):
         return replace(state, last_reason=f"Geofence breached: {cond.fence_breach.describe()}")
     reason = f"Failsafe: geofence breached ({cond.fence_breach.describe()}), {action.value}"
+    if action is GeofenceAction.TERMINATE:
+        if s.flight_termination_enabled:
+            return _enter(state, Mode.TERMINATION, now_s, f"{reason}: flight terminated, rotors off", armed=False)
+        return _enter_land(state, cond, now_s, f"{reason} disabled by CBRK_FLIGHTTERM: landing")
     if action is GeofenceAction.HOLD:
         return _enter_hold(state, cond, now_s, reason)
     if action is GeofenceAction.RTL:

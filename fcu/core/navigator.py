@@ -24,6 +24,7 @@ Frames and units: ENU [m], yaw [rad] counter-clockwise from east, vehicle time [
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from enum import Enum
@@ -32,6 +33,7 @@ from typing import NamedTuple
 from fcu.core.loop import Reference
 from fcu.core.mission import LegKind, Mission, PathSettings, plan_path
 from fcu.core.modes import MissionEnd, Mode, RtlPhase, SupervisorState
+from fcu.core.orbit import OrbitReference
 from fcu.core.trajectory import TimeAllocation, TrajectorySample, plan_minimum_snap
 from quadrotor.rotation import euler_zxy_from_rotation, rotation_from_quat
 from quadrotor.state import VehicleState
@@ -50,6 +52,7 @@ class NavigatorSettings:
     below_ground_m: float = 0.3  # the descent aims this far below home so it ends on the ground
     item_timeout_s: float = 10.0  # an item not reached this long after the reference passed it is missed
     ground_height_m: float = 0.3  # a mission whose last point is this low above home ends by landing
+    acceleration_m_s2: float = 3.0  # MPC_ACC_HOR: the orbit's speed ramp
 
 
 class MissionProgress(Enum):
@@ -163,6 +166,17 @@ def _distance(a: Vec3, b: Vec3) -> float:
     return math.sqrt((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2)
 
 
+def _with_cruise(legs: list, cruise_m_s: float) -> list:
+    """``legs`` with the first ones' speed replaced by ``cruise_m_s`` up to the first leg a later
+    DO_CHANGE_SPEED item gave another speed."""
+    first = legs[0].cruise_m_s
+    out, changed = [], False
+    for leg in legs:
+        changed = changed or leg.cruise_m_s != first
+        out.append(leg if changed else dataclasses.replace(leg, cruise_m_s=cruise_m_s))
+    return out
+
+
 @dataclass
 class _MissionRun:
     """The mission being flown: its path (started at ``start_s``) and the next pass to reach."""
@@ -194,6 +208,7 @@ class Navigator:
         self._yaw_ref_rad = 0.0  # the last reference yaw, to keep yaw continuous across plans
         self.progress = MissionProgress.NOT_STARTED
         self.scripted_reference: Reference | None = None
+        self.cruise_override_m_s: float | None = None  # DO_CHANGE_SPEED in flight (PX4's navigator cruising speed)
 
     # ---- the Reference protocol ----------------------------------------------------------------
 
@@ -219,6 +234,19 @@ class Navigator:
         self.current_seq = seq
         if self._run is not None:
             self._activation = None
+
+    def set_cruise_speed(self, speed_m_s: float | None) -> None:
+        """DO_CHANGE_SPEED as a command: the horizontal speed [m/s] of the leg being flown and of the following
+        ones until the mission changes it (None: back to MPC_XY_CRUISE), as PX4's navigator sets its cruising
+        speed; the leg is re-planned from where the vehicle is at the next update. The orbit keeps its own
+        velocity (PX4's orbit task has no cruise speed to override)."""
+        self.cruise_override_m_s = speed_m_s
+        if self._activation is not None and self._activation[0] in (Mode.MISSION, Mode.HOLD, Mode.RTL):
+            self._activation = None
+
+    def _cruise_m_s(self) -> float:
+        override = self.cruise_override_m_s
+        return self.settings.path.cruise_m_s if override is None else override
 
     @property
     def planned_reference(self) -> tuple[Reference, float]:
@@ -250,7 +278,10 @@ class Navigator:
         """Plan a new reference if the supervisor's mode or target changed; follow the mission."""
         if self._activation == ("scripted",):
             return ()
-        key = (sup.mode, sup.entered_s, sup.target_position_m, sup.target_yaw_rad, sup.rtl_phase, sup.takeoff_z_m)
+        if sup.mode is Mode.DISARMED:
+            self.cruise_override_m_s = None  # a speed asked for lasts the flight
+        key = (sup.mode, sup.entered_s, sup.target_position_m, sup.target_yaw_rad, sup.rtl_phase, sup.takeoff_z_m,
+               sup.orbit)
         events: tuple[NavigatorEvent, ...] = ()
         if key != self._activation:
             if self._run is not None and sup.mode is not Mode.MISSION:
@@ -277,13 +308,18 @@ class Navigator:
             x, y, _ = sup.target_position_m if sup.target_position_m is not None else position
             self._source = _Descent(Vec3(x, y, position[2]), yaw, sup.home_m[2] - s.below_ground_m, s.land_speed_m_s)
             return
+        if mode is Mode.ORBIT and sup.orbit is not None:
+            self._source = OrbitReference(sup.orbit, position, yaw, cruise_m_s=p.cruise_m_s,
+                                          vertical_speed_m_s=p.vertical_speed_m_s, yaw_rate_rad_s=p.yaw_rate_rad_s,
+                                          acceleration_m_s2=s.acceleration_m_s2)
+            return
         target = sup.target_position_m
         if target is None or mode in (Mode.DISARMED, Mode.IDLE):
             self._source = _Rest(position, yaw)
             return
         goal_yaw = yaw if sup.target_yaw_rad is None else _near(sup.target_yaw_rad, yaw)
-        self._source = point_to_point(position, yaw, Vec3(*target), goal_yaw, p.cruise_m_s, p.vertical_speed_m_s,
-                                      p.yaw_rate_rad_s)
+        self._source = point_to_point(position, yaw, Vec3(*target), goal_yaw, self._cruise_m_s(),
+                                      p.vertical_speed_m_s, p.yaw_rate_rad_s)
 
     def _start_mission(self, sup: SupervisorState, position: Vec3, yaw: float, now_s: float) -> None:
         legs = [leg for leg in self.mission.legs if leg.seq >= self.current_seq]
@@ -296,6 +332,9 @@ class Navigator:
         settings = self.settings.path
         if legs[0].seq != self.mission.legs[0].seq:  # resumed: the mission's duration was for all of it
             settings = PathSettings(**{**settings.__dict__, "total_duration_s": 0.0})
+        if self.cruise_override_m_s is not None:  # timed by the speed asked for, until an item changes it
+            settings = PathSettings(**{**settings.__dict__, "total_duration_s": 0.0})
+            legs = _with_cruise(legs, self.cruise_override_m_s)
         path = plan_path(legs, position, yaw, sup.home_m, settings)
         self._source = path
         self._run = _MissionRun(path, now_s, passes=tuple(path.passes))

@@ -145,9 +145,11 @@ OFFBOARD_LOSS_ACTIONS = ("position", "altitude", "stabilized", "return", "land",
 # PX4 1.14+ commander_params.c: @value 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm, @min 1 @max 6.
 MANUAL_LOSS_ACTION_VALUES = (1, 2, 3, 5, 6)
 MANUAL_LOSS_ACTIONS = ("hold", "return", "land", "terminate", "disarm")
-# GF_ACTION (PX4 navigator): PX4's values; 4 (terminate) is refused, there is no flight termination here.
-GEOFENCE_ACTION_VALUES = (0, 1, 2, 3, 5)
-GEOFENCE_ACTIONS = ("none", "warning", "hold", "return", "land")
+# GF_ACTION (PX4 navigator): PX4's values; 4 (terminate) terminates only when CBRK_FLIGHTTERM is 0, else it lands.
+GEOFENCE_ACTION_VALUES = (0, 1, 2, 3, 4, 5)
+GEOFENCE_ACTIONS = ("none", "warning", "hold", "return", "terminate", "land")
+# CBRK_FLIGHTTERM (PX4's circuit breaker): this value disables flight termination (PX4's default); 0 enables it.
+FLIGHT_TERMINATION_DISABLED = 121212
 # RTL_TYPE (PX4 navigator): the destinations offered here (no mission landing patterns, no battery estimate).
 RTL_TYPE_VALUES = (0, 1, 5)
 RTL_TYPES = ("home or rally point", "rally point, else home", "rally point only")
@@ -207,7 +209,13 @@ def _geofence_and_return_specs() -> list[ParamSpec]:
     return [
         ParamSpec(name="GF_ACTION", type=I, default=2, low=GEOFENCE_ACTION_VALUES[0], high=GEOFENCE_ACTION_VALUES[-1],
                   choices=GEOFENCE_ACTIONS, enum_values=GEOFENCE_ACTION_VALUES,
-                  description="Geofence violation action (4, terminate, is not offered)"),
+                  description="Geofence violation action (4 terminate: only with CBRK_FLIGHTTERM 0, else land)"),
+        ParamSpec(name="CBRK_FLIGHTTERM", type=I, default=FLIGHT_TERMINATION_DISABLED, low=0,
+                  high=FLIGHT_TERMINATION_DISABLED, unit="",
+                  description="Circuit breaker for flight termination: 121212 disables it (DO_FLIGHTTERMINATION "
+                              "refused, GF_ACTION terminate lands), 0 enables it"),
+        ParamSpec(name="MC_ORBIT_RAD_MAX", type=R, default=1000.0, low=1.0, high=10000.0, unit="m",
+                  description="Maximum radius of orbit (DO_ORBIT)"),
         ParamSpec(name="GF_MAX_HOR_DIST", type=R, default=0.0, low=0.0, high=10000.0, unit="m",
                   description="Maximum horizontal distance from home; 0 disables it"),
         ParamSpec(name="GF_MAX_VER_DIST", type=R, default=0.0, low=0.0, high=10000.0, unit="m",

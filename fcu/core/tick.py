@@ -31,7 +31,8 @@ from quadrotor.rotation import euler_zxy_from_rotation, rotation_from_quat
 from quadrotor.state import VehicleState
 
 Vec3 = tuple[float, float, float]
-GROUND_MODES = (Mode.DISARMED, Mode.IDLE)  # the loop does not run: rotors stopped or at idle
+# the loop does not run: rotors stopped (DISARMED, TERMINATION) or at idle (IDLE)
+GROUND_MODES = (Mode.DISARMED, Mode.IDLE, Mode.TERMINATION)
 
 
 class TickInput(NamedTuple):

@@ -52,15 +52,25 @@ from fcu.core.modes import (
     ReturnToLaunch,
     SetMode,
     StartMission,
+    StartOrbit,
     Takeoff,
+    Terminate,
 )
 from fcu.core.navigator import ItemMissed, ItemReached, MissionProgress, MissionTracking
+from fcu.core.orbit import OrbitReference, resolve_orbit
 from fcu.core.tick import Telemetry, TickOutput, ground_telemetry
 from fcu.firmware import UNKNOWN, FirmwareVersion
 from fcu.mavlink import mission_protocol as mp
 from fcu.mavlink import signing
 from fcu.mavlink.component_metadata import MSG_ID_COMPONENT_METADATA, ComponentMetadata
 from fcu.mavlink.failure_injection import inject
+from fcu.mavlink.flight_commands import (
+    Refusal,
+    decode_change_speed,
+    decode_orbit,
+    decode_set_home,
+    termination_refusal,
+)
 from fcu.mavlink.ftp import FtpService
 from fcu.mavlink.health import HealthInputs, edge_prearm_failures
 from fcu.mavlink.link import UdpLinks
@@ -221,6 +231,10 @@ class MavlinkEdge:
             mavlink.MAV_CMD_GET_HOME_POSITION: self._cmd_get_home_position,
             mavlink.MAV_CMD_PREFLIGHT_STORAGE: self._cmd_preflight_storage,
             mavlink.MAV_CMD_INJECT_FAILURE: self._cmd_inject_failure,
+            mavlink.MAV_CMD_DO_ORBIT: self._cmd_orbit,
+            mavlink.MAV_CMD_DO_CHANGE_SPEED: self._cmd_change_speed,
+            mavlink.MAV_CMD_DO_SET_HOME: self._cmd_set_home,
+            mavlink.MAV_CMD_DO_FLIGHTTERMINATION: self._cmd_flight_termination,
         }
 
     # ==== per tick ================================================================================
@@ -417,7 +431,7 @@ class MavlinkEdge:
 
     def _on_event(self, event: Any) -> None:
         if isinstance(event, ModeChanged):
-            failsafe = event.reason.startswith("Failsafe")
+            failsafe = event.reason.startswith("Failsafe") or event.mode is Mode.TERMINATION
             self.statustext(mavlink.MAV_SEVERITY_CRITICAL if failsafe else mavlink.MAV_SEVERITY_INFO, event.reason)
         elif isinstance(event, ItemReached):
             self.links.send(mavlink.MAVLink_mission_item_reached_message(event.seq))
@@ -571,6 +585,57 @@ class MavlinkEdge:
             return self._refuse(c, MavResult.DENIED, "Reposition is outside geofence")  # PX4's navigator
         return self._queue(c, GoTo((east, north, up), yaw))
 
+
+    # ---- DO_ORBIT, DO_CHANGE_SPEED, DO_SET_HOME, DO_FLIGHTTERMINATION (fcu.mavlink.flight_commands) ----
+
+    def _position_m(self) -> tuple[float, float, float]:
+        return tuple(self._state.position_m)
+
+    def _cmd_orbit(self, c: Command, now_s: float) -> MavResult | None:
+        command = decode_orbit(c.params, c.x, c.y, c.z, c.frame, self.frame, self.autopilot.status.home_m[2])
+        if isinstance(command, Refusal):
+            return self._refuse(c, command.result, command.reason)
+        source = self.autopilot.status.plan.source
+        flying = source.orbit if self.autopilot.status.mode is Mode.ORBIT and isinstance(source, OrbitReference) \
+            else None
+        resolved = resolve_orbit(command, flying, self._position_m(), self.autopilot.params.get("MC_ORBIT_RAD_MAX"))
+        if resolved.orbit is None:
+            return self._refuse(c, MavResult.DENIED, resolved.refused)
+        if resolved.clamped is not None:
+            self.statustext(mavlink.MAV_SEVERITY_INFO, resolved.clamped)
+        return self._queue(c, StartOrbit(resolved.orbit))
+
+    def _cmd_change_speed(self, c: Command, now_s: float) -> MavResult:
+        change = decode_change_speed(c.params)
+        if isinstance(change, Refusal):
+            return self._refuse(c, change.result, change.reason)
+        self.autopilot.change_speed(change.speed_m_s)
+        self.statustext(mavlink.MAV_SEVERITY_INFO, "Speed: default (MPC_XY_CRUISE)" if change.speed_m_s is None
+                        else f"Speed: {change.speed_m_s:g} m/s")
+        return MavResult.ACCEPTED
+
+    def _cmd_set_home(self, c: Command, now_s: float) -> MavResult:
+        change = decode_set_home(c.params, c.x, c.y, c.z, c.frame, self.frame, self.autopilot.status.home_m[2])
+        if isinstance(change, Refusal):
+            return self._refuse(c, change.result, change.reason)
+        if change.position_m is None and (self._view is None or not self._view.state_valid):
+            return self._refuse(c, MavResult.TEMPORARILY_REJECTED, "Set home: no valid position yet")
+        self.autopilot.set_home(change.position_m or self._position_m(), change.manual)
+        home = self.frame.geodetic_from_enu(self.autopilot.status.home_m)
+        self.statustext(mavlink.MAV_SEVERITY_INFO,
+                        f"Home set: {home.lat_deg:.7f}, {home.lon_deg:.7f}, {home.alt_amsl_m:.1f} m")
+        if self._view is not None:  # HOME_POSITION now (PX4 publishes it on a change), from the new status
+            self._view = self._view._replace(telemetry=self._view.telemetry._replace(status=self.autopilot.status))
+            self._ack(c, MavResult.ACCEPTED)
+            self._send_once(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+            return None
+        return MavResult.ACCEPTED
+
+    def _cmd_flight_termination(self, c: Command, now_s: float) -> MavResult | None:
+        refusal = termination_refusal(c.params, self.autopilot.flight_termination_enabled)
+        if refusal is not None:
+            return self._refuse(c, refusal.result, refusal.reason)
+        return self._queue(c, Terminate())
 
     def _cmd_set_mission_current(self, c: Command, now_s: float) -> MavResult:
         seq = c.params[0]

@@ -18,6 +18,9 @@ OFFBOARD    OFFBOARD (6, 0)
 POSCTL      POSCTL (3, 0)
 ALTCTL      ALTCTL (2, 0)
 STABILIZED  STABILIZED (7, 0)
+ORBIT       POSCTL.ORBIT (3, 1), as PX4 reports its orbit (``get_mavlink_navigation_mode``)
+TERMINATION MANUAL (1, 0), disarmed (PX4 announces NAVIGATION_STATE_TERMINATION as MANUAL; the HEARTBEAT's
+            system status is MAV_STATE_FLIGHT_TERMINATION)
 ==========  ==================================================
 
 Disarmed with OFFBOARD or a stick mode selected, HEARTBEAT announces that mode (SAFETY_ARMED clear), as
@@ -38,8 +41,10 @@ from fcu.mavlink.vocabulary import (
     PX4_ALTCTL,
     PX4_LAND,
     PX4_LOITER,
+    PX4_MANUAL,
     PX4_MISSION,
     PX4_OFFBOARD,
+    PX4_ORBIT,
     PX4_POSCTL,
     PX4_READY,
     PX4_RTL,
@@ -65,8 +70,13 @@ PX4_MODES: dict[Mode, Px4Mode] = {
     Mode.POSCTL: PX4_POSCTL,
     Mode.ALTCTL: PX4_ALTCTL,
     Mode.STABILIZED: PX4_STABILIZED,
+    Mode.ORBIT: PX4_ORBIT,
+    Mode.TERMINATION: PX4_MANUAL,
 }
-_FLYING_MODE_OF_PX4 = {px4: mode for mode, px4 in PX4_MODES.items() if mode not in (Mode.DISARMED, Mode.IDLE)}
+# DO_SET_MODE: ORBIT is entered by DO_ORBIT only (PX4 maps POSCTL's sub mode 1 to POSCTL; here it stays refused),
+# termination by DO_FLIGHTTERMINATION, MANUAL is not flown.
+_FLYING_MODE_OF_PX4 = {px4: mode for mode, px4 in PX4_MODES.items()
+                       if mode not in (Mode.DISARMED, Mode.IDLE, Mode.ORBIT, Mode.TERMINATION)}
 
 MAV_RESULTS: dict[CommandResult, MavResult] = {
     CommandResult.ACCEPTED: MavResult.ACCEPTED,
@@ -87,7 +97,7 @@ def heartbeat_mode(mode: Mode, selected: Mode | None = None) -> tuple[int, int]:
     """HEARTBEAT (base_mode, custom_mode) for ``mode``, as PX4 sends them (SAFETY_ARMED when armed);
     ``selected``: the mode chosen while disarmed, announced instead of AUTO.READY."""
     px4 = PX4_MODES[selected if mode is Mode.DISARMED and selected is not None else mode]
-    return px4_base_mode(px4.main, armed=mode is not Mode.DISARMED), px4.custom_mode
+    return px4_base_mode(px4.main, armed=mode not in (Mode.DISARMED, Mode.TERMINATION)), px4.custom_mode
 
 
 def mode_from_px4(base_mode: int, px4: Px4Mode) -> Mode | None:

@@ -20,6 +20,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fcu.core.battery_monitor import BatteryWarning
 from fcu.core.modes import LandedState, Mode
+from fcu.core.orbit import OrbitReference
 from fcu.core.tick import Telemetry
 from fcu.core.trajectory import TrajectorySample
 from fcu.firmware import UNKNOWN, FirmwareVersion
@@ -174,7 +175,9 @@ class Builders:
         self.firmware = firmware
 
     def heartbeat(self, v: VehicleView) -> Any:
-        if v.failsafe or not v.state_valid:
+        if v.mode is Mode.TERMINATION:
+            status = mavlink.MAV_STATE_FLIGHT_TERMINATION
+        elif v.failsafe or not v.state_valid:
             status = mavlink.MAV_STATE_CRITICAL
         elif v.mode in (Mode.DISARMED, Mode.IDLE):
             status = mavlink.MAV_STATE_STANDBY
@@ -222,6 +225,18 @@ class Builders:
         return mavlink.MAVLink_home_position_message(round(home.lat_deg * 1e7), round(home.lon_deg * 1e7),
                                                      round(home.alt_amsl_m * 1000.0), x, y, z, (1.0, 0.0, 0.0, 0.0),
                                                      0.0, 0.0, 0.0, _us(v))
+
+    def orbit_execution_status(self, v: VehicleView) -> Any:
+        """ORBIT_EXECUTION_STATUS while orbiting, as PX4's orbit task publishes it: the signed radius (negative
+        counter-clockwise), MAV_FRAME_GLOBAL, the centre's latitude / longitude (1e7 degrees) and AMSL altitude."""
+        source = v.telemetry.status.plan.source
+        if v.mode is not Mode.ORBIT or not isinstance(source, OrbitReference):
+            return None
+        orbit = source.orbit
+        center = self.frame.geodetic_from_enu(orbit.center_m)
+        return mavlink.MAVLink_orbit_execution_status_message(_us(v), orbit.signed_radius_m, mavlink.MAV_FRAME_GLOBAL,
+                                                              round(center.lat_deg * 1e7), round(center.lon_deg * 1e7),
+                                                              center.alt_amsl_m)
 
     def _health(self, v: VehicleView) -> HealthInputs:
         if v.health is not None:
@@ -357,6 +372,7 @@ STREAMS: tuple[StreamSpec, ...] = (
     StreamSpec(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 10.0, "global_position_int"),
     StreamSpec(mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 5.0, "gps_raw_int"),
     StreamSpec(mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0.5, "home_position"),
+    StreamSpec(mavlink.MAVLINK_MSG_ID_ORBIT_EXECUTION_STATUS, 2.0, "orbit_execution_status"),  # PX4: 2 Hz, orbiting
     StreamSpec(mavlink.MAVLINK_MSG_ID_SYS_STATUS, 1.0, "sys_status"),
     StreamSpec(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0, "extended_sys_state"),
     StreamSpec(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 1.0, "mission_current"),

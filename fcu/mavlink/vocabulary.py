@@ -205,6 +205,9 @@ class Px4Mode(NamedTuple):
 PX4_POSCTL = Px4Mode(Px4MainMode.POSCTL)
 PX4_ALTCTL = Px4Mode(Px4MainMode.ALTCTL)
 PX4_STABILIZED = Px4Mode(Px4MainMode.STABILIZED)
+PX4_MANUAL = Px4Mode(Px4MainMode.MANUAL)  # also how PX4 announces flight termination
+PX4_SUB_MODE_POSCTL_ORBIT = 1  # PX4_CUSTOM_SUB_MODE_POSCTL_ORBIT (px4_custom_mode.h)
+PX4_ORBIT = Px4Mode(Px4MainMode.POSCTL, PX4_SUB_MODE_POSCTL_ORBIT)
 PX4_OFFBOARD = Px4Mode(Px4MainMode.OFFBOARD)
 PX4_READY = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.READY)
 PX4_TAKEOFF = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.TAKEOFF)

@@ -81,11 +81,15 @@ def test_heartbeats_carry_the_px4_mode_and_the_armed_flag(mode):
     View.mode = mode
     hb = Builders(LocalFrame(DEFAULT_ORIGIN)).heartbeat(View)
     assert hb.type == mavlink.MAV_TYPE_QUADROTOR and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
-    assert bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == (mode is not Mode.DISARMED)
+    armed = mode not in (Mode.DISARMED, Mode.TERMINATION)
+    assert bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == armed
     main = {Mode.OFFBOARD: Px4MainMode.OFFBOARD, Mode.POSCTL: Px4MainMode.POSCTL, Mode.ALTCTL: Px4MainMode.ALTCTL,
-            Mode.STABILIZED: Px4MainMode.STABILIZED}.get(mode, Px4MainMode.AUTO)
+            Mode.STABILIZED: Px4MainMode.STABILIZED, Mode.ORBIT: Px4MainMode.POSCTL,
+            Mode.TERMINATION: Px4MainMode.MANUAL}.get(mode, Px4MainMode.AUTO)
     assert Px4Mode.from_custom_mode(hb.custom_mode).main == main
     expected = mavlink.MAV_STATE_STANDBY if mode in (Mode.DISARMED, Mode.IDLE) else mavlink.MAV_STATE_ACTIVE
+    if mode is Mode.TERMINATION:
+        expected = mavlink.MAV_STATE_FLIGHT_TERMINATION
     assert hb.system_status == expected
 
 

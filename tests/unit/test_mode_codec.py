@@ -36,7 +36,7 @@ def test_every_landed_state_has_its_mav_landed_state():
     assert MavLandedState.UNDEFINED not in MAV_LANDED_STATES.values()
 
 
-@pytest.mark.parametrize("mode", list(Mode))
+@pytest.mark.parametrize("mode", [m for m in Mode if m not in (Mode.ORBIT, Mode.TERMINATION)])
 def test_the_heartbeat_mode_decodes_back_to_the_mode(mode):
     base_mode, custom_mode = heartbeat_mode(mode)
     assert mode_from_px4(base_mode, Px4Mode.from_custom_mode(custom_mode)) is mode
@@ -47,6 +47,19 @@ def test_the_heartbeat_mode_decodes_back_to_the_mode(mode):
     assert bool(base_mode & mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED) == (mode in STICK_MODES)
     assert bool(base_mode & mavlink.MAV_MODE_FLAG_AUTO_ENABLED) == (mode not in STICK_MODES)
     assert set(PX4_MODES) == set(Mode)
+
+
+def test_orbit_and_termination_are_announced_as_px4_does_and_not_entered_by_set_mode():
+    # GIVEN the orbit and the flight termination WHEN announced THEN POSCTL.ORBIT armed, MANUAL disarmed
+    base_mode, custom_mode = heartbeat_mode(Mode.ORBIT)
+    assert Px4Mode.from_custom_mode(custom_mode) == Px4Mode(Px4MainMode.POSCTL, 1) and base_mode & ARMED
+    base_mode, custom_mode = heartbeat_mode(Mode.TERMINATION)
+    assert Px4Mode.from_custom_mode(custom_mode) == Px4Mode(Px4MainMode.MANUAL) and not base_mode & ARMED
+    # AND a disarmed vehicle with ORBIT selected announces it (PX4 keeps the selected navigation state)
+    assert Px4Mode.from_custom_mode(heartbeat_mode(Mode.DISARMED, Mode.ORBIT)[1]) == Px4Mode(Px4MainMode.POSCTL, 1)
+    # WHEN a ground station asks for them by DO_SET_MODE THEN neither is entered (DO_ORBIT / termination only)
+    assert mode_from_px4(heartbeat_mode(Mode.ORBIT)[0], Px4Mode(Px4MainMode.POSCTL, 1)) is None
+    assert mode_from_px4(heartbeat_mode(Mode.TERMINATION)[0], Px4Mode(Px4MainMode.MANUAL)) is None
 
 
 def test_heartbeat_of_an_auto_mode_carries_px4s_flags_and_packing():

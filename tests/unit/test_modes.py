@@ -32,14 +32,17 @@ from fcu.core.modes import (
     RtlPhase,
     SetMode,
     StartMission,
+    StartOrbit,
     SupervisorSettings,
     SupervisorState,
     Takeoff,
+    Terminate,
     cannot_run,
     initial_state,
     landed_state,
     next_state,
 )
+from fcu.core.orbit import Orbit
 
 GROUND = Conditions(position_m=(0.0, 0.0, 0.0), on_ground=True, mission_count=3)
 
@@ -76,13 +79,17 @@ def state_in(mode: Mode) -> SupervisorState:
         s = run(s, air(5.0, offboard_signal=True, manual_control=True), 0.4, SetMode(mode)).state
         assert s.mode is mode
         return s
-    request = {Mode.MISSION: StartMission(), Mode.LAND: Land(), Mode.RTL: ReturnToLaunch()}[mode]
+    request = {Mode.MISSION: StartMission(), Mode.LAND: Land(), Mode.RTL: ReturnToLaunch(), Mode.ORBIT: StartOrbit(ORBIT),
+               Mode.TERMINATION: Terminate()}[mode]
     s = run(s, air(5.0), 0.4, request).state
     assert s.mode is mode
     return s
 
 
+ORBIT = Orbit((0.0, 0.0, 5.0), 10.0, 2.0)
 ALL_REQUESTS = [
+    StartOrbit(ORBIT),
+    Terminate(),
     Arm(),
     Disarm(),
     Disarm(force=True),
@@ -123,7 +130,7 @@ def test_every_mode_times_every_request_gives_a_defined_result(mode):
         (reply,) = step.replies
         assert reply.result in CommandResult
         assert isinstance(reply.reason, str) and reply.reason
-        assert step.state.armed == (step.state.mode is not Mode.DISARMED)
+        assert step.state.armed == (step.state.mode not in (Mode.DISARMED, Mode.TERMINATION))
 
 
 # --- arming ---------------------------------------------------------------------------------------------------
@@ -150,9 +157,57 @@ def test_arm_sets_home_and_arming_twice_is_accepted():
     assert [(e.previous, e.mode) for e in step.events] == [(Mode.DISARMED, Mode.IDLE)]
 
 
-def test_takeoff_requires_armed():
-    (reply,) = run(initial_state(), GROUND, 0.0, Takeoff()).replies
-    assert reply.result is CommandResult.DENIED and "not armed" in reply.reason
+def test_takeoff_while_disarmed_selects_takeoff_and_arming_takes_off_as_px4():
+    # GIVEN a disarmed vehicle WHEN a takeoff to 4 m is asked THEN ACCEPTED (PX4 switches to AUTO.TAKEOFF disarmed)
+    step = run(initial_state(), GROUND, 0.0, Takeoff(4.0))
+    assert step.replies[0].result is CommandResult.ACCEPTED
+    assert step.state.mode is Mode.DISARMED and step.state.selected_mode is Mode.TAKEOFF
+    # WHEN it is armed THEN it takes off to the altitude asked for
+    step = run(step.state, GROUND, 0.1, Arm())
+    assert step.replies[0].result is CommandResult.ACCEPTED
+    assert step.state.mode is Mode.TAKEOFF and step.state.takeoff_z_m == 4.0 and step.state.selected_mode is None
+    # AND a bad altitude is refused disarmed too, nothing selected
+    step = run(initial_state(), GROUND, 0.0, Takeoff(500.0))
+    assert step.replies[0].result is CommandResult.DENIED and step.state.selected_mode is None
+
+
+def test_orbit_selected_disarmed_prevents_arming_and_is_refused_on_the_ground():
+    # GIVEN a disarmed vehicle WHEN an orbit is asked THEN ACCEPTED and selected (PX4), and arming is refused
+    step = run(initial_state(), GROUND, 0.0, StartOrbit(ORBIT))
+    assert step.replies[0].result is CommandResult.ACCEPTED and step.state.selected_mode is Mode.ORBIT
+    step = run(step.state, GROUND, 0.1, Arm())
+    assert step.replies[0].result is CommandResult.TEMPORARILY_REJECTED and "ORBIT" in step.replies[0].reason
+    assert step.state.mode is Mode.DISARMED
+    # GIVEN armed on the ground WHEN an orbit is asked THEN DENIED: take off first
+    step = run(armed_idle(), GROUND, 0.0, StartOrbit(ORBIT))
+    assert step.replies[0].result is CommandResult.DENIED and step.state.mode is Mode.IDLE
+
+
+def test_orbit_in_the_air_enters_orbit_and_a_new_orbit_changes_it():
+    hold = state_in(Mode.HOLD)
+    step = run(hold, air(5.0), 1.0, StartOrbit(ORBIT))
+    assert step.state.mode is Mode.ORBIT and step.state.orbit == ORBIT
+    other = Orbit((1.0, 2.0, 5.0), 5.0, -1.0)
+    step = run(step.state, air(5.0), 1.1, StartOrbit(other))
+    assert step.replies[0].result is CommandResult.ACCEPTED and step.state.orbit == other
+    # AND without a valid estimate it is refused
+    step3 = run(hold, Conditions(position_m=(0.0, 0.0, 5.0), on_ground=False, state_valid=False), 1.0, StartOrbit(ORBIT))
+    assert step3.replies[0].result is CommandResult.TEMPORARILY_REJECTED
+
+
+def test_termination_stops_everything_and_is_latched():
+    # GIVEN a hovering vehicle WHEN terminated THEN TERMINATION, not armed
+    step = run(state_in(Mode.HOLD), air(5.0), 1.0, Terminate())
+    assert step.replies[0].result is CommandResult.ACCEPTED
+    assert step.state.mode is Mode.TERMINATION and not step.state.armed
+    # WHEN anything is asked after, even on the ground THEN refused; arming TEMPORARILY_REJECTED as PX4's arming
+    for request in (Arm(), Takeoff(3.0), StartMission(), SetMode(Mode.HOLD), ReturnToLaunch()):
+        later = run(step.state, GROUND, 2.0, request)
+        assert later.replies[0].result in (CommandResult.DENIED, CommandResult.TEMPORARILY_REJECTED)
+        assert later.state.mode is Mode.TERMINATION
+    assert run(step.state, GROUND, 2.0, Arm()).replies[0].result is CommandResult.TEMPORARILY_REJECTED
+    # AND disarmed, a termination is DENIED (PX4)
+    assert run(initial_state(), GROUND, 0.0, Terminate()).replies[0].result is CommandResult.DENIED
 
 
 def test_takeoff_default_altitude_from_settings_and_bad_altitude_denied():
