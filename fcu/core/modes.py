@@ -628,10 +628,13 @@ def _orbit(state, request, cond, now_s, s):
         return _refuse(state, CommandResult.TEMPORARILY_REJECTED, f"Orbit command rejected: {_NO_STATE}")
     if cond.on_ground:
         return _refuse(state, CommandResult.DENIED, "Orbit command rejected: on the ground; take off first")
+    o = request.orbit
+    what = (f"radius {o.radius_m:g} m at {abs(o.velocity_m_s):g} m/s "
+            f"{'clockwise' if o.velocity_m_s > 0 else 'counter-clockwise'}")
     if state.mode is Mode.ORBIT:
-        return _accept(replace(state, orbit=request.orbit), "Orbit changed")
-    return _Outcome(CommandResult.ACCEPTED, "Orbiting", _enter(state, Mode.ORBIT, now_s, "Orbiting",
-                                                               orbit=request.orbit))
+        return _accept(replace(state, orbit=o), f"Orbit changed: {what}")
+    reason = f"Orbiting: {what}"
+    return _Outcome(CommandResult.ACCEPTED, reason, _enter(state, Mode.ORBIT, now_s, reason, orbit=o))
 
 
 def _terminate(state, request, cond, now_s, s):

@@ -7,7 +7,8 @@ and gives back either the value for the core or a :class:`Refusal` (the MAV_RESU
 
 As PX4 answers them (Commander.cpp, FlightTaskOrbit.cpp, navigator_main.cpp):
 - DO_ORBIT 34: p1 radius [m] (signed, NaN keep), p2 velocity [m/s] (NaN keep), p3 ORBIT_YAW_BEHAVIOUR (NaN
-  keep), p5 / p6 the centre (NaN or INT32_MAX: the vehicle's position), p7 its altitude (NaN: the vehicle's).
+  keep), p5 / p6 the centre (NaN or INT32_MAX: the vehicle's position), p7 its AMSL altitude in any frame, as
+  PX4 reads it (NaN: the vehicle's).
   A radius outside [1, MC_ORBIT_RAD_MAX] is DENIED ("Orbit radius limit exceeded"); the speed is clamped
   (fcu.core.orbit). Here also DENIED, with the reason: a negative or infinite velocity, an unknown yaw
   behaviour, a latitude / longitude out of range, a non-global COMMAND_INT frame.
@@ -28,7 +29,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fcu.core.orbit import OrbitCommand, YawBehaviour
 from fcu.mavlink.mission_items import MAX_SPEED_M_S
-from fcu.mavlink.vocabulary import GLOBAL_FRAMES, GLOBAL_RELATIVE_ALT_FRAMES, INT32_MAX, MavResult
+from fcu.mavlink.vocabulary import GLOBAL_FRAMES, GLOBAL_RELATIVE_ALT_FRAMES, INT32_MAX, INT32_MIN, MavResult
 from quadrotor.geodesy import GeoPoint, LocalFrame
 
 
@@ -58,8 +59,10 @@ def global_point(x: float, y: float, z: float, frame: int | None, what: str) -> 
                                                    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT):
             return Refusal(MavResult.DENIED, f"{what}: frame {frame} is not a global frame (GLOBAL, GLOBAL_INT, "
                                              "GLOBAL_RELATIVE_ALT)")
-        lat = None if int(x) == INT32_MAX else int(x) * 1e-7
-        lon = None if int(y) == INT32_MAX else int(y) * 1e-7
+        # INT32_MAX is "not set"; INT32_MIN is what a NaN degree becomes in a client's int cast (MAVSDK's
+        # do_orbit with NaN latitude / longitude): not set either.
+        lat = None if int(x) in (INT32_MAX, INT32_MIN) else int(x) * 1e-7
+        lon = None if int(y) in (INT32_MAX, INT32_MIN) else int(y) * 1e-7
     if lat is not None and not -90.0 <= lat <= 90.0:
         return Refusal(MavResult.DENIED, f"{what}: latitude {lat:g} out of range [-90, 90]")
     if lon is not None and not -180.0 <= lon <= 180.0:
@@ -98,6 +101,7 @@ def decode_orbit(params: tuple[float, float, float, float], x: float, y: float, 
         return point
     if (point.lat_deg is None) != (point.lon_deg is None):
         return Refusal(MavResult.DENIED, "Orbit: centre needs both latitude and longitude (or neither)")
+    point = point._replace(alt_relative=False)  # PX4's orbit reads param7 as AMSL whatever the frame (MAVSDK's)
     center = None
     if point.lat_deg is not None:
         east, north, _ = local.enu_from_geodetic(GeoPoint(point.lat_deg, point.lon_deg, local.origin.alt_amsl_m))

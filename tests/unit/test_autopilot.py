@@ -25,9 +25,11 @@ from fcu.core.modes import (
     ModeChanged,
     ReturnToLaunch,
     StartMission,
+    StartOrbit,
     Takeoff,
 )
 from fcu.core.navigator import ItemReached, MissionProgress, MissionTracking
+from fcu.core.orbit import Orbit
 from fcu.core.parameters import ParameterTable
 from fcu.core.tick import TickInput, sample_of
 from quadrotor.params import load_vehicle
@@ -279,3 +281,39 @@ def test_rtl_lands_at_the_nearest_rally_point_not_at_home():
     assert f.request(ReturnToLaunch()) == CommandResult.ACCEPTED
     f.run_until(lambda: f.mode is Mode.DISARMED, 60.0)
     assert math.hypot(f.position.x - 15.0, f.position.y) < 0.5
+
+
+def test_an_orbit_is_flown_on_its_circle_at_its_speed():
+    # GIVEN a vehicle hovering at 5 m
+    f = Flight()
+    assert f.request(Arm()) == CommandResult.ACCEPTED
+    assert f.request(Takeoff(5.0)) == CommandResult.ACCEPTED
+    f.run_until(lambda: f.mode is Mode.HOLD, 20.0)
+    # WHEN it orbits 8 m east of it, radius 8 m at 3 m/s
+    assert f.request(StartOrbit(Orbit((8.0, 0.0, 5.0), 8.0, 3.0))) == CommandResult.ACCEPTED
+    assert f.mode is Mode.ORBIT
+    f.run_for(10.0)
+    # THEN after the approach and the ramp it stays on the circle at the speed
+    radii, speeds = [], []
+    for _ in range(1000):
+        f.step()
+        radii.append(math.hypot(f.position.x - 8.0, f.position.y))
+        speeds.append(math.hypot(*f.sim.vehicle.velocity_m_s[:2]))
+    assert 7.7 < min(radii) and max(radii) < 8.3, (min(radii), max(radii))
+    assert sum(speeds) / len(speeds) == pytest.approx(3.0, abs=0.15)
+
+
+def test_change_speed_in_flight_replans_the_reposition_at_the_new_speed():
+    f = Flight()
+    f.request(Arm())
+    f.request(Takeoff(5.0))
+    f.run_until(lambda: f.mode is Mode.HOLD, 20.0)
+    assert f.request(GoTo((0.0, 30.0, 5.0))) == CommandResult.ACCEPTED
+    f.run_for(3.0)
+    # WHEN the speed is set to 2 m/s THEN the rest of the leg is flown at 2 m/s at most, and reaches it
+    f.autopilot.change_speed(2.0)
+    f.run_for(1.0)
+    f.max_speed_m_s = 0.0
+    f.run_for(30.0)
+    assert 1.8 < f.max_speed_m_s < 2.2, f.max_speed_m_s
+    assert f.autopilot.cruise_speed_m_s == 2.0
