@@ -30,6 +30,8 @@ OFFBOARD    fly a companion's setpoints     OFFBOARD
 POSCTL      sticks: velocity, climb, yaw    POSCTL
 ALTCTL      sticks: tilt, climb, yaw rate   ALTCTL
 STABILIZED  sticks: tilt, thrust, yaw rate  STABILIZED
+ORBIT       circle a centre (StartOrbit)    POSCTL.ORBIT (fcu.core.orbit; ORBIT prevents arming)
+TERMINATION rotors stopped (Terminate)      MANUAL, latched until the autopilot restarts
 ==========  ==============================  ============================================
 
 Rules (PX4 behaviour unless noted):

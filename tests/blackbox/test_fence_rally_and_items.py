@@ -161,10 +161,13 @@ def test_bad_input_is_refused_with_the_result_code_and_a_statustext_nothing_stor
     link.clear_mission(mission_type)
 
 
-def test_gf_action_terminate_is_refused_and_rtl_parameters_have_px4_sitl_values(ground: Session) -> None:
+def test_gf_action_terminate_is_offered_and_rtl_parameters_have_px4_sitl_values(ground: Session) -> None:
     link = ground.link
-    result = link.param_set("GF_ACTION", 4)
-    assert not result.accepted and link.param_get("GF_ACTION").value == 2.0  # PX4's default, hold
+    assert link.param_get("GF_ACTION").value == 2.0  # PX4's default, hold
+    # terminate is offered (it terminates only with CBRK_FLIGHTTERM 0, else lands: test_modes); 6 is no value
+    assert link.param_set("GF_ACTION", 4).accepted
+    assert link.param_set("GF_ACTION", 2).accepted
+    assert not link.param_set("GF_ACTION", 6).accepted
     assert link.param_get("RTL_RETURN_ALT").value == 30.0
     assert link.param_get("RTL_DESCEND_ALT").value == 5.0
     assert link.param_get("RTL_LAND_DELAY").value == 5.0

@@ -680,3 +680,14 @@ def test_a_breach_on_the_ground_does_nothing():
     breach = Breach(BreachKind.MAX_VERTICAL_DISTANCE)
     state = run(armed_idle(), Conditions(on_ground=True, mission_count=3, fence_breach=breach), 1.0, s=s).state
     assert state.mode is Mode.IDLE
+
+
+def test_gf_action_terminate_terminates_only_when_cbrk_flightterm_enables_it():
+    breach = Breach(BreachKind.OUTSIDE_INCLUSION)
+    for enabled, mode in ((True, Mode.TERMINATION), (False, Mode.LAND)):
+        s = SupervisorSettings(geofence_action=GeofenceAction.TERMINATE, flight_termination_enabled=enabled)
+        # GIVEN a hovering vehicle WHEN it breaches the fence with GF_ACTION terminate
+        step = run(state_in(Mode.HOLD), air(5.0, fence_breach=breach), 2.0, s=s)
+        # THEN terminated when enabled (CBRK_FLIGHTTERM 0), else it lands, and the reason says so
+        assert step.state.mode is mode
+        assert ("disabled by CBRK_FLIGHTTERM" in step.state.last_reason) == (not enabled)
