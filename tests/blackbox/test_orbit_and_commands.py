@@ -135,12 +135,13 @@ def test_mavsdk_set_current_speed_changes_the_leg_being_flown(flight: EmulatedVe
         speeds = []
         async for pv in d.telemetry.subscribe_position_velocity_ned():
             speeds.append(math.hypot(pv.velocity.north_m_s, pv.velocity.east_m_s))
-            if len(speeds) >= 1500:
+            if pv.position.north_m > 39.0:  # arrived
                 break
         return speeds
 
-    speeds = with_drone(flight, body, bound_s=90.0)
-    settled = speeds[100:]  # after the re-planned leg has started from where the vehicle was
+    speeds = with_drone(flight, body, bound_s=100.0)
+    # from the first sample under 2 m/s: the re-planned leg starts from where the vehicle was, and slows it first
+    settled = speeds[next(i for i, v in enumerate(speeds) if v < 2.0):]
     assert max(settled) < 2.3, max(settled)
     assert max(settled) > 1.7, max(settled)
     with gcs_link(flight) as link:
