@@ -166,7 +166,7 @@ def _distance(a: Vec3, b: Vec3) -> float:
     return math.sqrt((a[0] - b[0]) ** 2 + (a[1] - b[1]) ** 2 + (a[2] - b[2]) ** 2)
 
 
-def _with_cruise(legs: list, cruise_m_s: float) -> list:
+def with_cruise_speed(legs: list, cruise_m_s: float) -> list:
     """``legs`` with the first ones' speed replaced by ``cruise_m_s`` up to the first leg a later
     DO_CHANGE_SPEED item gave another speed."""
     first = legs[0].cruise_m_s
@@ -334,7 +334,7 @@ class Navigator:
             settings = PathSettings(**{**settings.__dict__, "total_duration_s": 0.0})
         if self.cruise_override_m_s is not None:  # timed by the speed asked for, until an item changes it
             settings = PathSettings(**{**settings.__dict__, "total_duration_s": 0.0})
-            legs = _with_cruise(legs, self.cruise_override_m_s)
+            legs = with_cruise_speed(legs, self.cruise_override_m_s)
         path = plan_path(legs, position, yaw, sup.home_m, settings)
         self._source = path
         self._run = _MissionRun(path, now_s, passes=tuple(path.passes))

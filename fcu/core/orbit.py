@@ -3,8 +3,10 @@
 The MAVLink edge decodes MAV_CMD_DO_ORBIT into an :class:`OrbitCommand` (ENU, SI; ``None`` = keep or the
 default); :func:`resolve_orbit` applies it over the orbit being flown (or PX4's activation defaults) with
 PX4's limits, and :class:`OrbitReference` is what the navigator flies: first the approach to the closest
-point of the circle (rest to rest at MPC_XY_CRUISE, facing the centre, as PX4's circle approach), then
-the circle, the tangential speed ramped up smoothly from rest.
+point of the circle (rest to rest at MPC_XY_CRUISE, as PX4's circle approach), then the circle, the
+tangential speed ramped up smoothly from rest. The heading turns from the vehicle's to the behaviour's
+within MPC_YAWRAUTO_MAX meanwhile (PX4 faces the centre during its approach, which for the default
+behaviour is the same heading; for the others the behaviour's heading is taken at once).
 
 PX4's conventions kept: a positive velocity (MAVLink's positive radius) orbits clockwise seen from above;
 the radius is in [1 m, MC_ORBIT_RAD_MAX] (outside: refused, "Orbit radius limit exceeded"); the speed is
@@ -140,8 +142,10 @@ def on_circle(orbit: Orbit, position_m, vertical_acceptance_m: float) -> bool:
 
 class OrbitReference:
     """The loop's reference for an orbit entered at ``position_m`` with heading ``yaw_rad`` (t = 0 at entry):
-    the approach, then the circle. ``orbit`` and ``initial_heading_rad`` are read by the edge
-    (ORBIT_EXECUTION_STATUS)."""
+    the approach, then the circle. The heading turns from the vehicle's to the behaviour's on its own clock
+    (at most ``yaw_rate_rad_s``), over the approach and the circle alike, so a vehicle already on the circle
+    starts circling at once (PX4 slews its yaw setpoint the same way). ``orbit`` and ``initial_heading_rad``
+    are read by the edge (ORBIT_EXECUTION_STATUS)."""
 
     def __init__(self, orbit: Orbit, position_m, yaw_rad: float, *, cruise_m_s: float, vertical_speed_m_s: float,
                  yaw_rate_rad_s: float, acceleration_m_s2: float) -> None:
@@ -149,50 +153,41 @@ class OrbitReference:
         self.initial_heading_rad = float(yaw_rad)
         cx, cy, cz = orbit.center_m
         dx, dy = position_m[0] - cx, position_m[1] - cy
-        distance = math.hypot(dx, dy)
         # The closest point of the circle (from the centre itself: the point east of it).
-        self._theta0 = math.atan2(dy, dx) if distance > 1e-6 else 0.0
+        self._theta0 = math.atan2(dy, dx) if math.hypot(dx, dy) > 1e-6 else 0.0
         entry = Vec3(cx + orbit.radius_m * math.cos(self._theta0), cy + orbit.radius_m * math.sin(self._theta0), cz)
         self._omega = -orbit.velocity_m_s / orbit.radius_m  # ENU angular rate: clockwise is negative [rad/s]
         # Ramp the tangential speed from rest with velocity profile 3 tau^2 - 2 tau^3 (peak accel 1.5 v / T).
         self._ramp_s = max(1.0, 1.5 * abs(orbit.velocity_m_s) / acceleration_m_s2)
-        entry_yaw = self._yaw_on_circle(self._theta0, _near(self._approach_yaw(position_m), yaw_rad))
+        self._entry_yaw = self._yaw_on_circle(self._theta0, float(yaw_rad))
         horizontal = math.hypot(entry[0] - position_m[0], entry[1] - position_m[1])
         vertical = abs(cz - position_m[2])
-        turn = abs(entry_yaw - yaw_rad)
-        if horizontal < _ENTER_TOLERANCE_M and vertical < _ENTER_TOLERANCE_M and turn < 1e-3:
+        if horizontal < _ENTER_TOLERANCE_M and vertical < _ENTER_TOLERANCE_M:
             self._approach = None
             self.approach_s = 0.0
         else:
-            duration = _PEAK_TO_MEAN * max(horizontal / cruise_m_s, vertical / vertical_speed_m_s,
-                                           turn / yaw_rate_rad_s)
+            duration = _PEAK_TO_MEAN * max(horizontal / cruise_m_s, vertical / vertical_speed_m_s)
             self.approach_s = max(duration, 1.0)
-            self._approach = plan_minimum_snap([Vec3(*position_m), entry], [float(yaw_rad), entry_yaw],
+            self._approach = plan_minimum_snap([Vec3(*position_m), entry], [self._entry_yaw, self._entry_yaw],
                                                self.approach_s, TimeAllocation.EQUAL)
-        self._entry_yaw = entry_yaw
+        # The turn from the vehicle's heading: 10 tau^3 - 15 tau^4 + 6 tau^5 peaks at 1.875 / T of the turn.
+        self._turn_rad = float(yaw_rad) - self._entry_yaw
+        self._turn_s = max(1.0, 1.875 * abs(self._turn_rad) / yaw_rate_rad_s)
         self.duration_s = math.inf
-
-    def _approach_yaw(self, position_m) -> float:
-        """Facing the centre (PX4 faces it during the approach); the entry heading when at the centre."""
-        cx, cy, _ = self.orbit.center_m
-        dx, dy = cx - position_m[0], cy - position_m[1]
-        return math.atan2(dy, dx) if math.hypot(dx, dy) > 1e-6 else self.initial_heading_rad
 
     def _yaw_on_circle(self, theta: float, near_rad: float) -> float:
         behaviour = self.orbit.yaw_behaviour
         if behaviour is YawBehaviour.HOLD_FRONT_TO_CIRCLE_CENTER:
             return _near(theta + math.pi, near_rad)
         if behaviour is YawBehaviour.HOLD_FRONT_TANGENT_TO_CIRCLE:
-            return _near(theta + math.copysign(math.pi / 2.0, self._omega_sign()), near_rad)
+            return _near(theta + math.copysign(math.pi / 2.0, self._omega), near_rad)
         if behaviour is YawBehaviour.HOLD_INITIAL_HEADING:
             return _near(self.initial_heading_rad, near_rad)
-        return near_rad  # uncontrolled / RC: hold the heading the circle is entered with
-
-    def _omega_sign(self) -> float:
-        return -1.0 if self.orbit.velocity_m_s > 0.0 else 1.0
+        return near_rad  # uncontrolled / RC: hold the heading the orbit was entered with
 
     @property
     def turning_yaw(self) -> bool:
+        """The heading turns with the circle (front to the centre or along the tangent)."""
         return self.orbit.yaw_behaviour in (YawBehaviour.HOLD_FRONT_TO_CIRCLE_CENTER,
                                             YawBehaviour.HOLD_FRONT_TANGENT_TO_CIRCLE)
 
@@ -201,15 +196,31 @@ class OrbitReference:
 
     def sample(self, t_s: float) -> TrajectorySample:
         if self._approach is not None and t_s < self.approach_s:
-            return self._approach.sample(max(t_s, 0.0))
-        return self._circle(t_s - self.approach_s)
+            path = self._approach.sample(max(t_s, 0.0))
+            base = path._replace(yaw_rad=self._entry_yaw, yaw_rate_rad_s=0.0, yaw_acceleration_rad_s2=0.0)
+        else:
+            base = self._circle(t_s - self.approach_s)
+        return self._with_turn(base, t_s)
 
     def position_at(self, t_s: float) -> Vec3:
         return self.sample(t_s).position
 
+    def _with_turn(self, s: TrajectorySample, t_s: float) -> TrajectorySample:
+        """``s`` plus what is left of the turn from the vehicle's heading at ``t_s``."""
+        if self._turn_rad == 0.0 or t_s >= self._turn_s:
+            return s
+        tau, T = max(t_s, 0.0) / self._turn_s, self._turn_s
+        left = 1.0 - (10 * tau**3 - 15 * tau**4 + 6 * tau**5)
+        rate = -(30 * tau**2 - 60 * tau**3 + 30 * tau**4) / T
+        acc = -(60 * tau - 180 * tau**2 + 120 * tau**3) / T**2
+        d = self._turn_rad
+        return s._replace(yaw_rad=s.yaw_rad + d * left, yaw_rate_rad_s=s.yaw_rate_rad_s + d * rate,
+                          yaw_acceleration_rad_s2=s.yaw_acceleration_rad_s2 + d * acc)
+
     def _circle(self, t_s: float) -> TrajectorySample:
         """On the circle ``t_s`` after entering it: phase theta(t) = theta0 + omega * s(t), s the ramped time."""
         r, w, ramp = self.orbit.radius_m, self._omega, self._ramp_s
+        t_s = max(t_s, 0.0)
         if t_s < ramp:
             tau = t_s / ramp
             s = ramp * (tau**3 - 0.5 * tau**4)  # integral of the ramp 3 tau^2 - 2 tau^3
@@ -228,7 +239,7 @@ class OrbitReference:
         jerk = Vec3(r * (sn * th1**3 - 3 * c * th1 * th2 - sn * th3), r * (-c * th1**3 - 3 * sn * th1 * th2 + c * th3),
                     0.0)
         zero = Vec3(0.0, 0.0, 0.0)
-        if self.turning_yaw:
-            yaw = self._entry_yaw + (theta - self._theta0)
-            return TrajectorySample(position, velocity, acceleration, jerk, zero, yaw, th1, th2)
+        if self.turning_yaw:  # the heading turns with the phase; yaw-rate feed-forward -v/r on the circle
+            return TrajectorySample(position, velocity, acceleration, jerk, zero,
+                                    self._entry_yaw + (theta - self._theta0), th1, th2)
         return TrajectorySample(position, velocity, acceleration, jerk, zero, self._entry_yaw, 0.0, 0.0)

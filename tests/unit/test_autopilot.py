@@ -28,7 +28,7 @@ from fcu.core.modes import (
     StartOrbit,
     Takeoff,
 )
-from fcu.core.navigator import ItemReached, MissionProgress, MissionTracking
+from fcu.core.navigator import ItemReached, MissionProgress, MissionTracking, with_cruise_speed
 from fcu.core.orbit import Orbit
 from fcu.core.parameters import ParameterTable
 from fcu.core.tick import TickInput, sample_of
@@ -317,3 +317,32 @@ def test_change_speed_in_flight_replans_the_reposition_at_the_new_speed():
     f.run_for(30.0)
     assert 1.8 < f.max_speed_m_s < 2.2, f.max_speed_m_s
     assert f.autopilot.cruise_speed_m_s == 2.0
+
+
+def test_change_speed_in_a_mission_times_the_rest_of_it_by_the_new_speed_until_an_item_changes_it():
+    # GIVEN a mission flown by speed (MIS_DURATION 0) at MPC_XY_CRUISE 5 m/s: up, 40 m north, then 20 m east at
+    # 4 m/s (the mission's own DO_CHANGE_SPEED before its last leg)
+    f = Flight(MIS_DURATION=0.0)
+    legs = (MissionLeg(0, LegKind.TAKEOFF, Vec3(0.0, 0.0, 5.0)), MissionLeg(1, LegKind.WAYPOINT, Vec3(0.0, 40.0, 5.0)),
+            MissionLeg(3, LegKind.WAYPOINT, Vec3(20.0, 40.0, 5.0), cruise_m_s=4.0))
+    f.autopilot.set_mission(Mission(legs, 4))
+    f.request(Arm())
+    assert f.request(StartMission()) == CommandResult.ACCEPTED
+    f.run_until(lambda: f.position.y > 8.0, 30.0)
+    # WHEN the speed is set to 1.5 m/s in flight
+    f.autopilot.change_speed(1.5)
+    f.run_for(4.0)  # the leg re-planned from where the vehicle is: it first slows down from its 5 m/s
+    f.max_speed_m_s = 0.0
+    f.run_until(lambda: f.position.y > 39.0, 80.0)
+    # THEN the leg being flown is timed by 1.5 m/s (the mission path's minimum-snap pieces peak up to ~1.2 times
+    # the speed that times them, as at MPC_XY_CRUISE: 4.66 m/s at 5 before the change)
+    assert 1.4 < f.max_speed_m_s < 1.5 * 1.25, f.max_speed_m_s
+    # AND the mission goes on to its end
+    f.run_until(lambda: f.position.x > 19.0, 60.0)
+
+
+def test_a_speed_asked_for_applies_up_to_the_leg_a_mission_item_gives_another_speed():
+    legs = [MissionLeg(1, LegKind.WAYPOINT, Vec3(0.0, 40.0, 5.0)), MissionLeg(2, LegKind.WAYPOINT, Vec3(0.0, 50.0, 5.0)),
+            MissionLeg(4, LegKind.WAYPOINT, Vec3(20.0, 40.0, 5.0), cruise_m_s=4.0),
+            MissionLeg(5, LegKind.WAYPOINT, Vec3(20.0, 0.0, 5.0), cruise_m_s=4.0)]
+    assert [leg.cruise_m_s for leg in with_cruise_speed(legs, 1.5)] == [1.5, 1.5, 4.0, 4.0]

@@ -110,3 +110,22 @@ def test_resolve_applies_px4s_limits_and_defaults():
     changed = resolve_orbit(OrbitCommand(speed_m_s=4.0), flying, here).orbit
     assert changed.center_m == CENTER and changed.radius_m == 10.0 and changed.velocity_m_s == 4.0
     assert changed.yaw_behaviour is YawBehaviour.HOLD_INITIAL_HEADING
+
+
+def test_the_heading_turns_from_the_vehicles_within_the_yaw_rate_and_a_vehicle_on_the_circle_circles_at_once():
+    # GIVEN a vehicle already on the circle but facing away from the centre (a half turn to make)
+    yaw_rate = math.radians(45)
+    ref = OrbitReference(Orbit(CENTER, 10.0, 2.0), (20.0, 20.0, 5.0), 0.0, cruise_m_s=5.0, vertical_speed_m_s=1.5,
+                         yaw_rate_rad_s=yaw_rate, acceleration_m_s2=3.0)
+    # THEN no approach: it starts circling at once (the speed ramp, not the turn, sets the pace)
+    assert ref.approach_s == 0.0
+    assert math.hypot(*ref.sample(2.0).velocity[:2]) > 1.0
+    # AND the heading starts at the vehicle's, turns no faster than the yaw rate (plus the circle's -v/r)
+    assert ref.sample(0.0).yaw_rad == pytest.approx(0.0)
+    for k in range(200):
+        s = ref.sample(k * 0.05)
+        assert abs(s.yaw_rate_rad_s) <= yaw_rate + 0.2 + 1e-9
+    # AND once the turn is done it faces the centre
+    s = ref.sample(10.0)
+    rx, ry = s.position[0] - CENTER[0], s.position[1] - CENTER[1]
+    assert math.remainder(s.yaw_rad - math.atan2(-ry, -rx), 2 * math.pi) == pytest.approx(0.0, abs=1e-9)
