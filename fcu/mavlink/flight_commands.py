@@ -6,8 +6,8 @@ metres, ``frame`` None; COMMAND_INT: x / y in 1e7 degrees, INT32_MAX = not set, 
 and gives back either the value for the core or a :class:`Refusal` (the MAV_RESULT and the STATUSTEXT).
 
 As PX4 answers them (Commander.cpp, FlightTaskOrbit.cpp, navigator_main.cpp):
-- DO_ORBIT 34: p1 radius [m] (signed, NaN keep), p2 velocity [m/s] (NaN keep), p3 ORBIT_YAW_BEHAVIOUR (NaN
-  keep), p5 / p6 the centre (NaN or INT32_MAX: the vehicle's position), p7 its AMSL altitude in any frame, as
+- DO_ORBIT 34: p1 radius [m] (signed, NaN keep), p2 velocity [m/s] (NaN keep), p3 ORBIT_YAW_BEHAVIOUR (NaN or
+  5 UNCHANGED keep), p5 / p6 the centre (NaN or INT32_MAX: the vehicle's position), p7 its AMSL altitude in any frame, as
   PX4 reads it (NaN: the vehicle's).
   A radius outside [1, MC_ORBIT_RAD_MAX] is DENIED ("Orbit radius limit exceeded"); the speed is clamped
   (fcu.core.orbit). Here also DENIED, with the reason: a negative or infinite velocity, an unknown yaw
@@ -90,9 +90,9 @@ def decode_orbit(params: tuple[float, float, float, float], x: float, y: float, 
         return Refusal(MavResult.DENIED, f"Orbit: velocity {velocity:g} m/s must be >= 0 (NaN keeps it; the "
                                          "radius' sign sets the direction)")
     behaviour = None
-    if math.isfinite(yaw):
+    if math.isfinite(yaw) and yaw != mavlink.ORBIT_YAW_BEHAVIOUR_UNCHANGED:  # 5: keep it, as NaN
         if yaw != int(yaw) or int(yaw) not in tuple(YawBehaviour):
-            return Refusal(MavResult.DENIED, f"Orbit: yaw behaviour {yaw:g} unknown (ORBIT_YAW_BEHAVIOUR 0..4)")
+            return Refusal(MavResult.DENIED, f"Orbit: yaw behaviour {yaw:g} unknown (ORBIT_YAW_BEHAVIOUR 0..5)")
         behaviour = YawBehaviour(int(yaw))
     elif math.isinf(yaw):
         return Refusal(MavResult.DENIED, "Orbit: yaw behaviour must be finite (NaN keeps it)")

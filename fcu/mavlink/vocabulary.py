@@ -199,6 +199,8 @@ class Px4Mode(NamedTuple):
         main = enum_name(Px4MainMode, self.main)
         if self.main == Px4MainMode.AUTO:
             return f"{main}.{enum_name(Px4AutoSubMode, self.sub)}"
+        if self.main == Px4MainMode.POSCTL and self.sub == PX4_SUB_MODE_POSCTL_ORBIT:
+            return f"{main}.ORBIT"
         return main if self.sub == 0 else f"{main}.{self.sub}"
 
 

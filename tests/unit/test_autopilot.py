@@ -27,6 +27,7 @@ from fcu.core.modes import (
     StartMission,
     StartOrbit,
     Takeoff,
+    Terminate,
 )
 from fcu.core.navigator import ItemReached, MissionProgress, MissionTracking, with_cruise_speed
 from fcu.core.orbit import Orbit
@@ -346,3 +347,17 @@ def test_a_speed_asked_for_applies_up_to_the_leg_a_mission_item_gives_another_sp
             MissionLeg(4, LegKind.WAYPOINT, Vec3(20.0, 40.0, 5.0), cruise_m_s=4.0),
             MissionLeg(5, LegKind.WAYPOINT, Vec3(20.0, 0.0, 5.0), cruise_m_s=4.0)]
     assert [leg.cruise_m_s for leg in with_cruise_speed(legs, 1.5)] == [1.5, 1.5, 4.0, 4.0]
+
+
+def test_a_termination_stops_the_rotors_and_outlives_a_vehicle_restart():
+    f = Flight(CBRK_FLIGHTTERM=0)
+    f.request(Arm())
+    f.request(Takeoff(3.0))
+    f.run_until(lambda: f.mode is Mode.HOLD, 15.0)
+    # WHEN terminated THEN the rotors stop at once and the vehicle falls to the ground
+    assert f.request(Terminate()) == CommandResult.ACCEPTED
+    assert f.result.rotor_speed_rad_s == (0.0, 0.0, 0.0, 0.0) and f.mode is Mode.TERMINATION
+    f.run_until(lambda: f.position.z < 0.05, 5.0)
+    # AND the vehicle process restarting does not clear it (only the autopilot's restart does, PX4's reboot)
+    f.autopilot.vehicle_restarted()
+    assert f.mode is Mode.TERMINATION and f.request(Arm()) == CommandResult.TEMPORARILY_REJECTED
