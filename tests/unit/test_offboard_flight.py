@@ -67,13 +67,14 @@ def test_velocity_setpoints_are_flown_and_a_zero_velocity_stops(controller):
     flight = Flight(controller, start_m=(0.0, 0.0, 2.0))
     flight.hover((0.0, 0.0, 2.0), 2.0)
     wanted = Vec3(1.0, -0.5, 0.5)
-    # WHEN a velocity alone is streamed for 5 s
+    # WHEN a velocity alone is streamed for 7 s
     flight.stream(lambda t: TrajectorySetpoint.from_vectors(velocity_m_s=wanted), 3.0)
     start, t_start = flight.state.position_m, flight.t_s
     errors = []
-    flight.stream(lambda t: TrajectorySetpoint.from_vectors(velocity_m_s=wanted), 2.0,
+    flight.stream(lambda t: TrajectorySetpoint.from_vectors(velocity_m_s=wanted), 4.0,
                   lambda f: errors.append(math.dist(f.state.position_m, f.shaper.position_at(f.t_s))))
-    # THEN the vehicle moves at that velocity (on average over the last 2 s: SMC oscillates about it)
+    # THEN the vehicle moves at that velocity (on average over the last 4 s: SMC's position loop has a limit cycle
+    # near 1 Hz, +-0.06 m horizontally, which a 2 s window reads as up to +-0.06 m/s)
     elapsed = flight.t_s - t_start
     mean = [(b - a) / elapsed for a, b in zip(start, flight.state.position_m)]
     assert math.dist(mean, wanted) < 0.05
@@ -172,12 +173,13 @@ def test_centred_sticks_hold_the_position_and_a_released_stick_brakes_then_holds
     start = flight.state.position_m
     path = fly_sticks(5.0)
     assert max(math.dist(p, start) for p in path) < (0.05 if controller == "smc" else 0.01)
-    # WHEN the pitch stick is held half forward for 3 s THEN the vehicle flies forward (+x at heading 0) at
-    # MPC_VEL_MANUAL times the shaped stick, 2.3 m/s (on average over the last second: SMC oscillates)
+    # WHEN the pitch stick is held half forward for 6 s THEN the vehicle flies forward (+x at heading 0) at
+    # MPC_VEL_MANUAL times the shaped stick, 2.3 m/s (on average over the last 4 s: SMC's position loop has a
+    # limit cycle near 1 Hz, +-0.06 m, which a 1 s window would read as +-0.13 m/s)
     sticks = Sticks(pitch=0.5)
-    path = fly_sticks(3.0)
-    last_second = path[-500:]
-    forward = (last_second[-1].x - last_second[0].x) / (499 * 0.002)
+    path = fly_sticks(6.0)
+    last_seconds = path[-2000:]
+    forward = (last_seconds[-1].x - last_seconds[0].x) / (1999 * 0.002)
     assert forward == pytest.approx(10.0 * expo_deadzone(0.5, 0.6, 0.1), abs=0.05)
     assert abs(flight.state.position_m.z - start.z) < 0.05
     # WHEN it is released THEN the vehicle brakes and holds the point it stopped at
@@ -185,10 +187,17 @@ def test_centred_sticks_hold_the_position_and_a_released_stick_brakes_then_holds
     fly_sticks(3.0)
     stopped = flight.state.position_m
     path = fly_sticks(3.0)
-    # (the hybrid's shipped gains leave a slow ~1 Hz mode of a few mm/s after a manoeuvre; SMC chatters)
-    assert math.hypot(*flight.state.velocity_m_s) < (0.5 if controller == "smc" else 0.05)
-    assert max(math.dist(p, stopped) for p in path) < (0.3 if controller == "smc" else 0.02)
+    # (the hybrid's shipped gains leave a slow ~1 Hz mode of a few mm/s after a manoeuvre; SMC's position loop
+    # keeps a ~1 Hz limit cycle of about 0.4 m/s per horizontal axis, so for it only the average is still)
+    assert math.dist(path[0], path[-1]) / 3.0 < 0.05
+    if controller != "smc":
+        assert math.hypot(*flight.state.velocity_m_s) < 0.05
     assert hold.position_xy_m is not None and hold.altitude_m is not None
+    if controller == "smc":  # it circles the held point (radius 0.15-0.18 m measured)
+        hx, hy = hold.position_xy_m
+        assert max(math.hypot(p.x - hx, p.y - hy) for p in path) < 0.2
+    else:
+        assert max(math.dist(p, stopped) for p in path) < 0.02
 
 
 @pytest.mark.parametrize("controller", CONTROLLER_NAMES)
@@ -240,4 +249,6 @@ def test_the_tilt_limit_holds_at_lift_off_from_the_paper_start(controller):
     assert before_desired > limit_deg + 10.0
     assert after_desired <= limit_deg + 1e-6
     assert after_vehicle < limit_deg
-    assert after_vehicle < before_vehicle
+    # AND the limit never makes the vehicle tilt more (SMC's attitude loop follows too slowly to tilt past 31 deg
+    # either way: with it the two are equal)
+    assert after_vehicle <= before_vehicle
