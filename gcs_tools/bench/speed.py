@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from gcs_tools.bench import hosts
+from gcs_tools.bench import hosts, orbit
 from gcs_tools.sitl.launcher import free_port
 from gcs_tools.studies.closed_loop import flight_setup, fly
 from quadrotor.backend import BATCH
@@ -31,9 +31,9 @@ from quadrotor.scenario import CASE_II, PAPER_MISSION
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("suite", choices=["core", "loop", "hosts", "flightlog"],
+    parser.add_argument("suite", choices=["core", "loop", "hosts", "flightlog", "orbit"],
                         help="core: the pure core; loop: the two processes; hosts: the link through a zenoh router; "
-                             "flightlog: the flight log's cost")
+                             "flightlog: the flight log's cost; orbit: DO_ORBIT per controller")
     parser.add_argument("--flightlog-seconds", type=float, default=60.0, help="flightlog: vehicle seconds flown")
     parser.add_argument("--realtime-seconds", type=float, default=60.0, help="loop: length of the real-time run")
     parser.add_argument("--controller", default="hybrid")
@@ -43,6 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--memory-vehicles", type=int, default=10_000)
     parser.add_argument("--json", action="store_true", help="print one JSON document")
     hosts.add_arguments(parser)
+    orbit.add_arguments(parser)
 
 
 def single_vehicle(controller: str, repeat: int) -> dict:
@@ -101,6 +102,8 @@ def run(args: argparse.Namespace) -> int:
     if args.suite == "flightlog":
         from gcs_tools.bench.flight_log import run_flight_log
         return run_flight_log(args)
+    if args.suite == "orbit":
+        return orbit.run(args)
     sizes = [int(v) for v in args.batch_sizes.split(",") if v]
     started = time.perf_counter()
     result = {
