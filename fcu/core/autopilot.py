@@ -23,7 +23,8 @@ these refreshes :attr:`status` at once. Offboard setpoints and sticks, which arr
 their own vehicle time, come through :meth:`offboard_setpoint` and :meth:`manual_control`, answered at
 once (taken, clamped or refused: :mod:`fcu.core.setpoint_flight`). The geofence areas and rally points
 come through :meth:`set_geofence_areas` and :meth:`set_rally_points`; :meth:`fence_breach_at` and
-:meth:`mission_fence_violation` answer the MAVLink edge's feasibility checks.
+:meth:`mission_fence_violation` answer the MAVLink edge's feasibility checks. A follow-me target's samples
+come through :meth:`follow_target` (:mod:`fcu.core.follow_target` flies FOLLOW_TARGET).
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ import dataclasses
 from collections.abc import Sequence
 
 from fcu.core.controllers import TiltLimit, make_controller
+from fcu.core.follow_target import FollowTargetFlight, TargetSample
 from fcu.core.geofence import Breach, FenceArea, FenceBreached, Geofence, first_mission_breach, nearest_point
 from fcu.core.land_detector import LandDetectorState, detect_landed
 from fcu.core.loop import ControlLoop, Reference
@@ -94,6 +96,7 @@ class Autopilot:
         self._navigator = Navigator()
         self._scripted = False
         self._setpoints = SetpointFlight(params, rates)  # OFFBOARD and the stick modes
+        self._follow = FollowTargetFlight(params, rates)  # FOLLOW_TARGET
         self._loop = ControlLoop(self._make_controller(params.controller_name), Mixer(vehicle), rates)
         self._supervisor_settings = SupervisorSettings()
         self._geofence = Geofence()  # the uploaded areas (set_geofence_areas) and GF_MAX_HOR/VER_DIST
@@ -152,6 +155,7 @@ class Autopilot:
                                              max_vertical_distance_m=p.get("GF_MAX_VER_DIST"))
         self._rtl_type = int(p.get("RTL_TYPE"))
         self._setpoints.apply_parameters(p)
+        self._follow.apply_parameters(p)
         path = PathSettings(cruise_m_s=p.get("MPC_XY_CRUISE"), total_duration_s=p.get("MIS_DURATION"),
                             acceptance_radius_m=p.get("NAV_ACC_RAD"), allocation=self.allocation)
         self._navigator.settings = dataclasses.replace(self._navigator.settings, path=path)
@@ -180,6 +184,10 @@ class Autopilot:
     def manual_control(self, x: float, y: float, z: float, r: float, now_s: float) -> CheckResult:
         """MANUAL_CONTROL's axes (x, y, r -1000..1000, z 0..1000) arrived at vehicle time ``now_s``."""
         return self._setpoints.set_sticks(x, y, z, r, now_s)
+
+    def follow_target(self, sample: TargetSample) -> bool:
+        """A follow-me target's position (and velocity) at its vehicle time of arrival; True if it was fused."""
+        return self._follow.set_target(sample)
 
     def set_geofence_areas(self, areas: tuple[FenceArea, ...]) -> None:
         """The uploaded fence (empty: cleared); checked from the next position tick."""
@@ -229,6 +237,7 @@ class Autopilot:
         self._home_set = False
         self._navigator.restart()
         self._setpoints.forget()
+        self._follow.forget()
         self._loop.reset()
         self._ticks = 0
         self._loop_running = self._scripted
@@ -271,7 +280,10 @@ class Autopilot:
         if not self._loop_running:  # take-off: start the loop afresh
             loop.reset()
             self._loop_running = True
-        if mode in SELECTABLE_MODES:
+        if mode is Mode.FOLLOW_TARGET:
+            command = self._follow.tick(self._supervisor.entered_s, loop, inp.state, inp.now_s,
+                                        self._supervisor.home_m)
+        elif mode in SELECTABLE_MODES:
             command = self._setpoints.tick(mode, self._supervisor.entered_s, loop, inp.state, inp.now_s,
                                            self._land_detector.landed)
         else:
@@ -317,7 +329,7 @@ class Autopilot:
             self._home_set = True
         step = next_state(self._supervisor, cond, now_s, inp.requests, self._supervisor_settings)
         self._supervisor = step.state
-        events = fence_events + step.events
+        events = fence_events + step.events + self._follow.events(self._supervisor.mode is Mode.FOLLOW_TARGET, now_s)
         if state_valid:  # plan nothing from a meaningless position; re-planned when it is valid again
             events += nav.update(self._supervisor, state, now_s)
         self._refresh_status()

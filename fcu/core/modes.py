@@ -30,6 +30,7 @@ OFFBOARD    fly a companion's setpoints     OFFBOARD
 POSCTL      sticks: velocity, climb, yaw    POSCTL
 ALTCTL      sticks: tilt, climb, yaw rate   ALTCTL
 STABILIZED  sticks: tilt, thrust, yaw rate  STABILIZED
+FOLLOW_TARGET  follow a FOLLOW_TARGET stream  AUTO.FOLLOW_TARGET
 ==========  ==============================  ============================================
 
 Rules (PX4 behaviour unless noted):
@@ -80,6 +81,13 @@ Rules (PX4 behaviour unless noted):
   per loss (the mode is left). A mode that cannot run falls back along PX4's chain (failsafe framework
   ``getSelectedAction``): POSCTL -> ALTCTL -> STABILIZED -> HOLD -> RTL -> LAND, said in the reason;
   terminate and disarm stop the motors (DISARMED). On the ground any action but those two is IDLE.
+- FOLLOW_TARGET (PX4's follow-me, flown by :mod:`fcu.core.follow_target`): SetMode armed, with a valid
+  estimate (PX4's mode requirements: local position), in the air or on the ground (a target then takes it
+  up, as PX4's follow task takes off); otherwise TEMPORARILY_REJECTED with what is missing. PX4 prevents
+  arming in this mode (``mode_req_prevent_arming``) and accepts the switch while disarmed only to refuse
+  the arming after; here it is refused at once while disarmed ("not armed"), so no selection can lock
+  arming out. It auto-disarms on the ground as OFFBOARD does; a target lost is the flyer's (it holds), not
+  the supervisor's; a disarm leaves nothing selected.
 
 Frames and units: ENU [m], [m/s]; time is vehicle time [s].
 """
@@ -108,13 +116,16 @@ class Mode(Enum):
     POSCTL = "POSCTL"
     ALTCTL = "ALTCTL"
     STABILIZED = "STABILIZED"
+    FOLLOW_TARGET = "FOLLOW_TARGET"
 
 
 AIRBORNE_MODES = frozenset({Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.LAND, Mode.RTL, Mode.OFFBOARD, Mode.POSCTL,
-                            Mode.ALTCTL, Mode.STABILIZED})
+                            Mode.ALTCTL, Mode.STABILIZED, Mode.FOLLOW_TARGET})
 STICK_MODES = frozenset({Mode.POSCTL, Mode.ALTCTL, Mode.STABILIZED})
 # Chosen by the ground station (SetMode) and flown from setpoints or sticks; may be selected while disarmed.
 SELECTABLE_MODES = STICK_MODES | {Mode.OFFBOARD}
+# Flown from setpoints through the shaper (not the navigator's plan); each may be entered on the ground.
+SETPOINT_MODES = SELECTABLE_MODES | {Mode.FOLLOW_TARGET}
 
 
 class CommandResult(Enum):
@@ -587,7 +598,7 @@ _SET_MODE_AS_REQUEST: dict[Mode, Request] = {
 def cannot_run(mode: Mode, cond: Conditions) -> list[str]:
     """What ``mode`` needs and does not have now (empty: it can run): PX4's mode requirements."""
     missing = []
-    if mode in (Mode.OFFBOARD, Mode.POSCTL, Mode.ALTCTL) and not cond.state_valid:
+    if mode in (Mode.OFFBOARD, Mode.POSCTL, Mode.ALTCTL, Mode.FOLLOW_TARGET) and not cond.state_valid:
         missing.append(_NO_STATE)
     if mode is Mode.OFFBOARD and not cond.offboard_signal:
         missing.append("no offboard setpoints (none within COM_OF_LOSS_T)")
@@ -617,9 +628,19 @@ def _select(state, request, cond, now_s, s):
     return _Outcome(CommandResult.ACCEPTED, reason, new)
 
 
+def _follow_target(state, request, cond, now_s, s):
+    """SetMode(FOLLOW_TARGET): as a selectable mode, but never while disarmed (PX4 cannot arm in it)."""
+    if state.mode is Mode.DISARMED:
+        return _refuse(state, CommandResult.TEMPORARILY_REJECTED, "Switching to FOLLOW_TARGET is currently not "
+                       "possible: not armed (follow-me cannot be armed in: arm and take off first)")
+    return _select(state, request, cond, now_s, s)
+
+
 def _set_mode(state, request, cond, now_s, s):
     if request.mode in SELECTABLE_MODES:
         return _select(state, request, cond, now_s, s)
+    if request.mode is Mode.FOLLOW_TARGET:
+        return _follow_target(state, request, cond, now_s, s)
     equivalent = _SET_MODE_AS_REQUEST.get(request.mode)
     if equivalent is None:
         return _refuse(state, CommandResult.UNSUPPORTED, f"Mode {request.mode.value} cannot be set: use arm / disarm")
@@ -640,7 +661,7 @@ def _request_name(request: Request) -> str:
     }[type(request)]
 
 
-_FLYING = (Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.RTL, *sorted(SELECTABLE_MODES, key=lambda m: m.value))
+_FLYING = (Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.RTL, *sorted(SETPOINT_MODES, key=lambda m: m.value))
 
 
 def _in_air(handler: Handler, reason: str) -> Handler:
@@ -701,13 +722,13 @@ TRANSITIONS: dict[tuple[Mode, type], Handler] = {
     (Mode.RTL, StartMission): _start_mission,
     (Mode.RTL, Hold): _hold,
 }
-for _mode in SELECTABLE_MODES:  # as HOLD, but possibly on the ground
+for _mode in SETPOINT_MODES:  # as HOLD, but possibly on the ground
     TRANSITIONS[(_mode, Takeoff)] = _takeoff
     TRANSITIONS[(_mode, ReturnToLaunch)] = _rtl
     TRANSITIONS[(_mode, StartMission)] = _start_mission
     TRANSITIONS[(_mode, Hold)] = _hold
 for _mode in _FLYING:  # the same in every flying mode
-    TRANSITIONS[(_mode, GoTo)] = _goto if _mode not in SELECTABLE_MODES else _in_air(_goto, "on the ground")
+    TRANSITIONS[(_mode, GoTo)] = _goto if _mode not in SETPOINT_MODES else _in_air(_goto, "on the ground")
     TRANSITIONS[(_mode, Arm)] = _noop("Already armed")
     TRANSITIONS[(_mode, Disarm)] = _disarm
     TRANSITIONS[(_mode, Land)] = _land
@@ -894,6 +915,7 @@ TICKS: dict[Mode, TickHandler] = {
     Mode.POSCTL: _tick_sticks,
     Mode.ALTCTL: _tick_sticks,
     Mode.STABILIZED: _tick_sticks,
+    Mode.FOLLOW_TARGET: _tick_on_the_ground,  # a lost target is the flyer's to handle (it holds), as PX4's task
 }
 
 

@@ -196,7 +196,8 @@ def _other_specs() -> list[ParamSpec]:
                   description="Disturbance |A| of Eq. 30 on every state (quadrotor.disturbance.uniform_disturbance)"),
         ParamSpec(name="SIM_DIST_FREQ", type=R, default=DEFAULT_FREQUENCY_RAD_S, low=0.0, high=20.0, unit="rad/s", to_vehicle=True,
                   description="Disturbance frequency w of Eq. 30"),
-    ] + _offboard_and_manual_specs() + _health_specs() + _geofence_and_return_specs()  # appended: indices stay
+    ] + _offboard_and_manual_specs() + _health_specs() + _geofence_and_return_specs() + _follow_target_specs()
+    # (appended: the indices of the parameters before stay)
 
 
 def _geofence_and_return_specs() -> list[ParamSpec]:
@@ -221,6 +222,31 @@ def _geofence_and_return_specs() -> list[ParamSpec]:
         ParamSpec(name="RTL_TYPE", type=I, default=0, low=RTL_TYPE_VALUES[0], high=RTL_TYPE_VALUES[-1],
                   choices=RTL_TYPES, enum_values=RTL_TYPE_VALUES,
                   description="Return destination: nearest of home and the rally points, or a rally point"),
+    ]
+
+
+# FLW_TGT_ALT_M (PX4's follow-target task): how the follow height is measured.
+FOLLOW_ALTITUDE_MODES = ("2D tracking: above home", "2D + terrain: above the ground", "3D tracking: above the target")
+
+
+def _follow_target_specs() -> list[ParamSpec]:
+    """Follow-me (fcu.core.follow_target): PX4's FLW_TGT_* names, defaults, ranges and units (follow_target_params).
+    PX4 gives FLW_TGT_HT and FLW_TGT_DST no upper bound: 100 m here, the most its RC adjustment allows
+    (FOLLOW_HEIGHT_MAX, FOLLOW_DISTANCE_MAX). MAVSDK's FollowMe reads and sets all six."""
+    R, I = ParamType.REAL32, ParamType.INT32  # noqa: E741
+    return [
+        ParamSpec(name="FLW_TGT_HT", type=R, default=8.0, low=8.0, high=100.0, unit="m",
+                  description="Follow height above home (or the target, FLW_TGT_ALT_M 2)"),
+        ParamSpec(name="FLW_TGT_DST", type=R, default=8.0, low=1.0, high=100.0, unit="m",
+                  description="Horizontal distance to the target"),
+        ParamSpec(name="FLW_TGT_FA", type=R, default=180.0, low=-180.0, high=180.0, unit="deg",
+                  description="Follow angle: 0 in front of the target's course, clockwise; 180 behind"),
+        ParamSpec(name="FLW_TGT_RS", type=R, default=0.1, low=0.0, high=1.0,
+                  description="Responsiveness of the target estimator: lower follows faster, filters less"),
+        ParamSpec(name="FLW_TGT_ALT_M", type=I, default=0, low=0, high=len(FOLLOW_ALTITUDE_MODES) - 1,
+                  choices=FOLLOW_ALTITUDE_MODES, description="Altitude control mode"),
+        ParamSpec(name="FLW_TGT_MAX_VEL", type=R, default=5.0, low=0.0, high=20.0, unit="m/s",
+                  description="Maximum tangential velocity when circling to a new follow angle"),
     ]
 
 

@@ -20,6 +20,7 @@ import math
 from typing import NamedTuple
 
 from fcu.core.controllers.base import AttitudeTarget, SlidingDiagnostics, Wrench
+from fcu.core.follow_target import FollowTargetEvent
 from fcu.core.geofence import FenceBreached
 from fcu.core.loop import Reference
 from fcu.core.mixer import RotorCommand
@@ -97,7 +98,7 @@ class TickOutput(NamedTuple):
     rotor_speed_rad_s: tuple[float, float, float, float]
     safe_output: bool  # the guard's safe output replaced the law's (non-finite value in the loop)
     replies: tuple[Reply, ...]  # one per request, in order
-    events: tuple[ModeChanged | NavigatorEvent | FenceBreached, ...]
+    events: tuple[ModeChanged | NavigatorEvent | FenceBreached | FollowTargetEvent, ...]
     telemetry: Telemetry
 
 

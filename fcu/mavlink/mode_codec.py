@@ -18,6 +18,7 @@ OFFBOARD    OFFBOARD (6, 0)
 POSCTL      POSCTL (3, 0)
 ALTCTL      ALTCTL (2, 0)
 STABILIZED  STABILIZED (7, 0)
+FOLLOW_TARGET  AUTO.FOLLOW_TARGET (4, 8)
 ==========  ==================================================
 
 Disarmed with OFFBOARD or a stick mode selected, HEARTBEAT announces that mode (SAFETY_ARMED clear), as
@@ -27,8 +28,8 @@ DO_SET_MODE carries param1 = base mode (MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1; M
 SAFETY_ARMED when armed), param2 = main mode, param3 = sub mode: MAVSDK sends (1, 4, 4) for
 AUTO.MISSION (``start_mission``) and (1, 4, 3) for AUTO.LOITER (``pause_mission`` / ``hold``).
 MAVSDK's Offboard.start sends (1, 6, 0), ManualControl.start_position_control (1, 3, 0) and
-start_altitude_control (1, 2, 0). ``mode_from_px4`` gives ``None`` for a mode the autopilot does not fly
-(MANUAL, ACRO, POSCTL's ORBIT and SLOW sub modes, AUTO.FOLLOW_TARGET, ...): the edge answers it UNSUPPORTED.
+start_altitude_control (1, 2, 0), FollowMe.start (1, 4, 8). ``mode_from_px4`` gives ``None`` for a mode the autopilot does not fly
+(MANUAL, ACRO, POSCTL's ORBIT and SLOW sub modes, AUTO.PRECLAND, ...): the edge answers it UNSUPPORTED.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ from __future__ import annotations
 from fcu.core.modes import CommandResult, LandedState, Mode
 from fcu.mavlink.vocabulary import (
     PX4_ALTCTL,
+    PX4_FOLLOW_TARGET,
     PX4_LAND,
     PX4_LOITER,
     PX4_MISSION,
@@ -65,6 +67,7 @@ PX4_MODES: dict[Mode, Px4Mode] = {
     Mode.POSCTL: PX4_POSCTL,
     Mode.ALTCTL: PX4_ALTCTL,
     Mode.STABILIZED: PX4_STABILIZED,
+    Mode.FOLLOW_TARGET: PX4_FOLLOW_TARGET,
 }
 _FLYING_MODE_OF_PX4 = {px4: mode for mode, px4 in PX4_MODES.items() if mode not in (Mode.DISARMED, Mode.IDLE)}
 

@@ -212,6 +212,7 @@ PX4_LOITER = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.LOITER)
 PX4_MISSION = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.MISSION)
 PX4_RTL = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.RTL)
 PX4_LAND = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.LAND)
+PX4_FOLLOW_TARGET = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.FOLLOW_TARGET)
 
 # The HEARTBEAT.base_mode flags PX4 sets with each main mode (``get_mavlink_navigation_mode`` in
 # ``mavlink_messages.cpp``, for a multicopter), besides CUSTOM_MODE_ENABLED always and SAFETY_ARMED when armed.

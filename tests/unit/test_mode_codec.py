@@ -74,6 +74,7 @@ def test_heartbeat_of_an_auto_mode_carries_px4s_flags_and_packing():
     (CUSTOM, 1, 0, None),  # MANUAL
     (CUSTOM, 5, 0, None),  # ACRO
     (CUSTOM, 4, 9, None),  # PRECLAND
+    (CUSTOM, 4, 8, Mode.FOLLOW_TARGET),  # MAVSDK FollowMe.start
     (0, 4, 6, None),  # no custom mode flag
     (CUSTOM, 4 + 256, 4, Mode.MISSION),  # each part is one byte on the wire
 ])

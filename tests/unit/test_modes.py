@@ -72,7 +72,7 @@ def state_in(mode: Mode) -> SupervisorState:
     assert s.mode is Mode.HOLD
     if mode is Mode.HOLD:
         return s
-    if mode in (Mode.OFFBOARD, Mode.POSCTL, Mode.ALTCTL, Mode.STABILIZED):
+    if mode in (Mode.OFFBOARD, Mode.POSCTL, Mode.ALTCTL, Mode.STABILIZED, Mode.FOLLOW_TARGET):
         s = run(s, air(5.0, offboard_signal=True, manual_control=True), 0.4, SetMode(mode)).state
         assert s.mode is mode
         return s
@@ -625,3 +625,43 @@ def test_a_breach_on_the_ground_does_nothing():
     breach = Breach(BreachKind.MAX_VERTICAL_DISTANCE)
     state = run(armed_idle(), Conditions(on_ground=True, mission_count=3, fence_breach=breach), 1.0, s=s).state
     assert state.mode is Mode.IDLE
+
+
+# --- follow-me (FOLLOW_TARGET) ------------------------------------------------------------------------------
+
+
+def test_follow_me_is_refused_while_disarmed_so_no_selection_locks_arming():
+    # GIVEN disarmed on the ground WHEN follow-me is asked for THEN TEMPORARILY_REJECTED (PX4's answer to a mode
+    # it cannot switch to), saying why; nothing selected, so arming still works
+    step = run(initial_state(), GROUND, 0.0, SetMode(Mode.FOLLOW_TARGET))
+    (reply,) = step.replies
+    assert reply.result is CommandResult.TEMPORARILY_REJECTED and "not armed" in reply.reason
+    assert step.state.mode is Mode.DISARMED and step.state.selected_mode is None
+    assert run(step.state, GROUND, 0.1, Arm()).state.mode is Mode.IDLE
+
+
+def test_follow_me_needs_a_valid_estimate_and_is_entered_in_the_air_and_on_the_ground():
+    hold = state_in(Mode.HOLD)
+    # GIVEN no valid estimate WHEN follow-me THEN refused with the reason, the hold goes on
+    (reply,) = run(hold, air(state_valid=False), 1.0, SetMode(Mode.FOLLOW_TARGET)).replies
+    assert reply.result is CommandResult.TEMPORARILY_REJECTED and "state estimate not valid" in reply.reason
+    # WHEN the estimate is valid THEN entered, in the air (no target needed yet, as PX4)
+    step = run(hold, air(), 1.0, SetMode(Mode.FOLLOW_TARGET))
+    assert step.replies[0].result is CommandResult.ACCEPTED and step.state.mode is Mode.FOLLOW_TARGET
+    assert step.events[0].mode is Mode.FOLLOW_TARGET
+    # AND armed on the ground too (a target then takes it up); unlifted, it auto-disarms after COM_DISARM_PRFLT
+    idle = run(armed_idle(), GROUND, 0.5, SetMode(Mode.FOLLOW_TARGET)).state
+    assert idle.mode is Mode.FOLLOW_TARGET
+    assert run(idle, GROUND, 9.9).state.mode is Mode.FOLLOW_TARGET
+    later = run(run(idle, GROUND, 9.9).state, GROUND, 10.0).state
+    assert later.mode is Mode.DISARMED and later.selected_mode is None  # a disarm selects nothing
+
+
+def test_follow_me_takes_commands_and_failsafes_as_the_other_flying_modes():
+    state = state_in(Mode.FOLLOW_TARGET)
+    assert run(state, air(), 2.0, Land()).state.mode is Mode.LAND
+    assert run(state, air(), 2.0, Hold()).state.mode is Mode.HOLD  # MAVSDK's FollowMe.stop()
+    assert run(state, air(), 2.0, ReturnToLaunch()).state.mode is Mode.RTL
+    assert run(state, air(), 2.0, SetMode(Mode.FOLLOW_TARGET)).replies[0].result is CommandResult.ACCEPTED
+    assert run(state, air(state_valid=False), 2.0).state.mode is Mode.LAND  # the estimate lost in the air
+    assert run(state, air(), 2.0, Disarm()).replies[0].result is CommandResult.DENIED  # in the air

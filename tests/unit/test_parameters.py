@@ -50,6 +50,8 @@ EXPECTED_NAMES = (
     # geofence and return mode (appended)
     "GF_ACTION", "GF_MAX_HOR_DIST", "GF_MAX_VER_DIST", "RTL_RETURN_ALT", "RTL_DESCEND_ALT", "RTL_LAND_DELAY",
     "RTL_TYPE",
+    # follow-me (appended)
+    "FLW_TGT_HT", "FLW_TGT_DST", "FLW_TGT_FA", "FLW_TGT_RS", "FLW_TGT_ALT_M", "FLW_TGT_MAX_VEL",
 )
 
 # PX4's defaults and ranges (mc_pos_control, mc_att_control and commander parameter files), units as PX4's.
@@ -135,6 +137,22 @@ def test_defaults_of_the_mission_failsafe_and_sim_parameters(table):
     assert table.spec("FCU_CONTROLLER").on_ground_only
     assert table.spec("FCU_CONTROLLER").type is ParamType.INT32
     assert table.spec("MPC_XY_CRUISE").type is ParamType.REAL32
+
+
+def test_follow_target_parameters_are_px4_s_and_what_mavsdk_reads(table):
+    # GIVEN PX4's follow_target_params (FLW_TGT_HT and _DST have no maximum there: 100 m here, the cap of PX4's
+    # RC adjustment) THEN the same types, defaults, ranges and units; MAVSDK's FollowMe reads these six
+    expected = {
+        "FLW_TGT_HT": (ParamType.REAL32, 8.0, 8.0, 100.0, "m"), "FLW_TGT_DST": (ParamType.REAL32, 8.0, 1.0, 100.0, "m"),
+        "FLW_TGT_FA": (ParamType.REAL32, 180.0, -180.0, 180.0, "deg"), "FLW_TGT_RS": (ParamType.REAL32, 0.1, 0.0, 1.0, ""),
+        "FLW_TGT_ALT_M": (ParamType.INT32, 0, 0, 2, ""), "FLW_TGT_MAX_VEL": (ParamType.REAL32, 5.0, 0.0, 20.0, "m/s"),
+    }
+    for name, (kind, default, low, high, unit) in expected.items():
+        spec = table.spec(name)
+        assert (spec.type, table.get(name), spec.low, spec.high, spec.unit) == (kind, default, low, high, unit), name
+    # WHEN MAVSDK's minimum height is undercut THEN refused, the old value kept
+    assert not table.set("FLW_TGT_HT", 5.0, on_ground=False).accepted and table.get("FLW_TGT_HT") == 8.0
+    assert table.set("FLW_TGT_DST", 4.0, on_ground=False).accepted  # changed in flight too
 
 
 def test_offboard_and_manual_parameters_have_px4_s_defaults_ranges_and_units(table):
