@@ -35,10 +35,11 @@ from fcu import storage
 from fcu.core import battery_monitor
 from fcu.core.autopilot import Autopilot
 from fcu.core.battery_monitor import BatteryMonitor, BatteryThresholds, FailsafeAction
+from fcu.core.follow_target import FollowTargetFound, FollowTargetLost
 from fcu.core.geofence import FenceBreached
 from fcu.core.injected_failures import NO_FAILURES, Fault, MotorFailureDetector, StateFaults, attitude_failed
 from fcu.core.modes import (
-    SELECTABLE_MODES,
+    SETPOINT_MODES,
     Arm,
     CommandResult,
     Disarm,
@@ -61,6 +62,7 @@ from fcu.mavlink import mission_protocol as mp
 from fcu.mavlink import signing
 from fcu.mavlink.component_metadata import MSG_ID_COMPONENT_METADATA, ComponentMetadata
 from fcu.mavlink.failure_injection import inject
+from fcu.mavlink.follow_target import FollowTargetInput
 from fcu.mavlink.ftp import FtpService
 from fcu.mavlink.health import HealthInputs, edge_prearm_failures
 from fcu.mavlink.link import UdpLinks
@@ -155,6 +157,7 @@ class MavlinkEdge:
         self._state = at_rest(tuple(autopilot.status.home_m))  # the latest vehicle state (body frames)
         self.offboard = OffboardInputs(autopilot, frame, self.system_id, self.statustext,
                                        lambda: Here(self._state.position_m, self._state.attitude))
+        self.follow_target = FollowTargetInput(autopilot, frame, self.statustext)
         self._announced = (autopilot.status.mode, autopilot.status.selected_mode)
         self.last_gcs_heartbeat_s: float | None = None  # vehicle time of the last ground-station HEARTBEAT
         self.gcs_link_lost = False  # decided in handle_input (COM_DL_LOSS_T on vehicle and wall time)
@@ -204,6 +207,7 @@ class MavlinkEdge:
             "LOG_REQUEST_END": self.logs.on_request_end,
             "LOG_ERASE": self.logs.on_erase,
             **self.offboard.handlers(),
+            **self.follow_target.handlers(),
         }
         self._commands: dict[int, Callable[[Command, float], MavResult | None]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
@@ -329,7 +333,7 @@ class MavlinkEdge:
         status = telemetry.status
         if not status.flying:
             reference = None
-        elif status.mode in SELECTABLE_MODES:  # the shaper's last sample (None while an attitude setpoint is flown)
+        elif status.mode in SETPOINT_MODES:  # the shaper's last sample (None while an attitude setpoint is flown)
             reference = telemetry.reference
         else:
             reference = status.plan.sample(telemetry.time_s)
@@ -428,6 +432,8 @@ class MavlinkEdge:
         elif isinstance(event, FenceBreached):
             self.statustext(mavlink.MAV_SEVERITY_CRITICAL,
                             f"Geofence breached: {event.breach.describe()} (GF_ACTION {event.action})")
+        elif isinstance(event, FollowTargetLost | FollowTargetFound):
+            self.follow_target.on_event(event)
         elif isinstance(event, MissionTracking):
             self.statustext(mavlink.MAV_SEVERITY_INFO, f"Mission tracking: RMS {event.rms_error_m:.3f} m, "
                             f"max {event.max_error_m:.3f} m over {event.duration_s:.1f} s")
