@@ -26,9 +26,10 @@ GCS_HEARTBEAT_PERIOD_S = 0.25
 ALL_MESSAGES = frozenset(cls.msgname for cls in mavlink.mavlink_map.values())
 
 
-def link_to(vehicle: EmulatedVehicle, **options) -> VehicleLink:
-    """A client link to the emulator's API port (ground-station heartbeats at 4 Hz); a context manager."""
-    return connect(vehicle.mavlink_url, system_id=vehicle.system_id, timeout_s=CONNECT_TIMEOUT_S,
+def link_to(vehicle: EmulatedVehicle, url: str | None = None, **options) -> VehicleLink:
+    """A client link to the emulator's API port, or to ``url`` (its second link, ``vehicle.gcs_url``), with
+    ground-station heartbeats at 4 Hz; a context manager."""
+    return connect(url or vehicle.mavlink_url, system_id=vehicle.system_id, timeout_s=CONNECT_TIMEOUT_S,
                    heartbeat_period_s=GCS_HEARTBEAT_PERIOD_S, **options)
 
 
