@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from gcs_tools.bench import offboard, transfers
+from gcs_tools.bench import follow, offboard, transfers
 from gcs_tools.client import PlanItem, VehicleLink, connect, mavlink
 from gcs_tools.sitl.launcher import Emulator, EmulatorOptions, free_port
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame
@@ -50,11 +50,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-time", type=float, default=120.0, help="bound on the whole run, wall seconds")
     parser.add_argument("--controller", default="hybrid", help="the autopilot's controller (default hybrid)")
     parser.add_argument("--log-dir", type=Path, default=None, help="keep the processes' logs here")
-    sub = parser.add_subparsers(dest="bench", metavar="transfers|offboard", required=False)
+    sub = parser.add_subparsers(dest="bench", metavar="transfers|offboard|follow", required=False)
     transfers.add_arguments(sub.add_parser("transfers", help="download speed of a log and a file (FTP), "
                                            "lockstep and real time"))
     offboard.add_arguments(sub.add_parser("offboard", help="offboard tracking per controller, setpoint latency, "
                                           "loop period error with a setpoint stream"))
+    follow.add_arguments(sub.add_parser("follow", help="follow-me: tracking per controller in-process and on the "
+                                        "processes, its CPU per tick"))
 
 
 
@@ -145,6 +147,8 @@ def run(args: argparse.Namespace) -> int:
         return transfers.run(args)
     if getattr(args, "bench", None) == "offboard":
         return offboard.run(args)
+    if getattr(args, "bench", None) == "follow":
+        return follow.run(args)
     started = time.monotonic()
     bench = _Bench(started + args.max_time)
     print(f"bench-mavlink: {platform.python_implementation()} {platform.python_version()}, "
