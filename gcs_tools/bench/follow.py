@@ -7,8 +7,9 @@ behind (FLW_TGT_FA 180). The error is judged from 25 s to 40 s of the drive: |ho
 bearing from behind the target's course, |height - 10 m|, RMS and max.
 
 1. In-process, per controller: the autopilot core and the vehicle model stepped together, the samples at
-   1 Hz (MAVSDK's resend rate) and at 5 Hz; and the CPU time (``time.process_time``) of a follow-me position
-   tick's own work (estimator, reference, setpoint into the shaper) against a whole tick's.
+   1 Hz (MAVSDK's resend rate) and at 5 Hz, with the mean CPU time (``time.process_time``) of an autopilot
+   tick; and the CPU time of follow-me's own work per position tick (estimator and reference) beside that
+   of the shaper that flies it.
 2. Real processes (lockstep paced at real time): a pymavlink client sends FOLLOW_TARGET at 5 Hz of wall time,
    the target driven on the vehicle's clock (``time_boot_ms``) and judged at each LOCAL_POSITION_NED on it;
    also how far the vehicle's clock fell behind the wall clock.
@@ -118,9 +119,10 @@ def fly_in_process(controller: str, sample_period_s: float) -> tuple[Errors, flo
     return errors, cpu[0] / cpu[1]
 
 
-def follow_reference_cpu_s(ticks: int = 20_000) -> float:
-    """CPU time [s] of follow-me's own work per position tick: the estimate, the reference, the setpoint taken
-    by the shaper and its sample (the vehicle put at the reference), with a 5 Hz sample stream."""
+def follow_reference_cpu_s(ticks: int = 20_000) -> tuple[float, float]:
+    """CPU time [s] per position tick of follow-me's own work (the estimate and the reference, with a 5 Hz sample
+    stream) and of the shaper that flies it (taking the setpoint, sampling the reference; OFFBOARD pays this
+    too), the vehicle put where the reference says."""
     from fcu.core.follow_target import FollowSettings, FollowTargetReference, TargetEstimator
     from fcu.core.setpoint_shaper import SetpointShaper, ShaperLimits
 
@@ -130,16 +132,21 @@ def follow_reference_cpu_s(ticks: int = 20_000) -> float:
     state = at_rest(Vec3(-16.0, 10.0, HEIGHT_M))
     shaper.reset(state, 0.0)
     reference.reset(state.position_m, 0.0)
-    start = time.process_time()
+    follow_s = shaper_s = 0.0
     for k in range(ticks):
         t = k * RATES.position_dt_s
+        c0 = time.process_time()
         if k % 20 == 0:
             estimator.fuse(TargetSample(Vec3(*target_enu_m(t), 0.0), None, t))
         out = reference.update(estimator.estimate(t), state, (0.0, 0.0, 0.0))
+        c1 = time.process_time()
         shaper.set_setpoint(out.setpoint, t)
         sample = shaper.sample(t)
+        c2 = time.process_time()
+        follow_s += c1 - c0
+        shaper_s += c2 - c1
         state = state._replace(position_m=sample.position, velocity_m_s=sample.velocity)
-    return (time.process_time() - start) / ticks
+    return follow_s / ticks, shaper_s / ticks
 
 
 def fly_processes(controller: str) -> tuple[Errors, float, float]:
@@ -206,12 +213,14 @@ def run(args: argparse.Namespace) -> int:
         return 2
     print(f"follow-me: a target at {SPEED_M_S:g} m/s along a line, {DISTANCE_M:g} m behind, {HEIGHT_M:g} m up; "
           f"judged {SETTLE_S:g}-{SETTLE_S + JUDGED_S:g} s into the drive")
-    print(f"follow-me's own work per position tick: {follow_reference_cpu_s() * 1e6:.0f} us CPU ({_load()})")
+    follow_s, shaper_s = follow_reference_cpu_s()
+    print(f"CPU per position tick (100 Hz): follow-me's estimator and reference {follow_s * 1e6:.0f} us, the shaper "
+          f"flying it {shaper_s * 1e6:.0f} us ({_load()})")
     for controller in controllers:
         for period in (1.0, 0.2):
             errors, tick_cpu = fly_in_process(controller, period)
             print(f"  in-process {controller:9s} samples every {period:g} s: {errors.text()}; "
-                  f"autopilot tick {tick_cpu * 1e6:.0f} us CPU ({_load()})")
+                  f"a 500 Hz autopilot tick {tick_cpu * 1e6:.0f} us CPU on average ({_load()})")
     if args.no_processes:
         return 0
     for controller in controllers:
