@@ -50,6 +50,8 @@ EXPECTED_NAMES = (
     # geofence and return mode (appended)
     "GF_ACTION", "GF_MAX_HOR_DIST", "GF_MAX_VER_DIST", "RTL_RETURN_ALT", "RTL_DESCEND_ALT", "RTL_LAND_DELAY",
     "RTL_TYPE",
+    # the flight log (appended)
+    "SDLOG_MODE",
     # follow-me (appended)
     "FLW_TGT_HT", "FLW_TGT_DST", "FLW_TGT_FA", "FLW_TGT_RS", "FLW_TGT_ALT_M", "FLW_TGT_MAX_VEL",
 )
