@@ -32,6 +32,7 @@ ALTCTL      sticks: tilt, climb, yaw rate   ALTCTL
 STABILIZED  sticks: tilt, thrust, yaw rate  STABILIZED
 ORBIT       circle a centre (StartOrbit)    POSCTL.ORBIT (fcu.core.orbit; ORBIT prevents arming)
 TERMINATION rotors stopped (Terminate)      MANUAL, latched until the autopilot restarts
+FOLLOW_TARGET  follow a FOLLOW_TARGET stream  AUTO.FOLLOW_TARGET
 ==========  ==============================  ============================================
 
 Rules (PX4 behaviour unless noted):
@@ -82,6 +83,13 @@ Rules (PX4 behaviour unless noted):
   per loss (the mode is left). A mode that cannot run falls back along PX4's chain (failsafe framework
   ``getSelectedAction``): POSCTL -> ALTCTL -> STABILIZED -> HOLD -> RTL -> LAND, said in the reason;
   terminate and disarm stop the motors (DISARMED). On the ground any action but those two is IDLE.
+- FOLLOW_TARGET (PX4's follow-me, flown by :mod:`fcu.core.follow_target`): SetMode armed, with a valid
+  estimate (PX4's mode requirements: local position), in the air or on the ground (a target then takes it
+  up, as PX4's follow task takes off); otherwise TEMPORARILY_REJECTED with what is missing. PX4 prevents
+  arming in this mode (``mode_req_prevent_arming``) and accepts the switch while disarmed only to refuse
+  the arming after; here it is refused at once while disarmed ("not armed"), so no selection can lock
+  arming out. It auto-disarms on the ground as OFFBOARD does; a target lost is the flyer's (it holds), not
+  the supervisor's; a disarm leaves nothing selected.
 
 Frames and units: ENU [m], [m/s]; time is vehicle time [s].
 """
@@ -114,13 +122,16 @@ class Mode(Enum):
     STABILIZED = "STABILIZED"
     ORBIT = "ORBIT"  # PX4's orbit (POSCTL.ORBIT): fcu.core.orbit
     TERMINATION = "TERMINATION"  # flight terminated: rotors stopped, latched until the autopilot restarts
+    FOLLOW_TARGET = "FOLLOW_TARGET"  # PX4's follow-target (AUTO.FOLLOW_TARGET): fcu.core.follow_target
 
 
 AIRBORNE_MODES = frozenset({Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.LAND, Mode.RTL, Mode.OFFBOARD, Mode.POSCTL,
-                            Mode.ALTCTL, Mode.STABILIZED, Mode.ORBIT})
+                            Mode.ALTCTL, Mode.STABILIZED, Mode.ORBIT, Mode.FOLLOW_TARGET})
 STICK_MODES = frozenset({Mode.POSCTL, Mode.ALTCTL, Mode.STABILIZED})
 # Chosen by the ground station (SetMode) and flown from setpoints or sticks; may be selected while disarmed.
 SELECTABLE_MODES = STICK_MODES | {Mode.OFFBOARD}
+# Flown from setpoints through the shaper (not the navigator's plan); each may be entered on the ground.
+SETPOINT_MODES = SELECTABLE_MODES | {Mode.FOLLOW_TARGET}
 
 
 class CommandResult(Enum):
@@ -673,7 +684,7 @@ _SET_MODE_AS_REQUEST: dict[Mode, Request] = {
 def cannot_run(mode: Mode, cond: Conditions) -> list[str]:
     """What ``mode`` needs and does not have now (empty: it can run): PX4's mode requirements."""
     missing = []
-    if mode in (Mode.OFFBOARD, Mode.POSCTL, Mode.ALTCTL) and not cond.state_valid:
+    if mode in (Mode.OFFBOARD, Mode.POSCTL, Mode.ALTCTL, Mode.FOLLOW_TARGET) and not cond.state_valid:
         missing.append(_NO_STATE)
     if mode is Mode.OFFBOARD and not cond.offboard_signal:
         missing.append("no offboard setpoints (none within COM_OF_LOSS_T)")
@@ -703,9 +714,19 @@ def _select(state, request, cond, now_s, s):
     return _Outcome(CommandResult.ACCEPTED, reason, new)
 
 
+def _follow_target(state, request, cond, now_s, s):
+    """SetMode(FOLLOW_TARGET): as a selectable mode, but never while disarmed (PX4 cannot arm in it)."""
+    if state.mode is Mode.DISARMED:
+        return _refuse(state, CommandResult.TEMPORARILY_REJECTED, "Switching to FOLLOW_TARGET is currently not "
+                       "possible: not armed (follow-me cannot be armed in: arm and take off first)")
+    return _select(state, request, cond, now_s, s)
+
+
 def _set_mode(state, request, cond, now_s, s):
     if request.mode in SELECTABLE_MODES:
         return _select(state, request, cond, now_s, s)
+    if request.mode is Mode.FOLLOW_TARGET:
+        return _follow_target(state, request, cond, now_s, s)
     equivalent = _SET_MODE_AS_REQUEST.get(request.mode)
     if equivalent is None:
         return _refuse(state, CommandResult.UNSUPPORTED, f"Mode {request.mode.value} cannot be set: use arm / disarm")
@@ -729,7 +750,7 @@ def _request_name(request: Request) -> str:
 
 
 _FLYING = (Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.RTL, Mode.ORBIT,
-           *sorted(SELECTABLE_MODES, key=lambda m: m.value))
+           *sorted(SETPOINT_MODES, key=lambda m: m.value))
 
 
 def _in_air(handler: Handler, reason: str) -> Handler:
@@ -805,7 +826,7 @@ TRANSITIONS[(Mode.TERMINATION, Disarm)] = _noop("Flight terminated: rotors off")
 for _mode in Mode:  # armed, anywhere: termination stops the rotors
     if _mode not in (Mode.DISARMED, Mode.TERMINATION):
         TRANSITIONS[(_mode, Terminate)] = _terminate
-for _mode in SELECTABLE_MODES:  # as HOLD, but possibly on the ground
+for _mode in SETPOINT_MODES:  # as HOLD, but possibly on the ground
     TRANSITIONS[(_mode, Takeoff)] = _takeoff
     TRANSITIONS[(_mode, ReturnToLaunch)] = _rtl
     TRANSITIONS[(_mode, StartMission)] = _start_mission
@@ -813,7 +834,7 @@ for _mode in SELECTABLE_MODES:  # as HOLD, but possibly on the ground
 TRANSITIONS[(Mode.DISARMED, StartOrbit)] = _orbit
 for _mode in _FLYING:  # the same in every flying mode
     TRANSITIONS[(_mode, StartOrbit)] = _orbit
-    TRANSITIONS[(_mode, GoTo)] = _goto if _mode not in SELECTABLE_MODES else _in_air(_goto, "on the ground")
+    TRANSITIONS[(_mode, GoTo)] = _goto if _mode not in SETPOINT_MODES else _in_air(_goto, "on the ground")
     TRANSITIONS[(_mode, Arm)] = _noop("Already armed")
     TRANSITIONS[(_mode, Disarm)] = _disarm
     TRANSITIONS[(_mode, Land)] = _land
@@ -1003,6 +1024,7 @@ TICKS: dict[Mode, TickHandler] = {
     Mode.STABILIZED: _tick_sticks,
     Mode.ORBIT: _tick_hold,  # the navigator flies the circle; failsafes act as in every flying mode
     Mode.TERMINATION: _tick_disarmed,
+    Mode.FOLLOW_TARGET: _tick_on_the_ground,  # a lost target is the flyer's to handle (it holds), as PX4's task
 }
 
 
