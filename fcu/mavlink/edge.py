@@ -70,6 +70,7 @@ from fcu.mavlink.flight_commands import (
     decode_change_speed,
     decode_orbit,
     decode_set_home,
+    global_point,
     termination_refusal,
 )
 from fcu.mavlink.follow_target import FollowTargetInput
@@ -581,15 +582,15 @@ class MavlinkEdge:
     def _cmd_reposition(self, c: Command, now_s: float) -> MavResult | None:
         here = self.autopilot.status.target_position_m or (0.0, 0.0, 0.0)
         position = self._view.state.position_m if self._view is not None else here
-        if c.frame is None:
-            lat, lon = c.x, c.y
-        else:
-            lat, lon = c.x * 1e-7, c.y * 1e-7
+        # NaN (COMMAND_LONG) or INT32_MAX (COMMAND_INT) latitude / longitude: stay where it is, change the
+        # altitude or yaw only; 0, 0 too (what some ground stations send for "here")
+        point = global_point(c.x, c.y, c.z, c.frame, "Reposition")
+        if isinstance(point, Refusal):
+            return self._refuse(c, point.result, point.reason)
         east, north = position[0], position[1]
-        if math.isfinite(lat) and math.isfinite(lon) and not (lat == 0 and lon == 0):
-            if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
-                return self._refuse(c, MavResult.DENIED, "Reposition: latitude/longitude out of range")
-            east, north, _ = self.frame.enu_from_geodetic(GeoPoint(lat, lon, self.frame.origin.alt_amsl_m))
+        if point.lat_deg is not None and point.lon_deg is not None and (point.lat_deg, point.lon_deg) != (0.0, 0.0):
+            east, north, _ = self.frame.enu_from_geodetic(
+                GeoPoint(point.lat_deg, point.lon_deg, self.frame.origin.alt_amsl_m))
         altitude = self._altitude_above_home_m(c, c.z)
         up = position[2] if altitude is None else self.autopilot.status.home_m[2] + altitude
         yaw_deg = c.params[3]

@@ -561,6 +561,9 @@ def test_do_set_mode_is_reported_in_the_heartbeat(flight: Session) -> None:
     assert link.reposition(target.lat_deg, target.lon_deg, home_amsl_m(flight) + 4.0, relative_alt=False,
                            use_int=False) == MavResult.ACCEPTED
     wait_position_ned(link, (4.0, -6.0, -4.0), 0.5, timeout_s=15.0)
+    # DO_REPOSITION as COMMAND_INT with latitude / longitude not set (INT32_MAX on the wire): a climb where it is
+    assert link.reposition(math.nan, math.nan, 6.0) == MavResult.ACCEPTED
+    wait_position_ned(link, (4.0, -6.0, -6.0), 0.5, timeout_s=15.0)
     # POSCTL flies the sticks: without MANUAL_CONTROL it is refused, saying why, and the vehicle holds on
     # (it is never accepted and flown as Hold)
     mark = len(link.statustexts())
