@@ -55,6 +55,7 @@ _ROTORS = struct.Struct("<BBBBId4d")
 _DISTURB = struct.Struct("<BBBBId8d")
 _SENSORS = struct.Struct("<BBBBId11d")
 _FAILURE = struct.Struct("<BBBBId4d")
+STATE_SIZE, ROTORS_SIZE = _STATE.size, _ROTORS.size  # bytes of the two samples a lockstep tick exchanges
 
 
 class Kind(enum.IntEnum):

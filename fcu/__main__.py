@@ -12,6 +12,7 @@ from pathlib import Path
 
 from bus.process import die_with_parent, pin_to_cpu, run_node, setup_logging, stop_on_signals
 from bus.session import VehicleKeys, autopilot_config, open_session, zenoh_port
+from bus.tick_phases import TickPhases
 from fcu import firmware
 from fcu.core.autopilot import Autopilot
 from fcu.core.controllers import CONTROLLER_NAMES, load_gains
@@ -19,7 +20,7 @@ from fcu.core.parameters import CONTROLLER_PARAM, CONTROLLERS, ParameterTable
 from fcu.core.trajectory import MAX_TILT_DEG, TimeAllocation, feasibility, paper_trajectory
 from fcu.mavlink.edge import MavlinkEdge
 from fcu.mavlink.link import Endpoint, LinkError, UdpLinks, parse_endpoint
-from fcu.node import AutopilotNode, AutopilotNodeSettings
+from fcu.node import LOCKSTEP_PHASES, AutopilotNode, AutopilotNodeSettings
 from quadrotor.config import ConfigError
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame, parse_geo_point
 from quadrotor.params import load_vehicle
@@ -149,6 +150,8 @@ def main(argv: list[str] | None = None) -> int:
         edge = MavlinkEdge(links, autopilot, frame, state_dir=state_dir, signing_key_path=args.signing_key,
                            firmware=version, log_dir=args.log_dir or state_dir / "log")
         node = AutopilotNode(autopilot, edge, session, keys, AutopilotNodeSettings(args.state_timeout), stop)
+        if args.stats is not None:  # the lockstep tick's phases with the figures (bench loop)
+            node.phases = TickPhases(LOCKSTEP_PHASES)
         edge.parameters.forward_to_vehicle = node.forward_to_vehicle
         edge.send_failure_to_vehicle = node.send_motor_failure
         links.on_receive = node.wake

@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING
 
 from bus import wire
 from bus.session import Receiver, VehicleKeys
+from bus.tick_phases import NO_PHASES
 from bus.timing import DeadlineScheduler
 from fcu.core.autopilot import Autopilot
 from fcu.core.injected_failures import HEALTHY
@@ -40,6 +41,10 @@ if TYPE_CHECKING:
     from fcu.rerun.recorder import FlightRecorder
 
 log = logging.getLogger("fcu")
+
+# A lockstep tick's phases on the autopilot's loop thread (bus.tick_phases), from the state's arrival to the wait
+# for the next: edge_in is the MAVLink input and the vehicle's health, edge_out the MAVLink output after the answer.
+LOCKSTEP_PHASES = ("decode", "edge_in", "autopilot", "encode", "put", "edge_out")
 
 
 @dataclass(frozen=True)
@@ -82,6 +87,7 @@ class AutopilotNode:
         self.errors = 0  # exceptions caught around the tick (bugs); see _note_error
         self._errors_logged: set[tuple[str, type]] = set()
         self.recorder: FlightRecorder | None = None  # Rerun telemetry (--rerun), fed at the position rate
+        self.phases = NO_PHASES  # or a bus.tick_phases.TickPhases(LOCKSTEP_PHASES) (--stats)
 
     def wake(self) -> None:
         """MAVLink input arrived (receiver thread): serve it now rather than at the next tick. Edge-triggered,
@@ -129,7 +135,10 @@ class AutopilotNode:
                 log.warning("no vehicle state for %.2f s: not commanding", now - self._silent_since)
             return None
         self._silent_since = None
-        return self._accept(payload)
+        self.phases.start()
+        sample = self._accept(payload)
+        self.phases.lap("decode")
+        return sample
 
     def _accept(self, payload: bytes) -> wire.StateSample | None:
         try:
@@ -176,14 +185,18 @@ class AutopilotNode:
         gcs = self._guarded("MAVLink input", edge.handle_input, sample.time_s, wall) if edge is not None else None
         inp = TickInput(state, sample.time_s, sample.on_ground, valid,
                         gcs.requests if gcs is not None else (), gcs.gcs_link_lost if gcs is not None else False)
+        self.phases.lap("edge_in")
         try:
             result = self.autopilot.tick(inp)
         except Exception:  # a bug must not stop the loop: the safe command, said once per kind of error
             self._note_error("autopilot tick")
             result = self.autopilot.safe_output(inp)
         self._report_safe_output(result, sample.time_s)
-        self._rotors_pub.put(wire.encode_rotors(sample.seq, sample.time_s, result.rotor_speed_rad_s,
-                                                result.safe_output))
+        self.phases.lap("autopilot")
+        payload = wire.encode_rotors(sample.seq, sample.time_s, result.rotor_speed_rad_s, result.safe_output)
+        self.phases.lap("encode")
+        self._rotors_pub.put(payload)
+        self.phases.lap("put")
         self.ticks += 1
         if edge is not None:
             self._guarded("MAVLink output", edge.handle_output, wall, result, self.loop_load)
@@ -195,6 +208,7 @@ class AutopilotNode:
                 recorder.record(result.telemetry, self.scheduler.overruns if self.scheduler is not None else 0)
         busy = (time.perf_counter() - started) / self.autopilot.rates.attitude_dt_s
         self.loop_load += 0.01 * (busy - self.loop_load)
+        self.phases.lap("edge_out")
 
     def _guarded(self, what: str, function, *args):
         """``function(*args)``, or None when it raised: logged (once per kind of error) and the loop goes on."""
@@ -314,4 +328,6 @@ class AutopilotNode:
             out["mavlink"] = dataclasses.asdict(self.edge.links.stats)
         if self.scheduler is not None:
             out["realtime"] = dataclasses.asdict(self.scheduler.report())
+        if self.last is not None and self.last.lockstep and self.phases is not NO_PHASES:
+            out["lockstep_phases"] = self.phases.report()
         return out

@@ -14,6 +14,7 @@ import numpy as np
 
 from bus.process import die_with_parent, pin_to_cpu, run_node, setup_logging, stop_on_signals
 from bus.session import VehicleKeys, open_session, vehicle_config, zenoh_port
+from bus.tick_phases import TickPhases
 from quadrotor.config import ConfigError
 from quadrotor.disturbance import Uncertainty, uniform_disturbance
 from quadrotor.params import load_vehicle
@@ -24,7 +25,7 @@ from quadrotor.state import at_rest
 from quadrotor.vec import Vec3
 from sim.battery import BatteryModel, BatteryParams
 from sim.dynamics import QuadrotorModel
-from sim.node import VehicleNode, VehicleNodeSettings
+from sim.node import LOCKSTEP_PHASES, VehicleNode, VehicleNodeSettings
 from sim.sensors import SensorNoise, Sensors
 
 log = logging.getLogger("sim")
@@ -142,6 +143,8 @@ def main(argv: list[str] | None = None) -> int:
                                    trace_path=args.trace)
     with open_session(vehicle_config(args.instance, port), args.zenoh_config) as session:
         node = VehicleNode(model, start, session, keys, settings, stop, battery=battery, sensors=sensors)
+        if args.stats is not None:  # the lockstep tick's phases with the figures (bench loop)
+            node.phases = TickPhases(LOCKSTEP_PHASES)
         log.info("%s: %s", args.disturbance, describe(scenario))
         mode = "lockstep" + (f" x{args.speed:g}" if args.speed else " unpaced") if args.lockstep else "real time"
         run_node(node.run, node.interrupt, node.ready, stop,

@@ -28,6 +28,7 @@ import numpy as np
 
 from bus import wire
 from bus.session import Receiver, VehicleKeys
+from bus.tick_phases import NO_PHASES
 from bus.timing import DeadlineScheduler, Pacer
 from quadrotor.disturbance import Disturbance
 from quadrotor.flight_sample import STATE_COLUMNS, VECTORS, FlightTable
@@ -43,6 +44,9 @@ log = logging.getLogger("sim")
 # The trace (--trace FILE.npz): per tick, before the step, the state and the rotor speeds applied; named
 # columns of the flight sample schema (read it with read_trace). "final" is the state after the last step.
 TRACE_COLUMNS = (*STATE_COLUMNS, *VECTORS["rotor_speed_rad_s"])
+# A lockstep tick's phases on the vehicle's loop thread (bus.tick_phases): "exchange" is the wait for the answer,
+# the autopilot's whole tick and the transport both ways inside it.
+LOCKSTEP_PHASES = ("encode", "put", "exchange", "decode", "physics", "node", "pace")
 
 
 @dataclass(frozen=True)
@@ -84,6 +88,7 @@ class VehicleNode:
         self.scheduler: DeadlineScheduler | None = None
         self.lockstep_started: float | None = None  # monotonic time of the autopilot's first answer
         self.finished: float | None = None
+        self.phases = NO_PHASES  # or a bus.tick_phases.TickPhases(LOCKSTEP_PHASES) (--stats)
 
     @property
     def time_s(self) -> float:
@@ -128,6 +133,7 @@ class VehicleNode:
         seen = present = False
         while not self._done():
             t = self.time_s
+            self.phases.start()
             self._publish_state()
             if present or not seen:
                 answered = self._await_command(self.tick, s.lockstep_wait_s)
@@ -139,6 +145,8 @@ class VehicleNode:
                 if answered and not seen:
                     seen = present = True
                     self.lockstep_started = time.monotonic()
+                    self.phases = self.phases.fresh()  # from the first answer on, as lockstep_wall_s
+                    self.phases.start()
                     log.info("autopilot answered at t = %.3f s: lockstep running", t)
                     pacer.restart(t)
                 elif not answered and present:
@@ -156,12 +164,16 @@ class VehicleNode:
                     pacer.restart(t)
             self._advance()
             pacer.wait(self.time_s)
+            self.phases.lap("pace")
 
     # -- pieces ------------------------------------------------------------------------------
     def _publish_state(self) -> None:
         st = self.state
-        self._state_pub.put(wire.encode_state(self.tick, self.time_s, st.vehicle, st.rotor_speed_rad_s,
-                                              bool(st.on_ground), self.settings.lockstep))
+        payload = wire.encode_state(self.tick, self.time_s, st.vehicle, st.rotor_speed_rad_s, bool(st.on_ground),
+                                    self.settings.lockstep)
+        self.phases.lap("encode")
+        self._state_pub.put(payload)
+        self.phases.lap("put")
         if not self.ready.is_set():
             self.ready.set()
 
@@ -169,9 +181,11 @@ class VehicleNode:
         """Wait for the command answering tick ``seq`` (older answers are taken and superseded)."""
         while not self.stop.is_set():
             payload = self._rotors.recv(timeout_s)
+            self.phases.lap("exchange")
             if payload is None:
                 return False
             sample = self._take_command(payload)
+            self.phases.lap("decode")
             if sample is not None and sample.seq == seq:
                 return True
         return False
@@ -238,7 +252,9 @@ class VehicleNode:
         if self.settings.trace_path is not None:
             v = self.state.vehicle
             self._trace.append((t, *v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s, *command))  # TRACE_COLUMNS
+        self.phases.lap("node")
         self.state = self.model.advance(self.state, command, t, rates.physics_steps_per_attitude, rates.physics_dt_s)
+        self.phases.lap("physics")
         self.tick += 1
         every = self.settings.sensor_period_ticks
         if self.battery is not None:  # the power of every tick, the battery stepped at the sensor rate
@@ -250,11 +266,14 @@ class VehicleNode:
                 self._shaft_energy_j = 0.0
         if self._sensor_pub is not None and self.tick % every == 0:
             self._publish_sensors(before, rates.attitude_dt_s)
+        self.phases.lap("node")
 
     def stats(self) -> dict:
         out = {"ticks": self.tick, "time_s": self.time_s, "rejected": self.rejected}
         if self.lockstep_started is not None and self.finished is not None:
             out["lockstep_wall_s"] = self.finished - self.lockstep_started
+            if self.phases is not NO_PHASES:
+                out["lockstep_phases"] = self.phases.report()
         if self.scheduler is not None:
             out["realtime"] = dataclasses.asdict(self.scheduler.report())
         return out

@@ -23,6 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from bus import wire
 from gcs_tools.sitl.launcher import free_port
 from gcs_tools.studies.closed_loop import flight_setup, fly
 from quadrotor.backend import BATCH
@@ -37,6 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-sizes", default="1000,10000", help="comma-separated N for the batch figure")
     parser.add_argument("--batch-seconds", type=float, default=2.0, help="simulated seconds per batch run")
     parser.add_argument("--memory-vehicles", type=int, default=10_000)
+    parser.add_argument("--lockstep-only", action="store_true", help="loop: the lockstep figures only (no real-time runs)")
     parser.add_argument("--json", action="store_true", help="print one JSON document")
 
 
@@ -124,22 +126,32 @@ def run(args: argparse.Namespace) -> int:
 
 # ----- bench loop: the two processes over zenoh -----------------------------------------------
 
+# The autopilot's side of a round trip: it answers each sample with one of the given size, as the autopilot
+# answers a state (152 B) with rotors (48 B), by a blocking recv and an express put as the nodes do.
 PONG = """
-import json, sys, zenoh
+import json, sys, time, zenoh
 from bus.session import loopback_config
-port, n = int(sys.argv[1]), int(sys.argv[2])
+port, warm_up, n, size = (int(a) for a in sys.argv[1:5])
+answer = bytes(size)
 with zenoh.open(zenoh.Config.from_json5(json.dumps(loopback_config([f"tcp/127.0.0.1:{port}"], [])))) as s:
     pub = s.declare_publisher("bench/pong", express=True)
     sub = s.declare_subscriber("bench/ping")
     print("READY", flush=True)
-    for _ in range(n):
-        pub.put(sub.recv().payload.to_bytes())
+    for i in range(warm_up + n):
+        if i == warm_up:
+            cpu = time.process_time()
+        sub.recv()
+        pub.put(answer)
+    print(time.process_time() - cpu, flush=True)  # this process's CPU (all threads) for the n rounds
 """
+
+STATE_BYTES, ROTORS_BYTES = wire.STATE_SIZE, wire.ROTORS_SIZE
 
 
 def zenoh_round_trip(rounds: int = 3000, same_core: bool = True) -> dict:
-    """Ping-pong of a state-sized sample between this process and a child, loopback TCP;
-    both on core 0 when ``same_core`` (as sitl pins a lockstep pair), else where the OS puts them."""
+    """Ping-pong between this process and a child over loopback TCP with the lockstep's sizes (a state out,
+    rotors back); both on core 0 when ``same_core`` (as sitl pins a lockstep pair), else where the OS puts
+    them. Median and p99 wall time per round, and the CPU time of both processes per round (all threads)."""
     previous = os.sched_getaffinity(0)
     if same_core:
         os.sched_setaffinity(0, {0})  # the child inherits it
@@ -157,8 +169,9 @@ def _round_trip(rounds: int) -> dict:
     from bus.session import loopback_config
 
     port = free_port("tcp")
-    child = subprocess.Popen([sys.executable, "-c", PONG, str(port), str(rounds + 200)], stdout=subprocess.PIPE,
-                             text=True, start_new_session=True)
+    warm_up = 200
+    child = subprocess.Popen([sys.executable, "-c", PONG, str(port), str(warm_up), str(rounds), str(ROTORS_BYTES)],
+                             stdout=subprocess.PIPE, text=True, start_new_session=True)
     try:
         child.stdout.readline()
         config = zenoh.Config.from_json5(_json.dumps(loopback_config([], [f"tcp/127.0.0.1:{port}"])))
@@ -166,43 +179,95 @@ def _round_trip(rounds: int) -> dict:
             pub = session.declare_publisher("bench/ping", express=True)
             sub = session.declare_subscriber("bench/pong")
             time.sleep(0.3)
-            payload = bytes(152)
+            payload = bytes(STATE_BYTES)
             times = []
-            for i in range(rounds + 200):
+            for i in range(rounds + warm_up):
+                if i == warm_up:
+                    cpu0 = time.process_time()
                 t0 = time.perf_counter()
                 pub.put(payload)
                 sub.recv()
-                if i >= 200:
+                if i >= warm_up:
                     times.append(time.perf_counter() - t0)
+            own_cpu = time.process_time() - cpu0
+        child_cpu = float(child.stdout.readline())
         times.sort()
-        return {"rounds": rounds, "median_us": 1e6 * times[len(times) // 2], "p99_us": 1e6 * times[int(0.99 * len(times))]}
+        return {"rounds": rounds, "bytes_out": STATE_BYTES, "bytes_back": ROTORS_BYTES,
+                "median_us": 1e6 * times[len(times) // 2], "p99_us": 1e6 * times[int(0.99 * len(times))],
+                "mean_us": 1e6 * sum(times) / len(times), "cpu_us_per_round": 1e6 * (own_cpu + child_cpu) / rounds}
     finally:
         child.kill()
         child.wait()
 
 
 def lockstep_flight(controller: str, duration_s: float) -> dict:
-    """The mission flown by the two processes in unpaced lockstep, against the in-process runner."""
+    """The mission flown by the two processes in unpaced lockstep, against the in-process runner (with the
+    online metrics of compare, as the issue measures it, and the closed loop alone), with both processes'
+    per-tick phases (bus.tick_phases)."""
     from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
 
     scenario = dataclasses.replace(flight_setup(CASE_II), duration_s=duration_s)
     in_process = fly(controller, scenario).wall_time_s
+    loop_only = fly(controller, scenario, measure=False).wall_time_s
     with tempfile.TemporaryDirectory() as tmp:
-        stats = Path(tmp) / "sim.json"
+        sim_stats, fcu_stats = Path(tmp) / "sim.json", Path(tmp) / "fcu.json"
         options = EmulatorOptions(lockstep=True, controller=controller, disturbance=CASE_II.name, duration_s=duration_s,
-                                  zenoh_base_port=free_port("tcp"), sim_args=("--stats", str(stats)), log_dir=Path(tmp),
-                                  scripted="paper", gcs_base_port=0, api_base_port=0, state_dir=Path(tmp))
+                                  zenoh_base_port=free_port("tcp"), sim_args=("--stats", str(sim_stats)),
+                                  fcu_args=("--stats", str(fcu_stats)), log_dir=Path(tmp), scripted="paper",
+                                  gcs_base_port=0, api_base_port=0, state_dir=Path(tmp))
         with Emulator(options) as emulator:
             emulator.wait_ready(30.0)
             next(c for c in emulator.children if c.name == "sim").process.wait(600)
-        # From the autopilot's first answer (the vehicle waits at t = 0 until then) to the end.
-        wall = json.loads(stats.read_text())["lockstep_wall_s"]
+            emulator.stop(grace_s=20.0)  # the autopilot writes its figures on the way out
+        vehicle = json.loads(sim_stats.read_text())
+        autopilot = json.loads(fcu_stats.read_text()) if fcu_stats.exists() else {}
+    # From the autopilot's first answer (the vehicle waits at t = 0 until then) to the end.
+    wall = vehicle["lockstep_wall_s"]
     ticks = round(duration_s * 500.0)
     return {"mission_s": duration_s, "wall_s": wall, "realtime_factor": duration_s / wall,
             "in_process_wall_s": in_process, "in_process_realtime_factor": duration_s / in_process,
-            "bus_cost_ratio": wall / in_process, "bus_overhead_per_tick_us": 1e6 * (wall - in_process) / ticks}
+            "in_process_loop_only_wall_s": loop_only, "in_process_loop_only_realtime_factor": duration_s / loop_only,
+            "bus_cost_ratio": wall / in_process, "bus_cost_ratio_loop_only": wall / loop_only,
+            "bus_overhead_per_tick_us": 1e6 * (wall - in_process) / ticks,
+            "vehicle_phases": vehicle.get("lockstep_phases"), "autopilot_phases": autopilot.get("lockstep_phases")}
 
 
+def tick_breakdown(lockstep: dict, round_trip: dict) -> dict | None:
+    """One lockstep tick [us], from the CPU time the two processes spent in it (bus.tick_phases: on one core
+    they take turns, so the tick is their CPU time plus the time neither runs):
+
+    - compute: the vehicle's physics and its node's work, the autopilot's tick and its MAVLink edge;
+    - encode/decode: the two samples, each way;
+    - transport: both puts, both receives and every other thread of the two processes (zenoh's own);
+      against it the bare zenoh round trip of the same sizes, measured in the same run;
+    - wake-up: the wall time in which neither process ran (the hand-overs; under load, other processes);
+    - rest: the vehicle's pacing (none unpaced).
+    """
+    v, a = lockstep.get("vehicle_phases"), lockstep.get("autopilot_phases")
+    if not v or not a or v["ticks"] < 2 or a["ticks"] < 2:
+        return None
+
+    def per_tick(phases: dict) -> tuple[dict, float]:
+        loop = {k: 1e6 * x / phases["ticks"] for k, x in phases["thread_cpu_s"].items()}
+        return loop, 1e6 * phases["process_cpu_s"] / (phases["ticks"] - 1) - sum(loop.values())
+
+    vl, v_other = per_tick(v)
+    al, a_other = per_tick(a)
+    tick = 1e6 * v["wall_s"] / (v["ticks"] - 1)
+    out = {
+        "tick_us": tick,
+        "compute_vehicle_physics_us": vl["physics"], "compute_vehicle_node_us": vl["node"],
+        "compute_autopilot_us": al["autopilot"], "compute_edge_us": al["edge_in"] + al["edge_out"],
+        "encode_decode_us": vl["encode"] + vl["decode"] + al["decode"] + al["encode"],
+        "transport_puts_us": vl["put"] + al["put"], "transport_receives_and_threads_us": vl["exchange"] + v_other + a_other,
+        "rest_us": vl["pace"],
+        "zenoh_round_trip_us": round_trip["mean_us"], "zenoh_round_trip_cpu_us": round_trip["cpu_us_per_round"],
+    }
+    out["compute_us"] = sum(out[k] for k in ("compute_vehicle_physics_us", "compute_vehicle_node_us",
+                                             "compute_autopilot_us", "compute_edge_us"))
+    out["transport_us"] = out["transport_puts_us"] + out["transport_receives_and_threads_us"]
+    out["wake_up_us"] = tick - out["compute_us"] - out["encode_decode_us"] - out["transport_us"] - out["rest_us"]
+    return out
 
 
 def realtime_flight(controller: str, seconds: float, rerun: bool = False) -> dict:
@@ -243,27 +308,46 @@ def bare_scheduler(seconds: float) -> dict:
 
 
 def run_loop(args: argparse.Namespace) -> int:
-    result = {
-        "controller": args.controller,
-        "lockstep": lockstep_flight(args.controller, PAPER_MISSION.duration_s),
-        "zenoh_round_trip_same_core": zenoh_round_trip(same_core=True),
-        "zenoh_round_trip_any_core": zenoh_round_trip(same_core=False),
-        "realtime": realtime_flight(args.controller, args.realtime_seconds),
-        "realtime_rerun": realtime_flight(args.controller, args.realtime_seconds, rerun=True),
-        "realtime_baseline_idle_loop": bare_scheduler(min(args.realtime_seconds, 20.0)),
-    }
+    result = {"controller": args.controller, "loadavg_before": os.getloadavg()}
+    result["lockstep"] = lockstep_flight(args.controller, PAPER_MISSION.duration_s)
+    result["zenoh_round_trip_same_core"] = zenoh_round_trip(same_core=True)
+    result["zenoh_round_trip_any_core"] = zenoh_round_trip(same_core=False)
+    result["lockstep_tick"] = tick_breakdown(result["lockstep"], result["zenoh_round_trip_same_core"])
+    result["loadavg_after_lockstep"] = os.getloadavg()
+    if not args.lockstep_only:
+        result["realtime"] = realtime_flight(args.controller, args.realtime_seconds)
+        result["realtime_rerun"] = realtime_flight(args.controller, args.realtime_seconds, rerun=True)
+        result["realtime_baseline_idle_loop"] = bare_scheduler(min(args.realtime_seconds, 20.0))
+        result["loadavg_after"] = os.getloadavg()
     if args.json:
         print(json.dumps(result, indent=2))
         return 0
-    ls, rt = result["lockstep"], result["realtime"]
+    ls, rt = result["lockstep"], result.get("realtime")
     rtt, rtt_any = result["zenoh_round_trip_same_core"], result["zenoh_round_trip_any_core"]
-    print(f"loop benchmark, controller {args.controller}: vehicle and autopilot processes over zenoh (loopback TCP)")
-    print(f"  lockstep, unpaced, the pair pinned to one core: {ls['mission_s']:.0f} s mission in {ls['wall_s']:.2f} s = {ls['realtime_factor']:.1f}x "
-          f"real time (target >= 20x; PX4 SITL documents 6-10x)")
-    print(f"    same mission in-process, same run: {ls['in_process_wall_s']:.2f} s = {ls['in_process_realtime_factor']:.1f}x;"
-          f" the bus costs {ls['bus_cost_ratio']:.2f}x, {ls['bus_overhead_per_tick_us']:.0f} us per tick")
-    print(f"    zenoh round trip (152 B, two processes): median {rtt['median_us']:.0f} us, p99 {rtt['p99_us']:.0f} us on "
-          f"one core (as sitl pins a lockstep pair); {rtt_any['median_us']:.0f} us / {rtt_any['p99_us']:.0f} us unpinned")
+    load = " ".join(f"{x:.2f}" for x in result["loadavg_before"])
+    print(f"loop benchmark, controller {args.controller}: vehicle and autopilot processes over zenoh (loopback TCP); "
+          f"loadavg {load} (2 cores: figures under load are loaded figures)")
+    print(f"  lockstep, unpaced, the pair pinned to one core: {ls['mission_s']:.0f} s mission in {ls['wall_s']:.2f} s = "
+          f"{ls['realtime_factor']:.1f}x real time (target >= 20x; PX4 SITL documents 6-10x)")
+    print(f"    in-process, same run: {ls['in_process_wall_s']:.2f} s = {ls['in_process_realtime_factor']:.1f}x with "
+          f"compare's metrics, {ls['in_process_loop_only_wall_s']:.2f} s = "
+          f"{ls['in_process_loop_only_realtime_factor']:.1f}x the closed loop alone")
+    print(f"    the bus costs {ls['bus_cost_ratio']:.2f}x the in-process flight (target <= 1.5x, goal 1.25x); "
+          f"{ls['bus_cost_ratio_loop_only']:.2f}x the closed loop alone")
+    b = result["lockstep_tick"]
+    if b is not None:
+        print(f"    per tick {b['tick_us']:.0f} us: compute {b['compute_us']:.0f} (vehicle physics "
+              f"{b['compute_vehicle_physics_us']:.0f}, vehicle node {b['compute_vehicle_node_us']:.0f}, autopilot "
+              f"{b['compute_autopilot_us']:.0f}, MAVLink edge {b['compute_edge_us']:.0f}), encode/decode "
+              f"{b['encode_decode_us']:.0f}, transport {b['transport_us']:.0f} (puts {b['transport_puts_us']:.0f}, "
+              f"receives and zenoh's threads {b['transport_receives_and_threads_us']:.0f}; the bare round trip "
+              f"{b['zenoh_round_trip_us']:.0f} wall, {b['zenoh_round_trip_cpu_us']:.0f} CPU), wake-up "
+              f"{b['wake_up_us']:.0f}, rest {b['rest_us']:.0f} (CPU time of the loop threads and processes)")
+    print(f"    zenoh round trip ({rtt['bytes_out']} B out, {rtt['bytes_back']} B back, two processes): median "
+          f"{rtt['median_us']:.0f} us, p99 {rtt['p99_us']:.0f} us, CPU {rtt['cpu_us_per_round']:.0f} us per round on "
+          f"one core (as sitl pins a lockstep pair); unpinned median {rtt_any['median_us']:.0f} us, p99 "
+          f"{rtt_any['p99_us']:.0f} us")
+    print(f"    loadavg after the lockstep figures: {' '.join(f'{x:.2f}' for x in result['loadavg_after_lockstep'])}")
     if rt:
         print(f"  real time, {args.realtime_seconds:g} s at 500 Hz (autopilot loop): period error p50 "
               f"{rt['period_error_p50_ms']:.3f} ms, p99 {rt['period_error_p99_ms']:.3f} ms (target < 0.5), max "
@@ -282,4 +366,5 @@ def run_loop(args: argparse.Namespace) -> int:
         print(f"    baseline, same run: the scheduler alone, doing nothing: p99 {base['period_error_p99_ms']:.3f} ms, "
               f"max {base['period_error_max_ms']:.3f} ms, latest start {base['late_max_ms']:.3f} ms, "
               f"{base['overruns']} overruns in {base['ticks']} ticks")
+        print(f"    loadavg at the end: {' '.join(f'{x:.2f}' for x in result['loadavg_after'])}")
     return 0
