@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 import sys
 import threading
 import time
@@ -35,6 +34,7 @@ from fcu.core.autopilot import Autopilot
 from fcu.core.injected_failures import HEALTHY
 from fcu.core.tick import TickInput, TickOutput
 from fcu.mavlink.edge import MAX_MESSAGES_BETWEEN_TICKS, MavlinkEdge
+from quadrotor.backend import SCALAR
 from quadrotor.disturbance import DEFAULT_FREQUENCY_RAD_S, uniform_disturbance
 
 if TYPE_CHECKING:
@@ -55,8 +55,8 @@ class AutopilotNodeSettings:
 
 
 def _finite(sample: wire.StateSample) -> bool:
-    v = sample.vehicle
-    return all(math.isfinite(x) for x in (*v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s))
+    p, v, q, w = sample.vehicle
+    return SCALAR.all_finite(*p, *v, *q, *w)  # one C-level sum, not a generator (a lockstep hot path)
 
 
 class AutopilotNode:
@@ -173,7 +173,8 @@ class AutopilotNode:
 
     def _answer(self, sample: wire.StateSample) -> None:
         started = time.perf_counter()
-        self._mavlink_input.clear()  # served in this tick
+        if self._mavlink_input.is_set():  # served in this tick (a clear takes the event's lock: only when set)
+            self._mavlink_input.clear()
         edge = self.edge
         wall = time.monotonic()
         state, valid = sample.vehicle, _finite(sample)

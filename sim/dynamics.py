@@ -112,6 +112,7 @@ class QuadrotorModel:
         self._omega_max = params.rotor_speed_max_rad_s
         self._tau = params.motor_time_constant_s
         self._calm_tail = (0.0,) * 6 + self._gyro  # forcing terms without a disturbance
+        self._lag_alpha = (None, 1.0)  # (dt_s, 1 - exp(-dt_s / tau)) of the last advance: dt is fixed in a flight
 
     def set_disturbance(self, disturbance: Disturbance) -> None:
         """Change Eq. 30's disturbance from the next step on (a ground station may set it in flight)."""
@@ -150,9 +151,14 @@ class QuadrotorModel:
         ops = self.ops
         lo, hi, clip = self._omega_min, self._omega_max, ops.clip
         c1, c2, c3, c4 = rotor_command_rad_s
-        command = (clip(c1, lo, hi), clip(c2, lo, hi), clip(c3, lo, hi), clip(c4, lo, hi))
+        command = n1, n2, n3, n4 = (clip(c1, lo, hi), clip(c2, lo, hi), clip(c3, lo, hi), clip(c4, lo, hi))
         lag = self._tau > 0.0
-        alpha = 1.0 - float(np.exp(-dt_s / self._tau)) if lag else 1.0  # first-order motor lag, exact when held
+        alpha = 1.0
+        if lag:  # first-order motor lag, exact when held
+            last_dt, alpha = self._lag_alpha
+            if dt_s != last_dt:
+                alpha = 1.0 - float(np.exp(-dt_s / self._tau))
+                self._lag_alpha = (dt_s, alpha)
         rotors = state.rotor_speed_rad_s
         v = state.vehicle
         y = (*v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s)
@@ -160,9 +166,11 @@ class QuadrotorModel:
         inv_ixx, inv_iyy, inv_izz = self._inv_inertia
         gravity, gyro, h = self.params.gravity_m_s2, self._gyro, dt_s
         held = None
+        end_t = end_delta = None  # Eq. 30 at the last step's end: the same time is this step's start
         for j in range(steps):
             if lag:
-                rotors = tuple(w + alpha * (c - w) for w, c in zip(rotors, command))
+                w1, w2, w3, w4 = rotors
+                rotors = (w1 + alpha * (n1 - w1), w2 + alpha * (n2 - w2), w3 + alpha * (n3 - w3), w4 + alpha * (n4 - w4))
             elif held is None:
                 rotors = command
             if lag or held is None:
@@ -171,9 +179,11 @@ class QuadrotorModel:
             if self._disturbed:  # Eq. 30 at the start, middle and end of the step
                 t = t_s + j * dt_s
                 dist = self.disturbance
-                forcing0 = held + dist.accelerations(t, ops) + gyro
+                forcing0 = held + (end_delta if t == end_t else dist.accelerations(t, ops)) + gyro
                 forcing1 = held + dist.accelerations(t + 0.5 * h, ops) + gyro
-                forcing2 = held + dist.accelerations(t + h, ops) + gyro
+                end_t = t + h
+                end_delta = dist.accelerations(end_t, ops)
+                forcing2 = held + end_delta + gyro
             else:
                 forcing0 = forcing1 = forcing2 = held + self._calm_tail
             k1 = _stage(y, _ZERO13, 0.0, forcing0)

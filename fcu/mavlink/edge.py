@@ -70,7 +70,7 @@ from fcu.mavlink.mode_codec import MAV_RESULTS, mode_from_px4
 from fcu.mavlink.offboard import OffboardInputs
 from fcu.mavlink.parameters import ParameterService
 from fcu.mavlink.setpoint_decoding import Here
-from fcu.mavlink.telemetry import Builders, StreamTable, VehicleView, attitude_ned
+from fcu.mavlink.telemetry import Builders, StreamTable, VehicleView, euler_ned
 from fcu.mavlink.vocabulary import (
     FORCE_ARM_DISARM_MAGIC,
     GLOBAL_RELATIVE_ALT_FRAMES,
@@ -660,7 +660,7 @@ class MavlinkEdge:
 
     def _check_attitude(self, now_s: float, state: VehicleState, flying: bool) -> None:
         params = self.autopilot.params
-        (roll, pitch, _), _ = attitude_ned(state)
+        roll, pitch, _ = euler_ned(state)
         over = flying and attitude_failed(roll, pitch, params.get("FD_FAIL_R"), params.get("FD_FAIL_P"))
         if not over:
             self._attitude_over_since_s = None

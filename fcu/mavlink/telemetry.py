@@ -115,10 +115,20 @@ def _ned_frd(r: Mat3) -> Mat3:
 def attitude_ned(state: VehicleState) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
     """(roll, pitch, yaw) Z-Y-X [rad] and quaternion (w, x, y, z) of the FRD body in NED, MAVLink's convention."""
     r = _ned_frd(rotation_from_quat(state.attitude))
+    return _euler_ned(r), tuple(quat_from_rotation(r))
+
+
+def euler_ned(state: VehicleState) -> tuple[float, float, float]:
+    """(roll, pitch, yaw) Z-Y-X [rad] of the FRD body in NED: :func:`attitude_ned`'s angles without its
+    quaternion (the health check's, at the position rate)."""
+    return _euler_ned(_ned_frd(rotation_from_quat(state.attitude)))
+
+
+def _euler_ned(r: Mat3) -> tuple[float, float, float]:
     roll = math.atan2(r.m32, r.m33)
     pitch = -math.asin(max(-1.0, min(1.0, r.m31)))
     yaw = math.atan2(r.m21, r.m11)
-    return (roll, pitch, yaw), tuple(quat_from_rotation(r))
+    return roll, pitch, yaw
 
 
 def rates_frd(state: VehicleState) -> tuple[float, float, float]:

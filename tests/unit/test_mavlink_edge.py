@@ -18,7 +18,7 @@ from fcu.core.parameters import ParameterTable
 from fcu.firmware import parse_version
 from fcu.mavlink.link import Endpoint, LinkError, parse_endpoint
 from fcu.mavlink.parameters import ParameterService
-from fcu.mavlink.telemetry import Builders, StreamTable, attitude_ned, rates_frd
+from fcu.mavlink.telemetry import Builders, StreamTable, attitude_ned, euler_ned, rates_frd
 from fcu.mavlink.vocabulary import Px4MainMode, Px4Mode
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame
 from quadrotor.rotation import EulerZXY, quat_from_euler_zxy
@@ -55,6 +55,15 @@ def test_the_quaternion_and_the_euler_angles_describe_the_same_attitude():
     assert math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)) == pytest.approx(roll, abs=1e-9)
     assert math.asin(2 * (w * y - z * x)) == pytest.approx(pitch, abs=1e-9)
     assert math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)) == pytest.approx(yaw, abs=1e-9)
+
+
+@pytest.mark.parametrize("angles", [(0.0, 0.0, 0.0), (0.2, -0.1, 1.0), (-1.2, 0.7, -2.9), (0.0, math.pi / 2, 0.3)])
+def test_the_health_checks_angles_are_the_telemetrys_bit_for_bit(angles):
+    # GIVEN an attitude
+    state = state_with(*angles)
+    # WHEN the health check takes its angles alone (euler_ned) and the telemetry its angles and quaternion
+    # THEN the angles are the same floats
+    assert euler_ned(state) == attitude_ned(state)[0]
 
 
 def test_positions_go_out_in_ned_and_geodetic_around_the_origin():
