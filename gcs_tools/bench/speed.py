@@ -200,10 +200,17 @@ def _round_trip(rounds: int) -> dict:
         child.wait()
 
 
-def lockstep_flight(controller: str, duration_s: float) -> dict:
-    """The mission flown by the two processes in unpaced lockstep, against the in-process runner (with the
-    online metrics of compare, as the issue measures it, and the closed loop alone), with both processes'
-    per-tick phases (bus.tick_phases)."""
+# zenoh's runtime pools (rx, tx, net, acc, app) folded into one worker thread each side: a variant bench loop
+# measures beside the default (zenoh reads ZENOH_RUNTIME when a process first opens a session).
+ONE_WORKER_RUNTIME = ("(rx: (handover: app), net: (handover: app), acc: (handover: app), app: (worker_threads: 1), "
+                      "tx: (worker_threads: 1))")
+
+
+def lockstep_flight(controller: str, duration_s: float, pinned: bool = True,
+                    environment: dict[str, str] | None = None) -> dict:
+    """The mission flown by the two processes in unpaced lockstep (the pair on one core when ``pinned``, with
+    ``environment`` added to theirs), against the in-process runner (with the online metrics of compare, as
+    the issue measures it, and the closed loop alone), with both processes' per-tick phases (bus.tick_phases)."""
     from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
 
     scenario = dataclasses.replace(flight_setup(CASE_II), duration_s=duration_s)
@@ -214,8 +221,8 @@ def lockstep_flight(controller: str, duration_s: float) -> dict:
         options = EmulatorOptions(lockstep=True, controller=controller, disturbance=CASE_II.name, duration_s=duration_s,
                                   zenoh_base_port=free_port("tcp"), sim_args=("--stats", str(sim_stats)),
                                   fcu_args=("--stats", str(fcu_stats)), log_dir=Path(tmp), scripted="paper",
-                                  gcs_base_port=0, api_base_port=0, state_dir=Path(tmp))
-        with Emulator(options) as emulator:
+                                  gcs_base_port=0, api_base_port=0, state_dir=Path(tmp), pin_lockstep_pairs=pinned)
+        with Emulator(options, environment) as emulator:
             emulator.wait_ready(30.0)
             next(c for c in emulator.children if c.name == "sim").process.wait(600)
             emulator.stop(grace_s=20.0)  # the autopilot writes its figures on the way out
@@ -313,6 +320,13 @@ def run_loop(args: argparse.Namespace) -> int:
     result["zenoh_round_trip_same_core"] = zenoh_round_trip(same_core=True)
     result["zenoh_round_trip_any_core"] = zenoh_round_trip(same_core=False)
     result["lockstep_tick"] = tick_breakdown(result["lockstep"], result["zenoh_round_trip_same_core"])
+    result["lockstep_variants"] = {}
+    for name, kwargs, round_trip in (
+            ("unpinned (the pair where the OS puts it)", {"pinned": False}, result["zenoh_round_trip_any_core"]),
+            (f"ZENOH_RUNTIME={ONE_WORKER_RUNTIME}", {"environment": {"ZENOH_RUNTIME": ONE_WORKER_RUNTIME}},
+             result["zenoh_round_trip_same_core"])):
+        flight = lockstep_flight(args.controller, PAPER_MISSION.duration_s, **kwargs)
+        result["lockstep_variants"][name] = {"lockstep": flight, "tick": tick_breakdown(flight, round_trip)}
     result["loadavg_after_lockstep"] = os.getloadavg()
     if not args.lockstep_only:
         result["realtime"] = realtime_flight(args.controller, args.realtime_seconds)
@@ -347,6 +361,13 @@ def run_loop(args: argparse.Namespace) -> int:
           f"{rtt['median_us']:.0f} us, p99 {rtt['p99_us']:.0f} us, CPU {rtt['cpu_us_per_round']:.0f} us per round on "
           f"one core (as sitl pins a lockstep pair); unpinned median {rtt_any['median_us']:.0f} us, p99 "
           f"{rtt_any['p99_us']:.0f} us")
+    for name, variant in result["lockstep_variants"].items():
+        v, t = variant["lockstep"], variant["tick"]
+        figures = (f"; per tick {t['tick_us']:.0f} us: compute {t['compute_us']:.0f}, encode/decode "
+                   f"{t['encode_decode_us']:.0f}, transport {t['transport_us']:.0f}, wake-up {t['wake_up_us']:.0f}"
+                   if t is not None else "")
+        print(f"    variant, {name}: {v['realtime_factor']:.1f}x real time, the bus {v['bus_cost_ratio']:.2f}x the "
+              f"in-process flight of its run{figures}")
     print(f"    loadavg after the lockstep figures: {' '.join(f'{x:.2f}' for x in result['loadavg_after_lockstep'])}")
     if rt:
         print(f"  real time, {args.realtime_seconds:g} s at 500 Hz (autopilot loop): period error p50 "
