@@ -259,7 +259,9 @@ class VehicleNode:
         every = self.settings.sensor_period_ticks
         if self.battery is not None:  # the power of every tick, the battery stepped at the sensor rate
             k_m = self.battery.torque_coefficient
-            self._shaft_energy_j += k_m * sum(w * w * abs(w) for w in self.state.rotor_speed_rad_s) * rates.attitude_dt_s
+            w1, w2, w3, w4 = self.state.rotor_speed_rad_s
+            shaft_w = w1 * w1 * abs(w1) + w2 * w2 * abs(w2) + w3 * w3 * abs(w3) + w4 * w4 * abs(w4)
+            self._shaft_energy_j += k_m * shaft_w * rates.attitude_dt_s
             if self.tick % every == 0:
                 dt = every * rates.attitude_dt_s
                 self.battery_state = self.battery.step_power(self.battery_state, self._shaft_energy_j / dt, dt)
