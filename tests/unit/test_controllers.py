@@ -280,6 +280,7 @@ def test_a_hybrid_retuned_in_flight_flies_as_one_built_with_the_new_gains() -> N
                               bound_position=2.0 * HYBRID_GAINS.bound_position, eta_attitude=2.0 * HYBRID_GAINS.eta_attitude)
     # WHEN its gains are changed in flight, and a fresh hybrid with the new gains starts from the same layer width
     retuned.set_gains(new)
+    phi_at_change = tuple(retuned._layer_position.phi)
     fresh = HybridController(VEHICLE, new)
     fresh._layer_position.phi = retuned._layer_position.phi
     # THEN both give the same thrust vector and layer from then on: nothing of the old gains is left
@@ -288,8 +289,11 @@ def test_a_hybrid_retuned_in_flight_flies_as_one_built_with_the_new_gains() -> N
         state = state_with_error(ref, rng.uniform(-0.2, 0.2, 3), rng.uniform(-0.5, 0.5, 3))
         a, b = retuned.position_update(state, ref, 0.01), fresh.position_update(state, ref, 0.01)
         np.testing.assert_array_equal(a.thrust_vector_n, b.thrust_vector_n)
-    steady = (new.bound_position + new.eta_position) / (new.c_position - new.k_position)
-    np.testing.assert_allclose(retuned.diagnostics().position_layer, steady, rtol=1e-3)
+    # AND the layer follows Eq. 19 with the new constants alone, from the width it had when the gains changed
+    rate = new.c_position - new.k_position
+    steady = (new.bound_position + new.eta_position) / rate
+    expected = steady + (np.asarray(phi_at_change) - steady) * math.exp(-rate * 100 * 0.01)
+    np.testing.assert_allclose(retuned.diagnostics().position_layer, expected, rtol=1e-9)
 
 
 # ----- desired attitude: Eq. 25 and Lee et al. ---------------------------------------------------
