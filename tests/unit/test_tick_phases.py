@@ -1,0 +1,72 @@
+"""The lockstep tick's phases (bus.tick_phases) and bench loop's split of a tick from them."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from bus.tick_phases import NO_PHASES, TickPhases
+from gcs_tools.bench.speed import tick_breakdown
+from sim.node import LOCKSTEP_PHASES as VEHICLE_PHASES
+
+
+def _spin(seconds: float) -> None:
+    ends = time.thread_time() + seconds
+    while time.thread_time() < ends:
+        pass
+
+
+def test_a_phase_gets_the_cpu_time_spent_in_it_and_a_sleep_costs_none():
+    # GIVEN phases of a tick
+    phases = TickPhases(("work", "sleep"))
+    # WHEN two ticks each spin 20 ms in one phase and sleep 50 ms in the other
+    for _ in range(2):
+        phases.start()
+        _spin(0.02)
+        phases.lap("work")
+        time.sleep(0.05)
+        phases.lap("sleep")
+    phases.start()
+    report = phases.report()
+    # THEN the work phase has the spinning's CPU time, the sleep almost none, and the wall time both
+    assert report["ticks"] == 3
+    assert report["thread_cpu_s"]["work"] == pytest.approx(0.04, abs=0.01)
+    assert report["thread_cpu_s"]["sleep"] < 0.01
+    assert report["wall_s"] >= 0.14
+    assert report["process_cpu_s"] >= 0.04
+
+
+def test_an_unknown_phase_is_an_error_and_the_null_phases_measure_nothing():
+    phases = TickPhases(("work",))
+    phases.start()
+    with pytest.raises(KeyError):
+        phases.lap("wrok")
+    # GIVEN phases not asked for: marks are free and a fresh one is the same null object
+    NO_PHASES.start()
+    NO_PHASES.lap("anything")
+    assert NO_PHASES.fresh() is NO_PHASES
+
+
+def test_the_split_of_a_tick_adds_up_to_the_tick():
+    # GIVEN both processes' phases over 101 ticks (100 intervals of 200 us of wall time)
+    ticks = 101
+    us = 1e-6 * ticks  # a per-tick microsecond, as a total
+    vehicle = {"ticks": ticks, "wall_s": 100 * 200e-6, "process_cpu_s": 100 * 80e-6,
+               "thread_cpu_s": dict.fromkeys(VEHICLE_PHASES, 0.0) | {"encode": 3 * us, "put": 5 * us, "exchange": 2 * us,
+                                                                     "decode": 2 * us, "physics": 20 * us, "node": 8 * us}}
+    autopilot = {"ticks": ticks, "wall_s": 0.0, "process_cpu_s": 100 * 90e-6,
+                 "thread_cpu_s": {"decode": 4 * us, "edge_in": 6 * us, "autopilot": 30 * us, "encode": 2 * us,
+                                  "put": 5 * us, "edge_out": 8 * us}}
+    # WHEN bench loop splits it
+    split = tick_breakdown({"wall_s": 100 * 200e-6, "vehicle_phases": vehicle, "autopilot_phases": autopilot},
+                           {"mean_us": 40.0, "cpu_us_per_round": 38.0})
+    # THEN compute, encoding, transport (puts, receives, the other threads) and wake-up add up to the tick
+    assert split["tick_us"] == pytest.approx(200.0)
+    assert split["compute_us"] == pytest.approx(20 + 8 + 30 + 14)
+    assert split["encode_decode_us"] == pytest.approx(3 + 2 + 4 + 2)
+    assert split["transport_puts_us"] == pytest.approx(10.0)
+    assert split["transport_receives_and_threads_us"] == pytest.approx(2 + (80 - 40) + (90 - 55))
+    assert split["wake_up_us"] == pytest.approx(200 - 170)
+    total = split["compute_us"] + split["encode_decode_us"] + split["transport_us"] + split["wake_up_us"] + split["rest_us"]
+    assert total == pytest.approx(split["tick_us"])
