@@ -150,11 +150,11 @@ def _unpack(layout: struct.Struct, kind: Kind, data: bytes) -> tuple:
 
 
 def decode_state(data: bytes) -> StateSample:
-    _, _, _, flags, seq, t, *f = _unpack(_STATE, Kind.STATE, data)
-    vehicle = VehicleState(Vec3(f[0], f[1], f[2]), Vec3(f[3], f[4], f[5]), Quat(f[6], f[7], f[8], f[9]),
-                           Vec3(f[10], f[11], f[12]))
-    return StateSample(seq, t, vehicle, (f[13], f[14], f[15], f[16]), bool(flags & STATE_ON_GROUND),
-                       bool(flags & STATE_LOCKSTEP))
+    # Named, not star-unpacked: a list and 17 indexings fewer, once per lockstep tick.
+    (_, _, _, flags, seq, t, px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz,
+     w1, w2, w3, w4) = _unpack(_STATE, Kind.STATE, data)
+    vehicle = VehicleState(Vec3(px, py, pz), Vec3(vx, vy, vz), Quat(qw, qx, qy, qz), Vec3(wx, wy, wz))
+    return StateSample(seq, t, vehicle, (w1, w2, w3, w4), bool(flags & STATE_ON_GROUND), bool(flags & STATE_LOCKSTEP))
 
 
 def decode_rotors(data: bytes) -> RotorSample:
