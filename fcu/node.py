@@ -30,6 +30,7 @@ from bus import wire
 from bus.session import Receiver, VehicleKeys
 from bus.tick_phases import NO_PHASES
 from bus.timing import DeadlineScheduler
+from fcu.core.arming_checks import HEALTHY_VEHICLE
 from fcu.core.autopilot import Autopilot
 from fcu.core.injected_failures import HEALTHY
 from fcu.core.tick import TickInput, TickOutput
@@ -38,6 +39,7 @@ from quadrotor.backend import SCALAR
 from quadrotor.disturbance import DEFAULT_FREQUENCY_RAD_S, uniform_disturbance
 
 if TYPE_CHECKING:
+    from fcu.flight_log import FlightLog
     from fcu.rerun.recorder import FlightRecorder
 
 log = logging.getLogger("fcu")
@@ -87,6 +89,7 @@ class AutopilotNode:
         self.errors = 0  # exceptions caught around the tick (bugs); see _note_error
         self._errors_logged: set[tuple[str, type]] = set()
         self.recorder: FlightRecorder | None = None  # Rerun telemetry (--rerun), fed at the position rate
+        self.flight_log: FlightLog | None = None  # the ULog per flight (SDLOG_MODE), fed at the position rate
         self.phases = NO_PHASES  # or a bus.tick_phases.TickPhases(LOCKSTEP_PHASES) (--stats)
 
     def wake(self) -> None:
@@ -185,7 +188,8 @@ class AutopilotNode:
             state, valid = edge.apply_faults(state, sample.time_s, valid)
         gcs = self._guarded("MAVLink input", edge.handle_input, sample.time_s, wall) if edge is not None else None
         inp = TickInput(state, sample.time_s, sample.on_ground, valid,
-                        gcs.requests if gcs is not None else (), gcs.gcs_link_lost if gcs is not None else False)
+                        gcs.requests if gcs is not None else (), gcs.gcs_link_lost if gcs is not None else False,
+                        gcs.health if gcs is not None else HEALTHY_VEHICLE)
         self.phases.lap("edge_in")
         try:
             result = self.autopilot.tick(inp)
@@ -207,6 +211,10 @@ class AutopilotNode:
                 recorder.events(sample.time_s, result.events)
             if self.ticks % self.autopilot.rates.attitude_ticks_per_position == 0:
                 recorder.record(result.telemetry, self.scheduler.overruns if self.scheduler is not None else 0)
+        flight_log = self.flight_log
+        if flight_log is not None and self.ticks % self.autopilot.rates.attitude_ticks_per_position == 0:
+            self._guarded("flight log", flight_log.record, result.telemetry, edge.sensors if edge is not None else None,
+                          edge.battery.warning if edge is not None else 0)
         busy = (time.perf_counter() - started) / self.autopilot.rates.attitude_dt_s
         self.loop_load += 0.01 * (busy - self.loop_load)
         self.phases.lap("edge_out")
@@ -257,7 +265,7 @@ class AutopilotNode:
         t = self.last.time_s
         gcs = edge.handle_input(t, wall)
         result = self.autopilot.tick_without_state(TickInput(self.last.vehicle, t, requests=gcs.requests,
-                                                             gcs_link_lost=gcs.gcs_link_lost))
+                                                             gcs_link_lost=gcs.gcs_link_lost, health=gcs.health))
         edge.handle_output(wall, result, self.loop_load)
         edge.service_without_vehicle(wall)
 

@@ -20,6 +20,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fcu.core.battery_monitor import BatteryWarning
 from fcu.core.modes import LandedState, Mode
+from fcu.core.orbit import OrbitReference
 from fcu.core.tick import Telemetry
 from fcu.core.trajectory import TrajectorySample
 from fcu.firmware import UNKNOWN, FirmwareVersion
@@ -27,10 +28,17 @@ from fcu.mavlink.health import HealthInputs, sensor_bits
 from fcu.mavlink.mode_codec import MAV_LANDED_STATES, heartbeat_mode
 from fcu.mavlink.setpoint_decoding import attitude_target_ned, global_target_int
 from fcu.mavlink.vocabulary import pack_sw_version, px4_custom_version
-from quadrotor.geodesy import LocalFrame, heading_ned_from_yaw_enu_rad, ned_from_enu
-from quadrotor.rotation import quat_from_rotation, rotation_from_quat
+from quadrotor.geodesy import (
+    LocalFrame,
+    attitude_ned,
+    frd_from_flu,
+    heading_ned_from_yaw_enu_rad,
+    ned_frd_from_enu_flu,
+    ned_from_enu,
+    rates_frd,
+)
+from quadrotor.rotation import rotation_from_quat
 from quadrotor.state import VehicleState
-from quadrotor.vec import Mat3
 
 if TYPE_CHECKING:
     from bus.wire import SensorSample
@@ -105,37 +113,6 @@ class VehicleView(NamedTuple):
         return self.telemetry.status.selected_mode
 
 
-# FLU body -> FRD body and ENU world -> NED world are both axis flips: R_ned_frd = T R_enu_flu B.
-def _ned_frd(r: Mat3) -> Mat3:
-    a, b, c, d, e, f, g, h, i = r
-    # rows of ENU->NED: (0 1 0), (1 0 0), (0 0 -1); columns of FRD->FLU: diag(1, -1, -1)
-    return Mat3(d, -e, -f, a, -b, -c, -g, h, i)
-
-
-def attitude_ned(state: VehicleState) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
-    """(roll, pitch, yaw) Z-Y-X [rad] and quaternion (w, x, y, z) of the FRD body in NED, MAVLink's convention."""
-    r = _ned_frd(rotation_from_quat(state.attitude))
-    return _euler_ned(r), tuple(quat_from_rotation(r))
-
-
-def euler_ned(state: VehicleState) -> tuple[float, float, float]:
-    """(roll, pitch, yaw) Z-Y-X [rad] of the FRD body in NED: :func:`attitude_ned`'s angles without its
-    quaternion (the health check's, at the position rate)."""
-    return _euler_ned(_ned_frd(rotation_from_quat(state.attitude)))
-
-
-def _euler_ned(r: Mat3) -> tuple[float, float, float]:
-    roll = math.atan2(r.m32, r.m33)
-    pitch = -math.asin(max(-1.0, min(1.0, r.m31)))
-    yaw = math.atan2(r.m21, r.m11)
-    return roll, pitch, yaw
-
-
-def rates_frd(state: VehicleState) -> tuple[float, float, float]:
-    p, q, r = state.body_rate_rad_s
-    return p, -q, -r
-
-
 # The Earth's magnetic field at PX4's default origin (Zurich), NED [gauss] (WMM: 0.21 N, 0.01 E, 0.43 D):
 # what the simulated magnetometer reads, rotated into the body.
 MAG_FIELD_NED_GAUSS = (0.21, 0.01, 0.43)
@@ -157,12 +134,8 @@ def pressure_pa(altitude_amsl_m: float) -> float:
     return SEA_LEVEL_PRESSURE_PA * (1.0 - 2.25577e-5 * altitude_amsl_m) ** 5.25588
 
 
-def frd_from_flu(v) -> tuple[float, float, float]:
-    return v[0], -v[1], -v[2]
-
-
 def magnetic_field_frd_gauss(state: VehicleState) -> tuple[float, float, float]:
-    r = _ned_frd(rotation_from_quat(state.attitude))  # FRD -> NED; its transpose takes NED to FRD
+    r = ned_frd_from_enu_flu(rotation_from_quat(state.attitude))  # FRD -> NED; its transpose takes NED to FRD
     n, e, d = MAG_FIELD_NED_GAUSS
     return (r.m11 * n + r.m21 * e + r.m31 * d, r.m12 * n + r.m22 * e + r.m32 * d, r.m13 * n + r.m23 * e + r.m33 * d)
 
@@ -184,7 +157,9 @@ class Builders:
         self.firmware = firmware
 
     def heartbeat(self, v: VehicleView) -> Any:
-        if v.failsafe or not v.state_valid:
+        if v.mode is Mode.TERMINATION:
+            status = mavlink.MAV_STATE_FLIGHT_TERMINATION
+        elif v.failsafe or not v.state_valid:
             status = mavlink.MAV_STATE_CRITICAL
         elif v.mode in (Mode.DISARMED, Mode.IDLE):
             status = mavlink.MAV_STATE_STANDBY
@@ -233,10 +208,22 @@ class Builders:
                                                      round(home.alt_amsl_m * 1000.0), x, y, z, (1.0, 0.0, 0.0, 0.0),
                                                      0.0, 0.0, 0.0, _us(v))
 
+    def orbit_execution_status(self, v: VehicleView) -> Any:
+        """ORBIT_EXECUTION_STATUS while orbiting, as PX4's orbit task publishes it: the signed radius (negative
+        counter-clockwise), MAV_FRAME_GLOBAL, the centre's latitude / longitude (1e7 degrees) and AMSL altitude."""
+        source = v.telemetry.status.plan.source
+        if v.mode is not Mode.ORBIT or not isinstance(source, OrbitReference):
+            return None
+        orbit = source.orbit
+        center = self.frame.geodetic_from_enu(orbit.center_m)
+        return mavlink.MAVLink_orbit_execution_status_message(_us(v), orbit.signed_radius_m, mavlink.MAV_FRAME_GLOBAL,
+                                                              round(center.lat_deg * 1e7), round(center.lon_deg * 1e7),
+                                                              center.alt_amsl_m)
+
     def _health(self, v: VehicleView) -> HealthInputs:
         if v.health is not None:
             return v.health
-        return HealthInputs(v.state_valid, v.landed_state is LandedState.ON_GROUND, v.telemetry.status.armed)
+        return HealthInputs(v.state_valid, v.telemetry.status.arming_failures)
 
     def sys_status(self, v: VehicleView) -> Any:
         bits = sensor_bits(self._health(v))
@@ -367,6 +354,7 @@ STREAMS: tuple[StreamSpec, ...] = (
     StreamSpec(mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 10.0, "global_position_int"),
     StreamSpec(mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 5.0, "gps_raw_int"),
     StreamSpec(mavlink.MAVLINK_MSG_ID_HOME_POSITION, 0.5, "home_position"),
+    StreamSpec(mavlink.MAVLINK_MSG_ID_ORBIT_EXECUTION_STATUS, 2.0, "orbit_execution_status"),  # PX4: 2 Hz, orbiting
     StreamSpec(mavlink.MAVLINK_MSG_ID_SYS_STATUS, 1.0, "sys_status"),
     StreamSpec(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0, "extended_sys_state"),
     StreamSpec(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT, 1.0, "mission_current"),

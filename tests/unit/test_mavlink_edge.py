@@ -18,9 +18,9 @@ from fcu.core.parameters import ParameterTable
 from fcu.firmware import parse_version
 from fcu.mavlink.link import Endpoint, LinkError, parse_endpoint
 from fcu.mavlink.parameters import ParameterService
-from fcu.mavlink.telemetry import Builders, StreamTable, attitude_ned, euler_ned, rates_frd
+from fcu.mavlink.telemetry import Builders, StreamTable
 from fcu.mavlink.vocabulary import Px4MainMode, Px4Mode
-from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame
+from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame, attitude_ned, euler_ned, rates_frd
 from quadrotor.rotation import EulerZXY, quat_from_euler_zxy
 from quadrotor.state import VehicleState
 from quadrotor.vec import Vec3
@@ -90,11 +90,15 @@ def test_heartbeats_carry_the_px4_mode_and_the_armed_flag(mode):
     View.mode = mode
     hb = Builders(LocalFrame(DEFAULT_ORIGIN)).heartbeat(View)
     assert hb.type == mavlink.MAV_TYPE_QUADROTOR and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
-    assert bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == (mode is not Mode.DISARMED)
+    armed = mode not in (Mode.DISARMED, Mode.TERMINATION)
+    assert bool(hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == armed
     main = {Mode.OFFBOARD: Px4MainMode.OFFBOARD, Mode.POSCTL: Px4MainMode.POSCTL, Mode.ALTCTL: Px4MainMode.ALTCTL,
-            Mode.STABILIZED: Px4MainMode.STABILIZED}.get(mode, Px4MainMode.AUTO)
+            Mode.STABILIZED: Px4MainMode.STABILIZED, Mode.ORBIT: Px4MainMode.POSCTL,
+            Mode.TERMINATION: Px4MainMode.MANUAL}.get(mode, Px4MainMode.AUTO)
     assert Px4Mode.from_custom_mode(hb.custom_mode).main == main
     expected = mavlink.MAV_STATE_STANDBY if mode in (Mode.DISARMED, Mode.IDLE) else mavlink.MAV_STATE_ACTIVE
+    if mode is Mode.TERMINATION:
+        expected = mavlink.MAV_STATE_FLIGHT_TERMINATION
     assert hb.system_status == expected
 
 
