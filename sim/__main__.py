@@ -15,6 +15,7 @@ import numpy as np
 from bus.endpoints import endpoint_argument
 from bus.process import die_with_parent, pin_to_cpu, run_node, setup_logging, stop_on_signals
 from bus.session import VehicleKeys, client_config, open_session, vehicle_config, zenoh_port
+from bus.tick_phases import TickPhases
 from quadrotor.config import ConfigError
 from quadrotor.disturbance import Uncertainty, uniform_disturbance
 from quadrotor.params import load_vehicle
@@ -25,7 +26,7 @@ from quadrotor.state import at_rest
 from quadrotor.vec import Vec3
 from sim.battery import BatteryModel, BatteryParams
 from sim.dynamics import QuadrotorModel
-from sim.node import VehicleNode, VehicleNodeSettings
+from sim.node import LOCKSTEP_PHASES, VehicleNode, VehicleNodeSettings
 from sim.sensors import SensorNoise, Sensors
 
 log = logging.getLogger("sim")
@@ -147,6 +148,8 @@ def main(argv: list[str] | None = None) -> int:
     with open_session(client_config([args.zenoh_router]) if args.zenoh_router else vehicle_config(args.instance, port),
                       args.zenoh_config) as session:
         node = VehicleNode(model, start, session, keys, settings, stop, battery=battery, sensors=sensors)
+        if args.stats is not None:  # the lockstep tick's phases with the figures (bench loop)
+            node.phases = TickPhases(LOCKSTEP_PHASES)
         log.info("%s: %s", args.disturbance, describe(scenario))
         mode = "lockstep" + (f" x{args.speed:g}" if args.speed else " unpaced") if args.lockstep else "real time"
         where = f"router:{args.zenoh_router}" if args.zenoh_router else args.zenoh_config or f"tcp/127.0.0.1:{port}"

@@ -92,7 +92,7 @@ from fcu.mavlink.vocabulary import (
     Px4Mode,
 )
 from fcu.served_files import LogDirectory, autopilot_files
-from quadrotor.geodesy import GeoPoint, LocalFrame, attitude_ned, yaw_enu_from_heading_ned_rad
+from quadrotor.geodesy import GeoPoint, LocalFrame, euler_ned, yaw_enu_from_heading_ned_rad
 from quadrotor.state import VehicleState, at_rest
 
 log = logging.getLogger("fcu.mavlink")
@@ -739,7 +739,7 @@ class MavlinkEdge:
 
     def _check_attitude(self, now_s: float, state: VehicleState, flying: bool) -> None:
         params = self.autopilot.params
-        (roll, pitch, _), _ = attitude_ned(state)
+        roll, pitch, _ = euler_ned(state)
         over = flying and attitude_failed(roll, pitch, params.get("FD_FAIL_R"), params.get("FD_FAIL_P"))
         if not over:
             self._attitude_over_since_s = None
