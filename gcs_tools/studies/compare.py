@@ -8,7 +8,8 @@ under the other readings the paper leaves open (``gcs_tools.studies.verdicts``: 
 threshold, steady state as max or RMS, with and without the lift-off, the disturbance along the
 diagonal or at full amplitude per axis, nominal or out of sample).
 
-Beside the nominal cases it flies, in batches spread over ``--workers`` processes: a held-out
+Beside the nominal cases it flies, in batches spread over ``--workers`` processes (or a Dask cluster:
+``--cluster dask``, ``--scheduler ADDRESS``; ``gcs_tools.studies.parallel``): a held-out
 Monte Carlo set (``--monte-carlo N``, on by default; never the tuner's training conditions), sweeps
 of the disturbance frequency and amplitude with each controller's breaking point
 (``gcs_tools.studies.sweeps``), the readings' flights, and an ablation that is not in the paper
@@ -54,7 +55,7 @@ from gcs_tools.studies.closed_loop import fly
 from gcs_tools.studies.conditions import HELD_OUT_SEED, Conditions
 from gcs_tools.studies.metrics import CONVERGENCE_THRESHOLD_M, FlightMetrics
 from gcs_tools.studies.montecarlo import DEFAULT_CHUNK_SIZE, ControllerSpec, MissionReference
-from gcs_tools.studies.parallel import DEFAULT_WORKERS
+from gcs_tools.studies.parallel import ExecutorUnavailableError, add_executor_arguments, executor_from, opened
 from quadrotor.flight_sample import FlightTable
 from quadrotor.params import RPM_PER_RAD_S, VehicleParams, load_vehicle
 from quadrotor.rates import LoopRates
@@ -717,8 +718,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK_SIZE, metavar="K",
                         help=f"vehicles per batch flight (default {DEFAULT_CHUNK_SIZE}; a batch costs mostly per tick, "
                              "so fewer, larger chunks are faster)")
-    parser.add_argument("--workers", type=int, default=DEFAULT_WORKERS, metavar="W",
-                        help=f"processes flying at once (default {DEFAULT_WORKERS}; 1: all in this process)")
+    add_executor_arguments(parser)
     parser.add_argument("--duration", type=float, default=None, metavar="S",
                         help="fly only the first S seconds of the mission (quick checks; claims that need the whole "
                              "mission then say 'cannot be judged')")
@@ -752,8 +752,13 @@ def run(args: argparse.Namespace) -> int:
     if args.monte_carlo < 0:
         log(f"compare: --monte-carlo must be >= 0, got {args.monte_carlo}")
         return 2
-    if args.chunk_size < 1 or args.workers < 1:
-        log(f"compare: --chunk-size and --workers must be >= 1, got {args.chunk_size} and {args.workers}")
+    if args.chunk_size < 1:
+        log(f"compare: --chunk-size must be >= 1, got {args.chunk_size}")
+        return 2
+    try:
+        executor = executor_from(args)
+    except (ValueError, ExecutorUnavailableError) as exc:
+        log(f"compare: {exc}")
         return 2
     if not (math.isfinite(args.mission_duration) and args.mission_duration > 0):
         log(f"compare: --mission-duration must be a positive number of seconds, got {args.mission_duration}")
@@ -762,21 +767,26 @@ def run(args: argparse.Namespace) -> int:
         options = StudyOptions(
             allocation=args.allocation, mission_duration_s=args.mission_duration, duration_s=args.duration,
             mixer_mode=args.mixer, monte_carlo=args.monte_carlo, seed=args.seed, chunk_size=args.chunk_size,
-            workers=args.workers, sweeps=not args.no_sweeps, ablation=not args.no_ablation,
+            executor=executor, sweeps=not args.no_sweeps, ablation=not args.no_ablation,
         )
     except ValueError as exc:
         log(f"compare: {exc}")
         return 2
     started = time.perf_counter()
     vehicle = load_vehicle()
-    study = run_study(options, vehicle, log=log)
-    for w in study.feasibility_warnings:  # always on stderr too, so that --json users see them
-        log(f"compare: WARNING: {w} (peak thrust/weight {study.feasibility.peak_thrust_to_weight:.2f}, "
-            f"peak tilt {study.feasibility.peak_tilt_deg:.1f} deg)")
+    try:
+        with opened(executor):  # one pool or cluster for the flights and the figures
+            study = run_study(options, vehicle, log=log)
+            for w in study.feasibility_warnings:  # always on stderr too, so that --json users see them
+                log(f"compare: WARNING: {w} (peak thrust/weight {study.feasibility.peak_thrust_to_weight:.2f}, "
+                    f"peak tilt {study.feasibility.peak_tilt_deg:.1f} deg)")
 
-    out_dir: Path = args.out
-    outputs = study.write_outputs(out_dir, plots=not args.no_plots, rerun=not args.no_rerun,
-                                  rerun_stride=args.rerun_stride, log=log)
+            out_dir: Path = args.out
+            outputs = study.write_outputs(out_dir, plots=not args.no_plots, rerun=not args.no_rerun,
+                                          rerun_stride=args.rerun_stride, log=log)
+    except ExecutorUnavailableError as exc:
+        log(f"compare: {exc}")
+        return 2
     page = report_module.build(study)
     report_path = None
     if not args.no_report:

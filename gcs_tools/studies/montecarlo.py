@@ -4,7 +4,7 @@
 Monte Carlo vehicles, compare's sweeps and its other readings of the claims) with every controller:
 in chunks, each chunk one BATCH flight per controller ((N,) arrays, no per-tick history: the
 figures are accumulated online, ``metrics.MetricsAccumulator`` and ``metrics.ClaimFiguresAccumulator``),
-the controllers' flights spread over worker processes (``gcs_tools.studies.parallel``). Every
+the controllers' flights spread over worker processes or a Dask cluster (``gcs_tools.studies.parallel``). Every
 controller flies the same chunk: an interrupted study keeps the chunks every controller finished,
 so the controllers are still compared on the same vehicles.
 
@@ -38,7 +38,7 @@ from gcs_tools.studies.claim_figures import ClaimFigures, ClaimFiguresAccumulato
 from gcs_tools.studies.closed_loop import fly
 from gcs_tools.studies.conditions import HELD_OUT_SEED, PAPER_DISTRIBUTION, Conditions, held_out_set
 from gcs_tools.studies.metrics import FlightMetrics
-from gcs_tools.studies.parallel import DEFAULT_WORKERS, run_task, run_tasks
+from gcs_tools.studies.parallel import Executor, InProcess, ProcessPool, run_task, run_tasks
 from quadrotor.backend import BATCH, SCALAR, Backend
 from quadrotor.params import VehicleParams, load_vehicle
 from quadrotor.rates import LoopRates
@@ -275,12 +275,13 @@ def collect_chunks(conditions: Conditions, tasks: Sequence[ChunkTask], results: 
 
 def fly_conditions(conditions: Conditions, controllers: Sequence[ControllerSpec] = PAPER_CONTROLLERS, *,
                    reference: MissionReference = MissionReference(), duration_s: float | None = None,
-                   chunk_size: int = DEFAULT_CHUNK_SIZE, workers: int = DEFAULT_WORKERS,
+                   chunk_size: int = DEFAULT_CHUNK_SIZE, executor: Executor = ProcessPool(),
                    mixer_mode: str = "desaturate", progress: bool = True) -> FleetResult:
-    """Fly ``conditions`` with every controller (module docstring); ``duration_s`` shortens every flight."""
+    """Fly ``conditions`` with every controller (module docstring) on ``executor`` (``parallel``: in this
+    process, a pool, a Dask cluster: the same numbers on each); ``duration_s`` shortens every flight."""
     tasks = plan_chunks(conditions, controllers, reference=reference, duration_s=duration_s, chunk_size=chunk_size,
                         mixer_mode=mixer_mode)
-    done = run_tasks(run_task, tasks, workers=workers, desc="batch flights", progress=progress)
+    done = run_tasks(run_task, tasks, executor=executor, desc="batch flights", progress=progress)
     return collect_chunks(conditions, tasks, done.results, done.interrupted)
 
 
@@ -377,10 +378,10 @@ def run_monte_carlo(
     duration_s: float | None = None,
     controllers: Sequence[str | ControllerSpec] = CONTROLLER_NAMES,
     chunk_size: int = DEFAULT_CHUNK_SIZE,
-    workers: int = 1,
+    executor: Executor = InProcess(),
     progress: bool = True,
 ) -> MonteCarloResult:
-    """Fly ``count`` held-out vehicles per controller; ``duration_s`` (s) shortens every flight.
+    """Fly ``count`` held-out vehicles per controller on ``executor``; ``duration_s`` (s) shortens every flight.
 
     KeyboardInterrupt ends the study early and the result reports on the chunks that finished
     (``interrupted``, ``chunks_done``).
@@ -389,7 +390,7 @@ def run_monte_carlo(
         raise ValueError(f"count must be >= 1, got {count}")
     specs = [c if isinstance(c, ControllerSpec) else ControllerSpec(c) for c in controllers]
     fleet = fly_conditions(held_out_set(count, seed), specs, reference=reference, duration_s=duration_s,
-                           chunk_size=chunk_size, workers=workers, progress=progress)
+                           chunk_size=chunk_size, executor=executor, progress=progress)
     return monte_carlo_result(fleet, seed, duration_s if duration_s is not None else reference.duration_s)
 
 

@@ -345,7 +345,7 @@ def _tuning_section(study: Any) -> Section | None:
 def _run_section(study: Any) -> Section:
     w = study.wall
     rows = [(k.removesuffix("_s").replace("_", " "), num(v, 1)) for k, v in w.items()]
-    return Section("run", "This run", (f"workers {study.options.workers}, chunk size {study.options.chunk_size}, "
+    return Section("run", "This run", (f"flown on {study.options.executor}, chunk size {study.options.chunk_size}, "
                                        f"held-out vehicles {study.options.monte_carlo} (seed {study.options.seed})",),
                    (_table("wall_time", "Wall time", ("part", "seconds"), rows),))
 

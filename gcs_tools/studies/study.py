@@ -1,6 +1,6 @@
 """What ``compare`` flies and works out, in one place: :func:`run_study` returns a :class:`Study`.
 
-Flights (all independent, spread over ``workers`` processes by ``parallel.run_tasks``):
+Flights (all independent, spread over ``options.executor``'s processes by ``parallel.run_tasks``):
 
 - per controller, case (i) and case (ii) recorded (one vehicle each): the nominal figures, the
   paper-like plots, the error decomposition, the boundary layer's activity, the Rerun recording;
@@ -54,7 +54,7 @@ from gcs_tools.studies.montecarlo import (
     monte_carlo_result,
     plan_chunks,
 )
-from gcs_tools.studies.parallel import DEFAULT_WORKERS, run_task, run_tasks
+from gcs_tools.studies.parallel import DaskCluster, Executor, ProcessPool, run_task, run_tasks
 from gcs_tools.studies.verdicts import ReadingFlights, VerdictTable, judge_readings
 from quadrotor.params import VehicleParams
 from quadrotor.scenario import CASE_II, CASE_II_AMPLITUDE
@@ -69,7 +69,7 @@ class StudyOptions:
     monte_carlo: int = 256  # held-out vehicles (0: none)
     seed: int = cond.HELD_OUT_SEED
     chunk_size: int = DEFAULT_CHUNK_SIZE
-    workers: int = DEFAULT_WORKERS
+    executor: Executor = ProcessPool()  # where the flights and figures are made (parallel)
     sweeps: bool = True
     ablation: bool = True
     progress: bool = True
@@ -183,7 +183,8 @@ class Study:
                 others.append(("plot_held_out", (held_out.figures, out_dir / "held_out_distribution.png"), {}))
             if others:
                 tasks.append(FigureTask(tuple(others), "sweeps and held out"))
-            done = run_tasks(run_task, tasks, workers=self.options.workers, desc="figures", progress=self.options.progress)
+            done = run_tasks(run_task, tasks, executor=_here(self.options.executor), desc="figures",
+                             progress=self.options.progress)
             for i in range(len(tasks)):
                 out.plots += done.results.get(i, [])
             self.wall["plots_s"] = time.perf_counter() - t0
@@ -251,6 +252,12 @@ def _groups(options: StudyOptions) -> tuple[cond.Conditions | None, dict[str, tu
     return cond.Conditions.concat([c for _, c in parts]), groups
 
 
+def _here(executor: Executor) -> Executor:
+    """Where the figures are drawn: on this machine, which is where their files go (a scheduler's workers may
+    be elsewhere)."""
+    return ProcessPool() if isinstance(executor, DaskCluster) and executor.scheduler is not None else executor
+
+
 def run_study(options: StudyOptions, vehicle: VehicleParams, *, log: Callable[[str], None] = lambda _: None) -> Study:
     """Fly everything compare reports and work out its figures (module docstring)."""
     started = time.perf_counter()
@@ -269,8 +276,8 @@ def run_study(options: StudyOptions, vehicle: VehicleParams, *, log: Callable[[s
     record_tasks = [RecordTask(s, reference, duration, options.mixer_mode) for s in specs]
     tasks: list[Any] = [*chunk_tasks, *record_tasks]  # the long ones first: the workers end together
     log(f"compare: {len(record_tasks)} recorded flights and {len(chunk_tasks)} batch flights of up to "
-        f"{min(options.chunk_size, len(batch))} vehicles on {options.workers} process(es)")
-    done = run_tasks(run_task, tasks, workers=options.workers, desc="flights", progress=options.progress)
+        f"{min(options.chunk_size, len(batch))} vehicles on {options.executor}")
+    done = run_tasks(run_task, tasks, executor=options.executor, desc="flights", progress=options.progress)
     flights_wall = time.perf_counter() - started
 
     recorded: dict[str, RecordedFlights] = {}

@@ -65,12 +65,13 @@ def test_one_batch_flies_the_hybrid_and_its_ablation_as_each_alone():
     # GIVEN the hybrid flown alone, and with its ablation in one batch (the ablation's law with K_I = 0 for it)
     from gcs_tools.studies.conditions import nominal
     from gcs_tools.studies.montecarlo import ABLATION, ControllerSpec, batch_groups, fly_conditions
+    from gcs_tools.studies.parallel import InProcess
 
     hybrid = ControllerSpec("hybrid")
     assert batch_groups([hybrid, ABLATION]) == [(hybrid, ABLATION)]
-    alone = fly_conditions(nominal(), [hybrid], duration_s=1.5, workers=1, progress=False)
-    together = fly_conditions(nominal(), [hybrid, ABLATION], duration_s=1.5, workers=1, progress=False)
-    ablation_alone = fly_conditions(nominal(), [ABLATION], duration_s=1.5, workers=1, progress=False)
+    alone = fly_conditions(nominal(), [hybrid], duration_s=1.5, executor=InProcess(), progress=False)
+    together = fly_conditions(nominal(), [hybrid, ABLATION], duration_s=1.5, executor=InProcess(), progress=False)
+    ablation_alone = fly_conditions(nominal(), [ABLATION], duration_s=1.5, executor=InProcess(), progress=False)
     # THEN the hybrid's figures are the same bit for bit, and so are the ablation's
     for name, flown in (("hybrid", alone), (NAME, ablation_alone)):
         a, b = flown.figures[name].metrics, together.figures[name].metrics

@@ -104,13 +104,15 @@ class _Task:
 
 
 def test_an_interrupt_keeps_the_tasks_that_finished():
-    done = parallel.run_tasks(parallel.run_task, [_Task(2), _Task(3), _Task(4, interrupt=True), _Task(5)], workers=1,
+    done = parallel.run_tasks(parallel.run_task, [_Task(2), _Task(3), _Task(4, interrupt=True), _Task(5)],
+                              executor=parallel.InProcess(),
                               progress=False)
     assert done.interrupted and done.results == {0: 4, 1: 9}
 
 
 def test_tasks_run_on_two_processes():
-    done = parallel.run_tasks(parallel.run_task, [_Task(k) for k in range(5)], workers=2, progress=False)
+    done = parallel.run_tasks(parallel.run_task, [_Task(k) for k in range(5)], executor=parallel.ProcessPool(2),
+                              progress=False)
     assert not done.interrupted and done.results == {k: k * k for k in range(5)}
 
 
