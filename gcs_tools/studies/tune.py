@@ -36,6 +36,8 @@ One batch flight per generation: the candidates of all N seeds, each flown in al
 (``ops=BATCH``, P x N x M vehicles), because a batch's cost is mostly per tick, not per vehicle.
 The N searches run in lockstep (each in its own thread, which only does scipy's bookkeeping; the
 flights are flown on the calling thread), and each search's result is what it would be alone.
+``--workers W`` (a pool), ``--cluster dask`` or ``--scheduler ADDRESS`` (Dask, ``gcs_tools.studies.parallel``)
+cut each generation's candidates into one chunk per worker: the same costs bit for bit, the same search.
 
 Search space: every gain between bounds, on a log10 scale where it spans decades. The hybrid's K
 is searched as a fraction K/C of its C, so C > K (Eq. 19) holds for every candidate. The
@@ -87,6 +89,17 @@ from gcs_tools.studies.conditions import (
     training_set,
 )
 from gcs_tools.studies.metrics import FlightMetrics
+from gcs_tools.studies.montecarlo import MissionReference
+from gcs_tools.studies.parallel import (
+    Executor,
+    ExecutorUnavailableError,
+    InProcess,
+    add_executor_arguments,
+    executor_from,
+    opened,
+    run_task,
+    run_tasks,
+)
 from quadrotor import config
 from quadrotor.backend import BATCH
 from quadrotor.params import DEFAULT_VEHICLE_FILE, VehicleParams, load_vehicle
@@ -329,16 +342,21 @@ def case_cost(metrics: FlightMetrics, vehicle: VehicleParams) -> tuple[np.ndarra
 
 @dataclass(frozen=True)
 class Training:
-    """What every candidate is flown in: the training conditions along the mission's reference."""
+    """What every candidate is flown in: the training conditions along the mission's reference (its recipe: a
+    worker process plans it again, a planned trajectory does not pickle)."""
 
     conditions: Conditions
-    trajectory: MinimumSnapTrajectory
+    reference: MissionReference = MissionReference()
     duration_s: float | None = None  # default: the whole mission
 
     @classmethod
     def paper(cls, size: int = DEFAULT_TRAINING_SIZE, seed: int = TRAINING_SEED, *, airborne: bool = True,
               duration_s: float | None = None) -> Training:
-        return cls(training_set(size, seed, airborne=airborne), paper_trajectory(), duration_s)
+        return cls(training_set(size, seed, airborne=airborne), MissionReference(), duration_s)
+
+    @property
+    def trajectory(self) -> MinimumSnapTrajectory:
+        return self.reference.trajectory()
 
     @property
     def flight_time_s(self) -> float:
@@ -365,6 +383,48 @@ def evaluate(controller: str, gains: Any, count: int, training: Training, vehicl
     per = cost.reshape(shape)
     return Evaluation(per.mean(axis=1), per, itae.reshape(shape), clipped.reshape(shape), excess.reshape(shape),
                       diverged.reshape(shape))
+
+
+@dataclass(frozen=True)
+class EvaluationTask:
+    """Some candidates of one generation, flown in every training condition (a task of ``parallel.run_tasks``)."""
+
+    controller: str
+    gains: Any  # the controller's gain type, fields (count,) arrays
+    count: int
+    training: Training
+    vehicle: VehicleParams
+
+    def run(self) -> Evaluation:
+        return evaluate(self.controller, self.gains, self.count, self.training, self.vehicle)
+
+    def __str__(self) -> str:
+        return f"{self.controller}, {self.count} candidates"
+
+
+def evaluate_on(executor: Executor) -> Callable[..., Evaluation]:
+    """:func:`evaluate` with the candidates cut into one contiguous chunk per worker of ``executor``. A
+    vehicle's flight depends on its own gains and condition only, so the costs are those of one batch, bit for
+    bit (tests/unit/test_dask.py), and the search goes the same way on any executor. In this process: one batch.
+    """
+    if isinstance(executor, InProcess):
+        return evaluate
+
+    def spread(controller: str, gains: Any, count: int, training: Training,
+               vehicle: VehicleParams | None = None) -> Evaluation:
+        vehicle = vehicle or load_vehicle()
+        edges = np.linspace(0, count, min(count, executor.workers) + 1).round().astype(int)
+        columns = {f.name: np.broadcast_to(np.asarray(getattr(gains, f.name), dtype=float), (count,))
+                   for f in dataclasses.fields(gains)}
+        tasks = [EvaluationTask(controller, type(gains)(**{k: v[lo:hi].copy() for k, v in columns.items()}), int(hi - lo),
+                                training, vehicle) for lo, hi in zip(edges[:-1], edges[1:])]
+        done = run_tasks(run_task, tasks, executor=executor, desc="candidates", progress=False)
+        if done.interrupted:
+            raise KeyboardInterrupt
+        parts = [done.results[i] for i in range(len(tasks))]
+        return Evaluation(*(np.concatenate([p[k] for p in parts]) for k in range(len(Evaluation._fields))))
+
+    return spread
 
 
 FLAT_RELATIVE = 1e-9  # the objective counts as flat past a bound when the costs differ by less than this
@@ -683,6 +743,7 @@ class TuningRun:
     plan: dict[str, Any] | None = None
     source: dict[str, str] = field(default_factory=dict)
     source_changed: list[str] = field(default_factory=list)
+    executor: str = "this process"  # where the flights ran (the numbers do not depend on it)
 
     def record(self) -> dict[str, Any]:
         import scipy
@@ -703,6 +764,7 @@ class TuningRun:
             "cpu_time_s": {"total": round(self.cpu_time_s, 1),
                            **{r.controller: round(r.cpu_time_s, 1) for r in self.results}},
             "interrupted": self.interrupted,
+            "executor": self.executor,
             "source_sha256": self.source,
             "source_changed_during_run": self.source_changed,
             "versions": {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__},
@@ -724,13 +786,23 @@ def objective_description() -> dict[str, Any]:
 
 def tune(controllers: Sequence[str], budget: Budget, training: Training, *, progress: bool = True,
          command: str = "", plan: dict[str, Any] | None = None,
-         checkpoint: Callable[[TuningRun], None] | None = None) -> TuningRun:
+         checkpoint: Callable[[TuningRun], None] | None = None, executor: Executor = InProcess()) -> TuningRun:
     """Tune each controller in turn with the same budget; Ctrl-C keeps what finished (module docstring).
 
-    ``checkpoint(run)`` is called after every controller (and at the end): write the files there.
+    ``checkpoint(run)`` is called after every controller (and at the end): write the files there. Each
+    generation's flights are spread over ``executor`` (:func:`evaluate_on`: the same numbers on any).
     """
+    with opened(executor):  # one pool or cluster for the whole run
+        return _tune(controllers, budget, training, progress=progress, command=command, plan=plan,
+                     checkpoint=checkpoint, executor=executor)
+
+
+def _tune(controllers: Sequence[str], budget: Budget, training: Training, *, progress: bool, command: str,
+          plan: dict[str, Any] | None, checkpoint: Callable[[TuningRun], None] | None,
+          executor: Executor) -> TuningRun:
     vehicle = load_vehicle()
-    run_ = TuningRun([], budget, training, command, datetime.now(UTC).isoformat(timespec="seconds"), plan=plan)
+    run_ = TuningRun([], budget, training, command, datetime.now(UTC).isoformat(timespec="seconds"), plan=plan,
+                     executor=str(executor))
     run_.source = source_fingerprint()
     started, cpu_started = time.perf_counter(), time.process_time()
     for name in controllers:
@@ -739,7 +811,7 @@ def tune(controllers: Sequence[str], budget: Budget, training: Training, *, prog
             continue
         result = tune_controller(search_space(name), training, population=budget.population,
                                  generations=budget.generations, seeds=budget.seeds, vehicle=vehicle,
-                                 progress=progress, evaluate_fn=evaluate)
+                                 progress=progress, evaluate_fn=evaluate_on(executor))
         if result.status == "finished" and result.best is not None:
             result.bound_review = review_near_bounds(search_space(name), result.best.best_x, training, vehicle)
         run_.results.append(result)
@@ -944,6 +1016,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="review the gains of RECORD left near a bound (review_near_bounds) and write the result "
                              "into it, then stop")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_executor_arguments(parser, default_workers=1)
 
 
 def _training(args: argparse.Namespace) -> Training:
@@ -967,10 +1040,19 @@ def run(args: argparse.Namespace) -> int:
         except (OSError, ValueError) as exc:
             print(f"tune: cannot read --plan {args.plan}: {exc}", file=sys.stderr)
             return 2
+    try:
+        executor = executor_from(args, default_workers=1)
+    except (ValueError, ExecutorUnavailableError) as exc:
+        print(f"tune: {exc}", file=sys.stderr)
+        return 2
     record = args.record if args.record is not None else args.out.with_suffix(".json")
     command = command_line(args, record)
-    run_ = tune(args.controllers, budget, training, progress=not args.quiet, command=command, plan=plan,
-                checkpoint=lambda r: write_outputs(r, args.out, record))
+    try:
+        run_ = tune(args.controllers, budget, training, progress=not args.quiet, command=command, plan=plan,
+                    checkpoint=lambda r: write_outputs(r, args.out, record), executor=executor)
+    except ExecutorUnavailableError as exc:
+        print(f"tune: {exc}", file=sys.stderr)
+        return 2
     write_outputs(run_, args.out, record)
     print(f"wrote {args.out} and {record} ({run_.wall_time_s:.0f} s wall, {run_.cpu_time_s:.0f} s CPU)")
     for r in run_.results:
