@@ -23,6 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from gcs_tools.bench import montecarlo as montecarlo_bench
 from gcs_tools.sitl.launcher import free_port
 from gcs_tools.studies.closed_loop import flight_setup, fly
 from quadrotor.backend import BATCH
@@ -30,7 +31,9 @@ from quadrotor.scenario import CASE_II, PAPER_MISSION
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("suite", choices=["core", "loop"], help="core: the pure core; loop: the two processes")
+    parser.add_argument("suite", choices=["core", "loop", "montecarlo"],
+                        help="core: the pure core; loop: the two processes; montecarlo: the held-out Monte Carlo on "
+                             "1 process, a pool and a local Dask cluster (gcs_tools.bench.montecarlo)")
     parser.add_argument("--realtime-seconds", type=float, default=60.0, help="loop: length of the real-time run")
     parser.add_argument("--controller", default="hybrid")
     parser.add_argument("--repeat", type=int, default=3, help="single-vehicle runs (best is reported)")
@@ -38,6 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-seconds", type=float, default=2.0, help="simulated seconds per batch run")
     parser.add_argument("--memory-vehicles", type=int, default=10_000)
     parser.add_argument("--json", action="store_true", help="print one JSON document")
+    montecarlo_bench.add_arguments(parser)
 
 
 def single_vehicle(controller: str, repeat: int) -> dict:
@@ -91,6 +95,8 @@ def memory(controller: str, vehicles: int) -> dict:
 def run(args: argparse.Namespace) -> int:
     if args.suite == "loop":
         return run_loop(args)
+    if args.suite == "montecarlo":
+        return montecarlo_bench.run(args)
     sizes = [int(v) for v in args.batch_sizes.split(",") if v]
     started = time.perf_counter()
     result = {

@@ -81,7 +81,7 @@ class ProcessPool:
         return self.processes
 
     def __str__(self) -> str:
-        return f"{self.processes} process(es)"
+        return f"a pool of {self.processes} process{'es' if self.processes > 1 else ''}"
 
 
 @dataclass(frozen=True)
@@ -103,9 +103,9 @@ class DaskCluster:
         return session.workers if session is not None else self.local_workers
 
     def __str__(self) -> str:
-        where = f"the Dask scheduler at {self.scheduler}" if self.scheduler else \
-            f"a local Dask cluster of {self.local_workers} worker process(es)"
-        return where
+        if self.scheduler is not None:
+            return f"the Dask scheduler at {self.scheduler}"
+        return f"a local Dask cluster of {self.local_workers} worker process{'es' if self.local_workers > 1 else ''}"
 
 
 Executor = InProcess | ProcessPool | DaskCluster
