@@ -132,6 +132,8 @@ def run_tasks(fn: Callable[[T], R], tasks: Sequence[T], *, executor: Executor = 
     exception in a task stops the others and is raised here.
     """
     results: dict[int, R] = {}
+    if not tasks:  # nothing to start a pool or a cluster for
+        return Finished(results, False)
     bar = tqdm(total=len(tasks), desc=desc, unit="task", disable=not progress, leave=False, file=sys.stderr)
     try:
         if isinstance(executor, InProcess) or (isinstance(executor, ProcessPool) and
