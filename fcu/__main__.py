@@ -10,13 +10,15 @@ import sys
 import time
 from pathlib import Path
 
+from bus.endpoints import endpoint_argument
 from bus.process import die_with_parent, pin_to_cpu, run_node, setup_logging, stop_on_signals
-from bus.session import VehicleKeys, autopilot_config, open_session, zenoh_port
+from bus.session import VehicleKeys, autopilot_config, client_config, open_session, zenoh_port
 from fcu import firmware
 from fcu.core.autopilot import Autopilot
 from fcu.core.controllers import CONTROLLER_NAMES, load_gains
 from fcu.core.parameters import CONTROLLER_PARAM, CONTROLLERS, ParameterTable
 from fcu.core.trajectory import MAX_TILT_DEG, TimeAllocation, feasibility, paper_trajectory
+from fcu.flight_log import FlightLog
 from fcu.mavlink.edge import MavlinkEdge
 from fcu.mavlink.link import Endpoint, LinkError, UdpLinks, parse_endpoint
 from fcu.node import AutopilotNode, AutopilotNodeSettings
@@ -37,7 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m fcu", description=__doc__)
     p.add_argument("--instance", type=int, default=0, help="vehicle i: MAVLink system id 1 + i, zenoh port 17447 + i")
     p.add_argument("--zenoh-port", type=int, default=None, help="the vehicle's port (default 17447 + instance)")
-    p.add_argument("--zenoh-config", type=Path, default=None, help="json5 zenoh config instead of the loopback default")
+    zenoh = p.add_mutually_exclusive_group()
+    zenoh.add_argument("--zenoh-config", type=Path, default=None, help="json5 zenoh config instead of the loopback default")
+    zenoh.add_argument("--zenoh-router", type=endpoint_argument, default=None, metavar="tcp/ADDRESS:PORT",
+                       help="a zenoh client of the router there (python -m bus.router) instead of the loopback default")
     p.add_argument("--vehicle", type=Path, default=None, help="the vehicle the controller assumes (TOML)")
     p.add_argument("--controller", choices=CONTROLLER_NAMES, default=None,
                    help="controller at start (default: the stored FCU_CONTROLLER, else hybrid)")
@@ -112,6 +117,15 @@ def _start_recorder(args: argparse.Namespace, spec, autopilot: Autopilot, state_
     return recorder.start()
 
 
+def _both(first, second):
+    """A STATUSTEXT sink that hands each text to two (the Rerun recorder and the flight log)."""
+    def sink(time_s: float, severity: int, text: str) -> None:
+        first(time_s, severity, text)
+        second(time_s, severity, text)
+
+    return sink
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     setup_logging("fcu", args.instance, args.verbose)
@@ -145,9 +159,11 @@ def main(argv: list[str] | None = None) -> int:
     frame = LocalFrame(args.origin)
     version = firmware.detect()  # once, at start: AUTOPILOT_VERSION says which build this is
     log.info("quadsitl %s", version.describe())
-    with open_session(autopilot_config(args.instance, port), args.zenoh_config) as session:
+    with open_session(client_config([args.zenoh_router]) if args.zenoh_router else autopilot_config(args.instance, port),
+                      args.zenoh_config) as session:
+        log_dir = args.log_dir or state_dir / "log"
         edge = MavlinkEdge(links, autopilot, frame, state_dir=state_dir, signing_key_path=args.signing_key,
-                           firmware=version, log_dir=args.log_dir or state_dir / "log")
+                           firmware=version, log_dir=log_dir)
         node = AutopilotNode(autopilot, edge, session, keys, AutopilotNodeSettings(args.state_timeout), stop)
         edge.parameters.forward_to_vehicle = node.forward_to_vehicle
         edge.send_failure_to_vehicle = node.send_motor_failure
@@ -159,8 +175,12 @@ def main(argv: list[str] | None = None) -> int:
             links.close()
             return 2
         if recorder is not None:
-            edge.text_sink = recorder.text
             node.recorder = recorder
+        # One ULog per flight (SDLOG_MODE) where log download serves them; the STATUSTEXTs go in it too.
+        flight_log = node.flight_log = FlightLog(log_dir, params, origin=frame.origin,
+                                                 software_version=version.git_hash or version.text,
+                                                 position_period_s=1.0 / rates.position_hz).start()
+        edge.text_sink = _both(recorder.text, flight_log.text) if recorder is not None else flight_log.text
         try:
             edge.load_stored(time.time())
         except ValueError as exc:
@@ -170,16 +190,18 @@ def main(argv: list[str] | None = None) -> int:
             params.set(CONTROLLER_PARAM, CONTROLLERS.index(args.controller), on_ground=True)
             autopilot.apply_parameters()
         links.start()
+        where = f"router:{args.zenoh_router}" if args.zenoh_router else args.zenoh_config or f"tcp/127.0.0.1:{port}"
         try:
             run_node(node.run, node.interrupt, node.ready, stop,
                      lambda: f"fcu instance={args.instance} controller={params.controller_name} "
-                             f"vehicle=tcp/127.0.0.1:{port} mavlink={links.describe()} sysid={1 + args.instance}"
+                             f"vehicle={where} mavlink={links.describe()} sysid={1 + args.instance}"
                              + (f" rerun={recorder.where}" if recorder is not None else ""))
         finally:
             edge.save_signing_state(time.monotonic())
             links.close()
             if recorder is not None:
                 recorder.close()
+            flight_log.close()
     log.info("stopped after %d ticks (%d samples rejected)", node.ticks, node.rejected)
     if node.scheduler is not None:
         log.info("real-time loop: %s", node.scheduler.report().line())

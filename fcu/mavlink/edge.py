@@ -33,36 +33,48 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from fcu import storage
 from fcu.core import battery_monitor
+from fcu.core.arming_checks import VehicleHealth
 from fcu.core.autopilot import Autopilot
 from fcu.core.battery_monitor import BatteryMonitor, BatteryThresholds, FailsafeAction
+from fcu.core.follow_target import FollowTargetFound, FollowTargetLost
 from fcu.core.geofence import FenceBreached
 from fcu.core.injected_failures import NO_FAILURES, Fault, MotorFailureDetector, StateFaults, attitude_failed
 from fcu.core.modes import (
-    SELECTABLE_MODES,
+    SETPOINT_MODES,
     Arm,
     CommandResult,
     Disarm,
     GoTo,
     Hold,
     Land,
-    LandedState,
     Mode,
     ModeChanged,
     Request,
     ReturnToLaunch,
     SetMode,
     StartMission,
+    StartOrbit,
     Takeoff,
+    Terminate,
 )
 from fcu.core.navigator import ItemMissed, ItemReached, MissionProgress, MissionTracking
+from fcu.core.orbit import OrbitReference, resolve_orbit
 from fcu.core.tick import Telemetry, TickOutput, ground_telemetry
 from fcu.firmware import UNKNOWN, FirmwareVersion
 from fcu.mavlink import mission_protocol as mp
 from fcu.mavlink import signing
 from fcu.mavlink.component_metadata import MSG_ID_COMPONENT_METADATA, ComponentMetadata
 from fcu.mavlink.failure_injection import inject
+from fcu.mavlink.flight_commands import (
+    Refusal,
+    decode_change_speed,
+    decode_orbit,
+    decode_set_home,
+    termination_refusal,
+)
+from fcu.mavlink.follow_target import FollowTargetInput
 from fcu.mavlink.ftp import FtpService
-from fcu.mavlink.health import HealthInputs, edge_prearm_failures
+from fcu.mavlink.health import HealthInputs, arming_refusal_texts
 from fcu.mavlink.link import UdpLinks
 from fcu.mavlink.log_transfer import LogService
 from fcu.mavlink.missions import MissionService
@@ -70,7 +82,7 @@ from fcu.mavlink.mode_codec import MAV_RESULTS, mode_from_px4
 from fcu.mavlink.offboard import OffboardInputs
 from fcu.mavlink.parameters import ParameterService
 from fcu.mavlink.setpoint_decoding import Here
-from fcu.mavlink.telemetry import Builders, StreamTable, VehicleView, attitude_ned
+from fcu.mavlink.telemetry import Builders, StreamTable, VehicleView
 from fcu.mavlink.vocabulary import (
     FORCE_ARM_DISARM_MAGIC,
     GLOBAL_RELATIVE_ALT_FRAMES,
@@ -79,7 +91,7 @@ from fcu.mavlink.vocabulary import (
     Px4Mode,
 )
 from fcu.served_files import LogDirectory, autopilot_files
-from quadrotor.geodesy import GeoPoint, LocalFrame, yaw_enu_from_heading_ned_rad
+from quadrotor.geodesy import GeoPoint, LocalFrame, attitude_ned, yaw_enu_from_heading_ned_rad
 from quadrotor.state import VehicleState, at_rest
 
 log = logging.getLogger("fcu.mavlink")
@@ -118,6 +130,7 @@ class GcsInput(NamedTuple):
 
     requests: tuple[Request, ...]  # supervisor requests since the last tick, acknowledged with its replies
     gcs_link_lost: bool  # COM_DL_LOSS_T passed without a ground-station HEARTBEAT
+    health: VehicleHealth = VehicleHealth()  # the battery monitor's level, the injected GPS loss (pre-arm checks)
 
 
 @dataclass
@@ -155,6 +168,7 @@ class MavlinkEdge:
         self._state = at_rest(tuple(autopilot.status.home_m))  # the latest vehicle state (body frames)
         self.offboard = OffboardInputs(autopilot, frame, self.system_id, self.statustext,
                                        lambda: Here(self._state.position_m, self._state.attitude))
+        self.follow_target = FollowTargetInput(autopilot, frame, self.statustext)
         self._announced = (autopilot.status.mode, autopilot.status.selected_mode)
         self.last_gcs_heartbeat_s: float | None = None  # vehicle time of the last ground-station HEARTBEAT
         self.gcs_link_lost = False  # decided in handle_input (COM_DL_LOSS_T on vehicle and wall time)
@@ -204,6 +218,7 @@ class MavlinkEdge:
             "LOG_REQUEST_END": self.logs.on_request_end,
             "LOG_ERASE": self.logs.on_erase,
             **self.offboard.handlers(),
+            **self.follow_target.handlers(),
         }
         self._commands: dict[int, Callable[[Command, float], MavResult | None]] = {
             mavlink.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm_disarm,
@@ -221,6 +236,10 @@ class MavlinkEdge:
             mavlink.MAV_CMD_GET_HOME_POSITION: self._cmd_get_home_position,
             mavlink.MAV_CMD_PREFLIGHT_STORAGE: self._cmd_preflight_storage,
             mavlink.MAV_CMD_INJECT_FAILURE: self._cmd_inject_failure,
+            mavlink.MAV_CMD_DO_ORBIT: self._cmd_orbit,
+            mavlink.MAV_CMD_DO_CHANGE_SPEED: self._cmd_change_speed,
+            mavlink.MAV_CMD_DO_SET_HOME: self._cmd_set_home,
+            mavlink.MAV_CMD_DO_FLIGHTTERMINATION: self._cmd_flight_termination,
         }
 
     # ==== per tick ================================================================================
@@ -233,7 +252,8 @@ class MavlinkEdge:
         self.missions.poll(now_s)
         # acknowledged in handle_output, in this order; the failsafes' requests after them (not acknowledged)
         failsafe, self._failsafe_requests = tuple(self._failsafe_requests), []
-        return GcsInput(tuple(request for _, request in self._pending) + failsafe, self.gcs_link_lost)
+        return GcsInput(tuple(request for _, request in self._pending) + failsafe, self.gcs_link_lost,
+                        self.vehicle_health())
 
     def service_input(self, now_s: float, wall_s: float, max_messages: int = MAX_MESSAGES_PER_TICK,
                       budget_s: float = INPUT_BUDGET_S) -> None:
@@ -267,7 +287,10 @@ class MavlinkEdge:
         pending, self._pending = self._pending, []
         for (command, _), reply in zip(pending, result.replies):
             self._ack(command, MAV_RESULTS[reply.result])
-            if reply.result is not CommandResult.ACCEPTED:
+            if reply.arming_failures:  # the core's pre-arm checks, worded as PX4 words them
+                for severity, text in arming_refusal_texts(reply.arming_failures):
+                    self.statustext(severity, text)
+            elif reply.result is not CommandResult.ACCEPTED:
                 self.statustext(mavlink.MAV_SEVERITY_WARNING, reply.reason)
         for reply in result.replies[len(pending):]:  # a failsafe's request the supervisor refused
             if reply.result is not CommandResult.ACCEPTED:
@@ -329,7 +352,7 @@ class MavlinkEdge:
         status = telemetry.status
         if not status.flying:
             reference = None
-        elif status.mode in SELECTABLE_MODES:  # the shaper's last sample (None while an attitude setpoint is flown)
+        elif status.mode in SETPOINT_MODES:  # the shaper's last sample (None while an attitude setpoint is flown)
             reference = telemetry.reference
         else:
             reference = status.plan.sample(telemetry.time_s)
@@ -339,13 +362,18 @@ class MavlinkEdge:
                            self.health_inputs(telemetry), self.sensors)
 
     def health_inputs(self, telemetry: Telemetry | None = None) -> HealthInputs:
-        """What SYS_STATUS's bits and the pre-arm check are made of, now."""
+        """What SYS_STATUS's bits are made of, now (the pre-arm bit: the core's checks, in its status)."""
         status = telemetry.status if telemetry is not None else self.autopilot.status
         valid = telemetry.state_valid if telemetry is not None else (self._view is None or self._view.state_valid)
         s = self.sensors
-        return HealthInputs(valid, status.landed_state is LandedState.ON_GROUND, status.armed,
-                            s is not None and s.battery_present, self.battery.warning, self.battery.remaining,
+        return HealthInputs(valid, status.arming_failures, s is not None and s.battery_present, self.battery.warning,
                             self.failures, self.motor_detector.any_failed)
+
+    def vehicle_health(self) -> VehicleHealth:
+        """The battery and sensors as this edge knows them, for the core's pre-arm checks."""
+        s = self.sensors
+        return VehicleHealth(s is not None and s.battery_present, self.battery.warning, self.battery.remaining,
+                             self.failures.gps is Fault.OFF)
 
     def _mission_current(self) -> tuple[int, int, int]:
         """MISSION_CURRENT's content as of now: the protocol's current item and count, the navigator's progress
@@ -417,7 +445,7 @@ class MavlinkEdge:
 
     def _on_event(self, event: Any) -> None:
         if isinstance(event, ModeChanged):
-            failsafe = event.reason.startswith("Failsafe")
+            failsafe = event.reason.startswith("Failsafe") or event.mode is Mode.TERMINATION
             self.statustext(mavlink.MAV_SEVERITY_CRITICAL if failsafe else mavlink.MAV_SEVERITY_INFO, event.reason)
         elif isinstance(event, ItemReached):
             self.links.send(mavlink.MAVLink_mission_item_reached_message(event.seq))
@@ -428,6 +456,8 @@ class MavlinkEdge:
         elif isinstance(event, FenceBreached):
             self.statustext(mavlink.MAV_SEVERITY_CRITICAL,
                             f"Geofence breached: {event.breach.describe()} (GF_ACTION {event.action})")
+        elif isinstance(event, FollowTargetLost | FollowTargetFound):
+            self.follow_target.on_event(event)
         elif isinstance(event, MissionTracking):
             self.statustext(mavlink.MAV_SEVERITY_INFO, f"Mission tracking: RMS {event.rms_error_m:.3f} m, "
                             f"max {event.max_error_m:.3f} m over {event.duration_s:.1f} s")
@@ -498,11 +528,8 @@ class MavlinkEdge:
 
     def _cmd_arm_disarm(self, c: Command, now_s: float) -> MavResult | None:
         arm = c.params[0]
-        if arm == 1.0:
-            failed = edge_prearm_failures(self.health_inputs())
-            if failed and c.params[1] != FORCE_ARM_DISARM_MAGIC:
-                return self._refuse(c, MavResult.TEMPORARILY_REJECTED, "Arming denied: " + ", ".join(failed))
-            return self._queue(c, Arm())
+        if arm == 1.0:  # the core's pre-arm checks decide (fcu.core.arming_checks); forced: the health ones skipped
+            return self._queue(c, Arm(force=c.params[1] == FORCE_ARM_DISARM_MAGIC))
         if arm == 0.0:
             return self._queue(c, Disarm(force=c.params[1] == FORCE_ARM_DISARM_MAGIC))
         return self._refuse(c, MavResult.DENIED, f"Arm/disarm: param1 must be 0 or 1, got {arm!r}")
@@ -571,6 +598,57 @@ class MavlinkEdge:
             return self._refuse(c, MavResult.DENIED, "Reposition is outside geofence")  # PX4's navigator
         return self._queue(c, GoTo((east, north, up), yaw))
 
+
+    # ---- DO_ORBIT, DO_CHANGE_SPEED, DO_SET_HOME, DO_FLIGHTTERMINATION (fcu.mavlink.flight_commands) ----
+
+    def _position_m(self) -> tuple[float, float, float]:
+        return tuple(self._state.position_m)
+
+    def _cmd_orbit(self, c: Command, now_s: float) -> MavResult | None:
+        command = decode_orbit(c.params, c.x, c.y, c.z, c.frame, self.frame, self.autopilot.status.home_m[2])
+        if isinstance(command, Refusal):
+            return self._refuse(c, command.result, command.reason)
+        source = self.autopilot.status.plan.source
+        flying = source.orbit if self.autopilot.status.mode is Mode.ORBIT and isinstance(source, OrbitReference) \
+            else None
+        resolved = resolve_orbit(command, flying, self._position_m(), self.autopilot.params.get("MC_ORBIT_RAD_MAX"))
+        if resolved.orbit is None:
+            return self._refuse(c, MavResult.DENIED, resolved.refused)
+        if resolved.clamped is not None:
+            self.statustext(mavlink.MAV_SEVERITY_INFO, resolved.clamped)
+        return self._queue(c, StartOrbit(resolved.orbit))
+
+    def _cmd_change_speed(self, c: Command, now_s: float) -> MavResult:
+        change = decode_change_speed(c.params)
+        if isinstance(change, Refusal):
+            return self._refuse(c, change.result, change.reason)
+        self.autopilot.change_speed(change.speed_m_s)
+        self.statustext(mavlink.MAV_SEVERITY_INFO, "Speed: default (MPC_XY_CRUISE)" if change.speed_m_s is None
+                        else f"Speed: {change.speed_m_s:g} m/s")
+        return MavResult.ACCEPTED
+
+    def _cmd_set_home(self, c: Command, now_s: float) -> MavResult:
+        change = decode_set_home(c.params, c.x, c.y, c.z, c.frame, self.frame, self.autopilot.status.home_m[2])
+        if isinstance(change, Refusal):
+            return self._refuse(c, change.result, change.reason)
+        if change.position_m is None and (self._view is None or not self._view.state_valid):
+            return self._refuse(c, MavResult.TEMPORARILY_REJECTED, "Set home: no valid position yet")
+        self.autopilot.set_home(change.position_m or self._position_m(), change.manual)
+        home = self.frame.geodetic_from_enu(self.autopilot.status.home_m)
+        self.statustext(mavlink.MAV_SEVERITY_INFO,
+                        f"Home set: {home.lat_deg:.7f}, {home.lon_deg:.7f}, {home.alt_amsl_m:.1f} m")
+        if self._view is not None:  # HOME_POSITION now (PX4 publishes it on a change), from the new status
+            self._view = self._view._replace(telemetry=self._view.telemetry._replace(status=self.autopilot.status))
+            self._ack(c, MavResult.ACCEPTED)
+            self._send_once(mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+            return None
+        return MavResult.ACCEPTED
+
+    def _cmd_flight_termination(self, c: Command, now_s: float) -> MavResult | None:
+        refusal = termination_refusal(c.params, self.autopilot.flight_termination_enabled)
+        if refusal is not None:
+            return self._refuse(c, refusal.result, refusal.reason)
+        return self._queue(c, Terminate())
 
     def _cmd_set_mission_current(self, c: Command, now_s: float) -> MavResult:
         seq = c.params[0]
