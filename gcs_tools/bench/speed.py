@@ -25,6 +25,7 @@ from pathlib import Path
 
 from bus import wire
 from gcs_tools.bench import hosts, orbit
+from gcs_tools.bench import montecarlo as montecarlo_bench
 from gcs_tools.sitl.launcher import free_port
 from gcs_tools.studies.closed_loop import flight_setup, fly
 from quadrotor.backend import BATCH
@@ -32,9 +33,10 @@ from quadrotor.scenario import CASE_II, PAPER_MISSION
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("suite", choices=["core", "loop", "hosts", "flightlog", "orbit"],
+    parser.add_argument("suite", choices=["core", "loop", "hosts", "flightlog", "orbit", "montecarlo"],
                         help="core: the pure core; loop: the two processes; hosts: the link through a zenoh router; "
-                             "flightlog: the flight log's cost; orbit: DO_ORBIT per controller")
+                             "flightlog: the flight log's cost; orbit: DO_ORBIT per controller; montecarlo: the "
+                             "held-out Monte Carlo on 1 process, a pool and a local Dask cluster")
     parser.add_argument("--flightlog-seconds", type=float, default=60.0, help="flightlog: vehicle seconds flown")
     parser.add_argument("--realtime-seconds", type=float, default=60.0, help="loop: length of the real-time run")
     parser.add_argument("--controller", default="hybrid")
@@ -46,6 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON document")
     hosts.add_arguments(parser)
     orbit.add_arguments(parser)
+    montecarlo_bench.add_arguments(parser)
 
 
 def single_vehicle(controller: str, repeat: int) -> dict:
@@ -106,6 +109,8 @@ def run(args: argparse.Namespace) -> int:
         return run_flight_log(args)
     if args.suite == "orbit":
         return orbit.run(args)
+    if args.suite == "montecarlo":
+        return montecarlo_bench.run(args)
     sizes = [int(v) for v in args.batch_sizes.split(",") if v]
     started = time.perf_counter()
     result = {
