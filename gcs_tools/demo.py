@@ -17,6 +17,7 @@ import tempfile
 from pathlib import Path
 
 from fcu.core.controllers import CONTROLLER_NAMES
+from fcu.core.trajectory import MAX_TILT_DEG
 from gcs_tools.client import MavlinkClientError, connect, paper_mission_items
 from gcs_tools.client.cli import CommandFailedError, fly_mission, telemetry_pairs
 from gcs_tools.sitl.launcher import Emulator, EmulatorOptions, free_port
@@ -65,6 +66,12 @@ def run(args: argparse.Namespace) -> int:
 
 def _fly(emulator: Emulator, args: argparse.Namespace) -> int:
     with connect(emulator.mavlink_url(), system_id=Emulator.system_id(0), timeout_s=10.0) as link:
+        # The paper's reference peaks at 42 deg of tilt undisturbed; case (ii)'s disturbance and heavier vehicle ask
+        # for more on the last leg, which PX4's default MPC_TILTMAX_AIR (45 deg) clips: the hybrid then lags the
+        # reference by up to 7 m and lands 2 m off. The demo flies with the tilt the reference is checked against.
+        if not link.param_set("MPC_TILTMAX_AIR", MAX_TILT_DEG).accepted:
+            raise CommandFailedError(f"MPC_TILTMAX_AIR {MAX_TILT_DEG:g} refused")
+        print(f"MPC_TILTMAX_AIR set to {MAX_TILT_DEG:g} deg (PX4's default 45 deg clips the tilt case (ii) asks for)")
         items = paper_mission_items(home_enu_m=R1)
         print(f"uploading the paper's mission ({len(items)} waypoints, as QGroundControl plans it), arming, "
               "starting it (AUTO.MISSION); flying in lockstep ...")
