@@ -11,11 +11,96 @@ import sys
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 
-def setup_logging(name: str, instance: int, verbose: bool = False) -> None:
+def parse_instances(text: str) -> tuple[int, ...]:
+    """``--vehicles``: "0-7", "0,2,5" or "0-3,8" -> the instances, ascending, each once (ValueError otherwise)."""
+    instances: set[int] = set()
+    for part in text.split(","):
+        first, dash, last = part.strip().partition("-")
+        try:
+            lo, hi = int(first), int(last) if dash else int(first)
+        except ValueError:
+            raise ValueError(f"--vehicles wants instances like 0-7 or 0,2,5, got {text!r}") from None
+        if lo < 0 or hi < lo:
+            raise ValueError(f"--vehicles: {part.strip()!r} is not a range of instances >= 0")
+        instances.update(range(lo, hi + 1))
+    return tuple(sorted(instances))
+
+
+def describe_instances(instances: tuple[int, ...]) -> str:
+    """The inverse of :func:`parse_instances`, shortest form: (0, 1, 2, 5) -> "0-2,5"."""
+    parts, start = [], None
+    for k, i in enumerate(instances):
+        if start is None:
+            start = i
+        if k + 1 == len(instances) or instances[k + 1] != i + 1:
+            parts.append(str(i) if start == i else f"{start}-{i}")
+            start = None
+    return ",".join(parts)
+
+
+def per_instance_path(path: Path | None, instance: int, instances: tuple[int, ...], option: str) -> Path | None:
+    """A path option of a process with several vehicles: "{instance}" in it is replaced; with several vehicles
+    it must be there (one file each), with one it may be left out."""
+    if path is None:
+        return None
+    text = str(path)
+    if "{instance}" not in text and len(instances) > 1:
+        raise ValueError(f"{option} {text}: with several vehicles the path needs {{instance}} (one file each)")
+    return Path(text.replace("{instance}", str(instance)))
+
+
+_log_context = threading.local()  # the vehicle the loop thread is serving now (a process of several)
+
+
+class _VehicleField(logging.Filter):
+    """Fills ``%(vehicle)s``: the vehicle being served on this thread, else the process's instances."""
+
+    def __init__(self, label: str) -> None:
+        super().__init__()
+        self.label = label
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        record.vehicle = getattr(_log_context, "vehicle", self.label)
+        return True
+
+
+def setup_logging(name: str, instance: int | str, verbose: bool = False) -> None:
+    """Log lines ``<time> <name>[<instance>] LEVEL message``; in a process of several vehicles the instance is
+    the one the loop serves at the time (:func:`log_vehicle`), else all of them ("0-7")."""
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, stream=sys.stderr,
-                        format=f"%(asctime)s {name}[{instance}] %(levelname)s %(message)s")
+                        format=f"%(asctime)s {name}[%(vehicle)s] %(levelname)s %(message)s")
+    for handler in logging.getLogger().handlers:
+        handler.addFilter(_VehicleField(str(instance)))
+
+
+class log_vehicle:  # noqa: N801 (used as a function: ``with log_vehicle(i): ...``)
+    """Within it, this thread's log lines name vehicle ``instance``."""
+
+    __slots__ = ("instance", "_before")
+
+    def __init__(self, instance: int) -> None:
+        self.instance = instance
+
+    def __enter__(self) -> None:
+        self._before = getattr(_log_context, "vehicle", None)
+        _log_context.vehicle = str(self.instance)
+
+    def __exit__(self, *exc) -> None:
+        if self._before is None:
+            del _log_context.vehicle
+        else:
+            _log_context.vehicle = self._before
+
+
+def set_log_vehicle(instance: int | None) -> None:
+    """This thread's log lines name vehicle ``instance`` from now on (None: the process's instances)."""
+    if instance is None:
+        _log_context.__dict__.pop("vehicle", None)
+    else:
+        _log_context.vehicle = str(instance)
 
 
 def stop_on_signals() -> threading.Event:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -90,39 +91,77 @@ def open_session(default: dict, config_file: str | Path | None = None) -> zenoh.
     return zenoh.open(zenoh.Config.from_json5(json.dumps(default)))
 
 
+class _Deadlines:
+    """One thread for every :class:`Receiver` of the process: it ends the blocked reads whose timeout has
+    passed. One per receiver woke 200 times a second each: a vehicle process of 16 vehicles had 48 of them."""
+
+    PERIOD_S = 0.005
+
+    def __init__(self) -> None:
+        self._receivers: weakref.WeakSet[Receiver] = weakref.WeakSet()
+        self._lock = threading.Lock()
+        self._thread: threading.Thread | None = None
+
+    def add(self, receiver: Receiver) -> None:
+        with self._lock:
+            self._receivers.add(receiver)
+            if self._thread is None:
+                self._thread = threading.Thread(target=self._run, name="recv-timeouts", daemon=True)
+                self._thread.start()
+
+    def _run(self) -> None:
+        while True:
+            time.sleep(self.PERIOD_S)
+            now = time.monotonic()
+            with self._lock:
+                receivers = list(self._receivers)
+            for receiver in receivers:
+                receiver._expire(now)
+
+
+_DEADLINES = _Deadlines()
+
+
 class Receiver:
     """A subscriber read from the calling thread, with a timeout.
 
     Zenoh's blocking ``recv()`` on a FIFO channel wakes the reader fastest (a callback handing
     over to a queue costs several times the round trip, measured here), but it has no timeout.
-    A watchdog thread gives it one: when a read has waited past its deadline it puts an empty
-    sample on the key, visible to this session only, which ends the wait.
+    A watchdog thread (one per process, :class:`_Deadlines`) gives it one: when a read has waited
+    past its deadline it puts an empty sample on the key, visible to this session only, which ends
+    the wait. ``key`` may be a wildcard (``quad/*/state``): :meth:`recv_keyed` then says whose
+    sample it is.
     """
-
-    _WATCH_PERIOD_S = 0.005
 
     def __init__(self, session: zenoh.Session, key: str, capacity: int = 1024) -> None:
         self._subscriber = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
-        self._wake = session.declare_publisher(key, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        # A wildcard's wake-up goes to a key it matches (a wildcard key cannot be put on).
+        self._wake = session.declare_publisher(key.replace("*", "_wake"),
+                                               allowed_destination=zenoh.Locality.SESSION_LOCAL)
         self._deadline: float | None = None
         self._closed = False
         self._woken = False
-        self._watch = threading.Thread(target=self._watchdog, name=f"recv-timeout {key}", daemon=True)
-        self._watch.start()
+        _DEADLINES.add(self)
 
     def recv(self, timeout_s: float) -> bytes | None:
         """The next sample's payload, or None once ``timeout_s`` has passed."""
-        payload = self.try_recv()
-        if payload is not None:
-            return payload
+        keyed = self.recv_keyed(timeout_s)
+        return keyed[1] if keyed is not None else None
+
+    def recv_keyed(self, timeout_s: float) -> tuple[str, bytes] | None:
+        """The next sample's (key, payload), or None once ``timeout_s`` has passed."""
+        keyed = self.try_recv_keyed()
+        if keyed is not None:
+            return keyed
         deadline = time.monotonic() + timeout_s
         self._woken = False  # a wake before this read was for input the caller has served since
         self._deadline = deadline
         try:
             while True:
-                payload = self._subscriber.recv().payload.to_bytes()
+                sample = self._subscriber.recv()
+                payload = sample.payload.to_bytes()
                 if payload:
-                    return payload
+                    return str(sample.key_expr), payload
                 if time.monotonic() >= deadline or self._closed or self._woken:
                     self._woken = False
                     return None
@@ -139,15 +178,20 @@ class Receiver:
             if payload:
                 return payload
 
-    def _watchdog(self) -> None:
-        while not self._closed:
-            time.sleep(self._WATCH_PERIOD_S)
-            deadline = self._deadline
-            if deadline is not None and time.monotonic() >= deadline:
-                try:
-                    self._wake.put(b"")
-                except Exception:  # the session is closing
-                    return
+    def try_recv_keyed(self) -> tuple[str, bytes] | None:
+        """A waiting sample's (key, payload) without blocking (wake-ups skipped), or None."""
+        while True:
+            sample = self._subscriber.try_recv()
+            if sample is None:
+                return None
+            payload = sample.payload.to_bytes()
+            if payload:
+                return str(sample.key_expr), payload
+
+    def _expire(self, now: float) -> None:
+        deadline = self._deadline
+        if deadline is not None and now >= deadline and not self._closed:
+            self._put_wake()
 
     def wake(self) -> None:
         """End a blocked :meth:`recv` now (it returns None), e.g. because other input needs the reader."""
@@ -155,7 +199,7 @@ class Receiver:
         self._put_wake()
 
     def close(self) -> None:
-        """End a blocked :meth:`recv` now (it returns None) and stop the watchdog."""
+        """End a blocked :meth:`recv` now (it returns None); the watchdog leaves it alone from now on."""
         self._closed = True
         self._put_wake()
 

@@ -3,15 +3,28 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import functools
 import json
 import logging
 import os
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
-from bus.process import die_with_parent, pin_to_cpu, run_node, setup_logging, stop_on_signals
-from bus.session import VehicleKeys, autopilot_config, open_session, zenoh_port
+from bus.process import (
+    describe_instances,
+    die_with_parent,
+    log_vehicle,
+    parse_instances,
+    per_instance_path,
+    pin_to_cpu,
+    run_node,
+    setup_logging,
+    stop_on_signals,
+)
+from bus.session import VehicleKeys, loopback_config, open_session, zenoh_port
 from fcu import firmware
 from fcu.core.autopilot import Autopilot
 from fcu.core.controllers import CONTROLLER_NAMES, load_gains
@@ -19,7 +32,7 @@ from fcu.core.parameters import CONTROLLER_PARAM, CONTROLLERS, ParameterTable
 from fcu.core.trajectory import MAX_TILT_DEG, TimeAllocation, feasibility, paper_trajectory
 from fcu.mavlink.edge import MavlinkEdge
 from fcu.mavlink.link import Endpoint, LinkError, UdpLinks, parse_endpoint
-from fcu.node import AutopilotNode, AutopilotNodeSettings
+from fcu.node import AutopilotNode, AutopilotNodeSettings, VehicleAutopilot
 from quadrotor.config import ConfigError
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame, parse_geo_point
 from quadrotor.params import load_vehicle
@@ -36,7 +49,12 @@ def default_state_dir(instance: int) -> Path:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m fcu", description=__doc__)
     p.add_argument("--instance", type=int, default=0, help="vehicle i: MAVLink system id 1 + i, zenoh port 17447 + i")
-    p.add_argument("--zenoh-port", type=int, default=None, help="the vehicle's port (default 17447 + instance)")
+    p.add_argument("--vehicles", default=None, metavar="I-J,K",
+                   help="serve several vehicles in this one process (e.g. 0-7), one loop for all: each its own system "
+                        "id, MAVLink ports, parameters and state directory; instead of --instance")
+    p.add_argument("--zenoh-port", default=None, metavar="PORT[,PORT...]",
+                   help="the vehicle process's port (default 17447 + the first instance); several: one per vehicle "
+                        "process when the vehicles live in several")
     p.add_argument("--zenoh-config", type=Path, default=None, help="json5 zenoh config instead of the loopback default")
     p.add_argument("--vehicle", type=Path, default=None, help="the vehicle the controller assumes (TOML)")
     p.add_argument("--controller", choices=CONTROLLER_NAMES, default=None,
@@ -46,17 +64,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--attitude-hz", type=float, default=500.0)
     p.add_argument("--position-hz", type=float, default=100.0)
     p.add_argument("--state-timeout", type=float, default=0.05, help="real time: state age before commands stop [s]")
-    p.add_argument("--gcs-port", type=int, default=14550, help="send to the ground station at 127.0.0.1:PORT (0: off)")
-    p.add_argument("--api-port", type=int, default=None, help="send to an API (MAVSDK) at 127.0.0.1:PORT "
-                   "(default 14540 + instance; 0: off)")
+    p.add_argument("--gcs-port", default="14550", metavar="PORT[,PORT...]",
+                   help="send to the ground station at 127.0.0.1:PORT (0: off); one port for every vehicle (as PX4 "
+                        "SITL's instances share 14550) or one per vehicle")
+    p.add_argument("--api-port", default=None, metavar="PORT[,PORT...]",
+                   help="send to an API (MAVSDK) at 127.0.0.1:PORT (default 14540 + instance; 0: off); one port: the "
+                        "first vehicle's, the others' following; or one per vehicle")
     p.add_argument("--mavlink", action="append", default=[], metavar="URL",
-                   help="a further endpoint: udpin:127.0.0.1:PORT (listen) or udpout:127.0.0.1:PORT; repeatable")
+                   help="a further endpoint: udpin:127.0.0.1:PORT (listen) or udpout:127.0.0.1:PORT; repeatable; "
+                        "with --vehicles PORT is the first vehicle's, the others' following")
     p.add_argument("--origin", type=parse_geo_point, default=DEFAULT_ORIGIN, metavar="LAT,LON,ALT",
                    help="geodetic point of the local frame's origin (default: PX4 SITL's, Zurich)")
     p.add_argument("--state-dir", type=Path, default=None,
-                   help="parameters are kept here (default $XDG_STATE_HOME/quadsitl/<instance>)")
+                   help="parameters are kept here (default $XDG_STATE_HOME/quadsitl/<instance>); with --vehicles "
+                        "DIR/<instance>, or {instance} where it says")
     p.add_argument("--log-dir", type=Path, default=None,
-                   help="flight logs served by log download and FTP (default <state dir>/log)")
+                   help="flight logs served by log download and FTP (default <state dir>/log; {instance} as above)")
     p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                    help="MAVLink 2 signing: the 32-byte key as 64 hex digits (default <state dir>/signing.key if "
                         "present, e.g. set by SETUP_SIGNING); unsigned messages but HEARTBEAT/RADIO_STATUS are dropped")
@@ -75,13 +98,32 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def endpoints(args: argparse.Namespace) -> list[Endpoint]:
-    out = []
-    api_port = 14540 + args.instance if args.api_port is None else args.api_port
-    for port in (args.gcs_port, api_port):
-        if port:
-            out.append(Endpoint("udpout", port))
-    out += [parse_endpoint(url) for url in args.mavlink]
+def _ports(text: str | None, instances: tuple[int, ...], default, what: str) -> dict[int, int]:
+    """``--gcs-port`` / ``--api-port``: per instance. One value: ``default(value, offset)``; a list: one each."""
+    if text is None:
+        return {i: default(None, i) for i in instances}
+    try:
+        values = [int(v) for v in str(text).split(",")]
+    except ValueError:
+        raise ValueError(f"{what} {text!r}: ports are numbers") from None
+    if len(values) == 1:
+        return {i: default(values[0], i - instances[0]) for i in instances}
+    if len(values) != len(instances):
+        raise ValueError(f"{what} {text!r}: one port, or one per vehicle ({len(instances)})")
+    return dict(zip(instances, values))
+
+
+def endpoints(args: argparse.Namespace, instance: int, instances: tuple[int, ...] | None = None) -> list[Endpoint]:
+    """Vehicle ``instance``'s MAVLink endpoints (of the process's ``instances``)."""
+    instances = instances or (instance,)
+    gcs = _ports(args.gcs_port, instances, lambda port, offset: port, "--gcs-port")
+    api = _ports(args.api_port, instances,
+                 lambda port, offset: 14540 + instances[0] + offset if port is None else (port and port + offset),
+                 "--api-port")
+    out = [Endpoint("udpout", port) for port in (gcs[instance], api[instance]) if port]
+    for url in args.mavlink:
+        endpoint = parse_endpoint(url)
+        out.append(Endpoint(endpoint.mode, endpoint.port + instances.index(instance)))
     return out
 
 
@@ -98,13 +140,22 @@ def _rerun_spec(args: argparse.Namespace):
     return parse_spec(args.rerun)
 
 
-def _start_recorder(args: argparse.Namespace, spec, autopilot: Autopilot, state_dir: Path):
-    """The running Rerun recorder of ``--rerun`` (a ``serve`` viewer's page URL printed), or None."""
+def _start_recorder(args: argparse.Namespace, spec, autopilot: Autopilot, state_dir: Path, instance: int,
+                    instances: tuple[int, ...]):
+    """The running Rerun recorder of ``--rerun`` for vehicle ``instance`` (a ``serve`` viewer's page URL
+    printed), or None."""
     if spec is None:
         return None
     from fcu.rerun.recorder import make_recorder
 
-    recorder, viewer = make_recorder(spec, args.instance, autopilot.vehicle, autopilot.params,
+    if len(instances) > 1:
+        if spec.kind == "serve":
+            raise ValueError("serve starts one viewer per autopilot: with --vehicles start one (gcs_tools sitl "
+                             "--rerun serve does) and connect to it")
+        if spec.kind == "save":
+            spec = dataclasses.replace(spec, target=str(per_instance_path(Path(spec.target), instance, instances,
+                                                                          "--rerun save:")))
+    recorder, viewer = make_recorder(spec, instance, autopilot.vehicle, autopilot.params,
                                      recording_id=args.rerun_recording_id, home=state_dir / "rerun",
                                      instances=args.rerun_instances or ())
     if viewer is not None:
@@ -112,80 +163,152 @@ def _start_recorder(args: argparse.Namespace, spec, autopilot: Autopilot, state_
     return recorder.start()
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    setup_logging("fcu", args.instance, args.verbose)
-    die_with_parent()
-    pin_to_cpu(args.cpu)
-    stop = stop_on_signals()
-    state_dir = args.state_dir or default_state_dir(args.instance)
+def _state_dir(args: argparse.Namespace, instance: int, instances: tuple[int, ...]) -> Path:
+    if args.state_dir is None:
+        return default_state_dir(instance)
+    if len(instances) > 1 and "{instance}" not in str(args.state_dir):
+        return args.state_dir / str(instance)
+    return per_instance_path(args.state_dir, instance, instances, "--state-dir")
+
+
+def _log_dir(args: argparse.Namespace, state_dir: Path, instance: int, instances: tuple[int, ...]) -> Path:
+    if args.log_dir is None:
+        return state_dir / "log"
+    if len(instances) > 1 and "{instance}" not in str(args.log_dir):
+        return args.log_dir / str(instance)
+    return per_instance_path(args.log_dir, instance, instances, "--log-dir")
+
+
+def _zenoh_ports(args: argparse.Namespace, instances: tuple[int, ...]) -> list[int]:
+    if args.zenoh_port is None:
+        return [zenoh_port(instances[0])]
     try:
-        rerun_spec = _rerun_spec(args)
-        vehicle = load_vehicle(args.vehicle)
-        start_controller = args.controller or "hybrid"
-        gains = {start_controller: load_gains(start_controller, args.gains)} if args.gains else None
-        params = ParameterTable.with_gains(gains, start_controller)
-        # The physics rate is the vehicle's business; the autopilot only needs its own two.
-        rates = LoopRates(physics_hz=args.attitude_hz, attitude_hz=args.attitude_hz, position_hz=args.position_hz)
-        links = UdpLinks(endpoints(args), system_id=1 + args.instance)
-        state_dir.mkdir(parents=True, exist_ok=True)
-    except (ConfigError, ValueError, LinkError, OSError) as exc:
-        log.error("%s", exc)
-        return 2
+        return [int(v) for v in str(args.zenoh_port).split(",")]
+    except ValueError:
+        raise ValueError(f"--zenoh-port {args.zenoh_port!r}: ports are numbers") from None
+
+
+class _Vehicle(NamedTuple):
+    """What main builds per vehicle before the session opens."""
+
+    instance: int
+    autopilot: Autopilot
+    params: ParameterTable
+    links: UdpLinks
+    state_dir: Path
+    log_dir: Path
+
+
+def _build_vehicle(args: argparse.Namespace, instance: int, instances: tuple[int, ...], vehicle, rates) -> _Vehicle:
+    start_controller = args.controller or "hybrid"
+    gains = {start_controller: load_gains(start_controller, args.gains)} if args.gains else None
+    params = ParameterTable.with_gains(gains, start_controller)
+    state_dir = _state_dir(args, instance, instances)
+    log_dir = _log_dir(args, state_dir, instance, instances)
+    state_dir.mkdir(parents=True, exist_ok=True)
+    links = UdpLinks(endpoints(args, instance, instances), system_id=1 + instance)
     autopilot = Autopilot(vehicle, params, rates, TimeAllocation(args.allocation))
     if args.fly == "paper":
         trajectory = paper_trajectory(TimeAllocation(args.allocation))
-        # A mission beyond the rotor range is flown anyway, but said so before the vehicle moves.
-        for warning in feasibility(trajectory, vehicle.gravity_m_s2).violations(vehicle.max_thrust_to_weight,
-                                                                                 MAX_TILT_DEG):
-            log.warning("mission: %s", warning)
+        if instance == instances[0]:  # a mission beyond the rotor range is flown anyway, but said so first
+            for warning in feasibility(trajectory, vehicle.gravity_m_s2).violations(vehicle.max_thrust_to_weight,
+                                                                                     MAX_TILT_DEG):
+                log.warning("mission: %s", warning)
         autopilot.fly_scripted(trajectory)
-    keys = VehicleKeys(args.instance)
-    port = args.zenoh_port or zenoh_port(args.instance)
-    frame = LocalFrame(args.origin)
+    return _Vehicle(instance, autopilot, params, links, state_dir, log_dir)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        instances = parse_instances(args.vehicles) if args.vehicles is not None else (args.instance,)
+    except ValueError as exc:
+        build_parser().error(str(exc))
+    label = describe_instances(instances)
+    setup_logging("fcu", label, args.verbose)
+    die_with_parent()
+    pin_to_cpu(args.cpu)
+    stop = stop_on_signals()
+    built: list[_Vehicle] = []
+    try:
+        rerun_spec = _rerun_spec(args)
+        vehicle = load_vehicle(args.vehicle)
+        # The physics rate is the vehicle's business; the autopilot only needs its own two.
+        rates = LoopRates(physics_hz=args.attitude_hz, attitude_hz=args.attitude_hz, position_hz=args.position_hz)
+        ports = _zenoh_ports(args, instances)
+        for i in instances:
+            built.append(_build_vehicle(args, i, instances, vehicle, rates))
+    except (ConfigError, ValueError, LinkError, OSError) as exc:
+        log.error("%s", exc)
+        for b in built:
+            b.links.close()
+        return 2
     version = firmware.detect()  # once, at start: AUTOPILOT_VERSION says which build this is
     log.info("quadsitl %s", version.describe())
-    with open_session(autopilot_config(args.instance, port), args.zenoh_config) as session:
-        edge = MavlinkEdge(links, autopilot, frame, state_dir=state_dir, signing_key_path=args.signing_key,
-                           firmware=version, log_dir=args.log_dir or state_dir / "log")
-        node = AutopilotNode(autopilot, edge, session, keys, AutopilotNodeSettings(args.state_timeout), stop)
-        edge.parameters.forward_to_vehicle = node.forward_to_vehicle
-        edge.send_failure_to_vehicle = node.send_motor_failure
-        links.on_receive = node.wake
+    frame = LocalFrame(args.origin)
+    settings = AutopilotNodeSettings(args.state_timeout)
+    config = loopback_config([], [f"tcp/127.0.0.1:{port}" for port in ports])
+    recorders = []
+    with open_session(config, args.zenoh_config) as session:
+        vehicles = []
         try:
-            recorder = _start_recorder(args, rerun_spec, autopilot, state_dir)
-        except (RuntimeError, OSError, ValueError) as exc:
-            log.error("--rerun %s: %s", args.rerun, exc)
-            links.close()
-            return 2
-        if recorder is not None:
-            edge.text_sink = recorder.text
-            node.recorder = recorder
-        try:
-            edge.load_stored(time.time())
-        except ValueError as exc:
-            log.error("%s", exc)
-            return 2
-        if args.controller is not None and params.controller_name != args.controller:  # the flag wins
-            params.set(CONTROLLER_PARAM, CONTROLLERS.index(args.controller), on_ground=True)
-            autopilot.apply_parameters()
-        links.start()
-        try:
-            run_node(node.run, node.interrupt, node.ready, stop,
-                     lambda: f"fcu instance={args.instance} controller={params.controller_name} "
-                             f"vehicle=tcp/127.0.0.1:{port} mavlink={links.describe()} sysid={1 + args.instance}"
-                             + (f" rerun={recorder.where}" if recorder is not None else ""))
+            for b in built:
+                with log_vehicle(b.instance):
+                    edge = MavlinkEdge(b.links, b.autopilot, frame, state_dir=b.state_dir,
+                                       signing_key_path=per_instance_path(args.signing_key, b.instance, (b.instance,),
+                                                                          "--signing-key"),
+                                       firmware=version, log_dir=b.log_dir)
+                    served = VehicleAutopilot(b.autopilot, edge, session, VehicleKeys(b.instance), settings)
+                    edge.parameters.forward_to_vehicle = served.forward_to_vehicle
+                    edge.send_failure_to_vehicle = served.send_motor_failure
+                    try:
+                        recorder = _start_recorder(args, rerun_spec, b.autopilot, b.state_dir, b.instance, instances)
+                    except (RuntimeError, OSError, ValueError) as exc:
+                        log.error("--rerun %s: %s", args.rerun, exc)
+                        return 2
+                    if recorder is not None:
+                        recorders.append(recorder)
+                        edge.text_sink = recorder.text
+                        served.recorder = recorder
+                    try:
+                        edge.load_stored(time.time())
+                    except ValueError as exc:
+                        log.error("%s", exc)
+                        return 2
+                    if args.controller is not None and b.params.controller_name != args.controller:  # the flag wins
+                        b.params.set(CONTROLLER_PARAM, CONTROLLERS.index(args.controller), on_ground=True)
+                        b.autopilot.apply_parameters()
+                vehicles.append(served)
+            node = AutopilotNode(vehicles, session, settings, stop)
+            for served in vehicles:
+                served.edge.links.on_receive = functools.partial(node.wake, served)
+                served.edge.links.start()
+            run_node(node.run, node.interrupt, node.ready, stop, lambda: _ready_line(vehicles, ports, label))
         finally:
-            edge.save_signing_state(time.monotonic())
-            links.close()
-            if recorder is not None:
+            for served in vehicles:
+                served.edge.save_signing_state(time.monotonic())
+            for b in built:
+                b.links.close()
+            for recorder in recorders:
                 recorder.close()
     log.info("stopped after %d ticks (%d samples rejected)", node.ticks, node.rejected)
     if node.scheduler is not None:
         log.info("real-time loop: %s", node.scheduler.report().line())
     if args.stats is not None:
-        args.stats.write_text(json.dumps(node.stats(), indent=2))
+        Path(str(args.stats).replace("{instance}", label)).write_text(json.dumps(node.stats(), indent=2))
     return 0
+
+
+def _ready_line(vehicles: list[VehicleAutopilot], ports: list[int], label: str) -> str:
+    where = ",".join(f"tcp/127.0.0.1:{port}" for port in ports)
+    if len(vehicles) == 1:
+        v = vehicles[0]
+        return (f"fcu instance={v.instance} controller={v.autopilot.params.controller_name} vehicle={where} "
+                f"mavlink={v.edge.links.describe()} sysid={1 + v.instance}"
+                + (f" rerun={v.recorder.where}" if v.recorder is not None else ""))
+    per_vehicle = " ".join(f"mavlink[{v.instance}]={v.edge.links.describe().replace(' ', ',')}" for v in vehicles)
+    return (f"fcu vehicles={label} controller={vehicles[0].autopilot.params.controller_name} vehicle={where} "
+            f"sysid={1 + vehicles[0].instance}..{1 + vehicles[-1].instance} {per_vehicle}")
 
 
 if __name__ == "__main__":

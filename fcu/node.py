@@ -1,16 +1,21 @@
-"""The autopilot process: the autopilot core against the vehicle's state over zenoh, MAVLink around it.
+"""The autopilot process: autopilot cores against their vehicles' states over zenoh, MAVLink around each.
 
-It follows the vehicle's clock mode, which every state sample carries:
+One process serves one vehicle or several (``python -m fcu --vehicles 0-7``): each a
+:class:`VehicleAutopilot` (its core, its MAVLink edge with its own system id, ports, parameters and
+state directory, its keys ``quad/<i>/...``, its failsafes and its recorder), all ticked by one
+:class:`AutopilotNode` loop on one thread. It follows the vehicles' clock mode, which every state
+sample carries:
 
 - lockstep: each state sample is answered at once with the rotor command for that tick (the
-  vehicle waits for it); no sample for ``lockstep_silence_s`` of wall time is reported.
-- real time: its own deadline scheduler at the attitude rate runs the loop on the latest state;
-  a state older than ``state_timeout_s`` stops the commands (reported) until fresh state returns.
+  vehicle waits for it); a vehicle silent for ``lockstep_silence_s`` of wall time is reported.
+- real time: one deadline scheduler at the attitude rate runs every vehicle's loop on its latest
+  state; a state older than ``state_timeout_s`` stops that vehicle's commands (reported) until
+  fresh state returns.
 
-Each tick: MAVLink input (bounded) -> the autopilot's tick (supervisor, navigator, loop) -> rotor
-command on the bus -> MAVLink output (acknowledgements, events, telemetry on vehicle time). With no
-vehicle state the MAVLink side keeps going every ``idle_service_s`` of wall time: heartbeats say
-CRITICAL, commands are answered TEMPORARILY_REJECTED, the supervisor runs its failsafe.
+Each tick of a vehicle: MAVLink input (bounded) -> the autopilot's tick (supervisor, navigator,
+loop) -> rotor command on the bus -> MAVLink output (acknowledgements, events, telemetry on vehicle
+time). With no vehicle state the MAVLink side keeps going every ``idle_service_s`` of wall time:
+heartbeats say CRITICAL, commands are answered TEMPORARILY_REJECTED, the supervisor runs its failsafe.
 
 Vehicle time going backwards means the vehicle restarted: the autopilot goes back to landed and
 disarmed (a scripted flight starts again from its beginning).
@@ -28,6 +33,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from bus import wire
+from bus.process import set_log_vehicle
 from bus.session import Receiver, VehicleKeys
 from bus.timing import DeadlineScheduler
 from fcu.core.autopilot import Autopilot
@@ -40,6 +46,8 @@ if TYPE_CHECKING:
     from fcu.rerun.recorder import FlightRecorder
 
 log = logging.getLogger("fcu")
+
+HOUSEKEEPING_PERIOD_S = 0.01  # lockstep: silence and idle service looked at this often between answers (wall)
 
 
 @dataclass(frozen=True)
@@ -54,84 +62,42 @@ def _finite(sample: wire.StateSample) -> bool:
     return all(math.isfinite(x) for x in (*v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s))
 
 
-class AutopilotNode:
+class VehicleAutopilot:
+    """One vehicle's autopilot in the process: its core, edge, keys, failsafe state and recorder."""
+
     def __init__(self, autopilot: Autopilot, edge: MavlinkEdge | None, session, keys: VehicleKeys,
-                 settings: AutopilotNodeSettings, stop: threading.Event) -> None:
+                 settings: AutopilotNodeSettings) -> None:
         self.autopilot = autopilot
         self.edge = edge
+        self.keys = keys
+        self.instance = keys.instance
         self.settings = settings
-        self.stop = stop
-        self._states = Receiver(session, keys.state)
         self._rotors_pub = session.declare_publisher(keys.rotors, express=True)
         self._disturbance_pub = session.declare_publisher(keys.disturbance)
         self._sensors = Receiver(session, keys.sensors)  # battery, IMU, barometer (kept: the latest)
         self._failure_pub = session.declare_publisher(keys.failure)
         self._failure_seq = 0
-        self.ready = threading.Event()
         self.ticks = 0
         self.rejected = 0
         self.last: wire.StateSample | None = None
         self.last_received = 0.0  # monotonic time of the latest state
+        self.last_serviced = -math.inf  # monotonic time MAVLink was last served without a state
         self.state_lost = False
         self.safe_output = False
-        self.scheduler: DeadlineScheduler | None = None
         self.loop_load = 0.0  # compute time per tick / tick period, smoothed
-        self._silent_since: float | None = None
         self._disturbance_seq = 0
-        self._mavlink_input = threading.Event()  # set by the receiver thread, cleared when served
+        self.mavlink_input = False  # set by the receiver thread (through the node), cleared when served
         self.errors = 0  # exceptions caught around the tick (bugs); see _note_error
         self._errors_logged: set[tuple[str, type]] = set()
         self.recorder: FlightRecorder | None = None  # Rerun telemetry (--rerun), fed at the position rate
 
-    def wake(self) -> None:
-        """MAVLink input arrived (receiver thread): serve it now rather than at the next tick. Edge-triggered,
-        so a flood wakes the loop once per service, not once per datagram."""
-        if not self._mavlink_input.is_set():
-            self._mavlink_input.set()
-            if self.last is None or self.last.lockstep:
-                self._states.wake()
-
-    def interrupt(self) -> None:
-        """Wake a blocked read at once (on SIGINT/SIGTERM): the loop then sees ``stop`` and ends."""
-        self._states.close()
-
-    def run(self) -> None:
-        self.ready.set()  # MAVLink is up before the vehicle: a ground station sees the autopilot at once
-        try:
-            while not self.stop.is_set():
-                sample = self._next_state(self.settings.idle_service_s)
-                if sample is None:
-                    if self.state_lost or self.last is None:  # silent for lockstep_silence_s, or never heard
-                        self._guarded("MAVLink without vehicle state", self._service_without_state)
-                    else:  # woken for MAVLink input, or a short pause: no failsafe for that
-                        self._guarded("MAVLink between ticks", self._serve_between_ticks)
-                    continue
-                if sample.lockstep:
-                    self._answer(sample)
-                else:
-                    self._run_realtime()
-        finally:
-            self._states.close()
-            self._sensors.close()
+    def close(self) -> None:
+        self._sensors.close()
 
     # ---- vehicle state -------------------------------------------------------------------------
 
-    def _next_state(self, timeout_s: float) -> wire.StateSample | None:
-        payload = self._states.recv(timeout_s)
-        if payload is None and self._mavlink_input.is_set():
-            return None  # woken for MAVLink input, not silence
-        if payload is None:
-            now = time.monotonic()
-            self._silent_since = self._silent_since or now
-            if (not self.state_lost and self.last is not None
-                    and now - self._silent_since >= self.settings.lockstep_silence_s):
-                self.state_lost = True
-                log.warning("no vehicle state for %.2f s: not commanding", now - self._silent_since)
-            return None
-        self._silent_since = None
-        return self._accept(payload)
-
-    def _accept(self, payload: bytes) -> wire.StateSample | None:
+    def accept(self, payload: bytes) -> wire.StateSample | None:
+        set_log_vehicle(self.instance)
         try:
             sample = wire.decode_state(payload)
         except wire.WireError as exc:
@@ -160,11 +126,19 @@ class AutopilotNode:
         self.last_received = time.monotonic()
         return sample
 
+    def lose_state(self, why: str) -> None:
+        """No fresh state (``why`` says how old): stop commanding, said once."""
+        set_log_vehicle(self.instance)
+        if not self.state_lost:
+            self.state_lost = True
+            log.warning("%s: not commanding", why)
+
     # ---- one tick ------------------------------------------------------------------------------
 
-    def _answer(self, sample: wire.StateSample) -> None:
+    def answer(self, sample: wire.StateSample, overruns: int = 0) -> None:
+        set_log_vehicle(self.instance)
         started = time.perf_counter()
-        self._mavlink_input.clear()  # served in this tick
+        self.mavlink_input = False  # served in this tick
         edge = self.edge
         wall = time.monotonic()
         state, valid = sample.vehicle, _finite(sample)
@@ -192,7 +166,7 @@ class AutopilotNode:
             if result.events:
                 recorder.events(sample.time_s, result.events)
             if self.ticks % self.autopilot.rates.attitude_ticks_per_position == 0:
-                recorder.record(result.telemetry, self.scheduler.overruns if self.scheduler is not None else 0)
+                recorder.record(result.telemetry, overruns)
         busy = (time.perf_counter() - started) / self.autopilot.rates.attitude_dt_s
         self.loop_load += 0.01 * (busy - self.loop_load)
 
@@ -223,10 +197,18 @@ class AutopilotNode:
             else:
                 log.warning("%s", text)
 
-    def _serve_between_ticks(self) -> None:
-        self._mavlink_input.clear()
+    def serve_between_ticks(self) -> None:
+        set_log_vehicle(self.instance)
+        self.mavlink_input = False
         if self.edge is not None and self.last is not None:
-            self.edge.service_input(self.last.time_s, time.monotonic(), MAX_MESSAGES_BETWEEN_TICKS)
+            self._guarded("MAVLink between ticks", self.edge.service_input, self.last.time_s, time.monotonic(),
+                          MAX_MESSAGES_BETWEEN_TICKS)
+
+    def service_without_state(self) -> None:
+        set_log_vehicle(self.instance)
+        self.mavlink_input = False
+        self.last_serviced = time.monotonic()
+        self._guarded("MAVLink without vehicle state", self._service_without_state)
 
     def _service_without_state(self) -> None:
         """MAVLink without a vehicle: answer commands, run the failsafe, keep the heartbeat (CRITICAL)."""
@@ -245,35 +227,6 @@ class AutopilotNode:
                                                              gcs_link_lost=gcs.gcs_link_lost))
         edge.handle_output(wall, result, self.loop_load)
         edge.service_without_vehicle(wall)
-
-    def _run_realtime(self) -> None:
-        """Own deadline scheduler; back to the event loop if the vehicle switches to lockstep."""
-        period = self.autopilot.rates.attitude_dt_s
-        scheduler = self.scheduler = DeadlineScheduler(period)
-        report_every = round(10 * self.autopilot.rates.attitude_hz)
-        idle_every = max(1, round(self.settings.idle_service_s / period))
-        while not self.stop.is_set():
-            if scheduler.wait(self._mavlink_input) is None:  # MAVLink input before the deadline
-                self._guarded("MAVLink between ticks", self._serve_between_ticks)
-                continue
-            while (payload := self._states.try_recv()) is not None:
-                self._accept(payload)
-            sample = self.last
-            if sample is None:
-                continue
-            if sample.lockstep:
-                return
-            age = time.monotonic() - self.last_received
-            if age > self.settings.state_timeout_s:
-                if not self.state_lost:
-                    self.state_lost = True
-                    log.warning("vehicle state %.0f ms old: not commanding", 1000 * age)
-                if scheduler.ticks % idle_every == 0:
-                    self._guarded("MAVLink without vehicle state", self._service_without_state)
-                continue
-            self._answer(sample)
-            if scheduler.ticks % report_every == 0:
-                log.info("real-time loop: %s", scheduler.report().line())
 
     def _take_sensors(self) -> None:
         latest = None
@@ -308,10 +261,154 @@ class AutopilotNode:
                  d.frequency_rad_s)
 
     def stats(self) -> dict:
-        """Figures for a benchmark or a status report."""
         out = {"ticks": self.ticks, "rejected": self.rejected, "loop_load": self.loop_load, "errors": self.errors}
         if self.edge is not None:
             out["mavlink"] = dataclasses.asdict(self.edge.links.stats)
+        return out
+
+
+class AutopilotNode:
+    """The process's loop: every vehicle's autopilot on one thread, one state subscription for all."""
+
+    def __init__(self, vehicles: list[VehicleAutopilot], session, settings: AutopilotNodeSettings,
+                 stop: threading.Event) -> None:
+        if not vehicles:
+            raise ValueError("an autopilot process needs at least one vehicle")
+        self.vehicles = vehicles
+        self._by_key = {v.keys.state: v for v in vehicles}
+        self.settings = settings
+        self.stop = stop
+        # One vehicle: its own key; several: one wildcard subscription (one channel, one blocking read),
+        # the samples of vehicles not served here ignored.
+        self._single = vehicles[0] if len(vehicles) == 1 else None
+        self._states = Receiver(session, vehicles[0].keys.state if self._single else "quad/*/state",
+                                capacity=1024 * len(vehicles))
+        self.ready = threading.Event()
+        self.scheduler: DeadlineScheduler | None = None
+        self._mavlink_input = threading.Event()  # some vehicle's receiver thread has input; cleared when served
+        self._lockstep = True  # the clock mode of the latest sample (the receiver is woken for input in lockstep)
+        self.ignored = 0  # state samples of vehicles this process does not serve
+        self._next_housekeeping = 0.0
+
+    @property
+    def ticks(self) -> int:
+        return sum(v.ticks for v in self.vehicles)
+
+    @property
+    def rejected(self) -> int:
+        return sum(v.rejected for v in self.vehicles)
+
+    def wake(self, vehicle: VehicleAutopilot) -> None:
+        """MAVLink input arrived for ``vehicle`` (its receiver thread): serve it now rather than at the next tick.
+        Edge-triggered, so a flood wakes the loop once per service, not once per datagram."""
+        vehicle.mavlink_input = True
+        if not self._mavlink_input.is_set():
+            self._mavlink_input.set()
+            if self._lockstep:
+                self._states.wake()
+
+    def interrupt(self) -> None:
+        """Wake a blocked read at once (on SIGINT/SIGTERM): the loop then sees ``stop`` and ends."""
+        self._states.close()
+
+    def run(self) -> None:
+        self.ready.set()  # MAVLink is up before the vehicles: a ground station sees the autopilot at once
+        try:
+            while not self.stop.is_set():
+                received = self._next_state(self.settings.idle_service_s)
+                if received is not None:
+                    vehicle, sample = received
+                    self._lockstep = sample.lockstep
+                    if not sample.lockstep:
+                        self._run_realtime()
+                        continue
+                    vehicle.answer(sample)
+                    if not self._mavlink_input.is_set() and time.monotonic() < self._next_housekeeping:
+                        continue  # between answers only now and then: it looks at every vehicle
+                self._housekeeping()
+        finally:
+            self._states.close()
+            for v in self.vehicles:
+                v.close()
+
+    # ---- vehicle state -------------------------------------------------------------------------
+
+    def _next_state(self, timeout_s: float) -> tuple[VehicleAutopilot, wire.StateSample] | None:
+        received = self._states.recv_keyed(timeout_s)
+        if received is None:
+            return None
+        key, payload = received
+        vehicle = self._single or self._by_key.get(key)
+        if vehicle is None:
+            self.ignored += 1
+            return None
+        sample = vehicle.accept(payload)
+        return (vehicle, sample) if sample is not None else None
+
+    def _drain_states(self) -> None:
+        while (received := self._states.try_recv_keyed()) is not None:
+            key, payload = received
+            vehicle = self._single or self._by_key.get(key)
+            if vehicle is None:
+                self.ignored += 1
+            else:
+                vehicle.accept(payload)
+
+    def _housekeeping(self) -> None:
+        """Lockstep, between answers: a vehicle silent for ``lockstep_silence_s`` loses its state; MAVLink input
+        is served between ticks; a vehicle without state is served every ``idle_service_s``."""
+        now = time.monotonic()
+        self._next_housekeeping = now + HOUSEKEEPING_PERIOD_S
+        self._mavlink_input.clear()
+        idle = self.settings.idle_service_s
+        for v in self.vehicles:
+            if v.last is not None and not v.state_lost and now - v.last_received >= self.settings.lockstep_silence_s:
+                v.lose_state(f"no vehicle state for {now - v.last_received:.2f} s")
+            if v.state_lost or v.last is None:
+                if v.mavlink_input or now - v.last_serviced >= idle:
+                    v.service_without_state()
+            elif v.mavlink_input:
+                v.serve_between_ticks()
+
+    def _run_realtime(self) -> None:
+        """One deadline scheduler for every vehicle; back to the event loop if a vehicle switches to lockstep."""
+        period = self.vehicles[0].autopilot.rates.attitude_dt_s
+        scheduler = self.scheduler = DeadlineScheduler(period)
+        report_every = round(10 * self.vehicles[0].autopilot.rates.attitude_hz)
+        timeout = self.settings.state_timeout_s
+        idle = self.settings.idle_service_s
+        while not self.stop.is_set():
+            if scheduler.wait(self._mavlink_input) is None:  # MAVLink input before the deadline
+                for v in self.vehicles:
+                    if v.mavlink_input:
+                        v.serve_between_ticks()
+                continue
+            self._drain_states()
+            now = time.monotonic()
+            for v in self.vehicles:
+                sample = v.last
+                if sample is None:  # not heard yet: the MAVLink side only
+                    if now - v.last_serviced >= idle:
+                        v.service_without_state()
+                    continue
+                if sample.lockstep:
+                    self._lockstep = True
+                    return
+                age = now - v.last_received
+                if age > timeout:
+                    v.lose_state(f"vehicle state {1000 * age:.0f} ms old")
+                    if now - v.last_serviced >= idle:
+                        v.service_without_state()
+                    continue
+                v.answer(sample, scheduler.overruns)
+            if scheduler.ticks % report_every == 0:
+                log.info("real-time loop: %s", scheduler.report().line())
+
+    def stats(self) -> dict:
+        """Figures for a benchmark or a status report: the first vehicle's at the top (one vehicle: all of
+        them), each vehicle's under ``vehicles``."""
+        out = {**self.vehicles[0].stats(), "ticks": self.ticks, "rejected": self.rejected,
+               "vehicles": {str(v.instance): v.stats() for v in self.vehicles}, "ignored": self.ignored}
         if self.scheduler is not None:
             out["realtime"] = dataclasses.asdict(self.scheduler.report())
         return out

@@ -12,8 +12,17 @@ from pathlib import Path
 
 import numpy as np
 
-from bus.process import die_with_parent, pin_to_cpu, run_node, setup_logging, stop_on_signals
-from bus.session import VehicleKeys, open_session, vehicle_config, zenoh_port
+from bus.process import (
+    describe_instances,
+    die_with_parent,
+    parse_instances,
+    per_instance_path,
+    pin_to_cpu,
+    run_node,
+    setup_logging,
+    stop_on_signals,
+)
+from bus.session import VehicleKeys, loopback_config, open_session, zenoh_port
 from quadrotor.config import ConfigError
 from quadrotor.disturbance import Uncertainty, uniform_disturbance
 from quadrotor.params import load_vehicle
@@ -24,7 +33,7 @@ from quadrotor.state import at_rest
 from quadrotor.vec import Vec3
 from sim.battery import BatteryModel, BatteryParams
 from sim.dynamics import QuadrotorModel
-from sim.node import VehicleNode, VehicleNodeSettings
+from sim.node import SimulatedVehicle, VehicleNode, VehicleNodeSettings
 from sim.sensors import SensorNoise, Sensors
 
 log = logging.getLogger("sim")
@@ -78,7 +87,11 @@ def vehicle_scenario(args: argparse.Namespace) -> Scenario:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m sim", description=__doc__)
     p.add_argument("--instance", type=int, default=0, help="vehicle instance: zenoh keys quad/<i>/..., port base + i")
-    p.add_argument("--zenoh-port", type=int, default=None, help="listen port (default 17447 + instance)")
+    p.add_argument("--vehicles", default=None, metavar="I-J,K",
+                   help="step several vehicles in this one process (e.g. 0-7): each its own keys, port, model, "
+                        "battery and watchdog, all on one clock; instead of --instance")
+    p.add_argument("--zenoh-port", type=int, default=None,
+                   help="listen port (default 17447 + instance); with --vehicles the first's, the others' following")
     p.add_argument("--zenoh-config", type=Path, default=None, help="json5 zenoh config instead of the loopback default")
     p.add_argument("--vehicle", type=Path, default=None, help="vehicle TOML (default: the paper's)")
     p.add_argument("--start", type=parse_start, default=parse_start("paper"), help="'paper' or x,y,z[,yaw_deg]")
@@ -102,7 +115,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sensor-noise", type=str, default=None,
                    help="ACCEL,GYRO,BARO noise standard deviations [m/s^2, rad/s, m] (default 0.02,0.002,0.05; 0,0,0 exact)")
     p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise generator")
-    p.add_argument("--trace", type=Path, default=None, help="write the state at every tick to this .npz on exit")
+    p.add_argument("--trace", type=Path, default=None,
+                   help="write the state at every tick to this .npz on exit ({instance} in it: one per vehicle)")
     p.add_argument("--stats", type=Path, default=None, help="write loop figures as JSON here on exit")
     p.add_argument("--cpu", type=int, default=None, help="run on this core only (sitl pins a lockstep pair together)")
     p.add_argument("-v", "--verbose", action="store_true")
@@ -111,7 +125,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    setup_logging("sim", args.instance, args.verbose)
+    try:
+        instances = parse_instances(args.vehicles) if args.vehicles is not None else (args.instance,)
+    except ValueError as exc:
+        build_parser().error(str(exc))
+    label = describe_instances(instances)
+    setup_logging("sim", label, args.verbose)
     die_with_parent()
     pin_to_cpu(args.cpu)
     stop = stop_on_signals()
@@ -119,36 +138,46 @@ def main(argv: list[str] | None = None) -> int:
         params = load_vehicle(args.vehicle)
         # The vehicle ticks at the autopilot's attitude rate; the position rate is not its business.
         rates = LoopRates(physics_hz=args.physics_hz, attitude_hz=args.attitude_hz, position_hz=args.attitude_hz)
+        traces = {i: per_instance_path(args.trace, i, instances, "--trace") for i in instances}
     except (ConfigError, ValueError) as exc:
         log.error("%s", exc)
         return 2
     try:
-        battery = BatteryModel(BatteryParams(capacity_mah=args.battery_capacity, start_soc=args.battery_start),
-                               params.torque_coefficient)
+        battery_params = BatteryParams(capacity_mah=args.battery_capacity, start_soc=args.battery_start)
+        BatteryModel(battery_params, params.torque_coefficient)
         noise = SensorNoise(**dict(zip(("accel_m_s2", "gyro_rad_s", "baro_m"),
                                        (float(x) for x in args.sensor_noise.split(","))))) \
             if args.sensor_noise else SensorNoise()
     except (ValueError, TypeError) as exc:
         log.error("%s", exc)
         return 2
-    sensors = Sensors(noise, np.random.default_rng(args.seed), params.gravity_m_s2)
     scenario = vehicle_scenario(args)
-    model = QuadrotorModel(params, scenario.disturbance, scenario.uncertainty)
     position, yaw = args.start
-    start = model.initial_state(at_rest(position, quat_from_euler_zxy(EulerZXY(0.0, 0.0, yaw))))
-    keys = VehicleKeys(args.instance)
-    port = args.zenoh_port or zenoh_port(args.instance)
-    settings = VehicleNodeSettings(rates, args.lockstep, args.speed, args.command_timeout, duration_s=args.duration,
-                                   trace_path=args.trace)
-    with open_session(vehicle_config(args.instance, port), args.zenoh_config) as session:
-        node = VehicleNode(model, start, session, keys, settings, stop, battery=battery, sensors=sensors)
+    first_port = args.zenoh_port or zenoh_port(instances[0])
+    ports = [first_port + (i - instances[0]) for i in instances]
+    settings = VehicleNodeSettings(rates, args.lockstep, args.speed, args.command_timeout, duration_s=args.duration)
+    config = loopback_config([f"tcp/127.0.0.1:{port}" for port in ports], [])
+    with open_session(config, args.zenoh_config) as session:
+        vehicles = []
+        for i in instances:  # each vehicle its own model, battery and noise generator: as many processes would be
+            model = QuadrotorModel(params, scenario.disturbance, scenario.uncertainty)
+            start = model.initial_state(at_rest(position, quat_from_euler_zxy(EulerZXY(0.0, 0.0, yaw))))
+            sensors = Sensors(noise, np.random.default_rng(args.seed), params.gravity_m_s2)
+            vehicles.append(SimulatedVehicle(model, start, session, VehicleKeys(i), settings,
+                                             battery=BatteryModel(battery_params, params.torque_coefficient),
+                                             sensors=sensors, trace_path=traces[i]))
+        node = VehicleNode(vehicles, settings, stop)
         log.info("%s: %s", args.disturbance, describe(scenario))
         mode = "lockstep" + (f" x{args.speed:g}" if args.speed else " unpaced") if args.lockstep else "real time"
-        run_node(node.run, node.interrupt, node.ready, stop,
-                 lambda: f"sim instance={args.instance} zenoh=tcp/127.0.0.1:{port} keys={keys.prefix}/* mode={mode}")
+        if len(instances) == 1:
+            where = f"instance={instances[0]} zenoh=tcp/127.0.0.1:{first_port} keys={VehicleKeys(instances[0]).prefix}/*"
+        else:
+            where = (f"vehicles={label} zenoh=tcp/127.0.0.1:{ports[0]}..{ports[-1]} "
+                     f"keys=quad/{{{label}}}/*")
+        run_node(node.run, node.interrupt, node.ready, stop, lambda: f"sim {where} mode={mode}")
     log.info("stopped at t = %.3f s (%d ticks, %d samples rejected)", node.time_s, node.tick, node.rejected)
     if args.stats is not None:
-        args.stats.write_text(json.dumps(node.stats(), indent=2))
+        Path(str(args.stats).replace("{instance}", label)).write_text(json.dumps(node.stats(), indent=2))
     return 0
 
 

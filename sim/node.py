@@ -1,13 +1,23 @@
-"""The vehicle process: owns the model and the clock of the physics, talks to the autopilot over zenoh.
+"""The vehicle process: owns the models and the clock of the physics, talks to the autopilots over zenoh.
 
-Each tick (one autopilot period) it publishes the state, takes the rotor command, and advances
-the physics by ``physics_steps_per_attitude`` steps:
+One process steps one vehicle or several (``python -m sim --vehicles 0-7``): each a
+:class:`SimulatedVehicle` with its own model, keys (``quad/<i>/...``), battery, sensors and rotor
+watchdog; the :class:`VehicleNode` ticks them all on one clock. Each tick (one autopilot period)
+it publishes every vehicle's state, takes the rotor commands, and advances each vehicle's physics
+by ``physics_steps_per_attitude`` steps:
 
-- real time: ticks on a deadline scheduler; the latest command received is applied.
-- lockstep: the vehicle waits for the command that answers this tick's state, then advances;
-  unpaced, or paced at ``speed`` times real time. Before the autopilot first answers it waits
-  (at t = 0); if the autopilot stops answering it free-runs at ``max(speed, 1)`` times real
-  time, and the rotor watchdog stops the rotors after ``command_timeout_s`` of vehicle time.
+- real time: ticks on one deadline scheduler; the latest command received is applied.
+- lockstep: the vehicles wait for the commands that answer this tick's states, then advance
+  together; unpaced, or paced at ``speed`` times real time. Before every autopilot has answered
+  once they wait (at t = 0); a vehicle whose autopilot stops answering is no longer waited for
+  (the others go on) and takes whatever commands come; its rotor watchdog stops the rotors after
+  ``command_timeout_s`` of vehicle time. With no autopilot answering the fleet free-runs at
+  ``max(speed, 1)`` times real time.
+
+Each vehicle is stepped on the float backend: for the fleets one machine runs in real time (up to
+a few tens) that is cheaper per vehicle than one numpy step of all of them (measured: 22 us per
+vehicle in flight against 360 us for N = 8, 380 us for N = 32), and it keeps every vehicle's flight
+the in-process runner's, bit for bit.
 
 Besides the state it publishes, every ``sensor_period_ticks``, the battery (sim/battery.py,
 drained by the actual rotor speeds) and the sensors (sim/sensors.py: specific force, gyroscope,
@@ -27,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from bus import wire
+from bus.process import set_log_vehicle
 from bus.session import Receiver, VehicleKeys
 from bus.timing import DeadlineScheduler, Pacer
 from quadrotor.disturbance import Disturbance
@@ -53,14 +64,15 @@ class VehicleNodeSettings:
     command_timeout_s: float = 0.05  # vehicle time without a rotor command before the rotors stop
     lockstep_wait_s: float = 0.5  # wall time a lockstep tick waits for its command before free-running
     duration_s: float | None = None  # stop at this vehicle time
-    trace_path: Path | None = None  # write the state at every tick here (npz, TRACE_COLUMNS) on exit
     sensor_period_ticks: int = 5  # battery and sensors published every this many ticks (100 Hz at 500 Hz)
 
 
-class VehicleNode:
+class SimulatedVehicle:
+    """One vehicle of the process: its model and state, battery, sensors, failures, rotor watchdog and keys."""
+
     def __init__(self, model: QuadrotorModel, start: SimState, session, keys: VehicleKeys,
-                 settings: VehicleNodeSettings, stop: threading.Event, *, battery: BatteryModel | None = None,
-                 sensors: Sensors | None = None) -> None:
+                 settings: VehicleNodeSettings, *, battery: BatteryModel | None = None,
+                 sensors: Sensors | None = None, trace_path: Path | None = None) -> None:
         self.model = model
         self.battery = battery
         self.battery_state = battery.initial_state() if battery is not None else None
@@ -69,8 +81,8 @@ class VehicleNode:
         self._shaft_energy_j = 0.0  # rotor shaft energy since the battery's last step
         self.state = start
         self.settings = settings
-        self.stop = stop
         self.keys = keys
+        self.instance = keys.instance
         self._state_pub = session.declare_publisher(keys.state, express=True)
         self._rotors = Receiver(session, keys.rotors)
         self._disturbances = Receiver(session, keys.disturbance)
@@ -79,104 +91,49 @@ class VehicleNode:
         self.watchdog = RotorWatchdog(settings.command_timeout_s)
         self.tick = 0
         self.rejected = 0
-        self.ready = threading.Event()
+        self.trace_path = trace_path  # write the state at every tick here (npz, TRACE_COLUMNS) on exit
         self._trace: list[tuple] = []
-        self.scheduler: DeadlineScheduler | None = None
-        self.lockstep_started: float | None = None  # monotonic time of the autopilot's first answer
-        self.finished: float | None = None
+        self.seen = False  # lockstep: its autopilot has answered once
+        self.present = False  # lockstep: its autopilot answers the ticks (waited for)
 
     @property
     def time_s(self) -> float:
         return self.tick * self.settings.rates.attitude_dt_s
 
-    # -- the two loops -----------------------------------------------------------------------
-    def interrupt(self) -> None:
-        """Wake a blocked read at once (on SIGINT/SIGTERM): the loop then sees ``stop`` and ends."""
+    def close(self) -> None:
+        """Wake a blocked read at once; the receivers take nothing more."""
         self._rotors.close()
         self._disturbances.close()
         self._failure_commands.close()
 
-    def run(self) -> None:
-        try:
-            (self._run_lockstep if self.settings.lockstep else self._run_realtime)()
-        finally:
-            self.finished = time.monotonic()
-            self._rotors.close()
-            self._disturbances.close()
-            self._failure_commands.close()
-            self._write_trace()
-
-    def _done(self) -> bool:
-        d = self.settings.duration_s
-        return self.stop.is_set() or (d is not None and self.time_s >= d - 1e-12)
-
-    def _run_realtime(self) -> None:
-        scheduler = self.scheduler = DeadlineScheduler(self.settings.rates.attitude_dt_s)
-        while not self._done():
-            scheduler.wait()
-            self._publish_state()
-            while (payload := self._rotors.try_recv()) is not None:
-                self._take_command(payload)
-            self._advance()
-            if scheduler.ticks % round(10 * self.settings.rates.attitude_hz) == 0:
-                log.info("real-time loop: %s", scheduler.report().line())
-        log.info("real-time loop: %s", scheduler.report().line())
-
-    def _run_lockstep(self) -> None:
-        s = self.settings
-        pacer = Pacer(s.speed)
-        seen = present = False
-        while not self._done():
-            t = self.time_s
-            self._publish_state()
-            if present or not seen:
-                answered = self._await_command(self.tick, s.lockstep_wait_s)
-                while not answered and not seen and not self.stop.is_set():
-                    self._publish_state()  # nobody there yet: wait at this tick
-                    answered = self._await_command(self.tick, s.lockstep_wait_s)
-                if self.stop.is_set():
-                    break
-                if answered and not seen:
-                    seen = present = True
-                    self.lockstep_started = time.monotonic()
-                    log.info("autopilot answered at t = %.3f s: lockstep running", t)
-                    pacer.restart(t)
-                elif not answered and present:
-                    present = False
-                    pacer = Pacer(max(s.speed, 1.0))
-                    pacer.restart(t)
-                    log.warning("autopilot did not answer tick %d within %.2f s: free-running", self.tick, s.lockstep_wait_s)
-            else:
-                while (payload := self._rotors.try_recv()) is not None:
-                    if self._take_command(payload, newer_than=self.tick - 2) is not None:
-                        present = True
-                if present:
-                    log.info("autopilot answering again at t = %.3f s: lockstep resumed", t)
-                    pacer = Pacer(s.speed)
-                    pacer.restart(t)
-            self._advance()
-            pacer.wait(self.time_s)
-
-    # -- pieces ------------------------------------------------------------------------------
-    def _publish_state(self) -> None:
+    def publish_state(self) -> None:
         st = self.state
         self._state_pub.put(wire.encode_state(self.tick, self.time_s, st.vehicle, st.rotor_speed_rad_s,
                                               bool(st.on_ground), self.settings.lockstep))
-        if not self.ready.is_set():
-            self.ready.set()
 
-    def _await_command(self, seq: int, timeout_s: float) -> bool:
+    def await_command(self, seq: int, timeout_s: float, stop: threading.Event) -> bool:
         """Wait for the command answering tick ``seq`` (older answers are taken and superseded)."""
-        while not self.stop.is_set():
-            payload = self._rotors.recv(timeout_s)
+        set_log_vehicle(self.instance)
+        deadline = time.monotonic() + timeout_s
+        while not stop.is_set():
+            payload = self._rotors.recv(max(deadline - time.monotonic(), 0.0))
             if payload is None:
                 return False
-            sample = self._take_command(payload)
+            sample = self.take_command(payload)
             if sample is not None and sample.seq == seq:
                 return True
         return False
 
-    def _take_command(self, payload: bytes, newer_than: int | None = None) -> wire.RotorSample | None:
+    def take_commands(self, newer_than: int | None = None) -> bool:
+        """Take every command waiting (no wait); True if one was accepted (and newer than ``newer_than``)."""
+        set_log_vehicle(self.instance)
+        taken = False
+        while (payload := self._rotors.try_recv()) is not None:
+            if self.take_command(payload, newer_than) is not None:
+                taken = True
+        return taken
+
+    def take_command(self, payload: bytes, newer_than: int | None = None) -> wire.RotorSample | None:
         """Decode a command and hand it to the watchdog; None if rejected or older than ``newer_than``."""
         sample = self._decode_command(payload)
         if sample is None or (newer_than is not None and sample.seq < newer_than):
@@ -224,7 +181,8 @@ class VehicleNode:
         self._sensor_pub.put(wire.encode_sensors(self.tick, self.time_s, battery, reading.specific_force_m_s2,
                                                  reading.body_rate_rad_s, reading.baro_altitude_m))
 
-    def _advance(self) -> None:
+    def advance(self) -> None:
+        set_log_vehicle(self.instance)
         self._take_disturbances()
         if self.tick % self.settings.sensor_period_ticks == 0:  # injected failures at the sensor rate
             self._take_failures()
@@ -235,7 +193,7 @@ class VehicleNode:
             log.warning("%s at t = %.3f s", event, t)
         command = self.failures.apply(command)
         before = self.state.vehicle
-        if self.settings.trace_path is not None:
+        if self.trace_path is not None:
             v = self.state.vehicle
             self._trace.append((t, *v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s, *command))  # TRACE_COLUMNS
         self.state = self.model.advance(self.state, command, t, rates.physics_steps_per_attitude, rates.physics_dt_s)
@@ -252,15 +210,10 @@ class VehicleNode:
             self._publish_sensors(before, rates.attitude_dt_s)
 
     def stats(self) -> dict:
-        out = {"ticks": self.tick, "time_s": self.time_s, "rejected": self.rejected}
-        if self.lockstep_started is not None and self.finished is not None:
-            out["lockstep_wall_s"] = self.finished - self.lockstep_started
-        if self.scheduler is not None:
-            out["realtime"] = dataclasses.asdict(self.scheduler.report())
-        return out
+        return {"ticks": self.tick, "time_s": self.time_s, "rejected": self.rejected}
 
-    def _write_trace(self) -> None:
-        path = self.settings.trace_path
+    def write_trace(self) -> None:
+        path = self.trace_path
         if path is None:
             return
         v = self.state.vehicle
@@ -268,6 +221,141 @@ class VehicleNode:
         final = FlightTable(np.array([[self.time_s, *v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s]]),
                             STATE_COLUMNS)
         np.savez(path, **ticks.npz_arrays("ticks"), **final.npz_arrays("final"))
+
+
+class VehicleNode:
+    """The process's loop: every vehicle ticked on one clock (real time or lockstep)."""
+
+    def __init__(self, vehicles: list[SimulatedVehicle], settings: VehicleNodeSettings, stop: threading.Event) -> None:
+        if not vehicles:
+            raise ValueError("a vehicle process needs at least one vehicle")
+        self.vehicles = vehicles
+        self.settings = settings
+        self.stop = stop
+        self.ready = threading.Event()
+        self.scheduler: DeadlineScheduler | None = None
+        self.lockstep_started: float | None = None  # monotonic time every autopilot had answered
+        self.finished: float | None = None
+
+    @property
+    def tick(self) -> int:
+        return self.vehicles[0].tick
+
+    @property
+    def time_s(self) -> float:
+        return self.vehicles[0].time_s
+
+    @property
+    def rejected(self) -> int:
+        return sum(v.rejected for v in self.vehicles)
+
+    # -- the two loops -----------------------------------------------------------------------
+    def interrupt(self) -> None:
+        """Wake a blocked read at once (on SIGINT/SIGTERM): the loop then sees ``stop`` and ends."""
+        for v in self.vehicles:
+            v.close()
+
+    def run(self) -> None:
+        try:
+            (self._run_lockstep if self.settings.lockstep else self._run_realtime)()
+        finally:
+            self.finished = time.monotonic()
+            for v in self.vehicles:
+                v.close()
+                v.write_trace()
+
+    def _done(self) -> bool:
+        d = self.settings.duration_s
+        return self.stop.is_set() or (d is not None and self.time_s >= d - 1e-12)
+
+    def _publish_states(self, vehicles: list[SimulatedVehicle]) -> None:
+        for v in vehicles:
+            v.publish_state()
+        if not self.ready.is_set():
+            self.ready.set()
+
+    def _run_realtime(self) -> None:
+        scheduler = self.scheduler = DeadlineScheduler(self.settings.rates.attitude_dt_s)
+        report_every = round(10 * self.settings.rates.attitude_hz)
+        while not self._done():
+            scheduler.wait()
+            self._publish_states(self.vehicles)  # all first: the autopilots start on them while we step
+            for v in self.vehicles:
+                v.take_commands()
+                v.advance()
+            if scheduler.ticks % report_every == 0:
+                log.info("real-time loop: %s", scheduler.report().line())
+        log.info("real-time loop: %s", scheduler.report().line())
+
+    def _run_lockstep(self) -> None:
+        s = self.settings
+        answering = True  # some autopilot answers: paced at speed; none: free-running at max(speed, 1)
+        pacer = Pacer(s.speed)
+        while not self._done():
+            if self.lockstep_started is None:  # tick 0: until every autopilot has answered it
+                self._await_every_autopilot()
+                if self.stop.is_set():
+                    return
+                pacer.restart(self.time_s)
+            else:
+                self._lockstep_tick()
+                now_answering = any(v.present for v in self.vehicles)
+                if now_answering != answering:
+                    answering = now_answering
+                    pacer = Pacer(s.speed if answering else max(s.speed, 1.0))
+                    pacer.restart(self.time_s)
+                    set_log_vehicle(None)
+                    if not answering:
+                        log.warning("no autopilot answers: free-running at %gx real time", max(s.speed, 1.0))
+            for v in self.vehicles:
+                v.advance()
+            pacer.wait(self.time_s)
+
+    def _lockstep_tick(self) -> None:
+        """Publish this tick's states; wait for the answers of the vehicles whose autopilots answer, take what the
+        others' send (an autopilot answering again is waited for from then on)."""
+        s = self.settings
+        tick = self.tick
+        self._publish_states(self.vehicles)
+        deadline = time.monotonic() + s.lockstep_wait_s  # one wait per tick, however many are silent
+        for v in self.vehicles:
+            if v.present:
+                if not v.await_command(tick, max(deadline - time.monotonic(), 0.0), self.stop):
+                    if self.stop.is_set():
+                        return
+                    v.present = False
+                    log.warning("autopilot did not answer tick %d within %.2f s: not waited for (free-running)",
+                                tick, s.lockstep_wait_s)
+            elif v.take_commands(newer_than=tick - 2):
+                v.present = True
+                log.info("autopilot answering again at t = %.3f s: lockstep resumed", v.time_s)
+
+    def _await_every_autopilot(self) -> None:
+        """At t = 0, until each vehicle's autopilot has answered the first tick (states published again
+        every ``lockstep_wait_s`` for an autopilot that starts later)."""
+        s = self.settings
+        waiting = [v for v in self.vehicles if not v.seen]
+        while waiting and not self.stop.is_set():
+            self._publish_states(waiting)  # again only after a whole wait: an answered state is never repeated
+            deadline = time.monotonic() + s.lockstep_wait_s
+            for v in waiting:
+                if v.await_command(v.tick, max(deadline - time.monotonic(), 0.0), self.stop):
+                    v.seen = v.present = True
+                    log.info("autopilot answered at t = %.3f s", v.time_s)
+            waiting = [v for v in waiting if not v.seen]
+        if not self.stop.is_set():
+            self.lockstep_started = time.monotonic()
+            set_log_vehicle(None)
+            log.info("every autopilot answered: lockstep running (%d vehicle(s))", len(self.vehicles))
+
+    def stats(self) -> dict:
+        out = {"ticks": self.tick, "time_s": self.time_s, "rejected": self.rejected,
+               "vehicles": {str(v.instance): v.stats() for v in self.vehicles}}
+        if self.lockstep_started is not None and self.finished is not None:
+            out["lockstep_wall_s"] = self.finished - self.lockstep_started
+        if self.scheduler is not None:
+            out["realtime"] = dataclasses.asdict(self.scheduler.report())
+        return out
 
 
 def read_trace(path: str | Path) -> tuple[FlightTable, FlightTable]:

@@ -11,12 +11,15 @@ import time
 from pathlib import Path
 
 from fcu.core.controllers import CONTROLLER_NAMES
-from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
+from gcs_tools.sitl.launcher import DEFAULT_VEHICLES_PER_PROCESS, Emulator, EmulatorOptions
 from quadrotor.scenario import CASE_II, SCENARIO_NAMES, describe
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--vehicles", type=int, default=1, help="instances 0..N-1 (zenoh port 17447 + i)")
+    parser.add_argument("--vehicles-per-process", type=int, default=None,
+                        help="vehicles one vehicle process and one autopilot process serve (default "
+                             f"{DEFAULT_VEHICLES_PER_PROCESS}; 1: a pair of processes per vehicle)")
     parser.add_argument("--lockstep", action="store_true", help="vehicles advance only when the autopilot answered")
     parser.add_argument("--speed", type=float, default=0.0, help="lockstep pace, x real time (0: as fast as possible)")
     parser.add_argument("--controller", choices=CONTROLLER_NAMES, default=None,
@@ -52,7 +55,11 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"sitl: {exc}", file=sys.stderr)
         return 2
-    options = EmulatorOptions(vehicles=args.vehicles, lockstep=args.lockstep, speed=args.speed,
+    if args.vehicles < 1 or (args.vehicles_per_process is not None and args.vehicles_per_process < 1):
+        print("sitl: --vehicles and --vehicles-per-process must be at least 1", file=sys.stderr)
+        return 2
+    options = EmulatorOptions(vehicles=args.vehicles, vehicles_per_process=args.vehicles_per_process,
+                              lockstep=args.lockstep, speed=args.speed,
                               controller=args.controller, disturbance=args.disturbance, duration_s=args.duration,
                               rerun=rerun)
     with contextlib.ExitStack() as stack:
@@ -85,7 +92,8 @@ def _run(args: argparse.Namespace, options: EmulatorOptions) -> int:
             return 1
         print(f"sitl: {args.vehicles} vehicle(s) ready in {time.monotonic() - started:.2f} s")
         for child in emulator.children:
-            print(f"  {child.name}[{child.instance}] pid {child.process.pid}: {child.ready_line}")
+            which = ",".join(str(i) for i in child.instances)
+            print(f"  {child.name}[{which}] pid {child.process.pid}: {child.ready_line}")
         print("Ctrl-C stops everything.", flush=True)
         sims = [c for c in emulator.children if c.name == "sim"]
         while not stop.is_set():

@@ -1,6 +1,9 @@
-"""Start and stop emulated vehicles: a vehicle process and an autopilot process per instance.
+"""Start and stop emulated vehicles: vehicle processes and autopilot processes, each serving a group of instances.
 
-Each child runs in its own process group and gets SIGTERM if this process dies (prctl in the
+``vehicles_per_process`` vehicles share one vehicle process (``python -m sim --vehicles 0-7``: one
+clock, one loop) and one autopilot process (``python -m fcu --vehicles 0-7``); the groups are split
+as evenly as that allows. Each vehicle keeps its own keys, zenoh port (base + i), MAVLink system id
+and ports and state directory whatever the grouping. Each child runs in its own process group and gets SIGTERM if this process dies (prctl in the
 child), so none is orphaned; :meth:`Emulator.stop` ends the groups (SIGTERM, then SIGKILL after
 a grace period). Used by ``python -m gcs_tools sitl`` and by tests. :func:`free_port` finds the
 loopback ports an emulator (or a test) listens on.
@@ -25,6 +28,9 @@ from quadrotor.scenario import scenario_named
 
 LOOPBACK = "127.0.0.1"
 _SOCKET_TYPES = {"tcp": socket.SOCK_STREAM, "udp": socket.SOCK_DGRAM}
+# Vehicles per process pair by default: measured (bench fleet), CPU per vehicle-tick falls from ~650 us in a
+# pair of its own to ~110 us in a pair of 8; beyond 8 one autopilot loop's tick takes most of its 2 ms period.
+DEFAULT_VEHICLES_PER_PROCESS = 8
 _handed_out: set[int] = set()
 _handed_out_lock = threading.Lock()
 
@@ -75,7 +81,9 @@ class EmulatorOptions:
     sim_args: tuple[str, ...] = ()  # extra arguments; "{instance}" is replaced by the instance
     fcu_args: tuple[str, ...] = ()
     log_dir: Path | None = None  # children's stderr to files here (default: this process's stderr)
-    pin_lockstep_pairs: bool = True  # lockstep: a vehicle and its autopilot share one core (instance mod cores)
+    pin_lockstep_pairs: bool = True  # lockstep: a vehicle process and its autopilot share one core (group mod cores)
+    # Vehicles per process pair (None: DEFAULT_VEHICLES_PER_PROCESS); 1: a vehicle and an autopilot process each.
+    vehicles_per_process: int | None = None
     # MAVLink: the autopilot sends to 127.0.0.1:<gcs port> and :<api port> (PX4 SITL: 14550 and 14540 + i)
     # from its own port and answers whoever replies. None: those defaults; 0: that link off.
     gcs_base_port: int | None = None
@@ -90,13 +98,28 @@ class EmulatorOptions:
 
     def __post_init__(self) -> None:
         scenario_named(self.disturbance)  # a name no vehicle knows is refused here, not in a child's log
+        if self.vehicles < 1 or (self.vehicles_per_process is not None and self.vehicles_per_process < 1):
+            raise ValueError("vehicles and vehicles_per_process must be at least 1")
+
+    def groups(self) -> list[tuple[int, ...]]:
+        """The instances of each process pair: as few pairs as ``vehicles_per_process`` allows, as even as can be."""
+        per = self.vehicles_per_process or DEFAULT_VEHICLES_PER_PROCESS
+        count = -(-self.vehicles // per)
+        size, extra = divmod(self.vehicles, count)
+        out, first = [], self.first_instance
+        for k in range(count):
+            n = size + (1 if k < extra else 0)
+            out.append(tuple(range(first, first + n)))
+            first += n
+        return out
 
 
 @dataclass
 class Child:
     name: str
-    instance: int
+    instance: int  # the first of its instances
     process: subprocess.Popen
+    instances: tuple[int, ...] = ()  # every vehicle it serves
     ready_line: str | None = None
     ready: threading.Event = field(default_factory=threading.Event)
     lines: list[str] = field(default_factory=list)
@@ -141,11 +164,27 @@ class Emulator:
     def system_id(instance: int) -> int:
         return 1 + instance
 
+    def group_of(self, instance: int) -> tuple[int, ...]:
+        """The instances that share a process with ``instance``."""
+        for group in self.options.groups():
+            if instance in group:
+                return group
+        raise ValueError(f"instance {instance} is not one of this emulator's vehicles")
+
     def command(self, module: str, instance: int) -> list[str]:
+        """The command line of the ``module`` process serving ``instance`` (and its group)."""
         o = self.options
-        cmd = [sys.executable, "-m", module, "--instance", str(instance), "--zenoh-port", str(self.port(instance))]
+        group = self.group_of(instance)
+        first = group[0]
+        several = len(group) > 1
+
+        def expand(arg: str) -> str:  # several vehicles: "{instance}" is left to the process, one file each
+            return arg if several else arg.replace("{instance}", str(first))
+
+        which = ["--vehicles", f"{first}-{group[-1]}"] if several else ["--instance", str(first)]
+        cmd = [sys.executable, "-m", module, *which, "--zenoh-port", str(self.port(first))]
         if o.lockstep and o.pin_lockstep_pairs:
-            cmd += ["--cpu", str(instance % (os.cpu_count() or 1))]
+            cmd += ["--cpu", str(o.groups().index(group) % (os.cpu_count() or 1))]
         if module == "sim":
             if o.lockstep:
                 cmd += ["--lockstep", "--speed", str(o.speed)]
@@ -154,41 +193,43 @@ class Emulator:
                 cmd += [f"--start={o.start}"]  # '=': a start like -5,0,0 is not an option
             if o.duration_s is not None:
                 cmd += ["--duration", str(o.duration_s)]
-            cmd += [a.format(instance=instance) for a in o.sim_args]
+            cmd += [expand(a) for a in o.sim_args]
         else:
             if o.controller is not None:
                 cmd += ["--controller", o.controller]
-            cmd += ["--gcs-port", str(self.gcs_port(instance)),
-                    "--api-port", str(self.api_port(instance))]
+            cmd += ["--gcs-port", ",".join(str(self.gcs_port(i)) for i in group),
+                    "--api-port", ",".join(str(self.api_port(i)) for i in group)]
             if o.scripted is not None:
                 cmd += ["--fly", o.scripted]
             if o.state_dir is not None:
-                cmd += ["--state-dir", str(o.state_dir / str(instance))]
+                cmd += ["--state-dir", expand(str(o.state_dir / "{instance}"))]
             if o.rerun is not None:
                 instances = range(o.first_instance, o.first_instance + o.vehicles)
-                cmd += [f"--rerun={o.rerun.format(instance=instance)}", "--rerun-recording-id", self.rerun_recording_id,
+                cmd += [f"--rerun={expand(o.rerun)}", "--rerun-recording-id", self.rerun_recording_id,
                         "--rerun-instances", ",".join(str(i) for i in instances)]
-            cmd += [a.format(instance=instance) for a in o.fcu_args]
+            cmd += [expand(a) for a in o.fcu_args]
         return cmd
 
     def spawn(self, module: str, instance: int) -> Child:
-        """Start one process (also to restart one that was killed)."""
+        """Start the ``module`` process serving ``instance`` and its group (also to restart one that was killed)."""
+        group = self.group_of(instance)
+        label = str(group[0]) if len(group) == 1 else f"{group[0]}-{group[-1]}"
         stderr = None
         if self.options.log_dir is not None:
             self.options.log_dir.mkdir(parents=True, exist_ok=True)
-            stderr = open(self.options.log_dir / f"{module}-{instance}.log", "ab")  # noqa: SIM115 (kept by Popen)
+            stderr = open(self.options.log_dir / f"{module}-{label}.log", "ab")  # noqa: SIM115 (kept by Popen)
         env = {**os.environ, **self.environment} if self.environment else None
         process = subprocess.Popen(self.command(module, instance), stdout=subprocess.PIPE, stderr=stderr,
                                    stdin=subprocess.DEVNULL, start_new_session=True, text=True, bufsize=1, env=env)
-        child = Child(module, instance, process)
+        child = Child(module, group[0], process, group)
         threading.Thread(target=self._read, args=(child,), daemon=True).start()
         self.children.append(child)
         return child
 
     def start(self) -> None:
-        for i in range(self.options.first_instance, self.options.first_instance + self.options.vehicles):
-            self.spawn("sim", i)
-            self.spawn("fcu", i)
+        for group in self.options.groups():
+            self.spawn("sim", group[0])
+            self.spawn("fcu", group[0])
 
     def wait_ready(self, timeout_s: float = 10.0) -> float:
         """Seconds until every child said READY; raises TimeoutError naming those that did not."""
@@ -204,8 +245,9 @@ class Emulator:
         return [c for c in self.children if c.process.poll() is None]
 
     def kill(self, module: str, instance: int, sig: int = signal.SIGKILL) -> None:
+        """Signal the ``module`` process serving ``instance`` (with its whole group of vehicles) and wait for it."""
         for c in self.live():
-            if c.name == module and c.instance == instance:
+            if c.name == module and instance in c.instances:
                 _signal_group(c.process, sig)
                 c.process.wait(5.0)
 

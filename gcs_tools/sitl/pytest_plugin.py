@@ -46,7 +46,8 @@ from quadrotor.disturbance import DEFAULT_FREQUENCY_RAD_S, uniform_disturbance
 MARKER = "emulator"
 # EmulatorOptions the plugin passes on; ports and directories are its own.
 _LAUNCHER_OPTIONS = {"vehicles", "first_instance", "lockstep", "speed", "controller", "disturbance", "duration_s",
-                     "sim_args", "fcu_args", "pin_lockstep_pairs", "start", "scripted", "rerun", "rerun_recording_id"}
+                     "sim_args", "fcu_args", "pin_lockstep_pairs", "start", "scripted", "rerun", "rerun_recording_id",
+                     "vehicles_per_process"}
 # The plugin's own: mavlink=False (no MAVLink link at all), gcs_link=True (a second link, on a free port
 # instead of QGroundControl's 14550: gcs_url), launch=False (processes not started: the test spawns them).
 _PLUGIN_OPTIONS = {"mavlink", "gcs_link", "launch"}

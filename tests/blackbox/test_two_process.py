@@ -99,8 +99,8 @@ def test_start_order_does_not_matter(scripted, tmp_path: Path) -> None:
 
 
 def test_two_vehicles_at_once_stay_independent(scripted, tmp_path: Path) -> None:
-    # GIVEN two vehicles with different controllers, each with its own keys and port
-    emu = scripted(vehicles=2, lockstep=True, duration_s=SHORT_S,
+    # GIVEN two vehicles with different controllers, each with its own keys and port and its own pair of processes
+    emu = scripted(vehicles=2, vehicles_per_process=1, lockstep=True, duration_s=SHORT_S,
                    sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"))).process
     emu.spawn("sim", 0)
     emu.spawn("fcu", 0)
