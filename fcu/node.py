@@ -83,6 +83,7 @@ class VehicleAutopilot:
         self.last_received = 0.0  # monotonic time of the latest state
         self.last_serviced = -math.inf  # monotonic time MAVLink was last served without a state
         self.state_lost = False
+        self.state_losses = 0  # times the stale-state failsafe stopped the commands
         self.safe_output = False
         self.loop_load = 0.0  # compute time per tick / tick period, smoothed
         self._disturbance_seq = 0
@@ -131,6 +132,7 @@ class VehicleAutopilot:
         set_log_vehicle(self.instance)
         if not self.state_lost:
             self.state_lost = True
+            self.state_losses += 1
             log.warning("%s: not commanding", why)
 
     # ---- one tick ------------------------------------------------------------------------------
@@ -261,7 +263,8 @@ class VehicleAutopilot:
                  d.frequency_rad_s)
 
     def stats(self) -> dict:
-        out = {"ticks": self.ticks, "rejected": self.rejected, "loop_load": self.loop_load, "errors": self.errors}
+        out = {"ticks": self.ticks, "rejected": self.rejected, "loop_load": self.loop_load, "errors": self.errors,
+               "state_losses": self.state_losses}
         if self.edge is not None:
             out["mavlink"] = dataclasses.asdict(self.edge.links.stats)
         return out

@@ -91,6 +91,7 @@ class SimulatedVehicle:
         self.watchdog = RotorWatchdog(settings.command_timeout_s)
         self.tick = 0
         self.rejected = 0
+        self.command_losses = 0  # times the rotor watchdog stopped the rotors (no command for command_timeout_s)
         self.trace_path = trace_path  # write the state at every tick here (npz, TRACE_COLUMNS) on exit
         self._trace: list[tuple] = []
         self.seen = False  # lockstep: its autopilot has answered once
@@ -190,6 +191,7 @@ class SimulatedVehicle:
         t = self.time_s
         command, event = self.watchdog.output(t)
         if event:
+            self.command_losses += 1
             log.warning("%s at t = %.3f s", event, t)
         command = self.failures.apply(command)
         before = self.state.vehicle
@@ -210,7 +212,8 @@ class SimulatedVehicle:
             self._publish_sensors(before, rates.attitude_dt_s)
 
     def stats(self) -> dict:
-        return {"ticks": self.tick, "time_s": self.time_s, "rejected": self.rejected}
+        return {"ticks": self.tick, "time_s": self.time_s, "rejected": self.rejected,
+                "command_losses": self.command_losses}
 
     def write_trace(self) -> None:
         path = self.trace_path

@@ -30,7 +30,8 @@ from quadrotor.scenario import CASE_II, PAPER_MISSION
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("suite", choices=["core", "loop"], help="core: the pure core; loop: the two processes")
+    parser.add_argument("suite", choices=["core", "loop", "fleet"],
+                        help="core: the pure core; loop: the two processes; fleet: many vehicles (gcs_tools/bench/fleet.py)")
     parser.add_argument("--realtime-seconds", type=float, default=60.0, help="loop: length of the real-time run")
     parser.add_argument("--controller", default="hybrid")
     parser.add_argument("--repeat", type=int, default=3, help="single-vehicle runs (best is reported)")
@@ -38,6 +39,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-seconds", type=float, default=2.0, help="simulated seconds per batch run")
     parser.add_argument("--memory-vehicles", type=int, default=10_000)
     parser.add_argument("--json", action="store_true", help="print one JSON document")
+    from gcs_tools.bench.fleet import add_fleet_arguments
+
+    add_fleet_arguments(parser)
 
 
 def single_vehicle(controller: str, repeat: int) -> dict:
@@ -91,6 +95,10 @@ def memory(controller: str, vehicles: int) -> dict:
 def run(args: argparse.Namespace) -> int:
     if args.suite == "loop":
         return run_loop(args)
+    if args.suite == "fleet":
+        from gcs_tools.bench.fleet import run_fleet
+
+        return run_fleet(args)
     sizes = [int(v) for v in args.batch_sizes.split(",") if v]
     started = time.perf_counter()
     result = {

@@ -71,6 +71,46 @@ def test_lockstep_over_the_bus_equals_the_in_process_flight(scripted, tmp_path: 
     assert_equal_to_in_process(trace, "hybrid", CASE_II, SHORT_S)
 
 
+def test_a_fleet_of_four_in_lockstep_on_one_clock_equals_the_in_process_flights(scripted, tmp_path: Path) -> None:
+    # GIVEN four vehicles in one vehicle process and their autopilots in one autopilot process, lockstep, case (ii)
+    emu = scripted(vehicles=4, vehicles_per_process=4, lockstep=True, disturbance="case-ii", duration_s=SHORT_S,
+                   sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"))).process
+    # WHEN they fly the paper's reference together, on one clock
+    emu.start()
+    wait_exit(emu, "sim")
+    # THEN two processes served the four
+    assert [(c.name, c.instances) for c in emu.children] == [("sim", (0, 1, 2, 3)), ("fcu", (0, 1, 2, 3))]
+    # THEN every tick of every vehicle is the in-process runner's, bit for bit
+    for i in range(4):
+        assert_equal_to_in_process(tmp_path / f"trace-{i}.npz", "hybrid", CASE_II, SHORT_S)
+
+
+def test_a_single_vehicle_autopilot_flies_one_vehicle_of_a_fleet_process(scripted, tmp_path: Path) -> None:
+    # GIVEN one vehicle process of four vehicles; vehicles 0-2 served by one autopilot process (hybrid),
+    # vehicle 3 by an autopilot process of its own (pid): the keys quad/<i>/... are the contract
+    fleet = scripted(vehicles=4, vehicles_per_process=4, lockstep=True, duration_s=SHORT_S,
+                     sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"))).process
+    base = fleet.options.zenoh_base_port
+    three = Emulator(dataclasses.replace(fleet.options, vehicles=3), fleet.environment)
+    alone = Emulator(dataclasses.replace(fleet.options, vehicles=1, first_instance=3, controller="pid"),
+                     fleet.environment)
+    try:
+        fleet.spawn("sim", 0)
+        three.spawn("fcu", 0)
+        alone.spawn("fcu", 3)
+        wait_exit(fleet, "sim")
+        # THEN the single-vehicle autopilot connected to its vehicle's own port of the fleet process
+        assert f"--zenoh-port {base + 3}" in " ".join(alone.command("fcu", 3))
+        assert [c.instances for c in three.children + alone.children] == [(0, 1, 2), (3,)]
+    finally:
+        three.stop()
+        alone.stop()
+    # THEN each vehicle flew its own autopilot's flight, bit for bit
+    for i in range(3):
+        assert_equal_to_in_process(tmp_path / f"trace-{i}.npz", "hybrid", CASE_I, SHORT_S)
+    assert_equal_to_in_process(tmp_path / "trace-3.npz", "pid", CASE_I, SHORT_S)
+
+
 def test_the_vehicle_told_case_ii_on_its_own_command_line_flies_the_in_process_case_ii(scripted,
                                                                                         tmp_path: Path) -> None:
     # GIVEN the vehicle started with nothing but `python -m sim --disturbance case-ii` (the launcher's own case

@@ -1,0 +1,161 @@
+"""``python -m gcs_tools bench fleet``: many vehicles on one machine, printed, never asserted.
+
+- real time, per N: N vehicles fly the paper's reference (``--fly paper``, from vehicle time 0, each
+  with its MAVLink telemetry streaming to a port of its own) for ``--duration`` wall seconds,
+  ``vehicles_per_process`` to a vehicle process and an autopilot process. Per N: the worst loop's
+  (every vehicle and autopilot process's deadline scheduler) p99 period error, its latest start,
+  the overruns in % of the ticks, the stale-state failsafes (an autopilot stopped commanding) and
+  the lost-command stops (a vehicle's rotor watchdog), and the CPU time all processes spent per
+  vehicle-tick. N holds when p99 < 1 ms, no tick started more than 5 ms late and no failsafe acted.
+- lockstep, per N: N vehicles in one vehicle process and one autopilot process, unpaced, the
+  mission's first ``--lockstep-seconds``; vehicle-seconds per wall second, against the same flights
+  in-process one after the other in the same run.
+
+Every figure comes with ``os.getloadavg()``: on a machine shared with other work they are loaded figures.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import tempfile
+import time
+from pathlib import Path
+
+from gcs_tools.sitl.launcher import DEFAULT_VEHICLES_PER_PROCESS, Emulator, EmulatorOptions, free_port
+from gcs_tools.studies.closed_loop import flight_setup, fly
+from quadrotor.scenario import CASE_I
+
+P99_BOUND_MS = 1.0  # issue 15: each loop's p99 period error under 1 ms
+LATE_BOUND_MS = 5.0  # and no tick later than 5 ms
+READY_TIMEOUT_S = 60.0
+
+
+def add_fleet_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--vehicles", default="1,4,8,16,32", help="fleet: comma-separated N flown in real time")
+    parser.add_argument("--duration", type=float, default=60.0, help="fleet: wall seconds of each real-time run")
+    parser.add_argument("--vehicles-per-process", type=int, default=None,
+                        help=f"fleet: vehicles per process pair (default {DEFAULT_VEHICLES_PER_PROCESS})")
+    parser.add_argument("--lockstep-vehicles", default="1,4,16", help="fleet: comma-separated N flown in lockstep")
+    parser.add_argument("--lockstep-seconds", type=float, default=10.0, help="fleet: vehicle seconds per lockstep run")
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process (all its threads) so far, from /proc; 0 once it has gone."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as f:
+            fields = f.read().rsplit(b")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, controller: str = "hybrid") -> dict:
+    """N vehicles in real time for ``seconds`` of wall time; the figures of every process's loop."""
+    with tempfile.TemporaryDirectory() as tmp:
+        directory = Path(tmp)
+        options = EmulatorOptions(vehicles=vehicles, vehicles_per_process=per_process, controller=controller,
+                                  scripted="paper", zenoh_base_port=free_port("tcp", vehicles), gcs_base_port=0,
+                                  api_base_port=free_port("udp", vehicles), state_dir=directory / "state",
+                                  log_dir=directory / "logs",
+                                  sim_args=("--stats", str(directory / "sim-{instance}.json")),
+                                  fcu_args=("--stats", str(directory / "fcu-{instance}.json")))
+        emulator = Emulator(options)
+        try:
+            emulator.start()
+            emulator.wait_ready(READY_TIMEOUT_S)
+            pids = [c.process.pid for c in emulator.children]
+            cpu_before, wall_before = sum(_cpu_seconds(p) for p in pids), time.monotonic()
+            time.sleep(seconds)
+            cpu = sum(_cpu_seconds(p) for p in pids) - cpu_before
+            wall = time.monotonic() - wall_before
+            load = os.getloadavg()
+        finally:
+            emulator.stop(grace_s=10.0)  # SIGTERM: each process writes its figures on the way out
+        loops, state_losses, command_losses = [], 0, 0
+        for path in sorted(directory.glob("*.json")):
+            stats = json.loads(path.read_text())
+            if "realtime" in stats:
+                loops.append({"process": path.stem, **stats["realtime"]})
+            for v in stats.get("vehicles", {}).values():
+                state_losses += v.get("state_losses", 0)
+                command_losses += v.get("command_losses", 0)
+    expected = 2 * len(options.groups())
+    worst_p99 = max((lp["period_error_p99_ms"] for lp in loops), default=float("nan"))
+    latest = max((lp["late_max_ms"] for lp in loops), default=float("nan"))
+    overruns = max((100.0 * lp["overruns"] / max(lp["ticks"], 1) for lp in loops), default=float("nan"))
+    holds = (len(loops) == expected and worst_p99 < P99_BOUND_MS and latest <= LATE_BOUND_MS
+             and state_losses == 0 and command_losses == 0)
+    return {"vehicles": vehicles, "processes": len(emulator.children), "loops_reported": len(loops),
+            "worst_p99_ms": worst_p99, "latest_start_ms": latest, "worst_overruns_percent": overruns,
+            "stale_state_failsafes": state_losses, "lost_command_stops": command_losses,
+            "cpu_us_per_vehicle_tick": 1e6 * cpu / (vehicles * wall * 500.0), "cpu_cores_used": cpu / wall,
+            "holds": holds, "loadavg": load, "loops": loops}
+
+
+def lockstep_fleet(vehicles: int, seconds: float, controller: str = "hybrid") -> dict:
+    """N vehicles in one vehicle process and one autopilot process, unpaced lockstep, on one clock."""
+    with tempfile.TemporaryDirectory() as tmp:
+        directory = Path(tmp)
+        options = EmulatorOptions(vehicles=vehicles, vehicles_per_process=vehicles, lockstep=True,
+                                  controller=controller, scripted="paper", duration_s=seconds,
+                                  zenoh_base_port=free_port("tcp", vehicles), gcs_base_port=0, api_base_port=0,
+                                  state_dir=directory / "state", log_dir=directory / "logs",
+                                  sim_args=("--stats", str(directory / "sim-{instance}.json")))
+        with Emulator(options) as emulator:
+            emulator.wait_ready(READY_TIMEOUT_S)
+            for c in emulator.children:
+                if c.name == "sim":
+                    c.process.wait(60.0 + 10.0 * vehicles * seconds)
+        stats = json.loads(next(directory.glob("sim-*.json")).read_text())
+    wall = stats["lockstep_wall_s"]  # from every autopilot's first answer to the last tick
+    in_process = fly(controller, dataclasses.replace(flight_setup(CASE_I), duration_s=seconds),
+                     measure=False).wall_time_s * vehicles
+    return {"vehicles": vehicles, "vehicle_s": vehicles * seconds, "wall_s": wall,
+            "vehicle_s_per_wall_s": vehicles * seconds / wall,
+            "in_process_vehicle_s_per_wall_s": vehicles * seconds / in_process, "loadavg": os.getloadavg()}
+
+
+def _sizes(text: str) -> list[int]:
+    return [int(v) for v in text.split(",") if v.strip()]
+
+
+def run_fleet(args: argparse.Namespace) -> int:
+    per = args.vehicles_per_process
+    result = {"realtime": [], "lockstep": []}
+    print(f"fleet benchmark, controller {args.controller}: the paper's reference flown by N vehicles at once, "
+          f"{per or DEFAULT_VEHICLES_PER_PROCESS} vehicles per process pair, {os.cpu_count()} cores; "
+          f"load average at start {_load()}", flush=True)
+    print(f"  real time, {args.duration:g} s each (holds: every loop's p99 period error < {P99_BOUND_MS:g} ms, no "
+          f"start later than {LATE_BOUND_MS:g} ms, no failsafe)", flush=True)
+    largest = 0
+    for n in _sizes(args.vehicles):
+        row = realtime_fleet(n, args.duration, per, args.controller)
+        result["realtime"].append(row)
+        if row["holds"] and n > largest:
+            largest = n
+        print(f"    N = {n:>3} ({row['processes']} processes): worst loop p99 {row['worst_p99_ms']:.3f} ms, latest "
+              f"start {row['latest_start_ms']:.1f} ms, overruns {row['worst_overruns_percent']:.2f} %, stale-state "
+              f"failsafes {row['stale_state_failsafes']}, lost-command stops {row['lost_command_stops']}; CPU "
+              f"{row['cpu_us_per_vehicle_tick']:.0f} us per vehicle-tick ({row['cpu_cores_used']:.2f} cores): "
+              f"{'holds' if row['holds'] else 'does not hold'}; load {_load(row['loadavg'])}", flush=True)
+    print(f"    largest N that holds: {largest if largest else 'none'}")
+    print(f"  lockstep, unpaced, N vehicles in one vehicle process and one autopilot process, "
+          f"{args.lockstep_seconds:g} s of the mission each", flush=True)
+    for n in _sizes(args.lockstep_vehicles):
+        row = lockstep_fleet(n, args.lockstep_seconds, args.controller)
+        result["lockstep"].append(row)
+        print(f"    N = {n:>3}: {row['vehicle_s_per_wall_s']:.1f} vehicle-s per wall s ({row['vehicle_s']:g} vehicle-s "
+              f"in {row['wall_s']:.2f} s); in-process, one after the other, same run: "
+              f"{row['in_process_vehicle_s_per_wall_s']:.1f}; load {_load(row['loadavg'])}", flush=True)
+    result["largest_realtime_n"] = largest
+    if args.json:
+        print(json.dumps(result, indent=2))
+    return 0
+
+
+def _load(load: tuple[float, float, float] | None = None) -> str:
+    one, five, fifteen = load or os.getloadavg()
+    return f"{one:.1f} / {five:.1f} / {fifteen:.1f}"
