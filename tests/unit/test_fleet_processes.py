@@ -1,0 +1,104 @@
+"""How vehicles are grouped into processes and what each vehicle of a group keeps (in-process: command lines,
+options, ports; nothing is started)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+import pytest
+
+from bus.process import describe_instances, log_vehicle, parse_instances, per_instance_path, setup_logging
+from fcu.__main__ import build_parser as fcu_parser
+from fcu.__main__ import endpoints
+from fcu.mavlink.link import Endpoint
+from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
+
+
+@pytest.mark.parametrize(("text", "instances"), [("0-7", tuple(range(8))), ("3", (3,)), ("0,2,5", (0, 2, 5)),
+                                                 ("4-5,0-1", (0, 1, 4, 5)), ("1,1,1-2", (1, 2))])
+def test_vehicles_option_reads_ranges_and_lists(text: str, instances: tuple[int, ...]) -> None:
+    assert parse_instances(text) == instances
+    assert parse_instances(describe_instances(instances)) == instances
+
+
+@pytest.mark.parametrize("text", ["", "a", "3-1", "-1", "0-", "1.5"])
+def test_vehicles_option_refuses_what_is_not_a_set_of_instances(text: str) -> None:
+    with pytest.raises(ValueError, match="--vehicles"):
+        parse_instances(text)
+
+
+def test_a_path_option_of_several_vehicles_needs_one_file_each() -> None:
+    assert per_instance_path(Path("out/trace-{instance}.npz"), 3, (2, 3), "--trace") == Path("out/trace-3.npz")
+    assert per_instance_path(Path("out/trace.npz"), 0, (0,), "--trace") == Path("out/trace.npz")
+    with pytest.raises(ValueError, match=r"--trace out/trace.npz: with several vehicles the path needs \{instance\}"):
+        per_instance_path(Path("out/trace.npz"), 0, (0, 1), "--trace")
+
+
+@pytest.mark.parametrize(("vehicles", "per", "groups"), [
+    (1, None, [(0,)]),
+    (8, None, [tuple(range(8))]),
+    (9, None, [tuple(range(5)), tuple(range(5, 9))]),  # as even as 8 per process allows
+    (32, None, [tuple(range(k, k + 8)) for k in range(0, 32, 8)]),
+    (5, 2, [(0, 1), (2, 3), (4,)]),
+    (3, 1, [(0,), (1,), (2,)]),
+])
+def test_vehicles_are_grouped_into_as_few_process_pairs_as_allowed(vehicles: int, per: int | None, groups) -> None:
+    assert EmulatorOptions(vehicles=vehicles, vehicles_per_process=per).groups() == groups
+
+
+def test_a_group_keeps_each_vehicles_ports_system_id_and_state_directory(tmp_path: Path) -> None:
+    # GIVEN four vehicles from instance 2 on, in one process pair, with their own MAVLink and state directories
+    options = EmulatorOptions(vehicles=4, first_instance=2, vehicles_per_process=4, zenoh_base_port=20000,
+                              gcs_base_port=0, api_base_port=30000, state_dir=tmp_path,
+                              sim_args=("--trace", "t-{instance}.npz"))
+    emulator = Emulator(options)
+    sim, fcu = emulator.command("sim", 3), emulator.command("fcu", 5)
+    # THEN one command serves the group, from any of its instances, on the first vehicle's zenoh port
+    assert sim[sim.index("--vehicles") + 1] == "2-5" and sim[sim.index("--zenoh-port") + 1] == "20002"
+    assert "{instance}" in sim[sim.index("--trace") + 1]  # one trace each, named by the process
+    assert fcu[fcu.index("--vehicles") + 1] == "2-5"
+    # THEN each autopilot keeps its own ports: the API link's of instance i, the ground station's off
+    assert fcu[fcu.index("--api-port") + 1] == "30002,30003,30004,30005"
+    args = fcu_parser().parse_args(fcu[3:])
+    instances = parse_instances(args.vehicles)
+    assert [endpoints(args, i, instances) for i in instances] == [[Endpoint("udpout", 30000 + i)] for i in instances]
+    assert args.state_dir == tmp_path / "{instance}"  # the process puts each vehicle's in state_dir/<i>
+
+
+def test_one_port_for_a_group_is_the_first_vehicles_and_the_ground_station_port_is_shared() -> None:
+    # GIVEN an autopilot process of vehicles 0-2 with PX4 SITL's defaults and a further listening endpoint
+    args = fcu_parser().parse_args(["--vehicles", "0-2", "--mavlink", "udpin:127.0.0.1:15000"])
+    # THEN every vehicle sends to QGroundControl's 14550 (its system id tells them apart), to MAVSDK's 14540 + i,
+    # and listens on 15000 + i
+    assert [endpoints(args, i, (0, 1, 2)) for i in (0, 1, 2)] == [
+        [Endpoint("udpout", 14550), Endpoint("udpout", 14540 + i), Endpoint("udpin", 15000 + i)] for i in (0, 1, 2)]
+    # GIVEN a wrong number of ports THEN it is refused, saying what is wanted
+    bad = argparse.Namespace(gcs_port="1,2", api_port=None, mavlink=[])
+    with pytest.raises(ValueError, match="one port, or one per vehicle"):
+        endpoints(bad, 0, (0, 1, 2))
+
+
+def test_log_lines_name_the_vehicle_being_served(caplog: pytest.LogCaptureFixture) -> None:
+    # GIVEN the logging of a process of vehicles 0-3
+    root = logging.getLogger()
+    handlers = list(root.handlers)
+    try:
+        for h in handlers:
+            root.removeHandler(h)
+        setup_logging("fcu", "0-3")
+        formatter = root.handlers[0].formatter
+        field = root.handlers[0].filters[0]
+        record = logging.LogRecord("fcu", logging.INFO, __file__, 1, "hello", (), None)
+        # THEN a line outside any vehicle names the group, one within names the vehicle
+        field.filter(record)
+        assert "fcu[0-3] INFO hello" in formatter.format(record)
+        with log_vehicle(2):
+            field.filter(record)
+        assert "fcu[2] INFO hello" in formatter.format(record)
+    finally:
+        for h in list(root.handlers):
+            root.removeHandler(h)
+        for h in handlers:
+            root.addHandler(h)
