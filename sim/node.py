@@ -300,6 +300,8 @@ class VehicleNode:
                 if self.stop.is_set():
                     return
                 pacer.restart(self.time_s)
+                for v in self.vehicles:
+                    v.advance()
             else:
                 self._lockstep_tick()
                 now_answering = any(v.present for v in self.vehicles)
@@ -310,13 +312,13 @@ class VehicleNode:
                     set_log_vehicle(None)
                     if not answering:
                         log.warning("no autopilot answers: free-running at %gx real time", max(s.speed, 1.0))
-            for v in self.vehicles:
-                v.advance()
             pacer.wait(self.time_s)
 
     def _lockstep_tick(self) -> None:
         """Publish this tick's states; wait for the answers of the vehicles whose autopilots answer, take what the
-        others' send (an autopilot answering again is waited for from then on)."""
+        others' send (an autopilot answering again is waited for from then on). Each vehicle is advanced as soon
+        as it has its command: its physics runs while the autopilots still work on the next ones' (the vehicles
+        are independent, so the order changes no flight)."""
         s = self.settings
         tick = self.tick
         self._publish_states(self.vehicles)
@@ -325,13 +327,14 @@ class VehicleNode:
             if v.present:
                 if not v.await_command(tick, max(deadline - time.monotonic(), 0.0), self.stop):
                     if self.stop.is_set():
-                        return
+                        return  # the vehicles end at this tick, some advanced, some not: a stop is no flight
                     v.present = False
                     log.warning("autopilot did not answer tick %d within %.2f s: not waited for (free-running)",
                                 tick, s.lockstep_wait_s)
             elif v.take_commands(newer_than=tick - 2):
                 v.present = True
                 log.info("autopilot answering again at t = %.3f s: lockstep resumed", v.time_s)
+            v.advance()
 
     def _await_every_autopilot(self) -> None:
         """At t = 0, until each vehicle's autopilot has answered the first tick (states published again

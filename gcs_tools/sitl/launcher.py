@@ -11,6 +11,7 @@ loopback ports an emulator (or a test) listens on.
 
 from __future__ import annotations
 
+import itertools
 import os
 import signal
 import socket
@@ -33,6 +34,7 @@ _SOCKET_TYPES = {"tcp": socket.SOCK_STREAM, "udp": socket.SOCK_DGRAM}
 DEFAULT_VEHICLES_PER_PROCESS = 8
 _handed_out: set[int] = set()
 _handed_out_lock = threading.Lock()
+_emulators_made = itertools.count()
 
 
 def free_port(protocol: Literal["tcp", "udp"], consecutive: int = 1) -> int:
@@ -131,6 +133,9 @@ class Emulator:
         self.environment = dict(environment or {})  # added to every child's environment (the fixture's tag)
         self.children: list[Child] = []
         self.rerun_recording_id = options.rerun_recording_id or str(uuid.uuid4())
+        # Lockstep pairs share a core; which one differs between emulators (this process's and others': pids
+        # differ), so that the emulators of parallel tests do not all land on core 0.
+        self._first_core = os.getpid() + next(_emulators_made)
 
     def __enter__(self) -> Emulator:
         self.start()
@@ -184,7 +189,7 @@ class Emulator:
         which = ["--vehicles", f"{first}-{group[-1]}"] if several else ["--instance", str(first)]
         cmd = [sys.executable, "-m", module, *which, "--zenoh-port", str(self.port(first))]
         if o.lockstep and o.pin_lockstep_pairs:
-            cmd += ["--cpu", str(o.groups().index(group) % (os.cpu_count() or 1))]
+            cmd += ["--cpu", str((self._first_core + o.groups().index(group)) % (os.cpu_count() or 1))]
         if module == "sim":
             if o.lockstep:
                 cmd += ["--lockstep", "--speed", str(o.speed)]
