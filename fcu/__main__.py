@@ -31,7 +31,7 @@ from fcu.core.controllers import CONTROLLER_NAMES, load_gains
 from fcu.core.parameters import CONTROLLER_PARAM, CONTROLLERS, ParameterTable
 from fcu.core.trajectory import MAX_TILT_DEG, TimeAllocation, feasibility, paper_trajectory
 from fcu.mavlink.edge import MavlinkEdge
-from fcu.mavlink.link import Endpoint, LinkError, UdpLinks, parse_endpoint
+from fcu.mavlink.link import Endpoint, LinkError, SharedReceiver, UdpLinks, parse_endpoint
 from fcu.node import AutopilotNode, AutopilotNodeSettings, VehicleAutopilot
 from quadrotor.config import ConfigError
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame, parse_geo_point
@@ -249,6 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     settings = AutopilotNodeSettings(args.state_timeout)
     config = loopback_config([], [f"tcp/127.0.0.1:{port}" for port in ports])
     recorders = []
+    receiver = SharedReceiver() if len(instances) > 1 else None  # one MAVLink receiver thread for all
     with open_session(config, args.zenoh_config) as session:
         vehicles = []
         try:
@@ -282,11 +283,13 @@ def main(argv: list[str] | None = None) -> int:
             node = AutopilotNode(vehicles, session, settings, stop)
             for served in vehicles:
                 served.edge.links.on_receive = functools.partial(node.wake, served)
-                served.edge.links.start()
+                served.edge.links.start(receiver)
             run_node(node.run, node.interrupt, node.ready, stop, lambda: _ready_line(vehicles, ports, label))
         finally:
             for served in vehicles:
                 served.edge.save_signing_state(time.monotonic())
+            if receiver is not None:
+                receiver.close()
             for b in built:
                 b.links.close()
             for recorder in recorders:

@@ -129,8 +129,13 @@ class UdpLinks:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._receive_loop, name="mavlink-rx", daemon=True)
 
-    def start(self) -> None:
-        self._thread.start()
+    def start(self, receiver: SharedReceiver | None = None) -> None:
+        """Start receiving: on a thread of its own, or on ``receiver``'s (one thread for the links of every
+        autopilot of a process)."""
+        if receiver is None:
+            self._thread.start()
+        else:
+            receiver.add(self)
 
     def close(self) -> None:
         self._stop.set()
@@ -138,6 +143,10 @@ class UdpLinks:
             self._thread.join(1.0)
         for link in self._links:
             link.sock.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._stop.is_set()
 
     def describe(self) -> str:
         return " ".join(f"{link.endpoint.url()}(from :{link.local_port})" for link in self._links)
@@ -199,25 +208,28 @@ class UdpLinks:
 
     def _receive_loop(self) -> None:
         socks = {link.sock: i for i, link in enumerate(self._links)}
-        datagrams = self._datagrams
         while not self._stop.is_set():
             try:
                 readable, _, _ = select.select(list(socks), [], [], 0.2)
             except (OSError, ValueError):  # closed under us at shutdown
                 return
             for sock in readable:
-                index = socks[sock]
-                while True:
-                    try:
-                        data, address = sock.recvfrom(MAX_DATAGRAM)
-                    except (BlockingIOError, InterruptedError):
-                        break
-                    except OSError:  # ICMP port unreachable from a peer that left
-                        break
-                    if len(datagrams) == datagrams.maxlen:
-                        self.stats.dropped += 1
-                    datagrams.append((index, data, address))
-                self.on_receive()
+                self._read(socks[sock])
+
+    def _read(self, index: int) -> None:
+        """Queue every datagram waiting on link ``index`` (receiver thread), then wake the loop."""
+        sock, datagrams = self._links[index].sock, self._datagrams
+        while True:
+            try:
+                data, address = sock.recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # ICMP port unreachable from a peer that left, or closed at shutdown
+                break
+            if len(datagrams) == datagrams.maxlen:
+                self.stats.dropped += 1
+            datagrams.append((index, data, address))
+        self.on_receive()
 
     def _parse(self, index: int, data: bytes, address: tuple[str, int]) -> None:
         link = self._links[index]
@@ -250,3 +262,42 @@ class UdpLinks:
             self._parsed.append(Received(index, message))
         if good:
             link.heard_from(address)
+
+
+class SharedReceiver:
+    """One receiver thread for the links of several autopilots (a process serving several vehicles): it
+    selects on every socket and queues what arrives on the links it belongs to, as each link's own thread
+    would."""
+
+    def __init__(self) -> None:
+        self._sockets: dict[socket.socket, tuple[UdpLinks, int]] = {}
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="mavlink-rx", daemon=True)
+
+    def add(self, links: UdpLinks) -> None:
+        with self._lock:
+            for index, link in enumerate(links._links):
+                self._sockets[link.sock] = (links, index)
+        if not self._thread.is_alive():
+            self._thread.start()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(1.0)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            with self._lock:
+                owners = {s: o for s, o in self._sockets.items() if not o[0].closed}
+            try:
+                readable, _, _ = select.select(list(owners), [], [], 0.2)
+            except (OSError, ValueError):  # a socket closed under us at shutdown: look again
+                if self._stop.wait(0.01):
+                    return
+                continue
+            for sock in readable:
+                links, index = owners[sock]
+                if not links.closed:
+                    links._read(index)
