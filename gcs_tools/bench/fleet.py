@@ -95,12 +95,13 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
             "holds": holds, "loadavg": load, "loops": loops}
 
 
-def lockstep_fleet(vehicles: int, seconds: float, controller: str = "hybrid") -> dict:
-    """N vehicles in one vehicle process and one autopilot process, unpaced lockstep, on one clock."""
+def lockstep_fleet(vehicles: int, seconds: float, controller: str = "hybrid", pinned: bool = True) -> dict:
+    """N vehicles in one vehicle process and one autopilot process, unpaced lockstep, on one clock; the two
+    processes on one core (``pinned``, as sitl puts a lockstep pair) or wherever the OS puts them."""
     with tempfile.TemporaryDirectory() as tmp:
         directory = Path(tmp)
         options = EmulatorOptions(vehicles=vehicles, vehicles_per_process=vehicles, lockstep=True,
-                                  controller=controller, scripted="paper", duration_s=seconds,
+                                  pin_lockstep_pairs=pinned, controller=controller, scripted="paper", duration_s=seconds,
                                   zenoh_base_port=free_port("tcp", vehicles), gcs_base_port=0, api_base_port=0,
                                   state_dir=directory / "state", log_dir=directory / "logs",
                                   sim_args=("--stats", str(directory / "sim-{instance}.json")))
@@ -113,9 +114,104 @@ def lockstep_fleet(vehicles: int, seconds: float, controller: str = "hybrid") ->
     wall = stats["lockstep_wall_s"]  # from every autopilot's first answer to the last tick
     in_process = fly(controller, dataclasses.replace(flight_setup(CASE_I), duration_s=seconds),
                      measure=False).wall_time_s * vehicles
-    return {"vehicles": vehicles, "vehicle_s": vehicles * seconds, "wall_s": wall,
+    return {"vehicles": vehicles, "pinned": pinned, "vehicle_s": vehicles * seconds, "wall_s": wall,
             "vehicle_s_per_wall_s": vehicles * seconds / wall,
             "in_process_vehicle_s_per_wall_s": vehicles * seconds / in_process, "loadavg": os.getloadavg()}
+
+
+def cost_breakdown(controller: str = "hybrid", ticks: int = 5000) -> dict:
+    """CPU time per vehicle-tick of each piece, in this process (time.process_time: every thread): the vehicle's
+    step (float backend; and the numpy batch for N vehicles), the autopilot's tick, the MAVLink edge's input and
+    output (telemetry at its default rates, sent to a socket), the wire encoding, and a state sample through
+    zenoh over loopback TCP (put and blocking receive, both sessions here). The paper's reference is flown."""
+    import socket
+
+    import numpy as np
+    import zenoh
+
+    from bus import wire
+    from bus.session import loopback_config
+    from fcu.core.autopilot import Autopilot
+    from fcu.core.parameters import ParameterTable
+    from fcu.core.tick import TickInput
+    from fcu.core.trajectory import TimeAllocation, paper_trajectory
+    from fcu.mavlink.edge import MavlinkEdge
+    from fcu.mavlink.link import Endpoint, UdpLinks
+    from quadrotor.backend import BATCH
+    from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame
+    from quadrotor.params import load_vehicle
+    from quadrotor.rates import LoopRates
+    from quadrotor.scenario import CASE_II, PAPER_MISSION
+    from quadrotor.state import VehicleState, at_rest
+    from sim.dynamics import QuadrotorModel
+
+    vehicle = load_vehicle()
+    rates = LoopRates(physics_hz=500.0, attitude_hz=500.0, position_hz=100.0)
+    autopilot = Autopilot(vehicle, ParameterTable.with_gains(None, controller), rates)
+    autopilot.fly_scripted(paper_trajectory(TimeAllocation.SNAP_OPTIMAL))
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    sink.setblocking(False)
+    links = UdpLinks([Endpoint("udpout", sink.getsockname()[1])], 1)
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        edge = MavlinkEdge(links, autopilot, LocalFrame(DEFAULT_ORIGIN), state_dir=Path(tmp))
+        model = QuadrotorModel(vehicle, CASE_II.disturbance, CASE_II.uncertainty)
+        state = model.initial_state(at_rest(PAPER_MISSION.start_position_m))
+        spent = dict.fromkeys(("edge_input", "autopilot_tick", "edge_output", "dynamics_step", "wire"), 0.0)
+        clock = time.process_time
+        for k in range(ticks):
+            t = k * rates.attitude_dt_s
+            c0 = clock()
+            gcs = edge.handle_input(t, time.monotonic())
+            c1 = clock()
+            result = autopilot.tick(TickInput(state.vehicle, t, bool(state.on_ground), True, gcs.requests,
+                                              gcs.gcs_link_lost))
+            c2 = clock()
+            edge.handle_output(time.monotonic(), result, 0.1)
+            c3 = clock()
+            state = model.advance(state, result.rotor_speed_rad_s, t, 2, 0.001)
+            c4 = clock()
+            wire.decode_rotors(wire.encode_rotors(k, t, result.rotor_speed_rad_s))
+            wire.decode_state(wire.encode_state(k, t, state.vehicle, state.rotor_speed_rad_s, False, False))
+            c5 = clock()
+            for name, dt in zip(spent, (c1 - c0, c2 - c1, c3 - c2, c4 - c3, c5 - c4), strict=True):
+                spent[name] += dt
+            try:
+                while True:
+                    sink.recv(65535)
+            except BlockingIOError:
+                pass
+        out.update({f"{name}_us": 1e6 * v / ticks for name, v in spent.items()})
+    links.close()
+    sink.close()
+    port = free_port("tcp")
+    payload = bytes(152)
+    with zenoh.open(zenoh.Config.from_json5(json.dumps(loopback_config([f"tcp/127.0.0.1:{port}"], [])))) as a, \
+            zenoh.open(zenoh.Config.from_json5(json.dumps(loopback_config([], [f"tcp/127.0.0.1:{port}"])))) as b:
+        subscriber = b.declare_subscriber("bench/state", zenoh.handlers.FifoChannel(16))
+        publisher = a.declare_publisher("bench/state", express=True)
+        time.sleep(0.5)
+        for _ in range(200):
+            publisher.put(payload)
+            subscriber.recv()
+        c0 = clock()
+        for _ in range(ticks):
+            publisher.put(payload)
+            subscriber.recv()
+        out["zenoh_sample_us"] = 1e6 * (clock() - c0) / ticks
+    for n in (8, 32):
+        batch_model = QuadrotorModel(vehicle, CASE_II.disturbance, CASE_II.uncertainty, BATCH)
+        start = at_rest(PAPER_MISSION.start_position_m)
+        start = VehicleState(*(type(part)(*(np.full(n, float(v)) for v in part)) for part in start))
+        batch_state = batch_model.initial_state(start)
+        command = tuple(np.full(n, 900.0) for _ in range(4))
+        with np.errstate(all="ignore"):
+            c0 = clock()
+            for k in range(500):
+                batch_state = batch_model.advance(batch_state, command, k * 0.002, 2, 0.001)
+        out[f"numpy_step_n{n}_us"] = 1e6 * (clock() - c0) / 500
+    return out
 
 
 def _sizes(text: str) -> list[int]:
@@ -130,6 +226,14 @@ def run_fleet(args: argparse.Namespace) -> int:
           f"load average at start {_load()}", flush=True)
     print(f"  real time, {args.duration:g} s each (holds: every loop's p99 period error < {P99_BOUND_MS:g} ms, no "
           f"start later than {LATE_BOUND_MS:g} ms, no failsafe)", flush=True)
+    cost = cost_breakdown(args.controller)
+    result["cost_per_vehicle_tick"] = cost
+    print(f"  CPU per vehicle-tick in-process (the work itself): dynamics step {cost['dynamics_step_us']:.0f} us "
+          f"(numpy batch, all at once: {cost['numpy_step_n8_us']:.0f} us for N = 8, {cost['numpy_step_n32_us']:.0f} "
+          f"us for N = 32), autopilot tick {cost['autopilot_tick_us']:.0f} us, MAVLink input "
+          f"{cost['edge_input_us']:.0f} us and output {cost['edge_output_us']:.0f} us (telemetry at the default "
+          f"rates), wire encode+decode {cost['wire_us']:.0f} us, a sample through zenoh (both ends) "
+          f"{cost['zenoh_sample_us']:.0f} us; load {_load()}", flush=True)
     largest = 0
     for n in _sizes(args.vehicles):
         row = realtime_fleet(n, args.duration, per, args.controller)
@@ -145,11 +249,13 @@ def run_fleet(args: argparse.Namespace) -> int:
     print(f"  lockstep, unpaced, N vehicles in one vehicle process and one autopilot process, "
           f"{args.lockstep_seconds:g} s of the mission each", flush=True)
     for n in _sizes(args.lockstep_vehicles):
-        row = lockstep_fleet(n, args.lockstep_seconds, args.controller)
-        result["lockstep"].append(row)
-        print(f"    N = {n:>3}: {row['vehicle_s_per_wall_s']:.1f} vehicle-s per wall s ({row['vehicle_s']:g} vehicle-s "
-              f"in {row['wall_s']:.2f} s); in-process, one after the other, same run: "
-              f"{row['in_process_vehicle_s_per_wall_s']:.1f}; load {_load(row['loadavg'])}", flush=True)
+        for pinned in (True, False):
+            row = lockstep_fleet(n, args.lockstep_seconds, args.controller, pinned)
+            result["lockstep"].append(row)
+            where = "the pair on one core" if pinned else "unpinned"
+            print(f"    N = {n:>3}, {where}: {row['vehicle_s_per_wall_s']:.1f} vehicle-s per wall s "
+                  f"({row['vehicle_s']:g} vehicle-s in {row['wall_s']:.2f} s); in-process, one after the other, same "
+                  f"run: {row['in_process_vehicle_s_per_wall_s']:.1f}; load {_load(row['loadavg'])}", flush=True)
     result["largest_realtime_n"] = largest
     if args.json:
         print(json.dumps(result, indent=2))
