@@ -97,14 +97,17 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
 
 def lockstep_fleet(vehicles: int, seconds: float, controller: str = "hybrid", pinned: bool = True) -> dict:
     """N vehicles in one vehicle process and one autopilot process, unpaced lockstep, on one clock; the two
-    processes on one core (``pinned``, as sitl puts a lockstep pair) or wherever the OS puts them."""
+    processes on one core (``pinned``, as sitl puts a lockstep pair of one vehicle) or wherever the OS puts them
+    (as sitl leaves a pair of several)."""
     with tempfile.TemporaryDirectory() as tmp:
         directory = Path(tmp)
         options = EmulatorOptions(vehicles=vehicles, vehicles_per_process=vehicles, lockstep=True,
-                                  pin_lockstep_pairs=pinned, controller=controller, scripted="paper", duration_s=seconds,
+                                  pin_lockstep_pairs=pinned, controller=controller,
+                                  sim_args=("--stats", str(directory / "sim-{instance}.json"),
+                                            *(("--cpu", "0") if pinned and vehicles > 1 else ())),
+                                  fcu_args=("--cpu", "0") if pinned and vehicles > 1 else (), scripted="paper", duration_s=seconds,
                                   zenoh_base_port=free_port("tcp", vehicles), gcs_base_port=0, api_base_port=0,
-                                  state_dir=directory / "state", log_dir=directory / "logs",
-                                  sim_args=("--stats", str(directory / "sim-{instance}.json")))
+                                  state_dir=directory / "state", log_dir=directory / "logs")
         with Emulator(options) as emulator:
             emulator.wait_ready(READY_TIMEOUT_S)
             for c in emulator.children:

@@ -83,7 +83,7 @@ class EmulatorOptions:
     sim_args: tuple[str, ...] = ()  # extra arguments; "{instance}" is replaced by the instance
     fcu_args: tuple[str, ...] = ()
     log_dir: Path | None = None  # children's stderr to files here (default: this process's stderr)
-    pin_lockstep_pairs: bool = True  # lockstep: a vehicle process and its autopilot share one core (group mod cores)
+    pin_lockstep_pairs: bool = True  # lockstep, one vehicle per process: the pair shares one core
     # Vehicles per process pair (None: DEFAULT_VEHICLES_PER_PROCESS); 1: a vehicle and an autopilot process each.
     vehicles_per_process: int | None = None
     # MAVLink: the autopilot sends to 127.0.0.1:<gcs port> and :<api port> (PX4 SITL: 14550 and 14540 + i)
@@ -188,7 +188,10 @@ class Emulator:
 
         which = ["--vehicles", f"{first}-{group[-1]}"] if several else ["--instance", str(first)]
         cmd = [sys.executable, "-m", module, *which, "--zenoh-port", str(self.port(first))]
-        if o.lockstep and o.pin_lockstep_pairs:
+        # A lockstep pair of one vehicle hands each tick back and forth: one core saves the cross-core wake-ups.
+        # Several vehicles pipeline (the vehicle steps one while the autopilot answers the next): both cores
+        # (measured, bench fleet: N = 16 unpinned 8.6 vehicle-s per wall s, pinned 1.8, on a loaded machine).
+        if o.lockstep and o.pin_lockstep_pairs and not several:
             cmd += ["--cpu", str((self._first_core + o.groups().index(group)) % (os.cpu_count() or 1))]
         if module == "sim":
             if o.lockstep:

@@ -18,7 +18,8 @@ can simply ask for it::
         return module_emulator_factory(speed=1.0)
 
 Each emulator is a vehicle process and an autopilot process (lockstep, as fast as they go, unless
-the options say otherwise) on free ports of 127.0.0.1: its own zenoh port, its own MAVLink port
+the options say otherwise; ``vehicles=N``: up to ``vehicles_per_process`` (8) vehicles in each, vehicle i
+at ``emulator.process.mavlink_url(i)``, system id 1 + i) on free ports of 127.0.0.1: its own zenoh port, its own MAVLink port
 (the autopilot sends there; the ground-station port 14550 stays off so tests never reach a
 QGroundControl that happens to run). Every process is ended (process groups) when the test (or
 module) ends, passed or failed, so tests run in parallel (pytest-xdist: each worker starts its own).
@@ -176,7 +177,8 @@ class EmulatedVehicle:
                                                   d.angular_amplitude_rad_s2, d.frequency_rad_s, d.phase_rad))
 
     def kill_vehicle(self) -> None:
-        """SIGKILL the vehicle process (the autopilot notices: no state)."""
+        """SIGKILL the vehicle process (the autopilot notices: no state); with several vehicles in that process,
+        all of them go (their autopilots fail safe alike)."""
         self.process.kill("sim", self.process.options.first_instance)
 
     def restart_vehicle(self) -> None:
