@@ -93,14 +93,19 @@ def open_session(default: dict, config_file: str | Path | None = None) -> zenoh.
 
 class _Deadlines:
     """One thread for every :class:`Receiver` of the process: it ends the blocked reads whose timeout has
-    passed. One per receiver woke 200 times a second each: a vehicle process of 16 vehicles had 48 of them."""
+    passed. One per receiver woke 200 times a second each: a vehicle process of 16 vehicles had 48 of them.
+    While no read blocks (the real-time loops only poll) it sleeps until one does, so that it takes the GIL
+    from a real-time loop never."""
 
     PERIOD_S = 0.005
+    IDLE_AFTER_POLLS = 20  # 100 ms without a blocked read: wait for one
 
     def __init__(self) -> None:
         self._receivers: weakref.WeakSet[Receiver] = weakref.WeakSet()
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
+        self._idle = False
+        self._read_blocks = threading.Event()
 
     def add(self, receiver: Receiver) -> None:
         with self._lock:
@@ -109,14 +114,33 @@ class _Deadlines:
                 self._thread = threading.Thread(target=self._run, name="recv-timeouts", daemon=True)
                 self._thread.start()
 
+    def blocking(self) -> None:
+        """A read is about to block (its deadline already set): make sure the thread watches."""
+        if self._idle:
+            self._read_blocks.set()
+
+    def _expire_all(self) -> bool:
+        """End the reads past their deadline; True if some read is blocked."""
+        now = time.monotonic()
+        with self._lock:
+            receivers = list(self._receivers)
+        pending = False
+        for receiver in receivers:
+            pending |= receiver._expire(now)
+        return pending
+
     def _run(self) -> None:
+        quiet_polls = 0
         while True:
+            if quiet_polls >= self.IDLE_AFTER_POLLS:
+                self._idle = True  # set before looking again: a read that blocks after the look sees it
+                if not self._expire_all():
+                    self._read_blocks.wait()
+                self._read_blocks.clear()
+                self._idle = False
+                quiet_polls = 0
             time.sleep(self.PERIOD_S)
-            now = time.monotonic()
-            with self._lock:
-                receivers = list(self._receivers)
-            for receiver in receivers:
-                receiver._expire(now)
+            quiet_polls = 0 if self._expire_all() else quiet_polls + 1
 
 
 _DEADLINES = _Deadlines()
@@ -156,6 +180,7 @@ class Receiver:
         deadline = time.monotonic() + timeout_s
         self._woken = False  # a wake before this read was for input the caller has served since
         self._deadline = deadline
+        _DEADLINES.blocking()
         try:
             while True:
                 sample = self._subscriber.recv()
@@ -188,10 +213,14 @@ class Receiver:
             if payload:
                 return str(sample.key_expr), payload
 
-    def _expire(self, now: float) -> None:
+    def _expire(self, now: float) -> bool:
+        """Wake the read if it is past its deadline; True if a read is blocked."""
         deadline = self._deadline
-        if deadline is not None and now >= deadline and not self._closed:
+        if deadline is None or self._closed:
+            return False
+        if now >= deadline:
             self._put_wake()
+        return True
 
     def wake(self) -> None:
         """End a blocked :meth:`recv` now (it returns None), e.g. because other input needs the reader."""

@@ -102,3 +102,34 @@ def test_log_lines_name_the_vehicle_being_served(caplog: pytest.LogCaptureFixtur
             root.removeHandler(h)
         for h in handlers:
             root.addHandler(h)
+
+
+def test_one_watchdog_ends_blocked_reads_on_time_even_after_it_went_idle_and_a_wildcard_says_whose() -> None:
+    import json
+    import threading
+    import time
+
+    import zenoh
+
+    from bus.session import _DEADLINES, Receiver, loopback_config
+
+    # GIVEN a session of this process alone (no endpoints) and a receiver on every vehicle's state
+    with zenoh.open(zenoh.Config.from_json5(json.dumps(loopback_config([], [])))) as session:
+        states = Receiver(session, "quad/*/state")
+        # WHEN nothing comes THEN a blocked read ends at its timeout
+        started = time.monotonic()
+        assert states.recv(0.05) is None
+        assert 0.045 <= time.monotonic() - started < 0.5
+        # WHEN no read has blocked for a while THEN the watchdog sleeps, and a read that blocks wakes it
+        deadline = time.monotonic() + 2.0
+        while not _DEADLINES._idle and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert _DEADLINES._idle
+        started = time.monotonic()
+        assert states.recv_keyed(0.05) is None
+        assert 0.045 <= time.monotonic() - started < 0.5
+        # WHEN vehicle 3's state arrives during a read THEN it comes with its key
+        publisher = session.declare_publisher("quad/3/state")
+        threading.Timer(0.02, publisher.put, (b"state",)).start()
+        assert states.recv_keyed(2.0) == ("quad/3/state", b"state")
+        states.close()
