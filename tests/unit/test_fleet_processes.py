@@ -133,3 +133,23 @@ def test_one_watchdog_ends_blocked_reads_on_time_even_after_it_went_idle_and_a_w
         threading.Timer(0.02, publisher.put, (b"state",)).start()
         assert states.recv_keyed(2.0) == ("quad/3/state", b"state")
         states.close()
+
+
+def test_the_lockstep_pairs_of_emulators_side_by_side_are_spread_over_the_cores(monkeypatch) -> None:
+    import os
+
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    # GIVEN two single-vehicle lockstep emulators in one process (two tests of an xdist worker, a factory's two)
+    options = EmulatorOptions(lockstep=True, zenoh_base_port=20000)
+    first, second = Emulator(options), Emulator(options)
+
+    def core(emulator: Emulator, module: str) -> str:
+        command = emulator.command(module, 0)
+        return command[command.index("--cpu") + 1]
+
+    # THEN each pair shares a core, and the two pairs are on different cores (not both on core 0)
+    assert core(first, "sim") == core(first, "fcu") and core(second, "sim") == core(second, "fcu")
+    assert core(first, "sim") != core(second, "sim")
+    # THEN a pair of several vehicles is not pinned: its two processes pipeline over both cores
+    fleet = Emulator(EmulatorOptions(vehicles=4, lockstep=True, zenoh_base_port=20000))
+    assert "--cpu" not in fleet.command("sim", 0) and "--cpu" not in fleet.command("fcu", 0)
