@@ -180,6 +180,8 @@ def _log_dir(args: argparse.Namespace, state_dir: Path, instance: int, instances
 
 
 def _zenoh_ports(args: argparse.Namespace, instances: tuple[int, ...]) -> list[int]:
+    """The vehicle processes' ports to connect to: one per process, not per vehicle (each endpoint of a peer
+    already connected is retried for ever: docs/field-notes.md, "Zenoh")."""
     if args.zenoh_port is None:
         return [zenoh_port(instances[0])]
     try:

@@ -29,8 +29,9 @@ from quadrotor.scenario import scenario_named
 
 LOOPBACK = "127.0.0.1"
 _SOCKET_TYPES = {"tcp": socket.SOCK_STREAM, "udp": socket.SOCK_DGRAM}
-# Vehicles per process pair by default: measured (bench fleet), CPU per vehicle-tick falls from ~650 us in a
-# pair of its own to ~110 us in a pair of 8; beyond 8 one autopilot loop's tick takes most of its 2 ms period.
+# Vehicles per process pair by default: measured (bench fleet), CPU per vehicle-tick falls from 650-710 us in a
+# pair of its own to 130-150 us in a pair of 8 (the work itself is ~125 us, ~85 of it the autopilot's); beyond
+# 8 the autopilot loop's tick of all its vehicles takes most of its 2 ms period.
 DEFAULT_VEHICLES_PER_PROCESS = 8
 _handed_out: set[int] = set()
 _handed_out_lock = threading.Lock()
