@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mavlink_helpers import link_to, wait_vehicle_time_reaches
+from mavlink_helpers import link_to, wait_vehicle_time, wait_vehicle_time_reaches
 
 from gcs_tools.sitl.launcher import Emulator
 from gcs_tools.sitl.pytest_plugin import EmulatedVehicle
@@ -245,6 +245,9 @@ def test_real_time_flight_and_clean_shutdown(scripted, tmp_path: Path) -> None:
     emu = vehicle.process
     with link_to(vehicle) as link:
         wait_vehicle_time_reaches(link, 2.0)
+        # and 1 s of the autopilot's: the vehicle's clock starts with its process, and on a loaded machine the
+        # autopilot's may start seconds later (seen: it had ticked 3 times when the test stopped them)
+        wait_vehicle_time(link, 1.0)
     # WHEN they are asked to stop (SIGTERM to each process group)
     emu.stop(grace_s=5.0)
     # THEN both exited by themselves (exit code 0, not killed), leaving nothing behind
