@@ -311,7 +311,8 @@ def _ready_line(vehicles: list[VehicleAutopilot], ports: list[int], label: str) 
         return (f"fcu instance={v.instance} controller={v.autopilot.params.controller_name} vehicle={where} "
                 f"mavlink={v.edge.links.describe()} sysid={1 + v.instance}"
                 + (f" rerun={v.recorder.where}" if v.recorder is not None else ""))
-    per_vehicle = " ".join(f"mavlink[{v.instance}]={v.edge.links.describe().replace(' ', ',')}" for v in vehicles)
+    per_vehicle = " ".join(f"mavlink[{v.instance}]={v.edge.links.describe().replace('(from :', '(from:').replace(' ', ',')}"
+                           for v in vehicles)
     return (f"fcu vehicles={label} controller={vehicles[0].autopilot.params.controller_name} vehicle={where} "
             f"sysid={1 + vehicles[0].instance}..{1 + vehicles[-1].instance} {per_vehicle}")
 
