@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 from typing import NamedTuple
 
+from bus.endpoints import endpoint_argument
 from bus.process import (
     describe_instances,
     die_with_parent,
@@ -24,7 +25,7 @@ from bus.process import (
     setup_logging,
     stop_on_signals,
 )
-from bus.session import VehicleKeys, loopback_config, open_session, zenoh_port
+from bus.session import VehicleKeys, client_config, loopback_config, open_session, zenoh_port
 from fcu import firmware
 from fcu.core.autopilot import Autopilot
 from fcu.core.controllers import CONTROLLER_NAMES, load_gains
@@ -55,7 +56,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh-port", default=None, metavar="PORT[,PORT...]",
                    help="the vehicle process's port (default 17447 + the first instance); several: one per vehicle "
                         "process when the vehicles live in several")
-    p.add_argument("--zenoh-config", type=Path, default=None, help="json5 zenoh config instead of the loopback default")
+    zenoh = p.add_mutually_exclusive_group()
+    zenoh.add_argument("--zenoh-config", type=Path, default=None, help="json5 zenoh config instead of the loopback default")
+    zenoh.add_argument("--zenoh-router", type=endpoint_argument, default=None, metavar="tcp/ADDRESS:PORT",
+                       help="a zenoh client of the router there (python -m bus.router) instead of the loopback default")
     p.add_argument("--vehicle", type=Path, default=None, help="the vehicle the controller assumes (TOML)")
     p.add_argument("--controller", choices=CONTROLLER_NAMES, default=None,
                    help="controller at start (default: the stored FCU_CONTROLLER, else hybrid)")
@@ -249,7 +253,8 @@ def main(argv: list[str] | None = None) -> int:
     log.info("quadsitl %s", version.describe())
     frame = LocalFrame(args.origin)
     settings = AutopilotNodeSettings(args.state_timeout)
-    config = loopback_config([], [f"tcp/127.0.0.1:{port}" for port in ports])
+    config = client_config([args.zenoh_router]) if args.zenoh_router else \
+        loopback_config([], [f"tcp/127.0.0.1:{port}" for port in ports])
     recorders = []
     receiver = SharedReceiver() if len(instances) > 1 else None  # one MAVLink receiver thread for all
     with open_session(config, args.zenoh_config) as session:
@@ -286,7 +291,9 @@ def main(argv: list[str] | None = None) -> int:
             for served in vehicles:
                 served.edge.links.on_receive = functools.partial(node.wake, served)
                 served.edge.links.start(receiver)
-            run_node(node.run, node.interrupt, node.ready, stop, lambda: _ready_line(vehicles, ports, label))
+            where = f"router:{args.zenoh_router}" if args.zenoh_router else args.zenoh_config or \
+                ",".join(f"tcp/127.0.0.1:{port}" for port in ports)
+            run_node(node.run, node.interrupt, node.ready, stop, lambda: _ready_line(vehicles, where, label))
         finally:
             for served in vehicles:
                 served.edge.save_signing_state(time.monotonic())
@@ -304,8 +311,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _ready_line(vehicles: list[VehicleAutopilot], ports: list[int], label: str) -> str:
-    where = ",".join(f"tcp/127.0.0.1:{port}" for port in ports)
+def _ready_line(vehicles: list[VehicleAutopilot], where: str, label: str) -> str:
     if len(vehicles) == 1:
         v = vehicles[0]
         return (f"fcu instance={v.instance} controller={v.autopilot.params.controller_name} vehicle={where} "

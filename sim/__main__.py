@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bus.endpoints import endpoint_argument
 from bus.process import (
     describe_instances,
     die_with_parent,
@@ -22,7 +23,7 @@ from bus.process import (
     setup_logging,
     stop_on_signals,
 )
-from bus.session import VehicleKeys, loopback_config, open_session, zenoh_port
+from bus.session import VehicleKeys, client_config, loopback_config, open_session, zenoh_port
 from quadrotor.config import ConfigError
 from quadrotor.disturbance import Uncertainty, uniform_disturbance
 from quadrotor.params import load_vehicle
@@ -92,7 +93,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "battery and watchdog, all on one clock; instead of --instance")
     p.add_argument("--zenoh-port", type=int, default=None,
                    help="listen port (default 17447 + instance); with --vehicles the first's, the others' following")
-    p.add_argument("--zenoh-config", type=Path, default=None, help="json5 zenoh config instead of the loopback default")
+    zenoh = p.add_mutually_exclusive_group()
+    zenoh.add_argument("--zenoh-config", type=Path, default=None, help="json5 zenoh config instead of the loopback default")
+    zenoh.add_argument("--zenoh-router", type=endpoint_argument, default=None, metavar="tcp/ADDRESS:PORT",
+                       help="a zenoh client of the router there (python -m bus.router) instead of the loopback default")
     p.add_argument("--vehicle", type=Path, default=None, help="vehicle TOML (default: the paper's)")
     p.add_argument("--start", type=parse_start, default=parse_start("paper"), help="'paper' or x,y,z[,yaw_deg]")
     p.add_argument("--disturbance", choices=SCENARIO_NAMES, default="none",
@@ -156,7 +160,8 @@ def main(argv: list[str] | None = None) -> int:
     first_port = args.zenoh_port or zenoh_port(instances[0])
     ports = [first_port + (i - instances[0]) for i in instances]
     settings = VehicleNodeSettings(rates, args.lockstep, args.speed, args.command_timeout, duration_s=args.duration)
-    config = loopback_config([f"tcp/127.0.0.1:{port}" for port in ports], [])
+    config = client_config([args.zenoh_router]) if args.zenoh_router else \
+        loopback_config([f"tcp/127.0.0.1:{port}" for port in ports], [])
     with open_session(config, args.zenoh_config) as session:
         vehicles = []
         for i in instances:  # each vehicle its own model, battery and noise generator: as many processes would be
@@ -169,12 +174,11 @@ def main(argv: list[str] | None = None) -> int:
         node = VehicleNode(vehicles, settings, stop)
         log.info("%s: %s", args.disturbance, describe(scenario))
         mode = "lockstep" + (f" x{args.speed:g}" if args.speed else " unpaced") if args.lockstep else "real time"
-        if len(instances) == 1:
-            where = f"instance={instances[0]} zenoh=tcp/127.0.0.1:{first_port} keys={VehicleKeys(instances[0]).prefix}/*"
-        else:
-            where = (f"vehicles={label} zenoh=tcp/127.0.0.1:{ports[0]}..{ports[-1]} "
-                     f"keys=quad/{{{label}}}/*")
-        run_node(node.run, node.interrupt, node.ready, stop, lambda: f"sim {where} mode={mode}")
+        listen = f"tcp/127.0.0.1:{ports[0]}" + (f"..{ports[-1]}" if len(ports) > 1 else "")
+        zenoh = f"router:{args.zenoh_router}" if args.zenoh_router else args.zenoh_config or listen
+        which = f"instance={instances[0]}" if len(instances) == 1 else f"vehicles={label}"
+        keys = f"{VehicleKeys(instances[0]).prefix}/*" if len(instances) == 1 else f"quad/{{{label}}}/*"
+        run_node(node.run, node.interrupt, node.ready, stop, lambda: f"sim {which} zenoh={zenoh} keys={keys} mode={mode}")
     log.info("stopped at t = %.3f s (%d ticks, %d samples rejected)", node.time_s, node.tick, node.rejected)
     if args.stats is not None:
         Path(str(args.stats).replace("{instance}", label)).write_text(json.dumps(node.stats(), indent=2))

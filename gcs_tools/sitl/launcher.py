@@ -81,6 +81,7 @@ class EmulatorOptions:
     disturbance: str = "none"  # the vehicle's case, quadrotor.scenario.scenario_named: none, case-i, case-ii
     duration_s: float | None = None
     zenoh_base_port: int | None = None  # default: bus.session.ZENOH_BASE_PORT
+    zenoh_router: str | None = None  # tcp/ADDRESS:PORT: every process a client of that router (python -m bus.router)
     sim_args: tuple[str, ...] = ()  # extra arguments; "{instance}" is replaced by the instance
     fcu_args: tuple[str, ...] = ()
     log_dir: Path | None = None  # children's stderr to files here (default: this process's stderr)
@@ -194,6 +195,8 @@ class Emulator:
         # (measured, bench fleet: N = 16 unpinned 8.6 vehicle-s per wall s, pinned 1.8, on a loaded machine).
         if o.lockstep and o.pin_lockstep_pairs and not several:
             cmd += ["--cpu", str((self._first_core + o.groups().index(group)) % (os.cpu_count() or 1))]
+        if o.zenoh_router is not None:
+            cmd += ["--zenoh-router", o.zenoh_router]
         if module == "sim":
             if o.lockstep:
                 cmd += ["--lockstep", "--speed", str(o.speed)]
