@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import datetime
 import json
 import os
 import tempfile
@@ -71,17 +72,19 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
             time.sleep(seconds)
             cpu = sum(_cpu_seconds(p) for p in pids) - cpu_before
             wall = time.monotonic() - wall_before
+            ended = datetime.datetime.now()
             load = os.getloadavg()
         finally:
             emulator.stop(grace_s=10.0)  # SIGTERM: each process writes its figures on the way out
-        loops, state_losses, command_losses = [], 0, 0
+        loops = []
         for path in sorted(directory.glob("*.json")):
             stats = json.loads(path.read_text())
             if "realtime" in stats:
                 loops.append({"process": path.stem, **stats["realtime"]})
-            for v in stats.get("vehicles", {}).values():
-                state_losses += v.get("state_losses", 0)
-                command_losses += v.get("command_losses", 0)
+        # Failsafes from the log lines up to the end of the run: the stop itself (one process gone before the
+        # other) would trip them too.
+        state_losses = _log_lines(directory / "logs", "fcu-*.log", ": not commanding", ended)
+        command_losses = _log_lines(directory / "logs", "sim-*.log", "rotors stopped", ended)
     expected = 2 * len(options.groups())
     worst_p99 = max((lp["period_error_p99_ms"] for lp in loops), default=float("nan"))
     latest = max((lp["late_max_ms"] for lp in loops), default=float("nan"))
@@ -93,6 +96,20 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
             "stale_state_failsafes": state_losses, "lost_command_stops": command_losses,
             "cpu_us_per_vehicle_tick": 1e6 * cpu / (vehicles * wall * 500.0), "cpu_cores_used": cpu / wall,
             "holds": holds, "loadavg": load, "loops": loops}
+
+
+def _log_lines(log_dir: Path, pattern: str, text: str, until: datetime.datetime) -> int:
+    """Log lines (bus.process.setup_logging's format) containing ``text`` written before ``until``."""
+    count = 0
+    for path in log_dir.glob(pattern):
+        for line in path.read_text(errors="replace").splitlines():
+            if text in line:
+                try:
+                    stamp = datetime.datetime.strptime(line[:23], "%Y-%m-%d %H:%M:%S,%f")
+                except ValueError:
+                    continue
+                count += stamp <= until
+    return count
 
 
 def lockstep_fleet(vehicles: int, seconds: float, controller: str = "hybrid", pinned: bool = True) -> dict:
