@@ -10,6 +10,7 @@ bit for bit.
 from __future__ import annotations
 
 import dataclasses
+import re
 import threading
 import time
 from pathlib import Path
@@ -115,22 +116,32 @@ def test_a_single_vehicle_autopilot_flies_one_vehicle_of_a_fleet_process(scripte
 def test_in_a_lockstep_fleet_a_killed_autopilot_is_not_waited_for_and_is_again_once_restarted(scripted,
                                                                                              tmp_path: Path) -> None:
     # GIVEN a fleet process of four vehicles paced at real time; vehicle 3's autopilot a process of its own
-    duration_s = 5.0
+    duration_s = 8.0  # vehicle time: room for a restart that takes seconds on a loaded machine
     fleet = scripted(vehicles=4, vehicles_per_process=4, lockstep=True, speed=1.0, duration_s=duration_s,
                      sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"))).process
     three = Emulator(dataclasses.replace(fleet.options, vehicles=3), fleet.environment)
     alone = Emulator(dataclasses.replace(fleet.options, vehicles=1, first_instance=3), fleet.environment)
+    sim_log = fleet.options.log_dir / "sim-0-3.log"
+
+    def wait_log(text: str, timeout_s: float = 30.0) -> str:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            log = sim_log.read_text() if sim_log.exists() else ""
+            if text in log:
+                return log
+            time.sleep(0.05)
+        raise AssertionError(f"{text!r} not in the vehicle process's log:\n{log}")
+
     try:
         fleet.spawn("sim", 0)
         three.spawn("fcu", 0)
         alone.spawn("fcu", 3)
-        three.wait_ready(20.0)
-        alone.wait_ready(20.0)
-        # WHEN vehicle 3's autopilot is killed (-9) in flight and, a moment later, started again
-        time.sleep(1.5)
+        wait_log("lockstep running")
+        time.sleep(1.0)  # in flight (paced: vehicle time runs at most as fast as the wall clock)
+        # WHEN vehicle 3's autopilot is killed (-9) in flight and started again at once
         alone.kill("fcu", 3)
-        time.sleep(1.0)
         alone.spawn("fcu", 3)
+        log = wait_log("sim[3] INFO autopilot answering again")
         wait_exit(fleet, "sim")
     finally:
         three.stop()
@@ -138,18 +149,17 @@ def test_in_a_lockstep_fleet_a_killed_autopilot_is_not_waited_for_and_is_again_o
     # THEN the other three went on in lockstep: every tick still the in-process flight, bit for bit
     for i in range(3):
         assert_equal_to_in_process(tmp_path / f"trace-{i}.npz", "hybrid", CASE_I, duration_s)
-    # THEN vehicle 3 was stepped on the same clock, its rotors stopped by its watchdog within 100 ms of vehicle
-    # time, and commanded again once its new autopilot answered
+    # THEN vehicle 3 was stepped on the same clock; from the tick its autopilot did not answer, its last command
+    # held for at most 100 ms of vehicle time, then its rotors stopped until the new autopilot answered
     ticks, _ = read_trace(tmp_path / "trace-3.npz")
     t, commands = ticks.t_s, ticks.rotor_speed_rad_s
     assert len(ticks) == round(duration_s * 500)
-    stopped = np.flatnonzero(np.all(commands == 0.0, axis=1) & (t > 0.5))
-    assert len(stopped) > 0, "rotors never stopped"
-    changed = np.flatnonzero(np.any(np.diff(commands, axis=0) != 0.0, axis=1))
-    assert 0.0 < t[stopped[0]] - t[changed[changed < stopped[0]][-1]] <= 0.1
+    unanswered = int(re.search(r"sim\[3\] WARNING autopilot did not answer tick (\d+)", log).group(1))
+    stopped = unanswered + int(np.argmax(np.all(commands[unanswered:] == 0.0, axis=1)))
+    assert np.all(commands[stopped] == 0.0) and 0.0 < t[stopped] - t[unanswered - 1] <= 0.1
+    resumed = stopped + int(np.argmax(np.any(commands[stopped:] != 0.0, axis=1)))
+    assert resumed > stopped and np.all(commands[stopped:resumed] == 0.0)
     assert np.all(commands[-10:] > 0.0), "vehicle 3 not commanded again after its autopilot restarted"
-    log = (fleet.options.log_dir / "sim-0-3.log").read_text()
-    assert "sim[3] WARNING autopilot did not answer tick" in log and "sim[3] INFO autopilot answering again" in log
 
 
 def test_the_vehicle_told_case_ii_on_its_own_command_line_flies_the_in_process_case_ii(scripted,
