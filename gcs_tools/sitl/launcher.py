@@ -191,8 +191,9 @@ class Emulator:
         which = ["--vehicles", f"{first}-{group[-1]}"] if several else ["--instance", str(first)]
         cmd = [sys.executable, "-m", module, *which, "--zenoh-port", str(self.port(first))]
         # A lockstep pair of one vehicle hands each tick back and forth: one core saves the cross-core wake-ups.
-        # Several vehicles pipeline (the vehicle steps one while the autopilot answers the next): both cores
-        # (measured, bench fleet: N = 16 unpinned 8.6 vehicle-s per wall s, pinned 1.8, on a loaded machine).
+        # Several vehicles pipeline (the vehicle steps one while the autopilot answers the next) over both cores,
+        # and a pinned pair is only as fast as its core is free (bench fleet, N = 16, loaded: unpinned 8.6 and 8.1
+        # vehicle-s per wall s in two runs, pinned 1.8 and 9.5).
         if o.lockstep and o.pin_lockstep_pairs and not several:
             cmd += ["--cpu", str((self._first_core + o.groups().index(group)) % (os.cpu_count() or 1))]
         if o.zenoh_router is not None:
