@@ -31,6 +31,7 @@ from fcu.core.autopilot import Autopilot
 from fcu.core.controllers import CONTROLLER_NAMES, load_gains
 from fcu.core.parameters import CONTROLLER_PARAM, CONTROLLERS, ParameterTable
 from fcu.core.trajectory import MAX_TILT_DEG, TimeAllocation, feasibility, paper_trajectory
+from fcu.flight_log import FlightLog
 from fcu.mavlink.edge import MavlinkEdge
 from fcu.mavlink.link import Endpoint, LinkError, SharedReceiver, UdpLinks, parse_endpoint
 from fcu.node import AutopilotNode, AutopilotNodeSettings, VehicleAutopilot
@@ -194,6 +195,15 @@ def _zenoh_ports(args: argparse.Namespace, instances: tuple[int, ...]) -> list[i
         raise ValueError(f"--zenoh-port {args.zenoh_port!r}: ports are numbers") from None
 
 
+def _both(first, second):
+    """A STATUSTEXT sink that hands each text to two (the Rerun recorder and the flight log)."""
+    def sink(time_s: float, severity: int, text: str) -> None:
+        first(time_s, severity, text)
+        second(time_s, severity, text)
+
+    return sink
+
+
 class _Vehicle(NamedTuple):
     """What main builds per vehicle before the session opens."""
 
@@ -255,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
     settings = AutopilotNodeSettings(args.state_timeout)
     config = client_config([args.zenoh_router]) if args.zenoh_router else \
         loopback_config([], [f"tcp/127.0.0.1:{port}" for port in ports])
-    recorders = []
+    recorders, flight_logs = [], []
     receiver = SharedReceiver() if len(instances) > 1 else None  # one MAVLink receiver thread for all
     with open_session(config, args.zenoh_config) as session:
         vehicles = []
@@ -276,8 +286,13 @@ def main(argv: list[str] | None = None) -> int:
                         return 2
                     if recorder is not None:
                         recorders.append(recorder)
-                        edge.text_sink = recorder.text
                         served.recorder = recorder
+                    # One ULog per flight (SDLOG_MODE) where log download serves them; the STATUSTEXTs go in it too.
+                    flight_log = served.flight_log = FlightLog(b.log_dir, b.params, origin=frame.origin,
+                                                               software_version=version.git_hash or version.text,
+                                                               position_period_s=1.0 / rates.position_hz).start()
+                    flight_logs.append(flight_log)
+                    edge.text_sink = _both(recorder.text, flight_log.text) if recorder is not None else flight_log.text
                     try:
                         edge.load_stored(time.time())
                     except ValueError as exc:
@@ -303,6 +318,8 @@ def main(argv: list[str] | None = None) -> int:
                 b.links.close()
             for recorder in recorders:
                 recorder.close()
+            for flight_log in flight_logs:
+                flight_log.close()
     log.info("stopped after %d ticks (%d samples rejected)", node.ticks, node.rejected)
     if node.scheduler is not None:
         log.info("real-time loop: %s", node.scheduler.report().line())

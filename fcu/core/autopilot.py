@@ -23,7 +23,8 @@ these refreshes :attr:`status` at once. Offboard setpoints and sticks, which arr
 their own vehicle time, come through :meth:`offboard_setpoint` and :meth:`manual_control`, answered at
 once (taken, clamped or refused: :mod:`fcu.core.setpoint_flight`). The geofence areas and rally points
 come through :meth:`set_geofence_areas` and :meth:`set_rally_points`; :meth:`fence_breach_at` and
-:meth:`mission_fence_violation` answer the MAVLink edge's feasibility checks.
+:meth:`mission_fence_violation` answer the MAVLink edge's feasibility checks. A follow-me target's samples
+come through :meth:`follow_target` (:mod:`fcu.core.follow_target` flies FOLLOW_TARGET).
 """
 
 from __future__ import annotations
@@ -31,7 +32,9 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 
+from fcu.core.arming_checks import ArmingFailure, health_failures, supervisor_failures
 from fcu.core.controllers import TiltLimit, make_controller
+from fcu.core.follow_target import FollowTargetFlight, TargetSample
 from fcu.core.geofence import Breach, FenceArea, FenceBreached, Geofence, first_mission_breach, nearest_point
 from fcu.core.land_detector import LandDetectorState, detect_landed
 from fcu.core.loop import ControlLoop, Reference
@@ -56,6 +59,7 @@ from fcu.core.modes import (
 )
 from fcu.core.navigator import Navigator
 from fcu.core.parameters import (
+    FLIGHT_TERMINATION_DISABLED,
     GEOFENCE_ACTION_VALUES,
     GEOFENCE_ACTIONS,
     LINK_LOSS_ACTIONS,
@@ -94,12 +98,15 @@ class Autopilot:
         self._navigator = Navigator()
         self._scripted = False
         self._setpoints = SetpointFlight(params, rates)  # OFFBOARD and the stick modes
+        self._follow = FollowTargetFlight(params, rates)  # FOLLOW_TARGET
         self._loop = ControlLoop(self._make_controller(params.controller_name), Mixer(vehicle), rates)
         self._supervisor_settings = SupervisorSettings()
         self._geofence = Geofence()  # the uploaded areas (set_geofence_areas) and GF_MAX_HOR/VER_DIST
         self._rally_points_m: tuple[tuple[float, float], ...] = ()  # (east, north) [m] (set_rally_points)
         self._rtl_type = 0  # RTL_TYPE
         self._fence_breach: Breach | None = None  # the breach of the last position tick
+        # The pre-arm checks failing at the last position tick (no state has been seen yet at start).
+        self._arming_failures: tuple[ArmingFailure, ...] = supervisor_failures(False, True)
         self._ticks = 0
         self._home_set = False
         self._loop_running = False
@@ -122,7 +129,7 @@ class Autopilot:
         self._status = FlightStatus(
             sup.mode, sup.armed, landed_state(sup), flying and sup.last_reason.startswith("Failsafe"),
             tuple(sup.home_m), sup.target_position_m, nav.current_seq, nav.progress,
-            PlannedReference(source, start_s), self._loop.controller.name, sup.selected_mode)
+            PlannedReference(source, start_s), self._loop.controller.name, sup.selected_mode, self._arming_failures)
 
     # ---- inputs besides the tick -----------------------------------------------------------------
 
@@ -147,14 +154,17 @@ class Autopilot:
             rtl_land_delay_s=p.get("RTL_LAND_DELAY"),
             geofence_action=GeofenceAction(GEOFENCE_ACTIONS[GEOFENCE_ACTION_VALUES.index(int(p.get("GF_ACTION")))]),
             offboard_loss_action=OffboardLossAction(OFFBOARD_LOSS_ACTIONS[int(p.get("COM_OBL_RC_ACT"))]),
-            manual_loss_action=ManualLossAction(manual_loss))
+            manual_loss_action=ManualLossAction(manual_loss),
+            flight_termination_enabled=int(p.get("CBRK_FLIGHTTERM")) != FLIGHT_TERMINATION_DISABLED)
         self._geofence = dataclasses.replace(self._geofence, max_horizontal_distance_m=p.get("GF_MAX_HOR_DIST"),
                                              max_vertical_distance_m=p.get("GF_MAX_VER_DIST"))
         self._rtl_type = int(p.get("RTL_TYPE"))
         self._setpoints.apply_parameters(p)
+        self._follow.apply_parameters(p)
         path = PathSettings(cruise_m_s=p.get("MPC_XY_CRUISE"), total_duration_s=p.get("MIS_DURATION"),
                             acceptance_radius_m=p.get("NAV_ACC_RAD"), allocation=self.allocation)
-        self._navigator.settings = dataclasses.replace(self._navigator.settings, path=path)
+        self._navigator.settings = dataclasses.replace(self._navigator.settings, path=path,
+                                                       acceleration_m_s2=p.get("MPC_ACC_HOR"))
         name = p.controller_name
         if name != self._loop.controller.name:
             self._loop = ControlLoop(self._make_controller(name), Mixer(self.vehicle), self.rates)
@@ -172,6 +182,30 @@ class Autopilot:
         self._navigator.set_current(seq)
         self._refresh_status()
 
+    @property
+    def flight_termination_enabled(self) -> bool:
+        """CBRK_FLIGHTTERM is 0: DO_FLIGHTTERMINATION and GF_ACTION terminate may stop the rotors."""
+        return self._supervisor_settings.flight_termination_enabled
+
+    def set_home(self, position_m: Sequence[float], manual: bool) -> None:
+        """DO_SET_HOME: home at ``position_m`` (ENU [m]); ``manual`` (given coordinates, PX4's manual home): kept
+        at arming, which otherwise sets home where the vehicle is. A return flown from then goes there."""
+        self._supervisor = dataclasses.replace(self._supervisor, home_m=tuple(float(v) for v in position_m),
+                                               home_manual=manual)
+        self._home_set = True
+        self._refresh_status()
+
+    def change_speed(self, speed_m_s: float | None) -> None:
+        """DO_CHANGE_SPEED as a command: the horizontal speed [m/s] of the leg flown (mission, reposition,
+        return) from the next position tick; None: back to MPC_XY_CRUISE."""
+        self._navigator.set_cruise_speed(speed_m_s)
+
+    @property
+    def cruise_speed_m_s(self) -> float:
+        """The horizontal speed the legs are flown at now [m/s] (a DO_CHANGE_SPEED's or MPC_XY_CRUISE)."""
+        override = self._navigator.cruise_override_m_s
+        return self._navigator.settings.path.cruise_m_s if override is None else override
+
     def offboard_setpoint(self, setpoint: OffboardSetpoint, now_s: float) -> CheckResult:
         """A companion computer's trajectory or attitude setpoint, arrived at vehicle time ``now_s``: kept if good
         (the last good one stays otherwise), used from the next position tick in OFFBOARD."""
@@ -180,6 +214,10 @@ class Autopilot:
     def manual_control(self, x: float, y: float, z: float, r: float, now_s: float) -> CheckResult:
         """MANUAL_CONTROL's axes (x, y, r -1000..1000, z 0..1000) arrived at vehicle time ``now_s``."""
         return self._setpoints.set_sticks(x, y, z, r, now_s)
+
+    def follow_target(self, sample: TargetSample) -> bool:
+        """A follow-me target's position (and velocity) at its vehicle time of arrival; True if it was fused."""
+        return self._follow.set_target(sample)
 
     def set_geofence_areas(self, areas: tuple[FenceArea, ...]) -> None:
         """The uploaded fence (empty: cleared); checked from the next position tick."""
@@ -224,11 +262,16 @@ class Autopilot:
     def vehicle_restarted(self) -> None:
         """The vehicle process started again (its time went back): it is on the ground at its start, so the
         autopilot is too: disarmed, landed, loop reset. Mission and parameters stay."""
+        terminated = self._supervisor.mode is Mode.TERMINATION
         self._supervisor = initial_state()
+        if terminated:  # latched until the autopilot itself restarts (PX4: until reboot)
+            self._supervisor = dataclasses.replace(self._supervisor, mode=Mode.TERMINATION,
+                                                   last_reason="Flight terminated")
         self._land_detector = LandDetectorState()
         self._home_set = False
         self._navigator.restart()
         self._setpoints.forget()
+        self._follow.forget()
         self._loop.reset()
         self._ticks = 0
         self._loop_running = self._scripted
@@ -262,16 +305,19 @@ class Autopilot:
             replies, events = self._supervise(inp, inp.contact, inp.state_valid)
         self._ticks += 1
         mode = self._supervisor.mode
-        if mode is Mode.DISARMED or mode is Mode.IDLE:
+        if mode in GROUND_MODES:
             self._loop_running = False
-            speeds = self._stopped if mode is Mode.DISARMED else self._idle
+            speeds = self._idle if mode is Mode.IDLE else self._stopped
             return TickOutput(speeds, False, replies, events,
                               ground_telemetry(self._status, inp.now_s, inp.state, inp.state_valid, speeds))
         loop = self._loop
         if not self._loop_running:  # take-off: start the loop afresh
             loop.reset()
             self._loop_running = True
-        if mode in SELECTABLE_MODES:
+        if mode is Mode.FOLLOW_TARGET:
+            command = self._follow.tick(self._supervisor.entered_s, loop, inp.state, inp.now_s,
+                                        self._supervisor.home_m)
+        elif mode in SELECTABLE_MODES:
             command = self._setpoints.tick(mode, self._supervisor.entered_s, loop, inp.state, inp.now_s,
                                            self._land_detector.landed)
         else:
@@ -302,26 +348,38 @@ class Autopilot:
         self._land_detector = detect_landed(self._land_detector, now_s, on_ground=contact,
                                             velocity_mps=state.velocity_m_s,
                                             thrust_fraction_of_hover=self._thrust_fraction_of_hover)
+        if not self._home_set and state_valid and self._land_detector.landed:
+            # PX4 sets home where the vehicle is once its position is valid; arming sets it again.
+            self._supervisor = dataclasses.replace(self._supervisor, home_m=tuple(state.position_m))
+            self._home_set = True
         nav = self._navigator
         fence_events = self._check_fence(state, state_valid)
+        health = self._health_failures(inp, state_valid)
         cond = Conditions(position_m=tuple(state.position_m), velocity_mps=tuple(state.velocity_m_s),
                           on_ground=self._land_detector.landed, state_valid=state_valid,
                           mission_count=len(nav.mission.legs), mission_finished=nav.mission_finished,
                           mission_end=nav.mission_end(self._supervisor.home_m), gcs_link_lost=inp.gcs_link_lost,
                           fence_breach=self._fence_breach, rtl_destination_m=self._rtl_destination_m(state.position_m),
                           offboard_signal=self._setpoints.offboard_signal(now_s),
-                          manual_control=self._setpoints.manual_control(now_s))
-        if not self._home_set and state_valid and self._land_detector.landed:
-            # PX4 sets home where the vehicle is once its position is valid; arming sets it again.
-            self._supervisor = dataclasses.replace(self._supervisor, home_m=tuple(state.position_m))
-            self._home_set = True
+                          manual_control=self._setpoints.manual_control(now_s), health_failures=health)
         step = next_state(self._supervisor, cond, now_s, inp.requests, self._supervisor_settings)
         self._supervisor = step.state
-        events = fence_events + step.events
+        self._arming_failures = supervisor_failures(state_valid, self._land_detector.landed,
+                                                    self._supervisor.armed) + health
+        events = fence_events + step.events + self._follow.events(self._supervisor.mode is Mode.FOLLOW_TARGET, now_s)
         if state_valid:  # plan nothing from a meaningless position; re-planned when it is valid again
             events += nav.update(self._supervisor, state, now_s)
         self._refresh_status()
         return step.replies, events
+
+    def _health_failures(self, inp: TickInput, state_valid: bool) -> tuple[ArmingFailure, ...]:
+        """The health pre-arm checks now (fcu.core.arming_checks): battery and GPS as the node reports them, and
+        the geofence at this position, on the ground too (PX4's GeofenceChecks refuse arming outside it)."""
+        breach = None
+        if state_valid and self._geofence.enabled:
+            breach = self._geofence.breach(tuple(inp.state.position_m), tuple(self._supervisor.home_m))
+        enforced = self._supervisor_settings.geofence_action is not GeofenceAction.NONE
+        return health_failures(inp.health, breach, enforced)
 
     def _check_fence(self, state, state_valid: bool) -> tuple[FenceBreached, ...]:
         """The geofence at this position tick: the breach (in the air, with a valid state; PX4's breach

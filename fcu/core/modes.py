@@ -30,6 +30,9 @@ OFFBOARD    fly a companion's setpoints     OFFBOARD
 POSCTL      sticks: velocity, climb, yaw    POSCTL
 ALTCTL      sticks: tilt, climb, yaw rate   ALTCTL
 STABILIZED  sticks: tilt, thrust, yaw rate  STABILIZED
+ORBIT       circle a centre (StartOrbit)    POSCTL.ORBIT (fcu.core.orbit; ORBIT prevents arming)
+TERMINATION rotors stopped (Terminate)      MANUAL, latched until the autopilot restarts
+FOLLOW_TARGET  follow a FOLLOW_TARGET stream  AUTO.FOLLOW_TARGET
 ==========  ==============================  ============================================
 
 Rules (PX4 behaviour unless noted):
@@ -80,6 +83,13 @@ Rules (PX4 behaviour unless noted):
   per loss (the mode is left). A mode that cannot run falls back along PX4's chain (failsafe framework
   ``getSelectedAction``): POSCTL -> ALTCTL -> STABILIZED -> HOLD -> RTL -> LAND, said in the reason;
   terminate and disarm stop the motors (DISARMED). On the ground any action but those two is IDLE.
+- FOLLOW_TARGET (PX4's follow-me, flown by :mod:`fcu.core.follow_target`): SetMode armed, with a valid
+  estimate (PX4's mode requirements: local position), in the air or on the ground (a target then takes it
+  up, as PX4's follow task takes off); otherwise TEMPORARILY_REJECTED with what is missing. PX4 prevents
+  arming in this mode (``mode_req_prevent_arming``) and accepts the switch while disarmed only to refuse
+  the arming after; here it is refused at once while disarmed ("not armed"), so no selection can lock
+  arming out. It auto-disarms on the ground as OFFBOARD does; a target lost is the flyer's (it holds), not
+  the supervisor's; a disarm leaves nothing selected.
 
 Frames and units: ENU [m], [m/s]; time is vehicle time [s].
 """
@@ -91,7 +101,9 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from enum import Enum
 
+from fcu.core.arming_checks import ArmingCheck, ArmingFailure, refusal, supervisor_failures
 from fcu.core.geofence import Breach
+from fcu.core.orbit import Orbit
 
 Vec3 = tuple[float, float, float]
 
@@ -108,13 +120,18 @@ class Mode(Enum):
     POSCTL = "POSCTL"
     ALTCTL = "ALTCTL"
     STABILIZED = "STABILIZED"
+    ORBIT = "ORBIT"  # PX4's orbit (POSCTL.ORBIT): fcu.core.orbit
+    TERMINATION = "TERMINATION"  # flight terminated: rotors stopped, latched until the autopilot restarts
+    FOLLOW_TARGET = "FOLLOW_TARGET"  # PX4's follow-target (AUTO.FOLLOW_TARGET): fcu.core.follow_target
 
 
 AIRBORNE_MODES = frozenset({Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.LAND, Mode.RTL, Mode.OFFBOARD, Mode.POSCTL,
-                            Mode.ALTCTL, Mode.STABILIZED})
+                            Mode.ALTCTL, Mode.STABILIZED, Mode.ORBIT, Mode.FOLLOW_TARGET})
 STICK_MODES = frozenset({Mode.POSCTL, Mode.ALTCTL, Mode.STABILIZED})
 # Chosen by the ground station (SetMode) and flown from setpoints or sticks; may be selected while disarmed.
 SELECTABLE_MODES = STICK_MODES | {Mode.OFFBOARD}
+# Flown from setpoints through the shaper (not the navigator's plan); each may be entered on the ground.
+SETPOINT_MODES = SELECTABLE_MODES | {Mode.FOLLOW_TARGET}
 
 
 class CommandResult(Enum):
@@ -151,6 +168,7 @@ class GeofenceAction(Enum):
     HOLD = "hold"
     RTL = "return"
     LAND = "land"
+    TERMINATE = "terminate"  # only when flight termination is enabled (CBRK_FLIGHTTERM 0); else it lands
 
 
 class MissionEnd(Enum):
@@ -168,7 +186,10 @@ class MissionEnd(Enum):
 
 @dataclass(frozen=True)
 class Arm:
-    """Arm the motors (after the pre-arm checks)."""
+    """Arm the motors (after the pre-arm checks, :mod:`fcu.core.arming_checks`); ``force``: without the health
+    checks (PX4's forced arming), never without what the supervisor needs."""
+
+    force: bool = False
 
 
 @dataclass(frozen=True)
@@ -221,8 +242,21 @@ class GoTo:
     yaw_rad: float | None = None
 
 
-Request = Arm | Disarm | Takeoff | Land | ReturnToLaunch | StartMission | SetMode | Hold | GoTo
-REQUEST_TYPES: tuple[type, ...] = (Arm, Disarm, Takeoff, Land, ReturnToLaunch, StartMission, SetMode, Hold, GoTo)
+@dataclass(frozen=True)
+class StartOrbit:
+    """MAV_CMD_DO_ORBIT: fly ``orbit`` (resolved by the caller with PX4's limits, fcu.core.orbit)."""
+
+    orbit: Orbit
+
+
+@dataclass(frozen=True)
+class Terminate:
+    """MAV_CMD_DO_FLIGHTTERMINATION (the caller checked CBRK_FLIGHTTERM): rotors off, latched."""
+
+
+Request = Arm | Disarm | Takeoff | Land | ReturnToLaunch | StartMission | SetMode | Hold | GoTo | StartOrbit | Terminate
+REQUEST_TYPES: tuple[type, ...] = (Arm, Disarm, Takeoff, Land, ReturnToLaunch, StartMission, SetMode, Hold, GoTo,
+                                   StartOrbit, Terminate)
 
 
 @dataclass(frozen=True)
@@ -253,6 +287,7 @@ class Conditions:
 
     offboard_signal: bool = False  # an offboard setpoint arrived within COM_OF_LOSS_T (vehicle time)
     manual_control: bool = False  # MANUAL_CONTROL arrived within COM_RC_LOSS_T (vehicle time)
+    health_failures: tuple[ArmingFailure, ...] = ()  # the failed health checks (fcu.core.arming_checks)
 
 
 class OffboardLossAction(Enum):
@@ -303,6 +338,7 @@ class SupervisorSettings:
     disarm_preflight_s: float | None = 10.0  # COM_DISARM_PRFLT [s]; negative / None: never
     link_loss_action: LinkLossAction = LinkLossAction.CONTINUE  # NAV_DLL_ACT
     geofence_action: GeofenceAction = GeofenceAction.HOLD  # GF_ACTION (PX4's default: hold)
+    flight_termination_enabled: bool = False  # CBRK_FLIGHTTERM 0 (PX4's default 121212: disabled)
 
 
     offboard_loss_action: OffboardLossAction = OffboardLossAction.POSITION  # COM_OBL_RC_ACT
@@ -349,6 +385,9 @@ class SupervisorState:
 
 
     selected_mode: Mode | None = None  # OFFBOARD or a stick mode chosen while disarmed (arming enters it)
+    orbit: Orbit | None = None  # ORBIT (or ORBIT selected while disarmed): the circle flown
+    selected_takeoff_alt_m: float | None = None  # TAKEOFF selected while disarmed: its altitude [m above home]
+    home_manual: bool = False  # home set by DO_SET_HOME with coordinates: arming keeps it (PX4's manual home)
 
 
 @dataclass(frozen=True)
@@ -356,6 +395,7 @@ class Reply:
     request: Request
     result: CommandResult
     reason: str
+    arming_failures: tuple[ArmingFailure, ...] = ()  # a refused Arm: each failed pre-arm check
 
 
 @dataclass(frozen=True)
@@ -383,6 +423,7 @@ class _Outcome:
     result: CommandResult
     reason: str
     state: SupervisorState
+    arming_failures: tuple[ArmingFailure, ...] = ()
 
 
 def _enter(state: SupervisorState, mode: Mode, now_s: float, reason: str, **changes: object) -> SupervisorState:
@@ -401,6 +442,8 @@ def _enter(state: SupervisorState, mode: Mode, now_s: float, reason: str, **chan
         "takeoff_z_m": None,
         "target_position_m": None,
         "target_yaw_rad": None,
+        "orbit": None,
+        "selected_takeoff_alt_m": None,
     }
     if mode in SELECTABLE_MODES:
         base["selected_mode"] = mode
@@ -477,17 +520,26 @@ def _deny(reason: str, result: CommandResult = CommandResult.DENIED) -> Handler:
 
 
 def _arm(state, request, cond, now_s, s):
-    failed = []
-    if not cond.state_valid:
-        failed.append(_NO_STATE)
-    if not cond.on_ground:
-        failed.append("not on the ground")
+    failed = list(supervisor_failures(cond.state_valid, cond.on_ground))
     selected = state.selected_mode
-    if selected is not None:
-        failed += [f"{selected.value}: {why}" for why in cannot_run(selected, cond)]
+    if selected is Mode.ORBIT:  # PX4's mode requirement: ORBIT prevents arming
+        failed.append(ArmingFailure(ArmingCheck.MODE_REQUIREMENT,
+                                    "ORBIT does not allow arming, switch to another mode first"))
+    elif selected is not None and selected is not Mode.TAKEOFF:
+        failed += [ArmingFailure(ArmingCheck.MODE_REQUIREMENT, f"{selected.value}: {why}")
+                   for why in cannot_run(selected, cond)]
+    if not request.force:
+        failed += cond.health_failures
     if failed:
-        return _refuse(state, CommandResult.TEMPORARILY_REJECTED, "Arming denied: " + ", ".join(failed))
-    armed = replace(state, home_m=cond.position_m)
+        reason = refusal(tuple(failed))
+        return _Outcome(CommandResult.TEMPORARILY_REJECTED, reason, replace(state, last_reason=reason), tuple(failed))
+    armed = state if state.home_manual else replace(state, home_m=cond.position_m)
+    if selected is Mode.TAKEOFF:  # a takeoff asked for while disarmed: arming takes off (PX4's AUTO.TAKEOFF)
+        idle = _enter_idle(armed, cond, now_s, "Armed", s.disarm_preflight_s)
+        out = _takeoff(idle, Takeoff(state.selected_takeoff_alt_m), cond, now_s, s)
+        if out.result is CommandResult.ACCEPTED:
+            return _Outcome(CommandResult.ACCEPTED, f"Armed, {out.reason.lower()}", out.state)
+        return _Outcome(CommandResult.ACCEPTED, "Armed", idle)
     if selected is not None:
         reason = f"Armed in {selected.value}"
         new = _enter(armed, selected, now_s, reason, landed_since_s=now_s, auto_disarm_after_s=s.disarm_preflight_s)
@@ -575,6 +627,51 @@ def _goto(state, request, cond, now_s, s):
                                                            target_yaw_rad=request.yaw_rad))
 
 
+def _select_takeoff(state, request, cond, now_s, s):
+    """Takeoff while disarmed: PX4 switches to AUTO.TAKEOFF (any mode change is allowed disarmed) and
+    acknowledges ACCEPTED; arming then takes off to the altitude asked for."""
+    alt = request.altitude_m
+    if alt is not None and math.isfinite(alt) and not s.takeoff_alt_min_m <= alt <= s.takeoff_alt_max_m:
+        return _refuse(state, CommandResult.DENIED, f"Takeoff denied: altitude {alt:.1f} m outside "
+                                                    f"[{s.takeoff_alt_min_m:.1f}, {s.takeoff_alt_max_m:.1f}] m")
+    alt = alt if alt is not None and math.isfinite(alt) else None
+    reason = "Takeoff selected (arm to take off)"
+    return _accept(replace(state, selected_mode=Mode.TAKEOFF, selected_takeoff_alt_m=alt, orbit=None), reason)
+
+
+def _orbit(state, request, cond, now_s, s):
+    """DO_ORBIT (PX4's commander: a mode change to ORBIT). Disarmed it is selected, as PX4 allows any mode
+    change disarmed (and ORBIT then prevents arming); armed it needs a valid estimate and to be in the air."""
+    if state.mode is Mode.DISARMED:
+        return _accept(replace(state, selected_mode=Mode.ORBIT, orbit=request.orbit, selected_takeoff_alt_m=None),
+                       "ORBIT selected (it does not allow arming)")
+    if not cond.state_valid:
+        return _refuse(state, CommandResult.TEMPORARILY_REJECTED, f"Orbit command rejected: {_NO_STATE}")
+    if cond.on_ground:
+        return _refuse(state, CommandResult.DENIED, "Orbit command rejected: on the ground; take off first")
+    o = request.orbit
+    what = (f"radius {o.radius_m:g} m at {abs(o.velocity_m_s):g} m/s "
+            f"{'clockwise' if o.velocity_m_s > 0 else 'counter-clockwise'}")
+    if state.mode is Mode.ORBIT:
+        return _accept(replace(state, orbit=o), f"Orbit changed: {what}")
+    reason = f"Orbiting: {what}"
+    return _Outcome(CommandResult.ACCEPTED, reason, _enter(state, Mode.ORBIT, now_s, reason, orbit=o))
+
+
+def _terminate(state, request, cond, now_s, s):
+    """Flight termination (PX4: only when armed, DENIED otherwise): rotors off wherever the vehicle is."""
+    reason = "Flight termination active: rotors off"
+    return _Outcome(CommandResult.ACCEPTED, reason, _enter(state, Mode.TERMINATION, now_s, reason, armed=False))
+
+
+def _terminated(what: str) -> Handler:
+    def handler(state, request, cond, now_s, s):
+        result = CommandResult.TEMPORARILY_REJECTED if isinstance(request, Arm) else CommandResult.DENIED
+        return _refuse(state, result, f"{what} denied: flight terminated (restart the autopilot)")
+
+    return handler
+
+
 _SET_MODE_AS_REQUEST: dict[Mode, Request] = {
     Mode.TAKEOFF: Takeoff(None),
     Mode.MISSION: StartMission(),
@@ -587,7 +684,7 @@ _SET_MODE_AS_REQUEST: dict[Mode, Request] = {
 def cannot_run(mode: Mode, cond: Conditions) -> list[str]:
     """What ``mode`` needs and does not have now (empty: it can run): PX4's mode requirements."""
     missing = []
-    if mode in (Mode.OFFBOARD, Mode.POSCTL, Mode.ALTCTL) and not cond.state_valid:
+    if mode in (Mode.OFFBOARD, Mode.POSCTL, Mode.ALTCTL, Mode.FOLLOW_TARGET) and not cond.state_valid:
         missing.append(_NO_STATE)
     if mode is Mode.OFFBOARD and not cond.offboard_signal:
         missing.append("no offboard setpoints (none within COM_OF_LOSS_T)")
@@ -617,9 +714,19 @@ def _select(state, request, cond, now_s, s):
     return _Outcome(CommandResult.ACCEPTED, reason, new)
 
 
+def _follow_target(state, request, cond, now_s, s):
+    """SetMode(FOLLOW_TARGET): as a selectable mode, but never while disarmed (PX4 cannot arm in it)."""
+    if state.mode is Mode.DISARMED:
+        return _refuse(state, CommandResult.TEMPORARILY_REJECTED, "Switching to FOLLOW_TARGET is currently not "
+                       "possible: not armed (follow-me cannot be armed in: arm and take off first)")
+    return _select(state, request, cond, now_s, s)
+
+
 def _set_mode(state, request, cond, now_s, s):
     if request.mode in SELECTABLE_MODES:
         return _select(state, request, cond, now_s, s)
+    if request.mode is Mode.FOLLOW_TARGET:
+        return _follow_target(state, request, cond, now_s, s)
     equivalent = _SET_MODE_AS_REQUEST.get(request.mode)
     if equivalent is None:
         return _refuse(state, CommandResult.UNSUPPORTED, f"Mode {request.mode.value} cannot be set: use arm / disarm")
@@ -637,10 +744,13 @@ def _request_name(request: Request) -> str:
         SetMode: "Mode change",
         Hold: "Hold",
         GoTo: "Reposition",
+        StartOrbit: "Orbit",
+        Terminate: "Flight termination",
     }[type(request)]
 
 
-_FLYING = (Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.RTL, *sorted(SELECTABLE_MODES, key=lambda m: m.value))
+_FLYING = (Mode.TAKEOFF, Mode.MISSION, Mode.HOLD, Mode.RTL, Mode.ORBIT,
+           *sorted(SETPOINT_MODES, key=lambda m: m.value))
 
 
 def _in_air(handler: Handler, reason: str) -> Handler:
@@ -656,7 +766,7 @@ TRANSITIONS: dict[tuple[Mode, type], Handler] = {
     # --- DISARMED: only Arm does something
     (Mode.DISARMED, Arm): _arm,
     (Mode.DISARMED, Disarm): _noop("Already disarmed"),
-    (Mode.DISARMED, Takeoff): _deny("not armed"),
+    (Mode.DISARMED, Takeoff): _select_takeoff,
     (Mode.DISARMED, Land): _deny("not armed"),
     (Mode.DISARMED, ReturnToLaunch): _deny("not armed"),
     (Mode.DISARMED, StartMission): _deny("not armed"),
@@ -700,19 +810,37 @@ TRANSITIONS: dict[tuple[Mode, type], Handler] = {
     (Mode.RTL, ReturnToLaunch): _noop("Already returning"),
     (Mode.RTL, StartMission): _start_mission,
     (Mode.RTL, Hold): _hold,
+    # --- ORBIT (PX4's POSCTL.ORBIT)
+    (Mode.ORBIT, Takeoff): _deny("orbiting; switch to hold first"),
+    (Mode.ORBIT, ReturnToLaunch): _rtl,
+    (Mode.ORBIT, StartMission): _start_mission,
+    (Mode.ORBIT, Hold): _hold,
+    (Mode.DISARMED, Terminate): _deny("not armed"),
+    (Mode.IDLE, StartOrbit): _orbit,
+    (Mode.LAND, StartOrbit): _orbit,
 }
-for _mode in SELECTABLE_MODES:  # as HOLD, but possibly on the ground
+for _request_type in REQUEST_TYPES:  # terminated: nothing but the restart of the autopilot ends it
+    TRANSITIONS[(Mode.TERMINATION, _request_type)] = _terminated(
+        "Arming" if _request_type is Arm else "Command")
+TRANSITIONS[(Mode.TERMINATION, Disarm)] = _noop("Flight terminated: rotors off")
+for _mode in Mode:  # armed, anywhere: termination stops the rotors
+    if _mode not in (Mode.DISARMED, Mode.TERMINATION):
+        TRANSITIONS[(_mode, Terminate)] = _terminate
+for _mode in SETPOINT_MODES:  # as HOLD, but possibly on the ground
     TRANSITIONS[(_mode, Takeoff)] = _takeoff
     TRANSITIONS[(_mode, ReturnToLaunch)] = _rtl
     TRANSITIONS[(_mode, StartMission)] = _start_mission
     TRANSITIONS[(_mode, Hold)] = _hold
+TRANSITIONS[(Mode.DISARMED, StartOrbit)] = _orbit
 for _mode in _FLYING:  # the same in every flying mode
-    TRANSITIONS[(_mode, GoTo)] = _goto if _mode not in SELECTABLE_MODES else _in_air(_goto, "on the ground")
+    TRANSITIONS[(_mode, StartOrbit)] = _orbit
+    TRANSITIONS[(_mode, GoTo)] = _goto if _mode not in SETPOINT_MODES else _in_air(_goto, "on the ground")
     TRANSITIONS[(_mode, Arm)] = _noop("Already armed")
     TRANSITIONS[(_mode, Disarm)] = _disarm
     TRANSITIONS[(_mode, Land)] = _land
 for _mode in Mode:  # DO_SET_MODE maps onto the request of the same meaning
-    TRANSITIONS[(_mode, SetMode)] = _set_mode
+    if _mode is not Mode.TERMINATION:
+        TRANSITIONS[(_mode, SetMode)] = _set_mode
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -894,6 +1022,9 @@ TICKS: dict[Mode, TickHandler] = {
     Mode.POSCTL: _tick_sticks,
     Mode.ALTCTL: _tick_sticks,
     Mode.STABILIZED: _tick_sticks,
+    Mode.ORBIT: _tick_hold,  # the navigator flies the circle; failsafes act as in every flying mode
+    Mode.TERMINATION: _tick_disarmed,
+    Mode.FOLLOW_TARGET: _tick_on_the_ground,  # a lost target is the flyer's to handle (it holds), as PX4's task
 }
 
 
@@ -922,7 +1053,8 @@ def handle(
 ) -> Step:
     """One request against the current conditions: the new state, its ``Reply`` and any ``ModeChanged``."""
     out = TRANSITIONS[(state.mode, type(request))](state, request, cond, now_s, settings)
-    return Step(out.state, (Reply(request, out.result, out.reason),), _event(state, out.state, now_s))
+    return Step(out.state, (Reply(request, out.result, out.reason, out.arming_failures),),
+                _event(state, out.state, now_s))
 
 
 def tick(
@@ -970,6 +1102,10 @@ def _fence_breach(state: SupervisorState, cond: Conditions, now_s: float, s: Sup
     if state.mode not in _FLYING or action in (GeofenceAction.NONE, GeofenceAction.WARNING):
         return replace(state, last_reason=f"Geofence breached: {cond.fence_breach.describe()}")
     reason = f"Failsafe: geofence breached ({cond.fence_breach.describe()}), {action.value}"
+    if action is GeofenceAction.TERMINATE:
+        if s.flight_termination_enabled:
+            return _enter(state, Mode.TERMINATION, now_s, f"{reason}: flight terminated, rotors off", armed=False)
+        return _enter_land(state, cond, now_s, f"{reason} disabled by CBRK_FLIGHTTERM: landing")
     if action is GeofenceAction.HOLD:
         return _enter_hold(state, cond, now_s, reason)
     if action is GeofenceAction.RTL:

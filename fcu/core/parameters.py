@@ -145,9 +145,11 @@ OFFBOARD_LOSS_ACTIONS = ("position", "altitude", "stabilized", "return", "land",
 # PX4 1.14+ commander_params.c: @value 1 Hold, 2 Return, 3 Land, 5 Terminate, 6 Disarm, @min 1 @max 6.
 MANUAL_LOSS_ACTION_VALUES = (1, 2, 3, 5, 6)
 MANUAL_LOSS_ACTIONS = ("hold", "return", "land", "terminate", "disarm")
-# GF_ACTION (PX4 navigator): PX4's values; 4 (terminate) is refused, there is no flight termination here.
-GEOFENCE_ACTION_VALUES = (0, 1, 2, 3, 5)
-GEOFENCE_ACTIONS = ("none", "warning", "hold", "return", "land")
+# GF_ACTION (PX4 navigator): PX4's values; 4 (terminate) terminates only when CBRK_FLIGHTTERM is 0, else it lands.
+GEOFENCE_ACTION_VALUES = (0, 1, 2, 3, 4, 5)
+GEOFENCE_ACTIONS = ("none", "warning", "hold", "return", "terminate", "land")
+# CBRK_FLIGHTTERM (PX4's circuit breaker): this value disables flight termination (PX4's default); 0 enables it.
+FLIGHT_TERMINATION_DISABLED = 121212
 # RTL_TYPE (PX4 navigator): the destinations offered here (no mission landing patterns, no battery estimate).
 RTL_TYPE_VALUES = (0, 1, 5)
 RTL_TYPES = ("home or rally point", "rally point, else home", "rally point only")
@@ -196,7 +198,23 @@ def _other_specs() -> list[ParamSpec]:
                   description="Disturbance |A| of Eq. 30 on every state (quadrotor.disturbance.uniform_disturbance)"),
         ParamSpec(name="SIM_DIST_FREQ", type=R, default=DEFAULT_FREQUENCY_RAD_S, low=0.0, high=20.0, unit="rad/s", to_vehicle=True,
                   description="Disturbance frequency w of Eq. 30"),
-    ] + _offboard_and_manual_specs() + _health_specs() + _geofence_and_return_specs()  # appended: indices stay
+    ] + _offboard_and_manual_specs() + _health_specs() + _geofence_and_return_specs() \
+        + _logging_specs() + _follow_target_specs()  # appended: indices stay
+
+
+# SDLOG_MODE (PX4 logger): when a flight log is written; PX4's values. 3 (by an AUX1 RC channel) is refused:
+# there are no RC channels here.
+SDLOG_MODE_VALUES = (-1, 0, 1, 2)
+SDLOG_MODES = ("disabled", "from arming until disarm", "from start until disarm", "from start until shutdown")
+
+
+def _logging_specs() -> list[ParamSpec]:
+    """The flight log (fcu.flight_log): PX4's SDLOG_MODE, its default and values."""
+    return [
+        ParamSpec(name="SDLOG_MODE", type=ParamType.INT32, default=0, low=SDLOG_MODE_VALUES[0],
+                  high=SDLOG_MODE_VALUES[-1], choices=SDLOG_MODES, enum_values=SDLOG_MODE_VALUES,
+                  description="When a flight log (ULog) is written (taken at the next log start)"),
+    ]
 
 
 def _geofence_and_return_specs() -> list[ParamSpec]:
@@ -207,7 +225,13 @@ def _geofence_and_return_specs() -> list[ParamSpec]:
     return [
         ParamSpec(name="GF_ACTION", type=I, default=2, low=GEOFENCE_ACTION_VALUES[0], high=GEOFENCE_ACTION_VALUES[-1],
                   choices=GEOFENCE_ACTIONS, enum_values=GEOFENCE_ACTION_VALUES,
-                  description="Geofence violation action (4, terminate, is not offered)"),
+                  description="Geofence violation action (4 terminate: only with CBRK_FLIGHTTERM 0, else land)"),
+        ParamSpec(name="CBRK_FLIGHTTERM", type=I, default=FLIGHT_TERMINATION_DISABLED, low=0,
+                  high=FLIGHT_TERMINATION_DISABLED, unit="",
+                  description="Circuit breaker for flight termination: 121212 disables it (DO_FLIGHTTERMINATION "
+                              "refused, GF_ACTION terminate lands), 0 enables it"),
+        ParamSpec(name="MC_ORBIT_RAD_MAX", type=R, default=1000.0, low=1.0, high=10000.0, unit="m",
+                  description="Maximum radius of orbit (DO_ORBIT)"),
         ParamSpec(name="GF_MAX_HOR_DIST", type=R, default=0.0, low=0.0, high=10000.0, unit="m",
                   description="Maximum horizontal distance from home; 0 disables it"),
         ParamSpec(name="GF_MAX_VER_DIST", type=R, default=0.0, low=0.0, high=10000.0, unit="m",
@@ -221,6 +245,31 @@ def _geofence_and_return_specs() -> list[ParamSpec]:
         ParamSpec(name="RTL_TYPE", type=I, default=0, low=RTL_TYPE_VALUES[0], high=RTL_TYPE_VALUES[-1],
                   choices=RTL_TYPES, enum_values=RTL_TYPE_VALUES,
                   description="Return destination: nearest of home and the rally points, or a rally point"),
+    ]
+
+
+# FLW_TGT_ALT_M (PX4's follow-target task): how the follow height is measured.
+FOLLOW_ALTITUDE_MODES = ("2D tracking: above home", "2D + terrain: above the ground", "3D tracking: above the target")
+
+
+def _follow_target_specs() -> list[ParamSpec]:
+    """Follow-me (fcu.core.follow_target): PX4's FLW_TGT_* names, defaults, ranges and units (follow_target_params).
+    PX4 gives FLW_TGT_HT and FLW_TGT_DST no upper bound: 100 m here, the most its RC adjustment allows
+    (FOLLOW_HEIGHT_MAX, FOLLOW_DISTANCE_MAX). MAVSDK's FollowMe reads and sets all six."""
+    R, I = ParamType.REAL32, ParamType.INT32  # noqa: E741
+    return [
+        ParamSpec(name="FLW_TGT_HT", type=R, default=8.0, low=8.0, high=100.0, unit="m",
+                  description="Follow height above home (or the target, FLW_TGT_ALT_M 2)"),
+        ParamSpec(name="FLW_TGT_DST", type=R, default=8.0, low=1.0, high=100.0, unit="m",
+                  description="Horizontal distance to the target"),
+        ParamSpec(name="FLW_TGT_FA", type=R, default=180.0, low=-180.0, high=180.0, unit="deg",
+                  description="Follow angle: 0 in front of the target's course, clockwise; 180 behind"),
+        ParamSpec(name="FLW_TGT_RS", type=R, default=0.1, low=0.0, high=1.0,
+                  description="Responsiveness of the target estimator: lower follows faster, filters less"),
+        ParamSpec(name="FLW_TGT_ALT_M", type=I, default=0, low=0, high=len(FOLLOW_ALTITUDE_MODES) - 1,
+                  choices=FOLLOW_ALTITUDE_MODES, description="Altitude control mode"),
+        ParamSpec(name="FLW_TGT_MAX_VEL", type=R, default=5.0, low=0.0, high=20.0, unit="m/s",
+                  description="Maximum tangential velocity when circling to a new follow angle"),
     ]
 
 

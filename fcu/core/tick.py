@@ -19,7 +19,9 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+from fcu.core.arming_checks import HEALTHY_VEHICLE, ArmingFailure, VehicleHealth
 from fcu.core.controllers.base import AttitudeTarget, SlidingDiagnostics, Wrench
+from fcu.core.follow_target import FollowTargetEvent
 from fcu.core.geofence import FenceBreached
 from fcu.core.loop import Reference
 from fcu.core.mixer import RotorCommand
@@ -31,7 +33,8 @@ from quadrotor.rotation import euler_zxy_from_rotation, rotation_from_quat
 from quadrotor.state import VehicleState
 
 Vec3 = tuple[float, float, float]
-GROUND_MODES = (Mode.DISARMED, Mode.IDLE)  # the loop does not run: rotors stopped or at idle
+# the loop does not run: rotors stopped (DISARMED, TERMINATION) or at idle (IDLE)
+GROUND_MODES = (Mode.DISARMED, Mode.IDLE, Mode.TERMINATION)
 
 
 class TickInput(NamedTuple):
@@ -43,6 +46,7 @@ class TickInput(NamedTuple):
     state_valid: bool = True  # the state is fresh and finite
     requests: tuple[Request, ...] = ()  # supervisor requests since the last tick, answered in order
     gcs_link_lost: bool = False  # no ground-station HEARTBEAT for COM_DL_LOSS_T (the edge decides)
+    health: VehicleHealth = HEALTHY_VEHICLE  # battery level, injected sensor failures (for the pre-arm checks)
 
 
 class PlannedReference(NamedTuple):
@@ -70,6 +74,8 @@ class FlightStatus(NamedTuple):
     plan: PlannedReference
     controller: str  # pid, geometric, smc, hybrid
     selected_mode: Mode | None = None  # OFFBOARD or a stick mode chosen while disarmed (HEARTBEAT announces it)
+    # The pre-arm checks failing now (fcu.core.arming_checks; empty: armable): SYS_STATUS's pre-arm bit.
+    arming_failures: tuple[ArmingFailure, ...] = ()
 
     @property
     def flying(self) -> bool:
@@ -97,7 +103,7 @@ class TickOutput(NamedTuple):
     rotor_speed_rad_s: tuple[float, float, float, float]
     safe_output: bool  # the guard's safe output replaced the law's (non-finite value in the loop)
     replies: tuple[Reply, ...]  # one per request, in order
-    events: tuple[ModeChanged | NavigatorEvent | FenceBreached, ...]
+    events: tuple[ModeChanged | NavigatorEvent | FenceBreached | FollowTargetEvent, ...]
     telemetry: Telemetry
 
 

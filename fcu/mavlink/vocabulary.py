@@ -199,12 +199,17 @@ class Px4Mode(NamedTuple):
         main = enum_name(Px4MainMode, self.main)
         if self.main == Px4MainMode.AUTO:
             return f"{main}.{enum_name(Px4AutoSubMode, self.sub)}"
+        if self.main == Px4MainMode.POSCTL and self.sub == PX4_SUB_MODE_POSCTL_ORBIT:
+            return f"{main}.ORBIT"
         return main if self.sub == 0 else f"{main}.{self.sub}"
 
 
 PX4_POSCTL = Px4Mode(Px4MainMode.POSCTL)
 PX4_ALTCTL = Px4Mode(Px4MainMode.ALTCTL)
 PX4_STABILIZED = Px4Mode(Px4MainMode.STABILIZED)
+PX4_MANUAL = Px4Mode(Px4MainMode.MANUAL)  # also how PX4 announces flight termination
+PX4_SUB_MODE_POSCTL_ORBIT = 1  # PX4_CUSTOM_SUB_MODE_POSCTL_ORBIT (px4_custom_mode.h)
+PX4_ORBIT = Px4Mode(Px4MainMode.POSCTL, PX4_SUB_MODE_POSCTL_ORBIT)
 PX4_OFFBOARD = Px4Mode(Px4MainMode.OFFBOARD)
 PX4_READY = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.READY)
 PX4_TAKEOFF = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.TAKEOFF)
@@ -212,6 +217,7 @@ PX4_LOITER = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.LOITER)
 PX4_MISSION = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.MISSION)
 PX4_RTL = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.RTL)
 PX4_LAND = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.LAND)
+PX4_FOLLOW_TARGET = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.FOLLOW_TARGET)
 
 # The HEARTBEAT.base_mode flags PX4 sets with each main mode (``get_mavlink_navigation_mode`` in
 # ``mavlink_messages.cpp``, for a multicopter), besides CUSTOM_MODE_ENABLED always and SAFETY_ARMED when armed.

@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from gcs_tools.bench import hosts
+from gcs_tools.bench import hosts, orbit
 from gcs_tools.sitl.launcher import free_port
 from gcs_tools.studies.closed_loop import flight_setup, fly
 from quadrotor.backend import BATCH
@@ -31,9 +31,11 @@ from quadrotor.scenario import CASE_II, PAPER_MISSION
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("suite", choices=["core", "loop", "hosts", "fleet"],
+    parser.add_argument("suite", choices=["core", "loop", "hosts", "flightlog", "orbit", "fleet"],
                         help="core: the pure core; loop: the two processes; hosts: the link through a zenoh router; "
-                             "fleet: many vehicles (gcs_tools/bench/fleet.py)")
+                             "flightlog: the flight log's cost; orbit: DO_ORBIT per controller; fleet: many vehicles "
+                             "(gcs_tools/bench/fleet.py)")
+    parser.add_argument("--flightlog-seconds", type=float, default=60.0, help="flightlog: vehicle seconds flown")
     parser.add_argument("--realtime-seconds", type=float, default=60.0, help="loop: length of the real-time run")
     parser.add_argument("--controller", default="hybrid")
     parser.add_argument("--repeat", type=int, default=3, help="single-vehicle runs (best is reported)")
@@ -42,6 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--memory-vehicles", type=int, default=10_000)
     parser.add_argument("--json", action="store_true", help="print one JSON document")
     hosts.add_arguments(parser)
+    orbit.add_arguments(parser)
     from gcs_tools.bench.fleet import add_fleet_arguments
 
     add_fleet_arguments(parser)
@@ -100,6 +103,11 @@ def run(args: argparse.Namespace) -> int:
         return run_loop(args)
     if args.suite == "hosts":
         return hosts.run(args)
+    if args.suite == "flightlog":
+        from gcs_tools.bench.flight_log import run_flight_log
+        return run_flight_log(args)
+    if args.suite == "orbit":
+        return orbit.run(args)
     if args.suite == "fleet":
         from gcs_tools.bench.fleet import run_fleet
 

@@ -25,9 +25,12 @@ from fcu.core.modes import (
     ModeChanged,
     ReturnToLaunch,
     StartMission,
+    StartOrbit,
     Takeoff,
+    Terminate,
 )
-from fcu.core.navigator import ItemReached, MissionProgress, MissionTracking
+from fcu.core.navigator import ItemReached, MissionProgress, MissionTracking, with_cruise_speed
+from fcu.core.orbit import Orbit
 from fcu.core.parameters import ParameterTable
 from fcu.core.tick import TickInput, sample_of
 from quadrotor.params import load_vehicle
@@ -279,3 +282,82 @@ def test_rtl_lands_at_the_nearest_rally_point_not_at_home():
     assert f.request(ReturnToLaunch()) == CommandResult.ACCEPTED
     f.run_until(lambda: f.mode is Mode.DISARMED, 60.0)
     assert math.hypot(f.position.x - 15.0, f.position.y) < 0.5
+
+
+def test_an_orbit_is_flown_on_its_circle_at_its_speed():
+    # GIVEN a vehicle hovering at 5 m
+    f = Flight()
+    assert f.request(Arm()) == CommandResult.ACCEPTED
+    assert f.request(Takeoff(5.0)) == CommandResult.ACCEPTED
+    f.run_until(lambda: f.mode is Mode.HOLD, 20.0)
+    # WHEN it orbits 8 m east of it, radius 8 m at 3 m/s
+    assert f.request(StartOrbit(Orbit((8.0, 0.0, 5.0), 8.0, 3.0))) == CommandResult.ACCEPTED
+    assert f.mode is Mode.ORBIT
+    f.run_for(10.0)
+    # THEN after the approach and the ramp it stays on the circle at the speed
+    radii, speeds = [], []
+    for _ in range(1000):
+        f.step()
+        radii.append(math.hypot(f.position.x - 8.0, f.position.y))
+        speeds.append(math.hypot(*f.sim.vehicle.velocity_m_s[:2]))
+    assert 7.7 < min(radii) and max(radii) < 8.3, (min(radii), max(radii))
+    assert sum(speeds) / len(speeds) == pytest.approx(3.0, abs=0.15)
+
+
+def test_change_speed_in_flight_replans_the_reposition_at_the_new_speed():
+    f = Flight()
+    f.request(Arm())
+    f.request(Takeoff(5.0))
+    f.run_until(lambda: f.mode is Mode.HOLD, 20.0)
+    assert f.request(GoTo((0.0, 30.0, 5.0))) == CommandResult.ACCEPTED
+    f.run_for(3.0)
+    # WHEN the speed is set to 2 m/s THEN the rest of the leg is flown at 2 m/s at most, and reaches it
+    f.autopilot.change_speed(2.0)
+    f.run_for(1.0)
+    f.max_speed_m_s = 0.0
+    f.run_for(30.0)
+    assert 1.8 < f.max_speed_m_s < 2.2, f.max_speed_m_s
+    assert f.autopilot.cruise_speed_m_s == 2.0
+
+
+def test_change_speed_in_a_mission_times_the_rest_of_it_by_the_new_speed_until_an_item_changes_it():
+    # GIVEN a mission flown by speed (MIS_DURATION 0) at MPC_XY_CRUISE 5 m/s: up, 40 m north, then 20 m east at
+    # 4 m/s (the mission's own DO_CHANGE_SPEED before its last leg)
+    f = Flight(MIS_DURATION=0.0)
+    legs = (MissionLeg(0, LegKind.TAKEOFF, Vec3(0.0, 0.0, 5.0)), MissionLeg(1, LegKind.WAYPOINT, Vec3(0.0, 40.0, 5.0)),
+            MissionLeg(3, LegKind.WAYPOINT, Vec3(20.0, 40.0, 5.0), cruise_m_s=4.0))
+    f.autopilot.set_mission(Mission(legs, 4))
+    f.request(Arm())
+    assert f.request(StartMission()) == CommandResult.ACCEPTED
+    f.run_until(lambda: f.position.y > 8.0, 30.0)
+    # WHEN the speed is set to 1.5 m/s in flight
+    f.autopilot.change_speed(1.5)
+    f.run_for(4.0)  # the leg re-planned from where the vehicle is: it first slows down from its 5 m/s
+    f.max_speed_m_s = 0.0
+    f.run_until(lambda: f.position.y > 39.0, 80.0)
+    # THEN the leg being flown is timed by 1.5 m/s (the mission path's minimum-snap pieces peak up to ~1.2 times
+    # the speed that times them, as at MPC_XY_CRUISE: 4.66 m/s at 5 before the change)
+    assert 1.4 < f.max_speed_m_s < 1.5 * 1.25, f.max_speed_m_s
+    # AND the mission goes on to its end
+    f.run_until(lambda: f.position.x > 19.0, 60.0)
+
+
+def test_a_speed_asked_for_applies_up_to_the_leg_a_mission_item_gives_another_speed():
+    legs = [MissionLeg(1, LegKind.WAYPOINT, Vec3(0.0, 40.0, 5.0)), MissionLeg(2, LegKind.WAYPOINT, Vec3(0.0, 50.0, 5.0)),
+            MissionLeg(4, LegKind.WAYPOINT, Vec3(20.0, 40.0, 5.0), cruise_m_s=4.0),
+            MissionLeg(5, LegKind.WAYPOINT, Vec3(20.0, 0.0, 5.0), cruise_m_s=4.0)]
+    assert [leg.cruise_m_s for leg in with_cruise_speed(legs, 1.5)] == [1.5, 1.5, 4.0, 4.0]
+
+
+def test_a_termination_stops_the_rotors_and_outlives_a_vehicle_restart():
+    f = Flight(CBRK_FLIGHTTERM=0)
+    f.request(Arm())
+    f.request(Takeoff(3.0))
+    f.run_until(lambda: f.mode is Mode.HOLD, 15.0)
+    # WHEN terminated THEN the rotors stop at once and the vehicle falls to the ground
+    assert f.request(Terminate()) == CommandResult.ACCEPTED
+    assert f.result.rotor_speed_rad_s == (0.0, 0.0, 0.0, 0.0) and f.mode is Mode.TERMINATION
+    f.run_until(lambda: f.position.z < 0.05, 5.0)
+    # AND the vehicle process restarting does not clear it (only the autopilot's restart does, PX4's reboot)
+    f.autopilot.vehicle_restarted()
+    assert f.mode is Mode.TERMINATION and f.request(Arm()) == CommandResult.TEMPORARILY_REJECTED
