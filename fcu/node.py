@@ -388,6 +388,10 @@ class AutopilotNode:
         report_every = round(10 * self.vehicles[0].autopilot.rates.attitude_hz)
         timeout = self.settings.state_timeout_s
         idle = self.settings.idle_service_s
+        # Several vehicles: each one's first tick waits for its slot (index mod the position ratio), so that
+        # their position ticks and the telemetry paced on them fall on different ticks, not all on every 5th
+        # (8 vehicles' position ticks at once overran the 2 ms period every 5th tick). At most 4 ticks, 8 ms.
+        slots = self.vehicles[0].autopilot.rates.attitude_ticks_per_position if len(self.vehicles) > 1 else 1
         while not self.stop.is_set():
             if scheduler.wait(self._mavlink_input) is None:  # MAVLink input before the deadline
                 for v in self.vehicles:
@@ -396,7 +400,7 @@ class AutopilotNode:
                 continue
             self._drain_states()
             now = time.monotonic()
-            for v in self.vehicles:
+            for k, v in enumerate(self.vehicles):
                 sample = v.last
                 if sample is None:  # not heard yet: the MAVLink side only
                     if now - v.last_serviced >= idle:
@@ -411,6 +415,8 @@ class AutopilotNode:
                     if now - v.last_serviced >= idle:
                         v.service_without_state()
                     continue
+                if v.ticks == 0 and scheduler.ticks % slots != k % slots:
+                    continue  # its first tick waits for its slot
                 v.answer(sample, scheduler.overruns)
             if scheduler.ticks % report_every == 0:
                 log.info("real-time loop: %s", scheduler.report().line())

@@ -269,6 +269,24 @@ def test_real_time_flight_and_clean_shutdown(scripted, tmp_path: Path) -> None:
     assert ticks.z_m[-1] > 0.05  # it took off (the mission climbs from r1)
 
 
+def test_a_real_time_fleet_process_pair_flies_every_vehicle(scripted, tmp_path: Path) -> None:
+    # GIVEN three vehicles in one vehicle process and one autopilot process, in real time, 4 s of vehicle time
+    # (the vehicles' clock starts with their process: room for an autopilot process that starts late)
+    vehicle = scripted(vehicles=3, vehicles_per_process=3, lockstep=False, duration_s=4.0,
+                       sim_args=("--trace", str(tmp_path / "trace-{instance}.npz")), launch=True)
+    emu = vehicle.process
+    # WHEN the vehicle process ends its flight and the autopilot process is stopped
+    wait_exit(emu, "sim")
+    emu.stop(grace_s=5.0)
+    # THEN both exited by themselves, and every vehicle was commanded on one clock and left the ground
+    assert [c.process.returncode for c in emu.children] == [0, 0]
+    for i in range(3):
+        ticks, _ = read_trace(tmp_path / f"trace-{i}.npz")
+        assert len(ticks) == 2000
+        assert np.all(ticks.rotor_speed_rad_s[-100:] > 0.0), i
+        assert ticks.z_m[-1] > 0.05, i
+
+
 def test_the_disturbance_can_be_set_over_the_bus(scripted, tmp_path: Path) -> None:
     import json
 
