@@ -26,6 +26,7 @@ from bus.process import (
     stop_on_signals,
 )
 from bus.session import VehicleKeys, client_config, loopback_config, open_session, zenoh_port
+from bus.tick_phases import TickPhases
 from fcu import firmware
 from fcu.core.autopilot import Autopilot
 from fcu.core.controllers import CONTROLLER_NAMES, load_gains
@@ -34,7 +35,7 @@ from fcu.core.trajectory import MAX_TILT_DEG, TimeAllocation, feasibility, paper
 from fcu.flight_log import FlightLog
 from fcu.mavlink.edge import MavlinkEdge
 from fcu.mavlink.link import Endpoint, LinkError, SharedReceiver, UdpLinks, parse_endpoint
-from fcu.node import AutopilotNode, AutopilotNodeSettings, VehicleAutopilot
+from fcu.node import LOCKSTEP_PHASES, AutopilotNode, AutopilotNodeSettings, VehicleAutopilot
 from quadrotor.config import ConfigError
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame, parse_geo_point
 from quadrotor.params import load_vehicle
@@ -303,6 +304,8 @@ def main(argv: list[str] | None = None) -> int:
                         b.autopilot.apply_parameters()
                 vehicles.append(served)
             node = AutopilotNode(vehicles, session, settings, stop)
+            if args.stats is not None:  # the lockstep tick's phases with the figures (bench loop)
+                node.phases = TickPhases(LOCKSTEP_PHASES)
             for served in vehicles:
                 served.edge.links.on_receive = functools.partial(node.wake, served)
                 served.edge.links.start(receiver)

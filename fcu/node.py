@@ -35,12 +35,14 @@ from typing import TYPE_CHECKING
 from bus import wire
 from bus.process import set_log_vehicle
 from bus.session import Receiver, VehicleKeys
+from bus.tick_phases import NO_PHASES
 from bus.timing import DeadlineScheduler
 from fcu.core.arming_checks import HEALTHY_VEHICLE
 from fcu.core.autopilot import Autopilot
 from fcu.core.injected_failures import HEALTHY
 from fcu.core.tick import TickInput, TickOutput
 from fcu.mavlink.edge import MAX_MESSAGES_BETWEEN_TICKS, MavlinkEdge
+from quadrotor.backend import SCALAR
 from quadrotor.disturbance import DEFAULT_FREQUENCY_RAD_S, uniform_disturbance
 
 if TYPE_CHECKING:
@@ -60,8 +62,8 @@ class AutopilotNodeSettings:
 
 
 def _finite(sample: wire.StateSample) -> bool:
-    v = sample.vehicle
-    return all(math.isfinite(x) for x in (*v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s))
+    p, v, q, w = sample.vehicle
+    return SCALAR.all_finite(*p, *v, *q, *w)  # one C-level sum, not a generator (a lockstep hot path)
 
 
 class VehicleAutopilot:
@@ -94,6 +96,7 @@ class VehicleAutopilot:
         self._errors_logged: set[tuple[str, type]] = set()
         self.recorder: FlightRecorder | None = None  # Rerun telemetry (--rerun), fed at the position rate
         self.flight_log: FlightLog | None = None  # the ULog per flight (SDLOG_MODE), fed at the position rate
+        self.phases = NO_PHASES  # or a bus.tick_phases.TickPhases(LOCKSTEP_PHASES) (--stats)
 
     def close(self) -> None:
         self._sensors.close()
@@ -156,14 +159,18 @@ class VehicleAutopilot:
         inp = TickInput(state, sample.time_s, sample.on_ground, valid,
                         gcs.requests if gcs is not None else (), gcs.gcs_link_lost if gcs is not None else False,
                         gcs.health if gcs is not None else HEALTHY_VEHICLE)
+        self.phases.lap("edge_in")
         try:
             result = self.autopilot.tick(inp)
         except Exception:  # a bug must not stop the loop: the safe command, said once per kind of error
             self._note_error("autopilot tick")
             result = self.autopilot.safe_output(inp)
         self._report_safe_output(result, sample.time_s)
-        self._rotors_pub.put(wire.encode_rotors(sample.seq, sample.time_s, result.rotor_speed_rad_s,
-                                                result.safe_output))
+        self.phases.lap("autopilot")
+        payload = wire.encode_rotors(sample.seq, sample.time_s, result.rotor_speed_rad_s, result.safe_output)
+        self.phases.lap("encode")
+        self._rotors_pub.put(payload)
+        self.phases.lap("put")
         self.ticks += 1
         if edge is not None:
             self._guarded("MAVLink output", edge.handle_output, wall, result, self.loop_load)
@@ -179,6 +186,7 @@ class VehicleAutopilot:
                           edge.battery.warning if edge is not None else 0)
         busy = (time.perf_counter() - started) / self.autopilot.rates.attitude_dt_s
         self.loop_load += 0.01 * (busy - self.loop_load)
+        self.phases.lap("edge_out")
 
     def _guarded(self, what: str, function, *args):
         """``function(*args)``, or None when it raised: logged (once per kind of error) and the loop goes on."""
@@ -299,7 +307,19 @@ class AutopilotNode:
         self._mavlink_input = threading.Event()  # some vehicle's receiver thread has input; cleared when served
         self._lockstep = True  # the clock mode of the latest sample (the receiver is woken for input in lockstep)
         self.ignored = 0  # state samples of vehicles this process does not serve
+        self._phases = NO_PHASES
         self._next_housekeeping = 0.0
+
+    @property
+    def phases(self):
+        """The lockstep ticks' phases (bus.tick_phases), shared by every vehicle's answer; NO_PHASES: not measured."""
+        return self._phases
+
+    @phases.setter
+    def phases(self, phases) -> None:
+        self._phases = phases
+        for v in self.vehicles:
+            v.phases = phases
 
     @property
     def ticks(self) -> int:
@@ -353,7 +373,9 @@ class AutopilotNode:
         if vehicle is None:
             self.ignored += 1
             return None
+        self._phases.start()
         sample = vehicle.accept(payload)
+        self._phases.lap("decode")
         return (vehicle, sample) if sample is not None else None
 
     def _drain_states(self) -> None:
@@ -370,7 +392,8 @@ class AutopilotNode:
         is served between ticks; a vehicle without state is served every ``idle_service_s``."""
         now = time.monotonic()
         self._next_housekeeping = now + HOUSEKEEPING_PERIOD_S
-        self._mavlink_input.clear()
+        if self._mavlink_input.is_set():  # a clear takes the event's lock: only when set
+            self._mavlink_input.clear()
         idle = self.settings.idle_service_s
         for v in self.vehicles:
             if v.last is not None and not v.state_lost and now - v.last_received >= self.settings.lockstep_silence_s:
@@ -428,4 +451,6 @@ class AutopilotNode:
                "vehicles": {str(v.instance): v.stats() for v in self.vehicles}, "ignored": self.ignored}
         if self.scheduler is not None:
             out["realtime"] = dataclasses.asdict(self.scheduler.report())
+        if any(v.last is not None and v.last.lockstep for v in self.vehicles) and self.phases is not NO_PHASES:
+            out["lockstep_phases"] = self.phases.report()
         return out

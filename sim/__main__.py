@@ -24,6 +24,7 @@ from bus.process import (
     stop_on_signals,
 )
 from bus.session import VehicleKeys, client_config, loopback_config, open_session, zenoh_port
+from bus.tick_phases import TickPhases
 from quadrotor.config import ConfigError
 from quadrotor.disturbance import Uncertainty, uniform_disturbance
 from quadrotor.params import load_vehicle
@@ -34,7 +35,7 @@ from quadrotor.state import at_rest
 from quadrotor.vec import Vec3
 from sim.battery import BatteryModel, BatteryParams
 from sim.dynamics import QuadrotorModel
-from sim.node import SimulatedVehicle, VehicleNode, VehicleNodeSettings
+from sim.node import LOCKSTEP_PHASES, SimulatedVehicle, VehicleNode, VehicleNodeSettings
 from sim.sensors import SensorNoise, Sensors
 
 log = logging.getLogger("sim")
@@ -172,6 +173,8 @@ def main(argv: list[str] | None = None) -> int:
                                              battery=BatteryModel(battery_params, params.torque_coefficient),
                                              sensors=sensors, trace_path=traces[i]))
         node = VehicleNode(vehicles, settings, stop)
+        if args.stats is not None:  # the lockstep tick's phases with the figures (bench loop)
+            node.phases = TickPhases(LOCKSTEP_PHASES)
         log.info("%s: %s", args.disturbance, describe(scenario))
         mode = "lockstep" + (f" x{args.speed:g}" if args.speed else " unpaced") if args.lockstep else "real time"
         listen = f"tcp/127.0.0.1:{ports[0]}" + (f"..{ports[-1]}" if len(ports) > 1 else "")

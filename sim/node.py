@@ -39,6 +39,7 @@ import numpy as np
 from bus import wire
 from bus.process import set_log_vehicle
 from bus.session import Receiver, VehicleKeys
+from bus.tick_phases import NO_PHASES
 from bus.timing import DeadlineScheduler, Pacer
 from quadrotor.disturbance import Disturbance
 from quadrotor.flight_sample import STATE_COLUMNS, VECTORS, FlightTable
@@ -54,6 +55,9 @@ log = logging.getLogger("sim")
 # The trace (--trace FILE.npz): per tick, before the step, the state and the rotor speeds applied; named
 # columns of the flight sample schema (read it with read_trace). "final" is the state after the last step.
 TRACE_COLUMNS = (*STATE_COLUMNS, *VECTORS["rotor_speed_rad_s"])
+# A lockstep tick's phases on the vehicle's loop thread (bus.tick_phases): "exchange" is the wait for the answer,
+# the autopilot's whole tick and the transport both ways inside it.
+LOCKSTEP_PHASES = ("encode", "put", "exchange", "decode", "physics", "node", "pace")
 
 
 @dataclass(frozen=True)
@@ -94,6 +98,7 @@ class SimulatedVehicle:
         self.command_losses = 0  # times the rotor watchdog stopped the rotors (no command for command_timeout_s)
         self.trace_path = trace_path  # write the state at every tick here (npz, TRACE_COLUMNS) on exit
         self._trace: list[tuple] = []
+        self.phases = NO_PHASES  # the node's (bus.tick_phases), when measured
         self.seen = False  # lockstep: its autopilot has answered once
         self.present = False  # lockstep: its autopilot answers the ticks (waited for)
 
@@ -109,8 +114,11 @@ class SimulatedVehicle:
 
     def publish_state(self) -> None:
         st = self.state
-        self._state_pub.put(wire.encode_state(self.tick, self.time_s, st.vehicle, st.rotor_speed_rad_s,
-                                              bool(st.on_ground), self.settings.lockstep))
+        payload = wire.encode_state(self.tick, self.time_s, st.vehicle, st.rotor_speed_rad_s, bool(st.on_ground),
+                                    self.settings.lockstep)
+        self.phases.lap("encode")
+        self._state_pub.put(payload)
+        self.phases.lap("put")
 
     def await_command(self, seq: int, timeout_s: float, stop: threading.Event) -> bool:
         """Wait for the command answering tick ``seq`` (older answers are taken and superseded)."""
@@ -118,9 +126,11 @@ class SimulatedVehicle:
         deadline = time.monotonic() + timeout_s
         while not stop.is_set():
             payload = self._rotors.recv(max(deadline - time.monotonic(), 0.0))
+            self.phases.lap("exchange")
             if payload is None:
                 return False
             sample = self.take_command(payload)
+            self.phases.lap("decode")
             if sample is not None and sample.seq == seq:
                 return True
         return False
@@ -198,18 +208,23 @@ class SimulatedVehicle:
         if self.trace_path is not None:
             v = self.state.vehicle
             self._trace.append((t, *v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s, *command))  # TRACE_COLUMNS
+        self.phases.lap("node")
         self.state = self.model.advance(self.state, command, t, rates.physics_steps_per_attitude, rates.physics_dt_s)
+        self.phases.lap("physics")
         self.tick += 1
         every = self.settings.sensor_period_ticks
         if self.battery is not None:  # the power of every tick, the battery stepped at the sensor rate
             k_m = self.battery.torque_coefficient
-            self._shaft_energy_j += k_m * sum(w * w * abs(w) for w in self.state.rotor_speed_rad_s) * rates.attitude_dt_s
+            w1, w2, w3, w4 = self.state.rotor_speed_rad_s
+            shaft_w = w1 * w1 * abs(w1) + w2 * w2 * abs(w2) + w3 * w3 * abs(w3) + w4 * w4 * abs(w4)
+            self._shaft_energy_j += k_m * shaft_w * rates.attitude_dt_s
             if self.tick % every == 0:
                 dt = every * rates.attitude_dt_s
                 self.battery_state = self.battery.step_power(self.battery_state, self._shaft_energy_j / dt, dt)
                 self._shaft_energy_j = 0.0
         if self._sensor_pub is not None and self.tick % every == 0:
             self._publish_sensors(before, rates.attitude_dt_s)
+        self.phases.lap("node")
 
     def stats(self) -> dict:
         return {"ticks": self.tick, "time_s": self.time_s, "rejected": self.rejected,
@@ -239,6 +254,18 @@ class VehicleNode:
         self.scheduler: DeadlineScheduler | None = None
         self.lockstep_started: float | None = None  # monotonic time every autopilot had answered
         self.finished: float | None = None
+        self._phases = NO_PHASES
+
+    @property
+    def phases(self):
+        """The lockstep ticks' phases (bus.tick_phases), shared by every vehicle; NO_PHASES: not measured."""
+        return self._phases
+
+    @phases.setter
+    def phases(self, phases) -> None:
+        self._phases = phases
+        for v in self.vehicles:
+            v.phases = phases
 
     @property
     def tick(self) -> int:
@@ -295,10 +322,13 @@ class VehicleNode:
         answering = True  # some autopilot answers: paced at speed; none: free-running at max(speed, 1)
         pacer = Pacer(s.speed)
         while not self._done():
+            self._phases.start()
             if self.lockstep_started is None:  # tick 0: until every autopilot has answered it
                 self._await_every_autopilot()
                 if self.stop.is_set():
                     return
+                self.phases = self._phases.fresh()  # from every autopilot's first answer on, as lockstep_wall_s
+                self._phases.start()
                 pacer.restart(self.time_s)
                 for v in self.vehicles:
                     v.advance()
@@ -313,6 +343,7 @@ class VehicleNode:
                     if not answering:
                         log.warning("no autopilot answers: free-running at %gx real time", max(s.speed, 1.0))
             pacer.wait(self.time_s)
+            self._phases.lap("pace")
 
     def _lockstep_tick(self) -> None:
         """Publish this tick's states; wait for the answers of the vehicles whose autopilots answer, take what the
@@ -359,6 +390,8 @@ class VehicleNode:
                "vehicles": {str(v.instance): v.stats() for v in self.vehicles}}
         if self.lockstep_started is not None and self.finished is not None:
             out["lockstep_wall_s"] = self.finished - self.lockstep_started
+            if self._phases is not NO_PHASES:
+                out["lockstep_phases"] = self._phases.report()
         if self.scheduler is not None:
             out["realtime"] = dataclasses.asdict(self.scheduler.report())
         return out

@@ -34,8 +34,26 @@ LATE_BOUND_MS = 5.0  # and no tick later than 5 ms
 READY_TIMEOUT_S = 60.0
 
 
+DEFAULT_SIZES = "1,4,8,16,32"
+
+
+def vehicle_counts(text: str) -> int | str:
+    """``--vehicles``, shared with ``bench montecarlo``: one count (an int) or a comma-separated list (kept as text,
+    for the fleet)."""
+    try:
+        return int(text) if "," not in text else ",".join(str(int(v)) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--vehicles wants a count or comma-separated counts, got {text!r}") from None
+
+
 def add_fleet_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--vehicles", default="1,4,8,16,32", help="fleet: comma-separated N flown in real time")
+    shared = parser._option_string_actions.get("--vehicles")  # bench montecarlo's (one count): the same option
+    if shared is None:
+        parser.add_argument("--vehicles", type=vehicle_counts, default=None,
+                            help=f"fleet: comma-separated N flown in real time (default {DEFAULT_SIZES})")
+    else:
+        shared.type, shared.default = vehicle_counts, None
+        shared.help += f"; fleet: comma-separated N flown in real time (default {DEFAULT_SIZES})"
     parser.add_argument("--duration", type=float, default=60.0, help="fleet: wall seconds of each real-time run")
     parser.add_argument("--vehicles-per-process", type=int, default=None,
                         help=f"fleet: vehicles per process pair (default {DEFAULT_VEHICLES_PER_PROCESS})")
@@ -239,6 +257,10 @@ def _sizes(text: str) -> list[int]:
 
 
 def run_fleet(args: argparse.Namespace) -> int:
+    args.vehicles = DEFAULT_SIZES if args.vehicles is None else str(args.vehicles)
+    if not all(n >= 1 for n in _sizes(args.vehicles) + _sizes(args.lockstep_vehicles)):
+        print("bench fleet: --vehicles and --lockstep-vehicles must be counts >= 1")
+        return 2
     per = args.vehicles_per_process
     result = {"realtime": [], "lockstep": []}
     print(f"fleet benchmark, controller {args.controller}: the paper's reference flown by N vehicles at once, "
