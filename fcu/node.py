@@ -52,6 +52,9 @@ if TYPE_CHECKING:
 log = logging.getLogger("fcu")
 
 HOUSEKEEPING_PERIOD_S = 0.01  # lockstep: silence and idle service looked at this often between answers (wall)
+# A lockstep tick's phases on the autopilot's loop thread (bus.tick_phases), from the state's arrival to the wait
+# for the next: edge_in is the MAVLink input and the vehicle's health, edge_out the MAVLink output after the answer.
+LOCKSTEP_PHASES = ("decode", "edge_in", "autopilot", "encode", "put", "edge_out")
 
 
 @dataclass(frozen=True)
