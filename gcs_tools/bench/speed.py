@@ -33,10 +33,11 @@ from quadrotor.scenario import CASE_II, PAPER_MISSION
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("suite", choices=["core", "loop", "hosts", "flightlog", "orbit", "montecarlo"],
+    parser.add_argument("suite", choices=["core", "loop", "hosts", "flightlog", "orbit", "montecarlo", "fleet"],
                         help="core: the pure core; loop: the two processes; hosts: the link through a zenoh router; "
                              "flightlog: the flight log's cost; orbit: DO_ORBIT per controller; montecarlo: the "
-                             "held-out Monte Carlo on 1 process, a pool and a local Dask cluster")
+                             "held-out Monte Carlo on 1 process, a pool and a local Dask cluster; fleet: many vehicles "
+                             "(gcs_tools/bench/fleet.py)")
     parser.add_argument("--flightlog-seconds", type=float, default=60.0, help="flightlog: vehicle seconds flown")
     parser.add_argument("--realtime-seconds", type=float, default=60.0, help="loop: length of the real-time run")
     parser.add_argument("--controller", default="hybrid")
@@ -49,6 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     hosts.add_arguments(parser)
     orbit.add_arguments(parser)
     montecarlo_bench.add_arguments(parser)
+    from gcs_tools.bench.fleet import add_fleet_arguments
+
+    add_fleet_arguments(parser)
 
 
 def single_vehicle(controller: str, repeat: int) -> dict:
@@ -109,8 +113,16 @@ def run(args: argparse.Namespace) -> int:
         return run_flight_log(args)
     if args.suite == "orbit":
         return orbit.run(args)
-    if args.suite == "montecarlo":
+    if args.suite == "montecarlo":  # --vehicles is shared with the fleet's list (gcs_tools/bench/fleet.py)
+        if isinstance(args.vehicles, str):
+            print("bench montecarlo: --vehicles is one count")
+            return 2
+        args.vehicles = montecarlo_bench.DEFAULT_VEHICLES if args.vehicles is None else args.vehicles
         return montecarlo_bench.run(args)
+    if args.suite == "fleet":
+        from gcs_tools.bench.fleet import run_fleet
+
+        return run_fleet(args)
     sizes = [int(v) for v in args.batch_sizes.split(",") if v]
     started = time.perf_counter()
     result = {

@@ -10,13 +10,14 @@ bit for bit.
 from __future__ import annotations
 
 import dataclasses
+import re
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from mavlink_helpers import link_to, wait_vehicle_time_reaches
+from mavlink_helpers import link_to, wait_vehicle_time, wait_vehicle_time_reaches
 
 from gcs_tools.sitl.launcher import Emulator
 from gcs_tools.sitl.pytest_plugin import EmulatedVehicle
@@ -71,6 +72,96 @@ def test_lockstep_over_the_bus_equals_the_in_process_flight(scripted, tmp_path: 
     assert_equal_to_in_process(trace, "hybrid", CASE_II, SHORT_S)
 
 
+def test_a_fleet_of_four_in_lockstep_on_one_clock_equals_the_in_process_flights(scripted, tmp_path: Path) -> None:
+    # GIVEN four vehicles in one vehicle process and their autopilots in one autopilot process, lockstep, case (ii)
+    emu = scripted(vehicles=4, vehicles_per_process=4, lockstep=True, disturbance="case-ii", duration_s=SHORT_S,
+                   sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"))).process
+    # WHEN they fly the paper's reference together, on one clock
+    emu.start()
+    wait_exit(emu, "sim")
+    # THEN two processes served the four
+    assert [(c.name, c.instances) for c in emu.children] == [("sim", (0, 1, 2, 3)), ("fcu", (0, 1, 2, 3))]
+    # THEN every tick of every vehicle is the in-process runner's, bit for bit
+    for i in range(4):
+        assert_equal_to_in_process(tmp_path / f"trace-{i}.npz", "hybrid", CASE_II, SHORT_S)
+
+
+def test_a_single_vehicle_autopilot_flies_one_vehicle_of_a_fleet_process(scripted, tmp_path: Path) -> None:
+    # GIVEN one vehicle process of four vehicles; vehicles 0-2 served by one autopilot process (hybrid),
+    # vehicle 3 by an autopilot process of its own (pid): the keys quad/<i>/... are the contract
+    fleet = scripted(vehicles=4, vehicles_per_process=4, lockstep=True, duration_s=SHORT_S,
+                     sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"))).process
+    base = fleet.options.zenoh_base_port
+    three = Emulator(dataclasses.replace(fleet.options, vehicles=3), fleet.environment)
+    alone = Emulator(dataclasses.replace(fleet.options, vehicles=1, first_instance=3, controller="pid"),
+                     fleet.environment)
+    try:
+        fleet.spawn("sim", 0)
+        three.spawn("fcu", 0)
+        alone.spawn("fcu", 3)
+        wait_exit(fleet, "sim")
+        # THEN the single-vehicle autopilot connected to its vehicle's own port of the fleet process
+        assert f"--zenoh-port {base + 3}" in " ".join(alone.command("fcu", 3))
+        assert [c.instances for c in three.children + alone.children] == [(0, 1, 2), (3,)]
+    finally:
+        three.stop()
+        alone.stop()
+    # THEN each vehicle flew its own autopilot's flight, bit for bit
+    for i in range(3):
+        assert_equal_to_in_process(tmp_path / f"trace-{i}.npz", "hybrid", CASE_I, SHORT_S)
+    assert_equal_to_in_process(tmp_path / "trace-3.npz", "pid", CASE_I, SHORT_S)
+
+
+@pytest.mark.slow
+def test_in_a_lockstep_fleet_a_killed_autopilot_is_not_waited_for_and_is_again_once_restarted(scripted,
+                                                                                             tmp_path: Path) -> None:
+    # GIVEN a fleet process of four vehicles paced at real time; vehicle 3's autopilot a process of its own
+    duration_s = 8.0  # vehicle time: room for a restart that takes seconds on a loaded machine
+    fleet = scripted(vehicles=4, vehicles_per_process=4, lockstep=True, speed=1.0, duration_s=duration_s,
+                     sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"))).process
+    three = Emulator(dataclasses.replace(fleet.options, vehicles=3), fleet.environment)
+    alone = Emulator(dataclasses.replace(fleet.options, vehicles=1, first_instance=3), fleet.environment)
+    sim_log = fleet.options.log_dir / "sim-0-3.log"
+
+    def wait_log(text: str, timeout_s: float = 30.0) -> str:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            log = sim_log.read_text() if sim_log.exists() else ""
+            if text in log:
+                return log
+            time.sleep(0.05)
+        raise AssertionError(f"{text!r} not in the vehicle process's log:\n{log}")
+
+    try:
+        fleet.spawn("sim", 0)
+        three.spawn("fcu", 0)
+        alone.spawn("fcu", 3)
+        wait_log("lockstep running")
+        time.sleep(1.0)  # in flight (paced: vehicle time runs at most as fast as the wall clock)
+        # WHEN vehicle 3's autopilot is killed (-9) in flight and started again at once
+        alone.kill("fcu", 3)
+        alone.spawn("fcu", 3)
+        log = wait_log("sim[3] INFO autopilot answering again")
+        wait_exit(fleet, "sim")
+    finally:
+        three.stop()
+        alone.stop()
+    # THEN the other three went on in lockstep: every tick still the in-process flight, bit for bit
+    for i in range(3):
+        assert_equal_to_in_process(tmp_path / f"trace-{i}.npz", "hybrid", CASE_I, duration_s)
+    # THEN vehicle 3 was stepped on the same clock; from the tick its autopilot did not answer, its last command
+    # held for at most 100 ms of vehicle time, then its rotors stopped until the new autopilot answered
+    ticks, _ = read_trace(tmp_path / "trace-3.npz")
+    t, commands = ticks.t_s, ticks.rotor_speed_rad_s
+    assert len(ticks) == round(duration_s * 500)
+    unanswered = int(re.search(r"sim\[3\] WARNING autopilot did not answer tick (\d+)", log).group(1))
+    stopped = unanswered + int(np.argmax(np.all(commands[unanswered:] == 0.0, axis=1)))
+    assert np.all(commands[stopped] == 0.0) and 0.0 < t[stopped] - t[unanswered - 1] <= 0.1
+    resumed = stopped + int(np.argmax(np.any(commands[stopped:] != 0.0, axis=1)))
+    assert resumed > stopped and np.all(commands[stopped:resumed] == 0.0)
+    assert np.all(commands[-10:] > 0.0), "vehicle 3 not commanded again after its autopilot restarted"
+
+
 def test_the_vehicle_told_case_ii_on_its_own_command_line_flies_the_in_process_case_ii(scripted,
                                                                                         tmp_path: Path) -> None:
     # GIVEN the vehicle started with nothing but `python -m sim --disturbance case-ii` (the launcher's own case
@@ -99,8 +190,8 @@ def test_start_order_does_not_matter(scripted, tmp_path: Path) -> None:
 
 
 def test_two_vehicles_at_once_stay_independent(scripted, tmp_path: Path) -> None:
-    # GIVEN two vehicles with different controllers, each with its own keys and port
-    emu = scripted(vehicles=2, lockstep=True, duration_s=SHORT_S,
+    # GIVEN two vehicles with different controllers, each with its own keys and port and its own pair of processes
+    emu = scripted(vehicles=2, vehicles_per_process=1, lockstep=True, duration_s=SHORT_S,
                    sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"))).process
     emu.spawn("sim", 0)
     emu.spawn("fcu", 0)
@@ -164,6 +255,9 @@ def test_real_time_flight_and_clean_shutdown(scripted, tmp_path: Path) -> None:
     emu = vehicle.process
     with link_to(vehicle) as link:
         wait_vehicle_time_reaches(link, 2.0)
+        # and 1 s of the autopilot's: the vehicle's clock starts with its process, and on a loaded machine the
+        # autopilot's may start seconds later (seen: it had ticked 3 times when the test stopped them)
+        wait_vehicle_time(link, 1.0)
     # WHEN they are asked to stop (SIGTERM to each process group)
     emu.stop(grace_s=5.0)
     # THEN both exited by themselves (exit code 0, not killed), leaving nothing behind
@@ -173,6 +267,24 @@ def test_real_time_flight_and_clean_shutdown(scripted, tmp_path: Path) -> None:
     assert len(ticks) > 500
     assert np.all(ticks.rotor_speed_rad_s[-100:] > 0.0)
     assert ticks.z_m[-1] > 0.05  # it took off (the mission climbs from r1)
+
+
+def test_a_real_time_fleet_process_pair_flies_every_vehicle(scripted, tmp_path: Path) -> None:
+    # GIVEN three vehicles in one vehicle process and one autopilot process, in real time, 4 s of vehicle time
+    # (the vehicles' clock starts with their process: room for an autopilot process that starts late)
+    vehicle = scripted(vehicles=3, vehicles_per_process=3, lockstep=False, duration_s=4.0,
+                       sim_args=("--trace", str(tmp_path / "trace-{instance}.npz")), launch=True)
+    emu = vehicle.process
+    # WHEN the vehicle process ends its flight and the autopilot process is stopped
+    wait_exit(emu, "sim")
+    emu.stop(grace_s=5.0)
+    # THEN both exited by themselves, and every vehicle was commanded on one clock and left the ground
+    assert [c.process.returncode for c in emu.children] == [0, 0]
+    for i in range(3):
+        ticks, _ = read_trace(tmp_path / f"trace-{i}.npz")
+        assert len(ticks) == 2000
+        assert np.all(ticks.rotor_speed_rad_s[-100:] > 0.0), i
+        assert ticks.z_m[-1] > 0.05, i
 
 
 def test_the_disturbance_can_be_set_over_the_bus(scripted, tmp_path: Path) -> None:
