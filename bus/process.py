@@ -13,6 +13,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
+
 
 def parse_instances(text: str) -> tuple[int, ...]:
     """``--vehicles``: "0-7", "0,2,5" or "0-3,8" -> the instances, ascending, each once (ValueError otherwise)."""
@@ -138,6 +140,7 @@ def settle_memory() -> None:
     gc.collect()
     gc.freeze()
     gc.disable()
+    np.percentile(np.zeros(2), 50)  # numpy's first percentile costs 8 ms (measured): not in a loop's report
 
 
 def collect_young() -> None:
@@ -150,13 +153,18 @@ def collect_young() -> None:
 GIL_SWITCH_INTERVAL_S = 0.0005
 
 
+REPORT_PERIOD_S = 10.0
+
+
 def run_node(run: Callable[[], None], interrupt: Callable[[], None], ready: threading.Event, stop: threading.Event,
-             ready_line: Callable[[], str]) -> None:
+             ready_line: Callable[[], str], report: Callable[[], None] | None = None) -> None:
     """Run a process's loop (``run``) on its own thread until it returns.
 
     The main thread stays free for the signal handlers: on ``stop`` it wakes the loop
-    (``interrupt``), it prints the ready line once ``ready`` is set, and it runs the young
-    garbage collections (see :func:`settle_memory`).
+    (``interrupt``), it prints the ready line once ``ready`` is set, it runs the young
+    garbage collections (see :func:`settle_memory`) and, every ``REPORT_PERIOD_S``, ``report`` (the loop's
+    jitter line: its percentiles over up to 100,000 ticks took 0.4-8 ms, which on the loop thread made that
+    tick late).
     """
     settle_memory()
     # A thread holding the GIL (the MAVLink receiver under a flood) can delay the loop thread's wake-up
@@ -165,7 +173,7 @@ def run_node(run: Callable[[], None], interrupt: Callable[[], None], ready: thre
     runner = threading.Thread(target=run, name="loop", daemon=True)
     runner.start()
     announced = False
-    last_collect = time.monotonic()
+    last_collect = last_report = time.monotonic()
     while runner.is_alive():
         if stop.is_set():
             interrupt()
@@ -175,6 +183,9 @@ def run_node(run: Callable[[], None], interrupt: Callable[[], None], ready: thre
         if time.monotonic() - last_collect > 0.05:
             collect_young()
             last_collect = time.monotonic()
+        if report is not None and time.monotonic() - last_report >= REPORT_PERIOD_S:
+            report()
+            last_report = time.monotonic()
         runner.join(0.02)
 
 

@@ -18,6 +18,7 @@ class JitterReport:
     period_error_p99_ms: float
     period_error_max_ms: float
     late_max_ms: float  # worst start after its deadline
+    late_max_tick: int = 0  # which tick that was (of the last ``history`` ticks: 0 = the oldest kept)
 
     def line(self) -> str:
         return (f"{self.ticks} ticks, {self.overruns} overruns, period error p50 {self.period_error_p50_ms:.3f} ms "
@@ -66,10 +67,15 @@ class DeadlineScheduler:
         return now
 
     def report(self) -> JitterReport:
-        errors = np.asarray(self._period_errors) * 1e3 if self._period_errors else np.zeros(1)
-        late = max(self._lateness) * 1e3 if self._lateness else 0.0
+        """The figures so far. May be called from another thread than the loop's: the histories are copied
+        first (one C call each, under the GIL), so the loop's appends never meet a half-read deque."""
+        period_errors, lateness_s = list(self._period_errors), list(self._lateness)
+        errors = np.asarray(period_errors) * 1e3 if period_errors else np.zeros(1)
+        lateness = np.asarray(lateness_s) if lateness_s else np.zeros(1)
+        worst = int(np.argmax(lateness))
         return JitterReport(self.ticks, self.overruns, float(np.percentile(errors, 50)),
-                            float(np.percentile(errors, 99)), float(errors.max()), late)
+                            float(np.percentile(errors, 99)), float(errors.max()), float(lateness[worst]) * 1e3,
+                            worst)
 
 
 class Pacer:

@@ -311,7 +311,8 @@ def main(argv: list[str] | None = None) -> int:
                 served.edge.links.start(receiver)
             where = f"router:{args.zenoh_router}" if args.zenoh_router else args.zenoh_config or \
                 ",".join(f"tcp/127.0.0.1:{port}" for port in ports)
-            run_node(node.run, node.interrupt, node.ready, stop, lambda: _ready_line(vehicles, where, label))
+            run_node(node.run, node.interrupt, node.ready, stop, lambda: _ready_line(vehicles, where, label),
+                     node.log_report)
         finally:
             for served in vehicles:
                 served.edge.save_signing_state(time.monotonic())

@@ -411,7 +411,6 @@ class AutopilotNode:
         """One deadline scheduler for every vehicle; back to the event loop if a vehicle switches to lockstep."""
         period = self.vehicles[0].autopilot.rates.attitude_dt_s
         scheduler = self.scheduler = DeadlineScheduler(period)
-        report_every = round(10 * self.vehicles[0].autopilot.rates.attitude_hz)
         timeout = self.settings.state_timeout_s
         idle = self.settings.idle_service_s
         # Several vehicles: each one's first tick waits for its slot (index mod the position ratio), so that
@@ -444,8 +443,11 @@ class AutopilotNode:
                 if v.ticks == 0 and scheduler.ticks % slots != k % slots:
                     continue  # its first tick waits for its slot
                 v.answer(sample, scheduler.overruns)
-            if scheduler.ticks % report_every == 0:
-                log.info("real-time loop: %s", scheduler.report().line())
+
+    def log_report(self) -> None:
+        """The real-time loop's jitter so far, as a log line (from the main thread: bus.process.run_node)."""
+        if self.scheduler is not None and not self._lockstep:
+            log.info("real-time loop: %s", self.scheduler.report().line())
 
     def stats(self) -> dict:
         """Figures for a benchmark or a status report: the first vehicle's at the top (one vehicle: all of

@@ -181,7 +181,8 @@ def main(argv: list[str] | None = None) -> int:
         zenoh = f"router:{args.zenoh_router}" if args.zenoh_router else args.zenoh_config or listen
         which = f"instance={instances[0]}" if len(instances) == 1 else f"vehicles={label}"
         keys = f"{VehicleKeys(instances[0]).prefix}/*" if len(instances) == 1 else f"quad/{{{label}}}/*"
-        run_node(node.run, node.interrupt, node.ready, stop, lambda: f"sim {which} zenoh={zenoh} keys={keys} mode={mode}")
+        run_node(node.run, node.interrupt, node.ready, stop, lambda: f"sim {which} zenoh={zenoh} keys={keys} mode={mode}",
+                 node.log_report)
     log.info("stopped at t = %.3f s (%d ticks, %d samples rejected)", node.time_s, node.tick, node.rejected)
     if args.stats is not None:
         Path(str(args.stats).replace("{instance}", label)).write_text(json.dumps(node.stats(), indent=2))

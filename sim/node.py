@@ -306,16 +306,18 @@ class VehicleNode:
 
     def _run_realtime(self) -> None:
         scheduler = self.scheduler = DeadlineScheduler(self.settings.rates.attitude_dt_s)
-        report_every = round(10 * self.settings.rates.attitude_hz)
         while not self._done():
             scheduler.wait()
             self._publish_states(self.vehicles)  # all first: the autopilots start on them while we step
             for v in self.vehicles:
                 v.take_commands()
                 v.advance()
-            if scheduler.ticks % report_every == 0:
-                log.info("real-time loop: %s", scheduler.report().line())
         log.info("real-time loop: %s", scheduler.report().line())
+
+    def log_report(self) -> None:
+        """The real-time loop's jitter so far, as a log line (from the main thread: bus.process.run_node)."""
+        if self.scheduler is not None and not self.settings.lockstep:
+            log.info("real-time loop: %s", self.scheduler.report().line())
 
     def _run_lockstep(self) -> None:
         s = self.settings
