@@ -10,6 +10,7 @@ import dataclasses
 import math
 
 import numpy as np
+from test_compare import metrics  # a well-behaved flight's figures, fields overridden
 
 from gcs_tools.studies import verdicts as vd
 from gcs_tools.studies.claim_figures import ClaimFigures
@@ -22,15 +23,6 @@ MISSION_S = 25.0
 THRESHOLDS = (0.02, 0.05, 0.1, 0.2)
 
 
-def metrics(**overrides: float) -> FlightMetrics:
-    base = dict(
-        convergence_time_s=3.0, rms_error_after_convergence_m=0.01, max_error_after_convergence_m=0.05,
-        steady_state_error_m=0.05, max_error_m=2.83, itae_m_s2=5.0, rotor_speed_max_rad_s=380.0,
-        rotor_speed_min_rad_s=150.0, time_clipped_s=0.0, rotor_speed_change_rad_s_per_ms=0.2,
-        body_rate_variation_rad_s=80.0,
-    )
-    base.update(overrides)
-    return FlightMetrics(**base)
 
 
 def figures(m: FlightMetrics | None = None, conv: dict[float, float] | None = None, **overrides) -> ControllerFigures:
