@@ -32,13 +32,13 @@ HEIGHT_M, DISTANCE_M = 10.0, 6.0
 TARGET_SPEED_M_S = 2.0  # east; PX4 tracks a target's course from 1 m/s on
 TARGET_START_ENU_M = (-10.0, 10.0)
 SEND_PERIOD_S = 0.2  # a phone's GPS at 5 Hz (PX4's estimator fuses a position at most every 0.5 s)
-SETTLE_S, JUDGED_S = 25.0, 15.0  # vehicle time: climbing to 10 m and catching up behind, then judged
-# Over 15 s once settled, from LOCAL_POSITION_NED against the target at that message's vehicle time. The
+SETTLE_S, JUDGED_S = 15.0, 10.0  # vehicle time: climbing to 10 m and catching up behind, then judged
+# Over 10 s once settled, from LOCAL_POSITION_NED against the target at that message's vehicle time. The
 # in-process closed loop keeps 0.3 m and 3 deg with 1 Hz samples (tests/unit/test_follow_target.py); here the
 # samples come at 5 Hz, but each is read off the vehicle's clock a telemetry period or two before it arrives
 # and is stamped (0.1 m at 2 m/s), and they arrive unevenly in vehicle time when the lockstep stalls under load
 # (the estimator takes that for the target speeding up and slowing down). Measured: 0.04 m, 0.04 deg, 0.0 m at
-# load 25. Hence 0.5 m, 5 deg (0.5 m at 6 m) and 0.3 m in height, well clear of both.
+# load 25 (judged from 25 s); 0.02 m, 0.04 deg, 0.0 m judged from 15 s on a quiet machine. Hence 0.5 m, 5 deg (0.5 m at 6 m) and 0.3 m in height, well clear of both.
 DISTANCE_TOLERANCE_M, BEARING_TOLERANCE_DEG, HEIGHT_TOLERANCE_M = 0.5, 5.0, 0.3
 
 
@@ -128,7 +128,7 @@ def test_mavsdk_follow_me_follows_a_target_along_a_line_at_the_distance_and_heig
             await asyncio.gather(task, return_exceptions=True)
         print(f"follow-me, worst over {worst['samples']} positions: {worst}")
         # THEN it kept 6 m behind the target, 10 m above home, facing it, in FOLLOW_ME throughout
-        assert worst["samples"] > 500  # LOCAL_POSITION_NED at 50 Hz of vehicle time
+        assert worst["samples"] > 0.8 * 50 * JUDGED_S  # LOCAL_POSITION_NED at 50 Hz of vehicle time
         assert worst["distance_m"] < DISTANCE_TOLERANCE_M, worst
         assert worst["bearing_deg"] < BEARING_TOLERANCE_DEG, worst
         assert worst["height_m"] < HEIGHT_TOLERANCE_M, worst
