@@ -67,3 +67,21 @@ class _NoPhases:
 
 
 NO_PHASES = _NoPhases()
+
+
+class SharesPhases:
+    """For a node serving several vehicles: its ``phases`` (a :class:`TickPhases`, or :data:`NO_PHASES`: not
+    measured) is the one object every vehicle in ``self.vehicles`` marks its part of the tick in."""
+
+    vehicles: list
+    _phases: TickPhases | _NoPhases = NO_PHASES
+
+    @property
+    def phases(self) -> TickPhases | _NoPhases:
+        return self._phases
+
+    @phases.setter
+    def phases(self, phases: TickPhases | _NoPhases) -> None:
+        self._phases = phases
+        for v in self.vehicles:
+            v.phases = phases

@@ -35,7 +35,7 @@ from typing import TYPE_CHECKING
 from bus import wire
 from bus.process import set_log_vehicle
 from bus.session import Receiver, VehicleKeys
-from bus.tick_phases import NO_PHASES
+from bus.tick_phases import NO_PHASES, SharesPhases
 from bus.timing import DeadlineScheduler
 from fcu.core.arming_checks import HEALTHY_VEHICLE
 from fcu.core.autopilot import Autopilot
@@ -289,7 +289,7 @@ class VehicleAutopilot:
         return out
 
 
-class AutopilotNode:
+class AutopilotNode(SharesPhases):
     """The process's loop: every vehicle's autopilot on one thread, one state subscription for all."""
 
     def __init__(self, vehicles: list[VehicleAutopilot], session, settings: AutopilotNodeSettings,
@@ -312,17 +312,6 @@ class AutopilotNode:
         self.ignored = 0  # state samples of vehicles this process does not serve
         self._phases = NO_PHASES
         self._next_housekeeping = 0.0
-
-    @property
-    def phases(self):
-        """The lockstep ticks' phases (bus.tick_phases), shared by every vehicle's answer; NO_PHASES: not measured."""
-        return self._phases
-
-    @phases.setter
-    def phases(self, phases) -> None:
-        self._phases = phases
-        for v in self.vehicles:
-            v.phases = phases
 
     @property
     def ticks(self) -> int:

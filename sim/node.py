@@ -39,7 +39,7 @@ import numpy as np
 from bus import wire
 from bus.process import set_log_vehicle
 from bus.session import Receiver, VehicleKeys
-from bus.tick_phases import NO_PHASES
+from bus.tick_phases import NO_PHASES, SharesPhases
 from bus.timing import DeadlineScheduler, Pacer
 from quadrotor.disturbance import Disturbance
 from quadrotor.flight_sample import STATE_COLUMNS, VECTORS, FlightTable
@@ -241,7 +241,7 @@ class SimulatedVehicle:
         np.savez(path, **ticks.npz_arrays("ticks"), **final.npz_arrays("final"))
 
 
-class VehicleNode:
+class VehicleNode(SharesPhases):
     """The process's loop: every vehicle ticked on one clock (real time or lockstep)."""
 
     def __init__(self, vehicles: list[SimulatedVehicle], settings: VehicleNodeSettings, stop: threading.Event) -> None:
@@ -255,17 +255,6 @@ class VehicleNode:
         self.lockstep_started: float | None = None  # monotonic time every autopilot had answered
         self.finished: float | None = None
         self._phases = NO_PHASES
-
-    @property
-    def phases(self):
-        """The lockstep ticks' phases (bus.tick_phases), shared by every vehicle; NO_PHASES: not measured."""
-        return self._phases
-
-    @phases.setter
-    def phases(self, phases) -> None:
-        self._phases = phases
-        for v in self.vehicles:
-            v.phases = phases
 
     @property
     def tick(self) -> int:
