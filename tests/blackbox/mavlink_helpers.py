@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import TypeVar
 
@@ -49,6 +50,14 @@ class Session:
     @property
     def system_id(self) -> int:
         return self.vehicle.system_id
+
+
+@contextmanager
+def session_with_home(vehicle: EmulatedVehicle) -> Iterator[Session]:
+    """A :class:`Session` with ``vehicle`` once it announces its home (what a flight's fixture yields)."""
+    with link_to(vehicle) as link:
+        link.wait_for("HOME_POSITION", timeout_s=10.0, include_latest=True)
+        yield Session(vehicle, link)
 
 
 def wait_until(link: VehicleLink, condition: Callable[[], T], timeout_s: float, what: str) -> T:

@@ -12,7 +12,7 @@ import math
 import time
 
 import pytest
-from mavlink_helpers import Session, link_to, wait_position_ned, wait_until
+from mavlink_helpers import Session, link_to, session_with_home, wait_position_ned, wait_until
 from mavsdk.asyncio.plugins.action import ActionError
 from mavsdk.asyncio.plugins.geofence import Circle, FenceType, GeofenceAsync, GeofenceData, Point, Polygon
 from mavsdk.asyncio.plugins.mission import MissionItem, MissionPlan
@@ -75,19 +75,15 @@ SQUARE = ((-40.0, -40.0), (40.0, -40.0), (40.0, 40.0), (-40.0, 40.0))
 
 @pytest.fixture(scope="module")
 def ground(module_emulator_factory) -> Session:
-    vehicle = module_emulator_factory(start="0,0,0")
-    with link_to(vehicle) as link:
-        link.wait_for("HOME_POSITION", timeout_s=10.0, include_latest=True)
-        yield Session(vehicle, link)
+    with session_with_home(module_emulator_factory(start="0,0,0")) as session:
+        yield session
 
 
 @pytest.fixture
 def flight(emulator_factory) -> Session:
     """A fresh emulator (lockstep, as fast as possible) at the origin and a link to it."""
-    vehicle = emulator_factory(start="0,0,0")
-    with link_to(vehicle) as link:
-        link.wait_for("HOME_POSITION", timeout_s=10.0, include_latest=True)
-        yield Session(vehicle, link)
+    with session_with_home(emulator_factory(start="0,0,0")) as session:
+        yield session
 
 
 def test_capabilities_announce_fence_and_rally(ground: Session) -> None:

@@ -22,6 +22,7 @@ from mavlink_helpers import (
     collect,
     link_to,
     rate_hz,
+    session_with_home,
     wait_position_ned,
     wait_until,
     wait_vehicle_time,
@@ -450,10 +451,8 @@ def test_arm_and_disarm_on_the_ground(ground: Session) -> None:
 
 @pytest.fixture
 def flight(emulator_factory) -> Session:
-    vehicle = emulator_factory(start="0,0,0")
-    with link_to(vehicle) as link:
-        link.wait_for("HOME_POSITION", timeout_s=10.0, include_latest=True)
-        yield Session(vehicle, link)
+    with session_with_home(emulator_factory(start="0,0,0")) as session:
+        yield session
 
 
 def home_amsl_m(session: Session) -> float:
