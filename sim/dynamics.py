@@ -4,10 +4,18 @@
 integrated as a unit quaternion (Euler rates of Eq. 3 blow up at theta = 90 deg); the paper's
 Z-X-Y angles are derived from it when needed. Works for one vehicle (floats) or N vehicles
 ((N,) arrays) depending on the backend.
+
+For one vehicle (the scalar backend) ``advance`` runs compiled when the C extension
+``sim._cdynamics`` (``sim/_cdynamics.c``, built by pip from setup.py) is there: the same operations
+in the same order, so the same numbers bit for bit. The Python below stays the reference
+(``advance_python``) and the path for the numpy backend and for whatever the C leaves to it;
+``QUADSITL_PURE_PYTHON=1`` selects it for every vehicle.
 """
 
 from __future__ import annotations
 
+import os
+import struct
 from typing import NamedTuple
 
 import numpy as np
@@ -81,6 +89,29 @@ def _rk4_sum(y: tuple, k1: tuple, k2: tuple, k3: tuple, k4: tuple, h) -> tuple:
 _ZERO13 = (0.0,) * 13
 
 
+def _load_compiled():
+    """``sim._cdynamics`` when it was built and not turned off by QUADSITL_PURE_PYTHON, else None."""
+    if os.environ.get("QUADSITL_PURE_PYTHON", "") not in ("", "0"):
+        return None
+    try:
+        from sim import _cdynamics
+    except ImportError:
+        return None
+    _cdynamics.configure(SimState, VehicleState, Vec3, Quat)
+    return _cdynamics
+
+
+_compiled = _load_compiled()
+COMPILED_PHYSICS = _compiled is not None  # models built from now on step one vehicle in C
+
+
+def _plain_number(v) -> float:
+    """``v`` as a float, for the C's packed constants: only numbers the Python arithmetic treats as one."""
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise TypeError(f"not a plain number: {v!r}")
+    return float(v)
+
+
 def _level_at_heading(q: Quat, ops: Backend) -> Quat:
     """The level attitude with the heading of ``q`` (Z-X-Y yaw psi = atan2(-R12, R22))."""
     w, x, y, z = q
@@ -113,11 +144,47 @@ class QuadrotorModel:
         self._tau = params.motor_time_constant_s
         self._calm_tail = (0.0,) * 6 + self._gyro  # forcing terms without a disturbance
         self._lag_alpha = (None, 1.0)  # (dt_s, 1 - exp(-dt_s / tau)) of the last advance: dt is fixed in a flight
+        self._c_constants = self._compiled_constants() if ops is SCALAR and _compiled is not None else None
+        self._c_advance_for(disturbance)
 
     def set_disturbance(self, disturbance: Disturbance) -> None:
         """Change Eq. 30's disturbance from the next step on (a ground station may set it in flight)."""
         self.disturbance = disturbance
         self._disturbed = not disturbance.is_zero
+        self._c_advance_for(disturbance)
+
+    def _compiled_constants(self) -> bytes | None:
+        """The constants ``sim._cdynamics.advance`` reads, packed in its order (K_* in sim/_cdynamics.c)."""
+        try:
+            values = [_plain_number(v) for row in self._allocation for v in row]
+            values += [_plain_number(v) for v in (self._inv_mass, *self._inv_inertia, *self._gyro,
+                                                  self.params.gravity_m_s2, self._omega_min, self._omega_max)]
+        except TypeError:
+            return None
+        values.append(1.0 if self._tau > 0.0 else 0.0)
+        return struct.pack(f"{_compiled.CONSTANTS}d", *values)
+
+    def _c_advance_for(self, disturbance: Disturbance) -> None:
+        """Whether ``advance`` runs compiled with this disturbance: only Eq. 30 itself, with plain numbers."""
+        self._c_advance = self._c_disturbance = None
+        if getattr(self, "_c_constants", None) is None:
+            return
+        if self._disturbed:
+            if type(disturbance) is not Disturbance:
+                return
+            a, b = disturbance.linear_amplitude_m_s2, disturbance.angular_amplitude_rad_s2
+            try:
+                values = [_plain_number(v) for v in (*a, *b, disturbance.frequency_rad_s, disturbance.phase_rad)]
+            except TypeError:
+                return
+            self._c_disturbance = struct.pack(f"{_compiled.DISTURBANCE}d", *values)
+        self._c_advance = _compiled.advance
+
+    def _motor_lag_alpha(self, dt_s: float) -> float:
+        """1 - exp(-dt_s / tau), the motor lag's step response over dt_s (1 without a lag), kept for the next call."""
+        alpha = 1.0 - float(np.exp(-dt_s / self._tau)) if self._tau > 0.0 else 1.0
+        self._lag_alpha = (dt_s, alpha)
+        return alpha
 
     def initial_state(self, vehicle: VehicleState) -> SimState:
         """A vehicle placed at ``vehicle``; on the ground when at z <= 0, rotors stopped."""
@@ -145,8 +212,25 @@ class QuadrotorModel:
         """``steps`` RK4 steps of ``dt_s`` from vehicle time ``t_s`` with the command held (one autopilot tick).
 
         The in-process runner and the vehicle process both advance through here, so that a
-        lockstep flight over the bus gives the in-process numbers bit for bit. The state stays
-        a flat tuple between the steps (the single-vehicle hot path).
+        lockstep flight over the bus gives the in-process numbers bit for bit. One vehicle runs
+        compiled (``sim._cdynamics``) where it is built; the C returns None for what it leaves to
+        :meth:`advance_python`, the reference.
+        """
+        compiled = self._c_advance
+        if compiled is not None:
+            last_dt, alpha = self._lag_alpha
+            if dt_s != last_dt:
+                alpha = self._motor_lag_alpha(dt_s)
+            out = compiled(state, rotor_command_rad_s, t_s, steps, dt_s, alpha, self._c_constants, self._c_disturbance)
+            if out is not None:
+                return out
+        return self.advance_python(state, rotor_command_rad_s, t_s, steps, dt_s)
+
+    def advance_python(self, state: SimState, rotor_command_rad_s: RotorSpeeds, t_s: float, steps: int,
+                       dt_s: float) -> SimState:
+        """:meth:`advance` in Python, the reference (sim/_cdynamics.c mirrors it operation for operation).
+
+        The state stays a flat tuple between the steps (the single-vehicle hot path).
         """
         ops = self.ops
         lo, hi, clip = self._omega_min, self._omega_max, ops.clip
@@ -157,8 +241,7 @@ class QuadrotorModel:
         if lag:  # first-order motor lag, exact when held
             last_dt, alpha = self._lag_alpha
             if dt_s != last_dt:
-                alpha = 1.0 - float(np.exp(-dt_s / self._tau))
-                self._lag_alpha = (dt_s, alpha)
+                alpha = self._motor_lag_alpha(dt_s)
         rotors = state.rotor_speed_rad_s
         v = state.vehicle
         y = (*v.position_m, *v.velocity_m_s, *v.attitude, *v.body_rate_rad_s)
