@@ -14,6 +14,7 @@ in the same order, so the same numbers bit for bit. The Python below stays the r
 
 from __future__ import annotations
 
+import contextlib
 import os
 import struct
 from typing import NamedTuple
@@ -102,7 +103,18 @@ def _load_compiled():
 
 
 _compiled = _load_compiled()
-COMPILED_PHYSICS = _compiled is not None  # models built from now on step one vehicle in C
+COMPILED_PHYSICS = _compiled is not None  # the extension is built and selected: one-vehicle models step in C
+
+
+@contextlib.contextmanager
+def python_reference():
+    """Models built inside this block step in Python, the reference (as with QUADSITL_PURE_PYTHON=1)."""
+    global _compiled
+    saved, _compiled = _compiled, None
+    try:
+        yield
+    finally:
+        _compiled = saved
 
 
 def _plain_number(v) -> float:

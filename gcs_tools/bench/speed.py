@@ -7,6 +7,9 @@
   N vehicles on the numpy backend.
 - memory: peak resident memory of a process flying 10,000 vehicles (the batch path keeps no
   per-tick history).
+- physics: the closed loop alone with the compiled physics step (sim/_cdynamics.c) and with the Python
+  reference (sim.dynamics.python_reference), in the same run, and the physics alone: the mission's
+  recorded rotor commands replayed through QuadrotorModel.advance, CPU time (thread_time) per vehicle-tick.
 """
 
 from __future__ import annotations
@@ -29,6 +32,8 @@ from gcs_tools.bench import montecarlo as montecarlo_bench
 from gcs_tools.sitl.launcher import free_port
 from gcs_tools.studies.closed_loop import flight_setup, fly
 from quadrotor.backend import BATCH
+from quadrotor.params import load_vehicle
+from quadrotor.rates import LoopRates
 from quadrotor.scenario import CASE_II, PAPER_MISSION
 
 
@@ -73,6 +78,60 @@ def single_vehicle(controller: str, repeat: int) -> dict:
         "closed_loop_only_realtime_factor": flight_s / loop_only,
         "numpy_n1_wall_s_extrapolated": baseline_full,
         "speedup_over_numpy_n1": baseline_full / best,
+    }
+
+
+def physics(controller: str, repeat: int) -> dict:
+    """The compiled physics step against the Python reference, measured in the same run, interleaved.
+
+    The closed loop alone (``fly(..., measure=False)``) on each path, best of ``repeat``; then the physics
+    alone: the case (ii) mission's rotor commands (recorded) replayed through ``advance`` on each path, the
+    CPU time per vehicle-tick (one 500 Hz tick: 2 RK4 steps at 1 kHz), best of ``repeat``. The replays
+    must end where the recorded flight did, bit for bit (``replay_equal``).
+    """
+    from sim import dynamics
+
+    scenario = flight_setup(CASE_II)
+    flight_s = scenario.flight_time_s
+    compiled_walls, python_walls = [], []
+    for _ in range(max(1, repeat)):
+        compiled_walls.append(fly(controller, scenario, measure=False).wall_time_s)
+        with dynamics.python_reference():
+            python_walls.append(fly(controller, scenario, measure=False).wall_time_s)
+    flight = fly(controller, scenario, record=True)
+    commands = [tuple(row) for row in flight.record.vector("rotor_speed_rad_s").tolist()]
+    rates = LoopRates()
+    substeps, dt_phys, dt_att = rates.physics_steps_per_attitude, rates.physics_dt_s, rates.attitude_dt_s
+
+    def replay(model: dynamics.QuadrotorModel, advance) -> tuple[float, bool]:
+        state = model.initial_state(scenario.start)
+        started = time.thread_time()
+        for k, command in enumerate(commands):
+            state = advance(state, command, k * dt_att, substeps, dt_phys)
+        cpu = time.thread_time() - started
+        return cpu / len(commands), state.vehicle == flight.final_state
+
+    cpu = {"compiled": [], "python": []}
+    equal = True
+    for _ in range(max(1, repeat)):
+        model = dynamics.QuadrotorModel(load_vehicle(), scenario.disturbance, scenario.uncertainty)
+        for name, advance in (("compiled", model.advance), ("python", model.advance_python)):
+            per_tick, same = replay(model, advance)
+            cpu[name].append(per_tick)
+            equal = equal and same
+    c_wall, py_wall = min(compiled_walls), min(python_walls)
+    return {
+        "compiled_built": dynamics.COMPILED_PHYSICS,
+        "closed_loop_compiled_wall_s_best": c_wall,
+        "closed_loop_compiled_realtime_factor": flight_s / c_wall,
+        "closed_loop_python_wall_s_best": py_wall,
+        "closed_loop_python_realtime_factor": flight_s / py_wall,
+        "closed_loop_speedup": py_wall / c_wall,
+        "physics_cpu_us_per_tick_compiled": 1e6 * min(cpu["compiled"]),
+        "physics_cpu_us_per_tick_python": 1e6 * min(cpu["python"]),
+        "replay_ticks": len(commands),
+        "replay_equal": equal,
+        "loadavg": os.getloadavg(),
     }
 
 
@@ -128,6 +187,7 @@ def run(args: argparse.Namespace) -> int:
     result = {
         "controller": args.controller,
         "single": single_vehicle(args.controller, args.repeat),
+        "physics": physics(args.controller, args.repeat),
         "batch": batch(args.controller, sizes, args.batch_seconds),
         "memory": memory(args.controller, args.memory_vehicles),
     }
@@ -145,6 +205,18 @@ def run(args: argparse.Namespace) -> int:
           f"{s['closed_loop_only_realtime_factor']:.1f}x real time")
     print(f"    baseline, same run: numpy backend with N = 1 takes {s['numpy_n1_wall_s_extrapolated']:.2f} s "
           f"-> the float path is {s['speedup_over_numpy_n1']:.1f}x faster")
+    p = result["physics"]
+    built = "" if p["compiled_built"] else " (sim._cdynamics not built or QUADSITL_PURE_PYTHON set: both are Python)"
+    print(f"  physics step compiled against the Python reference, same run{built} (load {p['loadavg'][0]:.2f}):")
+    print(f"    closed loop alone: {p['closed_loop_compiled_wall_s_best']:.3f} s = "
+          f"{p['closed_loop_compiled_realtime_factor']:.1f}x real time with the C step, "
+          f"{p['closed_loop_python_wall_s_best']:.3f} s = {p['closed_loop_python_realtime_factor']:.1f}x with the "
+          f"Python: {p['closed_loop_speedup']:.2f}x")
+    print(f"    physics alone (mission replayed, {p['replay_ticks']} ticks of 2 RK4 steps): "
+          f"{p['physics_cpu_us_per_tick_compiled']:.2f} us CPU per vehicle-tick in C, "
+          f"{p['physics_cpu_us_per_tick_python']:.2f} us in Python "
+          f"({p['physics_cpu_us_per_tick_python'] / p['physics_cpu_us_per_tick_compiled']:.1f}x); replay ends "
+          f"{'bit for bit where the flight did' if p['replay_equal'] else 'ELSEWHERE than the flight (a bug)'}")
     for row in result["batch"]:
         print(f"  batch N = {row['vehicles']:>6}: {row['vehicle_steps_per_s'] / 1e6:.2f} M vehicle-steps/s "
               f"({row['simulated_s']:.1f} s simulated in {row['wall_s']:.2f} s; target >= 1 M at N = 1000)")

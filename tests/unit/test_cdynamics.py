@@ -233,8 +233,8 @@ def test_the_papers_mission_flies_the_same_flight_table_on_both_paths(case, monk
     # WHEN the whole mission is flown with the C step, then with the Python one
     compiled = fly("hybrid", setup, vehicle=VEHICLE, record=True)
     c_fallbacks = len(python_steps)
-    monkeypatch.setattr(dynamics, "_compiled", None)
-    python = fly("hybrid", setup, vehicle=VEHICLE, record=True)
+    with dynamics.python_reference():
+        python = fly("hybrid", setup, vehicle=VEHICLE, record=True)
     # THEN the C stepped every tick, and the flight tables are the same, bit for bit
     assert c_fallbacks == 0 and len(python_steps) > 10_000
     assert compiled.record.rows.shape == python.record.rows.shape
