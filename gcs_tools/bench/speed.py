@@ -93,11 +93,15 @@ def physics(controller: str, repeat: int) -> dict:
 
     scenario = flight_setup(CASE_II)
     flight_s = scenario.flight_time_s
-    compiled_walls, python_walls = [], []
+    compiled_walls, python_walls, compiled_cpus, python_cpus = [], [], [], []
     for _ in range(max(1, repeat)):
+        started = time.thread_time()
         compiled_walls.append(fly(controller, scenario, measure=False).wall_time_s)
+        compiled_cpus.append(time.thread_time() - started)
         with dynamics.python_reference():
+            started = time.thread_time()
             python_walls.append(fly(controller, scenario, measure=False).wall_time_s)
+            python_cpus.append(time.thread_time() - started)
     flight = fly(controller, scenario, record=True)
     commands = [tuple(row) for row in flight.record.vector("rotor_speed_rad_s").tolist()]
     rates = LoopRates()
@@ -127,6 +131,8 @@ def physics(controller: str, repeat: int) -> dict:
         "closed_loop_python_wall_s_best": py_wall,
         "closed_loop_python_realtime_factor": flight_s / py_wall,
         "closed_loop_speedup": py_wall / c_wall,
+        "closed_loop_compiled_cpu_s_best": min(compiled_cpus),  # thread_time of the flight (setup included)
+        "closed_loop_python_cpu_s_best": min(python_cpus),
         "physics_cpu_us_per_tick_compiled": 1e6 * min(cpu["compiled"]),
         "physics_cpu_us_per_tick_python": 1e6 * min(cpu["python"]),
         "replay_ticks": len(commands),
@@ -211,7 +217,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"    closed loop alone: {p['closed_loop_compiled_wall_s_best']:.3f} s = "
           f"{p['closed_loop_compiled_realtime_factor']:.1f}x real time with the C step, "
           f"{p['closed_loop_python_wall_s_best']:.3f} s = {p['closed_loop_python_realtime_factor']:.1f}x with the "
-          f"Python: {p['closed_loop_speedup']:.2f}x")
+          f"Python: {p['closed_loop_speedup']:.2f}x (CPU {p['closed_loop_compiled_cpu_s_best']:.3f} s against "
+          f"{p['closed_loop_python_cpu_s_best']:.3f} s: {p['closed_loop_python_cpu_s_best'] / p['closed_loop_compiled_cpu_s_best']:.2f}x)")
     print(f"    physics alone (mission replayed, {p['replay_ticks']} ticks of 2 RK4 steps): "
           f"{p['physics_cpu_us_per_tick_compiled']:.2f} us CPU per vehicle-tick in C, "
           f"{p['physics_cpu_us_per_tick_python']:.2f} us in Python "
