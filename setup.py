@@ -1,7 +1,8 @@
-"""The one compiled module, ``sim._cdynamics`` (the vehicle's physics step; everything else is in pyproject.toml).
+"""The compiled modules (everything else is in pyproject.toml): ``sim._cdynamics``, the vehicle's physics step
+(sim/dynamics.py), and ``fcu.core._cmixer``, the autopilot's mixer (fcu/core/mixer.py).
 
-``optional=True``: where it cannot be built (no C compiler, no Python headers) pip installs the package
-without it and the vehicle steps in Python (sim/dynamics.py, the reference), with the same numbers.
+``optional=True``: where they cannot be built (no C compiler, no Python headers) pip installs the package
+without them and both run in Python (the reference), with the same numbers.
 The flags keep the C's arithmetic that of the Python bit for bit: no fused multiply-add contracted from
 ``a * b + c`` (-ffp-contract=off), no fast-math reassociation, and sin / cos / atan2 called in libm as
 CPython's math module calls them (no builtin folding into sincos).
@@ -11,4 +12,7 @@ from setuptools import Extension, setup
 
 BIT_EXACT_FLAGS = ["-fno-fast-math", "-ffp-contract=off", "-fno-builtin-sin", "-fno-builtin-cos", "-fno-builtin-atan2"]
 
-setup(ext_modules=[Extension("sim._cdynamics", ["sim/_cdynamics.c"], optional=True, extra_compile_args=BIT_EXACT_FLAGS)])
+setup(ext_modules=[
+    Extension(name, [source], optional=True, extra_compile_args=BIT_EXACT_FLAGS)
+    for name, source in (("sim._cdynamics", "sim/_cdynamics.c"), ("fcu.core._cmixer", "fcu/core/_cmixer.c"))
+])

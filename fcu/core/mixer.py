@@ -13,10 +13,18 @@ Two ways to meet the rotor range when Eq. 7 asks for more than the rotors can gi
   3. yaw: add the largest share lambda in [0, 1] of the yaw torque that still fits;
   4. clip what rounding may leave.
   Where nothing leaves the range the result is Eq. 7's, bit for bit.
+
+For one vehicle (the scalar backend) ``mix`` runs compiled when the C extension ``fcu.core._cmixer``
+(``fcu/core/_cmixer.c``, built by pip from setup.py) is there: the same operations in the same order, so
+the same rotor command bit for bit. The Python below stays the reference (``mix_python``) and the path for
+the numpy backend and whatever the C leaves to it; ``QUADSITL_PURE_PYTHON=1`` selects it everywhere.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
+import struct
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -34,6 +42,33 @@ class RotorCommand(NamedTuple):
     saturated: Any  # True where Eq. 7's request left the range (and was desaturated or clipped)
 
 
+def _load_compiled():
+    """``fcu.core._cmixer`` when it was built and not turned off by QUADSITL_PURE_PYTHON, else None."""
+    if os.environ.get("QUADSITL_PURE_PYTHON", "") not in ("", "0"):
+        return None
+    try:
+        from fcu.core import _cmixer
+    except ImportError:
+        return None
+    _cmixer.configure(RotorCommand)
+    return _cmixer
+
+
+_compiled = _load_compiled()
+COMPILED_MIXER = _compiled is not None  # the extension is built and selected: one-vehicle mixers run in C
+
+
+@contextlib.contextmanager
+def python_reference():
+    """Mixers built inside this block mix in Python, the reference (as with QUADSITL_PURE_PYTHON=1)."""
+    global _compiled
+    saved, _compiled = _compiled, None
+    try:
+        yield
+    finally:
+        _compiled = saved
+
+
 class Mixer:
     """Omega^2 = M7^-1 [u1; U2] (Eq. 7), then the rotor range met by ``mode`` (see the module)."""
 
@@ -48,8 +83,23 @@ class Mixer:
             raise ValueError("desaturation needs every rotor to share the collective thrust equally")
         self._sq_min = vehicle.rotor_speed_min_rad_s**2
         self._sq_max = vehicle.rotor_speed_max_rad_s**2
+        self._c_mix = self._c_constants = None
+        if ops is SCALAR and _compiled is not None and all(type(v) is float for v in (self._sq_min, self._sq_max)):
+            self._c_constants = struct.pack(f"{_compiled.CONSTANTS}d", *(v for row in self._inverse for v in row),
+                                            self._sq_min, self._sq_max, 1.0 if mode == "desaturate" else 0.0)
+            self._c_mix = _compiled.mix
 
     def mix(self, wrench: Wrench) -> RotorCommand:
+        """Eq. 7, then the rotor range met by the mode; compiled for one vehicle where built (``mix_python``)."""
+        compiled = self._c_mix
+        if compiled is not None:
+            out = compiled(wrench.thrust_n, wrench.torque_nm, self._c_constants)
+            if out is not None:
+                return out
+        return self.mix_python(wrench)
+
+    def mix_python(self, wrench: Wrench) -> RotorCommand:
+        """:meth:`mix` in Python, the reference (fcu/core/_cmixer.c mirrors it operation for operation)."""
         ops = self.ops
         u1 = wrench.thrust_n
         tx, ty, tz = wrench.torque_nm

@@ -3,7 +3,7 @@
 Bit for bit: every float compared by its 64 bits (so a -0.0 for a 0.0 is a failure), over random states,
 commands inside and outside the rotor range, step counts, dt, disturbances (Eq. 30), uncertainties, motor
 lag on and off, on the ground, touching down and resting; and the paper's mission, cases (i) and (ii),
-flown in-process on both paths to the same flight table. Skipped, saying so, where the extension is not
+flown in-process on both paths (the compiled mixer too, where built) to the same flight table. Skipped, saying so, where the extension is not
 built (setup.py, optional); in CI (CI=true), whose ./run builds it, its absence fails instead.
 """
 
@@ -21,6 +21,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import fcu.core.mixer as mixer
 import sim.dynamics as dynamics
 from gcs_tools.studies.closed_loop import flight_setup, fly
 from quadrotor.backend import BATCH
@@ -230,10 +231,10 @@ def test_the_papers_mission_flies_the_same_flight_table_on_both_paths(case, monk
         return reference(self, *args)
 
     monkeypatch.setattr(QuadrotorModel, "advance_python", counted)
-    # WHEN the whole mission is flown with the C step, then with the Python one
+    # WHEN the whole mission is flown with the C step (and mixer, where built), then all in Python
     compiled = fly("hybrid", setup, vehicle=VEHICLE, record=True)
     c_fallbacks = len(python_steps)
-    with dynamics.python_reference():
+    with dynamics.python_reference(), mixer.python_reference():
         python = fly("hybrid", setup, vehicle=VEHICLE, record=True)
     # THEN the C stepped every tick, and the flight tables are the same, bit for bit
     assert c_fallbacks == 0 and len(python_steps) > 10_000
