@@ -7,9 +7,10 @@
   N vehicles on the numpy backend.
 - memory: peak resident memory of a process flying 10,000 vehicles (the batch path keeps no
   per-tick history).
-- physics: the closed loop alone with the compiled physics step (sim/_cdynamics.c) and with the Python
-  reference (sim.dynamics.python_reference), in the same run, and the physics alone: the mission's
-  recorded rotor commands replayed through QuadrotorModel.advance, CPU time (thread_time) per vehicle-tick.
+- physics: the closed loop alone with the compiled physics step and mixer (sim/_cdynamics.c,
+  fcu/core/_cmixer.c) and with the Python reference (python_reference() of each), in the same run; and
+  each alone: the mission's recorded rotor commands replayed through QuadrotorModel.advance, its recorded
+  wrenches through Mixer.mix, CPU time (thread_time) per vehicle-tick.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ import time
 from pathlib import Path
 
 from bus import wire
+from fcu.core.controllers.base import Wrench
 from gcs_tools.bench import hosts, orbit
 from gcs_tools.bench import montecarlo as montecarlo_bench
 from gcs_tools.sitl.launcher import free_port
@@ -35,6 +37,7 @@ from quadrotor.backend import BATCH
 from quadrotor.params import load_vehicle
 from quadrotor.rates import LoopRates
 from quadrotor.scenario import CASE_II, PAPER_MISSION
+from quadrotor.vec import Vec3
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -82,13 +85,15 @@ def single_vehicle(controller: str, repeat: int) -> dict:
 
 
 def physics(controller: str, repeat: int) -> dict:
-    """The compiled physics step against the Python reference, measured in the same run, interleaved.
+    """The compiled physics step and mixer against the Python reference, measured in the same run, interleaved.
 
-    The closed loop alone (``fly(..., measure=False)``) on each path, best of ``repeat``; then the physics
-    alone: the case (ii) mission's rotor commands (recorded) replayed through ``advance`` on each path, the
-    CPU time per vehicle-tick (one 500 Hz tick: 2 RK4 steps at 1 kHz), best of ``repeat``. The replays
-    must end where the recorded flight did, bit for bit (``replay_equal``).
+    The closed loop alone (``fly(..., measure=False)``) compiled and all in Python, best of ``repeat``; then
+    each alone: the case (ii) mission's rotor commands (recorded) replayed through ``advance`` (one 500 Hz
+    tick: 2 RK4 steps at 1 kHz) and its wrenches through ``Mixer.mix``, on each path, the CPU time per
+    vehicle-tick, best of ``repeat``. The replays must give the recorded flight (``replay_equal``): the
+    physics its final state bit for bit, the mixer every recorded command.
     """
+    from fcu.core import mixer
     from sim import dynamics
 
     scenario = flight_setup(CASE_II)
@@ -98,7 +103,7 @@ def physics(controller: str, repeat: int) -> dict:
         started = time.thread_time()
         compiled_walls.append(fly(controller, scenario, measure=False).wall_time_s)
         compiled_cpus.append(time.thread_time() - started)
-        with dynamics.python_reference():
+        with dynamics.python_reference(), mixer.python_reference():
             started = time.thread_time()
             python_walls.append(fly(controller, scenario, measure=False).wall_time_s)
             python_cpus.append(time.thread_time() - started)
@@ -115,17 +120,33 @@ def physics(controller: str, repeat: int) -> dict:
         cpu = time.thread_time() - started
         return cpu / len(commands), state.vehicle == flight.final_state
 
-    cpu = {"compiled": [], "python": []}
+    wrenches = [Wrench(u1, Vec3(*torque), True) for u1, torque in zip(
+        flight.record.thrust_n.tolist(), flight.record.vector("torque_nm").tolist())]
+
+    def replay_mixer(mix) -> tuple[float, bool]:
+        started = time.thread_time()
+        speeds = [mix(w).speed_rad_s for w in wrenches]
+        cpu = time.thread_time() - started
+        return cpu / len(wrenches), speeds == commands
+
+    cpu = {"compiled": [], "python": [], "mixer_compiled": [], "mixer_python": []}
     equal = True
     for _ in range(max(1, repeat)):
-        model = dynamics.QuadrotorModel(load_vehicle(), scenario.disturbance, scenario.uncertainty)
+        vehicle = load_vehicle()
+        model = dynamics.QuadrotorModel(vehicle, scenario.disturbance, scenario.uncertainty)
+        the_mixer = mixer.Mixer(vehicle)
         for name, advance in (("compiled", model.advance), ("python", model.advance_python)):
             per_tick, same = replay(model, advance)
+            cpu[name].append(per_tick)
+            equal = equal and same
+        for name, mix in (("mixer_compiled", the_mixer.mix), ("mixer_python", the_mixer.mix_python)):
+            per_tick, same = replay_mixer(mix)
             cpu[name].append(per_tick)
             equal = equal and same
     c_wall, py_wall = min(compiled_walls), min(python_walls)
     return {
         "compiled_built": dynamics.COMPILED_PHYSICS,
+        "compiled_mixer_built": mixer.COMPILED_MIXER,
         "closed_loop_compiled_wall_s_best": c_wall,
         "closed_loop_compiled_realtime_factor": flight_s / c_wall,
         "closed_loop_python_wall_s_best": py_wall,
@@ -135,6 +156,8 @@ def physics(controller: str, repeat: int) -> dict:
         "closed_loop_python_cpu_s_best": min(python_cpus),
         "physics_cpu_us_per_tick_compiled": 1e6 * min(cpu["compiled"]),
         "physics_cpu_us_per_tick_python": 1e6 * min(cpu["python"]),
+        "mixer_cpu_us_per_tick_compiled": 1e6 * min(cpu["mixer_compiled"]),
+        "mixer_cpu_us_per_tick_python": 1e6 * min(cpu["mixer_python"]),
         "replay_ticks": len(commands),
         "replay_equal": equal,
         "loadavg": os.getloadavg(),
@@ -212,18 +235,20 @@ def run(args: argparse.Namespace) -> int:
     print(f"    baseline, same run: numpy backend with N = 1 takes {s['numpy_n1_wall_s_extrapolated']:.2f} s "
           f"-> the float path is {s['speedup_over_numpy_n1']:.1f}x faster")
     p = result["physics"]
-    built = "" if p["compiled_built"] else " (sim._cdynamics not built or QUADSITL_PURE_PYTHON set: both are Python)"
-    print(f"  physics step compiled against the Python reference, same run{built} (load {p['loadavg'][0]:.2f}):")
+    built = "" if p["compiled_built"] and p["compiled_mixer_built"] else \
+        " (an extension not built, or QUADSITL_PURE_PYTHON set: that one is Python on both sides)"
+    print(f"  physics step and mixer compiled against the Python reference, same run{built} "
+          f"(load {p['loadavg'][0]:.2f}):")
     print(f"    closed loop alone: {p['closed_loop_compiled_wall_s_best']:.3f} s = "
-          f"{p['closed_loop_compiled_realtime_factor']:.1f}x real time with the C step, "
-          f"{p['closed_loop_python_wall_s_best']:.3f} s = {p['closed_loop_python_realtime_factor']:.1f}x with the "
+          f"{p['closed_loop_compiled_realtime_factor']:.1f}x real time compiled, "
+          f"{p['closed_loop_python_wall_s_best']:.3f} s = {p['closed_loop_python_realtime_factor']:.1f}x all "
           f"Python: {p['closed_loop_speedup']:.2f}x (CPU {p['closed_loop_compiled_cpu_s_best']:.3f} s against "
           f"{p['closed_loop_python_cpu_s_best']:.3f} s: {p['closed_loop_python_cpu_s_best'] / p['closed_loop_compiled_cpu_s_best']:.2f}x)")
-    print(f"    physics alone (mission replayed, {p['replay_ticks']} ticks of 2 RK4 steps): "
-          f"{p['physics_cpu_us_per_tick_compiled']:.2f} us CPU per vehicle-tick in C, "
-          f"{p['physics_cpu_us_per_tick_python']:.2f} us in Python "
-          f"({p['physics_cpu_us_per_tick_python'] / p['physics_cpu_us_per_tick_compiled']:.1f}x); replay ends "
-          f"{'bit for bit where the flight did' if p['replay_equal'] else 'ELSEWHERE than the flight (a bug)'}")
+    print(f"    replayed from the mission's record ({p['replay_ticks']} ticks), CPU per vehicle-tick: physics (2 RK4 "
+          f"steps) {p['physics_cpu_us_per_tick_compiled']:.2f} us in C, {p['physics_cpu_us_per_tick_python']:.2f} us "
+          f"in Python ({p['physics_cpu_us_per_tick_python'] / p['physics_cpu_us_per_tick_compiled']:.1f}x); mixer "
+          f"{p['mixer_cpu_us_per_tick_compiled']:.2f} us in C, {p['mixer_cpu_us_per_tick_python']:.2f} us in Python; "
+          f"{'both bit for bit the flight' if p['replay_equal'] else 'NOT the flight (a bug)'}")
     for row in result["batch"]:
         print(f"  batch N = {row['vehicles']:>6}: {row['vehicle_steps_per_s'] / 1e6:.2f} M vehicle-steps/s "
               f"({row['simulated_s']:.1f} s simulated in {row['wall_s']:.2f} s; target >= 1 M at N = 1000)")
