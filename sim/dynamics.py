@@ -144,6 +144,7 @@ class QuadrotorModel:
     ) -> None:
         self.params = params
         self.ops = ops
+        self._c_constants = None  # the C's packed constants (below), None while it does not step this model
         self.set_disturbance(disturbance)
         mass = params.mass_kg * uncertainty.mass_factor
         ixx, iyy, izz = (i * uncertainty.inertia_factor for i in params.inertia_kg_m2)
@@ -179,7 +180,7 @@ class QuadrotorModel:
     def _c_advance_for(self, disturbance: Disturbance) -> None:
         """Whether ``advance`` runs compiled with this disturbance: only Eq. 30 itself, with plain numbers."""
         self._c_advance = self._c_disturbance = None
-        if getattr(self, "_c_constants", None) is None:
+        if self._c_constants is None:
             return
         if self._disturbed:
             if type(disturbance) is not Disturbance:
