@@ -33,11 +33,12 @@ from quadrotor.scenario import CASE_II, PAPER_MISSION
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("suite", choices=["core", "loop", "hosts", "flightlog", "orbit", "montecarlo", "fleet"],
+    parser.add_argument("suite", choices=["core", "loop", "hosts", "flightlog", "orbit", "montecarlo", "fleet", "edge"],
                         help="core: the pure core; loop: the two processes; hosts: the link through a zenoh router; "
                              "flightlog: the flight log's cost; orbit: DO_ORBIT per controller; montecarlo: the "
                              "held-out Monte Carlo on 1 process, a pool and a local Dask cluster; fleet: many vehicles "
-                             "(gcs_tools/bench/fleet.py)")
+                             "(gcs_tools/bench/fleet.py); edge: the autopilot's per-tick CPU, MAVLink edge and core "
+                             "(gcs_tools/bench/edge.py)")
     parser.add_argument("--flightlog-seconds", type=float, default=60.0, help="flightlog: vehicle seconds flown")
     parser.add_argument("--realtime-seconds", type=float, default=60.0, help="loop: length of the real-time run")
     parser.add_argument("--controller", default="hybrid")
@@ -53,6 +54,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from gcs_tools.bench.fleet import add_fleet_arguments
 
     add_fleet_arguments(parser)
+    from gcs_tools.bench import edge
+
+    edge.add_arguments(parser)
 
 
 def single_vehicle(controller: str, repeat: int) -> dict:
@@ -123,6 +127,10 @@ def run(args: argparse.Namespace) -> int:
         from gcs_tools.bench.fleet import run_fleet
 
         return run_fleet(args)
+    if args.suite == "edge":
+        from gcs_tools.bench import edge
+
+        return edge.run(args)
     sizes = [int(v) for v in args.batch_sizes.split(",") if v]
     started = time.perf_counter()
     result = {
