@@ -1,4 +1,4 @@
-"""The local ENU frame and geodetic coordinates (WGS84 through pymap3d), NED/ENU, FRD/FLU and heading helpers.
+"""The local ENU frame and geodetic coordinates (WGS84 as pymap3d has it), NED/ENU, FRD/FLU and heading helpers.
 
 Pure: no clock, no I/O. The autopilot flies in one local frame, ENU [m] around an origin (home at
 boot); latitude / longitude / altitude and NED / heading exist only at the edges (MAVLink for autopilot
@@ -8,12 +8,18 @@ ENU z is pymap3d's ellipsoidal "up" from the origin: within a few km it equals a
 the origin's altitude to within the Earth's curvature (d**2 / 2R, 8 cm at 1 km). Altitudes AMSL
 are handed to pymap3d as heights above the ellipsoid (no geoid model): the offset cancels in
 every difference, and both edges convert here, so they agree.
+
+ENU to geodetic, which telemetry does several times per vehicle-tick, is pymap3d's own chain of
+equations (``enu2ecef``, then ``ecef2geodetic``: You, 2000) written once here in scalar floats, with the
+origin's ECEF position and rotation computed once per frame: pymap3d's numpy arrays cost ~20 us a call.
+tests/unit/test_geodesy.py holds it to pymap3d within 1e-9 deg and 1e-6 m (MAVLink's integers: 1e-7 deg, 1 mm).
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import pymap3d
 
@@ -87,9 +93,62 @@ class LocalFrame:
 
     def geodetic_from_enu(self, enu_m: tuple[float, float, float]) -> GeoPoint:
         """The geodetic point at east, north, up ``enu_m`` [m] from the origin."""
+        return GeoPoint(*self.geodetic_tuple_from_enu(enu_m))
+
+    def geodetic_tuple_from_enu(self, enu_m: tuple[float, float, float]) -> tuple[float, float, float]:
+        """:meth:`geodetic_from_enu` as (latitude [deg], longitude [deg], altitude AMSL [m]), not validated (the
+        telemetry's hot path: finite in, finite out)."""
+        x0, y0, z0, sin_lat0, cos_lat0, sin_lon0, cos_lon0 = self._origin_ecef
+        east, north, up = enu_m
+        # enu2uvw, then enu2ecef: the ENU vector rotated into ECEF, from the origin's ECEF position
+        t = cos_lat0 * up - sin_lat0 * north
+        x = x0 + (cos_lon0 * t - sin_lon0 * east)
+        y = y0 + (sin_lon0 * t + cos_lon0 * east)
+        z = z0 + (sin_lat0 * up + cos_lat0 * north)
+        return _geodetic_from_ecef(x, y, z)
+
+    @cached_property
+    def _origin_ecef(self) -> tuple[float, float, float, float, float, float, float]:
+        """The origin's ECEF position [m] (pymap3d's geodetic2ecef) and the sines / cosines of its latitude and
+        longitude: computed once per frame."""
         o = self.origin
-        lat, lon, alt = pymap3d.enu2geodetic(*enu_m, o.lat_deg, o.lon_deg, o.alt_amsl_m)
-        return GeoPoint(float(lat), float(lon), float(alt))
+        lat, lon = o.lat_deg * _RAD_PER_DEG, o.lon_deg * _RAD_PER_DEG
+        sin_lat, cos_lat, sin_lon, cos_lon = math.sin(lat), math.cos(lat), math.sin(lon), math.cos(lon)
+        n = _WGS84_A_M ** 2 / math.hypot(_WGS84_A_M * cos_lat, _WGS84_B_M * sin_lat)  # prime vertical radius
+        return ((n + o.alt_amsl_m) * cos_lat * cos_lon, (n + o.alt_amsl_m) * cos_lat * sin_lon,
+                (n * (_WGS84_B_M / _WGS84_A_M) ** 2 + o.alt_amsl_m) * sin_lat, sin_lat, cos_lat, sin_lon, cos_lon)
+
+
+# WGS84 as pymap3d has it (pymap3d.Ellipsoid.from_name("wgs84")): semi-major and semi-minor axes [m].
+_WGS84_A_M, _WGS84_B_M = 6378137.0, 6356752.31424518
+_WGS84_E_M = math.sqrt(_WGS84_A_M ** 2 - _WGS84_B_M ** 2)  # linear eccentricity
+_RAD_PER_DEG, _DEG_PER_RAD = math.pi / 180.0, 180.0 / math.pi  # numpy's deg2rad / rad2deg factors
+
+
+def _geodetic_from_ecef(x: float, y: float, z: float) -> tuple[float, float, float]:
+    """pymap3d's ecef2geodetic (You, 2000: eqs. 4a-4c, 7, 13, without iterations) for one point, in floats:
+    (latitude [deg], longitude [deg], height above the ellipsoid [m])."""
+    a, b, e = _WGS84_A_M, _WGS84_B_M, _WGS84_E_M
+    r = math.sqrt(x ** 2 + y ** 2 + z ** 2)
+    u = math.sqrt(0.5 * (r ** 2 - e ** 2) + 0.5 * math.hypot(r ** 2 - e ** 2, 2 * e * z))  # eq. 4a
+    hxy = math.hypot(x, y)
+    hue = math.hypot(u, e)
+    if u == 0.0 or hxy == 0.0:  # on the axis (pymap3d: isclose(., 0) with its absolute tolerance 1e-8 m)
+        beta = 0.0 if abs(z) <= 1e-8 else math.copysign(math.pi / 2, z)
+    else:
+        beta = math.atan(hue / u * z / hxy)  # eq. 4b
+        beta += ((b * u - a * hue + e ** 2) * math.sin(beta)) / (a * hue * 1 / math.cos(beta) - e ** 2 * math.cos(beta))
+    lat = math.atan(a / b * math.tan(beta))  # eq. 4c
+    cos_beta = math.cos(beta)
+    lim = math.pi / 2 - 2.220446049250313e-16  # pymap3d's patch for the poles
+    if beta >= lim:
+        lat, cos_beta = math.pi / 2, 0.0
+    elif beta <= -lim:
+        lat, cos_beta = -math.pi / 2, 0.0
+    alt = math.hypot(z - b * math.sin(beta), hxy - a * cos_beta)  # eq. 7
+    if x ** 2 / a ** 2 + y ** 2 / a ** 2 + z ** 2 / b ** 2 < 1:  # inside the ellipsoid
+        alt = -alt
+    return lat * _DEG_PER_RAD, math.atan2(y, x) * _DEG_PER_RAD, alt
 
 
 def ned_from_enu(v: tuple[float, float, float]) -> Vec3:

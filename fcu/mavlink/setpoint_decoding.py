@@ -241,8 +241,8 @@ def local_target_ned(sample: TrajectorySample) -> LocalTargetNed:
 
 def global_target_int(sample: TrajectorySample, local: LocalFrame) -> tuple[int, int, float, LocalTargetNed]:
     """The reference as POSITION_TARGET_GLOBAL_INT (GLOBAL_INT frame): lat_int, lon_int, alt AMSL [m], the rest."""
-    point = local.geodetic_from_enu(tuple(sample.position))
-    return round(point.lat_deg * 1e7), round(point.lon_deg * 1e7), point.alt_amsl_m, local_target_ned(sample)
+    lat_deg, lon_deg, alt_amsl_m = local.geodetic_tuple_from_enu(sample.position)
+    return round(lat_deg * 1e7), round(lon_deg * 1e7), alt_amsl_m, local_target_ned(sample)
 
 
 def attitude_target_ned(attitude_enu_flu: Mat3, body_rate_flu_rad_s: Vec3, thrust: float):

@@ -182,8 +182,8 @@ class Builders:
                                                           *ned_from_enu(v.state.velocity_m_s))
 
     def _global(self, v: VehicleView):
-        point = self.frame.geodetic_from_enu(tuple(v.state.position_m))
-        return round(point.lat_deg * 1e7), round(point.lon_deg * 1e7), round(point.alt_amsl_m * 1000.0)
+        lat_deg, lon_deg, alt_amsl_m = self.frame.geodetic_tuple_from_enu(v.state.position_m)
+        return round(lat_deg * 1e7), round(lon_deg * 1e7), round(alt_amsl_m * 1000.0)
 
     def global_position_int(self, v: VehicleView) -> Any:
         lat, lon, alt = self._global(v)
@@ -202,10 +202,10 @@ class Builders:
                                                    round(speed * 100), round(course * 100) % 36000, 16)
 
     def home_position(self, v: VehicleView) -> Any:
-        home = self.frame.geodetic_from_enu(v.home_m)
+        lat_deg, lon_deg, alt_amsl_m = self.frame.geodetic_tuple_from_enu(v.home_m)
         x, y, z = ned_from_enu(v.home_m)
-        return mavlink.MAVLink_home_position_message(round(home.lat_deg * 1e7), round(home.lon_deg * 1e7),
-                                                     round(home.alt_amsl_m * 1000.0), x, y, z, (1.0, 0.0, 0.0, 0.0),
+        return mavlink.MAVLink_home_position_message(round(lat_deg * 1e7), round(lon_deg * 1e7),
+                                                     round(alt_amsl_m * 1000.0), x, y, z, (1.0, 0.0, 0.0, 0.0),
                                                      0.0, 0.0, 0.0, _us(v))
 
     def orbit_execution_status(self, v: VehicleView) -> Any:

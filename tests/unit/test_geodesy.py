@@ -133,3 +133,35 @@ def test_wrap_pi_edges():
     assert wrap_pi(math.pi) == math.pi
     assert wrap_pi(3.0 * math.pi) == pytest.approx(math.pi)
     assert wrap_pi(0.0) == 0.0
+
+
+@given(st.floats(-20_000.0, 20_000.0), st.floats(-20_000.0, 20_000.0), st.floats(-500.0, 10_000.0),
+       st.floats(-89.0, 89.0), st.floats(-180.0, 180.0), st.floats(-400.0, 4000.0))
+def test_enu_to_geodetic_agrees_with_pymap3d_far_below_mavlinks_integer_resolution(east, north, up, lat0, lon0, alt0):
+    # GIVEN an origin anywhere but at the poles and a point within 20 km of it
+    import pymap3d
+
+    frame = LocalFrame(GeoPoint(lat0, lon0, alt0))
+    # WHEN the frame converts it (its own scalar copy of pymap3d's equations)
+    point = frame.geodetic_from_enu((east, north, up))
+    lat, lon, alt = (float(v) for v in pymap3d.enu2geodetic(east, north, up, lat0, lon0, alt0))
+    # THEN it is pymap3d's point to 1e-9 deg and 1 um: a hundredth of MAVLink's 1e-7 deg and 1 mm
+    assert abs(point.lat_deg - lat) < 1e-9 and abs(math.remainder(point.lon_deg - lon, 360.0)) < 1e-9
+    assert abs(point.alt_amsl_m - alt) < 1e-6
+
+
+def test_the_telemetrys_integers_are_pymap3ds_around_the_default_origin():
+    # GIVEN points a vehicle flies to around PX4's default home (a 2 km square, up to 500 m)
+    import pymap3d
+
+    o = DEFAULT_ORIGIN
+    for east in range(-2000, 2001, 250):
+        for north in range(-2000, 2001, 250):
+            for up in (-3.7, 0.0, 12.345, 499.9):
+                enu = (east + 0.123, north - 0.456, up)
+                # WHEN latitude, longitude (1e7 degrees) and altitude (mm) are rounded for MAVLink
+                ours = FRAME.geodetic_tuple_from_enu(enu)
+                theirs = tuple(float(v) for v in pymap3d.enu2geodetic(*enu, o.lat_deg, o.lon_deg, o.alt_amsl_m))
+                # THEN they are the same integers
+                assert (round(ours[0] * 1e7), round(ours[1] * 1e7), round(ours[2] * 1000)) == \
+                    (round(theirs[0] * 1e7), round(theirs[1] * 1e7), round(theirs[2] * 1000))
