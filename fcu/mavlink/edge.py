@@ -193,6 +193,7 @@ class MavlinkEdge:
         self.motor_detector = MotorFailureDetector()
         self.send_failure_to_vehicle: Callable[[tuple[float, float, float, float]], None] | None = None
         self._failsafe_requests: list[Request] = []  # the battery failsafe's, for the next tick
+        self._vehicle_health: tuple = (None, None, None, None)  # (sensors, battery, failures) it was made of, it
         self._last_command_rad_s: tuple[float, ...] | None = None
         self._attitude_over_since_s: float | None = None
         self._attitude_failed = False
@@ -251,10 +252,12 @@ class MavlinkEdge:
         self.service_input(now_s, wall_s)
         self._update_link(now_s, wall_s)
         self.missions.poll(now_s)
-        # acknowledged in handle_output, in this order; the failsafes' requests after them (not acknowledged)
-        failsafe, self._failsafe_requests = tuple(self._failsafe_requests), []
-        return GcsInput(tuple(request for _, request in self._pending) + failsafe, self.gcs_link_lost,
-                        self.vehicle_health())
+        requests: tuple[Request, ...] = ()
+        if self._pending or self._failsafe_requests:  # most ticks have none
+            # acknowledged in handle_output, in this order; the failsafes' requests after them (not acknowledged)
+            failsafe, self._failsafe_requests = tuple(self._failsafe_requests), []
+            requests = tuple(request for _, request in self._pending) + failsafe
+        return GcsInput(requests, self.gcs_link_lost, self.vehicle_health())
 
     def service_input(self, now_s: float, wall_s: float, max_messages: int = MAX_MESSAGES_PER_TICK,
                       budget_s: float = INPUT_BUDGET_S) -> None:
@@ -263,11 +266,16 @@ class MavlinkEdge:
         mission upload or a parameter read is not paced by the loop. Supervisor requests wait for the tick."""
         self._wall_s = wall_s
         self._now_s = now_s
+        take = self.links.take
+        received = take()
+        if received is None:  # most ticks: nothing arrived (and no clock read)
+            return
         ends = time.perf_counter() + budget_s
-        for _ in range(max_messages):
-            received = self.links.take()
-            if received is None:
-                break
+        for n in range(max_messages):
+            if n:
+                received = take()
+                if received is None:
+                    break
             message = received.message
             handler = self._handlers.get(message.get_type())
             if handler is None or not self._for_us(message):
@@ -371,10 +379,16 @@ class MavlinkEdge:
                             self.failures, self.motor_detector.any_failed)
 
     def vehicle_health(self) -> VehicleHealth:
-        """The battery and sensors as this edge knows them, for the core's pre-arm checks."""
-        s = self.sensors
-        return VehicleHealth(s is not None and s.battery_present, self.battery.warning, self.battery.remaining,
-                             self.failures.gps is Fault.OFF)
+        """The battery and sensors as this edge knows them, for the core's pre-arm checks (made again only when
+        the sample, the battery monitor or the injected failures it is made of were replaced)."""
+        s, battery, failures = self.sensors, self.battery, self.failures
+        cached = self._vehicle_health
+        if cached[0] is s and cached[1] is battery and cached[2] is failures:
+            return cached[3]
+        health = VehicleHealth(s is not None and s.battery_present, battery.warning, battery.remaining,
+                               failures.gps is Fault.OFF)
+        self._vehicle_health = (s, battery, failures, health)
+        return health
 
     def _mission_current(self) -> tuple[int, int, int]:
         """MISSION_CURRENT's content as of now: the protocol's current item and count, the navigator's progress

@@ -543,6 +543,8 @@ class FtpService:
 
     def send_pending(self, budget_s: float = TRANSFER_BUDGET_S, max_packets: int = MAX_PACKETS_PER_TICK) -> int:
         """Burst packets and CRC slices for at most ``budget_s`` of CPU time; the number of packets sent."""
+        if self.server.session is None and not self.server.busy:  # no session, no work: most ticks
+            return 0
         if self.server.expire(self.clock()):
             log.info("FTP: session closed after %.0f s without a request", self.server.session_timeout_s)
         sent = 0

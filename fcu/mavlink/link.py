@@ -173,7 +173,10 @@ class UdpLinks:
     @property
     def has_peers(self) -> bool:
         """Anybody to send to (an udpout target, or somebody heard on an udpin port)."""
-        return any(link.peers for link in self._links)
+        for link in self._links:  # a loop, not any() over a generator: every send and tick asks
+            if link.peers:
+                return True
+        return False
 
     def send(self, message: Any) -> None:
         """Pack once (next sequence number) and send to every peer of every link."""

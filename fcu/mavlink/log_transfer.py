@@ -221,6 +221,8 @@ class LogService:
 
     def send_pending(self, budget_s: float = TRANSFER_BUDGET_S, max_messages: int = MAX_MESSAGES_PER_TICK) -> int:
         """LOG_ENTRY / LOG_DATA for at most ``budget_s`` of CPU time; the number sent."""
+        if not self.transfer.busy:  # nothing asked for: most ticks (and no clock read)
+            return 0
         sent = 0
         ends = time.perf_counter() + budget_s
         for _ in range(max_messages):

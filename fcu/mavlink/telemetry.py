@@ -31,6 +31,7 @@ from fcu.mavlink.vocabulary import pack_sw_version, px4_custom_version
 from quadrotor.geodesy import (
     LocalFrame,
     attitude_ned,
+    euler_ned,
     frd_from_flu,
     heading_ned_from_yaw_enu_rad,
     ned_frd_from_enu_flu,
@@ -155,6 +156,15 @@ class Builders:
     def __init__(self, frame: LocalFrame, firmware: FirmwareVersion = UNKNOWN) -> None:
         self.frame = frame
         self.firmware = firmware
+        self._euler_of: VehicleState | None = None  # the state whose NED angles are _euler (several builders
+        self._euler = (0.0, 0.0, 0.0)  # of one tick read them: computed once per state)
+
+    def _euler_ned(self, state: VehicleState) -> tuple[float, float, float]:
+        """(roll, pitch, yaw) [rad] of the FRD body in NED (:func:`quadrotor.geodesy.euler_ned`), once per state."""
+        if state is not self._euler_of:
+            self._euler = euler_ned(state)
+            self._euler_of = state
+        return self._euler
 
     def heartbeat(self, v: VehicleView) -> Any:
         if v.mode is Mode.TERMINATION:
@@ -170,7 +180,7 @@ class Builders:
                                                  custom_mode, status, 3)
 
     def attitude(self, v: VehicleView) -> Any:
-        (roll, pitch, yaw), _ = attitude_ned(v.state)
+        roll, pitch, yaw = self._euler_ned(v.state)  # attitude_ned's angles, bit for bit, without its quaternion
         return mavlink.MAVLink_attitude_message(_ms(v), roll, pitch, yaw, *rates_frd(v.state))
 
     def attitude_quaternion(self, v: VehicleView) -> Any:
@@ -189,7 +199,7 @@ class Builders:
         lat, lon, alt = self._global(v)
         relative_mm = round((v.state.position_m[2] - v.home_m[2]) * 1000.0)
         vn, ve, vd = ned_from_enu(v.state.velocity_m_s)
-        heading = math.degrees(attitude_ned(v.state)[0][2]) % 360.0
+        heading = math.degrees(self._euler_ned(v.state)[2]) % 360.0
         return mavlink.MAVLink_global_position_int_message(_ms(v), lat, lon, alt, relative_mm, round(vn * 100),
                                                            round(ve * 100), round(vd * 100), round(heading * 100) % 36000)
 
@@ -299,7 +309,7 @@ class Builders:
             p, vel, acc, yaw_enu, rate = v.state.position_m, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None, 0.0
         else:
             p, vel, acc, yaw_enu, rate = ref.position, ref.velocity, ref.acceleration, ref.yaw_rad, ref.yaw_rate_rad_s
-        yaw = attitude_ned(v.state)[0][2] if yaw_enu is None else heading_ned_from_yaw_enu_rad(yaw_enu)
+        yaw = self._euler_ned(v.state)[2] if yaw_enu is None else heading_ned_from_yaw_enu_rad(yaw_enu)
         return mavlink.MAVLink_position_target_local_ned_message(_ms(v), mavlink.MAV_FRAME_LOCAL_NED, 0,
                                                                  *ned_from_enu(p), *ned_from_enu(vel),
                                                                  *ned_from_enu(acc), yaw, -rate)
