@@ -1061,7 +1061,9 @@ def tick(
     state: SupervisorState, cond: Conditions, now_s: float, settings: SupervisorSettings = DEFAULT_SETTINGS
 ) -> Step:
     """Advance the mode from the conditions alone (failsafe, targets reached, landing, auto-disarm)."""
-    new = replace(state, landed=cond.on_ground, mission_available=cond.mission_count > 0)
+    mission_available = cond.mission_count > 0
+    new = state if state.landed == cond.on_ground and state.mission_available == mission_available else \
+        replace(state, landed=cond.on_ground, mission_available=mission_available)  # most ticks: as they were
     if new.mode in _FLYING and not cond.state_valid:
         new = _enter_land(new, cond, now_s, f"Failsafe: {_NO_STATE}, landing")
     elif cond.gcs_link_lost != new.gcs_link_lost:

@@ -193,6 +193,7 @@ class MavlinkEdge:
         self.motor_detector = MotorFailureDetector()
         self.send_failure_to_vehicle: Callable[[tuple[float, float, float, float]], None] | None = None
         self._failsafe_requests: list[Request] = []  # the battery failsafe's, for the next tick
+        self._battery_thresholds_of: tuple = (None, None)  # (the parameter values, the thresholds made of them)
         self._vehicle_health: tuple = (None, None, None, None)  # (sensors, battery, failures) it was made of, it
         self._last_command_rad_s: tuple[float, ...] | None = None
         self._attitude_over_since_s: float | None = None
@@ -293,17 +294,8 @@ class MavlinkEdge:
         telemetry = result.telemetry
         now_s = self._now_s = telemetry.time_s
         self._state = telemetry.state
-        pending, self._pending = self._pending, []
-        for (command, _), reply in zip(pending, result.replies):
-            self._ack(command, MAV_RESULTS[reply.result])
-            if reply.arming_failures:  # the core's pre-arm checks, worded as PX4 words them
-                for severity, text in arming_refusal_texts(reply.arming_failures):
-                    self.statustext(severity, text)
-            elif reply.result is not CommandResult.ACCEPTED:
-                self.statustext(mavlink.MAV_SEVERITY_WARNING, reply.reason)
-        for reply in result.replies[len(pending):]:  # a failsafe's request the supervisor refused
-            if reply.result is not CommandResult.ACCEPTED:
-                self.statustext(mavlink.MAV_SEVERITY_WARNING, reply.reason)
+        if self._pending or result.replies:  # most ticks: nothing to acknowledge
+            self._acknowledge(result)
         self._last_command_rad_s = result.rotor_speed_rad_s
         status = telemetry.status
         announced = (status.mode, status.selected_mode)
@@ -338,6 +330,20 @@ class MavlinkEdge:
             self._send_mission_current()
         self.files.send_pending()  # bursts, CRCs, log entries and data: a CPU budget each per tick
         self.logs.send_pending()
+
+    def _acknowledge(self, result: TickOutput) -> None:
+        """The tick's replies to the requests handed to it (COMMAND_ACK, and what a refusal says)."""
+        pending, self._pending = self._pending, []
+        for (command, _), reply in zip(pending, result.replies):
+            self._ack(command, MAV_RESULTS[reply.result])
+            if reply.arming_failures:  # the core's pre-arm checks, worded as PX4 words them
+                for severity, text in arming_refusal_texts(reply.arming_failures):
+                    self.statustext(severity, text)
+            elif reply.result is not CommandResult.ACCEPTED:
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, reply.reason)
+        for reply in result.replies[len(pending):]:  # a failsafe's request the supervisor refused
+            if reply.result is not CommandResult.ACCEPTED:
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, reply.reason)
 
     def service_without_vehicle(self, wall_s: float) -> None:
         """No vehicle state (the vehicle process is gone, silent or not yet there): keep the heartbeat going at
@@ -739,8 +745,7 @@ class MavlinkEdge:
         self._check_attitude(now_s, state, status.flying)
         s = self.sensors
         if s is not None and s.battery_present:
-            decision = battery_monitor.step(self.battery, s.battery_soc, status.flying,
-                                            BatteryThresholds.from_parameters(self.autopilot.params))
+            decision = battery_monitor.step(self.battery, s.battery_soc, status.flying, self._battery_thresholds())
             self.battery = decision.monitor
             if decision.announce is not None:
                 severity = mavlink.MAV_SEVERITY_WARNING if decision.action is FailsafeAction.NONE else \
@@ -751,9 +756,19 @@ class MavlinkEdge:
             elif decision.action is FailsafeAction.LAND:
                 self._failsafe_requests.append(Land())
 
+    def _battery_thresholds(self) -> BatteryThresholds:
+        """BAT_LOW_THR, BAT_CRIT_THR, BAT_EMERGEN_THR and COM_LOW_BAT_ACT as thresholds, made again only when one
+        of them changed."""
+        get = self.autopilot.params.get
+        values = (get("BAT_LOW_THR"), get("BAT_CRIT_THR"), get("BAT_EMERGEN_THR"), get("COM_LOW_BAT_ACT"))
+        if values != self._battery_thresholds_of[0]:
+            self._battery_thresholds_of = (values, BatteryThresholds.from_parameters(self.autopilot.params))
+        return self._battery_thresholds_of[1]
+
     def _check_attitude(self, now_s: float, state: VehicleState, flying: bool) -> None:
         params = self.autopilot.params
-        roll, pitch, _ = euler_ned(state)
+        if flying:  # on the ground the attitude is not judged (nor computed)
+            roll, pitch, _ = euler_ned(state)
         over = flying and attitude_failed(roll, pitch, params.get("FD_FAIL_R"), params.get("FD_FAIL_P"))
         if not over:
             self._attitude_over_since_s = None

@@ -331,9 +331,10 @@ class MissionProtocol:
     def poll(self, now_s: float) -> Outputs:
         """Tick: re-request a missing item, cancel a stalled upload, forget idle download snapshots."""
         t = self._timing
-        for key, dl in list(self._downloads.items()):
-            if now_s - dl.last_activity_s >= t.download_idle_s:
-                del self._downloads[key]
+        if self._downloads:  # most ticks: none
+            for key, dl in list(self._downloads.items()):
+                if now_s - dl.last_activity_s >= t.download_idle_s:
+                    del self._downloads[key]
         up = self._upload
         if up is None:
             return ()

@@ -425,21 +425,22 @@ class StreamTable:
         if now_s < self._earliest_s:
             return []
         out = []
-        earliest = float("inf")
+        earliest = math.inf
+        next_s, next_wall_s, wall_cap = self._next_s, self._next_wall_s, self.wall_cap
         opened: set[float] = set()  # wall gates opened in this call (every stream of that rate may go)
         for message_id, interval in self.interval_s.items():
             if interval is None:
                 continue
-            gate_open = (not self.wall_cap or interval in opened
-                         or wall_s >= self._next_wall_s.get(interval, 0.0))
-            if now_s >= self._next_s[message_id] and gate_open:
+            due_s = next_s[message_id]
+            if now_s >= due_s and (not wall_cap or interval in opened or wall_s >= next_wall_s.get(interval, 0.0)):
                 # on a grid of the interval in vehicle time: streams of one rate go out in the same tick, so
                 # a position and its target describe the same instant
-                self._next_s[message_id] = (math.floor(now_s / interval + 1e-9) + 1) * interval
-                self._next_wall_s[interval] = wall_s + 0.9 * interval  # a little slack for real-time jitter
+                due_s = next_s[message_id] = (math.floor(now_s / interval + 1e-9) + 1) * interval
+                next_wall_s[interval] = wall_s + 0.9 * interval  # a little slack for real-time jitter
                 opened.add(interval)
                 out.append(self.specs[message_id])
-            earliest = min(earliest, self._next_s[message_id])
+            if due_s < earliest:
+                earliest = due_s
         self._earliest_s = earliest
         return out
 

@@ -2,17 +2,19 @@
 
 One vehicle's autopilot as the autopilot process runs it (:class:`fcu.node.VehicleAutopilot`'s ``answer``:
 the vehicle's health, MAVLink input, the core's tick, MAVLink output with telemetry at PX4's default
-rates), against the vehicle model in the same process (no bus: the publishers are stand-ins that
-drop what is put), while a scripted ground station speaks MAVLink to it tick by tick: heartbeats at
-1 Hz, a mission upload, arm, mission start, a message interval and a message request. The link is a
-stand-in too (:class:`ScriptedLinks`): what the edge sends is packed as
+rates, plus HIGHRES_IMU at 50 Hz as the script asks), against the vehicle model in the same process (no
+bus: the publishers are stand-ins that keep what is put), while a scripted ground station speaks MAVLink
+to it tick by tick: heartbeats at 1 Hz, a mission upload, arm, mission start, a message interval, a
+message request, a speed change and a refused arm; the mission is flown and the vehicle returns. The
+link is a stand-in too (:class:`ScriptedLinks`): what the edge sends is packed as
 :class:`fcu.mavlink.link.UdpLinks` packs it and kept, not sent, so a run is repeatable frame for frame
-(the ground station's and the autopilot's wall clock is vehicle time: :func:`scripted_clock`).
+(the node's wall clock made vehicle time: :func:`scripted_clock`; the benchmark runs on the real clocks).
 
-The per-phase figures are the loop thread's CPU time (``time.thread_time``, as bus.tick_phases measures
-a lockstep tick) per tick of edge_in (the vehicle's health and MAVLink input), autopilot (the core's
-tick) and edge_out (MAVLink output and the node's work after the put); the load average is printed
-beside them. ``--profile`` prints cProfile's top functions of the same run.
+The figures are the loop thread's CPU time per tick and phase, measured by the node's own marks
+(bus.tick_phases, as ``bench loop --lockstep-only`` splits a lockstep tick): edge_in (the vehicle's health
+and MAVLink input), autopilot (the core's tick), edge_out (MAVLink output and the node's work after the
+put), and the rotor command's encode + put between them; the load average is printed beside them.
+``--edge-profile N`` prints cProfile's top N functions of one more run.
 
 tests/unit/test_edge_replay.py flies :func:`scripted_flight` and compares every frame sent and every
 rotor command with the ones main's code produced before the edge's per-tick work was cut.
@@ -39,6 +41,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from bus import wire
 from bus.session import VehicleKeys
+from bus.tick_phases import TickPhases
 from fcu.mavlink.link import LinkStats, Received
 from quadrotor.state import at_rest
 
@@ -226,7 +229,7 @@ def _sensor_payload(k: int, t_s: float, state) -> bytes:
 @dataclass
 class FlightRun:
     ticks: int
-    cpu_s: dict[str, float]  # loop-thread CPU per phase [s], summed over the ticks
+    cpu_s: dict[str, float]  # loop-thread CPU per phase [s], summed over the ticks (bus.tick_phases)
     frames: int
 
 
@@ -242,7 +245,7 @@ def scripted_flight(seconds: float = 20.0, controller: str = "hybrid", *,
     from fcu.core.autopilot import Autopilot
     from fcu.core.parameters import ParameterTable
     from fcu.mavlink.edge import MavlinkEdge
-    from fcu.node import AutopilotNodeSettings, VehicleAutopilot
+    from fcu.node import LOCKSTEP_PHASES, AutopilotNodeSettings, VehicleAutopilot
     from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame
     from quadrotor.params import load_vehicle
     from quadrotor.rates import LoopRates
@@ -277,10 +280,7 @@ def scripted_flight(seconds: float = 20.0, controller: str = "hybrid", *,
         rotors = session.publishers[keys.rotors]
         model = QuadrotorModel(vehicle)
         state = model.initial_state(at_rest((0.0, 0.0, 0.0)))
-        thread_time = time.thread_time
-        spent = dict.fromkeys(("edge_in", "autopilot", "edge_out"), 0.0)
-        phases = _Phases(spent, thread_time)
-        served.phases = phases
+        phases = served.phases = TickPhases(LOCKSTEP_PHASES)  # as the node measures a lockstep tick (--stats)
         ticks = round(seconds / dt)
         try:
             for k in range(ticks):
@@ -295,7 +295,6 @@ def scripted_flight(seconds: float = 20.0, controller: str = "hybrid", *,
                     profile.enable()
                 phases.start()
                 served.answer(sample)
-                phases.close()
                 if profile is not None:
                     profile.disable()
                 command = wire.decode_rotors(rotors.last).rotor_speed_rad_s
@@ -304,32 +303,9 @@ def scripted_flight(seconds: float = 20.0, controller: str = "hybrid", *,
                 state = model.advance(state, command, t, rates.physics_steps_per_attitude, rates.physics_dt_s)
         finally:
             served.close()
-    return FlightRun(ticks, spent, frames[0])
-
-
-class _Phases:
-    """The node's phase marks (bus.tick_phases' interface), folded into edge_in / autopilot / edge_out."""
-
-    FOLD = {"edge_in": "edge_in", "autopilot": "autopilot", "encode": "edge_out", "put": "edge_out",
-            "edge_out": "edge_out"}
-
-    def __init__(self, spent: dict[str, float], clock: Callable[[], float]) -> None:
-        self.spent, self.clock = spent, clock
-        self._last = 0.0
-
-    def fresh(self) -> _Phases:
-        return self
-
-    def start(self) -> None:
-        self._last = self.clock()
-
-    def lap(self, phase: str) -> None:
-        now = self.clock()
-        self.spent[self.FOLD[phase]] += now - self._last
-        self._last = now
-
-    def close(self) -> None:
-        pass
+    cpu = phases.report()["thread_cpu_s"]
+    return FlightRun(ticks, {"edge_in": cpu["edge_in"], "autopilot": cpu["autopilot"], "encode_put": cpu["encode"] +
+                             cpu["put"], "edge_out": cpu["edge_out"]}, frames[0])
 
 
 def frame_digest(tick: int, data: bytes) -> int:
@@ -363,8 +339,8 @@ def run(args: argparse.Namespace) -> int:
         runs.append(run_)
         per = {k: 1e6 * v / run_.ticks for k, v in run_.cpu_s.items()}
         print(f"  CPU per tick (loop thread): edge_in {per['edge_in']:.1f} us, autopilot {per['autopilot']:.1f} us, "
-              f"edge_out {per['edge_out']:.1f} us, total {sum(per.values()):.1f} us; {run_.frames} frames sent "
-              f"({run_.frames / args.seconds:.0f} per vehicle second)")
+              f"edge_out {per['edge_out']:.1f} us (and the rotor command's encode + put {per['encode_put']:.1f} us); "
+              f"{run_.frames} frames sent ({run_.frames / args.seconds:.0f} per vehicle second)")
     best = {k: min(1e6 * r.cpu_s[k] / r.ticks for r in runs) for k in runs[0].cpu_s}
     print(f"  lowest of {len(runs)}: edge_in {best['edge_in']:.1f} us, autopilot {best['autopilot']:.1f} us, "
           f"edge_out {best['edge_out']:.1f} us; loadavg at the end {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
