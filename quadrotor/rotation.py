@@ -7,6 +7,7 @@ are (w, x, y, z), Hamilton, body to world.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 from quadrotor.backend import SCALAR, Backend
@@ -70,6 +71,36 @@ def rotation_from_quat(q: Quat) -> Mat3:
 
 def quat_from_rotation(r: Mat3, ops: Backend = SCALAR) -> Quat:
     """Shepperd's method: pivot on the largest of 4w^2, 4x^2, 4y^2, 4z^2; result has w >= 0."""
+    if ops is SCALAR:
+        return _quat_from_rotation_scalar(r)
+    return _quat_from_rotation(r, ops)
+
+
+def _quat_from_rotation_scalar(r: Mat3) -> Quat:
+    """:func:`_quat_from_rotation` on floats, bit for bit: the same pivot, chosen first, and only its candidate
+    computed (the other three are thrown away there; telemetry and offboard decoding call this per message)."""
+    t0, t1 = 1.0 + r.m11 + r.m22 + r.m33, 1.0 + r.m11 - r.m22 - r.m33
+    t2, t3 = 1.0 - r.m11 + r.m22 - r.m33, 1.0 - r.m11 - r.m22 + r.m33
+    pivot, best_t = 3, t3
+    for i, ti in ((2, t2), (1, t1), (0, t0)):  # ties and NaN as the select chain takes them
+        if ti >= best_t:
+            pivot, best_t = i, ti
+    root = 0.5 * math.sqrt(max((t0, t1, t2, t3)[pivot], 1e-300))
+    k = 0.25 / root
+    if pivot == 0:
+        q = (root, (r.m32 - r.m23) * k, (r.m13 - r.m31) * k, (r.m21 - r.m12) * k)
+    elif pivot == 1:
+        q = ((r.m32 - r.m23) * k, root, (r.m12 + r.m21) * k, (r.m13 + r.m31) * k)
+    elif pivot == 2:
+        q = ((r.m13 - r.m31) * k, (r.m12 + r.m21) * k, root, (r.m23 + r.m32) * k)
+    else:
+        q = ((r.m21 - r.m12) * k, (r.m13 + r.m31) * k, (r.m23 + r.m32) * k, root)
+    flip = -1.0 if q[0] < 0.0 else 1.0
+    return Quat(flip * q[0], flip * q[1], flip * q[2], flip * q[3])
+
+
+def _quat_from_rotation(r: Mat3, ops: Backend) -> Quat:
+    """Shepperd's method for any backend (element-wise selects: every candidate is computed)."""
     t = (1.0 + r.m11 + r.m22 + r.m33, 1.0 + r.m11 - r.m22 - r.m33,
          1.0 - r.m11 + r.m22 - r.m33, 1.0 - r.m11 - r.m22 + r.m33)  # fmt: skip
     d32, d13, d21 = r.m32 - r.m23, r.m13 - r.m31, r.m21 - r.m12

@@ -331,3 +331,38 @@ def test_scalar_and_batch_give_the_same_numbers() -> None:
         for name, scalar_out in outs_s.items():
             batch_out = [float(np.asarray(c)[k]) for c in outs_b[name]]
             np.testing.assert_allclose(batch_out, scalar_out, rtol=1e-13, atol=1e-15, err_msg=f"{name}[{k}]")
+
+
+def _generic_quat(r: Mat3) -> tuple:
+    from quadrotor.rotation import _quat_from_rotation
+
+    return tuple(_quat_from_rotation(r, SCALAR))
+
+
+@SETTINGS
+@given(st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=3, max_size=3), angle)
+def test_the_scalar_quaternion_is_the_select_chains_bit_for_bit(axis: list[float], turn: float) -> None:
+    # GIVEN a rotation about any axis by any angle (every pivot of Shepperd's method comes up)
+    norm = math.sqrt(sum(a * a for a in axis))
+    rotvec = [a / norm * turn for a in axis] if norm > 1e-6 else [0.0, 0.0, turn]
+    r = as_mat3(Rotation.from_rotvec(rotvec).as_matrix())
+    # WHEN the scalar path picks its pivot first and computes its candidate alone
+    # THEN it is the backend-generic chain of selects over all four, to the last bit
+    assert tuple(quat_from_rotation(r)) == _generic_quat(r)
+
+
+@pytest.mark.parametrize("r", [
+    Mat3(1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),  # identity: pivot w
+    Mat3(1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, -1.0),  # pi about x: pivot x
+    Mat3(-1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, -1.0),  # pi about y
+    Mat3(-1.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0, 0.0, 1.0),  # pi about z
+    Mat3(0.0, -1.0, 0.0, -1.0, 0.0, 0.0, 0.0, 0.0, -1.0),  # ties between x and y
+    Mat3(*(0.0,) * 9),  # not a rotation: every t is 1, the tie goes to w
+])
+def test_the_scalar_quaternion_breaks_ties_as_the_select_chain(r: Mat3) -> None:
+    assert tuple(quat_from_rotation(r)) == _generic_quat(r)
+
+
+def test_the_scalar_quaternion_of_a_nan_matrix_is_the_select_chains():
+    r = Mat3(math.nan, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+    assert [math.isnan(c) for c in quat_from_rotation(r)] == [math.isnan(c) for c in _generic_quat(r)]
