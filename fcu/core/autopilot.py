@@ -300,7 +300,7 @@ class Autopilot:
         replies: tuple[Reply, ...] = ()
         events: tuple = ()
         if self._scripted:
-            replies = self._scripted_replies(inp.requests)
+            replies = self._scripted_replies(inp.requests) if inp.requests else ()
         elif inp.requests or self._ticks % self.rates.attitude_ticks_per_position == 0:
             replies, events = self._supervise(inp, inp.contact, inp.state_valid)
         self._ticks += 1
