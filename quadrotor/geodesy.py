@@ -133,7 +133,7 @@ def _geodetic_from_ecef(x: float, y: float, z: float) -> tuple[float, float, flo
     u = math.sqrt(0.5 * (r ** 2 - e ** 2) + 0.5 * math.hypot(r ** 2 - e ** 2, 2 * e * z))  # eq. 4a
     hxy = math.hypot(x, y)
     hue = math.hypot(u, e)
-    if u == 0.0 or hxy == 0.0:  # on the axis (pymap3d: isclose(., 0) with its absolute tolerance 1e-8 m)
+    if abs(u) <= 1e-8 or abs(hxy) <= 1e-8:  # on the axis: pymap3d's isclose(., 0) (its absolute tolerance 1e-8)
         beta = 0.0 if abs(z) <= 1e-8 else math.copysign(math.pi / 2, z)
     else:
         beta = math.atan(hue / u * z / hxy)  # eq. 4b

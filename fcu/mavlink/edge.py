@@ -194,7 +194,7 @@ class MavlinkEdge:
         self.send_failure_to_vehicle: Callable[[tuple[float, float, float, float]], None] | None = None
         self._failsafe_requests: list[Request] = []  # the battery failsafe's, for the next tick
         self._battery_thresholds_of: tuple = (None, None)  # (the parameter values, the thresholds made of them)
-        self._vehicle_health: tuple = (None, None, None, None)  # (sensors, battery, failures) it was made of, it
+        self._vehicle_health: tuple = (None, None, None, None)  # (sensors, battery, failures, their VehicleHealth)
         self._last_command_rad_s: tuple[float, ...] | None = None
         self._attitude_over_since_s: float | None = None
         self._attitude_failed = False
@@ -767,9 +767,10 @@ class MavlinkEdge:
 
     def _check_attitude(self, now_s: float, state: VehicleState, flying: bool) -> None:
         params = self.autopilot.params
-        if flying:  # on the ground the attitude is not judged (nor computed)
+        over = False  # on the ground the attitude is not judged (nor computed)
+        if flying:
             roll, pitch, _ = euler_ned(state)
-        over = flying and attitude_failed(roll, pitch, params.get("FD_FAIL_R"), params.get("FD_FAIL_P"))
+            over = attitude_failed(roll, pitch, params.get("FD_FAIL_R"), params.get("FD_FAIL_P"))
         if not over:
             self._attitude_over_since_s = None
             self._attitude_failed = False
