@@ -52,8 +52,8 @@ MISSION_LEGS_M = ((0.0, 0.0, 3.0), (6.0, 0.0, 3.0), (6.0, 6.0, 4.0), (0.0, 6.0, 
 
 class ScriptedLinks:
     """What :class:`fcu.mavlink.edge.MavlinkEdge` uses of :class:`fcu.mavlink.link.UdpLinks`: messages to take
-    are queued by the script (``deliver``); every message sent is packed (the next sequence number, as the
-    link packs it) and handed to ``sink`` as (message, frame bytes)."""
+    are queued by the script (``deliver``); every message sent is packed as UdpLinks packs it (its encoder's
+    sequence number, which stays 0 there too: docs/field-notes.md) and handed to ``sink`` as (message, frame)."""
 
     def __init__(self, system_id: int = 1, component_id: int = 1,
                  sink: Callable[[Any, bytes], None] | None = None) -> None:
@@ -166,7 +166,6 @@ class GroundStation:
 
     links: ScriptedLinks
     frame: Any  # quadrotor.geodesy.LocalFrame
-    home_amsl_m: float
     outbox: deque = field(default_factory=deque)
     _next_heartbeat_s: float = 0.0
     _done: set = field(default_factory=set)
@@ -265,7 +264,7 @@ def scripted_flight(seconds: float = 20.0, controller: str = "hybrid", *,
         gcs[0].heard(message)
 
     links = ScriptedLinks(1, 1, sink)
-    gcs.append(GroundStation(links, frame, DEFAULT_ORIGIN.alt_amsl_m))
+    gcs.append(GroundStation(links, frame))
     dt = rates.attitude_dt_s
     clock = contextlib.nullcontext() if not repeatable_wall_clock else \
         scripted_clock(fcu.node, lambda: 1000.0 + tick[0] * dt)
