@@ -193,6 +193,8 @@ class MavlinkEdge:
         self.motor_detector = MotorFailureDetector()
         self.send_failure_to_vehicle: Callable[[tuple[float, float, float, float]], None] | None = None
         self._failsafe_requests: list[Request] = []  # the battery failsafe's, for the next tick
+        self._battery_thresholds_of: tuple = (None, None)  # (the parameter values, the thresholds made of them)
+        self._vehicle_health: tuple = (None, None, None, None)  # (sensors, battery, failures, their VehicleHealth)
         self._last_command_rad_s: tuple[float, ...] | None = None
         self._attitude_over_since_s: float | None = None
         self._attitude_failed = False
@@ -251,10 +253,12 @@ class MavlinkEdge:
         self.service_input(now_s, wall_s)
         self._update_link(now_s, wall_s)
         self.missions.poll(now_s)
-        # acknowledged in handle_output, in this order; the failsafes' requests after them (not acknowledged)
-        failsafe, self._failsafe_requests = tuple(self._failsafe_requests), []
-        return GcsInput(tuple(request for _, request in self._pending) + failsafe, self.gcs_link_lost,
-                        self.vehicle_health())
+        requests: tuple[Request, ...] = ()
+        if self._pending or self._failsafe_requests:  # most ticks have none
+            # acknowledged in handle_output, in this order; the failsafes' requests after them (not acknowledged)
+            failsafe, self._failsafe_requests = tuple(self._failsafe_requests), []
+            requests = tuple(request for _, request in self._pending) + failsafe
+        return GcsInput(requests, self.gcs_link_lost, self.vehicle_health())
 
     def service_input(self, now_s: float, wall_s: float, max_messages: int = MAX_MESSAGES_PER_TICK,
                       budget_s: float = INPUT_BUDGET_S) -> None:
@@ -263,11 +267,16 @@ class MavlinkEdge:
         mission upload or a parameter read is not paced by the loop. Supervisor requests wait for the tick."""
         self._wall_s = wall_s
         self._now_s = now_s
+        take = self.links.take
+        received = take()
+        if received is None:  # most ticks: nothing arrived (and no clock read)
+            return
         ends = time.perf_counter() + budget_s
-        for _ in range(max_messages):
-            received = self.links.take()
-            if received is None:
-                break
+        for n in range(max_messages):
+            if n:
+                received = take()
+                if received is None:
+                    break
             message = received.message
             handler = self._handlers.get(message.get_type())
             if handler is None or not self._for_us(message):
@@ -285,17 +294,8 @@ class MavlinkEdge:
         telemetry = result.telemetry
         now_s = self._now_s = telemetry.time_s
         self._state = telemetry.state
-        pending, self._pending = self._pending, []
-        for (command, _), reply in zip(pending, result.replies):
-            self._ack(command, MAV_RESULTS[reply.result])
-            if reply.arming_failures:  # the core's pre-arm checks, worded as PX4 words them
-                for severity, text in arming_refusal_texts(reply.arming_failures):
-                    self.statustext(severity, text)
-            elif reply.result is not CommandResult.ACCEPTED:
-                self.statustext(mavlink.MAV_SEVERITY_WARNING, reply.reason)
-        for reply in result.replies[len(pending):]:  # a failsafe's request the supervisor refused
-            if reply.result is not CommandResult.ACCEPTED:
-                self.statustext(mavlink.MAV_SEVERITY_WARNING, reply.reason)
+        if self._pending or result.replies:  # most ticks: nothing to acknowledge
+            self._acknowledge(result)
         self._last_command_rad_s = result.rotor_speed_rad_s
         status = telemetry.status
         announced = (status.mode, status.selected_mode)
@@ -330,6 +330,20 @@ class MavlinkEdge:
             self._send_mission_current()
         self.files.send_pending()  # bursts, CRCs, log entries and data: a CPU budget each per tick
         self.logs.send_pending()
+
+    def _acknowledge(self, result: TickOutput) -> None:
+        """The tick's replies to the requests handed to it (COMMAND_ACK, and what a refusal says)."""
+        pending, self._pending = self._pending, []
+        for (command, _), reply in zip(pending, result.replies):
+            self._ack(command, MAV_RESULTS[reply.result])
+            if reply.arming_failures:  # the core's pre-arm checks, worded as PX4 words them
+                for severity, text in arming_refusal_texts(reply.arming_failures):
+                    self.statustext(severity, text)
+            elif reply.result is not CommandResult.ACCEPTED:
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, reply.reason)
+        for reply in result.replies[len(pending):]:  # a failsafe's request the supervisor refused
+            if reply.result is not CommandResult.ACCEPTED:
+                self.statustext(mavlink.MAV_SEVERITY_WARNING, reply.reason)
 
     def service_without_vehicle(self, wall_s: float) -> None:
         """No vehicle state (the vehicle process is gone, silent or not yet there): keep the heartbeat going at
@@ -371,10 +385,16 @@ class MavlinkEdge:
                             self.failures, self.motor_detector.any_failed)
 
     def vehicle_health(self) -> VehicleHealth:
-        """The battery and sensors as this edge knows them, for the core's pre-arm checks."""
-        s = self.sensors
-        return VehicleHealth(s is not None and s.battery_present, self.battery.warning, self.battery.remaining,
-                             self.failures.gps is Fault.OFF)
+        """The battery and sensors as this edge knows them, for the core's pre-arm checks (made again only when
+        the sample, the battery monitor or the injected failures it is made of were replaced)."""
+        s, battery, failures = self.sensors, self.battery, self.failures
+        cached = self._vehicle_health
+        if cached[0] is s and cached[1] is battery and cached[2] is failures:
+            return cached[3]
+        health = VehicleHealth(s is not None and s.battery_present, battery.warning, battery.remaining,
+                               failures.gps is Fault.OFF)
+        self._vehicle_health = (s, battery, failures, health)
+        return health
 
     def _mission_current(self) -> tuple[int, int, int]:
         """MISSION_CURRENT's content as of now: the protocol's current item and count, the navigator's progress
@@ -725,8 +745,7 @@ class MavlinkEdge:
         self._check_attitude(now_s, state, status.flying)
         s = self.sensors
         if s is not None and s.battery_present:
-            decision = battery_monitor.step(self.battery, s.battery_soc, status.flying,
-                                            BatteryThresholds.from_parameters(self.autopilot.params))
+            decision = battery_monitor.step(self.battery, s.battery_soc, status.flying, self._battery_thresholds())
             self.battery = decision.monitor
             if decision.announce is not None:
                 severity = mavlink.MAV_SEVERITY_WARNING if decision.action is FailsafeAction.NONE else \
@@ -737,10 +756,21 @@ class MavlinkEdge:
             elif decision.action is FailsafeAction.LAND:
                 self._failsafe_requests.append(Land())
 
+    def _battery_thresholds(self) -> BatteryThresholds:
+        """BAT_LOW_THR, BAT_CRIT_THR, BAT_EMERGEN_THR and COM_LOW_BAT_ACT as thresholds, made again only when one
+        of them changed."""
+        get = self.autopilot.params.get
+        values = (get("BAT_LOW_THR"), get("BAT_CRIT_THR"), get("BAT_EMERGEN_THR"), get("COM_LOW_BAT_ACT"))
+        if values != self._battery_thresholds_of[0]:
+            self._battery_thresholds_of = (values, BatteryThresholds.from_parameters(self.autopilot.params))
+        return self._battery_thresholds_of[1]
+
     def _check_attitude(self, now_s: float, state: VehicleState, flying: bool) -> None:
         params = self.autopilot.params
-        roll, pitch, _ = euler_ned(state)
-        over = flying and attitude_failed(roll, pitch, params.get("FD_FAIL_R"), params.get("FD_FAIL_P"))
+        over = False  # on the ground the attitude is not judged (nor computed)
+        if flying:
+            roll, pitch, _ = euler_ned(state)
+            over = attitude_failed(roll, pitch, params.get("FD_FAIL_R"), params.get("FD_FAIL_P"))
         if not over:
             self._attitude_over_since_s = None
             self._attitude_failed = False

@@ -31,6 +31,7 @@ from fcu.mavlink.vocabulary import pack_sw_version, px4_custom_version
 from quadrotor.geodesy import (
     LocalFrame,
     attitude_ned,
+    euler_ned,
     frd_from_flu,
     heading_ned_from_yaw_enu_rad,
     ned_frd_from_enu_flu,
@@ -155,6 +156,15 @@ class Builders:
     def __init__(self, frame: LocalFrame, firmware: FirmwareVersion = UNKNOWN) -> None:
         self.frame = frame
         self.firmware = firmware
+        self._euler_of: VehicleState | None = None  # the state whose NED angles are _euler (several builders
+        self._euler = (0.0, 0.0, 0.0)  # of one tick read them: computed once per state)
+
+    def _euler_ned(self, state: VehicleState) -> tuple[float, float, float]:
+        """(roll, pitch, yaw) [rad] of the FRD body in NED (:func:`quadrotor.geodesy.euler_ned`), once per state."""
+        if state is not self._euler_of:
+            self._euler = euler_ned(state)
+            self._euler_of = state
+        return self._euler
 
     def heartbeat(self, v: VehicleView) -> Any:
         if v.mode is Mode.TERMINATION:
@@ -170,7 +180,7 @@ class Builders:
                                                  custom_mode, status, 3)
 
     def attitude(self, v: VehicleView) -> Any:
-        (roll, pitch, yaw), _ = attitude_ned(v.state)
+        roll, pitch, yaw = self._euler_ned(v.state)  # attitude_ned's angles, bit for bit, without its quaternion
         return mavlink.MAVLink_attitude_message(_ms(v), roll, pitch, yaw, *rates_frd(v.state))
 
     def attitude_quaternion(self, v: VehicleView) -> Any:
@@ -182,14 +192,14 @@ class Builders:
                                                           *ned_from_enu(v.state.velocity_m_s))
 
     def _global(self, v: VehicleView):
-        point = self.frame.geodetic_from_enu(tuple(v.state.position_m))
-        return round(point.lat_deg * 1e7), round(point.lon_deg * 1e7), round(point.alt_amsl_m * 1000.0)
+        lat_deg, lon_deg, alt_amsl_m = self.frame.geodetic_tuple_from_enu(v.state.position_m)
+        return round(lat_deg * 1e7), round(lon_deg * 1e7), round(alt_amsl_m * 1000.0)
 
     def global_position_int(self, v: VehicleView) -> Any:
         lat, lon, alt = self._global(v)
         relative_mm = round((v.state.position_m[2] - v.home_m[2]) * 1000.0)
         vn, ve, vd = ned_from_enu(v.state.velocity_m_s)
-        heading = math.degrees(attitude_ned(v.state)[0][2]) % 360.0
+        heading = math.degrees(self._euler_ned(v.state)[2]) % 360.0
         return mavlink.MAVLink_global_position_int_message(_ms(v), lat, lon, alt, relative_mm, round(vn * 100),
                                                            round(ve * 100), round(vd * 100), round(heading * 100) % 36000)
 
@@ -202,10 +212,10 @@ class Builders:
                                                    round(speed * 100), round(course * 100) % 36000, 16)
 
     def home_position(self, v: VehicleView) -> Any:
-        home = self.frame.geodetic_from_enu(v.home_m)
+        lat_deg, lon_deg, alt_amsl_m = self.frame.geodetic_tuple_from_enu(v.home_m)
         x, y, z = ned_from_enu(v.home_m)
-        return mavlink.MAVLink_home_position_message(round(home.lat_deg * 1e7), round(home.lon_deg * 1e7),
-                                                     round(home.alt_amsl_m * 1000.0), x, y, z, (1.0, 0.0, 0.0, 0.0),
+        return mavlink.MAVLink_home_position_message(round(lat_deg * 1e7), round(lon_deg * 1e7),
+                                                     round(alt_amsl_m * 1000.0), x, y, z, (1.0, 0.0, 0.0, 0.0),
                                                      0.0, 0.0, 0.0, _us(v))
 
     def orbit_execution_status(self, v: VehicleView) -> Any:
@@ -299,7 +309,7 @@ class Builders:
             p, vel, acc, yaw_enu, rate = v.state.position_m, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), None, 0.0
         else:
             p, vel, acc, yaw_enu, rate = ref.position, ref.velocity, ref.acceleration, ref.yaw_rad, ref.yaw_rate_rad_s
-        yaw = attitude_ned(v.state)[0][2] if yaw_enu is None else heading_ned_from_yaw_enu_rad(yaw_enu)
+        yaw = self._euler_ned(v.state)[2] if yaw_enu is None else heading_ned_from_yaw_enu_rad(yaw_enu)
         return mavlink.MAVLink_position_target_local_ned_message(_ms(v), mavlink.MAV_FRAME_LOCAL_NED, 0,
                                                                  *ned_from_enu(p), *ned_from_enu(vel),
                                                                  *ned_from_enu(acc), yaw, -rate)
@@ -415,21 +425,22 @@ class StreamTable:
         if now_s < self._earliest_s:
             return []
         out = []
-        earliest = float("inf")
+        earliest = math.inf
+        next_s, next_wall_s, wall_cap = self._next_s, self._next_wall_s, self.wall_cap
         opened: set[float] = set()  # wall gates opened in this call (every stream of that rate may go)
         for message_id, interval in self.interval_s.items():
             if interval is None:
                 continue
-            gate_open = (not self.wall_cap or interval in opened
-                         or wall_s >= self._next_wall_s.get(interval, 0.0))
-            if now_s >= self._next_s[message_id] and gate_open:
+            due_s = next_s[message_id]
+            if now_s >= due_s and (not wall_cap or interval in opened or wall_s >= next_wall_s.get(interval, 0.0)):
                 # on a grid of the interval in vehicle time: streams of one rate go out in the same tick, so
                 # a position and its target describe the same instant
-                self._next_s[message_id] = (math.floor(now_s / interval + 1e-9) + 1) * interval
-                self._next_wall_s[interval] = wall_s + 0.9 * interval  # a little slack for real-time jitter
+                due_s = next_s[message_id] = (math.floor(now_s / interval + 1e-9) + 1) * interval
+                next_wall_s[interval] = wall_s + 0.9 * interval  # a little slack for real-time jitter
                 opened.add(interval)
                 out.append(self.specs[message_id])
-            earliest = min(earliest, self._next_s[message_id])
+            if due_s < earliest:
+                earliest = due_s
         self._earliest_s = earliest
         return out
 
