@@ -10,11 +10,13 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
+log = logging.getLogger(__name__)
 
 def parse_instances(text: str) -> tuple[int, ...]:
     """``--vehicles``: "0-7", "0,2,5" or "0-3,8" -> the instances, ascending, each once (ValueError otherwise)."""
@@ -156,6 +158,9 @@ GIL_SWITCH_INTERVAL_S = 0.0005
 REPORT_PERIOD_S = 10.0
 
 
+LOOP_THREAD_NAME = "loop"  # the real-time / lockstep loop's thread, by this name in /proc/PID/task/*/comm too
+
+
 def run_node(run: Callable[[], None], interrupt: Callable[[], None], ready: threading.Event, stop: threading.Event,
              ready_line: Callable[[], str], report: Callable[[], None] | None = None) -> None:
     """Run a process's loop (``run``) on its own thread until it returns.
@@ -163,14 +168,15 @@ def run_node(run: Callable[[], None], interrupt: Callable[[], None], ready: thre
     The main thread stays free for the signal handlers: on ``stop`` it wakes the loop
     (``interrupt``), it prints the ready line once ``ready`` is set, it runs the young
     garbage collections (see :func:`settle_memory`) and, every ``REPORT_PERIOD_S``, ``report`` (the loop's
-    jitter line: its percentiles over up to 100,000 ticks took 0.4-8 ms, which on the loop thread made that
-    tick late).
+    jitter line, off the loop thread). The loop raises its own priority in real time
+    (:func:`realtime_scheduling`); a runaway is put back here (SIGXCPU).
     """
     settle_memory()
     # A thread holding the GIL (the MAVLink receiver under a flood) can delay the loop thread's wake-up
     # by one switch interval: 5 ms by default, more than two attitude periods. 0.5 ms bounds that.
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
-    runner = threading.Thread(target=run, name="loop", daemon=True)
+    watch_realtime_runaways()
+    runner = threading.Thread(target=named_thread(run), name=LOOP_THREAD_NAME, daemon=True)
     runner.start()
     announced = False
     last_collect = last_report = time.monotonic()
@@ -187,6 +193,146 @@ def run_node(run: Callable[[], None], interrupt: Callable[[], None], ready: thre
             report()
             last_report = time.monotonic()
         runner.join(0.02)
+
+
+def named_thread(run: Callable[[], None]) -> Callable[[], None]:
+    """``run``, first naming its OS thread after its Python thread (Linux ``comm``, 15 bytes): tools outside
+    (``top -H``, ``/proc/PID/task``, the fleet benchmark) then find the loop thread."""
+
+    def named() -> None:
+        try:
+            libc = ctypes.CDLL("libc.so.6", use_errno=True)
+            libc.prctl(15, threading.current_thread().name.encode()[:15], 0, 0, 0)  # PR_SET_NAME
+        except OSError:
+            pass
+        run()
+
+    return named
+
+
+# ---- real-time priority (PX4 SITL spawns its tasks SCHED_FIFO where allowed) ----------------------------------
+
+RT_PRIORITY_ENV = "QUADSITL_RT_PRIORITY"  # unset: DEFAULT_RT_PRIORITY; "off" (or 0): normal priority; 1-99
+DEFAULT_RT_PRIORITY = 10  # above every normal thread, below the kernel's threaded interrupts (50)
+# A real-time thread that runs this long without blocking is a runaway (a tick takes < 2 ms and then sleeps):
+# RLIMIT_RTTIME's soft limit sends SIGXCPU (the main thread puts the loop back to normal priority), the hard
+# one SIGKILL (if the main thread could not run: a process pinned to one core). The kernel's own RT throttling
+# (sched_rt_runtime_us) is left as the machine has it.
+RT_RUNAWAY_SOFT_S = 0.5
+RT_RUNAWAY_HARD_S = 2.0
+
+_realtime_threads: set[int] = set()  # native ids of this process's threads running SCHED_FIFO
+
+
+def realtime_priority(environ: Mapping[str, str] = os.environ) -> int | None:
+    """The SCHED_FIFO priority asked for by ``QUADSITL_RT_PRIORITY`` (None: off). ValueError if unreadable."""
+    text = environ.get(RT_PRIORITY_ENV, "").strip().lower()
+    if text == "":
+        return DEFAULT_RT_PRIORITY
+    if text in ("off", "no", "false", "0"):
+        return None
+    try:
+        priority = int(text)
+    except ValueError:
+        priority = -1
+    if not 1 <= priority <= 99:
+        raise ValueError(f"{RT_PRIORITY_ENV}={text!r}: a SCHED_FIFO priority 1-99, or off")
+    return priority
+
+
+def kernel_rt_throttling() -> str:
+    """The kernel's RT throttling as read from /proc/sys/kernel (default: 950000 us of every 1000000 us)."""
+    try:
+        runtime = int(Path("/proc/sys/kernel/sched_rt_runtime_us").read_text())
+        period = int(Path("/proc/sys/kernel/sched_rt_period_us").read_text())
+    except (OSError, ValueError):
+        return "unknown"
+    if runtime < 0 or runtime >= period:
+        return f"off (sched_rt_runtime_us {runtime} of {period})"
+    return f"{runtime} of every {period} us"
+
+
+@contextmanager
+def realtime_scheduling(environ: Mapping[str, str] = os.environ) -> Iterator[int | None]:
+    """Within it, the calling thread runs SCHED_FIFO at :func:`realtime_priority` (threads and processes it
+    starts do not inherit it: SCHED_RESET_ON_FORK), guarded against a runaway by RLIMIT_RTTIME; back to
+    normal priority on the way out. Where that is not permitted (no CAP_SYS_NICE, RLIMIT_RTPRIO 0) or turned
+    off, the thread runs as it is, with a log line. Yields the priority, or None."""
+    try:
+        priority = realtime_priority(environ)
+    except ValueError as error:
+        log.warning("real-time loop: %s; normal priority", error)
+        priority = None
+    if priority is None:
+        log.info("real-time loop: normal priority (%s=off)", RT_PRIORITY_ENV)
+        yield None
+        return
+    tid = threading.get_native_id()
+    try:
+        _limit_realtime_runaways()
+        os.sched_setscheduler(0, os.SCHED_FIFO | os.SCHED_RESET_ON_FORK, os.sched_param(priority))
+    except (OSError, AttributeError) as error:
+        log.warning("real-time loop: SCHED_FIFO %d not permitted (%s): normal priority", priority, error)
+        yield None
+        return
+    _realtime_threads.add(tid)
+    log.info("real-time loop: SCHED_FIFO priority %d (off: %s=off; a runaway is stopped after %.1f s without "
+             "blocking; kernel RT throttling %s)", priority, RT_PRIORITY_ENV, RT_RUNAWAY_SOFT_S,
+             kernel_rt_throttling())
+    try:
+        yield priority
+    finally:
+        _realtime_threads.discard(tid)
+        try:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass
+
+
+def _limit_realtime_runaways() -> None:
+    import resource
+
+    def lower(ours: float, theirs: int) -> int:  # never raise a limit set from outside
+        return int(ours * 1e6) if theirs == resource.RLIM_INFINITY else min(int(ours * 1e6), theirs)
+
+    current_soft, current_hard = resource.getrlimit(resource.RLIMIT_RTTIME)
+    hard = lower(RT_RUNAWAY_HARD_S, current_hard)
+    resource.setrlimit(resource.RLIMIT_RTTIME, (min(lower(RT_RUNAWAY_SOFT_S, current_soft), hard), hard))
+
+
+def watch_realtime_runaways() -> None:
+    """From the main thread: on SIGXCPU (RLIMIT_RTTIME's soft limit) every SCHED_FIFO thread of the process is put
+    back to normal priority, with a log line."""
+    if threading.current_thread() is threading.main_thread() and hasattr(signal, "SIGXCPU"):
+        signal.signal(signal.SIGXCPU, _demote_realtime_threads)
+
+
+def _demote_realtime_threads(signum, frame) -> None:
+    for tid in list(_realtime_threads):
+        try:
+            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            continue
+        _realtime_threads.discard(tid)
+        log.error("real-time loop: ran %.1f s without blocking (RLIMIT_RTTIME): back to normal priority",
+                  RT_RUNAWAY_SOFT_S)
+
+
+def thread_figures(pid: int, name: str = LOOP_THREAD_NAME) -> dict[str, float] | None:
+    """CPU time, run-queue wait (ready but not running) and context switches so far of process ``pid``'s thread
+    called ``name``, from /proc (schedstat, status); None if there is none."""
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            if (task / "comm").read_text().strip() != name:
+                continue
+            on_cpu_ns, waiting_ns, _ = (int(v) for v in (task / "schedstat").read_text().split())
+            status = dict(line.split(":", 1) for line in (task / "status").read_text().splitlines() if ":" in line)
+        except (OSError, ValueError):
+            continue
+        return {"cpu_s": on_cpu_ns * 1e-9, "runqueue_wait_s": waiting_ns * 1e-9,
+                "voluntary_switches": int(status["voluntary_ctxt_switches"]),
+                "involuntary_switches": int(status["nonvoluntary_ctxt_switches"])}
+    return None
 
 
 def pin_to_cpu(cpu: int | None) -> None:

@@ -2,42 +2,55 @@
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
-from collections import deque
+from bisect import bisect_left
 from dataclasses import dataclass
-
-import numpy as np
+from itertools import accumulate
 
 
 @dataclass(frozen=True)
 class JitterReport:
     ticks: int
     overruns: int  # ticks started more than one period late (their deadlines were skipped)
-    period_error_p50_ms: float  # |actual period - nominal|
+    period_error_p50_ms: float  # |actual period - nominal|, to ERROR_BIN_S (see DeadlineScheduler)
     period_error_p99_ms: float
-    period_error_max_ms: float
-    late_max_ms: float  # worst start after its deadline
-    late_max_tick: int = 0  # which tick that was (of the last ``history`` ticks: 0 = the oldest kept)
+    period_error_max_ms: float  # exact
+    late_max_ms: float  # worst start after its deadline (exact)
+    late_max_tick: int = 0  # which tick that was (0 = the loop's first)
 
     def line(self) -> str:
         return (f"{self.ticks} ticks, {self.overruns} overruns, period error p50 {self.period_error_p50_ms:.3f} ms "
                 f"p99 {self.period_error_p99_ms:.3f} ms max {self.period_error_max_ms:.3f} ms, "
-                f"latest start {self.late_max_ms:.3f} ms")
+                f"latest start {self.late_max_ms:.3f} ms (tick {self.late_max_tick})")
+
+
+ERROR_BIN_S = 1e-6  # the period error's histogram: 1 us bins
+ERROR_BINS = 20_000  # up to 20 ms; longer errors share the last bin (the maximum is kept exactly)
 
 
 class DeadlineScheduler:
     """Wakes at start + k * period. A tick that starts a full period late counts as an overrun
-    and the schedule skips the missed deadlines instead of bursting to catch up."""
+    and the schedule skips the missed deadlines instead of bursting to catch up.
 
-    def __init__(self, period_s: float, history: int = 100_000) -> None:
+    The figures are kept as they come, in O(1) per tick: a histogram of the period error (``ERROR_BIN_S``
+    bins) and the worst start. They used to be the last 100,000 values, whose percentiles another thread
+    computed in numpy: those C calls (the list to an array 2-30 ms, the percentiles 10-100 ms on this loaded
+    machine) held the GIL all along and made the loop's tick late every ``REPORT_PERIOD_S`` (docs/field-notes.md,
+    "Real-time loops: stalls and priority").
+    """
+
+    def __init__(self, period_s: float) -> None:
         self.period = period_s
         self.next_deadline: float | None = None
         self.last_start: float | None = None
         self.ticks = 0
         self.overruns = 0
-        self._period_errors: deque[float] = deque(maxlen=history)
-        self._lateness: deque[float] = deque(maxlen=history)
+        self._error_counts = [0] * ERROR_BINS
+        self._error_max_s = 0.0
+        self._late_max_s = 0.0
+        self._late_max_tick = 0
 
     def wait(self, wake: threading.Event | None = None, wake_margin_s: float = 0.0007) -> float | None:
         """Sleep until the next deadline; return the monotonic time the tick starts. With ``wake``, return
@@ -58,24 +71,35 @@ class DeadlineScheduler:
         if late > self.period:
             self.overruns += 1
             self.next_deadline += self.period * int(late / self.period)
-        self._lateness.append(max(late, 0.0))
+        if late > self._late_max_s:
+            self._late_max_s, self._late_max_tick = late, self.ticks
         if self.last_start is not None:
-            self._period_errors.append(abs(now - self.last_start - self.period))
+            error = abs(now - self.last_start - self.period)
+            self._error_counts[min(int(error / ERROR_BIN_S), ERROR_BINS - 1)] += 1
+            if error > self._error_max_s:
+                self._error_max_s = error
         self.last_start = now
         self.next_deadline += self.period
         self.ticks += 1
         return now
 
     def report(self) -> JitterReport:
-        """The figures so far. May be called from another thread than the loop's: the histories are copied
-        first (one C call each, under the GIL), so the loop's appends never meet a half-read deque."""
-        period_errors, lateness_s = list(self._period_errors), list(self._lateness)
-        errors = np.asarray(period_errors) * 1e3 if period_errors else np.zeros(1)
-        lateness = np.asarray(lateness_s) if lateness_s else np.zeros(1)
-        worst = int(np.argmax(lateness))
-        return JitterReport(self.ticks, self.overruns, float(np.percentile(errors, 50)),
-                            float(np.percentile(errors, 99)), float(errors.max()), float(lateness[worst]) * 1e3,
-                            worst)
+        """The figures so far. May be called from another thread than the loop's: the histogram is copied first
+        (one short C call under the GIL), the rest is a few bytecodes per bin, so the loop thread gets the GIL
+        back within a switch interval."""
+        counts = list(self._error_counts)
+        total = sum(counts)
+        p50 = p99 = 0.0
+        if total:
+            cumulative = list(accumulate(counts))
+            p50, p99 = (_bin_value_ms(bisect_left(cumulative, q * total)) for q in (0.50, 0.99))
+        return JitterReport(self.ticks, self.overruns, p50, p99, self._error_max_s * 1e3, self._late_max_s * 1e3,
+                            self._late_max_tick)
+
+
+def _bin_value_ms(index: int) -> float:
+    """A histogram bin's value: its middle, in ms."""
+    return (index + 0.5) * ERROR_BIN_S * 1e3
 
 
 class Pacer:
@@ -99,3 +123,51 @@ class Pacer:
         delay = due - time.monotonic()
         if delay > 0.0:
             time.sleep(delay)
+
+
+def bare_loop(period_s: float, seconds: float) -> JitterReport:
+    """The machine's own jitter, as a baseline beside the real-time loops: a thread set up as theirs (by
+    bus.process: frozen garbage collector, switch interval, name, priority) that only waits for its deadlines."""
+    from bus import process
+
+    process.settle_memory()
+    sys.setswitchinterval(process.GIL_SWITCH_INTERVAL_S)
+    process.watch_realtime_runaways()
+    scheduler = DeadlineScheduler(period_s)
+
+    def loop() -> None:
+        with process.realtime_scheduling():
+            end = time.monotonic() + seconds
+            while scheduler.wait() < end:
+                pass
+
+    runner = threading.Thread(target=process.named_thread(loop), name=process.LOOP_THREAD_NAME, daemon=True)
+    runner.start()
+    runner.join()
+    return scheduler.report()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m bus.timing --period-s 0.002 --seconds 20 [--stats FILE]``: the bare loop, its figures as JSON."""
+    import argparse
+    import dataclasses
+    import json
+    import logging
+    from pathlib import Path
+
+    parser = argparse.ArgumentParser(prog="python -m bus.timing", description=bare_loop.__doc__)
+    parser.add_argument("--period-s", type=float, default=0.002)
+    parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--stats", type=Path, help="write the figures here (JSON) instead of stdout")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s baseline %(levelname)s %(message)s")
+    figures = json.dumps(dataclasses.asdict(bare_loop(args.period_s, args.seconds)))
+    if args.stats is None:
+        print(figures)
+    else:
+        args.stats.write_text(figures)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

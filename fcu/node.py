@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from bus import wire
-from bus.process import set_log_vehicle
+from bus.process import realtime_scheduling, set_log_vehicle
 from bus.session import Receiver, VehicleKeys
 from bus.tick_phases import NO_PHASES, SharesPhases
 from bus.timing import DeadlineScheduler
@@ -398,6 +398,10 @@ class AutopilotNode(SharesPhases):
 
     def _run_realtime(self) -> None:
         """One deadline scheduler for every vehicle; back to the event loop if a vehicle switches to lockstep."""
+        with realtime_scheduling():  # SCHED_FIFO where permitted (bus.process); lockstep runs without
+            self._realtime_loop()
+
+    def _realtime_loop(self) -> None:
         period = self.vehicles[0].autopilot.rates.attitude_dt_s
         scheduler = self.scheduler = DeadlineScheduler(period)
         timeout = self.settings.state_timeout_s

@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from bus import wire
-from bus.process import set_log_vehicle
+from bus.process import realtime_scheduling, set_log_vehicle
 from bus.session import Receiver, VehicleKeys
 from bus.tick_phases import NO_PHASES, SharesPhases
 from bus.timing import DeadlineScheduler, Pacer
@@ -295,12 +295,13 @@ class VehicleNode(SharesPhases):
 
     def _run_realtime(self) -> None:
         scheduler = self.scheduler = DeadlineScheduler(self.settings.rates.attitude_dt_s)
-        while not self._done():
-            scheduler.wait()
-            self._publish_states(self.vehicles)  # all first: the autopilots start on them while we step
-            for v in self.vehicles:
-                v.take_commands()
-                v.advance()
+        with realtime_scheduling():  # SCHED_FIFO where permitted (bus.process)
+            while not self._done():
+                scheduler.wait()
+                self._publish_states(self.vehicles)  # all first: the autopilots start on them while we step
+                for v in self.vehicles:
+                    v.take_commands()
+                    v.advance()
         log.info("real-time loop: %s", scheduler.report().line())
 
     def log_report(self) -> None:

@@ -7,6 +7,11 @@
   the overruns in % of the ticks, the stale-state failsafes (an autopilot stopped commanding) and
   the lost-command stops (a vehicle's rotor watchdog), and the CPU time all processes spent per
   vehicle-tick. N holds when p99 < 1 ms, no tick started more than 5 ms late and no failsafe acted.
+  Beside them, in the same run: a baseline (``python -m bus.timing``, a bare loop of the same period,
+  scheduled as the loops are, that only waits), the machine's steal time and context switches
+  (/proc/stat), and the loop threads' run-queue wait (ready, not running) and involuntary switches
+  (/proc/PID/task): whether a late start is the machine's or ours. ``--sched both`` flies each N with
+  the loops SCHED_FIFO and at normal priority (bus.process.realtime_scheduling), interleaved.
 - lockstep, per N: N vehicles in one vehicle process and one autopilot process, unpaced, the
   mission's first ``--lockstep-seconds``; vehicle-seconds per wall second, against the same flights
   in-process one after the other in the same run.
@@ -21,12 +26,17 @@ import dataclasses
 import datetime
 import json
 import os
+import signal
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
+from bus.process import RT_PRIORITY_ENV, thread_figures
 from gcs_tools.sitl.launcher import DEFAULT_VEHICLES_PER_PROCESS, Emulator, EmulatorOptions, free_port
 from gcs_tools.studies.closed_loop import flight_setup, fly
+from quadrotor.rates import LoopRates
 from quadrotor.scenario import CASE_I
 
 P99_BOUND_MS = 1.0  # issue 15: each loop's p99 period error under 1 ms
@@ -59,6 +69,9 @@ def add_fleet_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"fleet: vehicles per process pair (default {DEFAULT_VEHICLES_PER_PROCESS})")
     parser.add_argument("--lockstep-vehicles", default="1,4,16", help="fleet: comma-separated N flown in lockstep")
     parser.add_argument("--lockstep-seconds", type=float, default=10.0, help="fleet: vehicle seconds per lockstep run")
+    parser.add_argument("--sched", choices=SCHED_CHOICES, default="default",
+                        help=f"fleet: the real-time loops' priority: as {RT_PRIORITY_ENV} says (default: SCHED_FIFO "
+                             "where permitted), normal (off), or both, interleaved per N")
 
 
 def _cpu_seconds(pid: int) -> float:
@@ -71,8 +84,72 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, controller: str = "hybrid") -> dict:
-    """N vehicles in real time for ``seconds`` of wall time; the figures of every process's loop."""
+SCHED_CHOICES = ("default", "off", "both")
+
+
+def machine_counters() -> dict[str, int]:
+    """/proc/stat so far: every core's jiffies (``total``) and the hypervisor's share of them (``steal``: the
+    virtual CPU was ready but not run), and the context switches of the whole machine."""
+    out = {"total": 0, "steal": 0, "context_switches": 0}
+    with open("/proc/stat") as f:
+        for line in f:
+            name, *values = line.split()
+            if name == "cpu":
+                jiffies = [int(v) for v in values]
+                out["total"], out["steal"] = sum(jiffies[:8]), jiffies[7] if len(jiffies) > 7 else 0
+            elif name == "ctxt":
+                out["context_switches"] = int(values[0])
+    return out
+
+
+def machine_figures(before: dict[str, int], after: dict[str, int], wall_s: float) -> dict[str, float]:
+    """Steal time in % of all cores' time and context switches per second between two :func:`machine_counters`."""
+    total = max(after["total"] - before["total"], 1)
+    return {"steal_percent": 100.0 * (after["steal"] - before["steal"]) / total,
+            "context_switches_per_s": (after["context_switches"] - before["context_switches"]) / wall_s}
+
+
+def loop_thread_figures(before: dict | None, after: dict | None, ticks: float) -> dict[str, float] | None:
+    """A loop thread's (bus.process.thread_figures) run-queue wait and switches per tick over the run."""
+    if before is None or after is None:
+        return None
+    per_tick = max(ticks, 1.0)
+    return {"cpu_us_per_tick": 1e6 * (after["cpu_s"] - before["cpu_s"]) / per_tick,
+            "runqueue_wait_us_per_tick": 1e6 * (after["runqueue_wait_s"] - before["runqueue_wait_s"]) / per_tick,
+            "involuntary_switches_per_s": 500.0 * (after["involuntary_switches"] - before["involuntary_switches"])
+            / per_tick,
+            "voluntary_switches_per_tick": (after["voluntary_switches"] - before["voluntary_switches"]) / per_tick}
+
+
+def start_baseline(seconds: float, period_s: float, stats: Path, environment: dict[str, str]) -> subprocess.Popen:
+    """The bare loop (bus.timing.bare_loop) in a process of its own, for ``seconds``; its figures to ``stats``."""
+    return subprocess.Popen([sys.executable, "-m", "bus.timing", "--period-s", str(period_s), "--seconds",
+                             str(seconds), "--stats", str(stats)], env={**os.environ, **environment},
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True)
+
+
+def end_baseline(process: subprocess.Popen, stats: Path, timeout_s: float) -> dict | None:
+    """Its figures once it has finished (None if it failed); killed with its group if it overstays."""
+    try:
+        process.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(process.pid, signal.SIGKILL)
+        process.wait(5.0)
+    if process.stderr is not None:
+        process.stderr.close()
+    try:
+        return json.loads(stats.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, controller: str = "hybrid",
+                   environment: dict[str, str] | None = None) -> dict:
+    """N vehicles in real time for ``seconds`` of wall time; the figures of every process's loop, beside a bare
+    loop's and the machine's over the same seconds. ``environment``: added to the processes' (the scheduling)."""
+    environment = dict(environment or {})
+    period_s = LoopRates().attitude_dt_s
     with tempfile.TemporaryDirectory() as tmp:
         directory = Path(tmp)
         options = EmulatorOptions(vehicles=vehicles, vehicles_per_process=per_process, controller=controller,
@@ -81,19 +158,26 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
                                   log_dir=directory / "logs",
                                   sim_args=("--stats", str(directory / "sim-{instance}.json")),
                                   fcu_args=("--stats", str(directory / "fcu-{instance}.json")))
-        emulator = Emulator(options)
+        emulator = Emulator(options, environment)
+        baseline, baseline_stats = None, directory / "baseline.out"
         try:
             emulator.start()
             emulator.wait_ready(READY_TIMEOUT_S)
             pids = [c.process.pid for c in emulator.children]
+            baseline = start_baseline(seconds, period_s, baseline_stats, environment)
+            threads_before = {pid: thread_figures(pid) for pid in pids}
+            machine_before = machine_counters()
             cpu_before, wall_before = sum(_cpu_seconds(p) for p in pids), time.monotonic()
             time.sleep(seconds)
             cpu = sum(_cpu_seconds(p) for p in pids) - cpu_before
             wall = time.monotonic() - wall_before
+            machine = machine_figures(machine_before, machine_counters(), wall)
+            threads = [loop_thread_figures(threads_before[pid], thread_figures(pid), wall / period_s) for pid in pids]
             ended = datetime.datetime.now()
             load = os.getloadavg()
         finally:
             emulator.stop(grace_s=10.0)  # SIGTERM: each process writes its figures on the way out
+            bare = end_baseline(baseline, baseline_stats, 10.0) if baseline is not None else None
         loops = []
         for path in sorted(directory.glob("*.json")):
             stats = json.loads(path.read_text())
@@ -113,7 +197,9 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
             "worst_p99_ms": worst_p99, "latest_start_ms": latest, "worst_overruns_percent": overruns,
             "stale_state_failsafes": state_losses, "lost_command_stops": command_losses,
             "cpu_us_per_vehicle_tick": 1e6 * cpu / (vehicles * wall * 500.0), "cpu_cores_used": cpu / wall,
-            "holds": holds, "loadavg": load, "loops": loops}
+            "holds": holds, "loadavg": load, "loops": loops, "baseline": bare, **machine,
+            "loop_threads": [t for t in threads if t is not None],
+            "sched": environment.get(RT_PRIORITY_ENV, "default")}
 
 
 def _log_lines(log_dir: Path, pattern: str, text: str, until: datetime.datetime) -> int:
@@ -277,16 +363,19 @@ def run_fleet(args: argparse.Namespace) -> int:
           f"rates), wire encode+decode {cost['wire_us']:.0f} us, a sample through zenoh (both ends) "
           f"{cost['zenoh_sample_us']:.0f} us; load {_load()}", flush=True)
     largest = 0
-    for n in _sizes(args.vehicles):
-        row = realtime_fleet(n, args.duration, per, args.controller)
-        result["realtime"].append(row)
-        if row["holds"] and n > largest:
-            largest = n
-        print(f"    N = {n:>3} ({row['processes']} processes): worst loop p99 {row['worst_p99_ms']:.3f} ms, latest "
-              f"start {row['latest_start_ms']:.1f} ms, overruns {row['worst_overruns_percent']:.2f} %, stale-state "
-              f"failsafes {row['stale_state_failsafes']}, lost-command stops {row['lost_command_stops']}; CPU "
-              f"{row['cpu_us_per_vehicle_tick']:.0f} us per vehicle-tick ({row['cpu_cores_used']:.2f} cores): "
-              f"{'holds' if row['holds'] else 'does not hold'}; load {_load(row['loadavg'])}", flush=True)
+    for k, n in enumerate(_sizes(args.vehicles)):
+        for environment in _schedulings(args.sched, k):
+            row = realtime_fleet(n, args.duration, per, args.controller, environment)
+            result["realtime"].append(row)
+            if row["holds"] and n > largest:
+                largest = n
+            print(f"    N = {n:>3} ({row['processes']} processes{_sched_label(environment)}): worst loop p99 "
+                  f"{row['worst_p99_ms']:.3f} ms, latest start {row['latest_start_ms']:.1f} ms, overruns "
+                  f"{row['worst_overruns_percent']:.2f} %, stale-state failsafes {row['stale_state_failsafes']}, "
+                  f"lost-command stops {row['lost_command_stops']}; CPU {row['cpu_us_per_vehicle_tick']:.0f} us per "
+                  f"vehicle-tick ({row['cpu_cores_used']:.2f} cores): {'holds' if row['holds'] else 'does not hold'}; "
+                  f"load {_load(row['loadavg'])}", flush=True)
+            print(f"          {baseline_line(row)}", flush=True)
     print(f"    largest N that holds: {largest if largest else 'none'}")
     print(f"  lockstep, unpaced, N vehicles in one vehicle process and one autopilot process, "
           f"{args.lockstep_seconds:g} s of the mission each", flush=True)
@@ -302,6 +391,36 @@ def run_fleet(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result, indent=2))
     return 0
+
+
+def _schedulings(choice: str, k: int) -> list[dict[str, str]]:
+    """The environments each N is flown with: ``both`` alternates which comes first from one N to the next."""
+    if choice == "default":
+        return [{}]
+    if choice == "off":
+        return [{RT_PRIORITY_ENV: "off"}]
+    pair = [{}, {RT_PRIORITY_ENV: "off"}]
+    return pair if k % 2 == 0 else pair[::-1]
+
+
+def _sched_label(environment: dict[str, str]) -> str:
+    return ", normal priority" if environment.get(RT_PRIORITY_ENV) == "off" else ", SCHED_FIFO where permitted"
+
+
+def baseline_line(row: dict) -> str:
+    """The same run's machine: the bare loop's figures, steal, context switches, the loop threads' waits."""
+    bare = row.get("baseline")
+    bare_text = (f"bare loop (same period, same run): p99 {bare['period_error_p99_ms']:.3f} ms, latest start "
+                 f"{bare['late_max_ms']:.1f} ms, overruns {bare['overruns']}" if bare else "bare loop: no figures")
+    threads = row.get("loop_threads") or []
+    thread_text = ""
+    if threads:
+        wait = max(t["runqueue_wait_us_per_tick"] for t in threads)
+        forced = max(t["involuntary_switches_per_s"] for t in threads)
+        thread_text = (f"; loop threads: run-queue wait up to {wait:.1f} us per tick, involuntary switches up to "
+                       f"{forced:.1f} per s")
+    return (f"{bare_text}; machine: steal {row['steal_percent']:.2f} % of CPU time, "
+            f"{row['context_switches_per_s']:.0f} context switches per s{thread_text}")
 
 
 def _load(load: tuple[float, float, float] | None = None) -> str:

@@ -43,3 +43,38 @@ def test_the_report_can_be_read_from_another_thread_while_the_loop_ticks():
         stop.set()
         loop.join(2.0)
     assert seen > 100
+
+
+class FakeClock:
+    """time.monotonic and time.sleep of bus.timing on a clock the test moves: starts late by the test's choice."""
+
+    def __init__(self) -> None:
+        self.now = 100.0
+        self.oversleep_s: list[float] = []
+
+    def monotonic(self) -> float:
+        return self.now
+
+    def sleep(self, seconds: float) -> None:
+        self.now += seconds + (self.oversleep_s.pop(0) if self.oversleep_s else 0.0)
+
+
+def test_the_percentiles_of_the_period_error_come_from_its_histogram_to_a_microsecond(monkeypatch):
+    # GIVEN a 2 ms loop whose ticks start 10 us late, except every 50th (2 %), which starts 300 us late
+    clock = FakeClock()
+    monkeypatch.setattr(time, "monotonic", clock.monotonic)
+    monkeypatch.setattr(time, "sleep", clock.sleep)
+    scheduler = DeadlineScheduler(0.002)
+    scheduler.wait()
+    for k in range(1, 1001):
+        clock.oversleep_s.append(300e-6 if k % 50 == 0 else 10e-6)
+        scheduler.wait()
+    report = scheduler.report()
+    # THEN the period errors are about 0 (the schedule keeps its deadlines) and, after a late tick, the 300 us late
+    # start and the next one, 290 us early: p50 0 us, p99 the 290-300 us of those, exact maximum and latest tick
+    assert report.ticks == 1001 and report.overruns == 0
+    assert report.period_error_p50_ms < 0.002
+    assert 0.289 <= report.period_error_p99_ms <= 0.301
+    assert abs(report.period_error_max_ms - 0.290) < 1e-6
+    assert abs(report.late_max_ms - 0.300) < 1e-6
+    assert report.late_max_tick == 50

@@ -1,0 +1,81 @@
+"""gcs_tools.bench.fleet's baseline beside the real-time loops: a bare loop in a process of its own (python -m
+bus.timing), the machine's steal time and context switches, the loop threads' run-queue waits; their figures parse."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+import pytest
+
+from bus.process import RT_PRIORITY_ENV
+from bus.timing import JitterReport
+from gcs_tools.bench.fleet import (
+    _schedulings,
+    baseline_line,
+    end_baseline,
+    loop_thread_figures,
+    machine_counters,
+    machine_figures,
+    start_baseline,
+)
+
+
+def test_the_bare_loop_runs_in_its_own_process_and_its_figures_are_a_jitter_report(tmp_path: Path):
+    # GIVEN the baseline process for 0.3 s at 2 ms (normal priority: the test asks the machine for nothing)
+    stats = tmp_path / "baseline.json"
+    process = start_baseline(0.3, 0.002, stats, {RT_PRIORITY_ENV: "off"})
+    # WHEN it has finished THEN its figures read back as the loops' do, over about 150 ticks
+    figures = end_baseline(process, stats, timeout_s=30.0)
+    assert process.returncode == 0
+    report = JitterReport(**figures)
+    assert 100 <= report.ticks <= 160
+    assert 0.0 <= report.period_error_p50_ms <= report.period_error_p99_ms <= report.period_error_max_ms
+
+
+def test_a_baseline_that_left_no_figures_gives_none(tmp_path: Path):
+    process = start_baseline(0.0, 0.002, tmp_path / "missing" / "baseline.json", {RT_PRIORITY_ENV: "off"})
+    assert end_baseline(process, tmp_path / "missing" / "baseline.json", timeout_s=30.0) is None
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/stat"), reason="Linux /proc")
+def test_the_machine_counters_parse_from_proc_stat():
+    before = machine_counters()
+    after = machine_counters()
+    assert before["total"] > 0 and 0 <= before["steal"] <= before["total"]
+    assert after["context_switches"] >= before["context_switches"] > 0
+
+
+def test_steal_is_a_share_of_all_cpu_time_and_switches_a_rate():
+    figures = machine_figures({"total": 1000, "steal": 10, "context_switches": 500},
+                              {"total": 1400, "steal": 14, "context_switches": 2500}, wall_s=2.0)
+    assert figures == {"steal_percent": 1.0, "context_switches_per_s": 1000.0}
+
+
+def test_a_loop_threads_waits_are_per_tick():
+    before = {"cpu_s": 1.0, "runqueue_wait_s": 0.5, "voluntary_switches": 100, "involuntary_switches": 10}
+    after = {"cpu_s": 1.2, "runqueue_wait_s": 0.6, "voluntary_switches": 2100, "involuntary_switches": 20}
+    figures = loop_thread_figures(before, after, ticks=1000.0)
+    assert figures == pytest.approx({"cpu_us_per_tick": 200.0, "runqueue_wait_us_per_tick": 100.0,
+                                     "involuntary_switches_per_s": 5.0, "voluntary_switches_per_tick": 2.0})
+    assert loop_thread_figures(None, after, 1000.0) is None
+
+
+def test_the_line_prints_the_baseline_beside_the_machine():
+    bare = dataclasses.asdict(JitterReport(5000, 2, 0.01, 0.25, 3.9, 4.1, 17))
+    row = {"baseline": bare, "steal_percent": 0.5, "context_switches_per_s": 41000.0,
+           "loop_threads": [{"runqueue_wait_us_per_tick": 1.5, "involuntary_switches_per_s": 0.4},
+                            {"runqueue_wait_us_per_tick": 520.0, "involuntary_switches_per_s": 237.0}]}
+    line = baseline_line(row)
+    for text in ("p99 0.250 ms", "latest start 4.1 ms", "overruns 2", "steal 0.50 %", "41000 context switches",
+                 "up to 520.0 us per tick", "up to 237.0 per s"):
+        assert text in line
+    assert "no figures" in baseline_line({**row, "baseline": None})
+
+
+def test_both_schedulings_alternate_which_comes_first():
+    assert _schedulings("default", 0) == [{}]
+    assert _schedulings("off", 3) == [{RT_PRIORITY_ENV: "off"}]
+    assert _schedulings("both", 0) == [{}, {RT_PRIORITY_ENV: "off"}]
+    assert _schedulings("both", 1) == [{RT_PRIORITY_ENV: "off"}, {}]
