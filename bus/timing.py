@@ -19,11 +19,17 @@ class JitterReport:
     period_error_max_ms: float  # exact
     late_max_ms: float  # worst start after its deadline (exact)
     late_max_tick: int = 0  # which tick that was (0 = the loop's first)
+    late_max_at_s: float = 0.0  # when it started (time.monotonic: one clock for every process of the machine)
+    late_starts: int = 0  # ticks started more than LATE_BOUND_S after their deadline
 
     def line(self) -> str:
         return (f"{self.ticks} ticks, {self.overruns} overruns, period error p50 {self.period_error_p50_ms:.3f} ms "
                 f"p99 {self.period_error_p99_ms:.3f} ms max {self.period_error_max_ms:.3f} ms, "
-                f"latest start {self.late_max_ms:.3f} ms (tick {self.late_max_tick})")
+                f"latest start {self.late_max_ms:.3f} ms (tick {self.late_max_tick}), {self.late_starts} starts "
+                f"later than {LATE_BOUND_S * 1e3:g} ms")
+
+
+LATE_BOUND_S = 0.005  # issue 15: no tick later than 5 ms
 
 
 ERROR_BIN_S = 1e-6  # the period error's histogram: 1 us bins
@@ -51,6 +57,8 @@ class DeadlineScheduler:
         self._error_max_s = 0.0
         self._late_max_s = 0.0
         self._late_max_tick = 0
+        self._late_max_at_s = 0.0
+        self._late_starts = 0
 
     def wait(self, wake: threading.Event | None = None, wake_margin_s: float = 0.0007) -> float | None:
         """Sleep until the next deadline; return the monotonic time the tick starts. With ``wake``, return
@@ -72,7 +80,9 @@ class DeadlineScheduler:
             self.overruns += 1
             self.next_deadline += self.period * int(late / self.period)
         if late > self._late_max_s:
-            self._late_max_s, self._late_max_tick = late, self.ticks
+            self._late_max_s, self._late_max_tick, self._late_max_at_s = late, self.ticks, now
+        if late > LATE_BOUND_S:
+            self._late_starts += 1
         if self.last_start is not None:
             error = abs(now - self.last_start - self.period)
             self._error_counts[min(int(error / ERROR_BIN_S), ERROR_BINS - 1)] += 1
@@ -94,7 +104,7 @@ class DeadlineScheduler:
             cumulative = list(accumulate(counts))
             p50, p99 = (_bin_value_ms(bisect_left(cumulative, q * total)) for q in (0.50, 0.99))
         return JitterReport(self.ticks, self.overruns, p50, p99, self._error_max_s * 1e3, self._late_max_s * 1e3,
-                            self._late_max_tick)
+                            self._late_max_tick, self._late_max_at_s, self._late_starts)
 
 
 def _bin_value_ms(index: int) -> float:

@@ -190,6 +190,9 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
     expected = 2 * len(options.groups())
     worst_p99 = max((lp["period_error_p99_ms"] for lp in loops), default=float("nan"))
     latest = max((lp["late_max_ms"] for lp in loops), default=float("nan"))
+    worst_loop = max(loops, key=lambda lp: lp["late_max_ms"], default=None)
+    late_at_s = {"loops": worst_loop["late_max_at_s"] - wall_before if worst_loop else None,
+                 "bare": bare["late_max_at_s"] - wall_before if bare else None}
     overruns = max((100.0 * lp["overruns"] / max(lp["ticks"], 1) for lp in loops), default=float("nan"))
     holds = (len(loops) == expected and worst_p99 < P99_BOUND_MS and latest <= LATE_BOUND_MS
              and state_losses == 0 and command_losses == 0)
@@ -198,6 +201,7 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
             "stale_state_failsafes": state_losses, "lost_command_stops": command_losses,
             "cpu_us_per_vehicle_tick": 1e6 * cpu / (vehicles * wall * 500.0), "cpu_cores_used": cpu / wall,
             "holds": holds, "loadavg": load, "loops": loops, "baseline": bare, **machine,
+            "late_starts": sum(lp["late_starts"] for lp in loops), "latest_start_at_s": late_at_s,
             "loop_threads": [t for t in threads if t is not None],
             "sched": environment.get(RT_PRIORITY_ENV, "default")}
 
@@ -410,8 +414,11 @@ def _sched_label(environment: dict[str, str]) -> str:
 def baseline_line(row: dict) -> str:
     """The same run's machine: the bare loop's figures, steal, context switches, the loop threads' waits."""
     bare = row.get("baseline")
+    at = row.get("latest_start_at_s") or {}
     bare_text = (f"bare loop (same period, same run): p99 {bare['period_error_p99_ms']:.3f} ms, latest start "
-                 f"{bare['late_max_ms']:.1f} ms, overruns {bare['overruns']}" if bare else "bare loop: no figures")
+                 f"{bare['late_max_ms']:.1f} ms{_at(at.get('bare'))}, overruns {bare['overruns']}, "
+                 f"{bare['late_starts']} starts later than {LATE_BOUND_MS:g} ms (the loops: {row['late_starts']}, "
+                 f"the latest{_at(at.get('loops'))})" if bare else "bare loop: no figures")
     threads = row.get("loop_threads") or []
     thread_text = ""
     if threads:
@@ -421,6 +428,11 @@ def baseline_line(row: dict) -> str:
                        f"{forced:.1f} per s")
     return (f"{bare_text}; machine: steal {row['steal_percent']:.2f} % of CPU time, "
             f"{row['context_switches_per_s']:.0f} context switches per s{thread_text}")
+
+
+def _at(seconds: float | None) -> str:
+    """When a worst start was, from the start of the measured seconds (negative: before, at the processes' start)."""
+    return "" if seconds is None else f" at {seconds:+.3f} s"
 
 
 def _load(load: tuple[float, float, float] | None = None) -> str:

@@ -20,6 +20,7 @@ def test_the_report_names_the_tick_that_started_latest():
     # THEN the latest start is the tick after it (the 31st, index 30), at least 8 ms late, and counted an overrun
     assert report.late_max_tick == 30
     assert report.late_max_ms >= 8.0
+    assert report.late_starts >= 1  # later than 5 ms
     assert report.overruns >= 1
 
 
@@ -78,3 +79,5 @@ def test_the_percentiles_of_the_period_error_come_from_its_histogram_to_a_micros
     assert abs(report.period_error_max_ms - 0.290) < 1e-6
     assert abs(report.late_max_ms - 0.300) < 1e-6
     assert report.late_max_tick == 50
+    assert abs(report.late_max_at_s - (100.0 + 50 * 0.002 + 0.300e-3)) < 1e-9  # its deadline + 300 us
+    assert report.late_starts == 0  # none later than 5 ms

@@ -63,12 +63,14 @@ def test_a_loop_threads_waits_are_per_tick():
 
 
 def test_the_line_prints_the_baseline_beside_the_machine():
-    bare = dataclasses.asdict(JitterReport(5000, 2, 0.01, 0.25, 3.9, 4.1, 17))
-    row = {"baseline": bare, "steal_percent": 0.5, "context_switches_per_s": 41000.0,
+    bare = dataclasses.asdict(JitterReport(5000, 2, 0.01, 0.25, 3.9, 4.1, 17, 1012.5, 3))
+    row = {"baseline": bare, "steal_percent": 0.5, "context_switches_per_s": 41000.0, "late_starts": 4,
+           "latest_start_at_s": {"loops": 12.4961, "bare": 7.0963},
            "loop_threads": [{"runqueue_wait_us_per_tick": 1.5, "involuntary_switches_per_s": 0.4},
                             {"runqueue_wait_us_per_tick": 520.0, "involuntary_switches_per_s": 237.0}]}
     line = baseline_line(row)
-    for text in ("p99 0.250 ms", "latest start 4.1 ms", "overruns 2", "steal 0.50 %", "41000 context switches",
+    for text in ("p99 0.250 ms", "latest start 4.1 ms at +7.096 s", "overruns 2", "3 starts later than 5 ms",
+                 "(the loops: 4, the latest at +12.496 s)", "steal 0.50 %", "41000 context switches",
                  "up to 520.0 us per tick", "up to 237.0 per s"):
         assert text in line
     assert "no figures" in baseline_line({**row, "baseline": None})
