@@ -5,9 +5,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
-from bisect import bisect_left
 from dataclasses import dataclass
-from itertools import accumulate
 
 
 @dataclass(frozen=True)
@@ -98,18 +96,26 @@ class DeadlineScheduler:
         (one short C call under the GIL), the rest is a few bytecodes per bin, so the loop thread gets the GIL
         back within a switch interval."""
         counts = list(self._error_counts)
-        total = sum(counts)
-        p50 = p99 = 0.0
-        if total:
-            cumulative = list(accumulate(counts))
-            p50, p99 = (_bin_value_ms(bisect_left(cumulative, q * total)) for q in (0.50, 0.99))
+        p50, p99 = _percentiles_ms(counts, (0.50, 0.99))
         return JitterReport(self.ticks, self.overruns, p50, p99, self._error_max_s * 1e3, self._late_max_s * 1e3,
                             self._late_max_tick, self._late_max_at_s, self._late_starts)
 
 
-def _bin_value_ms(index: int) -> float:
-    """A histogram bin's value: its middle, in ms."""
-    return (index + 0.5) * ERROR_BIN_S * 1e3
+def _percentiles_ms(counts: list[int], quantiles: tuple[float, ...]) -> list[float]:
+    """The ascending ``quantiles`` of a histogram of ``ERROR_BIN_S`` bins, each the middle of its bin, in ms (0 if
+    empty). A loop in bytecode that stops at the last quantile (the loop's p99 is within its first few hundred
+    bins): no long C call keeps the GIL from the loop thread."""
+    total = sum(counts)
+    if not total:
+        return [0.0 for _ in quantiles]
+    targets, found, running = [q * total for q in quantiles], [], 0
+    for index, count in enumerate(counts):
+        running += count
+        while len(found) < len(targets) and running >= targets[len(found)]:
+            found.append((index + 0.5) * ERROR_BIN_S * 1e3)
+        if len(found) == len(targets):
+            break
+    return found
 
 
 class Pacer:
