@@ -12,7 +12,7 @@ from dataclasses import dataclass
 class JitterReport:
     ticks: int
     overruns: int  # ticks started more than one period late (their deadlines were skipped)
-    period_error_p50_ms: float  # |actual period - nominal|, to ERROR_BIN_S (see DeadlineScheduler)
+    period_error_p50_ms: float  # |actual period - nominal|, to 1 us below 20 ms, to 1 ms above (DeadlineScheduler)
     period_error_p99_ms: float
     period_error_max_ms: float  # exact
     late_max_ms: float  # worst start after its deadline (exact)
@@ -28,18 +28,19 @@ class JitterReport:
 
 
 LATE_BOUND_S = 0.005  # issue 15: no tick later than 5 ms
-
-
-ERROR_BIN_S = 1e-6  # the period error's histogram: 1 us bins
-ERROR_BINS = 20_000  # up to 20 ms; longer errors share the last bin (the maximum is kept exactly)
+ERROR_BIN_S = 1e-6  # the period error's histogram: 1 us bins up to FINE_RANGE_S,
+FINE_RANGE_S = 0.020
+COARSE_BIN_S = 1e-3  # then 1 ms bins up to 1 s; longer errors share the last bin (the maximum is kept exactly)
+FINE_BINS = round(FINE_RANGE_S / ERROR_BIN_S)
+ERROR_BINS = FINE_BINS + round((1.0 - FINE_RANGE_S) / COARSE_BIN_S)
 
 
 class DeadlineScheduler:
     """Wakes at start + k * period. A tick that starts a full period late counts as an overrun
     and the schedule skips the missed deadlines instead of bursting to catch up.
 
-    The figures are kept as they come, in O(1) per tick: a histogram of the period error (``ERROR_BIN_S``
-    bins) and the worst start. They used to be the last 100,000 values, whose percentiles another thread
+    The figures are kept as they come, in O(1) per tick: a histogram of the period error (1 us bins to 20 ms,
+    1 ms bins to 1 s) and the worst start. They used to be the last 100,000 values, whose percentiles another thread
     computed in numpy: those C calls (the list to an array 2-30 ms, the percentiles 10-100 ms on this loaded
     machine) held the GIL all along and made the loop's tick late every ``REPORT_PERIOD_S`` (docs/field-notes.md,
     "Real-time loops: stalls and priority").
@@ -83,7 +84,7 @@ class DeadlineScheduler:
             self._late_starts += 1
         if self.last_start is not None:
             error = abs(now - self.last_start - self.period)
-            self._error_counts[min(int(error / ERROR_BIN_S), ERROR_BINS - 1)] += 1
+            self._error_counts[_error_bin(error)] += 1
             if error > self._error_max_s:
                 self._error_max_s = error
         self.last_start = now
@@ -101,8 +102,21 @@ class DeadlineScheduler:
                             self._late_max_tick, self._late_max_at_s, self._late_starts)
 
 
+def _error_bin(error_s: float) -> int:
+    if error_s < FINE_RANGE_S:
+        return int(error_s / ERROR_BIN_S)
+    return min(FINE_BINS + int((error_s - FINE_RANGE_S) / COARSE_BIN_S), ERROR_BINS - 1)
+
+
+def _bin_value_ms(index: int) -> float:
+    """A histogram bin's value: its middle, in ms."""
+    if index < FINE_BINS:
+        return (index + 0.5) * ERROR_BIN_S * 1e3
+    return (FINE_RANGE_S + (index - FINE_BINS + 0.5) * COARSE_BIN_S) * 1e3
+
+
 def _percentiles_ms(counts: list[int], quantiles: tuple[float, ...]) -> list[float]:
-    """The ascending ``quantiles`` of a histogram of ``ERROR_BIN_S`` bins, each the middle of its bin, in ms (0 if
+    """The ascending ``quantiles`` of the period error's histogram, each the middle of its bin, in ms (0 if
     empty). A loop in bytecode that stops at the last quantile (the loop's p99 is within its first few hundred
     bins): no long C call keeps the GIL from the loop thread."""
     total = sum(counts)
@@ -112,7 +126,7 @@ def _percentiles_ms(counts: list[int], quantiles: tuple[float, ...]) -> list[flo
     for index, count in enumerate(counts):
         running += count
         while len(found) < len(targets) and running >= targets[len(found)]:
-            found.append((index + 0.5) * ERROR_BIN_S * 1e3)
+            found.append(_bin_value_ms(index))
         if len(found) == len(targets):
             break
     return found

@@ -81,3 +81,19 @@ def test_the_percentiles_of_the_period_error_come_from_its_histogram_to_a_micros
     assert report.late_max_tick == 50
     assert abs(report.late_max_at_s - (100.0 + 50 * 0.002 + 0.300e-3)) < 1e-9  # its deadline + 300 us
     assert report.late_starts == 0  # none later than 5 ms
+
+
+def test_a_p99_beyond_20_ms_is_read_to_the_millisecond_not_cut_off(monkeypatch):
+    # GIVEN a loop whose every 10th tick starts 35 ms late (a loop overloaded: 10 % of the periods are 35 ms off)
+    clock = FakeClock()
+    monkeypatch.setattr(time, "monotonic", clock.monotonic)
+    monkeypatch.setattr(time, "sleep", clock.sleep)
+    scheduler = DeadlineScheduler(0.002)
+    scheduler.wait()
+    for k in range(1, 501):
+        clock.oversleep_s.append(0.035 if k % 10 == 0 else 0.0)
+        scheduler.wait()
+    report = scheduler.report()
+    # THEN its p99 is the 35 ms (within the 1 ms bins above 20 ms), not the end of the fine range
+    assert 34.0 <= report.period_error_p99_ms <= 36.0
+    assert report.late_starts == 50
