@@ -176,6 +176,7 @@ def run_node(run: Callable[[], None], interrupt: Callable[[], None], ready: thre
     # by one switch interval: 5 ms by default, more than two attitude periods. 0.5 ms bounds that.
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     watch_realtime_runaways()
+    watchdog = RealtimeWatchdog()
     runner = threading.Thread(target=named_thread(run), name=LOOP_THREAD_NAME, daemon=True)
     runner.start()
     announced = False
@@ -192,6 +193,7 @@ def run_node(run: Callable[[], None], interrupt: Callable[[], None], ready: thre
         if report is not None and time.monotonic() - last_report >= REPORT_PERIOD_S:
             report()
             last_report = time.monotonic()
+        watchdog.check(time.monotonic())
         runner.join(0.02)
 
 
@@ -220,6 +222,10 @@ DEFAULT_RT_PRIORITY = 10  # above every normal thread, below the kernel's thread
 # (sched_rt_runtime_us) is left as the machine has it.
 RT_RUNAWAY_SOFT_S = 0.5
 RT_RUNAWAY_HARD_S = 2.0
+# A runaway that blocks now and then (a Python loop waiting for the GIL blocks each switch interval) escapes
+# RLIMIT_RTTIME: the main thread also puts back a SCHED_FIFO thread that ran this share of a core over a second.
+RT_RUNAWAY_CPU_SHARE = 0.9
+RT_WATCH_PERIOD_S = 1.0
 
 _realtime_threads: set[int] = set()  # native ids of this process's threads running SCHED_FIFO
 
@@ -276,9 +282,10 @@ def realtime_scheduling(environ: Mapping[str, str] = os.environ) -> Iterator[int
         yield None
         return
     _realtime_threads.add(tid)
-    log.info("real-time loop: SCHED_FIFO priority %d (off: %s=off; a runaway is stopped after %.1f s without "
-             "blocking; kernel RT throttling %s)", priority, RT_PRIORITY_ENV, RT_RUNAWAY_SOFT_S,
-             kernel_rt_throttling())
+    log.info("real-time loop: SCHED_FIFO priority %d (off: %s=off; a runaway goes back to normal priority after "
+             "%g s without blocking or %.0f %% of a core over %g s, is killed after %g s without blocking; kernel RT "
+             "throttling %s)", priority, RT_PRIORITY_ENV, RT_RUNAWAY_SOFT_S, 100 * RT_RUNAWAY_CPU_SHARE,
+             RT_WATCH_PERIOD_S, RT_RUNAWAY_HARD_S, kernel_rt_throttling())
     try:
         yield priority
     finally:
@@ -309,13 +316,56 @@ def watch_realtime_runaways() -> None:
 
 def _demote_realtime_threads(signum, frame) -> None:
     for tid in list(_realtime_threads):
-        try:
-            os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
-        except OSError:
-            continue
-        _realtime_threads.discard(tid)
-        log.error("real-time loop: ran %.1f s without blocking (RLIMIT_RTTIME): back to normal priority",
-                  RT_RUNAWAY_SOFT_S)
+        _demote(tid, f"ran {RT_RUNAWAY_SOFT_S:.1f} s without blocking (RLIMIT_RTTIME)")
+
+
+def _demote(tid: int, why: str) -> bool:
+    """Thread ``tid`` back to normal priority (a runaway), with an error line; False if it could not be done."""
+    try:
+        os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+    except OSError:
+        return False
+    _realtime_threads.discard(tid)
+    log.error("real-time loop: %s: back to normal priority", why)
+    return True
+
+
+def _thread_cpu_s(tid: int) -> float | None:
+    try:
+        return int(Path(f"/proc/self/task/{tid}/schedstat").read_text().split()[0]) * 1e-9
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+class RealtimeWatchdog:
+    """Called from the main thread: every ``RT_WATCH_PERIOD_S`` it reads the CPU time of this process's SCHED_FIFO
+    threads and puts back to normal priority any that ran more than ``RT_RUNAWAY_CPU_SHARE`` of a core since the
+    last look (a 500 Hz loop runs well under half of it, then sleeps)."""
+
+    def __init__(self, cpu_s: Callable[[int], float | None] = _thread_cpu_s) -> None:
+        self.cpu_s = cpu_s
+        self.last: dict[int, tuple[float, float]] = {}  # tid -> (monotonic, CPU s) at the last look
+        self.next_check = 0.0
+
+    def check(self, now: float) -> list[int]:
+        """The threads put back this time (usually none)."""
+        if now < self.next_check:
+            return []
+        self.next_check = now + RT_WATCH_PERIOD_S
+        demoted = []
+        for tid in list(_realtime_threads):
+            cpu = self.cpu_s(tid)
+            if cpu is None:
+                continue
+            seen = self.last.get(tid)
+            self.last[tid] = (now, cpu)
+            if seen is not None and now > seen[0] and (cpu - seen[1]) / (now - seen[0]) > RT_RUNAWAY_CPU_SHARE:
+                if _demote(tid, f"ran {100 * (cpu - seen[1]) / (now - seen[0]):.0f} % of a core for "
+                                f"{now - seen[0]:.1f} s"):
+                    demoted.append(tid)
+        for tid in set(self.last) - _realtime_threads:
+            del self.last[tid]
+        return demoted
 
 
 def thread_figures(pid: int, name: str = LOOP_THREAD_NAME) -> dict[str, float] | None:

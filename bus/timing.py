@@ -173,7 +173,10 @@ def bare_loop(period_s: float, seconds: float) -> JitterReport:
 
     runner = threading.Thread(target=process.named_thread(loop), name=process.LOOP_THREAD_NAME, daemon=True)
     runner.start()
-    runner.join()
+    watchdog = process.RealtimeWatchdog()
+    while runner.is_alive():
+        watchdog.check(time.monotonic())
+        runner.join(0.1)
     return scheduler.report()
 
 

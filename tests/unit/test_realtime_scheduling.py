@@ -161,3 +161,26 @@ def test_the_loop_thread_is_found_by_its_name_with_its_cpu_and_waits():
     assert set(figures) == {"cpu_s", "runqueue_wait_s", "voluntary_switches", "involuntary_switches"}
     assert figures["voluntary_switches"] >= 1  # it slept
     assert process.thread_figures(os.getpid(), "no-such-thread") is None
+
+
+@linux_only
+def test_the_watchdog_puts_back_a_fifo_thread_that_ran_most_of_a_core_and_leaves_a_loop_alone(monkeypatch, caplog):
+    # GIVEN two SCHED_FIFO threads: a loop using 40 % of a core, a runaway using 95 % (CPU times as /proc would say)
+    loop, runaway = 1001, 1002
+    monkeypatch.setattr(process, "_realtime_threads", {loop, runaway})
+    demoted: list[tuple[int, int]] = []
+    monkeypatch.setattr(os, "sched_setscheduler", lambda tid, policy_, param: demoted.append((tid, policy_)))
+    cpu = {loop: 10.0, runaway: 10.0}
+    watchdog = process.RealtimeWatchdog(cpu_s=cpu.get)
+    with caplog.at_level(logging.ERROR, logger="bus.process"):
+        # WHEN it looks at t = 0 s, then (too soon) at 0.5 s, then at 1 s
+        assert watchdog.check(0.0) == []
+        cpu[loop], cpu[runaway] = 10.2, 10.475
+        assert watchdog.check(0.5) == []
+        cpu[loop], cpu[runaway] = 10.4, 10.95
+        # THEN only the runaway is put back to normal priority, with an error line, and not looked at again
+        assert watchdog.check(1.0) == [runaway]
+    assert demoted == [(runaway, os.SCHED_OTHER)]
+    assert process._realtime_threads == {loop}
+    assert any("ran 95 % of a core" in r.getMessage() for r in caplog.records)
+    assert watchdog.check(2.0) == [] and set(watchdog.last) == {loop}
