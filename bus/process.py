@@ -226,6 +226,10 @@ RT_RUNAWAY_HARD_S = 2.0
 # RLIMIT_RTTIME: the main thread also puts back a SCHED_FIFO thread that ran this share of a core over a second.
 RT_RUNAWAY_CPU_SHARE = 0.9
 RT_WATCH_PERIOD_S = 1.0
+# A SCHED_FIFO thread waits in the run queue only for other real-time work: more than this share of the time, and
+# the machine has more real-time loops than cores (many tests at once); this one goes back to normal priority
+# rather than starve the machine's normal tasks.
+RT_CONTENDED_SHARE = 0.2
 
 _realtime_threads: set[int] = set()  # native ids of this process's threads running SCHED_FIFO
 
@@ -330,21 +334,24 @@ def _demote(tid: int, why: str) -> bool:
     return True
 
 
-def _thread_cpu_s(tid: int) -> float | None:
+def _thread_times_s(tid: int) -> tuple[float, float] | None:
+    """A thread of this process's CPU time and run-queue wait so far, in s (/proc schedstat); None if gone."""
     try:
-        return int(Path(f"/proc/self/task/{tid}/schedstat").read_text().split()[0]) * 1e-9
-    except (OSError, ValueError, IndexError):
+        on_cpu_ns, waiting_ns = Path(f"/proc/self/task/{tid}/schedstat").read_text().split()[:2]
+        return int(on_cpu_ns) * 1e-9, int(waiting_ns) * 1e-9
+    except (OSError, ValueError):
         return None
 
 
 class RealtimeWatchdog:
-    """Called from the main thread: every ``RT_WATCH_PERIOD_S`` it reads the CPU time of this process's SCHED_FIFO
-    threads and puts back to normal priority any that ran more than ``RT_RUNAWAY_CPU_SHARE`` of a core since the
-    last look (a 500 Hz loop runs well under half of it, then sleeps)."""
+    """Called from the main thread: every ``RT_WATCH_PERIOD_S`` it reads the CPU time and run-queue wait of this
+    process's SCHED_FIFO threads and puts back to normal priority any that, since the last look, ran more than
+    ``RT_RUNAWAY_CPU_SHARE`` of a core (a 500 Hz loop runs well under half of it, then sleeps) or waited for other
+    real-time work more than ``RT_CONTENDED_SHARE`` of the time."""
 
-    def __init__(self, cpu_s: Callable[[int], float | None] = _thread_cpu_s) -> None:
-        self.cpu_s = cpu_s
-        self.last: dict[int, tuple[float, float]] = {}  # tid -> (monotonic, CPU s) at the last look
+    def __init__(self, times_s: Callable[[int], tuple[float, float] | None] = _thread_times_s) -> None:
+        self.times_s = times_s
+        self.last: dict[int, tuple[float, float, float]] = {}  # tid -> (monotonic, CPU s, wait s) at the last look
         self.next_check = 0.0
 
     def check(self, now: float) -> list[int]:
@@ -354,15 +361,20 @@ class RealtimeWatchdog:
         self.next_check = now + RT_WATCH_PERIOD_S
         demoted = []
         for tid in list(_realtime_threads):
-            cpu = self.cpu_s(tid)
-            if cpu is None:
+            times = self.times_s(tid)
+            if times is None:
                 continue
             seen = self.last.get(tid)
-            self.last[tid] = (now, cpu)
-            if seen is not None and now > seen[0] and (cpu - seen[1]) / (now - seen[0]) > RT_RUNAWAY_CPU_SHARE:
-                if _demote(tid, f"ran {100 * (cpu - seen[1]) / (now - seen[0]):.0f} % of a core for "
-                                f"{now - seen[0]:.1f} s"):
-                    demoted.append(tid)
+            self.last[tid] = (now, *times)
+            if seen is None or now <= seen[0]:
+                continue
+            span = now - seen[0]
+            running, waiting = (times[0] - seen[1]) / span, (times[1] - seen[2]) / span
+            why = (f"ran {100 * running:.0f} % of a core for {span:.1f} s" if running > RT_RUNAWAY_CPU_SHARE else
+                   f"waited {100 * waiting:.0f} % of {span:.1f} s for other real-time work (more real-time loops than "
+                   "cores)" if waiting > RT_CONTENDED_SHARE else None)
+            if why is not None and _demote(tid, why):
+                demoted.append(tid)
         for tid in set(self.last) - _realtime_threads:
             del self.last[tid]
         return demoted

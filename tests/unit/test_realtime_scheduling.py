@@ -164,23 +164,27 @@ def test_the_loop_thread_is_found_by_its_name_with_its_cpu_and_waits():
 
 
 @linux_only
-def test_the_watchdog_puts_back_a_fifo_thread_that_ran_most_of_a_core_and_leaves_a_loop_alone(monkeypatch, caplog):
-    # GIVEN two SCHED_FIFO threads: a loop using 40 % of a core, a runaway using 95 % (CPU times as /proc would say)
-    loop, runaway = 1001, 1002
-    monkeypatch.setattr(process, "_realtime_threads", {loop, runaway})
+def test_the_watchdog_puts_back_a_fifo_thread_that_ran_most_of_a_core_or_waited_for_others(monkeypatch, caplog):
+    # GIVEN three SCHED_FIFO threads (CPU time, run-queue wait as /proc would say): a loop using 40 % of a core and
+    # waiting 1 % of the time, a runaway using 95 %, a loop among too many real-time loops, waiting 30 %
+    loop, runaway, crowded = 1001, 1002, 1003
+    monkeypatch.setattr(process, "_realtime_threads", {loop, runaway, crowded})
     demoted: list[tuple[int, int]] = []
     monkeypatch.setattr(os, "sched_setscheduler", lambda tid, policy_, param: demoted.append((tid, policy_)))
-    cpu = {loop: 10.0, runaway: 10.0}
-    watchdog = process.RealtimeWatchdog(cpu_s=cpu.get)
+    times = {loop: (10.0, 1.0), runaway: (10.0, 1.0), crowded: (10.0, 1.0)}
+    watchdog = process.RealtimeWatchdog(times_s=times.get)
     with caplog.at_level(logging.ERROR, logger="bus.process"):
         # WHEN it looks at t = 0 s, then (too soon) at 0.5 s, then at 1 s
         assert watchdog.check(0.0) == []
-        cpu[loop], cpu[runaway] = 10.2, 10.475
+        times.update({loop: (10.2, 1.005), runaway: (10.475, 1.0), crowded: (10.2, 1.15)})
         assert watchdog.check(0.5) == []
-        cpu[loop], cpu[runaway] = 10.4, 10.95
-        # THEN only the runaway is put back to normal priority, with an error line, and not looked at again
-        assert watchdog.check(1.0) == [runaway]
-    assert demoted == [(runaway, os.SCHED_OTHER)]
+        times.update({loop: (10.4, 1.01), runaway: (10.95, 1.0), crowded: (10.4, 1.3)})
+        # THEN the runaway and the crowded one are put back to normal priority, with an error line each, and not
+        # looked at again; the loop keeps its priority
+        assert sorted(watchdog.check(1.0)) == [runaway, crowded]
+    assert sorted(demoted) == [(runaway, os.SCHED_OTHER), (crowded, os.SCHED_OTHER)]
     assert process._realtime_threads == {loop}
-    assert any("ran 95 % of a core" in r.getMessage() for r in caplog.records)
+    messages = [r.getMessage() for r in caplog.records]
+    assert any("ran 95 % of a core" in m for m in messages)
+    assert any("waited 30 % of 1.0 s for other real-time work" in m for m in messages)
     assert watchdog.check(2.0) == [] and set(watchdog.last) == {loop}
