@@ -330,7 +330,7 @@ def _demote(tid: int, why: str) -> bool:
     except OSError:
         return False
     _realtime_threads.discard(tid)
-    log.error("real-time loop: %s: back to normal priority", why)
+    log.error("real-time loop put back to normal priority: %s", why)
     return True
 
 

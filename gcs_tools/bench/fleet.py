@@ -187,6 +187,9 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
         # other) would trip them too.
         state_losses = _log_lines(directory / "logs", "fcu-*.log", ": not commanding", ended)
         command_losses = _log_lines(directory / "logs", "sim-*.log", "rotors stopped", ended)
+        # bus.process.realtime_scheduling's lines: loops running SCHED_FIFO, loops put back to normal priority
+        fifo_loops = _log_lines(directory / "logs", "*.log", "SCHED_FIFO priority", ended)
+        demoted_loops = _log_lines(directory / "logs", "*.log", "loop put back to normal priority", ended)
     expected = 2 * len(options.groups())
     worst_p99 = max((lp["period_error_p99_ms"] for lp in loops), default=float("nan"))
     latest = max((lp["late_max_ms"] for lp in loops), default=float("nan"))
@@ -202,6 +205,7 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
             "cpu_us_per_vehicle_tick": 1e6 * cpu / (vehicles * wall * 500.0), "cpu_cores_used": cpu / wall,
             "holds": holds, "loadavg": load, "loops": loops, "baseline": bare, **machine,
             "late_starts": sum(lp["late_starts"] for lp in loops), "latest_start_at_s": late_at_s,
+            "fifo_loops": fifo_loops, "demoted_loops": demoted_loops,
             "loop_threads": [t for t in threads if t is not None],
             "sched": environment.get(RT_PRIORITY_ENV, "default")}
 
@@ -373,7 +377,7 @@ def run_fleet(args: argparse.Namespace) -> int:
             result["realtime"].append(row)
             if row["holds"] and n > largest:
                 largest = n
-            print(f"    N = {n:>3} ({row['processes']} processes{_sched_label(environment)}): worst loop p99 "
+            print(f"    N = {n:>3} ({row['processes']} processes{_sched_label(environment, row)}): worst loop p99 "
                   f"{row['worst_p99_ms']:.3f} ms, latest start {row['latest_start_ms']:.1f} ms, overruns "
                   f"{row['worst_overruns_percent']:.2f} %, stale-state failsafes {row['stale_state_failsafes']}, "
                   f"lost-command stops {row['lost_command_stops']}; CPU {row['cpu_us_per_vehicle_tick']:.0f} us per "
@@ -407,8 +411,11 @@ def _schedulings(choice: str, k: int) -> list[dict[str, str]]:
     return pair if k % 2 == 0 else pair[::-1]
 
 
-def _sched_label(environment: dict[str, str]) -> str:
-    return ", normal priority" if environment.get(RT_PRIORITY_ENV) == "off" else ", SCHED_FIFO where permitted"
+def _sched_label(environment: dict[str, str], row: dict) -> str:
+    if environment.get(RT_PRIORITY_ENV) == "off":
+        return ", normal priority"
+    demoted = f", {row['demoted_loops']} put back to normal priority" if row.get("demoted_loops") else ""
+    return f", {row.get('fifo_loops', 0)} of {row['loops_reported']} loops SCHED_FIFO{demoted}"
 
 
 def baseline_line(row: dict) -> str:

@@ -12,6 +12,7 @@ import pytest
 from bus.process import RT_PRIORITY_ENV
 from bus.timing import JitterReport
 from gcs_tools.bench.fleet import (
+    _sched_label,
     _schedulings,
     baseline_line,
     end_baseline,
@@ -81,3 +82,10 @@ def test_both_schedulings_alternate_which_comes_first():
     assert _schedulings("off", 3) == [{RT_PRIORITY_ENV: "off"}]
     assert _schedulings("both", 0) == [{}, {RT_PRIORITY_ENV: "off"}]
     assert _schedulings("both", 1) == [{RT_PRIORITY_ENV: "off"}, {}]
+
+
+def test_the_label_says_how_many_loops_ran_sched_fifo_and_how_many_were_put_back():
+    assert _sched_label({RT_PRIORITY_ENV: "off"}, {}) == ", normal priority"
+    assert _sched_label({}, {"fifo_loops": 2, "loops_reported": 2, "demoted_loops": 0}) == ", 2 of 2 loops SCHED_FIFO"
+    assert _sched_label({}, {"fifo_loops": 2, "loops_reported": 2, "demoted_loops": 1}) == (
+        ", 2 of 2 loops SCHED_FIFO, 1 put back to normal priority")
