@@ -18,6 +18,7 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
+
 def parse_instances(text: str) -> tuple[int, ...]:
     """``--vehicles``: "0-7", "0,2,5" or "0-3,8" -> the instances, ascending, each once (ValueError otherwise)."""
     instances: set[int] = set()
@@ -169,7 +170,8 @@ def run_node(run: Callable[[], None], interrupt: Callable[[], None], ready: thre
     (``interrupt``), it prints the ready line once ``ready`` is set, it runs the young
     garbage collections (see :func:`settle_memory`) and, every ``REPORT_PERIOD_S``, ``report`` (the loop's
     jitter line, off the loop thread). The loop raises its own priority in real time
-    (:func:`realtime_scheduling`); a runaway is put back here (SIGXCPU).
+    (:func:`realtime_scheduling`); a runaway is put back to normal priority from here (SIGXCPU, and
+    :class:`RealtimeWatchdog`).
     """
     settle_memory()
     # A thread holding the GIL (the MAVLink receiver under a flood) can delay the loop thread's wake-up
