@@ -294,14 +294,17 @@ class VehicleNode(SharesPhases):
             self.ready.set()
 
     def _run_realtime(self) -> None:
-        scheduler = self.scheduler = DeadlineScheduler(self.settings.rates.attitude_dt_s)
         with realtime_scheduling():  # SCHED_FIFO where permitted (bus.process)
-            while not self._done():
-                scheduler.wait()
-                self._publish_states(self.vehicles)  # all first: the autopilots start on them while we step
-                for v in self.vehicles:
-                    v.take_commands()
-                    v.advance()
+            self._realtime_loop()
+
+    def _realtime_loop(self) -> None:
+        scheduler = self.scheduler = DeadlineScheduler(self.settings.rates.attitude_dt_s)
+        while not self._done():
+            scheduler.wait()
+            self._publish_states(self.vehicles)  # all first: the autopilots start on them while we step
+            for v in self.vehicles:
+                v.take_commands()
+                v.advance()
         log.info("real-time loop: %s", scheduler.report().line())
 
     def log_report(self) -> None:
