@@ -122,11 +122,13 @@ def loop_thread_figures(before: dict | None, after: dict | None, ticks: float) -
 
 
 def start_baseline(seconds: float, period_s: float, stats: Path, environment: dict[str, str]) -> subprocess.Popen:
-    """The bare loop (bus.timing.bare_loop) in a process of its own, for ``seconds``; its figures to ``stats``."""
-    return subprocess.Popen([sys.executable, "-m", "bus.timing", "--period-s", str(period_s), "--seconds",
-                             str(seconds), "--stats", str(stats)], env={**os.environ, **environment},
-                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            start_new_session=True)
+    """The bare loop (bus.timing.bare_loop) in a process of its own, for ``seconds``; its figures to ``stats``, its
+    log lines beside them (``stats`` with ``.log``)."""
+    with open(stats.with_suffix(".log"), "wb") if stats.parent.is_dir() else open(os.devnull, "wb") as log:
+        return subprocess.Popen([sys.executable, "-m", "bus.timing", "--period-s", str(period_s), "--seconds",
+                                 str(seconds), "--stats", str(stats)], env={**os.environ, **environment},
+                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=log,
+                                start_new_session=True)
 
 
 def end_baseline(process: subprocess.Popen, stats: Path, timeout_s: float) -> dict | None:
@@ -136,8 +138,6 @@ def end_baseline(process: subprocess.Popen, stats: Path, timeout_s: float) -> di
     except subprocess.TimeoutExpired:
         os.killpg(process.pid, signal.SIGKILL)
         process.wait(5.0)
-    if process.stderr is not None:
-        process.stderr.close()
     try:
         return json.loads(stats.read_text())
     except (OSError, ValueError):
@@ -159,7 +159,7 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
                                   sim_args=("--stats", str(directory / "sim-{instance}.json")),
                                   fcu_args=("--stats", str(directory / "fcu-{instance}.json")))
         emulator = Emulator(options, environment)
-        baseline, baseline_stats = None, directory / "baseline.out"
+        baseline, baseline_stats = None, directory / "bare-loop.out"  # not *.json: those are the loops
         try:
             emulator.start()
             emulator.wait_ready(READY_TIMEOUT_S)
