@@ -109,16 +109,17 @@ def machine_figures(before: dict[str, int], after: dict[str, int], wall_s: float
             "context_switches_per_s": (after["context_switches"] - before["context_switches"]) / wall_s}
 
 
-def loop_thread_figures(before: dict | None, after: dict | None, ticks: float) -> dict[str, float] | None:
-    """A loop thread's (bus.process.thread_figures) run-queue wait and switches per tick over the run."""
+def loop_thread_figures(before: dict | None, after: dict | None, wall_s: float,
+                        period_s: float) -> dict[str, float] | None:
+    """A loop thread's (bus.process.thread_figures) CPU time, run-queue wait and switches per (nominal) tick of
+    ``period_s`` over ``wall_s``; None without both readings."""
     if before is None or after is None:
         return None
-    per_tick = max(ticks, 1.0)
-    return {"cpu_us_per_tick": 1e6 * (after["cpu_s"] - before["cpu_s"]) / per_tick,
-            "runqueue_wait_us_per_tick": 1e6 * (after["runqueue_wait_s"] - before["runqueue_wait_s"]) / per_tick,
-            "involuntary_switches_per_s": 500.0 * (after["involuntary_switches"] - before["involuntary_switches"])
-            / per_tick,
-            "voluntary_switches_per_tick": (after["voluntary_switches"] - before["voluntary_switches"]) / per_tick}
+    ticks = max(wall_s / period_s, 1.0)
+    return {"cpu_us_per_tick": 1e6 * (after["cpu_s"] - before["cpu_s"]) / ticks,
+            "runqueue_wait_us_per_tick": 1e6 * (after["runqueue_wait_s"] - before["runqueue_wait_s"]) / ticks,
+            "involuntary_switches_per_s": (after["involuntary_switches"] - before["involuntary_switches"]) / wall_s,
+            "voluntary_switches_per_tick": (after["voluntary_switches"] - before["voluntary_switches"]) / ticks}
 
 
 def start_baseline(seconds: float, period_s: float, stats: Path, environment: dict[str, str]) -> subprocess.Popen:
@@ -172,7 +173,7 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
             cpu = sum(_cpu_seconds(p) for p in pids) - cpu_before
             wall = time.monotonic() - wall_before
             machine = machine_figures(machine_before, machine_counters(), wall)
-            threads = [loop_thread_figures(threads_before[pid], thread_figures(pid), wall / period_s) for pid in pids]
+            threads = [loop_thread_figures(threads_before[pid], thread_figures(pid), wall, period_s) for pid in pids]
             ended = datetime.datetime.now()
             load = os.getloadavg()
         finally:

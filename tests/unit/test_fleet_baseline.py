@@ -57,10 +57,10 @@ def test_steal_is_a_share_of_all_cpu_time_and_switches_a_rate():
 def test_a_loop_threads_waits_are_per_tick():
     before = {"cpu_s": 1.0, "runqueue_wait_s": 0.5, "voluntary_switches": 100, "involuntary_switches": 10}
     after = {"cpu_s": 1.2, "runqueue_wait_s": 0.6, "voluntary_switches": 2100, "involuntary_switches": 20}
-    figures = loop_thread_figures(before, after, ticks=1000.0)
+    figures = loop_thread_figures(before, after, wall_s=2.0, period_s=0.002)  # 1000 ticks
     assert figures == pytest.approx({"cpu_us_per_tick": 200.0, "runqueue_wait_us_per_tick": 100.0,
                                      "involuntary_switches_per_s": 5.0, "voluntary_switches_per_tick": 2.0})
-    assert loop_thread_figures(None, after, 1000.0) is None
+    assert loop_thread_figures(None, after, 2.0, 0.002) is None
 
 
 def test_the_line_prints_the_baseline_beside_the_machine():
