@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from bus import wire
-from bus.process import set_log_vehicle
+from bus.process import realtime_scheduling, set_log_vehicle
 from bus.session import Receiver, VehicleKeys
 from bus.tick_phases import NO_PHASES, SharesPhases
 from bus.timing import DeadlineScheduler, Pacer
@@ -294,6 +294,10 @@ class VehicleNode(SharesPhases):
             self.ready.set()
 
     def _run_realtime(self) -> None:
+        with realtime_scheduling():  # SCHED_FIFO where permitted (bus.process)
+            self._realtime_loop()
+
+    def _realtime_loop(self) -> None:
         scheduler = self.scheduler = DeadlineScheduler(self.settings.rates.attitude_dt_s)
         while not self._done():
             scheduler.wait()
