@@ -110,6 +110,17 @@ class _Link:
             del self.peers[1 if keep_target else 0]
 
 
+def pack_next(message: Any, encoder: mavlink.MAVLink) -> bytes:
+    """``message`` as a frame from ``encoder``'s system and component, with its next sequence number.
+
+    ``message.pack`` reads the sequence number but only ``MAVLink.send`` advances it: a ground station counts
+    lost packets from the gaps (QGroundControl's and MAVProxy's link-loss figures), so every frame takes the next.
+    """
+    frame = message.pack(encoder)
+    encoder.seq = (encoder.seq + 1) % 256
+    return frame
+
+
 class UdpLinks:
     """All MAVLink endpoints of one autopilot, sending as (``system_id``, ``component_id``)."""
 
@@ -183,7 +194,7 @@ class UdpLinks:
         if not self.has_peers:  # nobody to tell (yet): skip the packing
             return
         with self._send_lock:
-            frame = message.pack(self._encoder)
+            frame = pack_next(message, self._encoder)
             for link in self._links:
                 for peer in link.peers:
                     try:

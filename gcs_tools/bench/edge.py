@@ -42,7 +42,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from bus import wire
 from bus.session import VehicleKeys
 from bus.tick_phases import TickPhases
-from fcu.mavlink.link import LinkStats, Received
+from fcu.mavlink.link import LinkStats, Received, pack_next
 from quadrotor.state import at_rest
 
 GCS_SYSTEM, GCS_COMPONENT = 255, 190
@@ -52,8 +52,8 @@ MISSION_LEGS_M = ((0.0, 0.0, 3.0), (6.0, 0.0, 3.0), (6.0, 6.0, 4.0), (0.0, 6.0, 
 
 class ScriptedLinks:
     """What :class:`fcu.mavlink.edge.MavlinkEdge` uses of :class:`fcu.mavlink.link.UdpLinks`: messages to take
-    are queued by the script (``deliver``); every message sent is packed as UdpLinks packs it (its encoder's
-    sequence number, which stays 0 there too: docs/field-notes.md) and handed to ``sink`` as (message, frame)."""
+    are queued by the script (``deliver``); every message sent is packed as UdpLinks packs it
+    (:func:`fcu.mavlink.link.pack_next`, the next sequence number) and handed to ``sink`` as (message, frame)."""
 
     def __init__(self, system_id: int = 1, component_id: int = 1,
                  sink: Callable[[Any, bytes], None] | None = None) -> None:
@@ -76,7 +76,7 @@ class ScriptedLinks:
         return self._inbox.popleft() if self._inbox else None
 
     def send(self, message: Any) -> None:
-        frame = message.pack(self._encoder)
+        frame = pack_next(message, self._encoder)
         self.stats.sent += 1
         if self.sink is not None:
             self.sink(message, frame)

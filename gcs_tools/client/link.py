@@ -228,6 +228,11 @@ class Link:
         self._heartbeat.start()
         return hb
 
+    def sequence_counts(self) -> tuple[int, int]:
+        """(frames received, frames lost) so far, as pymavlink counts them from the gaps in each sender's
+        sequence numbers (what a ground station's link-quality figure is made of)."""
+        return self._conn.mav_count, self._conn.mav_loss
+
     def close(self) -> None:
         """Stop the threads and close the socket (idempotent)."""
         if self._stop.is_set():

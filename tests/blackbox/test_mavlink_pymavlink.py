@@ -104,6 +104,16 @@ def test_heartbeat_fields_and_rate(ground: Session) -> None:
     assert 0.8 <= rate_hz(beats, "wall") <= 1.25  # and of wall time (paced at real time)
 
 
+def test_frames_carry_consecutive_sequence_numbers(ground: Session) -> None:
+    """Every frame takes the next sequence number (mod 256), so a ground station's loss figure is real: over
+    4 s of streams on loopback pymavlink counts hundreds of frames and no gap."""
+    received, lost = ground.link.sequence_counts()
+    collect(ground.link, "HEARTBEAT", vehicle_window_s=4.0)
+    received_after, lost_after = ground.link.sequence_counts()
+    assert received_after - received > 300  # well past one wrap of the 8-bit counter
+    assert lost_after == lost
+
+
 def test_autopilot_version_capabilities(ground: Session) -> None:
     version = ground.link.request_message(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     caps = version.capabilities
