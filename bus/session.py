@@ -53,6 +53,11 @@ class VehicleKeys:
     def failure(self) -> str:
         return f"{self.prefix}/sim/failure"
 
+    @property
+    def local_link(self) -> str:
+        """Queried by the autopilot: the vehicle's lockstep link on this host (bus/local_link.py)."""
+        return f"{self.prefix}/local_link"
+
 
 def zenoh_port(instance: int) -> int:
     return ZENOH_BASE_PORT + instance

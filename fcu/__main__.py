@@ -70,6 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--attitude-hz", type=float, default=500.0)
     p.add_argument("--position-hz", type=float, default=100.0)
     p.add_argument("--state-timeout", type=float, default=0.05, help="real time: state age before commands stop [s]")
+    p.add_argument("--lockstep-link", choices=["local", "zenoh"], default="local",
+                   help="lockstep: hand each tick over a unix socket when the other process is on this host "
+                        "(bus/local_link.py; zenoh finds it and stays the fallback), or over zenoh only")
     p.add_argument("--gcs-port", default="14550", metavar="PORT[,PORT...]",
                    help="send to the ground station at 127.0.0.1:PORT (0: off); one port for every vehicle (as PX4 "
                         "SITL's instances share 14550) or one per vehicle")
@@ -263,7 +266,7 @@ def main(argv: list[str] | None = None) -> int:
     version = firmware.detect()  # once, at start: AUTOPILOT_VERSION says which build this is
     log.info("quadsitl %s", version.describe())
     frame = LocalFrame(args.origin)
-    settings = AutopilotNodeSettings(args.state_timeout)
+    settings = AutopilotNodeSettings(args.state_timeout, local_link=args.lockstep_link == "local")
     config = client_config([args.zenoh_router]) if args.zenoh_router else \
         loopback_config([], [f"tcp/127.0.0.1:{port}" for port in ports])
     recorders, flight_logs = [], []

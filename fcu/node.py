@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from bus import wire
+from bus.local_link import LinkLostError, LocalLinkClient, discover, reachable_name
 from bus.process import set_log_vehicle
 from bus.session import Receiver, VehicleKeys
 from bus.tick_phases import NO_PHASES, SharesPhases
@@ -52,6 +53,8 @@ if TYPE_CHECKING:
 log = logging.getLogger("fcu")
 
 HOUSEKEEPING_PERIOD_S = 0.01  # lockstep: silence and idle service looked at this often between answers (wall)
+LINK_RETRY_S = 1.0  # lockstep: a vehicle's local link looked for again after this long (wall) without one
+LINK_PENDING_WAIT_S = 0.001  # lockstep, a local link just connected: the wait on it between looks at zenoh
 # A lockstep tick's phases on the autopilot's loop thread (bus.tick_phases), from the state's arrival to the wait
 # for the next: edge_in is the MAVLink input and the vehicle's health, edge_out the MAVLink output after the answer.
 LOCKSTEP_PHASES = ("decode", "edge_in", "autopilot", "encode", "put", "edge_out")
@@ -62,6 +65,7 @@ class AutopilotNodeSettings:
     state_timeout_s: float = 0.05  # real time: wall age of the latest state before commands stop
     lockstep_silence_s: float = 1.0  # lockstep: wall time without a tick before it is reported
     idle_service_s: float = 0.1  # without vehicle state: MAVLink serviced this often (wall) [s]
+    local_link: bool = True  # lockstep, one vehicle: hand the ticks over the vehicle's local link (bus/local_link.py)
 
 
 def _finite(sample: wire.StateSample) -> bool:
@@ -100,6 +104,7 @@ class VehicleAutopilot:
         self.recorder: FlightRecorder | None = None  # Rerun telemetry (--rerun), fed at the position rate
         self.flight_log: FlightLog | None = None  # the ULog per flight (SDLOG_MODE), fed at the position rate
         self.phases = NO_PHASES  # or a bus.tick_phases.TickPhases(LOCKSTEP_PHASES) (--stats)
+        self.reply_link: LocalLinkClient | None = None  # the local link the state being answered came on (or zenoh)
 
     def close(self) -> None:
         self._sensors.close()
@@ -172,7 +177,7 @@ class VehicleAutopilot:
         self.phases.lap("autopilot")
         payload = wire.encode_rotors(sample.seq, sample.time_s, result.rotor_speed_rad_s, result.safe_output)
         self.phases.lap("encode")
-        self._rotors_pub.put(payload)
+        self._put_rotors(payload)
         self.phases.lap("put")
         self.ticks += 1
         if edge is not None:
@@ -190,6 +195,18 @@ class VehicleAutopilot:
         busy = (time.perf_counter() - started) / self.autopilot.rates.attitude_dt_s
         self.loop_load += 0.01 * (busy - self.loop_load)
         self.phases.lap("edge_out")
+
+    def _put_rotors(self, payload: bytes) -> None:
+        """The command back where its state came from: the local link, or zenoh (also if the link is lost: the
+        vehicle then waits on zenoh)."""
+        link = self.reply_link
+        if link is not None:
+            try:
+                link.send(payload)
+                return
+            except LinkLostError:
+                self.reply_link = None  # the node sees the loss at its next read and says so
+        self._rotors_pub.put(payload)
 
     def _guarded(self, what: str, function, *args):
         """``function(*args)``, or None when it raised: logged (once per kind of error) and the loop goes on."""
@@ -312,6 +329,12 @@ class AutopilotNode(SharesPhases):
         self.ignored = 0  # state samples of vehicles this process does not serve
         self._phases = NO_PHASES
         self._next_housekeeping = 0.0
+        self._session = session
+        self._link: LocalLinkClient | None = None  # lockstep, one vehicle: its local link, once connected
+        self._link_pending = False  # connected, no state on it yet (the vehicle switches at its next tick)
+        self._next_link_try = 0.0  # monotonic time the vehicle's link may be looked for again
+        self._link_failure: str | None = None  # why the latest look found no link (said once per reason)
+        self.link_ticks = 0  # states answered over the local link
 
     @property
     def ticks(self) -> int:
@@ -329,10 +352,14 @@ class AutopilotNode(SharesPhases):
             self._mavlink_input.set()
             if self._lockstep:
                 self._states.wake()
+                if self._link is not None:
+                    self._link.wake()
 
     def interrupt(self) -> None:
         """Wake a blocked read at once (on SIGINT/SIGTERM): the loop then sees ``stop`` and ends."""
         self._states.close()
+        if self._link is not None:
+            self._link.close()
 
     def run(self) -> None:
         self.ready.set()  # MAVLink is up before the vehicles: a ground station sees the autopilot at once
@@ -346,18 +373,30 @@ class AutopilotNode(SharesPhases):
                         self._run_realtime()
                         continue
                     vehicle.answer(sample)
+                    if self._link is None and self._single is not None and self.settings.local_link:
+                        self._look_for_link()
                     if not self._mavlink_input.is_set() and time.monotonic() < self._next_housekeeping:
                         continue  # between answers only now and then: it looks at every vehicle
                 self._housekeeping()
         finally:
             self._states.close()
+            if self._link is not None:
+                self._link.close()
             for v in self.vehicles:
                 v.close()
 
     # ---- vehicle state -------------------------------------------------------------------------
 
     def _next_state(self, timeout_s: float) -> tuple[VehicleAutopilot, wire.StateSample] | None:
-        received = self._states.recv_keyed(timeout_s)
+        link = self._link
+        on_link = False
+        if link is None:
+            received = self._states.recv_keyed(timeout_s)
+        else:  # the link; between its waits zenoh, where a state still comes at the hand-over
+            received = self._link_state(LINK_PENDING_WAIT_S if self._link_pending else timeout_s)
+            on_link = received is not None
+            if received is None:
+                received = self._states.try_recv_keyed()
         if received is None:
             return None
         key, payload = received
@@ -367,8 +406,59 @@ class AutopilotNode(SharesPhases):
             return None
         self._phases.start()
         sample = vehicle.accept(payload)
+        vehicle.reply_link = link if on_link else None
         self._phases.lap("decode")
         return (vehicle, sample) if sample is not None else None
+
+    # ---- the local link (lockstep, one vehicle) ------------------------------------------------
+
+    def _link_state(self, timeout_s: float) -> tuple[str, bytes] | None:
+        try:
+            payload = self._link.recv(timeout_s)
+        except LinkLostError as exc:
+            self._drop_link(str(exc))
+            return None
+        if payload is None:
+            return None
+        self._link_pending = False
+        self.link_ticks += 1
+        return self._single.keys.state, payload
+
+    def _drop_link(self, why: str) -> None:
+        set_log_vehicle(self._single.instance)
+        log.warning("local link %s lost (%s): zenoh from now on", self._link.name, why)
+        self._link.close()
+        self._link = self._single.reply_link = None
+        self._link_pending = False
+        self._next_link_try = 0.0  # a restarted vehicle offers a new one at once
+
+    def _look_for_link(self) -> None:
+        """Ask the vehicle for its local link (a zenoh query) and connect to it; any failure: zenoh as before,
+        said once, looked for again after ``LINK_RETRY_S``."""
+        now = time.monotonic()
+        if now < self._next_link_try:
+            return
+        self._next_link_try = now + LINK_RETRY_S
+        vehicle = self._single
+        key = vehicle.keys.local_link
+        try:
+            offer = discover(self._session, key, timeout_s=0.2)
+            name = reachable_name(offer) if offer is not None else None
+            if name is None:
+                self._link_unavailable("no local link offered" if offer is None else "the vehicle is on another host")
+                return
+            self._link = LocalLinkClient.connect(name, timeout_s=0.2)
+        except (OSError, ValueError) as exc:
+            self._link_unavailable(f"{type(exc).__name__}: {exc}")
+            return
+        self._link_pending = True
+        self._link_failure = None
+        log.info("lockstep hand-over on the local link %s (unix socket; zenoh stays the fallback)", name)
+
+    def _link_unavailable(self, why: str) -> None:
+        if why != self._link_failure:
+            self._link_failure = why
+            log.info("lockstep over zenoh: %s", why)
 
     def _drain_states(self) -> None:
         while (received := self._states.try_recv_keyed()) is not None:
@@ -442,7 +532,8 @@ class AutopilotNode(SharesPhases):
         """Figures for a benchmark or a status report: the first vehicle's at the top (one vehicle: all of
         them), each vehicle's under ``vehicles``."""
         out = {**self.vehicles[0].stats(), "ticks": self.ticks, "rejected": self.rejected,
-               "vehicles": {str(v.instance): v.stats() for v in self.vehicles}, "ignored": self.ignored}
+               "vehicles": {str(v.instance): v.stats() for v in self.vehicles}, "ignored": self.ignored,
+               "lockstep_link": "local" if self.link_ticks else "zenoh", "local_link_ticks": self.link_ticks}
         if self.scheduler is not None:
             out["realtime"] = dataclasses.asdict(self.scheduler.report())
         if any(v.last is not None and v.last.lockstep for v in self.vehicles) and self.phases is not NO_PHASES:

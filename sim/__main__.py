@@ -112,6 +112,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--attitude-hz", type=float, default=500.0, help="autopilot tick rate (state published per tick)")
     p.add_argument("--lockstep", action="store_true", help="advance only when the autopilot has answered the tick")
     p.add_argument("--speed", type=float, default=0.0, help="lockstep pace, x real time (0: as fast as possible)")
+    p.add_argument("--lockstep-link", choices=["local", "zenoh"], default="local",
+                   help="lockstep: hand each tick over a unix socket when the other process is on this host "
+                        "(bus/local_link.py; zenoh finds it and stays the fallback), or over zenoh only")
     p.add_argument("--command-timeout", type=float, default=0.05, help="vehicle seconds without a command before rotors stop")
     p.add_argument("--duration", type=float, default=None, help="exit at this vehicle time [s]")
     p.add_argument("--battery-capacity", type=_positive, default=BatteryParams.capacity_mah,
@@ -160,7 +163,8 @@ def main(argv: list[str] | None = None) -> int:
     position, yaw = args.start
     first_port = args.zenoh_port or zenoh_port(instances[0])
     ports = [first_port + (i - instances[0]) for i in instances]
-    settings = VehicleNodeSettings(rates, args.lockstep, args.speed, args.command_timeout, duration_s=args.duration)
+    settings = VehicleNodeSettings(rates, args.lockstep, args.speed, args.command_timeout, duration_s=args.duration,
+                                   local_link=args.lockstep_link == "local")
     config = client_config([args.zenoh_router]) if args.zenoh_router else \
         loopback_config([f"tcp/127.0.0.1:{port}" for port in ports], [])
     with open_session(config, args.zenoh_config) as session:

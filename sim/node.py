@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from bus import wire
+from bus.local_link import LinkLostError, LocalLinkServer, announce
 from bus.process import set_log_vehicle
 from bus.session import Receiver, VehicleKeys
 from bus.tick_phases import NO_PHASES, SharesPhases
@@ -58,6 +59,7 @@ TRACE_COLUMNS = (*STATE_COLUMNS, *VECTORS["rotor_speed_rad_s"])
 # A lockstep tick's phases on the vehicle's loop thread (bus.tick_phases): "exchange" is the wait for the answer,
 # the autopilot's whole tick and the transport both ways inside it.
 LOCKSTEP_PHASES = ("encode", "put", "exchange", "decode", "physics", "node", "pace")
+ACCEPT_TICKS = 500  # ticks a vehicle looks for the connection of an autopilot that asked for its local link
 
 
 @dataclass(frozen=True)
@@ -69,6 +71,7 @@ class VehicleNodeSettings:
     lockstep_wait_s: float = 0.5  # wall time a lockstep tick waits for its command before free-running
     duration_s: float | None = None  # stop at this vehicle time
     sensor_period_ticks: int = 5  # battery and sensors published every this many ticks (100 Hz at 500 Hz)
+    local_link: bool = True  # lockstep: offer the autopilot the hand-over on a unix socket (bus/local_link.py)
 
 
 class SimulatedVehicle:
@@ -101,6 +104,14 @@ class SimulatedVehicle:
         self.phases = NO_PHASES  # the node's (bus.tick_phases), when measured
         self.seen = False  # lockstep: its autopilot has answered once
         self.present = False  # lockstep: its autopilot answers the ticks (waited for)
+        # Lockstep: the tick's state and command on a local unix socket once the autopilot connects (zenoh stays
+        # the discovery and the fallback); _on_link: this tick's state went on it, its answer comes on it.
+        self.link = LocalLinkServer() if settings.lockstep and settings.local_link else None
+        self._link_offer = announce(session, keys.local_link, self.link, self._link_asked) if self.link else None
+        self._accept_ticks = 0  # an autopilot asked for the link: look for its connection for this many more ticks
+        self._on_link = False
+        self._state_payload = b""
+        self.link_ticks = 0  # states handed over on the local link
 
     @property
     def time_s(self) -> float:
@@ -109,6 +120,8 @@ class SimulatedVehicle:
     def close(self) -> None:
         """Wake a blocked read at once; the receivers take nothing more."""
         self._rotors.close()
+        if self.link is not None:
+            self.link.close()
         self._disturbances.close()
         self._failure_commands.close()
 
@@ -117,15 +130,58 @@ class SimulatedVehicle:
         payload = wire.encode_state(self.tick, self.time_s, st.vehicle, st.rotor_speed_rad_s, bool(st.on_ground),
                                     self.settings.lockstep)
         self.phases.lap("encode")
-        self._state_pub.put(payload)
+        self._state_payload = payload
+        self._on_link = self.link is not None and self._send_on_link(payload)
+        if self._on_link:
+            self.link_ticks += 1
+        else:
+            self._state_pub.put(payload)
         self.phases.lap("put")
+
+    def _send_on_link(self, payload: bytes) -> bool:
+        """The state on the local link, if an autopilot is (or has just) connected to it."""
+        link = self.link
+        if not link.connected:  # looked for only once asked (an accept that finds none costs 1-6 us)
+            if self._accept_ticks <= 0:
+                return False
+            self._accept_ticks -= 1
+            if not link.accept():
+                return False
+            self._accept_ticks = 0
+            log.info("autopilot connected on the local link %s at t = %.3f s: lockstep hand-over on it",
+                     link.name, self.time_s)
+        try:
+            link.send(payload)
+            return True
+        except LinkLostError as exc:
+            self._link_lost(exc)
+            return False
+
+    def _link_asked(self) -> None:
+        """An autopilot read the link's offer (a zenoh thread): it connects next."""
+        self._accept_ticks = ACCEPT_TICKS
+
+    def _link_lost(self, exc: LinkLostError) -> None:
+        self._on_link = False
+        log.warning("local link to the autopilot lost (%s) at t = %.3f s: zenoh from now on", exc, self.time_s)
+
+    def _recv_command(self, timeout_s: float) -> bytes | None:
+        """The next command: on the link if this tick's state went on it (if the link is lost, the state again on
+        zenoh and the answer from there), else on zenoh."""
+        if self._on_link:
+            try:
+                return self.link.recv(timeout_s)
+            except LinkLostError as exc:
+                self._link_lost(exc)
+                self._state_pub.put(self._state_payload)
+        return self._rotors.recv(timeout_s)
 
     def await_command(self, seq: int, timeout_s: float, stop: threading.Event) -> bool:
         """Wait for the command answering tick ``seq`` (older answers are taken and superseded)."""
         set_log_vehicle(self.instance)
         deadline = time.monotonic() + timeout_s
         while not stop.is_set():
-            payload = self._rotors.recv(max(deadline - time.monotonic(), 0.0))
+            payload = self._recv_command(max(deadline - time.monotonic(), 0.0))
             self.phases.lap("exchange")
             if payload is None:
                 return False
@@ -139,10 +195,21 @@ class SimulatedVehicle:
         """Take every command waiting (no wait); True if one was accepted (and newer than ``newer_than``)."""
         set_log_vehicle(self.instance)
         taken = False
-        while (payload := self._rotors.try_recv()) is not None:
+        while (payload := self._try_recv_command()) is not None:
             if self.take_command(payload, newer_than) is not None:
                 taken = True
         return taken
+
+    def _try_recv_command(self) -> bytes | None:
+        link = self.link
+        if link is not None and link.connected:
+            try:
+                payload = link.try_recv()
+                if payload is not None:
+                    return payload
+            except LinkLostError as exc:
+                self._link_lost(exc)
+        return self._rotors.try_recv()
 
     def take_command(self, payload: bytes, newer_than: int | None = None) -> wire.RotorSample | None:
         """Decode a command and hand it to the watchdog; None if rejected or older than ``newer_than``."""
@@ -228,7 +295,7 @@ class SimulatedVehicle:
 
     def stats(self) -> dict:
         return {"ticks": self.tick, "time_s": self.time_s, "rejected": self.rejected,
-                "command_losses": self.command_losses}
+                "command_losses": self.command_losses, "local_link_ticks": self.link_ticks}
 
     def write_trace(self) -> None:
         path = self.trace_path

@@ -1,0 +1,269 @@
+"""The local lockstep link: a vehicle and its autopilot on one host hand each tick over a unix socket.
+
+In lockstep every tick is a round trip (the state out, the rotor command back). Between two processes of one
+host a zenoh round trip costs 65-100 us wall and ~75 us CPU of the pair; a seqpacket unix socket 11-16 us and
+~13 us (``python -m gcs_tools bench-handover``, docs/field-notes.md). This module is that socket and nothing
+of the nodes: bytes in, bytes out, with a timeout, a wake-up and the peer's loss.
+
+- The vehicle's side is a :class:`LocalLinkServer`: an ``AF_UNIX`` ``SOCK_SEQPACKET`` socket bound in the
+  abstract namespace (``\\0quadsitl/<name>``: no file, gone with its process, and nothing listens on a network
+  address), one autopilot connected at a time (a new one replaces the old).
+- The autopilot's side is a :class:`LocalLinkClient`.
+- Discovery stays on zenoh: the vehicle answers a query on its key with an :func:`offer` (the name, and the
+  host's boot id and network namespace, so an autopilot on another host or namespace never tries), the
+  autopilot reads it with :func:`reachable_name`. :func:`announce` and :func:`discover` are the two zenoh ends.
+
+Each message is one sample of bus/wire.py (a seqpacket keeps the boundaries; a longer one is cut at
+:data:`MAX_MESSAGE_BYTES` and then rejected by the decoder). A closed or broken peer raises :class:`LinkLostError`;
+the caller goes back to zenoh. :meth:`close` (from any thread) ends a blocked :meth:`recv` at once, and
+:meth:`wake` ends it without closing (it returns None, as at a timeout).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import secrets
+import select
+import socket
+from pathlib import Path
+
+ABSTRACT_PREFIX = "quadsitl/"
+MAX_MESSAGE_BYTES = 4096  # the largest sample of bus/wire.py is 104 B of body plus 16 of header
+
+
+class LinkLostError(ConnectionError):
+    """The peer closed the link or it broke (the other process ended or restarted)."""
+
+
+def _host_identity() -> dict:
+    """Where an abstract unix socket is reachable: this boot of this host, this network namespace."""
+    try:
+        boot = Path("/proc/sys/kernel/random/boot_id").read_text().strip()
+    except OSError:
+        boot = ""
+    try:
+        netns = os.stat("/proc/self/ns/net").st_ino
+    except OSError:
+        netns = 0
+    return {"boot_id": boot, "netns": netns}
+
+
+def offer(name: str) -> bytes:
+    """The vehicle's answer to a discovery query: its link's name and where it is reachable."""
+    return json.dumps({"name": name, **_host_identity()}).encode()
+
+
+def reachable_name(payload: bytes) -> str | None:
+    """The link's name from an :func:`offer`, or None if it is on another host or network namespace;
+    ValueError if it is no offer."""
+    try:
+        data = json.loads(payload)
+        name, boot, netns = data["name"], data["boot_id"], data["netns"]
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"not a local link offer: {payload[:60]!r}") from exc
+    if not isinstance(name, str) or not name or "\0" in name:
+        raise ValueError(f"not a local link name: {name!r}")
+    here = _host_identity()
+    if not boot or boot != here["boot_id"] or netns != here["netns"]:
+        return None
+    return name
+
+
+def _address(name: str) -> str:
+    return "\0" + ABSTRACT_PREFIX + name
+
+
+class _Wake:
+    """An eventfd that ends a poll: :meth:`set` from any thread, :meth:`clear` before the next wait."""
+
+    def __init__(self) -> None:
+        self.fd = os.eventfd(0, os.EFD_NONBLOCK | os.EFD_CLOEXEC)
+
+    def set(self) -> None:
+        try:
+            os.eventfd_write(self.fd, 1)
+        except OSError:  # closed: nothing waits on it
+            pass
+
+    def clear(self) -> None:
+        try:
+            os.eventfd_read(self.fd)
+        except OSError:  # BlockingIOError: not set
+            pass
+
+
+class _Endpoint:
+    """One side of a connected link: send, receive with a timeout, wake, close."""
+
+    def __init__(self) -> None:
+        self._sock: socket.socket | None = None
+        self._poll = select.poll()
+        self._wake = _Wake()
+        self._poll.register(self._wake.fd, select.POLLIN)
+        self._closed = False
+        self.dropped = 0  # messages not sent: the peer's buffer was full (it does not read)
+
+    @property
+    def connected(self) -> bool:
+        return self._sock is not None
+
+    def _attach(self, sock: socket.socket) -> None:
+        self._detach()
+        sock.setblocking(False)
+        self._sock = sock
+        self._poll.register(sock.fileno(), select.POLLIN)
+
+    def _detach(self) -> None:
+        sock, self._sock = self._sock, None
+        if sock is not None:
+            try:
+                self._poll.unregister(sock.fileno())
+            except (KeyError, ValueError):
+                pass
+            sock.close()
+
+    def _lost(self, why: str) -> LinkLostError:
+        self._detach()
+        return LinkLostError(why)
+
+    def send(self, payload: bytes) -> None:
+        """Send one message (never blocks: if the peer's buffer is full it is dropped and counted)."""
+        sock = self._sock
+        if sock is None:
+            raise LinkLostError("not connected")
+        try:
+            sock.send(payload)
+        except BlockingIOError:
+            self.dropped += 1
+        except OSError as exc:
+            raise self._lost(f"send: {exc.strerror or exc}") from None
+
+    def try_recv(self) -> bytes | None:
+        """A waiting message, or None; LinkLostError if the peer is gone."""
+        sock = self._sock
+        if sock is None:
+            raise LinkLostError("not connected")
+        try:
+            data = sock.recv(MAX_MESSAGE_BYTES)
+        except BlockingIOError:
+            return None
+        except OSError as exc:
+            raise self._lost(f"receive: {exc.strerror or exc}") from None
+        if not data:
+            raise self._lost("closed by the peer")
+        return data
+
+    def recv(self, timeout_s: float) -> bytes | None:
+        """The next message, or None after ``timeout_s`` or a :meth:`wake` / :meth:`close`; LinkLostError if the
+        peer is gone."""
+        if self._closed:
+            return None
+        if self._sock is None:
+            raise LinkLostError("not connected")
+        events = self._poll.poll(max(0, math.ceil(timeout_s * 1000.0)))  # poll first: one call fewer when it waits
+        if self._closed or not events:
+            return None
+        if any(fd == self._wake.fd for fd, _ in events):
+            self._wake.clear()  # a wake is for this read only
+        return self.try_recv()
+
+    def wake(self) -> None:
+        """End a blocked :meth:`recv` now (it returns None)."""
+        self._wake.set()
+
+    def close(self) -> None:
+        """The peer sees the link closed; a blocked :meth:`recv` returns None at once (any thread)."""
+        self._closed = True
+        sock = self._sock
+        if sock is not None:
+            try:
+                sock.shutdown(socket.SHUT_RDWR)
+            except OSError:
+                pass
+        self._wake.set()
+
+
+class LocalLinkServer(_Endpoint):
+    """The vehicle's side: listens on ``\\0quadsitl/<name>``, one autopilot connected at a time."""
+
+    def __init__(self, name: str | None = None) -> None:
+        super().__init__()
+        self.name = name or f"{os.getpid()}-{secrets.token_hex(4)}"
+        self._listener = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET | socket.SOCK_NONBLOCK | socket.SOCK_CLOEXEC)
+        try:
+            self._listener.bind(_address(self.name))
+            self._listener.listen(1)
+        except OSError:
+            self._listener.close()
+            raise
+
+    def accept(self, timeout_s: float = 0.0) -> bool:
+        """Take a waiting connection (replacing the current one); True if one was taken."""
+        if self._closed:
+            return False
+        if timeout_s > 0 and not select.select([self._listener], [], [], timeout_s)[0]:
+            return False
+        try:
+            sock, _ = self._listener.accept()
+        except (BlockingIOError, OSError):
+            return False
+        self._attach(sock)
+        return True
+
+    def drop(self) -> None:
+        """Close the current connection (the autopilot sees it closed)."""
+        self._detach()
+
+    def close(self) -> None:
+        super().close()
+        self._listener.close()
+
+
+class LocalLinkClient(_Endpoint):
+    """The autopilot's side: connected to a vehicle's :class:`LocalLinkServer` by its name."""
+
+    def __init__(self, name: str, sock: socket.socket) -> None:
+        super().__init__()
+        self.name = name
+        self._attach(sock)
+
+    @classmethod
+    def connect(cls, name: str, timeout_s: float = 1.0) -> LocalLinkClient:
+        """Connect to the vehicle's link ``name``; OSError if it is not there (another host, or gone)."""
+        sock = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET | socket.SOCK_CLOEXEC)
+        sock.settimeout(timeout_s)
+        try:
+            sock.connect(_address(name))
+        except OSError:
+            sock.close()
+            raise
+        return cls(name, sock)
+
+
+# ---- discovery over zenoh -------------------------------------------------------------------------
+
+def announce(session, key: str, server: LocalLinkServer, on_query=None):
+    """Answer discovery queries on ``key`` with ``server``'s :func:`offer` (and call ``on_query()``: an
+    autopilot is about to connect); the queryable (undeclare to stop)."""
+    payload = offer(server.name)
+
+    def answer(query) -> None:
+        if on_query is not None:
+            on_query()
+        try:
+            query.reply(key, payload)
+        except Exception:  # the session is closing: nobody waits for it
+            pass
+
+    return session.declare_queryable(key, answer)
+
+
+def discover(session, key: str, timeout_s: float = 0.5) -> bytes | None:
+    """The first answer to a query on ``key`` (a vehicle's :func:`offer`), or None if none came in
+    ``timeout_s`` (no vehicle offers one: an older vehicle, or a real-time one)."""
+    for reply in session.get(key, timeout=timeout_s):
+        if reply.ok is not None:
+            return reply.ok.payload.to_bytes()
+    return None
