@@ -1,0 +1,200 @@
+"""The local lockstep link (bus/local_link.py): a seqpacket unix socket between a vehicle and its autopilot.
+
+GIVEN a server (the vehicle's side) and a client (the autopilot's) in this process, WHEN they exchange, time
+out, are woken, closed or lose their peer, THEN each side says so as the nodes rely on it.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import pytest
+import zenoh
+
+from bus import wire
+from bus.local_link import (MAX_MESSAGE_BYTES, LinkLostError, LocalLinkClient, LocalLinkServer, announce, discover,
+                            offer, reachable_name)
+from bus.session import loopback_config
+from quadrotor.state import at_rest
+from quadrotor.vec import Vec3
+
+
+@pytest.fixture
+def pair():
+    server = LocalLinkServer()
+    client = LocalLinkClient.connect(server.name)
+    assert server.accept(1.0)
+    yield server, client
+    client.close()
+    server.close()
+
+
+def _state(seq: int) -> bytes:
+    return wire.encode_state(seq, 0.002 * seq, at_rest(Vec3(1.0, 2.0, 3.0)), (400.0,) * 4, False, True)
+
+
+def test_a_state_out_and_its_command_back_arrive_whole_and_in_order(pair) -> None:
+    server, client = pair
+    for seq in range(3):
+        server.send(_state(seq))
+    for seq in range(3):
+        got = client.recv(1.0)
+        assert got == _state(seq)
+        assert wire.decode_state(got).seq == seq
+        client.send(wire.encode_rotors(seq, 0.002 * seq, (401.0, 402.0, 403.0, 404.0)))
+    answers = [wire.decode_rotors(server.recv(1.0)) for _ in range(3)]
+    assert [a.seq for a in answers] == [0, 1, 2]
+    assert answers[2].rotor_speed_rad_s == (401.0, 402.0, 403.0, 404.0)
+    assert server.try_recv() is None and client.try_recv() is None
+
+
+def test_a_read_without_a_message_ends_at_its_timeout_with_none(pair) -> None:
+    server, _ = pair
+    t0 = time.monotonic()
+    assert server.recv(0.05) is None
+    assert time.monotonic() - t0 >= 0.05
+
+
+def test_close_from_another_thread_ends_a_blocked_read_at_once(pair) -> None:
+    server, client = pair
+    result = {}
+
+    def read() -> None:
+        t0 = time.monotonic()
+        result["payload"] = server.recv(30.0)
+        result["waited_s"] = time.monotonic() - t0
+
+    reader = threading.Thread(target=read)
+    reader.start()
+    time.sleep(0.1)
+    server.close()
+    reader.join(5.0)
+    assert not reader.is_alive()
+    assert result["payload"] is None and result["waited_s"] < 5.0
+    with pytest.raises(LinkLostError):  # and the autopilot sees the link closed
+        client.recv(1.0)
+
+
+def test_a_wake_ends_one_blocked_read_and_the_link_goes_on(pair) -> None:
+    server, client = pair
+    reader_done = threading.Event()
+    result = {}
+
+    def read() -> None:
+        result["payload"] = client.recv(30.0)
+        reader_done.set()
+
+    reader = threading.Thread(target=read)
+    reader.start()
+    time.sleep(0.1)
+    client.wake()
+    assert reader_done.wait(5.0)
+    reader.join()
+    assert result["payload"] is None
+    server.send(b"next")
+    assert client.recv(1.0) == b"next"  # the wake was for that read only
+
+
+@pytest.mark.parametrize("gone", ["client", "server"])
+def test_a_peer_gone_is_a_lost_link_not_a_timeout(pair, gone: str) -> None:
+    server, client = pair
+    ended, other = (client, server) if gone == "client" else (server, client)
+    ended.close()
+    with pytest.raises(LinkLostError):
+        other.recv(5.0)
+    assert not other.connected
+    with pytest.raises(LinkLostError):
+        other.send(b"x")
+
+
+def test_a_new_autopilot_replaces_the_old_connection() -> None:
+    server = LocalLinkServer()
+    try:
+        first = LocalLinkClient.connect(server.name)
+        assert server.accept(1.0)
+        second = LocalLinkClient.connect(server.name)
+        assert server.accept(1.0)
+        server.send(b"to the second")
+        assert second.recv(1.0) == b"to the second"
+        with pytest.raises(LinkLostError):  # the first sees its link closed
+            first.recv(1.0)
+        first.close()
+        second.close()
+    finally:
+        server.close()
+
+
+def test_without_an_autopilot_accept_finds_none_and_a_gone_vehicle_cannot_be_reached() -> None:
+    server = LocalLinkServer()
+    assert not server.accept()
+    assert not server.accept(0.02)
+    name = server.name
+    server.close()
+    with pytest.raises(OSError):
+        LocalLinkClient.connect(name)
+
+
+def test_malformed_or_oversized_messages_arrive_as_they_are_for_the_decoder_to_reject(pair) -> None:
+    server, client = pair
+    client.send(b"\x00garbage")
+    client.send(bytes(2 * MAX_MESSAGE_BYTES))
+    got = server.recv(1.0)
+    with pytest.raises(wire.WireError):
+        wire.decode_rotors(got)
+    cut = server.recv(1.0)
+    assert len(cut) == MAX_MESSAGE_BYTES  # a seqpacket keeps the boundary: the next message starts clean
+    with pytest.raises(wire.WireError):
+        wire.decode_rotors(cut)
+    client.send(wire.encode_rotors(7, 0.014, (1.0, 2.0, 3.0, 4.0)))
+    assert wire.decode_rotors(server.recv(1.0)).seq == 7
+
+
+def test_a_full_buffer_drops_and_counts_rather_than_blocking_the_vehicle(pair) -> None:
+    server, _ = pair  # the autopilot reads nothing (stopped)
+    t0 = time.monotonic()
+    for seq in range(20_000):
+        server.send(_state(seq))
+    assert server.dropped > 0
+    assert time.monotonic() - t0 < 30.0
+
+
+def test_an_offer_is_reachable_here_and_not_from_another_host() -> None:
+    assert reachable_name(offer("123-abcd")) == "123-abcd"
+    elsewhere = json.loads(offer("123-abcd"))
+    elsewhere["boot_id"] = "another-boot"
+    assert reachable_name(json.dumps(elsewhere).encode()) is None
+    other_netns = {**json.loads(offer("123-abcd")), "netns": 1}
+    assert reachable_name(json.dumps(other_netns).encode()) is None
+    for bad in (b"", b"not json", b'{"name": 5, "boot_id": "x", "netns": 1}', b'{"boot_id": "x"}'):
+        with pytest.raises(ValueError):
+            reachable_name(bad)
+
+
+def test_an_autopilot_finds_the_vehicles_link_over_zenoh_and_none_where_none_is_offered() -> None:
+    from gcs_tools.sitl.launcher import free_port
+
+    port = free_port("tcp")
+    server = LocalLinkServer()
+    asked = threading.Event()
+    vehicle_config = loopback_config([f"tcp/127.0.0.1:{port}"], [])
+    autopilot_config = loopback_config([], [f"tcp/127.0.0.1:{port}"])
+    try:
+        with zenoh.open(zenoh.Config.from_json5(json.dumps(vehicle_config))) as vehicle, \
+                zenoh.open(zenoh.Config.from_json5(json.dumps(autopilot_config))) as autopilot:
+            assert discover(autopilot, "quad/0/local_link", 0.2) is None  # nothing offered yet
+            queryable = announce(vehicle, "quad/0/local_link", server, asked.set)
+            deadline = time.monotonic() + 10.0
+            found = None
+            while found is None and time.monotonic() < deadline:
+                found = discover(autopilot, "quad/0/local_link", 0.5)
+            assert found is not None and asked.is_set()
+            name = reachable_name(found)
+            assert name == server.name
+            client = LocalLinkClient.connect(name)
+            assert server.accept(1.0)
+            client.close()
+            queryable.undeclare()
+    finally:
+        server.close()
