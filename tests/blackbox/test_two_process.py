@@ -10,6 +10,7 @@ bit for bit.
 from __future__ import annotations
 
 import dataclasses
+import json
 import re
 import threading
 import time
@@ -61,15 +62,67 @@ def assert_equal_to_in_process(trace_path: Path, controller: str, case: Scenario
         np.testing.assert_array_equal(final.vector(vector)[0], np.array(expected), err_msg=vector)
 
 
-def test_lockstep_over_the_bus_equals_the_in_process_flight(scripted, tmp_path: Path) -> None:
-    # GIVEN the vehicle (case ii: disturbance and parameter error) and the hybrid autopilot in lockstep
-    trace = tmp_path / "trace.npz"
-    emu = scripted(lockstep=True, disturbance="case-ii", duration_s=SHORT_S, sim_args=("--trace", str(trace))).process
+@pytest.mark.parametrize("link", ["local", "zenoh"])
+def test_lockstep_over_the_bus_equals_the_in_process_flight(scripted, tmp_path: Path, link: str) -> None:
+    # GIVEN the vehicle (case ii: disturbance and parameter error) and the hybrid autopilot in lockstep, handing
+    # the ticks over the local link (a unix socket, the default on one host) or over zenoh only
+    trace, stats = tmp_path / "trace.npz", tmp_path / "sim.json"
+    vehicle = scripted(lockstep=True, disturbance="case-ii", duration_s=SHORT_S,
+                       sim_args=("--trace", str(trace), "--stats", str(stats)), fcu_args=("--lockstep-link", link))
+    emu = vehicle.process
     emu.start()
     # WHEN the vehicle has flown the first seconds of the paper mission
     wait_exit(emu, "sim")
     # THEN every tick's state is the in-process runner's, bit for bit
     assert_equal_to_in_process(trace, "hybrid", CASE_II, SHORT_S)
+    # AND the ticks went where asked: all but the first (found over zenoh) on the local link, or none
+    on_link = json.loads(stats.read_text())["vehicles"]["0"]["local_link_ticks"]
+    fcu_log = (vehicle.log_dir / "fcu-0.log").read_text()
+    if link == "local":
+        assert round(SHORT_S * 500) - 5 <= on_link <= round(SHORT_S * 500)
+        assert "lockstep hand-over on the local link" in fcu_log
+    else:
+        assert on_link == 0 and "local link" not in fcu_log
+
+
+def test_a_killed_autopilot_on_the_local_link_is_waited_for_again_on_a_new_link(scripted, tmp_path: Path) -> None:
+    # GIVEN one vehicle and its autopilot in lockstep paced at real time, on the local link
+    duration_s = 6.0  # vehicle time: room for a restart that takes seconds on a loaded machine
+    trace, stats = tmp_path / "trace.npz", tmp_path / "sim.json"
+    vehicle = scripted(lockstep=True, speed=1.0, duration_s=duration_s, sim_args=("--trace", str(trace), "--stats",
+                                                                                  str(stats)))
+    emu = vehicle.process
+    sim_log = vehicle.log_dir / "sim-0.log"
+
+    def wait_log(text: str, count: int = 1, timeout_s: float = 30.0) -> str:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            log = sim_log.read_text() if sim_log.exists() else ""
+            if log.count(text) >= count:
+                return log
+            time.sleep(0.05)
+        raise AssertionError(f"{text!r} not {count} time(s) in the vehicle's log:\n{log}")
+
+    emu.start()
+    wait_log("autopilot connected on the local link")
+    time.sleep(1.0)  # in flight
+    # WHEN the autopilot is killed (-9) in flight and started again at once
+    emu.kill("fcu", 0)
+    emu.spawn("fcu", 0)
+    # THEN the vehicle saw the link lost, went on over zenoh, and took the new autopilot's link
+    log = wait_log("autopilot connected on the local link", count=2)
+    assert "local link to the autopilot lost" in log
+    wait_log("autopilot answering again")
+    wait_exit(emu, "sim")
+    ticks, _ = read_trace(trace)
+    assert len(ticks) == round(duration_s * 500)
+    assert np.all(ticks.rotor_speed_rad_s[-10:] > 0.0), "not commanded again after the autopilot restarted"
+    assert "lockstep hand-over on the local link" in (vehicle.log_dir / "fcu-0.log").read_text()
+    # AND the new autopilot's answers came on the new link
+    assert json.loads(stats.read_text())["vehicles"]["0"]["local_link_ticks"] > 500
+    # AND a SIGTERM ends the autopilot at once, on its link without a vehicle, by itself
+    emu.stop(grace_s=5.0)
+    assert [c.process.returncode for c in emu.children if c.name == "fcu"] == [-9, 0]
 
 
 def test_a_fleet_of_four_in_lockstep_on_one_clock_equals_the_in_process_flights(scripted, tmp_path: Path) -> None:
@@ -244,6 +297,8 @@ def test_the_autopilot_survives_a_vehicle_restart(scripted, tmp_path: Path) -> N
     assert fcu.process.poll() is None
     log = (vehicle.log_dir / "fcu-0.log").read_text()
     assert "vehicle restarted, autopilot reset" in log
+    # AND it handed the ticks over the new vehicle's local link (the old one lost with its vehicle)
+    assert "local link" in log and log.count("lockstep hand-over on the local link") >= 2, log
     ticks, _ = read_trace(trace)
     assert len(ticks) == 500 and np.all(ticks.rotor_speed_rad_s[5:] > 0.0)  # commanded throughout
 

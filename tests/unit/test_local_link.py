@@ -14,8 +14,16 @@ import pytest
 import zenoh
 
 from bus import wire
-from bus.local_link import (MAX_MESSAGE_BYTES, LinkLostError, LocalLinkClient, LocalLinkServer, announce, discover,
-                            offer, reachable_name)
+from bus.local_link import (
+    MAX_MESSAGE_BYTES,
+    LinkLostError,
+    LocalLinkClient,
+    LocalLinkServer,
+    announce,
+    discover,
+    offer,
+    reachable_name,
+)
 from bus.session import loopback_config
 from quadrotor.state import at_rest
 from quadrotor.vec import Vec3
