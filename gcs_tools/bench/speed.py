@@ -237,9 +237,9 @@ ONE_WORKER_RUNTIME = ("(rx: (handover: app), net: (handover: app), acc: (handove
 
 
 def lockstep_flight(controller: str, duration_s: float, pinned: bool = True,
-                    environment: dict[str, str] | None = None) -> dict:
+                    environment: dict[str, str] | None = None, link: str = "local") -> dict:
     """The mission flown by the two processes in unpaced lockstep (the pair on one core when ``pinned``, with
-    ``environment`` added to theirs), against the in-process runner (with the online metrics of compare, as
+    ``environment`` added to theirs, the ticks handed over ``link``: local or zenoh), against the in-process runner (with the online metrics of compare, as
     the issue measures it, and the closed loop alone), with both processes' per-tick phases (bus.tick_phases)."""
     from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
 
@@ -250,7 +250,8 @@ def lockstep_flight(controller: str, duration_s: float, pinned: bool = True,
         sim_stats, fcu_stats = Path(tmp) / "sim.json", Path(tmp) / "fcu.json"
         options = EmulatorOptions(lockstep=True, controller=controller, disturbance=CASE_II.name, duration_s=duration_s,
                                   zenoh_base_port=free_port("tcp"), sim_args=("--stats", str(sim_stats)),
-                                  fcu_args=("--stats", str(fcu_stats)), log_dir=Path(tmp), scripted="paper",
+                                  fcu_args=("--stats", str(fcu_stats), "--lockstep-link", link), log_dir=Path(tmp),
+                                  scripted="paper",
                                   gcs_base_port=0, api_base_port=0, state_dir=Path(tmp), pin_lockstep_pairs=pinned)
         with Emulator(options, environment) as emulator:
             emulator.wait_ready(30.0)
@@ -266,7 +267,9 @@ def lockstep_flight(controller: str, duration_s: float, pinned: bool = True,
             "in_process_loop_only_wall_s": loop_only, "in_process_loop_only_realtime_factor": duration_s / loop_only,
             "bus_cost_ratio": wall / in_process, "bus_cost_ratio_loop_only": wall / loop_only,
             "bus_overhead_per_tick_us": 1e6 * (wall - in_process) / ticks,
-            "vehicle_phases": vehicle.get("lockstep_phases"), "autopilot_phases": autopilot.get("lockstep_phases")}
+            "vehicle_phases": vehicle.get("lockstep_phases"), "autopilot_phases": autopilot.get("lockstep_phases"),
+            "hand_over": autopilot.get("lockstep_link", "zenoh"), "local_link_ticks": autopilot.get("local_link_ticks", 0),
+            "ticks": ticks}
 
 
 def tick_breakdown(lockstep: dict, round_trip: dict) -> dict | None:
@@ -276,7 +279,8 @@ def tick_breakdown(lockstep: dict, round_trip: dict) -> dict | None:
     - compute: the vehicle's physics and its node's work, the autopilot's tick and its MAVLink edge;
     - encode/decode: the two samples, each way;
     - transport: both puts, both receives and every other thread of the two processes (zenoh's own);
-      against it the bare zenoh round trip of the same sizes, measured in the same run;
+      against it ``round_trip``, the bare round trip of that hand-over (zenoh, or the local link) with the same
+      sizes, measured in the same run;
     - wake-up: the wall time in which neither process ran (the hand-overs; under load, other processes);
     - rest: the vehicle's pacing (none unpaced).
     """
@@ -298,7 +302,7 @@ def tick_breakdown(lockstep: dict, round_trip: dict) -> dict | None:
         "encode_decode_us": vl["encode"] + vl["decode"] + al["decode"] + al["encode"],
         "transport_puts_us": vl["put"] + al["put"], "transport_receives_and_threads_us": vl["exchange"] + v_other + a_other,
         "rest_us": vl["pace"],
-        "zenoh_round_trip_us": round_trip["mean_us"], "zenoh_round_trip_cpu_us": round_trip["cpu_us_per_round"],
+        "round_trip_us": round_trip["mean_us"], "round_trip_cpu_us": round_trip["cpu_us_per_round"],
     }
     out["compute_us"] = sum(out[k] for k in ("compute_vehicle_physics_us", "compute_vehicle_node_us",
                                              "compute_autopilot_us", "compute_edge_us"))
@@ -349,9 +353,14 @@ def run_loop(args: argparse.Namespace) -> int:
     result["lockstep"] = lockstep_flight(args.controller, PAPER_MISSION.duration_s)
     result["zenoh_round_trip_same_core"] = zenoh_round_trip(same_core=True)
     result["zenoh_round_trip_any_core"] = zenoh_round_trip(same_core=False)
-    result["lockstep_tick"] = tick_breakdown(result["lockstep"], result["zenoh_round_trip_same_core"])
+    from gcs_tools.bench.handover import measure
+
+    result["local_link_round_trip_same_core"] = measure(("local_link",), 3000, pinned=True)["local_link"]
+    result["lockstep_tick"] = tick_breakdown(result["lockstep"], result["local_link_round_trip_same_core"])
     result["lockstep_variants"] = {}
     for name, kwargs, round_trip in (
+            ("the hand-over over zenoh (--lockstep-link zenoh), as before the local link", {"link": "zenoh"},
+             result["zenoh_round_trip_same_core"]),
             ("unpinned (the pair where the OS puts it)", {"pinned": False}, result["zenoh_round_trip_any_core"]),
             (f"ZENOH_RUNTIME={ONE_WORKER_RUNTIME}", {"environment": {"ZENOH_RUNTIME": ONE_WORKER_RUNTIME}},
              result["zenoh_round_trip_same_core"])):
@@ -372,7 +381,8 @@ def run_loop(args: argparse.Namespace) -> int:
     print(f"loop benchmark, controller {args.controller}: vehicle and autopilot processes over zenoh (loopback TCP); "
           f"loadavg {load} (2 cores: figures under load are loaded figures)")
     print(f"  lockstep, unpaced, the pair pinned to one core: {ls['mission_s']:.0f} s mission in {ls['wall_s']:.2f} s = "
-          f"{ls['realtime_factor']:.1f}x real time (target >= 20x; PX4 SITL documents 6-10x)")
+          f"{ls['realtime_factor']:.1f}x real time (target >= 20x; PX4 SITL documents 6-10x); hand-over: "
+          f"{ls['hand_over']} ({ls['local_link_ticks']} of {ls['ticks']} ticks on the local link)")
     print(f"    in-process, same run: {ls['in_process_wall_s']:.2f} s = {ls['in_process_realtime_factor']:.1f}x with "
           f"compare's metrics, {ls['in_process_loop_only_wall_s']:.2f} s = "
           f"{ls['in_process_loop_only_realtime_factor']:.1f}x the closed loop alone")
@@ -384,20 +394,23 @@ def run_loop(args: argparse.Namespace) -> int:
               f"{b['compute_vehicle_physics_us']:.0f}, vehicle node {b['compute_vehicle_node_us']:.0f}, autopilot "
               f"{b['compute_autopilot_us']:.0f}, MAVLink edge {b['compute_edge_us']:.0f}), encode/decode "
               f"{b['encode_decode_us']:.0f}, transport {b['transport_us']:.0f} (puts {b['transport_puts_us']:.0f}, "
-              f"receives and zenoh's threads {b['transport_receives_and_threads_us']:.0f}; the bare round trip "
-              f"{b['zenoh_round_trip_us']:.0f} wall, {b['zenoh_round_trip_cpu_us']:.0f} CPU), wake-up "
+              f"receives and the transport's threads {b['transport_receives_and_threads_us']:.0f}; the bare round trip "
+              f"of that hand-over {b['round_trip_us']:.0f} wall, {b['round_trip_cpu_us']:.0f} CPU), wake-up "
               f"{b['wake_up_us']:.0f}, rest {b['rest_us']:.0f} (CPU time of the loop threads and processes)")
     print(f"    zenoh round trip ({rtt['bytes_out']} B out, {rtt['bytes_back']} B back, two processes): median "
           f"{rtt['median_us']:.0f} us, p99 {rtt['p99_us']:.0f} us, CPU {rtt['cpu_us_per_round']:.0f} us per round on "
           f"one core (as sitl pins a lockstep pair); unpinned median {rtt_any['median_us']:.0f} us, p99 "
           f"{rtt_any['p99_us']:.0f} us")
+    ll = result["local_link_round_trip_same_core"]
+    print(f"    local link round trip (bus.local_link, same sizes, one core): median {ll['median_us']:.0f} us, p99 "
+          f"{ll['p99_us']:.0f} us, CPU {ll['cpu_us_per_round']:.0f} us per round")
     for name, variant in result["lockstep_variants"].items():
         v, t = variant["lockstep"], variant["tick"]
         figures = (f"; per tick {t['tick_us']:.0f} us: compute {t['compute_us']:.0f}, encode/decode "
                    f"{t['encode_decode_us']:.0f}, transport {t['transport_us']:.0f}, wake-up {t['wake_up_us']:.0f}"
                    if t is not None else "")
         print(f"    variant, {name}: {v['realtime_factor']:.1f}x real time, the bus {v['bus_cost_ratio']:.2f}x the "
-              f"in-process flight of its run{figures}")
+              f"in-process flight of its run, hand-over {v['hand_over']}{figures}")
     print(f"    loadavg after the lockstep figures: {' '.join(f'{x:.2f}' for x in result['loadavg_after_lockstep'])}")
     if rt:
         print(f"  real time, {args.realtime_seconds:g} s at 500 Hz (autopilot loop): period error p50 "
