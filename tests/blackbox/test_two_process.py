@@ -215,6 +215,55 @@ def test_in_a_lockstep_fleet_a_killed_autopilot_is_not_waited_for_and_is_again_o
     assert np.all(commands[-10:] > 0.0), "vehicle 3 not commanded again after its autopilot restarted"
 
 
+def test_on_the_local_link_silence_is_reported_each_way_and_the_link_goes_on_after_it(scripted,
+                                                                                        tmp_path: Path) -> None:
+    import os
+    import signal
+
+    # GIVEN one vehicle and its autopilot in lockstep paced at real time, on the local link
+    duration_s = 8.0
+    trace, stats = tmp_path / "trace.npz", tmp_path / "sim.json"
+    vehicle = scripted(lockstep=True, speed=1.0, duration_s=duration_s, sim_args=("--trace", str(trace), "--stats",
+                                                                                  str(stats)))
+    emu = vehicle.process
+    logs = {"sim": vehicle.log_dir / "sim-0.log", "fcu": vehicle.log_dir / "fcu-0.log"}
+
+    def wait_log(module: str, text: str, timeout_s: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if logs[module].exists() and text in logs[module].read_text():
+                return
+            time.sleep(0.05)
+        raise AssertionError(f"{text!r} not in the {module} log:\n{logs[module].read_text()}")
+
+    def pause(module: str, seconds: float) -> None:
+        pid = next(c.process.pid for c in emu.children if c.name == module)
+        os.killpg(pid, signal.SIGSTOP)
+        time.sleep(seconds)
+        os.killpg(pid, signal.SIGCONT)
+
+    emu.start()
+    wait_log("sim", "autopilot connected on the local link")
+    # WHEN the vehicle stops for 1.5 s (SIGSTOP) and goes on
+    pause("sim", 1.5)
+    # THEN the autopilot said it had no vehicle state, and that it is back
+    wait_log("fcu", "no vehicle state for")
+    wait_log("fcu", "vehicle state back")
+    # WHEN the autopilot stops for 1.5 s and goes on
+    pause("fcu", 1.5)
+    # THEN the vehicle did not wait for it past lockstep_wait_s, and waited for it again once it answered
+    wait_log("sim", "did not answer tick")
+    wait_log("sim", "autopilot answering again")
+    wait_exit(emu, "sim")
+    # AND the link carried the ticks throughout (lost only when the vehicle ended), the flight commanded to its end
+    assert "lost" not in logs["sim"].read_text()
+    fcu_log = logs["fcu"].read_text()
+    assert fcu_log.count("lost") <= 1 and "lockstep over zenoh" not in fcu_log
+    assert json.loads(stats.read_text())["vehicles"]["0"]["local_link_ticks"] >= round(duration_s * 500) - 5
+    ticks, _ = read_trace(trace)
+    assert len(ticks) == round(duration_s * 500) and np.all(ticks.rotor_speed_rad_s[-10:] > 0.0)
+
+
 def test_the_vehicle_told_case_ii_on_its_own_command_line_flies_the_in_process_case_ii(scripted,
                                                                                         tmp_path: Path) -> None:
     # GIVEN the vehicle started with nothing but `python -m sim --disturbance case-ii` (the launcher's own case
