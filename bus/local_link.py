@@ -157,17 +157,26 @@ class _Endpoint:
 
     def recv(self, timeout_s: float) -> bytes | None:
         """The next message, or None after ``timeout_s`` or a :meth:`wake` / :meth:`close`; LinkLostError if the
-        peer is gone."""
+        peer is gone. (The hot path of a lockstep tick, once each way: poll, then read, inline.)"""
+        sock = self._sock
         if self._closed:
             return None
-        if self._sock is None:
+        if sock is None:
             raise LinkLostError("not connected")
-        events = self._poll.poll(max(0, math.ceil(timeout_s * 1000.0)))  # poll first: one call fewer when it waits
+        events = self._poll.poll(max(0, math.ceil(timeout_s * 1000.0)))
         if self._closed or not events:
             return None
-        if any(fd == self._wake.fd for fd, _ in events):
+        if len(events) > 1 or events[0][0] == self._wake.fd:
             self._wake.clear()  # a wake is for this read only
-        return self.try_recv()
+        try:
+            data = sock.recv(MAX_MESSAGE_BYTES)
+        except BlockingIOError:  # woken, nothing to read
+            return None
+        except OSError as exc:
+            raise self._lost(f"receive: {exc.strerror or exc}") from None
+        if not data:
+            raise self._lost("closed by the peer")
+        return data
 
     def wake(self) -> None:
         """End a blocked :meth:`recv` now (it returns None)."""
