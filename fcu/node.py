@@ -55,6 +55,7 @@ log = logging.getLogger("fcu")
 HOUSEKEEPING_PERIOD_S = 0.01  # lockstep: silence and idle service looked at this often between answers (wall)
 LINK_RETRY_S = 1.0  # lockstep: a vehicle's local link looked for again after this long (wall) without one
 LINK_PENDING_WAIT_S = 0.001  # lockstep, a local link just connected: the wait on it between looks at zenoh
+SENSORS_KIND = int(wire.Kind.SENSORS)  # a sample of this kind on the local link is a sensor sample, not a state
 # A lockstep tick's phases on the autopilot's loop thread (bus.tick_phases), from the state's arrival to the wait
 # for the next: edge_in is the MAVLink input and the vehicle's health, edge_out the MAVLink output after the answer.
 LOCKSTEP_PHASES = ("decode", "edge_in", "autopilot", "encode", "put", "edge_out")
@@ -105,6 +106,7 @@ class VehicleAutopilot:
         self.flight_log: FlightLog | None = None  # the ULog per flight (SDLOG_MODE), fed at the position rate
         self.phases = NO_PHASES  # or a bus.tick_phases.TickPhases(LOCKSTEP_PHASES) (--stats)
         self.reply_link: LocalLinkClient | None = None  # the local link the state being answered came on (or zenoh)
+        self.link_sensors: bytes | None = None  # the latest sensor sample that came on the local link
 
     def close(self) -> None:
         self._sensors.close()
@@ -270,6 +272,8 @@ class VehicleAutopilot:
         latest = None
         while (payload := self._sensors.try_recv()) is not None:
             latest = payload
+        if self.link_sensors is not None:  # newer than zenoh's: the vehicle sends them on the link once it is up
+            latest, self.link_sensors = self.link_sensors, None
         if latest is None:
             return
         try:
@@ -413,13 +417,18 @@ class AutopilotNode(SharesPhases):
     # ---- the local link (lockstep, one vehicle) ------------------------------------------------
 
     def _link_state(self, timeout_s: float) -> tuple[str, bytes] | None:
-        try:
-            payload = self._link.recv(timeout_s)
-        except LinkLostError as exc:
-            self._drop_link(str(exc))
-            return None
-        if payload is None:
-            return None
+        """The next state on the link; a sensor sample before it is kept for the vehicle (read at its tick)."""
+        while True:
+            try:
+                payload = self._link.recv(timeout_s)
+            except LinkLostError as exc:
+                self._drop_link(str(exc))
+                return None
+            if payload is None:
+                return None
+            if len(payload) < 3 or payload[2] != SENSORS_KIND:
+                break
+            self._single.link_sensors = payload
         self._link_pending = False
         self.link_ticks += 1
         return self._single.keys.state, payload

@@ -256,8 +256,15 @@ class SimulatedVehicle:
         reading = self.sensors.read(before, self.state.vehicle, dt_s)
         b = self.battery_state
         battery = (b.voltage_v, b.current_a, b.consumed_mah, b.soc) if b is not None else None
-        self._sensor_pub.put(wire.encode_sensors(self.tick, self.time_s, battery, reading.specific_force_m_s2,
-                                                 reading.body_rate_rad_s, reading.baro_altitude_m))
+        payload = wire.encode_sensors(self.tick, self.time_s, battery, reading.specific_force_m_s2,
+                                      reading.body_rate_rad_s, reading.baro_altitude_m)
+        if self._on_link:  # before the next state, on the link it goes on (as on zenoh: one link, in order)
+            try:
+                self.link.send(payload)
+                return
+            except LinkLostError as exc:
+                self._link_lost(exc)
+        self._sensor_pub.put(payload)
 
     def advance(self) -> None:
         set_log_vehicle(self.instance)
