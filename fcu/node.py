@@ -8,6 +8,9 @@ sample carries:
 
 - lockstep: each state sample is answered at once with the rotor command for that tick (the
   vehicle waits for it); a vehicle silent for ``lockstep_silence_s`` of wall time is reported.
+  Serving one vehicle on the same host, the autopilot asks it for its local link (a zenoh query)
+  after its first answer and takes the ticks over that unix socket (bus/local_link.py) from then
+  on; anything amiss with it (not offered, another host, lost) is zenoh as before, said in the log.
 - real time: one deadline scheduler at the attitude rate runs every vehicle's loop on its latest
   state; a state older than ``state_timeout_s`` stops that vehicle's commands (reported) until
   fresh state returns.
@@ -55,6 +58,7 @@ log = logging.getLogger("fcu")
 HOUSEKEEPING_PERIOD_S = 0.01  # lockstep: silence and idle service looked at this often between answers (wall)
 LINK_RETRY_S = 1.0  # lockstep: a vehicle's local link looked for again after this long (wall) without one
 LINK_PENDING_WAIT_S = 0.001  # lockstep, a local link just connected: the wait on it between looks at zenoh
+LINK_PENDING_S = 1.0  # lockstep: a link the vehicle has not used after this long (wall) is given up (zenoh goes on)
 SENSORS_KIND = int(wire.Kind.SENSORS)  # a sample of this kind on the local link is a sensor sample, not a state
 # A lockstep tick's phases on the autopilot's loop thread (bus.tick_phases), from the state's arrival to the wait
 # for the next: edge_in is the MAVLink input and the vehicle's health, edge_out the MAVLink output after the answer.
@@ -336,6 +340,7 @@ class AutopilotNode(SharesPhases):
         self._session = session
         self._link: LocalLinkClient | None = None  # lockstep, one vehicle: its local link, once connected
         self._link_pending = False  # connected, no state on it yet (the vehicle switches at its next tick)
+        self._link_pending_until = 0.0  # monotonic time a pending link is given up
         self._next_link_try = 0.0  # monotonic time the vehicle's link may be looked for again
         self._link_failure: str | None = None  # why the latest look found no link (said once per reason)
         self.link_ticks = 0  # states answered over the local link
@@ -397,6 +402,10 @@ class AutopilotNode(SharesPhases):
         if link is None:
             received = self._states.recv_keyed(timeout_s)
         else:  # the link; between its waits zenoh, where a state still comes at the hand-over
+            if self._link_pending and time.monotonic() > self._link_pending_until:
+                self._drop_link(f"the vehicle did not use it within {LINK_PENDING_S:g} s")
+                self._next_link_try = time.monotonic() + LINK_RETRY_S
+                return self._next_state(timeout_s)
             received = self._link_state(LINK_PENDING_WAIT_S if self._link_pending else timeout_s)
             on_link = received is not None
             if received is None:
@@ -461,6 +470,7 @@ class AutopilotNode(SharesPhases):
             self._link_unavailable(f"{type(exc).__name__}: {exc}")
             return
         self._link_pending = True
+        self._link_pending_until = time.monotonic() + LINK_PENDING_S
         self._link_failure = None
         log.info("lockstep hand-over on the local link %s (unix socket; zenoh stays the fallback)", name)
 

@@ -14,6 +14,9 @@ by ``physics_steps_per_attitude`` steps:
   ``command_timeout_s`` of vehicle time. With no autopilot answering the fleet free-runs at
   ``max(speed, 1)`` times real time.
 
+  On one host the tick's state and command go over a local link (bus/local_link.py, a unix socket)
+  once the vehicle's autopilot has asked for it over zenoh; zenoh stays the fallback.
+
 Each vehicle is stepped on the float backend: for the fleets one machine runs in real time (up to
 a few tens) that is cheaper per vehicle than one numpy step of all of them (measured: 22 us per
 vehicle in flight against 360 us for N = 8, 380 us for N = 32), and it keeps every vehicle's flight
