@@ -77,6 +77,14 @@ class VehicleNodeSettings:
     local_link: bool = True  # lockstep: offer the autopilot the hand-over on a unix socket (bus/local_link.py)
 
 
+def _local_link() -> LocalLinkServer | None:
+    try:
+        return LocalLinkServer()
+    except OSError as exc:  # no abstract unix sockets here (not Linux): zenoh only
+        log.warning("no local lockstep link (%s): zenoh only", exc)
+        return None
+
+
 class SimulatedVehicle:
     """One vehicle of the process: its model and state, battery, sensors, failures, rotor watchdog and keys."""
 
@@ -109,7 +117,7 @@ class SimulatedVehicle:
         self.present = False  # lockstep: its autopilot answers the ticks (waited for)
         # Lockstep: the tick's state and command on a local unix socket once the autopilot connects (zenoh stays
         # the discovery and the fallback); _on_link: this tick's state went on it, its answer comes on it.
-        self.link = LocalLinkServer() if settings.lockstep and settings.local_link else None
+        self.link = _local_link() if settings.lockstep and settings.local_link else None
         self._link_offer = announce(session, keys.local_link, self.link, self._link_asked) if self.link else None
         self._accept_ticks = 0  # an autopilot asked for the link: look for its connection for this many more ticks
         self._on_link = False
