@@ -14,6 +14,9 @@ by ``physics_steps_per_attitude`` steps:
   ``command_timeout_s`` of vehicle time. With no autopilot answering the fleet free-runs at
   ``max(speed, 1)`` times real time.
 
+  On one host the tick's state and command go over a local link (bus/local_link.py, a unix socket)
+  once the vehicle's autopilot has asked for it over zenoh; zenoh stays the fallback.
+
 Each vehicle is stepped on the float backend: for the fleets one machine runs in real time (up to
 a few tens) that is cheaper per vehicle than one numpy step of all of them (measured: 22 us per
 vehicle in flight against 360 us for N = 8, 380 us for N = 32), and it keeps every vehicle's flight
@@ -37,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from bus import wire
+from bus.local_link import LinkLostError, LocalLinkServer, announce
 from bus.process import realtime_scheduling, set_log_vehicle
 from bus.session import Receiver, VehicleKeys
 from bus.tick_phases import NO_PHASES, SharesPhases
@@ -58,6 +62,7 @@ TRACE_COLUMNS = (*STATE_COLUMNS, *VECTORS["rotor_speed_rad_s"])
 # A lockstep tick's phases on the vehicle's loop thread (bus.tick_phases): "exchange" is the wait for the answer,
 # the autopilot's whole tick and the transport both ways inside it.
 LOCKSTEP_PHASES = ("encode", "put", "exchange", "decode", "physics", "node", "pace")
+ACCEPT_TICKS = 500  # ticks a vehicle looks for the connection of an autopilot that asked for its local link
 
 
 @dataclass(frozen=True)
@@ -69,6 +74,15 @@ class VehicleNodeSettings:
     lockstep_wait_s: float = 0.5  # wall time a lockstep tick waits for its command before free-running
     duration_s: float | None = None  # stop at this vehicle time
     sensor_period_ticks: int = 5  # battery and sensors published every this many ticks (100 Hz at 500 Hz)
+    local_link: bool = True  # lockstep: offer the autopilot the hand-over on a unix socket (bus/local_link.py)
+
+
+def _local_link() -> LocalLinkServer | None:
+    try:
+        return LocalLinkServer()
+    except OSError as exc:  # no abstract unix sockets here (not Linux): zenoh only
+        log.warning("no local lockstep link (%s): zenoh only", exc)
+        return None
 
 
 class SimulatedVehicle:
@@ -101,6 +115,14 @@ class SimulatedVehicle:
         self.phases = NO_PHASES  # the node's (bus.tick_phases), when measured
         self.seen = False  # lockstep: its autopilot has answered once
         self.present = False  # lockstep: its autopilot answers the ticks (waited for)
+        # Lockstep: the tick's state and command on a local unix socket once the autopilot connects (zenoh stays
+        # the discovery and the fallback); _on_link: this tick's state went on it, its answer comes on it.
+        self.link = _local_link() if settings.lockstep and settings.local_link else None
+        self._link_offer = announce(session, keys.local_link, self.link, self._link_asked) if self.link else None
+        self._accept_ticks = 0  # an autopilot asked for the link: look for its connection for this many more ticks
+        self._on_link = False
+        self._state_payload = b""
+        self.link_ticks = 0  # states handed over on the local link
 
     @property
     def time_s(self) -> float:
@@ -109,6 +131,8 @@ class SimulatedVehicle:
     def close(self) -> None:
         """Wake a blocked read at once; the receivers take nothing more."""
         self._rotors.close()
+        if self.link is not None:
+            self.link.close()
         self._disturbances.close()
         self._failure_commands.close()
 
@@ -117,15 +141,58 @@ class SimulatedVehicle:
         payload = wire.encode_state(self.tick, self.time_s, st.vehicle, st.rotor_speed_rad_s, bool(st.on_ground),
                                     self.settings.lockstep)
         self.phases.lap("encode")
-        self._state_pub.put(payload)
+        self._state_payload = payload
+        self._on_link = self.link is not None and self._send_on_link(payload)
+        if self._on_link:
+            self.link_ticks += 1
+        else:
+            self._state_pub.put(payload)
         self.phases.lap("put")
+
+    def _send_on_link(self, payload: bytes) -> bool:
+        """The state on the local link, if an autopilot is (or has just) connected to it."""
+        link = self.link
+        if not link.connected:  # looked for only once asked (an accept that finds none costs 1-6 us)
+            if self._accept_ticks <= 0:
+                return False
+            self._accept_ticks -= 1
+            if not link.accept():
+                return False
+            self._accept_ticks = 0
+            log.info("autopilot connected on the local link %s at t = %.3f s: lockstep hand-over on it",
+                     link.name, self.time_s)
+        try:
+            link.send(payload)
+            return True
+        except LinkLostError as exc:
+            self._link_lost(exc)
+            return False
+
+    def _link_asked(self) -> None:
+        """An autopilot read the link's offer (a zenoh thread): it connects next."""
+        self._accept_ticks = ACCEPT_TICKS
+
+    def _link_lost(self, exc: LinkLostError) -> None:
+        self._on_link = False
+        log.warning("local link to the autopilot lost (%s) at t = %.3f s: zenoh from now on", exc, self.time_s)
+
+    def _recv_command(self, timeout_s: float) -> bytes | None:
+        """The next command: on the link if this tick's state went on it (if the link is lost, the state again on
+        zenoh and the answer from there), else on zenoh."""
+        if self._on_link:
+            try:
+                return self.link.recv(timeout_s)
+            except LinkLostError as exc:
+                self._link_lost(exc)
+                self._state_pub.put(self._state_payload)
+        return self._rotors.recv(timeout_s)
 
     def await_command(self, seq: int, timeout_s: float, stop: threading.Event) -> bool:
         """Wait for the command answering tick ``seq`` (older answers are taken and superseded)."""
         set_log_vehicle(self.instance)
         deadline = time.monotonic() + timeout_s
         while not stop.is_set():
-            payload = self._rotors.recv(max(deadline - time.monotonic(), 0.0))
+            payload = self._recv_command(max(deadline - time.monotonic(), 0.0))
             self.phases.lap("exchange")
             if payload is None:
                 return False
@@ -139,10 +206,21 @@ class SimulatedVehicle:
         """Take every command waiting (no wait); True if one was accepted (and newer than ``newer_than``)."""
         set_log_vehicle(self.instance)
         taken = False
-        while (payload := self._rotors.try_recv()) is not None:
+        while (payload := self._try_recv_command()) is not None:
             if self.take_command(payload, newer_than) is not None:
                 taken = True
         return taken
+
+    def _try_recv_command(self) -> bytes | None:
+        link = self.link
+        if link is not None and link.connected:
+            try:
+                payload = link.try_recv()
+                if payload is not None:
+                    return payload
+            except LinkLostError as exc:
+                self._link_lost(exc)
+        return self._rotors.try_recv()
 
     def take_command(self, payload: bytes, newer_than: int | None = None) -> wire.RotorSample | None:
         """Decode a command and hand it to the watchdog; None if rejected or older than ``newer_than``."""
@@ -189,8 +267,15 @@ class SimulatedVehicle:
         reading = self.sensors.read(before, self.state.vehicle, dt_s)
         b = self.battery_state
         battery = (b.voltage_v, b.current_a, b.consumed_mah, b.soc) if b is not None else None
-        self._sensor_pub.put(wire.encode_sensors(self.tick, self.time_s, battery, reading.specific_force_m_s2,
-                                                 reading.body_rate_rad_s, reading.baro_altitude_m))
+        payload = wire.encode_sensors(self.tick, self.time_s, battery, reading.specific_force_m_s2,
+                                      reading.body_rate_rad_s, reading.baro_altitude_m)
+        if self._on_link:  # before the next state, on the link it goes on (as on zenoh: one link, in order)
+            try:
+                self.link.send(payload)
+                return
+            except LinkLostError as exc:
+                self._link_lost(exc)
+        self._sensor_pub.put(payload)
 
     def advance(self) -> None:
         set_log_vehicle(self.instance)
@@ -228,7 +313,7 @@ class SimulatedVehicle:
 
     def stats(self) -> dict:
         return {"ticks": self.tick, "time_s": self.time_s, "rejected": self.rejected,
-                "command_losses": self.command_losses}
+                "command_losses": self.command_losses, "local_link_ticks": self.link_ticks}
 
     def write_trace(self) -> None:
         path = self.trace_path

@@ -10,6 +10,7 @@ bit for bit.
 from __future__ import annotations
 
 import dataclasses
+import json
 import re
 import threading
 import time
@@ -61,15 +62,67 @@ def assert_equal_to_in_process(trace_path: Path, controller: str, case: Scenario
         np.testing.assert_array_equal(final.vector(vector)[0], np.array(expected), err_msg=vector)
 
 
-def test_lockstep_over_the_bus_equals_the_in_process_flight(scripted, tmp_path: Path) -> None:
-    # GIVEN the vehicle (case ii: disturbance and parameter error) and the hybrid autopilot in lockstep
-    trace = tmp_path / "trace.npz"
-    emu = scripted(lockstep=True, disturbance="case-ii", duration_s=SHORT_S, sim_args=("--trace", str(trace))).process
+@pytest.mark.parametrize("link", ["local", "zenoh"])
+def test_lockstep_over_the_bus_equals_the_in_process_flight(scripted, tmp_path: Path, link: str) -> None:
+    # GIVEN the vehicle (case ii: disturbance and parameter error) and the hybrid autopilot in lockstep, handing
+    # the ticks over the local link (a unix socket, the default on one host) or over zenoh only
+    trace, stats = tmp_path / "trace.npz", tmp_path / "sim.json"
+    vehicle = scripted(lockstep=True, disturbance="case-ii", duration_s=SHORT_S,
+                       sim_args=("--trace", str(trace), "--stats", str(stats)), fcu_args=("--lockstep-link", link))
+    emu = vehicle.process
     emu.start()
     # WHEN the vehicle has flown the first seconds of the paper mission
     wait_exit(emu, "sim")
     # THEN every tick's state is the in-process runner's, bit for bit
     assert_equal_to_in_process(trace, "hybrid", CASE_II, SHORT_S)
+    # AND the ticks went where asked: all but the first (found over zenoh) on the local link, or none
+    on_link = json.loads(stats.read_text())["vehicles"]["0"]["local_link_ticks"]
+    fcu_log = (vehicle.log_dir / "fcu-0.log").read_text()
+    if link == "local":
+        assert round(SHORT_S * 500) - 5 <= on_link <= round(SHORT_S * 500)
+        assert "lockstep hand-over on the local link" in fcu_log
+    else:
+        assert on_link == 0 and "local link" not in fcu_log
+
+
+def test_a_killed_autopilot_on_the_local_link_is_waited_for_again_on_a_new_link(scripted, tmp_path: Path) -> None:
+    # GIVEN one vehicle and its autopilot in lockstep paced at real time, on the local link
+    duration_s = 6.0  # vehicle time: room for a restart that takes seconds on a loaded machine
+    trace, stats = tmp_path / "trace.npz", tmp_path / "sim.json"
+    vehicle = scripted(lockstep=True, speed=1.0, duration_s=duration_s, sim_args=("--trace", str(trace), "--stats",
+                                                                                  str(stats)))
+    emu = vehicle.process
+    sim_log = vehicle.log_dir / "sim-0.log"
+
+    def wait_log(text: str, count: int = 1, timeout_s: float = 30.0) -> str:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            log = sim_log.read_text() if sim_log.exists() else ""
+            if log.count(text) >= count:
+                return log
+            time.sleep(0.05)
+        raise AssertionError(f"{text!r} not {count} time(s) in the vehicle's log:\n{log}")
+
+    emu.start()
+    wait_log("autopilot connected on the local link")
+    time.sleep(1.0)  # in flight
+    # WHEN the autopilot is killed (-9) in flight and started again at once
+    emu.kill("fcu", 0)
+    emu.spawn("fcu", 0)
+    # THEN the vehicle saw the link lost, went on over zenoh, and took the new autopilot's link
+    log = wait_log("autopilot connected on the local link", count=2)
+    assert "local link to the autopilot lost" in log
+    wait_log("autopilot answering again")
+    wait_exit(emu, "sim")
+    ticks, _ = read_trace(trace)
+    assert len(ticks) == round(duration_s * 500)
+    assert np.all(ticks.rotor_speed_rad_s[-10:] > 0.0), "not commanded again after the autopilot restarted"
+    assert "lockstep hand-over on the local link" in (vehicle.log_dir / "fcu-0.log").read_text()
+    # AND the new autopilot's answers came on the new link
+    assert json.loads(stats.read_text())["vehicles"]["0"]["local_link_ticks"] > 500
+    # AND a SIGTERM ends the autopilot at once, on its link without a vehicle, by itself
+    emu.stop(grace_s=5.0)
+    assert [c.process.returncode for c in emu.children if c.name == "fcu"] == [-9, 0]
 
 
 def test_a_fleet_of_four_in_lockstep_on_one_clock_equals_the_in_process_flights(scripted, tmp_path: Path) -> None:
@@ -162,6 +215,55 @@ def test_in_a_lockstep_fleet_a_killed_autopilot_is_not_waited_for_and_is_again_o
     assert np.all(commands[-10:] > 0.0), "vehicle 3 not commanded again after its autopilot restarted"
 
 
+def test_on_the_local_link_silence_is_reported_each_way_and_the_link_goes_on_after_it(scripted,
+                                                                                        tmp_path: Path) -> None:
+    import os
+    import signal
+
+    # GIVEN one vehicle and its autopilot in lockstep paced at real time, on the local link
+    duration_s = 8.0
+    trace, stats = tmp_path / "trace.npz", tmp_path / "sim.json"
+    vehicle = scripted(lockstep=True, speed=1.0, duration_s=duration_s, sim_args=("--trace", str(trace), "--stats",
+                                                                                  str(stats)))
+    emu = vehicle.process
+    logs = {"sim": vehicle.log_dir / "sim-0.log", "fcu": vehicle.log_dir / "fcu-0.log"}
+
+    def wait_log(module: str, text: str, timeout_s: float = 30.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if logs[module].exists() and text in logs[module].read_text():
+                return
+            time.sleep(0.05)
+        raise AssertionError(f"{text!r} not in the {module} log:\n{logs[module].read_text()}")
+
+    def pause(module: str, seconds: float) -> None:
+        pid = next(c.process.pid for c in emu.children if c.name == module)
+        os.killpg(pid, signal.SIGSTOP)
+        time.sleep(seconds)
+        os.killpg(pid, signal.SIGCONT)
+
+    emu.start()
+    wait_log("sim", "autopilot connected on the local link")
+    # WHEN the vehicle stops for 1.5 s (SIGSTOP) and goes on
+    pause("sim", 1.5)
+    # THEN the autopilot said it had no vehicle state, and that it is back
+    wait_log("fcu", "no vehicle state for")
+    wait_log("fcu", "vehicle state back")
+    # WHEN the autopilot stops for 1.5 s and goes on
+    pause("fcu", 1.5)
+    # THEN the vehicle did not wait for it past lockstep_wait_s, and waited for it again once it answered
+    wait_log("sim", "did not answer tick")
+    wait_log("sim", "autopilot answering again")
+    wait_exit(emu, "sim")
+    # AND the link carried the ticks throughout (lost only when the vehicle ended), the flight commanded to its end
+    assert "lost" not in logs["sim"].read_text()
+    fcu_log = logs["fcu"].read_text()
+    assert fcu_log.count("lost") <= 1 and "lockstep over zenoh" not in fcu_log
+    assert json.loads(stats.read_text())["vehicles"]["0"]["local_link_ticks"] >= round(duration_s * 500) - 5
+    ticks, _ = read_trace(trace)
+    assert len(ticks) == round(duration_s * 500) and np.all(ticks.rotor_speed_rad_s[-10:] > 0.0)
+
+
 def test_the_vehicle_told_case_ii_on_its_own_command_line_flies_the_in_process_case_ii(scripted,
                                                                                         tmp_path: Path) -> None:
     # GIVEN the vehicle started with nothing but `python -m sim --disturbance case-ii` (the launcher's own case
@@ -244,6 +346,8 @@ def test_the_autopilot_survives_a_vehicle_restart(scripted, tmp_path: Path) -> N
     assert fcu.process.poll() is None
     log = (vehicle.log_dir / "fcu-0.log").read_text()
     assert "vehicle restarted, autopilot reset" in log
+    # AND it handed the ticks over the new vehicle's local link (the old one lost with its vehicle)
+    assert "local link" in log and log.count("lockstep hand-over on the local link") >= 2, log
     ticks, _ = read_trace(trace)
     assert len(ticks) == 500 and np.all(ticks.rotor_speed_rad_s[5:] > 0.0)  # commanded throughout
 
