@@ -2,6 +2,9 @@
 against an emulator it starts; run by test_offboard_grpc.py inside a network namespace of its own, since
 mavsdk_server's gRPC server listens on 0.0.0.0 (only that namespace's loopback exists there).
 
+Lockstep paced at SPEED (3) times real time: MAVSDK streams the offboard setpoint at 20 Hz of wall time (about
+7 Hz of vehicle time, well within COM_OF_LOSS_T 1 s), the sticks go out at 20 Hz of vehicle time (their wall
+period divided by SPEED), and every pause is on the vehicle's clock (ATTITUDE's time_boot_ms), as at real time.
 Prints one JSON line of what the vehicle did (telemetry), judged by the test. Every await is bounded.
 """
 
@@ -22,6 +25,8 @@ from gcs_tools.sitl.launcher import free_port
 from gcs_tools.sitl.pytest_plugin import start_emulator
 
 ALTITUDE_M = 2.0
+SPEED = 3.0  # vehicle seconds per wall second (lockstep's pace; at most that under load)
+STICK_PERIOD_S = 0.05  # vehicle time: 20 Hz, as a ground station's joystick
 
 
 async def first(stream, predicate, timeout_s: float, what: str):
@@ -35,6 +40,14 @@ async def first(stream, predicate, timeout_s: float, what: str):
         return await asyncio.wait_for(scan(), timeout_s)
     except TimeoutError:
         raise TimeoutError(f"{what}: not within {timeout_s:g} s") from None
+
+
+async def sleep_vehicle(drone: System, duration_s: float, timeout_s: float = 20.0) -> None:
+    """Wait ``duration_s`` [s] of vehicle time (ATTITUDE's time_boot_ms), at most ``timeout_s`` [s] of wall time."""
+    until_us = (await first(drone.telemetry.attitude_euler(), lambda a: True, 3.0, "ATTITUDE")).timestamp_us
+    until_us += round(duration_s * 1e6)
+    await first(drone.telemetry.attitude_euler(), lambda a: a.timestamp_us >= until_us, timeout_s,
+                f"{duration_s:g} s of vehicle time")
 
 
 async def fly(url: str, out: dict) -> None:
@@ -59,11 +72,11 @@ async def flight(drone: System, url: str, out: dict) -> None:
     await asyncio.wait_for(drone.offboard.set_position_ned(PositionNedYaw(3.0, 0.0, -ALTITUDE_M, 0.0)), 5.0)
     pv = await first(drone.telemetry.position_velocity_ned(), lambda p: abs(p.position.north_m - 3.0) < 0.1, 15.0,
                      "3 m north")
-    await asyncio.sleep(1.0)
+    await sleep_vehicle(drone, 1.0)
     pv = await first(drone.telemetry.position_velocity_ned(), lambda p: True, 3.0, "position")
     out["held_ned"] = (pv.position.north_m, pv.position.east_m, pv.position.down_m)
     await asyncio.wait_for(drone.offboard.set_velocity_ned(VelocityNedYaw(0.0, 1.0, 0.0, 0.0)), 5.0)
-    await asyncio.sleep(2.0)
+    await sleep_vehicle(drone, 2.0)
     pv = await first(drone.telemetry.position_velocity_ned(), lambda p: True, 3.0, "velocity")
     out["velocity_ned"] = (pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s)
     # position control by sticks, centred then forward
@@ -73,11 +86,11 @@ async def flight(drone: System, url: str, out: dict) -> None:
     async def joystick():
         while not stop.is_set():
             await drone.manual_control.set_manual_control_input(sticks["x"], 0.0, 0.5, 0.0)
-            await asyncio.sleep(0.05)
+            await asyncio.sleep(STICK_PERIOD_S / SPEED)  # the sender's own pace, on the wall clock
 
     task = asyncio.ensure_future(joystick())
     try:
-        await asyncio.sleep(0.5)
+        await sleep_vehicle(drone, 0.5)
         await asyncio.wait_for(drone.manual_control.start_position_control(), 5.0)
         out["manual_mode"] = (await first(drone.telemetry.flight_mode(), lambda m: m == FlightMode.POSCTL, 5.0,
                                           "POSCTL")).name
@@ -86,7 +99,7 @@ async def flight(drone: System, url: str, out: dict) -> None:
                     10.0, "stopped under centred sticks")
         start = (await first(drone.telemetry.position_velocity_ned(), lambda p: True, 3.0, "position")).position
         sticks["x"] = 0.5
-        await asyncio.sleep(3.0)
+        await sleep_vehicle(drone, 3.0)
         moved = (await first(drone.telemetry.position_velocity_ned(), lambda p: True, 3.0, "position")).position
         out["stick_moved_north_m"] = moved.north_m - start.north_m
     finally:
@@ -97,7 +110,7 @@ async def flight(drone: System, url: str, out: dict) -> None:
 def main() -> int:
     directory = Path(sys.argv[1])
     out: dict = {}
-    vehicle = start_emulator(directory, start="0,0,0", lockstep=True, speed=1.0)
+    vehicle = start_emulator(directory, start="0,0,0", lockstep=True, speed=SPEED)
     try:
         asyncio.run(asyncio.wait_for(fly(vehicle.mavsdk_url, out), 90.0))
     except BaseException as exc:  # reported, judged by the test

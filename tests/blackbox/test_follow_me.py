@@ -1,12 +1,13 @@
 """Follow-me as a user's script does it: MAVSDK 4.1's FollowMe plugin, and FOLLOW_TARGET from pymavlink (the
 target lost, bad input), against the real processes through the plugin's fixtures.
 
-Real-time lockstep (``speed=1``): MAVSDK sends FOLLOW_TARGET when told and once a second on the wall clock, so
-vehicle time must run about as the wall clock does. Under load the lockstep falls behind the wall clock
-unevenly (measured here: 31.6 s of vehicle time in 38.6 s of wall, at times 0.6 s a second), so a target driven
-by the wall clock would jerk about in vehicle time; the target is driven and judged on the vehicle's clock
-instead (``time_boot_ms``, read on the emulator's second link). Every wait is bounded and on what the vehicle
-reports; each test judges by the vehicle's telemetry, not by the script's exit.
+Lockstep paced at SPEED (3) times real time: MAVSDK sends FOLLOW_TARGET when told (and once a second of wall
+time), and the scripts here tell it at 5 Hz of vehicle time (their wall period divided by SPEED), as a phone at
+real time would. Under load the lockstep falls behind its pace unevenly (measured at real time: 31.6 s of
+vehicle time in 38.6 s of wall, at times 0.6 s a second), so a target driven by the wall clock would jerk about
+in vehicle time; the target is driven and judged on the vehicle's clock instead (``time_boot_ms``, read on the
+emulator's second link). Every wait is bounded and on what the vehicle reports; each test judges by the
+vehicle's telemetry, not by the script's exit.
 """
 
 from __future__ import annotations
@@ -26,19 +27,21 @@ from test_offboard_mavsdk import fly
 from gcs_tools.client import MavResult
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame
 
-pytestmark = [pytest.mark.timeout(240), pytest.mark.emulator(start="0,0,0", lockstep=True, speed=1.0)]
+SPEED = 3.0  # vehicle seconds per wall second (lockstep's pace; at most that under load)
+pytestmark = [pytest.mark.timeout(240), pytest.mark.emulator(start="0,0,0", lockstep=True, speed=SPEED)]
 FRAME = LocalFrame(DEFAULT_ORIGIN)
 HEIGHT_M, DISTANCE_M = 10.0, 6.0
 TARGET_SPEED_M_S = 2.0  # east; PX4 tracks a target's course from 1 m/s on
 TARGET_START_ENU_M = (-10.0, 10.0)
-SEND_PERIOD_S = 0.2  # a phone's GPS at 5 Hz (PX4's estimator fuses a position at most every 0.5 s)
+SEND_PERIOD_S = 0.2  # vehicle time: a phone's GPS at 5 Hz (PX4's estimator fuses a position at most every 0.5 s)
 SETTLE_S, JUDGED_S = 15.0, 10.0  # vehicle time: climbing to 10 m and catching up behind, then judged
 # Over 10 s once settled, from LOCAL_POSITION_NED against the target at that message's vehicle time. The
 # in-process closed loop keeps 0.3 m and 3 deg with 1 Hz samples (tests/unit/test_follow_target.py); here the
 # samples come at 5 Hz, but each is read off the vehicle's clock a telemetry period or two before it arrives
 # and is stamped (0.1 m at 2 m/s), and they arrive unevenly in vehicle time when the lockstep stalls under load
 # (the estimator takes that for the target speeding up and slowing down). Measured: 0.04 m, 0.04 deg, 0.0 m at
-# load 25 (judged from 25 s); 0.02 m, 0.04 deg, 0.0 m judged from 15 s on a quiet machine. Hence 0.5 m, 5 deg (0.5 m at 6 m) and 0.3 m in height, well clear of both.
+# load 25 (judged from 25 s); 0.02 m, 0.04 deg, 0.0 m judged from 15 s on a quiet machine; 0.04 m, 0.04 deg,
+# 0.0 m paced at 3x, at load 9-15. Hence 0.5 m, 5 deg (0.5 m at 6 m) and 0.3 m in height, well clear of both.
 DISTANCE_TOLERANCE_M, BEARING_TOLERANCE_DEG, HEIGHT_TOLERANCE_M = 0.5, 5.0, 0.3
 
 
@@ -56,7 +59,7 @@ def target_location(t_s: float) -> TargetLocation:
 
 @pytest.fixture
 def vehicle_with_second_link(emulator_factory):
-    return emulator_factory(start="0,0,0", lockstep=True, speed=1.0, gcs_link=True)
+    return emulator_factory(start="0,0,0", lockstep=True, speed=SPEED, gcs_link=True)
 
 
 def test_mavsdk_follow_me_follows_a_target_along_a_line_at_the_distance_and_height_set(vehicle_with_second_link):
@@ -98,7 +101,7 @@ def test_mavsdk_follow_me_follows_a_target_along_a_line_at_the_distance_and_heig
         async def drive():
             while not stop.is_set():
                 await follow.set_target_location(target_location(clock.vehicle_time_s() - start_s))
-                await asyncio.sleep(SEND_PERIOD_S)  # the sender's own pace, as a phone's GPS
+                await asyncio.sleep(SEND_PERIOD_S / SPEED)  # the sender's own pace, as a phone's GPS
 
         task = asyncio.ensure_future(drive())
         worst = {"distance_m": 0.0, "bearing_deg": 0.0, "height_m": 0.0, "samples": 0, "vehicle_s": 0.0}
@@ -163,7 +166,7 @@ def test_follow_target_lost_holds_and_bad_follow_target_is_refused_with_a_status
         # GIVEN disarmed WHEN AUTO.FOLLOW_TARGET is asked for THEN TEMPORARILY_REJECTED with the reason
         assert link.set_px4_mode(4, 8) is MavResult.TEMPORARILY_REJECTED
         link.wait_statustext("not armed")
-        # GIVEN hovering in follow-me with a target 10 m north, sent at 5 Hz for 4 s
+        # GIVEN hovering in follow-me with a target 10 m north, sent at 5 Hz for 4 s of vehicle time
         assert link.arm() is MavResult.ACCEPTED
         assert link.takeoff() is MavResult.ACCEPTED
         link.wait_mode((4, 3), timeout_s=20.0)
@@ -172,7 +175,7 @@ def test_follow_target_lost_holds_and_bad_follow_target_is_refused_with_a_status
         seen = len(link.statustexts())
         for _ in range(20):
             link.send(follow_target_message(0.0, 10.0))
-            time.sleep(SEND_PERIOD_S)  # the sender's own pace (a phone's GPS), not a wait on the vehicle
+            wait_vehicle_time(link, SEND_PERIOD_S)  # the sender's own pace (a phone's GPS), on the vehicle's clock
         link.wait_statustext("target found", after=seen)
         # WHEN bad samples arrive (NaN altitude, latitude 91 deg) THEN each is refused, said, and not used
         link.send(follow_target_message(50.0, 50.0, alt_amsl_m=math.nan))

@@ -89,6 +89,19 @@ class Drone:
         return await first(self.telemetry.subscribe_landed_state(), lambda s: s == state, timeout_s,
                            what or f"landed state {state.name}", now=self.telemetry.landed_state)
 
+    async def vehicle_time_s(self, timeout_s: float = 3.0) -> float:
+        """The vehicle's clock [s]: the next ATTITUDE's time_boot_ms (MAVSDK's ``timestamp_us``)."""
+        a = await first(self.telemetry.subscribe_attitude_euler(), lambda a: True, timeout_s, "ATTITUDE")
+        return a.timestamp_us / 1e6
+
+    async def sleep_vehicle(self, duration_s: float, timeout_s: float = 20.0) -> float:
+        """Wait ``duration_s`` [s] of vehicle time (the vehicle's own clock, whatever the lockstep's pace against
+        the wall clock), at most ``timeout_s`` [s] of wall time; returns the vehicle time reached."""
+        until_s = await self.vehicle_time_s() + duration_s
+        a = await first(self.telemetry.subscribe_attitude_euler(), lambda a: a.timestamp_us / 1e6 >= until_s,
+                        timeout_s, f"{duration_s:g} s of vehicle time")
+        return a.timestamp_us / 1e6
+
 
 def with_drone(vehicle: EmulatedVehicle, body: Callable[[Drone], object], bound_s: float = TEST_BOUND_S):
     """Run ``body(drone)`` with a freshly connected MAVSDK (destroyed afterwards) under ``bound_s``."""

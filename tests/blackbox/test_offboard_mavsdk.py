@@ -1,9 +1,12 @@
 """Offboard and manual control with MAVSDK 4.1 (``mavsdk.asyncio``: Offboard, ManualControl), as a user's
 script does them, against the real processes through the plugin's ``emulator`` fixture.
 
-Real-time lockstep (``speed=1``): MAVSDK streams its offboard setpoint and the sticks at wall-clock rates,
-so vehicle time must run as the wall clock does. Every await is bounded; each test judges by what the
-vehicle did (its telemetry), not by the script's exit.
+Lockstep paced at SPEED (3) times real time: MAVSDK streams its offboard setpoint at 20 Hz of wall time, about
+7 Hz of vehicle time then, well within COM_OF_LOSS_T (1 s); the sticks go out at 20 Hz of vehicle time (their
+wall period divided by SPEED), as at real time. Every pause is on the vehicle's clock (``Drone.sleep_vehicle``:
+ATTITUDE's time_boot_ms), so each check sees the vehicle time it saw at real time; only the bounds are on the
+wall clock. Every await is bounded; each test judges by what the vehicle did (its telemetry), not by the
+script's exit.
 """
 
 from __future__ import annotations
@@ -26,8 +29,10 @@ from mavsdk.asyncio.plugins.offboard import (
 from mavsdk.asyncio.plugins.telemetry import FlightMode
 from test_mavlink_mavsdk import Drone, first
 
-pytestmark = [pytest.mark.timeout(150), pytest.mark.emulator(start="0,0,0", lockstep=True, speed=1.0)]
+SPEED = 3.0  # vehicle seconds per wall second (lockstep's pace; at most that under load)
+pytestmark = [pytest.mark.timeout(150), pytest.mark.emulator(start="0,0,0", lockstep=True, speed=SPEED)]
 ALTITUDE_M = 2.0
+STICK_PERIOD_S = 0.05  # vehicle time: 20 Hz, as a ground station's joystick
 
 
 class Pilot(Drone):
@@ -100,7 +105,7 @@ def test_offboard_is_refused_without_a_setpoint_and_flies_a_square_and_velocitie
         await asyncio.wait_for(d.offboard.set_velocity_ned(VelocityNedYaw(1.0, 0.0, 0.0, 0.0)), 5.0)
         v = await first(d.telemetry.subscribe_position_velocity_ned(),
                         lambda p: abs(p.velocity.north_m_s - 1.0) < 0.05, 8.0, "1 m/s north")
-        await asyncio.sleep(1.0)
+        await d.sleep_vehicle(1.0)
         v = await d.velocity()
         assert v.north_m_s == pytest.approx(1.0, abs=0.1) and abs(v.east_m_s) < 0.1 and abs(v.down_m_s) < 0.1
         # WHEN turned east and 1 m/s forward in the body frame THEN it goes east
@@ -109,7 +114,7 @@ def test_offboard_is_refused_without_a_setpoint_and_flies_a_square_and_velocitie
         await asyncio.wait_for(d.offboard.set_velocity_body(VelocityBodyYawspeed(1.0, 0.0, 0.0, 0.0)), 5.0)
         await first(d.telemetry.subscribe_position_velocity_ned(), lambda p: abs(p.velocity.east_m_s - 1.0) < 0.05,
                     8.0, "1 m/s east by a body-frame velocity")
-        await asyncio.sleep(1.0)
+        await d.sleep_vehicle(1.0)
         v = await d.velocity()
         assert v.east_m_s == pytest.approx(1.0, abs=0.1) and abs(v.north_m_s) < 0.1
 
@@ -119,11 +124,11 @@ def test_offboard_is_refused_without_a_setpoint_and_flies_a_square_and_velocitie
 def test_attitude_and_thrust_hold_then_the_stream_stops(emulator):
     async def body(d: Pilot):
         await take_off_by_setpoint(d)
-        await asyncio.sleep(2.0)
+        await d.sleep_vehicle(2.0)
         start = await d.ned()
         # WHEN level, heading north, at the hover thrust (MPC_THR_HOVER 0.5 is this vehicle's hover)
         await asyncio.wait_for(d.offboard.set_attitude(Attitude(0.0, 0.0, 0.0, 0.5)), 5.0)
-        await asyncio.sleep(3.0)
+        await d.sleep_vehicle(3.0)
         # THEN it stays level and close to its altitude
         attitude = await first(d.telemetry.subscribe_attitude_euler(), lambda a: True, 3.0, "attitude")
         assert abs(attitude.roll_deg) < 1.0 and abs(attitude.pitch_deg) < 1.0
@@ -133,7 +138,7 @@ def test_attitude_and_thrust_hold_then_the_stream_stops(emulator):
         await asyncio.wait_for(d.offboard.set_attitude(Attitude(10.0, 0.0, 0.0, 0.52)), 5.0)
         attitude = await first(d.telemetry.subscribe_attitude_euler(), lambda a: abs(a.roll_deg - 10.0) < 1.0, 5.0,
                                "rolled 10 deg")
-        await asyncio.sleep(1.0)
+        await d.sleep_vehicle(1.0)
         assert (await d.velocity()).east_m_s > 0.3
         # WHEN offboard is stopped THEN MAVSDK switches to Hold and it holds
         await asyncio.wait_for(d.offboard.set_position_ned(PositionNedYaw(now.north_m, now.east_m, now.down_m, 0.0)),
@@ -154,11 +159,11 @@ def test_position_mode_by_sticks_moves_and_holds_and_stick_loss_returns(emulator
         async def joystick():
             while not stop.is_set():
                 await d.manual.set_manual_control_input(sticks["x"], 0.0, sticks["z"], 0.0)
-                await asyncio.sleep(0.05)
+                await asyncio.sleep(STICK_PERIOD_S / SPEED)  # the sender's own pace, on the wall clock
 
         task = asyncio.ensure_future(joystick())
         try:
-            await asyncio.sleep(0.5)
+            await d.sleep_vehicle(0.5)
             await asyncio.wait_for(d.manual.start_position_control(), 5.0)
             await d.wait_mode(FlightMode.POSCTL, 5.0, "POSCTL")
             start = await d.ned()
@@ -166,16 +171,16 @@ def test_position_mode_by_sticks_moves_and_holds_and_stick_loss_returns(emulator
             sticks["x"] = 0.5
             await first(d.telemetry.subscribe_position_velocity_ned(), lambda p: p.velocity.north_m_s > 1.0, 8.0,
                         "moving north with the stick")
-            await asyncio.sleep(1.0)
+            await d.sleep_vehicle(1.0)
             moved = await d.ned()
             assert moved.north_m - start.north_m > 1.0 and abs(moved.down_m + ALTITUDE_M) < 0.3
             # WHEN centred THEN it brakes and holds
             sticks["x"] = 0.0
             await first(d.telemetry.subscribe_position_velocity_ned(),
                         lambda p: math.hypot(p.velocity.north_m_s, p.velocity.east_m_s) < 0.05, 10.0, "stopped")
-            await asyncio.sleep(1.0)
+            await d.sleep_vehicle(1.0)
             held = await d.ned()
-            await asyncio.sleep(2.0)
+            await d.sleep_vehicle(2.0)
             after = await d.ned()
             assert math.dist((held.north_m, held.east_m), (after.north_m, after.east_m)) < 0.1
             assert abs(after.down_m + ALTITUDE_M) < 0.3
