@@ -84,11 +84,20 @@ def gcs_link(session: EmulatedVehicle) -> VehicleLink:
     return connect(session.gcs_url, system_id=session.system_id, timeout_s=10.0, heartbeat_period_s=0.25)
 
 
+# mavftp ends an operation with no positive completion (a refusal, a listing) after this long without a reply to
+# its last request [s]: MAVProxy's setting `ftp set idle_detection_time`, 3.7 s by default, more than 3 s of waiting
+# per refusal on a loopback link whose replies arrive within milliseconds. It must exceed read_retry_time (1 s). A
+# reply later than this is missed and the operation ends with FtpError.Fail, which no test here accepts.
+IDLE_DETECTION_S = 1.5
+
+
 def mavftp_client(session: EmulatedVehicle):
     """pymavlink's mavftp on the ground-station port (as MAVProxy's ftp module uses it)."""
     conn = mavutil.mavlink_connection(session.gcs_url, source_system=246, source_component=190, dialect="common")
     conn.wait_heartbeat(timeout=10)
-    return conn, mavftp.MAVFTP(conn, session.system_id, 1)
+    ftp = mavftp.MAVFTP(conn, session.system_id, 1)
+    ftp.ftp_settings.idle_detection_time = IDLE_DETECTION_S
+    return conn, ftp
 
 
 # ---- MAVSDK: Ftp ------------------------------------------------------------------------------------
