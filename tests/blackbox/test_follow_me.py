@@ -41,7 +41,7 @@ SETTLE_S, JUDGED_S = 15.0, 10.0  # vehicle time: climbing to 10 m and catching u
 # and is stamped (0.1 m at 2 m/s), and they arrive unevenly in vehicle time when the lockstep stalls under load
 # (the estimator takes that for the target speeding up and slowing down). Measured: 0.04 m, 0.04 deg, 0.0 m at
 # load 25 (judged from 25 s); 0.02 m, 0.04 deg, 0.0 m judged from 15 s on a quiet machine; 0.04 m, 0.04 deg,
-# 0.0 m paced at 3x, at load 9-15. Hence 0.5 m, 5 deg (0.5 m at 6 m) and 0.3 m in height, well clear of both.
+# 0.0 m paced at 3x, at load 9-15. Hence 0.5 m, 5 deg (0.5 m at 6 m) and 0.3 m in height, well clear of all three.
 DISTANCE_TOLERANCE_M, BEARING_TOLERANCE_DEG, HEIGHT_TOLERANCE_M = 0.5, 5.0, 0.3
 
 

@@ -208,10 +208,13 @@ def test_dask_options_without_the_extra_name_it(monkeypatch: pytest.MonkeyPatch,
     assert _executor("--workers", "2") == parallel.ProcessPool(2)
 
 
-def test_a_scheduler_that_does_not_answer_gets_a_clear_error(distributed, tmp_path, capsys: pytest.CaptureFixture):
-    # GIVEN an address where no scheduler listens (a port just freed)
+def test_a_scheduler_that_does_not_answer_gets_a_clear_error(distributed, tmp_path, capsys: pytest.CaptureFixture,
+                                                            monkeypatch: pytest.MonkeyPatch):
+    # GIVEN an address where no scheduler listens (a port just freed), and 2 s to wait for one instead of the
+    # 10 s of parallel.SCHEDULER_TIMEOUT_S (the loopback refuses each attempt at once: the wait is all retries)
     from gcs_tools.sitl.launcher import free_port
 
+    monkeypatch.setattr(parallel, "SCHEDULER_TIMEOUT_S", 2.0)
     address = f"tcp://127.0.0.1:{free_port('tcp')}"
     parser = argparse.ArgumentParser()
     compare.add_arguments(parser)
