@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from bus.process import describe_instances, log_vehicle, parse_instances, per_instance_path, setup_logging
+from bus.process import describe_instances, log_vehicle, parse_instances, per_instance_path, set_log_vehicle, setup_logging
 from fcu.__main__ import build_parser as fcu_parser
 from fcu.__main__ import endpoints
 from fcu.mavlink.link import Endpoint
@@ -88,6 +88,7 @@ def test_log_lines_name_the_vehicle_being_served(caplog: pytest.LogCaptureFixtur
         for h in handlers:
             root.removeHandler(h)
         setup_logging("fcu", "0-3")
+        set_log_vehicle(None)  # this thread serves no vehicle (an in-process flight earlier in the run may have set one)
         formatter = root.handlers[0].formatter
         field = root.handlers[0].filters[0]
         record = logging.LogRecord("fcu", logging.INFO, __file__, 1, "hello", (), None)
