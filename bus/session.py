@@ -7,6 +7,19 @@ retries every 50-100 ms, so either process may start first and a restarted peer 
 A deployment across hosts passes its own json5 file instead (``--zenoh-config``, README), or names
 a zenoh router that both sides reach as clients (``--zenoh-router``: :func:`client_config`; the
 router itself is ``python -m bus.router``, :func:`router_config`).
+
+Two routes between a vehicle process and an autopilot process (bus/wire.py's layouts):
+
+- per vehicle (:class:`VehicleKeys`, ``quad/<i>/...``): the contract; a single-vehicle autopilot
+  (``--instance i``) subscribes to ``quad/<i>/state`` and answers on ``quad/<i>/rotors``.
+- batched (:class:`FleetKeys`, ``quad/fleet/<p>/...``, ``p`` the vehicle process's first instance):
+  an autopilot process of several vehicles subscribes to every vehicle process's state batches
+  (``quad/fleet/*/states``: the vehicles it does not serve are ignored) and answers each batch with
+  one rotor batch on that process's ``quad/fleet/<p>/rotors``.
+
+A vehicle process puts each sample only on a route somebody listens to (zenoh's publisher matching
+status): the per-vehicle state of vehicle i only while a single-vehicle autopilot of i is there,
+the batch only while an autopilot of several is; it listens on both routes for the commands.
 """
 
 from __future__ import annotations
@@ -52,6 +65,52 @@ class VehicleKeys:
     @property
     def failure(self) -> str:
         return f"{self.prefix}/sim/failure"
+
+
+@dataclass(frozen=True)
+class FleetKeys:
+    """Key expressions of the batches of the vehicle process whose first instance is ``process``:
+    ``quad/fleet/<process>/...`` (one chunk more than the per-vehicle keys: ``quad/*/state`` does not match them)."""
+
+    process: int
+
+    @property
+    def prefix(self) -> str:
+        return f"quad/fleet/{self.process}"
+
+    @property
+    def states(self) -> str:
+        return f"{self.prefix}/states"
+
+    @property
+    def rotors(self) -> str:
+        return f"{self.prefix}/rotors"
+
+    @property
+    def sensors(self) -> str:
+        return f"{self.prefix}/sensors"
+
+
+EVERY_STATE_BATCH = "quad/fleet/*/states"
+EVERY_SENSOR_BATCH = "quad/fleet/*/sensors"
+
+
+def fleet_process(key: str) -> int:
+    """The vehicle process (``p``) of a batch key ``quad/fleet/<p>/...``."""
+    return int(key.split("/")[2])
+
+
+class Matched:
+    """Whether a publisher has a subscriber now (zenoh's matching listener keeps :attr:`matching` up to date:
+    no call per put)."""
+
+    def __init__(self, publisher) -> None:
+        self.matching = False
+        self._listener = publisher.declare_matching_listener(self._changed)
+        self.matching = publisher.matching_status.matching  # after the listener: no change is missed
+
+    def _changed(self, status) -> None:
+        self.matching = status.matching
 
 
 def zenoh_port(instance: int) -> int:

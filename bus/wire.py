@@ -33,6 +33,25 @@ then the body of its kind, all f64 (SI units, world ENU / body FLU, as in the pu
 A sample that is too short, has another magic or version, or a non-finite number where the
 kind forbids it is rejected with :class:`WireError` (the receiver counts it and keeps its last
 good value).
+
+Batches (a process serving several vehicles: one sample per direction per process pair per tick,
+on the keys ``quad/fleet/<p>/...`` of :class:`bus.session.FleetKeys`, ``p`` the vehicle process's
+first instance) carry the per-vehicle samples above, each in its own layout, behind an 8-byte
+header and a vehicle instance each::
+
+    u8  magic    0x51
+    u8  version  WIRE_VERSION
+    u8  kind     STATE_BATCH, ROTOR_BATCH or SENSOR_BATCH
+    u8  0
+    u32 count    entries
+    count x (u32 instance, one STATE / ROTORS / SENSORS sample of that vehicle)
+
+    STATE_BATCH  (sim -> fcu, quad/fleet/<p>/states)   every vehicle of the vehicle process
+    ROTOR_BATCH  (fcu -> sim, quad/fleet/<p>/rotors)   the answers of one autopilot process to it
+    SENSOR_BATCH (sim -> fcu, quad/fleet/<p>/sensors)  every vehicle's sensors, at the sensor rate
+
+A batch whose header or size is wrong is rejected whole (:func:`split_batch`); an entry is decoded
+by its kind's own decoder, so a malformed entry is rejected alone and the others are kept.
 """
 
 from __future__ import annotations
@@ -64,6 +83,17 @@ class Kind(enum.IntEnum):
     DISTURB = 3
     SENSORS = 4
     FAILURE = 5
+    STATE_BATCH = 6
+    ROTOR_BATCH = 7
+    SENSOR_BATCH = 8
+
+
+_BATCH = struct.Struct("<BBBBI")
+_INSTANCE = struct.Struct("<I")
+# A batch's kind -> the size of one entry (its instance and its sample)
+_BATCH_ENTRY_SIZE = {Kind.STATE_BATCH: _INSTANCE.size + _STATE.size,
+                     Kind.ROTOR_BATCH: _INSTANCE.size + _ROTORS.size,
+                     Kind.SENSOR_BATCH: _INSTANCE.size + _SENSORS.size}
 
 
 STATE_ON_GROUND = 1
@@ -192,3 +222,29 @@ def decode_failure(data: bytes) -> FailureSample:
     if not all(0.0 <= k <= 1.0 for k in f):
         raise WireError(f"FAILURE sample with a thrust factor outside [0, 1]: {f}")
     return FailureSample(seq, t, tuple(f))
+
+
+def encode_batch(kind: Kind, entries: list[tuple[int, bytes]]) -> bytes:
+    """A batch of ``kind`` from (vehicle instance, that vehicle's encoded sample) pairs."""
+    parts = [_BATCH.pack(MAGIC, WIRE_VERSION, kind, 0, len(entries))]
+    for instance, sample in entries:
+        parts.append(_INSTANCE.pack(instance))
+        parts.append(sample)
+    return b"".join(parts)
+
+
+def split_batch(kind: Kind, data: bytes) -> list[tuple[int, bytes]]:
+    """A batch's (vehicle instance, sample) entries, each sample to be decoded by its kind's decoder; a batch of
+    another kind, magic or version, or whose size is not its count's, is a :class:`WireError`."""
+    if len(data) < _BATCH.size:
+        raise WireError(f"{kind.name} sample of {len(data)} bytes, shorter than its header")
+    magic, version, got, _, count = _BATCH.unpack_from(data)
+    if magic != MAGIC or version != WIRE_VERSION:
+        raise WireError(f"not a version-{WIRE_VERSION} sample (magic {magic:#x}, version {version})")
+    if got != kind:
+        raise WireError(f"expected a {kind.name} sample, got kind {got}")
+    size = _BATCH_ENTRY_SIZE[kind]
+    if len(data) != _BATCH.size + count * size:
+        raise WireError(f"{kind.name} of {count} entries in {len(data)} bytes, expected {_BATCH.size + count * size}")
+    return [(_INSTANCE.unpack_from(data, at)[0], data[at + _INSTANCE.size:at + size])
+            for at in range(_BATCH.size, len(data), size)]

@@ -277,7 +277,8 @@ def main(argv: list[str] | None = None) -> int:
                                        signing_key_path=per_instance_path(args.signing_key, b.instance, (b.instance,),
                                                                           "--signing-key"),
                                        firmware=version, log_dir=b.log_dir)
-                    served = VehicleAutopilot(b.autopilot, edge, session, VehicleKeys(b.instance), settings)
+                    served = VehicleAutopilot(b.autopilot, edge, session, VehicleKeys(b.instance), settings,
+                                               batched=len(instances) > 1)
                     edge.parameters.forward_to_vehicle = served.forward_to_vehicle
                     edge.send_failure_to_vehicle = served.send_motor_failure
                     try:

@@ -17,6 +17,11 @@ loop) -> rotor command on the bus -> MAVLink output (acknowledgements, events, t
 time). With no vehicle state the MAVLink side keeps going every ``idle_service_s`` of wall time:
 heartbeats say CRITICAL, commands are answered TEMPORARILY_REJECTED, the supervisor runs its failsafe.
 
+An autopilot process of one vehicle talks on the vehicle's own keys (``quad/<i>/state``, ``quad/<i>/rotors``,
+``quad/<i>/sensors``); one of several talks in batches (bus/session.py): it takes every vehicle process's state
+batches (``quad/fleet/*/states``, the vehicles it does not serve ignored) and answers each with one rotor batch
+on that process's ``quad/fleet/<p>/rotors``: one sample per direction per process pair per tick.
+
 Vehicle time going backwards means the vehicle restarted: the autopilot goes back to landed and
 disarmed (a scripted flight starts again from its beginning).
 """
@@ -30,11 +35,11 @@ import sys
 import threading
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 from bus import wire
 from bus.process import set_log_vehicle
-from bus.session import Receiver, VehicleKeys
+from bus.session import EVERY_SENSOR_BATCH, EVERY_STATE_BATCH, FleetKeys, Receiver, VehicleKeys, fleet_process
 from bus.tick_phases import NO_PHASES, SharesPhases
 from bus.timing import DeadlineScheduler
 from fcu.core.arming_checks import HEALTHY_VEHICLE
@@ -64,6 +69,16 @@ class AutopilotNodeSettings:
     idle_service_s: float = 0.1  # without vehicle state: MAVLink serviced this often (wall) [s]
 
 
+class Decided(NamedTuple):
+    """A vehicle's tick up to its rotor command (:meth:`VehicleAutopilot.decide`), before it is put and reported."""
+
+    sample: wire.StateSample
+    result: TickOutput
+    payload: bytes  # the ROTORS sample
+    started: float  # perf_counter at the tick's start
+    wall: float  # monotonic time of the tick
+
+
 def _finite(sample: wire.StateSample) -> bool:
     p, v, q, w = sample.vehicle
     return SCALAR.all_finite(*p, *v, *q, *w)  # one C-level sum, not a generator (a lockstep hot path)
@@ -73,7 +88,9 @@ class VehicleAutopilot:
     """One vehicle's autopilot in the process: its core, edge, keys, failsafe state and recorder."""
 
     def __init__(self, autopilot: Autopilot, edge: MavlinkEdge | None, session, keys: VehicleKeys,
-                 settings: AutopilotNodeSettings) -> None:
+                 settings: AutopilotNodeSettings, *, batched: bool = False) -> None:
+        """``batched``: in an autopilot process of several vehicles, whose node hands it its sensor samples
+        (:attr:`sensor_payload`) from the batches rather than its own key."""
         self.autopilot = autopilot
         self.edge = edge
         self.keys = keys
@@ -81,7 +98,10 @@ class VehicleAutopilot:
         self.settings = settings
         self._rotors_pub = session.declare_publisher(keys.rotors, express=True)
         self._disturbance_pub = session.declare_publisher(keys.disturbance)
-        self._sensors = Receiver(session, keys.sensors)  # battery, IMU, barometer (kept: the latest)
+        # battery, IMU, barometer (kept: the latest); from the node's batches when batched
+        self._sensors = Receiver(session, keys.sensors) if not batched else None
+        self.sensor_payload: bytes | None = None
+        self.fleet_process: int | None = None  # batched: the vehicle process whose batch carried the latest state
         self._failure_pub = session.declare_publisher(keys.failure)
         self._failure_seq = 0
         self.ticks = 0
@@ -102,7 +122,8 @@ class VehicleAutopilot:
         self.phases = NO_PHASES  # or a bus.tick_phases.TickPhases(LOCKSTEP_PHASES) (--stats)
 
     def close(self) -> None:
-        self._sensors.close()
+        if self._sensors is not None:
+            self._sensors.close()
 
     # ---- vehicle state -------------------------------------------------------------------------
 
@@ -147,6 +168,14 @@ class VehicleAutopilot:
     # ---- one tick ------------------------------------------------------------------------------
 
     def answer(self, sample: wire.StateSample, overruns: int = 0) -> None:
+        """One tick on its own key: decided, the command put on ``quad/<i>/rotors``, then reported."""
+        decided = self.decide(sample)
+        self._rotors_pub.put(decided.payload)
+        self.phases.lap("put")
+        self.report(decided, overruns)
+
+    def decide(self, sample: wire.StateSample) -> Decided:
+        """The tick up to the rotor command: MAVLink input, the vehicle's health, the autopilot's tick, encoded."""
         set_log_vehicle(self.instance)
         started = time.perf_counter()
         self.mavlink_input = False  # served in this tick
@@ -172,8 +201,13 @@ class VehicleAutopilot:
         self.phases.lap("autopilot")
         payload = wire.encode_rotors(sample.seq, sample.time_s, result.rotor_speed_rad_s, result.safe_output)
         self.phases.lap("encode")
-        self._rotors_pub.put(payload)
-        self.phases.lap("put")
+        return Decided(sample, result, payload, started, wall)
+
+    def report(self, decided: Decided, overruns: int = 0) -> None:
+        """The tick after its command is on its way: MAVLink output, the recorder, the flight log, the loop load."""
+        set_log_vehicle(self.instance)
+        sample, result, _, started, wall = decided
+        edge = self.edge
         self.ticks += 1
         if edge is not None:
             self._guarded("MAVLink output", edge.handle_output, wall, result, self.loop_load)
@@ -250,8 +284,8 @@ class VehicleAutopilot:
         edge.service_without_vehicle(wall)
 
     def _take_sensors(self) -> None:
-        latest = None
-        while (payload := self._sensors.try_recv()) is not None:
+        latest, self.sensor_payload = self.sensor_payload, None
+        while self._sensors is not None and (payload := self._sensors.try_recv()) is not None:
             latest = payload
         if latest is None:
             return
@@ -297,14 +331,19 @@ class AutopilotNode(SharesPhases):
         if not vehicles:
             raise ValueError("an autopilot process needs at least one vehicle")
         self.vehicles = vehicles
-        self._by_key = {v.keys.state: v for v in vehicles}
+        self._by_instance = {v.instance: v for v in vehicles}
         self.settings = settings
         self.stop = stop
-        # One vehicle: its own key; several: one wildcard subscription (one channel, one blocking read),
-        # the samples of vehicles not served here ignored.
+        self._session = session
+        # One vehicle: its own key; several: every vehicle process's state batches (one channel, one blocking read),
+        # the entries of vehicles not served here ignored, and their sensor batches.
         self._single = vehicles[0] if len(vehicles) == 1 else None
-        self._states = Receiver(session, vehicles[0].keys.state if self._single else "quad/*/state",
-                                capacity=1024 * len(vehicles))
+        self._states = Receiver(session, vehicles[0].keys.state if self._single else EVERY_STATE_BATCH)
+        self._sensor_batches = Receiver(session, EVERY_SENSOR_BATCH) if self._single is None else None
+        self._rotor_batches: dict[int, object] = {}  # vehicle process -> its rotor batch publisher
+        self.batches_received = 0
+        self.batches_sent = 0
+        self.batches_rejected = 0  # state or sensor batches rejected whole
         self.ready = threading.Event()
         self.scheduler: DeadlineScheduler | None = None
         self._mavlink_input = threading.Event()  # some vehicle's receiver thread has input; cleared when served
@@ -319,7 +358,7 @@ class AutopilotNode(SharesPhases):
 
     @property
     def rejected(self) -> int:
-        return sum(v.rejected for v in self.vehicles)
+        return sum(v.rejected for v in self.vehicles) + self.batches_rejected
 
     def wake(self, vehicle: VehicleAutopilot) -> None:
         """MAVLink input arrived for ``vehicle`` (its receiver thread): serve it now rather than at the next tick.
@@ -333,51 +372,107 @@ class AutopilotNode(SharesPhases):
     def interrupt(self) -> None:
         """Wake a blocked read at once (on SIGINT/SIGTERM): the loop then sees ``stop`` and ends."""
         self._states.close()
+        if self._sensor_batches is not None:
+            self._sensor_batches.close()
 
     def run(self) -> None:
         self.ready.set()  # MAVLink is up before the vehicles: a ground station sees the autopilot at once
         try:
             while not self.stop.is_set():
-                received = self._next_state(self.settings.idle_service_s)
-                if received is not None:
-                    vehicle, sample = received
-                    self._lockstep = sample.lockstep
-                    if not sample.lockstep:
+                received = self._next_states(self.settings.idle_service_s)
+                if received:
+                    self._lockstep = received[0][1].lockstep
+                    if not self._lockstep:
                         self._run_realtime()
                         continue
-                    vehicle.answer(sample)
+                    self._answer(received)
                     if not self._mavlink_input.is_set() and time.monotonic() < self._next_housekeeping:
                         continue  # between answers only now and then: it looks at every vehicle
                 self._housekeeping()
         finally:
-            self._states.close()
+            self.interrupt()
             for v in self.vehicles:
                 v.close()
 
     # ---- vehicle state -------------------------------------------------------------------------
 
-    def _next_state(self, timeout_s: float) -> tuple[VehicleAutopilot, wire.StateSample] | None:
+    def _next_states(self, timeout_s: float) -> list[tuple[VehicleAutopilot, wire.StateSample]]:
+        """The next state sample (one vehicle) or batch (several), accepted: the vehicles to answer."""
         received = self._states.recv_keyed(timeout_s)
         if received is None:
-            return None
-        key, payload = received
-        vehicle = self._single or self._by_key.get(key)
-        if vehicle is None:
-            self.ignored += 1
-            return None
+            return []
         self._phases.start()
-        sample = vehicle.accept(payload)
+        accepted = self._accept(*received)
         self._phases.lap("decode")
-        return (vehicle, sample) if sample is not None else None
+        return accepted
+
+    def _accept(self, key: str, payload: bytes) -> list[tuple[VehicleAutopilot, wire.StateSample]]:
+        single = self._single
+        if single is not None:
+            sample = single.accept(payload)
+            return [(single, sample)] if sample is not None else []
+        self._take_sensor_batches()  # the sensors the vehicle process put before these states
+        self.batches_received += 1
+        try:
+            entries = wire.split_batch(wire.Kind.STATE_BATCH, payload)
+        except wire.WireError as exc:
+            self.batches_rejected += 1
+            log.warning("rejected a state batch (%s); keeping the last good states", exc)
+            return []
+        process = fleet_process(key)
+        accepted = []
+        for instance, state in entries:
+            vehicle = self._by_instance.get(instance)
+            if vehicle is None:
+                self.ignored += 1
+                continue
+            sample = vehicle.accept(state)
+            if sample is not None:
+                vehicle.fleet_process = process
+                accepted.append((vehicle, sample))
+        return accepted
+
+    def _take_sensor_batches(self) -> None:
+        while (payload := self._sensor_batches.try_recv()) is not None:
+            try:
+                entries = wire.split_batch(wire.Kind.SENSOR_BATCH, payload)
+            except wire.WireError as exc:
+                self.batches_rejected += 1
+                log.warning("rejected a sensor batch (%s); keeping the last good sensors", exc)
+                continue
+            for instance, sensors in entries:
+                vehicle = self._by_instance.get(instance)
+                if vehicle is not None:
+                    vehicle.sensor_payload = sensors  # the latest; decoded at its next position tick
 
     def _drain_states(self) -> None:
         while (received := self._states.try_recv_keyed()) is not None:
-            key, payload = received
-            vehicle = self._single or self._by_key.get(key)
-            if vehicle is None:
-                self.ignored += 1
-            else:
-                vehicle.accept(payload)
+            self._accept(*received)
+
+    def _answer(self, received: list[tuple[VehicleAutopilot, wire.StateSample]], overruns: int = 0) -> None:
+        """Answer the vehicles: one alone on its own key; several with one rotor batch per vehicle process,
+        put once every vehicle of it has its command, before any tick's MAVLink output."""
+        if self._single is not None:
+            for vehicle, sample in received:
+                vehicle.answer(sample, overruns)
+            return
+        decided = [(vehicle, vehicle.decide(sample)) for vehicle, sample in received]
+        by_process: dict[int, list[tuple[int, bytes]]] = {}
+        for vehicle, d in decided:
+            by_process.setdefault(vehicle.fleet_process, []).append((vehicle.instance, d.payload))
+        for process, entries in by_process.items():
+            self._rotor_batch(process).put(wire.encode_batch(wire.Kind.ROTOR_BATCH, entries))
+            self.batches_sent += 1
+        self._phases.lap("put")
+        for vehicle, d in decided:
+            vehicle.report(d, overruns)
+
+    def _rotor_batch(self, process: int):
+        publisher = self._rotor_batches.get(process)
+        if publisher is None:
+            publisher = self._rotor_batches[process] = self._session.declare_publisher(FleetKeys(process).rotors,
+                                                                                       express=True)
+        return publisher
 
     def _housekeeping(self) -> None:
         """Lockstep, between answers: a vehicle silent for ``lockstep_silence_s`` loses its state; MAVLink input
@@ -406,6 +501,7 @@ class AutopilotNode(SharesPhases):
         # their position ticks and the telemetry paced on them fall on different ticks, not all on every 5th
         # (8 vehicles' position ticks at once overran the 2 ms period every 5th tick). At most 4 ticks, 8 ms.
         slots = self.vehicles[0].autopilot.rates.attitude_ticks_per_position if len(self.vehicles) > 1 else 1
+        answering: list[tuple[VehicleAutopilot, wire.StateSample]] = []
         while not self.stop.is_set():
             if scheduler.wait(self._mavlink_input) is None:  # MAVLink input before the deadline
                 for v in self.vehicles:
@@ -413,7 +509,10 @@ class AutopilotNode(SharesPhases):
                         v.serve_between_ticks()
                 continue
             self._drain_states()
+            if self._sensor_batches is not None:
+                self._take_sensor_batches()
             now = time.monotonic()
+            answering.clear()
             for k, v in enumerate(self.vehicles):
                 sample = v.last
                 if sample is None:  # not heard yet: the MAVLink side only
@@ -431,7 +530,8 @@ class AutopilotNode(SharesPhases):
                     continue
                 if v.ticks == 0 and scheduler.ticks % slots != k % slots:
                     continue  # its first tick waits for its slot
-                v.answer(sample, scheduler.overruns)
+                answering.append((v, sample))
+            self._answer(answering, scheduler.overruns)
 
     def log_report(self) -> None:
         """The real-time loop's jitter so far, as a log line (from the main thread: bus.process.run_node)."""
@@ -443,6 +543,9 @@ class AutopilotNode(SharesPhases):
         them), each vehicle's under ``vehicles``."""
         out = {**self.vehicles[0].stats(), "ticks": self.ticks, "rejected": self.rejected,
                "vehicles": {str(v.instance): v.stats() for v in self.vehicles}, "ignored": self.ignored}
+        if self._single is None:
+            out["fleet"] = {"batches_received": self.batches_received, "batches_sent": self.batches_sent,
+                            "batches_rejected": self.batches_rejected}
         if self.scheduler is not None:
             out["realtime"] = dataclasses.asdict(self.scheduler.report())
         if any(v.last is not None and v.last.lockstep for v in self.vehicles) and self.phases is not NO_PHASES:

@@ -172,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
             vehicles.append(SimulatedVehicle(model, start, session, VehicleKeys(i), settings,
                                              battery=BatteryModel(battery_params, params.torque_coefficient),
                                              sensors=sensors, trace_path=traces[i]))
-        node = VehicleNode(vehicles, settings, stop)
+        node = VehicleNode(vehicles, settings, stop, session)
         if args.stats is not None:  # the lockstep tick's phases with the figures (bench loop)
             node.phases = TickPhases(LOCKSTEP_PHASES)
         log.info("%s: %s", args.disturbance, describe(scenario))

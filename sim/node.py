@@ -19,6 +19,11 @@ a few tens) that is cheaper per vehicle than one numpy step of all of them (meas
 vehicle in flight against 360 us for N = 8, 380 us for N = 32), and it keeps every vehicle's flight
 the in-process runner's, bit for bit.
 
+The samples go by two routes (bus/session.py): per vehicle (``quad/<i>/state``, ``quad/<i>/rotors``) to a
+single-vehicle autopilot, and batched (``quad/fleet/<p>/states``, ``.../rotors``, ``.../sensors``, ``p`` the first
+instance) to autopilot processes of several vehicles: one sample per direction per process pair per tick. Each
+sample is put only on a route somebody listens to; a vehicle's commands are taken from both.
+
 Besides the state it publishes, every ``sensor_period_ticks``, the battery (sim/battery.py,
 drained by the actual rotor speeds) and the sensors (sim/sensors.py: specific force, gyroscope,
 barometer with seeded noise), and it applies the motor failures the autopilot injects
@@ -38,7 +43,7 @@ import numpy as np
 
 from bus import wire
 from bus.process import set_log_vehicle
-from bus.session import Receiver, VehicleKeys
+from bus.session import FleetKeys, Matched, Receiver, VehicleKeys
 from bus.tick_phases import NO_PHASES, SharesPhases
 from bus.timing import DeadlineScheduler, Pacer
 from quadrotor.disturbance import Disturbance
@@ -88,10 +93,15 @@ class SimulatedVehicle:
         self.keys = keys
         self.instance = keys.instance
         self._state_pub = session.declare_publisher(keys.state, express=True)
+        self._state_matched = Matched(self._state_pub)  # a single-vehicle autopilot of this vehicle listens
         self._rotors = Receiver(session, keys.rotors)
         self._disturbances = Receiver(session, keys.disturbance)
         self._failure_commands = Receiver(session, keys.failure)
         self._sensor_pub = session.declare_publisher(keys.sensors) if sensors is not None else None
+        self._sensor_matched = Matched(self._sensor_pub) if sensors is not None else None
+        self.sensor_payload: bytes | None = None  # this tick's sensor sample, for the node's batch
+        self.commanded_seq = -1  # the tick the latest command accepted answered
+        self.states_put = 0  # state samples put on its own key (while a single-vehicle autopilot listens)
         self.watchdog = RotorWatchdog(settings.command_timeout_s)
         self.tick = 0
         self.rejected = 0
@@ -112,13 +122,22 @@ class SimulatedVehicle:
         self._disturbances.close()
         self._failure_commands.close()
 
-    def publish_state(self) -> None:
+    @property
+    def single_route(self) -> bool:
+        """Its autopilot is a single-vehicle one (on ``quad/<i>/...``), not an autopilot process of several."""
+        return self._state_matched.matching
+
+    def publish_state(self) -> bytes:
+        """This tick's state sample, put on ``quad/<i>/state`` if somebody listens there; returned for the batch."""
         st = self.state
         payload = wire.encode_state(self.tick, self.time_s, st.vehicle, st.rotor_speed_rad_s, bool(st.on_ground),
                                     self.settings.lockstep)
         self.phases.lap("encode")
-        self._state_pub.put(payload)
-        self.phases.lap("put")
+        if self._state_matched.matching:
+            self._state_pub.put(payload)
+            self.states_put += 1
+            self.phases.lap("put")
+        return payload
 
     def await_command(self, seq: int, timeout_s: float, stop: threading.Event) -> bool:
         """Wait for the command answering tick ``seq`` (older answers are taken and superseded)."""
@@ -149,6 +168,7 @@ class SimulatedVehicle:
         sample = self._decode_command(payload)
         if sample is None or (newer_than is not None and sample.seq < newer_than):
             return None
+        self.commanded_seq = max(self.commanded_seq, sample.seq)
         event = self.watchdog.received(sample.rotor_speed_rad_s, self.time_s)
         if event:
             log.info("%s at t = %.3f s", event, self.time_s)
@@ -189,8 +209,11 @@ class SimulatedVehicle:
         reading = self.sensors.read(before, self.state.vehicle, dt_s)
         b = self.battery_state
         battery = (b.voltage_v, b.current_a, b.consumed_mah, b.soc) if b is not None else None
-        self._sensor_pub.put(wire.encode_sensors(self.tick, self.time_s, battery, reading.specific_force_m_s2,
-                                                 reading.body_rate_rad_s, reading.baro_altitude_m))
+        payload = wire.encode_sensors(self.tick, self.time_s, battery, reading.specific_force_m_s2,
+                                      reading.body_rate_rad_s, reading.baro_altitude_m)
+        if self._sensor_matched.matching:
+            self._sensor_pub.put(payload)
+        self.sensor_payload = payload
 
     def advance(self) -> None:
         set_log_vehicle(self.instance)
@@ -228,7 +251,7 @@ class SimulatedVehicle:
 
     def stats(self) -> dict:
         return {"ticks": self.tick, "time_s": self.time_s, "rejected": self.rejected,
-                "command_losses": self.command_losses}
+                "command_losses": self.command_losses, "states_put": self.states_put}
 
     def write_trace(self) -> None:
         path = self.trace_path
@@ -241,13 +264,59 @@ class SimulatedVehicle:
         np.savez(path, **ticks.npz_arrays("ticks"), **final.npz_arrays("final"))
 
 
+class FleetRoute:
+    """The batched route of a vehicle process (bus/session.py FleetKeys): its state and sensor batches, put while
+    an autopilot process of several vehicles listens, and the rotor batches that answer them."""
+
+    def __init__(self, session, keys: FleetKeys) -> None:
+        self.keys = keys
+        self._states = session.declare_publisher(keys.states, express=True)
+        self._states_matched = Matched(self._states)
+        self._sensors = session.declare_publisher(keys.sensors)
+        self._sensors_matched = Matched(self._sensors)
+        self.rotors = Receiver(session, keys.rotors)
+        self.sent = 0  # batches put
+        self.received = 0  # rotor batches received
+        self.rejected = 0  # rotor batches rejected whole
+
+    @property
+    def listened_to(self) -> bool:
+        return self._states_matched.matching
+
+    def put_states(self, entries: list[tuple[int, bytes]]) -> None:
+        self._states.put(wire.encode_batch(wire.Kind.STATE_BATCH, entries))
+        self.sent += 1
+
+    def put_sensors(self, entries: list[tuple[int, bytes]]) -> None:
+        if self._sensors_matched.matching:
+            self._sensors.put(wire.encode_batch(wire.Kind.SENSOR_BATCH, entries))
+            self.sent += 1
+
+    def split(self, payload: bytes) -> list[tuple[int, bytes]]:
+        """A rotor batch's entries; none if it is rejected whole."""
+        self.received += 1
+        try:
+            return wire.split_batch(wire.Kind.ROTOR_BATCH, payload)
+        except wire.WireError as exc:
+            self.rejected += 1
+            log.warning("rejected a rotor batch (%s); keeping the last good commands", exc)
+            return []
+
+    def stats(self) -> dict:
+        return {"batches_sent": self.sent, "batches_received": self.received, "batches_rejected": self.rejected}
+
+
 class VehicleNode(SharesPhases):
     """The process's loop: every vehicle ticked on one clock (real time or lockstep)."""
 
-    def __init__(self, vehicles: list[SimulatedVehicle], settings: VehicleNodeSettings, stop: threading.Event) -> None:
+    def __init__(self, vehicles: list[SimulatedVehicle], settings: VehicleNodeSettings, stop: threading.Event,
+                 session=None) -> None:
         if not vehicles:
             raise ValueError("a vehicle process needs at least one vehicle")
         self.vehicles = vehicles
+        self._by_instance = {v.instance: v for v in vehicles}
+        # The batched route (with a session): keyed by the first instance, which no other vehicle process has.
+        self.fleet = FleetRoute(session, FleetKeys(vehicles[0].instance)) if session is not None else None
         self.settings = settings
         self.stop = stop
         self.ready = threading.Event()
@@ -266,13 +335,15 @@ class VehicleNode(SharesPhases):
 
     @property
     def rejected(self) -> int:
-        return sum(v.rejected for v in self.vehicles)
+        return sum(v.rejected for v in self.vehicles) + (self.fleet.rejected if self.fleet is not None else 0)
 
     # -- the two loops -----------------------------------------------------------------------
     def interrupt(self) -> None:
         """Wake a blocked read at once (on SIGINT/SIGTERM): the loop then sees ``stop`` and ends."""
         for v in self.vehicles:
             v.close()
+        if self.fleet is not None:
+            self.fleet.rotors.close()
 
     def run(self) -> None:
         try:
@@ -282,25 +353,73 @@ class VehicleNode(SharesPhases):
             for v in self.vehicles:
                 v.close()
                 v.write_trace()
+            if self.fleet is not None:
+                self.fleet.rotors.close()
 
     def _done(self) -> bool:
         d = self.settings.duration_s
         return self.stop.is_set() or (d is not None and self.time_s >= d - 1e-12)
 
     def _publish_states(self, vehicles: list[SimulatedVehicle]) -> None:
-        for v in vehicles:
-            v.publish_state()
+        fleet = self.fleet
+        if fleet is not None and fleet.listened_to:
+            fleet.put_states([(v.instance, v.publish_state()) for v in vehicles])
+            self.phases.lap("put")
+        else:
+            for v in vehicles:
+                v.publish_state()
         if not self.ready.is_set():
             self.ready.set()
+
+    def _publish_sensors(self) -> None:
+        """The sensor samples of the vehicles that read theirs this tick, as one batch."""
+        entries = []
+        for v in self.vehicles:
+            if v.sensor_payload is not None:
+                entries.append((v.instance, v.sensor_payload))
+                v.sensor_payload = None
+        if entries and self.fleet is not None:
+            self.fleet.put_sensors(entries)
+
+    def _deliver(self, payload: bytes) -> None:
+        """A rotor batch's commands to their vehicles (a vehicle the lockstep does not wait for takes only answers
+        to the last two ticks, as from its own key); entries of other processes' vehicles ignored."""
+        for instance, command in self.fleet.split(payload):
+            v = self._by_instance.get(instance)
+            if v is not None:
+                v.take_command(command, None if v.present or not self.settings.lockstep else v.tick - 2)
+
+    def _take_batches(self) -> None:
+        """Every rotor batch waiting (no wait)."""
+        if self.fleet is not None:
+            while (payload := self.fleet.rotors.try_recv()) is not None:
+                self._deliver(payload)
+
+    def _await_answer(self, v: SimulatedVehicle, seq: int, timeout_s: float) -> bool:
+        """Wait for the command answering tick ``seq`` of ``v``: on its own key or, from an autopilot process of
+        several, in a rotor batch (which answers the others of the batch too)."""
+        if v.single_route or self.fleet is None:
+            return v.await_command(seq, timeout_s, self.stop)
+        deadline = time.monotonic() + timeout_s
+        while v.commanded_seq < seq and not self.stop.is_set():
+            payload = self.fleet.rotors.recv(max(deadline - time.monotonic(), 0.0))
+            self.phases.lap("exchange")
+            if payload is None:
+                return False
+            self._deliver(payload)
+            self.phases.lap("decode")
+        return v.commanded_seq >= seq
 
     def _run_realtime(self) -> None:
         scheduler = self.scheduler = DeadlineScheduler(self.settings.rates.attitude_dt_s)
         while not self._done():
             scheduler.wait()
             self._publish_states(self.vehicles)  # all first: the autopilots start on them while we step
+            self._take_batches()
             for v in self.vehicles:
                 v.take_commands()
                 v.advance()
+            self._publish_sensors()
         log.info("real-time loop: %s", scheduler.report().line())
 
     def log_report(self) -> None:
@@ -323,6 +442,7 @@ class VehicleNode(SharesPhases):
                 pacer.restart(self.time_s)
                 for v in self.vehicles:
                     v.advance()
+                self._publish_sensors()
             else:
                 self._lockstep_tick()
                 now_answering = any(v.present for v in self.vehicles)
@@ -347,16 +467,20 @@ class VehicleNode(SharesPhases):
         deadline = time.monotonic() + s.lockstep_wait_s  # one wait per tick, however many are silent
         for v in self.vehicles:
             if v.present:
-                if not v.await_command(tick, max(deadline - time.monotonic(), 0.0), self.stop):
+                if not self._await_answer(v, tick, max(deadline - time.monotonic(), 0.0)):
                     if self.stop.is_set():
                         return  # the vehicles end at this tick, some advanced, some not: a stop is no flight
                     v.present = False
                     log.warning("autopilot did not answer tick %d within %.2f s: not waited for (free-running)",
                                 tick, s.lockstep_wait_s)
-            elif v.take_commands(newer_than=tick - 2):
-                v.present = True
-                log.info("autopilot answering again at t = %.3f s: lockstep resumed", v.time_s)
+            else:
+                answered = v.commanded_seq
+                self._take_batches()
+                if v.take_commands(newer_than=tick - 2) or v.commanded_seq > answered:
+                    v.present = True
+                    log.info("autopilot answering again at t = %.3f s: lockstep resumed", v.time_s)
             v.advance()
+        self._publish_sensors()
 
     def _await_every_autopilot(self) -> None:
         """At t = 0, until each vehicle's autopilot has answered the first tick (states published again
@@ -367,7 +491,7 @@ class VehicleNode(SharesPhases):
             self._publish_states(waiting)  # again only after a whole wait: an answered state is never repeated
             deadline = time.monotonic() + s.lockstep_wait_s
             for v in waiting:
-                if v.await_command(v.tick, max(deadline - time.monotonic(), 0.0), self.stop):
+                if self._await_answer(v, v.tick, max(deadline - time.monotonic(), 0.0)):
                     v.seen = v.present = True
                     log.info("autopilot answered at t = %.3f s", v.time_s)
             waiting = [v for v in waiting if not v.seen]
@@ -379,6 +503,8 @@ class VehicleNode(SharesPhases):
     def stats(self) -> dict:
         out = {"ticks": self.tick, "time_s": self.time_s, "rejected": self.rejected,
                "vehicles": {str(v.instance): v.stats() for v in self.vehicles}}
+        if self.fleet is not None:
+            out["fleet"] = self.fleet.stats()
         if self.lockstep_started is not None and self.finished is not None:
             out["lockstep_wall_s"] = self.finished - self.lockstep_started
             if self._phases is not NO_PHASES:

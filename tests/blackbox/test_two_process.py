@@ -10,6 +10,7 @@ bit for bit.
 from __future__ import annotations
 
 import dataclasses
+import json
 import re
 import threading
 import time
@@ -72,25 +73,69 @@ def test_lockstep_over_the_bus_equals_the_in_process_flight(scripted, tmp_path: 
     assert_equal_to_in_process(trace, "hybrid", CASE_II, SHORT_S)
 
 
+def stats_of(path: Path) -> dict:
+    return json.loads(path.read_text())
+
+
+TICKS_SHORT = int(SHORT_S * 500)  # the attitude rate's ticks in SHORT_S
+
+
 def test_a_fleet_of_four_in_lockstep_on_one_clock_equals_the_in_process_flights(scripted, tmp_path: Path) -> None:
     # GIVEN four vehicles in one vehicle process and their autopilots in one autopilot process, lockstep, case (ii)
     emu = scripted(vehicles=4, vehicles_per_process=4, lockstep=True, disturbance="case-ii", duration_s=SHORT_S,
-                   sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"))).process
+                   sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"), "--stats", str(tmp_path / "sim.json")),
+                   fcu_args=("--stats", str(tmp_path / "fcu.json"))).process
     # WHEN they fly the paper's reference together, on one clock
     emu.start()
     wait_exit(emu, "sim")
+    emu.stop(grace_s=5.0)  # the autopilot process writes its figures on the way out
     # THEN two processes served the four
     assert [(c.name, c.instances) for c in emu.children] == [("sim", (0, 1, 2, 3)), ("fcu", (0, 1, 2, 3))]
     # THEN every tick of every vehicle is the in-process runner's, bit for bit
     for i in range(4):
         assert_equal_to_in_process(tmp_path / f"trace-{i}.npz", "hybrid", CASE_II, SHORT_S)
+    # THEN they exchanged one batch per direction per tick (and a sensor batch every 5th), no per-vehicle state
+    sim, fcu = stats_of(tmp_path / "sim.json"), stats_of(tmp_path / "fcu.json")
+    assert all(v["states_put"] == 0 for v in sim["vehicles"].values()), sim["vehicles"]
+    assert TICKS_SHORT <= sim["fleet"]["batches_received"] <= TICKS_SHORT + 10, sim["fleet"]
+    assert TICKS_SHORT * 6 // 5 <= sim["fleet"]["batches_sent"] <= TICKS_SHORT * 6 // 5 + 10, sim["fleet"]
+    assert fcu["fleet"]["batches_sent"] == sim["fleet"]["batches_received"], (fcu["fleet"], sim["fleet"])
+    assert fcu["fleet"]["batches_rejected"] == 0 and fcu["ignored"] == 0 and fcu["rejected"] == 0
+
+
+def test_an_autopilot_process_of_several_flies_vehicles_of_single_vehicle_processes(scripted, tmp_path: Path) -> None:
+    # GIVEN two single-vehicle vehicle processes (0 and 1) and one autopilot process serving both, lockstep
+    singles = scripted(vehicles=2, vehicles_per_process=1, lockstep=True, duration_s=SHORT_S,
+                       sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"),
+                                 "--stats", str(tmp_path / "sim-{instance}.json"))).process
+    base = singles.options.zenoh_base_port
+    pair = Emulator(dataclasses.replace(singles.options, vehicles_per_process=2,
+                                        fcu_args=("--zenoh-port", f"{base},{base + 1}",
+                                                  "--stats", str(tmp_path / "fcu.json"))), singles.environment)
+    try:
+        singles.spawn("sim", 0)
+        singles.spawn("sim", 1)
+        pair.spawn("fcu", 0)
+        assert [c.instances for c in singles.children + pair.children] == [(0,), (1,), (0, 1)]
+        # WHEN they fly the paper's reference
+        wait_exit(singles, "sim")
+    finally:
+        pair.stop(grace_s=5.0)
+    # THEN each vehicle flew the in-process flight, bit for bit, its states in batches of one
+    for i in range(2):
+        assert_equal_to_in_process(tmp_path / f"trace-{i}.npz", "hybrid", CASE_I, SHORT_S)
+        sim = stats_of(tmp_path / f"sim-{i}.json")
+        assert sim["vehicles"][str(i)]["states_put"] == 0 and sim["fleet"]["batches_received"] >= TICKS_SHORT
+    fcu = stats_of(tmp_path / "fcu.json")
+    assert fcu["fleet"]["batches_sent"] >= 2 * TICKS_SHORT and fcu["ignored"] == 0
 
 
 def test_a_single_vehicle_autopilot_flies_one_vehicle_of_a_fleet_process(scripted, tmp_path: Path) -> None:
     # GIVEN one vehicle process of four vehicles; vehicles 0-2 served by one autopilot process (hybrid),
     # vehicle 3 by an autopilot process of its own (pid): the keys quad/<i>/... are the contract
     fleet = scripted(vehicles=4, vehicles_per_process=4, lockstep=True, duration_s=SHORT_S,
-                     sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"))).process
+                     sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"),
+                               "--stats", str(tmp_path / "sim.json"))).process
     base = fleet.options.zenoh_base_port
     three = Emulator(dataclasses.replace(fleet.options, vehicles=3), fleet.environment)
     alone = Emulator(dataclasses.replace(fleet.options, vehicles=1, first_instance=3, controller="pid"),
@@ -110,6 +155,11 @@ def test_a_single_vehicle_autopilot_flies_one_vehicle_of_a_fleet_process(scripte
     for i in range(3):
         assert_equal_to_in_process(tmp_path / f"trace-{i}.npz", "hybrid", CASE_I, SHORT_S)
     assert_equal_to_in_process(tmp_path / "trace-3.npz", "pid", CASE_I, SHORT_S)
+    # THEN vehicle 3's states went on its own key only, the others' in the batches only
+    sim = stats_of(tmp_path / "sim.json")
+    assert [sim["vehicles"][str(i)]["states_put"] for i in range(3)] == [0, 0, 0]
+    assert TICKS_SHORT <= sim["vehicles"]["3"]["states_put"] <= TICKS_SHORT + 10
+    assert sim["fleet"]["batches_received"] >= TICKS_SHORT
 
 
 @pytest.mark.slow

@@ -54,3 +54,69 @@ def test_a_bad_state_sample_is_refused_with_the_reason(damage):
     with pytest.raises(wire.WireError, match={"short": "bytes", "kind": "expected a STATE", "version": "version",
                                               "nan": "non-finite"}[damage]):
         wire.decode_state(bytes(payload))
+
+
+def test_a_state_batch_carries_each_vehicles_sample_unchanged_with_its_instance():
+    # GIVEN the states of vehicles 0, 3 and 70000 of one vehicle process
+    states = [(i, wire.encode_state(10 + i, 0.02, STATE, ROTORS, on_ground=i == 3, lockstep=True)) for i in (0, 3, 70000)]
+    # WHEN they go as one batch
+    batch = wire.encode_batch(wire.Kind.STATE_BATCH, states)
+    entries = wire.split_batch(wire.Kind.STATE_BATCH, batch)
+    # THEN each entry is its vehicle's sample, byte for byte, and decodes as one
+    assert entries == states
+    assert [wire.decode_state(s).seq for _, s in entries] == [10, 13, 70010]
+    assert [wire.decode_state(s).on_ground for _, s in entries] == [False, True, False]
+    # THEN an empty batch is a batch of nothing
+    assert wire.split_batch(wire.Kind.STATE_BATCH, wire.encode_batch(wire.Kind.STATE_BATCH, [])) == []
+
+
+def test_rotor_and_sensor_batches_come_back_entry_by_entry():
+    rotors = [(5, wire.encode_rotors(7, 0.014, ROTORS, safe_output=True)), (6, wire.encode_rotors(7, 0.014, ROTORS))]
+    got = wire.split_batch(wire.Kind.ROTOR_BATCH, wire.encode_batch(wire.Kind.ROTOR_BATCH, rotors))
+    assert [(i, wire.decode_rotors(s)) for i, s in got] == [(i, wire.decode_rotors(s)) for i, s in rotors]
+    assert wire.decode_rotors(got[0][1]).safe_output and not wire.decode_rotors(got[1][1]).safe_output
+    sensors = [(2, wire.encode_sensors(5, 0.01, (12.1, 3.0, 1.5, 0.97), Vec3(0, 0, 9.8), Vec3(0.1, 0, 0), 1.25)),
+               (4, wire.encode_sensors(5, 0.01, None, Vec3(0, 0, 9.8), Vec3(0, 0, 0), 0.0))]
+    got = wire.split_batch(wire.Kind.SENSOR_BATCH, wire.encode_batch(wire.Kind.SENSOR_BATCH, sensors))
+    assert [wire.decode_sensors(s) for _, s in got] == [wire.decode_sensors(s) for _, s in sensors]
+
+
+@pytest.mark.parametrize("damage", ["short", "header", "kind", "version", "count", "trailing"])
+def test_a_bad_batch_is_refused_whole_with_the_reason(damage):
+    # GIVEN a batch of two states damaged one way
+    payload = bytearray(wire.encode_batch(wire.Kind.STATE_BATCH, [(0, wire.encode_state(1, 0.0, STATE, ROTORS, False, True)),
+                                                                  (1, wire.encode_state(1, 0.0, STATE, ROTORS, False, True))]))
+    if damage == "short":
+        payload = payload[:-1]
+    elif damage == "header":
+        payload = payload[:5]
+    elif damage == "kind":
+        payload[2] = wire.Kind.ROTOR_BATCH
+    elif damage == "version":
+        payload[1] = wire.WIRE_VERSION + 1
+    elif damage == "count":
+        struct.pack_into("<I", payload, 4, 3)
+    else:
+        payload += b"\0"
+    # WHEN it is split THEN it is a WireError saying what is wrong
+    with pytest.raises(wire.WireError, match={"short": "entries in", "header": "header", "kind": "expected a STATE_BATCH",
+                                              "version": "version", "count": "3 entries", "trailing": "entries in"}[damage]):
+        wire.split_batch(wire.Kind.STATE_BATCH, bytes(payload))
+
+
+def test_a_bad_entry_of_a_batch_is_refused_alone():
+    # GIVEN a batch whose second vehicle's state has a NaN and whose third is a rotor sample padded to size
+    good = wire.encode_state(1, 0.0, STATE, ROTORS, False, True)
+    nan = bytearray(good)
+    struct.pack_into("<d", nan, 16, math.nan)
+    wrong = wire.encode_rotors(1, 0.0, ROTORS) + bytes(wire.STATE_SIZE - wire.ROTORS_SIZE)
+    batch = wire.encode_batch(wire.Kind.STATE_BATCH, [(0, good), (1, bytes(nan)), (2, wrong), (3, good)])
+    # WHEN it is split and each entry decoded THEN the batch is accepted and only the bad entries are refused
+    decoded = {}
+    for instance, sample in wire.split_batch(wire.Kind.STATE_BATCH, batch):
+        try:
+            decoded[instance] = wire.decode_state(sample).seq
+        except wire.WireError as exc:
+            decoded[instance] = str(exc)
+    assert decoded[0] == decoded[3] == 1
+    assert "non-finite" in decoded[1] and "expected a STATE" in decoded[2]
