@@ -143,18 +143,29 @@ def lockstep_fleet(vehicles: int, seconds: float, controller: str = "hybrid", pi
                                   fcu_args=("--cpu", "0") if pinned and vehicles > 1 else (), scripted="paper", duration_s=seconds,
                                   zenoh_base_port=free_port("tcp", vehicles), gcs_base_port=0, api_base_port=0,
                                   state_dir=directory / "state", log_dir=directory / "logs")
+        children_cpu = _children_cpu_s()
         with Emulator(options) as emulator:
             emulator.wait_ready(READY_TIMEOUT_S)
             for c in emulator.children:
                 if c.name == "sim":
                     c.process.wait(60.0 + 10.0 * vehicles * seconds)
+        children_cpu = _children_cpu_s() - children_cpu  # both processes, start-up included, once reaped
         stats = json.loads(next(directory.glob("sim-*.json")).read_text())
     wall = stats["lockstep_wall_s"]  # from every autopilot's first answer to the last tick
     in_process = fly(controller, dataclasses.replace(flight_setup(CASE_I), duration_s=seconds),
                      measure=False).wall_time_s * vehicles
     return {"vehicles": vehicles, "pinned": pinned, "vehicle_s": vehicles * seconds, "wall_s": wall,
             "vehicle_s_per_wall_s": vehicles * seconds / wall,
-            "in_process_vehicle_s_per_wall_s": vehicles * seconds / in_process, "loadavg": os.getloadavg()}
+            "in_process_vehicle_s_per_wall_s": vehicles * seconds / in_process,
+            "cpu_us_per_vehicle_tick": 1e6 * children_cpu / (vehicles * stats["ticks"]), "loadavg": os.getloadavg()}
+
+
+def _children_cpu_s() -> float:
+    """User + system CPU time of this process's children that have ended (resource.RUSAGE_CHILDREN)."""
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def cost_breakdown(controller: str = "hybrid", ticks: int = 5000) -> dict:
@@ -296,7 +307,8 @@ def run_fleet(args: argparse.Namespace) -> int:
             result["lockstep"].append(row)
             where = "the pair on one core" if pinned else "unpinned"
             print(f"    N = {n:>3}, {where}: {row['vehicle_s_per_wall_s']:.1f} vehicle-s per wall s "
-                  f"({row['vehicle_s']:g} vehicle-s in {row['wall_s']:.2f} s); in-process, one after the other, same "
+                  f"({row['vehicle_s']:g} vehicle-s in {row['wall_s']:.2f} s; CPU {row['cpu_us_per_vehicle_tick']:.0f} us "
+                  f"per vehicle-tick, start-up included); in-process, one after the other, same "
                   f"run: {row['in_process_vehicle_s_per_wall_s']:.1f}; load {_load(row['loadavg'])}", flush=True)
     result["largest_realtime_n"] = largest
     if args.json:

@@ -108,3 +108,52 @@ def test_the_router_refuses_to_listen_on_every_interface_or_nowhere(capsys) -> N
     # THEN it exits 2 (a bad argument) before opening anything, saying why in its log
     assert router.main(["--listen", "tcp/0.0.0.0:7447"]) == 2
     assert router.main([]) == 2
+
+
+def test_the_batch_keys_of_a_vehicle_process_are_its_first_instances_and_apart_from_the_per_vehicle_keys() -> None:
+    from bus.session import EVERY_STATE_BATCH, FleetKeys, VehicleKeys, fleet_process
+
+    keys = FleetKeys(8)
+    assert (keys.states, keys.rotors, keys.sensors) == ("quad/fleet/8/states", "quad/fleet/8/rotors",
+                                                        "quad/fleet/8/sensors")
+    assert fleet_process(keys.rotors) == 8
+    # THEN a fleet autopilot's subscription takes every process's state batches and no per-vehicle state,
+    # and a single-vehicle autopilot's (or the old wildcard) no batch
+    every = zenoh.KeyExpr(EVERY_STATE_BATCH)
+    assert every.intersects(zenoh.KeyExpr(keys.states)) and not every.intersects(zenoh.KeyExpr(keys.sensors))
+    assert not every.intersects(zenoh.KeyExpr(VehicleKeys(8).state))
+    assert not zenoh.KeyExpr("quad/*/state").intersects(zenoh.KeyExpr(keys.states))
+
+
+def test_a_publisher_knows_whether_somebody_listens() -> None:
+    import time
+
+    from bus.session import Matched, loopback_config
+
+    # GIVEN a session of this process alone and a publisher nobody listens to
+    with zenoh.open(_parsed(loopback_config([], []))) as session:
+        publisher = session.declare_publisher("quad/3/state")
+        matched = Matched(publisher)
+        assert not matched.matching
+
+        def settles(expected: bool) -> bool:
+            deadline = time.monotonic() + 2.0
+            while matched.matching != expected and time.monotonic() < deadline:
+                time.sleep(0.01)
+            return matched.matching == expected
+
+        # WHEN a subscriber comes THEN it matches; WHEN it goes THEN it no longer does
+        subscriber = session.declare_subscriber("quad/3/state")
+        assert settles(True)
+        subscriber.undeclare()
+        assert settles(False)
+
+
+@pytest.mark.parametrize(("environ", "expected"), [
+    ({}, "one worker"), ({"ZENOH_RUNTIME": ""}, "one worker"), ({"ZENOH_RUNTIME": " "}, "one worker"),
+    ({"ZENOH_RUNTIME": "(app: (worker_threads: 2))"}, "(app: (worker_threads: 2))")])
+def test_the_processes_runtime_is_one_worker_unless_the_user_says_otherwise(environ: dict, expected: str) -> None:
+    from bus.session import ONE_WORKER_RUNTIME, default_zenoh_runtime
+
+    value = default_zenoh_runtime(environ)
+    assert value == environ["ZENOH_RUNTIME"] == (ONE_WORKER_RUNTIME if expected == "one worker" else expected)
