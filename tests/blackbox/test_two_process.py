@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import re
+import struct
 import threading
 import time
 from pathlib import Path
@@ -371,3 +373,42 @@ def test_the_disturbance_can_be_set_over_the_bus(scripted, tmp_path: Path) -> No
     # AND its flight is no longer the undisturbed one
     clean = in_process("hybrid", CASE_I, 2.0)
     assert not np.array_equal(read_trace(trace)[1].position_m[0], np.array(clean.final_state.position_m))
+
+
+def test_a_malformed_rotor_batch_or_entry_is_rejected_and_the_fleet_flies_on_bit_for_bit(scripted,
+                                                                                          tmp_path: Path) -> None:
+    import zenoh
+
+    from bus import wire
+    from bus.session import FleetKeys, loopback_config
+
+    # GIVEN two vehicles in one vehicle process and one autopilot process, lockstep paced at real time, and a
+    # third session on the vehicle process's port
+    vehicle = scripted(vehicles=2, vehicles_per_process=2, lockstep=True, speed=1.0, duration_s=SHORT_S,
+                       sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"),
+                                 "--stats", str(tmp_path / "sim.json")), launch=True)
+    emu = vehicle.process
+    config = loopback_config([], [f"tcp/127.0.0.1:{emu.port(0)}"])
+    with zenoh.open(zenoh.Config.from_json5(json.dumps(config))) as session:
+        # WHEN it puts on the process's rotor batch key a batch that is garbage, then a batch whose entry for
+        # vehicle 1 has a NaN (once the vehicle process's subscriber matches)
+        pub = session.declare_publisher(FleetKeys(0).rotors)
+        matched = threading.Event()
+        listener = pub.declare_matching_listener(lambda status: status.matching and matched.set())
+        if pub.matching_status.matching:
+            matched.set()
+        assert matched.wait(ZENOH_MATCH_TIMEOUT_S), "the vehicle process's rotor batch subscriber never matched"
+        listener.undeclare()
+        pub.put(b"\x51\x01\x07garbage")
+        bad = bytearray(wire.encode_rotors(0, 0.0, (1.0, 1.0, 1.0, 1.0)))
+        bad[-8:] = struct.pack("<d", math.nan)
+        pub.put(wire.encode_batch(wire.Kind.ROTOR_BATCH, [(1, bytes(bad))]))
+        wait_exit(emu, "sim")
+    # THEN the vehicle process rejected both, the batch whole and the entry alone, saying so
+    log = (vehicle.log_dir / "sim-0-1.log").read_text()
+    assert "rejected a rotor batch" in log and "rejected a rotor sample" in log
+    stats = json.loads((tmp_path / "sim.json").read_text())
+    assert stats["fleet"]["batches_rejected"] == 1 and stats["vehicles"]["1"]["rejected"] == 1
+    # THEN neither changed a command: both vehicles flew the in-process flight, bit for bit
+    for i in range(2):
+        assert_equal_to_in_process(tmp_path / f"trace-{i}.npz", "hybrid", CASE_I, SHORT_S)
