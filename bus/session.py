@@ -25,7 +25,6 @@ the batch only while an autopilot of several is; it listens on both routes for t
 from __future__ import annotations
 
 import json
-import os
 import threading
 import time
 import weakref
@@ -175,21 +174,6 @@ def vehicle_config(instance: int, port: int | None = None) -> dict:
 
 def autopilot_config(instance: int, port: int | None = None) -> dict:
     return loopback_config([], [f"tcp/127.0.0.1:{port or zenoh_port(instance)}"])
-
-
-# zenoh's runtime pools folded onto one worker thread: fewer threads to wake per sample (docs/field-notes.md, "Zenoh").
-ONE_WORKER_RUNTIME = ("(app: (worker_threads: 1), rx: (handover: app), tx: (handover: app), acc: (handover: app), "
-                      "net: (handover: app))")
-
-
-def default_zenoh_runtime(environ: dict | None = None) -> str:
-    """Give the vehicle and autopilot processes :data:`ONE_WORKER_RUNTIME` unless the user set ``ZENOH_RUNTIME``
-    (zenoh reads it when the process's first session opens: call this before). An empty value, which makes zenoh
-    panic, counts as unset. Returns the value in force."""
-    environ = os.environ if environ is None else environ
-    if not environ.get("ZENOH_RUNTIME", "").strip():
-        environ["ZENOH_RUNTIME"] = ONE_WORKER_RUNTIME
-    return environ["ZENOH_RUNTIME"]
 
 
 def open_session(default: dict, config_file: str | Path | None = None) -> zenoh.Session:

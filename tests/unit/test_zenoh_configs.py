@@ -147,13 +147,3 @@ def test_a_publisher_knows_whether_somebody_listens() -> None:
         assert settles(True)
         subscriber.undeclare()
         assert settles(False)
-
-
-@pytest.mark.parametrize(("environ", "expected"), [
-    ({}, "one worker"), ({"ZENOH_RUNTIME": ""}, "one worker"), ({"ZENOH_RUNTIME": " "}, "one worker"),
-    ({"ZENOH_RUNTIME": "(app: (worker_threads: 2))"}, "(app: (worker_threads: 2))")])
-def test_the_processes_runtime_is_one_worker_unless_the_user_says_otherwise(environ: dict, expected: str) -> None:
-    from bus.session import ONE_WORKER_RUNTIME, default_zenoh_runtime
-
-    value = default_zenoh_runtime(environ)
-    assert value == environ["ZENOH_RUNTIME"] == (ONE_WORKER_RUNTIME if expected == "one worker" else expected)
