@@ -96,8 +96,11 @@ EVERY_SENSOR_BATCH = "quad/fleet/*/sensors"
 
 
 def fleet_process(key: str) -> int:
-    """The vehicle process (``p``) of a batch key ``quad/fleet/<p>/...``."""
-    return int(key.split("/")[2])
+    """The vehicle process (``p``) of a batch key ``quad/fleet/<p>/...``; ValueError if ``p`` is no instance."""
+    chunks = key.split("/")
+    if len(chunks) != 4 or not chunks[2].isdigit():
+        raise ValueError(f"{key!r} is not a batch key quad/fleet/<instance>/...")
+    return int(chunks[2])
 
 
 class Matched:

@@ -415,11 +415,11 @@ class AutopilotNode(SharesPhases):
         self.batches_received += 1
         try:
             entries = wire.split_batch(wire.Kind.STATE_BATCH, payload)
-        except wire.WireError as exc:
+            process = fleet_process(key)
+        except (wire.WireError, ValueError) as exc:
             self.batches_rejected += 1
-            log.warning("rejected a state batch (%s); keeping the last good states", exc)
+            log.warning("rejected a state batch on %s (%s); keeping the last good states", key, exc)
             return []
-        process = fleet_process(key)
         accepted = []
         for instance, state in entries:
             vehicle = self._by_instance.get(instance)

@@ -82,6 +82,7 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
                                   sim_args=("--stats", str(directory / "sim-{instance}.json")),
                                   fcu_args=("--stats", str(directory / "fcu-{instance}.json")))
         emulator = Emulator(options)
+        children_cpu = _children_cpu_s()
         try:
             emulator.start()
             emulator.wait_ready(READY_TIMEOUT_S)
@@ -94,11 +95,15 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
             load = os.getloadavg()
         finally:
             emulator.stop(grace_s=10.0)  # SIGTERM: each process writes its figures on the way out
+        children_cpu = _children_cpu_s() - children_cpu
         loops = []
+        vehicle_ticks = 0  # ticks the vehicle processes stepped, times their vehicles (a starved loop skips some)
         for path in sorted(directory.glob("*.json")):
             stats = json.loads(path.read_text())
             if "realtime" in stats:
                 loops.append({"process": path.stem, **stats["realtime"]})
+            if path.stem.startswith("sim-"):
+                vehicle_ticks += stats["ticks"] * len(stats["vehicles"])
         # Failsafes from the log lines up to the end of the run: the stop itself (one process gone before the
         # other) would trip them too.
         state_losses = _log_lines(directory / "logs", "fcu-*.log", ": not commanding", ended)
@@ -113,6 +118,7 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
             "worst_p99_ms": worst_p99, "latest_start_ms": latest, "worst_overruns_percent": overruns,
             "stale_state_failsafes": state_losses, "lost_command_stops": command_losses,
             "cpu_us_per_vehicle_tick": 1e6 * cpu / (vehicles * wall * 500.0), "cpu_cores_used": cpu / wall,
+            "cpu_us_per_stepped_vehicle_tick": 1e6 * children_cpu / max(vehicle_ticks, 1),
             "holds": holds, "loadavg": load, "loops": loops}
 
 
@@ -296,7 +302,8 @@ def run_fleet(args: argparse.Namespace) -> int:
         print(f"    N = {n:>3} ({row['processes']} processes): worst loop p99 {row['worst_p99_ms']:.3f} ms, latest "
               f"start {row['latest_start_ms']:.1f} ms, overruns {row['worst_overruns_percent']:.2f} %, stale-state "
               f"failsafes {row['stale_state_failsafes']}, lost-command stops {row['lost_command_stops']}; CPU "
-              f"{row['cpu_us_per_vehicle_tick']:.0f} us per vehicle-tick ({row['cpu_cores_used']:.2f} cores): "
+              f"{row['cpu_us_per_vehicle_tick']:.0f} us per vehicle-tick ({row['cpu_cores_used']:.2f} cores; "
+              f"{row['cpu_us_per_stepped_vehicle_tick']:.0f} us per vehicle-tick stepped, start-up included): "
               f"{'holds' if row['holds'] else 'does not hold'}; load {_load(row['loadavg'])}", flush=True)
     print(f"    largest N that holds: {largest if largest else 'none'}")
     print(f"  lockstep, unpaced, N vehicles in one vehicle process and one autopilot process, "

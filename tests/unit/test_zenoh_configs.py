@@ -117,6 +117,9 @@ def test_the_batch_keys_of_a_vehicle_process_are_its_first_instances_and_apart_f
     assert (keys.states, keys.rotors, keys.sensors) == ("quad/fleet/8/states", "quad/fleet/8/rotors",
                                                         "quad/fleet/8/sensors")
     assert fleet_process(keys.rotors) == 8
+    for wrong in ("quad/fleet/x/states", "quad/fleet/-1/states", "quad/fleet/states"):
+        with pytest.raises(ValueError, match="not a batch key"):
+            fleet_process(wrong)
     # THEN a fleet autopilot's subscription takes every process's state batches and no per-vehicle state,
     # and a single-vehicle autopilot's (or the old wildcard) no batch
     every = zenoh.KeyExpr(EVERY_STATE_BATCH)
