@@ -161,6 +161,7 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
                                   fcu_args=("--stats", str(directory / "fcu-{instance}.json")))
         emulator = Emulator(options, environment)
         baseline, baseline_stats = None, directory / "bare-loop.out"  # not *.json: those are the loops
+        children_cpu = _children_cpu_s()
         try:
             emulator.start()
             emulator.wait_ready(READY_TIMEOUT_S)
@@ -178,12 +179,17 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
             load = os.getloadavg()
         finally:
             emulator.stop(grace_s=10.0)  # SIGTERM: each process writes its figures on the way out
+            # the emulator's processes alone (reaped by the stop), before the bare loop is reaped
+            children_cpu = _children_cpu_s() - children_cpu
             bare = end_baseline(baseline, baseline_stats, 10.0) if baseline is not None else None
         loops = []
+        vehicle_ticks = 0  # ticks the vehicle processes stepped, times their vehicles (a starved loop skips some)
         for path in sorted(directory.glob("*.json")):
             stats = json.loads(path.read_text())
             if "realtime" in stats:
                 loops.append({"process": path.stem, **stats["realtime"]})
+            if path.stem.startswith("sim-"):
+                vehicle_ticks += stats["ticks"] * len(stats["vehicles"])
         # Failsafes from the log lines up to the end of the run: the stop itself (one process gone before the
         # other) would trip them too.
         state_losses = _log_lines(directory / "logs", "fcu-*.log", ": not commanding", ended)
@@ -204,6 +210,7 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
             "worst_p99_ms": worst_p99, "latest_start_ms": latest, "worst_overruns_percent": overruns,
             "stale_state_failsafes": state_losses, "lost_command_stops": command_losses,
             "cpu_us_per_vehicle_tick": 1e6 * cpu / (vehicles * wall * 500.0), "cpu_cores_used": cpu / wall,
+            "cpu_us_per_stepped_vehicle_tick": 1e6 * children_cpu / max(vehicle_ticks, 1),
             "holds": holds, "loadavg": load, "loops": loops, "baseline": bare, **machine,
             "late_starts": sum(lp["late_starts"] for lp in loops), "latest_start_at_s": late_at_s,
             "fifo_loops": fifo_loops, "demoted_loops": demoted_loops,
@@ -238,18 +245,29 @@ def lockstep_fleet(vehicles: int, seconds: float, controller: str = "hybrid", pi
                                   fcu_args=("--cpu", "0") if pinned and vehicles > 1 else (), scripted="paper", duration_s=seconds,
                                   zenoh_base_port=free_port("tcp", vehicles), gcs_base_port=0, api_base_port=0,
                                   state_dir=directory / "state", log_dir=directory / "logs")
+        children_cpu = _children_cpu_s()
         with Emulator(options) as emulator:
             emulator.wait_ready(READY_TIMEOUT_S)
             for c in emulator.children:
                 if c.name == "sim":
                     c.process.wait(60.0 + 10.0 * vehicles * seconds)
+        children_cpu = _children_cpu_s() - children_cpu  # both processes, start-up included, once reaped
         stats = json.loads(next(directory.glob("sim-*.json")).read_text())
     wall = stats["lockstep_wall_s"]  # from every autopilot's first answer to the last tick
     in_process = fly(controller, dataclasses.replace(flight_setup(CASE_I), duration_s=seconds),
                      measure=False).wall_time_s * vehicles
     return {"vehicles": vehicles, "pinned": pinned, "vehicle_s": vehicles * seconds, "wall_s": wall,
             "vehicle_s_per_wall_s": vehicles * seconds / wall,
-            "in_process_vehicle_s_per_wall_s": vehicles * seconds / in_process, "loadavg": os.getloadavg()}
+            "in_process_vehicle_s_per_wall_s": vehicles * seconds / in_process,
+            "cpu_us_per_vehicle_tick": 1e6 * children_cpu / (vehicles * stats["ticks"]), "loadavg": os.getloadavg()}
+
+
+def _children_cpu_s() -> float:
+    """User + system CPU time of this process's children that have ended (resource.RUSAGE_CHILDREN)."""
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def cost_breakdown(controller: str = "hybrid", ticks: int = 5000) -> dict:
@@ -382,7 +400,8 @@ def run_fleet(args: argparse.Namespace) -> int:
                   f"{row['worst_p99_ms']:.3f} ms, latest start {row['latest_start_ms']:.1f} ms, overruns "
                   f"{row['worst_overruns_percent']:.2f} %, stale-state failsafes {row['stale_state_failsafes']}, "
                   f"lost-command stops {row['lost_command_stops']}; CPU {row['cpu_us_per_vehicle_tick']:.0f} us per "
-                  f"vehicle-tick ({row['cpu_cores_used']:.2f} cores): {'holds' if row['holds'] else 'does not hold'}; "
+                  f"vehicle-tick ({row['cpu_cores_used']:.2f} cores; {row['cpu_us_per_stepped_vehicle_tick']:.0f} us "
+                  f"per vehicle-tick stepped, start-up included): {'holds' if row['holds'] else 'does not hold'}; "
                   f"load {_load(row['loadavg'])}", flush=True)
             print(f"          {baseline_line(row)}", flush=True)
     print(f"    largest N that holds: {largest if largest else 'none'}")
@@ -394,7 +413,8 @@ def run_fleet(args: argparse.Namespace) -> int:
             result["lockstep"].append(row)
             where = "the pair on one core" if pinned else "unpinned"
             print(f"    N = {n:>3}, {where}: {row['vehicle_s_per_wall_s']:.1f} vehicle-s per wall s "
-                  f"({row['vehicle_s']:g} vehicle-s in {row['wall_s']:.2f} s); in-process, one after the other, same "
+                  f"({row['vehicle_s']:g} vehicle-s in {row['wall_s']:.2f} s; CPU {row['cpu_us_per_vehicle_tick']:.0f} us "
+                  f"per vehicle-tick, start-up included); in-process, one after the other, same "
                   f"run: {row['in_process_vehicle_s_per_wall_s']:.1f}; load {_load(row['loadavg'])}", flush=True)
     result["largest_realtime_n"] = largest
     if args.json:

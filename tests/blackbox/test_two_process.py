@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import re
+import struct
 import threading
 import time
 from pathlib import Path
@@ -125,25 +127,69 @@ def test_a_killed_autopilot_on_the_local_link_is_waited_for_again_on_a_new_link(
     assert [c.process.returncode for c in emu.children if c.name == "fcu"] == [-9, 0]
 
 
+def stats_of(path: Path) -> dict:
+    return json.loads(path.read_text())
+
+
+TICKS_SHORT = int(SHORT_S * 500)  # the attitude rate's ticks in SHORT_S
+
+
 def test_a_fleet_of_four_in_lockstep_on_one_clock_equals_the_in_process_flights(scripted, tmp_path: Path) -> None:
     # GIVEN four vehicles in one vehicle process and their autopilots in one autopilot process, lockstep, case (ii)
     emu = scripted(vehicles=4, vehicles_per_process=4, lockstep=True, disturbance="case-ii", duration_s=SHORT_S,
-                   sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"))).process
+                   sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"), "--stats", str(tmp_path / "sim.json")),
+                   fcu_args=("--stats", str(tmp_path / "fcu.json"))).process
     # WHEN they fly the paper's reference together, on one clock
     emu.start()
     wait_exit(emu, "sim")
+    emu.stop(grace_s=5.0)  # the autopilot process writes its figures on the way out
     # THEN two processes served the four
     assert [(c.name, c.instances) for c in emu.children] == [("sim", (0, 1, 2, 3)), ("fcu", (0, 1, 2, 3))]
     # THEN every tick of every vehicle is the in-process runner's, bit for bit
     for i in range(4):
         assert_equal_to_in_process(tmp_path / f"trace-{i}.npz", "hybrid", CASE_II, SHORT_S)
+    # THEN they exchanged one batch per direction per tick (and a sensor batch every 5th), no per-vehicle state
+    sim, fcu = stats_of(tmp_path / "sim.json"), stats_of(tmp_path / "fcu.json")
+    assert all(v["states_put"] == 0 for v in sim["vehicles"].values()), sim["vehicles"]
+    assert TICKS_SHORT <= sim["fleet"]["batches_received"] <= TICKS_SHORT + 10, sim["fleet"]
+    assert TICKS_SHORT * 6 // 5 <= sim["fleet"]["batches_sent"] <= TICKS_SHORT * 6 // 5 + 10, sim["fleet"]
+    assert fcu["fleet"]["batches_sent"] == sim["fleet"]["batches_received"], (fcu["fleet"], sim["fleet"])
+    assert fcu["fleet"]["batches_rejected"] == 0 and fcu["ignored"] == 0 and fcu["rejected"] == 0
+
+
+def test_an_autopilot_process_of_several_flies_vehicles_of_single_vehicle_processes(scripted, tmp_path: Path) -> None:
+    # GIVEN two single-vehicle vehicle processes (0 and 1) and one autopilot process serving both, lockstep
+    singles = scripted(vehicles=2, vehicles_per_process=1, lockstep=True, duration_s=SHORT_S,
+                       sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"),
+                                 "--stats", str(tmp_path / "sim-{instance}.json"))).process
+    base = singles.options.zenoh_base_port
+    pair = Emulator(dataclasses.replace(singles.options, vehicles_per_process=2,
+                                        fcu_args=("--zenoh-port", f"{base},{base + 1}",
+                                                  "--stats", str(tmp_path / "fcu.json"))), singles.environment)
+    try:
+        singles.spawn("sim", 0)
+        singles.spawn("sim", 1)
+        pair.spawn("fcu", 0)
+        assert [c.instances for c in singles.children + pair.children] == [(0,), (1,), (0, 1)]
+        # WHEN they fly the paper's reference
+        wait_exit(singles, "sim")
+    finally:
+        pair.stop(grace_s=5.0)
+    # THEN each vehicle flew the in-process flight, bit for bit, its states in batches of one
+    for i in range(2):
+        assert_equal_to_in_process(tmp_path / f"trace-{i}.npz", "hybrid", CASE_I, SHORT_S)
+        sim = stats_of(tmp_path / f"sim-{i}.json")
+        assert sim["vehicles"][str(i)]["states_put"] == 0 and sim["fleet"]["batches_received"] >= TICKS_SHORT
+    fcu = stats_of(tmp_path / "fcu.json")
+    assert fcu["fleet"]["batches_sent"] >= 2 * TICKS_SHORT and fcu["ignored"] == 0
 
 
 def test_a_single_vehicle_autopilot_flies_one_vehicle_of_a_fleet_process(scripted, tmp_path: Path) -> None:
     # GIVEN one vehicle process of four vehicles; vehicles 0-2 served by one autopilot process (hybrid),
     # vehicle 3 by an autopilot process of its own (pid): the keys quad/<i>/... are the contract
     fleet = scripted(vehicles=4, vehicles_per_process=4, lockstep=True, duration_s=SHORT_S,
-                     sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"))).process
+                     sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"),
+                               "--stats", str(tmp_path / "sim.json"))).process
     base = fleet.options.zenoh_base_port
     three = Emulator(dataclasses.replace(fleet.options, vehicles=3), fleet.environment)
     alone = Emulator(dataclasses.replace(fleet.options, vehicles=1, first_instance=3, controller="pid"),
@@ -163,6 +209,11 @@ def test_a_single_vehicle_autopilot_flies_one_vehicle_of_a_fleet_process(scripte
     for i in range(3):
         assert_equal_to_in_process(tmp_path / f"trace-{i}.npz", "hybrid", CASE_I, SHORT_S)
     assert_equal_to_in_process(tmp_path / "trace-3.npz", "pid", CASE_I, SHORT_S)
+    # THEN vehicle 3's states went on its own key only, the others' in the batches only
+    sim = stats_of(tmp_path / "sim.json")
+    assert [sim["vehicles"][str(i)]["states_put"] for i in range(3)] == [0, 0, 0]
+    assert TICKS_SHORT <= sim["vehicles"]["3"]["states_put"] <= TICKS_SHORT + 10
+    assert sim["fleet"]["batches_received"] >= TICKS_SHORT
 
 
 @pytest.mark.slow
@@ -425,3 +476,42 @@ def test_the_disturbance_can_be_set_over_the_bus(scripted, tmp_path: Path) -> No
     # AND its flight is no longer the undisturbed one
     clean = in_process("hybrid", CASE_I, 2.0)
     assert not np.array_equal(read_trace(trace)[1].position_m[0], np.array(clean.final_state.position_m))
+
+
+def test_a_malformed_rotor_batch_or_entry_is_rejected_and_the_fleet_flies_on_bit_for_bit(scripted,
+                                                                                          tmp_path: Path) -> None:
+    import zenoh
+
+    from bus import wire
+    from bus.session import FleetKeys, loopback_config
+
+    # GIVEN two vehicles in one vehicle process and one autopilot process, lockstep paced at real time, and a
+    # third session on the vehicle process's port
+    vehicle = scripted(vehicles=2, vehicles_per_process=2, lockstep=True, speed=1.0, duration_s=SHORT_S,
+                       sim_args=("--trace", str(tmp_path / "trace-{instance}.npz"),
+                                 "--stats", str(tmp_path / "sim.json")), launch=True)
+    emu = vehicle.process
+    config = loopback_config([], [f"tcp/127.0.0.1:{emu.port(0)}"])
+    with zenoh.open(zenoh.Config.from_json5(json.dumps(config))) as session:
+        # WHEN it puts on the process's rotor batch key a batch that is garbage, then a batch whose entry for
+        # vehicle 1 has a NaN (once the vehicle process's subscriber matches)
+        pub = session.declare_publisher(FleetKeys(0).rotors)
+        matched = threading.Event()
+        listener = pub.declare_matching_listener(lambda status: status.matching and matched.set())
+        if pub.matching_status.matching:
+            matched.set()
+        assert matched.wait(ZENOH_MATCH_TIMEOUT_S), "the vehicle process's rotor batch subscriber never matched"
+        listener.undeclare()
+        pub.put(b"\x51\x01\x07garbage")
+        bad = bytearray(wire.encode_rotors(0, 0.0, (1.0, 1.0, 1.0, 1.0)))
+        bad[-8:] = struct.pack("<d", math.nan)
+        pub.put(wire.encode_batch(wire.Kind.ROTOR_BATCH, [(1, bytes(bad))]))
+        wait_exit(emu, "sim")
+    # THEN the vehicle process rejected both, the batch whole and the entry alone, saying so
+    log = (vehicle.log_dir / "sim-0-1.log").read_text()
+    assert "rejected a rotor batch" in log and "rejected a rotor sample" in log
+    stats = json.loads((tmp_path / "sim.json").read_text())
+    assert stats["fleet"]["batches_rejected"] == 1 and stats["vehicles"]["1"]["rejected"] == 1
+    # THEN neither changed a command: both vehicles flew the in-process flight, bit for bit
+    for i in range(2):
+        assert_equal_to_in_process(tmp_path / f"trace-{i}.npz", "hybrid", CASE_I, SHORT_S)
