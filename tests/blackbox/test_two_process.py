@@ -209,10 +209,14 @@ def test_a_single_vehicle_autopilot_flies_one_vehicle_of_a_fleet_process(scripte
     for i in range(3):
         assert_equal_to_in_process(tmp_path / f"trace-{i}.npz", "hybrid", CASE_I, SHORT_S)
     assert_equal_to_in_process(tmp_path / "trace-3.npz", "pid", CASE_I, SHORT_S)
-    # THEN vehicle 3's states went on its own key only, the others' in the batches only
+    # THEN vehicle 3's states went on its own route only (its key, then its local link once its single-vehicle
+    # autopilot connected there), the others' in the batches only (never on their links)
     sim = stats_of(tmp_path / "sim.json")
     assert [sim["vehicles"][str(i)]["states_put"] for i in range(3)] == [0, 0, 0]
-    assert TICKS_SHORT <= sim["vehicles"]["3"]["states_put"] <= TICKS_SHORT + 10
+    assert [sim["vehicles"][str(i)]["local_link_ticks"] for i in range(3)] == [0, 0, 0]
+    own = sim["vehicles"]["3"]
+    assert TICKS_SHORT <= own["states_put"] + own["local_link_ticks"] <= TICKS_SHORT + 10
+    assert own["local_link_ticks"] > 0
     assert sim["fleet"]["batches_received"] >= TICKS_SHORT
 
 

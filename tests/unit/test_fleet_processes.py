@@ -9,7 +9,14 @@ from pathlib import Path
 
 import pytest
 
-from bus.process import describe_instances, log_vehicle, parse_instances, per_instance_path, set_log_vehicle, setup_logging
+from bus.process import (
+    describe_instances,
+    log_vehicle,
+    parse_instances,
+    per_instance_path,
+    set_log_vehicle,
+    setup_logging,
+)
 from fcu.__main__ import build_parser as fcu_parser
 from fcu.__main__ import endpoints
 from fcu.mavlink.link import Endpoint
