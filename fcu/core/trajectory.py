@@ -30,6 +30,7 @@ from enum import StrEnum
 from typing import NamedTuple
 
 import numpy as np
+import scipy.optimize
 from numpy.typing import ArrayLike, NDArray
 
 from quadrotor.scenario import PAPER_MISSION, PaperMission
@@ -415,8 +416,6 @@ def _snap_optimal_durations(waypoints: NDArray[np.float64], total_duration_s: fl
     # normalising); start those just above it.
     z0 = np.log(np.maximum(share - share_min, 1e-3 * share) / free)
     # gtol 1e-5 (the default): tighter only hits finite-difference noise, same T to 1e-4 s.
-    import scipy.optimize  # here, not at the top: it is 0.5-2 s of every autopilot process's start-up
-
     result = scipy.optimize.minimize(objective, z0, method="BFGS")
     z = result.x if np.all(np.isfinite(result.x)) and result.fun <= objective(z0) else z0
     return durations_of(z)
