@@ -602,8 +602,14 @@ class AutopilotNode(SharesPhases):
 
     def _run_realtime(self) -> None:
         """One deadline scheduler for every vehicle; back to the event loop if a vehicle switches to lockstep."""
-        with realtime_scheduling():  # SCHED_FIFO where permitted (bus.process); lockstep runs without
-            self._realtime_loop()
+        # The tick phases (--stats) split a lockstep tick; in real time their dozen CPU-clock reads a vehicle-tick
+        # (0.5-1 us each here, a system call) would only add to the ticks they measure.
+        measured, self.phases = self.phases, NO_PHASES
+        try:
+            with realtime_scheduling():  # SCHED_FIFO where permitted (bus.process); lockstep runs without
+                self._realtime_loop()
+        finally:
+            self.phases = measured
 
     def _realtime_loop(self) -> None:
         period = self.vehicles[0].autopilot.rates.attitude_dt_s

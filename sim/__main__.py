@@ -177,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
                                              battery=BatteryModel(battery_params, params.torque_coefficient),
                                              sensors=sensors, trace_path=traces[i]))
         node = VehicleNode(vehicles, settings, stop, session)
-        if args.stats is not None:  # the lockstep tick's phases with the figures (bench loop)
+        if args.stats is not None and args.lockstep:  # the lockstep tick's phases with the figures (bench loop)
             node.phases = TickPhases(LOCKSTEP_PHASES)
         log.info("%s: %s", args.disturbance, describe(scenario))
         mode = "lockstep" + (f" x{args.speed:g}" if args.speed else " unpaced") if args.lockstep else "real time"
