@@ -387,15 +387,25 @@ def _default_interval_s(spec: StreamSpec) -> float | None:
     return 1.0 / spec.default_hz if spec.default_hz > 0 else None
 
 
+def stream_phase_s(system_id: int, tick_s: float) -> float:
+    """The offset of a vehicle's stream grid: ``(system_id - 1) mod 10`` ticks. The vehicles of a fleet share
+    one vehicle clock, so on one grid every vehicle's 50 Hz streams (and at whole seconds all of its streams)
+    fell due in the same tick of the process serving them, a burst of 8 x 33 frames that overran the 2 ms tick;
+    offset, they take turns. A vehicle's streams keep one grid among themselves (system id 1: the plain grid)."""
+    return ((system_id - 1) % 10) * tick_s
+
+
 class StreamTable:
     """Intervals and due times of the streams; vehicle time [s] and wall time [s] passed in. ``wall_cap``:
     also at most once per interval of wall time (MAV_WALL_CAP; off: PX4's lockstep pacing)."""
 
-    def __init__(self, streams: tuple[StreamSpec, ...] = STREAMS, *, wall_cap: bool = False) -> None:
+    def __init__(self, streams: tuple[StreamSpec, ...] = STREAMS, *, wall_cap: bool = False,
+                 phase_s: float = 0.0) -> None:
         self.wall_cap = wall_cap
+        self.phase_s = phase_s  # the grid's offset in vehicle time (see stream_phase_s)
         self.specs = {s.message_id: s for s in streams}
         self.interval_s: dict[int, float | None] = {s.message_id: _default_interval_s(s) for s in streams}
-        self._next_s = {s.message_id: 0.0 for s in streams}
+        self._next_s = {s.message_id: phase_s for s in streams}  # the first turn of each: the grid's first tick
         self._next_wall_s: dict[float, float] = {}  # per interval: streams of one rate share their wall gate
         self._earliest_s = 0.0  # no stream is due before this vehicle time (most ticks stop here)
 
@@ -422,7 +432,7 @@ class StreamTable:
 
     def due(self, now_s: float, wall_s: float) -> list[StreamSpec]:
         """The streams to send now; each is then scheduled one interval later (on both clocks with the cap)."""
-        if now_s < self._earliest_s:
+        if now_s < self._earliest_s - 1e-9:
             return []
         out = []
         earliest = math.inf
@@ -432,10 +442,11 @@ class StreamTable:
             if interval is None:
                 continue
             due_s = next_s[message_id]
-            if now_s >= due_s and (not wall_cap or interval in opened or wall_s >= next_wall_s.get(interval, 0.0)):
+            if now_s >= due_s - 1e-9 and (not wall_cap or interval in opened or wall_s >= next_wall_s.get(interval, 0.0)):
                 # on a grid of the interval in vehicle time: streams of one rate go out in the same tick, so
                 # a position and its target describe the same instant
-                due_s = next_s[message_id] = (math.floor(now_s / interval + 1e-9) + 1) * interval
+                phase = self.phase_s
+                due_s = next_s[message_id] = (math.floor((now_s - phase) / interval + 1e-9) + 1) * interval + phase
                 next_wall_s[interval] = wall_s + 0.9 * interval  # a little slack for real-time jitter
                 opened.add(interval)
                 out.append(self.specs[message_id])
@@ -455,6 +466,6 @@ class StreamTable:
     def restart(self) -> None:
         """Vehicle time went back (the vehicle restarted): every stream is due again."""
         for message_id in self._next_s:
-            self._next_s[message_id] = 0.0
+            self._next_s[message_id] = self.phase_s
         self._earliest_s = 0.0
 

@@ -18,7 +18,7 @@ from fcu.core.parameters import ParameterTable
 from fcu.firmware import parse_version
 from fcu.mavlink.link import Endpoint, LinkError, parse_endpoint
 from fcu.mavlink.parameters import ParameterService
-from fcu.mavlink.telemetry import Builders, StreamTable
+from fcu.mavlink.telemetry import Builders, StreamTable, stream_phase_s
 from fcu.mavlink.vocabulary import Px4MainMode, Px4Mode
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame, attitude_ned, euler_ned, rates_frd
 from quadrotor.rotation import EulerZXY, quat_from_euler_zxy
@@ -100,6 +100,31 @@ def test_heartbeats_carry_the_px4_mode_and_the_armed_flag(mode):
     if mode is Mode.TERMINATION:
         expected = mavlink.MAV_STATE_FLIGHT_TERMINATION
     assert hb.system_status == expected
+
+
+def test_the_vehicles_of_a_fleet_take_turns_with_their_streams_at_unchanged_rates():
+    """A fleet's vehicles share one vehicle clock: on one grid all of their 50 Hz streams went out in the same
+    tick. Each system id's grid is offset by whole ticks (system id 1: none), every rate stays what it was, and a
+    vehicle's streams of one rate still leave together."""
+    tick_s = 0.002
+    assert stream_phase_s(1, tick_s) == 0.0
+    tables = {sid: StreamTable(phase_s=stream_phase_s(sid, tick_s)) for sid in range(1, 9)}
+    attitude, position = mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+    ticks_of: dict[int, set[int]] = {sid: set() for sid in tables}
+    counts: dict[int, int] = dict.fromkeys(tables, 0)
+    for k in range(5000):  # 10 s from the start
+        t = k * tick_s
+        for sid, table in tables.items():
+            ids = {s.message_id for s in table.due(t, t)}
+            assert (attitude in ids) == (position in ids)  # one rate, one tick
+            if attitude in ids:
+                ticks_of[sid].add(k)
+                counts[sid] += 1
+    assert all(499 <= n <= 501 for n in counts.values())  # 50 Hz for 10 s, whatever the offset
+    for a in tables:
+        for b in tables:
+            if a < b:
+                assert not ticks_of[a] & ticks_of[b]  # never in the same tick
 
 
 def test_streams_run_on_vehicle_time_and_with_the_cap_never_faster_than_their_rate_in_wall_time():
