@@ -14,14 +14,13 @@ in the same order, so the same numbers bit for bit. The Python below stays the r
 
 from __future__ import annotations
 
-import contextlib
-import os
 import struct
 from typing import NamedTuple
 
 import numpy as np
 
 from quadrotor.backend import SCALAR, Backend
+from quadrotor.compiled import extension_off, load_extension
 from quadrotor.disturbance import EXACT_MODEL, NO_DISTURBANCE, Disturbance, Uncertainty
 from quadrotor.params import VehicleParams, allocation_matrix
 from quadrotor.rotation import Quat
@@ -90,31 +89,15 @@ def _rk4_sum(y: tuple, k1: tuple, k2: tuple, k3: tuple, k4: tuple, h) -> tuple:
 _ZERO13 = (0.0,) * 13
 
 
-def _load_compiled():
-    """``sim._cdynamics`` when it was built and not turned off by QUADSITL_PURE_PYTHON, else None."""
-    if os.environ.get("QUADSITL_PURE_PYTHON", "") not in ("", "0"):
-        return None
-    try:
-        from sim import _cdynamics
-    except ImportError:
-        return None
-    _cdynamics.configure(SimState, VehicleState, Vec3, Quat)
-    return _cdynamics
-
-
-_compiled = _load_compiled()
+_compiled = load_extension("sim._cdynamics")
+if _compiled is not None:
+    _compiled.configure(SimState, VehicleState, Vec3, Quat)
 COMPILED_PHYSICS = _compiled is not None  # the extension is built and selected: one-vehicle models step in C
 
 
-@contextlib.contextmanager
 def python_reference():
     """Models built inside this block step in Python, the reference (as with QUADSITL_PURE_PYTHON=1)."""
-    global _compiled
-    saved, _compiled = _compiled, None
-    try:
-        yield
-    finally:
-        _compiled = saved
+    return extension_off(globals())
 
 
 def _plain_number(v) -> float:

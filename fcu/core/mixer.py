@@ -22,8 +22,6 @@ the numpy backend and whatever the C leaves to it; ``QUADSITL_PURE_PYTHON=1`` se
 
 from __future__ import annotations
 
-import contextlib
-import os
 import struct
 from typing import Any, NamedTuple
 
@@ -31,6 +29,7 @@ import numpy as np
 
 from fcu.core.controllers.base import Wrench
 from quadrotor.backend import SCALAR, Backend
+from quadrotor.compiled import extension_off, load_extension
 from quadrotor.params import VehicleParams, allocation_matrix
 
 MIXER_MODES = ("desaturate", "clip")
@@ -42,31 +41,15 @@ class RotorCommand(NamedTuple):
     saturated: Any  # True where Eq. 7's request left the range (and was desaturated or clipped)
 
 
-def _load_compiled():
-    """``fcu.core._cmixer`` when it was built and not turned off by QUADSITL_PURE_PYTHON, else None."""
-    if os.environ.get("QUADSITL_PURE_PYTHON", "") not in ("", "0"):
-        return None
-    try:
-        from fcu.core import _cmixer
-    except ImportError:
-        return None
-    _cmixer.configure(RotorCommand)
-    return _cmixer
-
-
-_compiled = _load_compiled()
+_compiled = load_extension("fcu.core._cmixer")
+if _compiled is not None:
+    _compiled.configure(RotorCommand)
 COMPILED_MIXER = _compiled is not None  # the extension is built and selected: one-vehicle mixers run in C
 
 
-@contextlib.contextmanager
 def python_reference():
     """Mixers built inside this block mix in Python, the reference (as with QUADSITL_PURE_PYTHON=1)."""
-    global _compiled
-    saved, _compiled = _compiled, None
-    try:
-        yield
-    finally:
-        _compiled = saved
+    return extension_off(globals())
 
 
 class Mixer:
