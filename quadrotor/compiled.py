@@ -15,9 +15,14 @@ from types import ModuleType
 PURE_PYTHON_ENV = "QUADSITL_PURE_PYTHON"
 
 
+def pure_python_selected() -> bool:
+    """QUADSITL_PURE_PYTHON is set (to anything but 0): every hot path runs its Python reference."""
+    return os.environ.get(PURE_PYTHON_ENV, "") not in ("", "0")
+
+
 def load_extension(module_name: str) -> ModuleType | None:
     """The compiled module ``module_name`` when it was built and not turned off by QUADSITL_PURE_PYTHON, else None."""
-    if os.environ.get(PURE_PYTHON_ENV, "") not in ("", "0"):
+    if pure_python_selected():
         return None
     try:
         return importlib.import_module(module_name)

@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from compiled_helpers import extension_or_skip
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -40,13 +41,7 @@ OMEGA_MAX = VEHICLE.rotor_speed_max_rad_s
 
 
 def _compiled_or_skip():
-    if dynamics._compiled is None:
-        reason = ("QUADSITL_PURE_PYTHON is set" if os.environ.get("QUADSITL_PURE_PYTHON", "") not in ("", "0")
-                  else "sim._cdynamics is not built (no C compiler when installed? see setup.py)")
-        if os.environ.get("CI") == "true" and "not built" in reason:
-            pytest.fail(f"{reason}: CI's ./run builds it")
-        pytest.skip(reason)
-    return dynamics._compiled
+    return extension_or_skip(dynamics._compiled, "sim._cdynamics")
 
 
 def bits(state: SimState) -> tuple:

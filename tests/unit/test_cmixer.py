@@ -10,10 +10,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import struct
 
-import pytest
+from compiled_helpers import extension_or_skip
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -31,13 +30,7 @@ WEIGHT = VEHICLE.weight_n
 
 
 def _compiled_or_skip():
-    if mixer._compiled is None:
-        reason = ("QUADSITL_PURE_PYTHON is set" if os.environ.get("QUADSITL_PURE_PYTHON", "") not in ("", "0")
-                  else "fcu.core._cmixer is not built (no C compiler when installed? see setup.py)")
-        if os.environ.get("CI") == "true" and "not built" in reason:
-            pytest.fail(f"{reason}: CI's ./run builds it")
-        pytest.skip(reason)
-    return mixer._compiled
+    return extension_or_skip(mixer._compiled, "fcu.core._cmixer")
 
 
 def bits(command: RotorCommand) -> tuple:
