@@ -154,7 +154,8 @@ class MavlinkEdge:
         self.signing_key_path = signing_key_path or (state_dir / "signing.key" if state_dir else None)
         self._signing_saved_wall_s = -math.inf
         self.system_id, self.component_id = links.system_id, links.component_id
-        self.streams = StreamTable(phase_s=stream_phase_s(self.system_id, autopilot.rates.attitude_dt_s))
+        tick_s = autopilot.rates.attitude_dt_s  # each rate's first turn a tick after the one before
+        self.streams = StreamTable(phase_s=stream_phase_s(self.system_id, tick_s), first_turn_spacing_s=tick_s)
         self.build = Builders(frame, firmware)
         self.parameters = ParameterService(autopilot, links.send, self.statustext,
                                            state_dir / "params.json" if state_dir else None, forward_to_vehicle)

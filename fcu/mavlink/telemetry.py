@@ -400,14 +400,31 @@ class StreamTable:
     also at most once per interval of wall time (MAV_WALL_CAP; off: PX4's lockstep pacing)."""
 
     def __init__(self, streams: tuple[StreamSpec, ...] = STREAMS, *, wall_cap: bool = False,
-                 phase_s: float = 0.0) -> None:
+                 phase_s: float = 0.0, first_turn_spacing_s: float = 0.0) -> None:
         self.wall_cap = wall_cap
         self.phase_s = phase_s  # the grid's offset in vehicle time (see stream_phase_s)
+        # Between the first turns of two rates [s of vehicle time] (see _schedule_first_turns); 0: all at once.
+        self.first_turn_spacing_s = first_turn_spacing_s
         self.specs = {s.message_id: s for s in streams}
         self.interval_s: dict[int, float | None] = {s.message_id: _default_interval_s(s) for s in streams}
-        self._next_s = {s.message_id: phase_s for s in streams}  # the first turn of each: the grid's first tick
+        # None: the first turn is not scheduled yet (it is, from the vehicle time of the next call to due)
+        self._next_s: dict[int, float | None] = dict.fromkeys(self.specs)
+        self._unscheduled = True  # some stream's first turn is still None
         self._next_wall_s: dict[float, float] = {}  # per interval: streams of one rate share their wall gate
         self._earliest_s = 0.0  # no stream is due before this vehicle time (most ticks stop here)
+
+    def _schedule_first_turns(self, now_s: float) -> None:
+        """The first turns from ``now_s`` (the vehicle's first tick, or its first after a restart): the streams of
+        one rate together, each rate ``first_turn_spacing_s`` after the one before, in the table's order
+        (HEARTBEAT's first), from the grid's offset on. All at once, a vehicle's first tick sent every stream (17
+        frames, and a fleet's vehicles starting in one tick twice or more that) on top of the tick's first-use work;
+        after its first turn a stream is on its grid, at its rate."""
+        groups: dict[float | None, int] = {}
+        for message_id, interval in self.interval_s.items():
+            if self._next_s[message_id] is None:
+                group = groups.setdefault(interval, len(groups)) if interval is not None else 0
+                self._next_s[message_id] = now_s + self.phase_s + group * self.first_turn_spacing_s
+        self._unscheduled = False
 
     def knows(self, message_id: int) -> bool:
         return message_id in self.specs
@@ -432,6 +449,9 @@ class StreamTable:
 
     def due(self, now_s: float, wall_s: float) -> list[StreamSpec]:
         """The streams to send now; each is then scheduled one interval later (on both clocks with the cap)."""
+        if self._unscheduled:
+            self._schedule_first_turns(now_s)
+            self._earliest_s = min(self._next_s.values())
         if now_s < self._earliest_s - 1e-9:
             return []
         out = []
@@ -464,8 +484,9 @@ class StreamTable:
             self._earliest_s = min(self._earliest_s, self._next_s[message_id])
 
     def restart(self) -> None:
-        """Vehicle time went back (the vehicle restarted): every stream is due again."""
-        for message_id in self._next_s:
-            self._next_s[message_id] = self.phase_s
+        """Vehicle time went back (the vehicle restarted): every stream's first turn again, spread from the next
+        tick on as at the start."""
+        self._next_s = dict.fromkeys(self._next_s)
+        self._unscheduled = True
         self._earliest_s = 0.0
 

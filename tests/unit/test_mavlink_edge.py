@@ -127,6 +127,49 @@ def test_the_vehicles_of_a_fleet_take_turns_with_their_streams_at_unchanged_rate
                 assert not ticks_of[a] & ticks_of[b]  # never in the same tick
 
 
+def test_a_vehicles_first_stream_turns_are_spread_one_rate_a_tick_heartbeat_first_then_on_their_grid():
+    """GIVEN a vehicle whose first tick comes at some vehicle time (its process started earlier) WHEN its streams
+    take their first turns THEN the streams of one rate go together, each rate a tick after the one before,
+    HEARTBEAT's first (from the grid's offset on), no tick of the start more than half of them; after it each stream
+    is on its grid at its rate; a vehicle restart spreads them again."""
+    tick_s = 0.002
+    for system_id in (1, 4):
+        table = StreamTable(phase_s=stream_phase_s(system_id, tick_s), first_turn_spacing_s=tick_s)
+        start = 619 * tick_s  # the vehicle's first tick (its process started earlier), off the 50 Hz grid
+        sent: dict[int, list[int]] = {}
+        per_tick = []
+        for k in range(2500):  # 5 s
+            due = table.due(start + k * tick_s, start + k * tick_s)
+            per_tick.append(len(due))
+            for s in due:
+                sent.setdefault(s.message_id, []).append(k)
+        first = {message_id: ticks[0] for message_id, ticks in sent.items()}
+        offset = system_id - 1  # the grid's offset in ticks
+        assert first[mavlink.MAVLINK_MSG_ID_HEARTBEAT] == offset == min(first.values())
+        streams = sum(interval is not None for interval in table.interval_s.values())
+        assert max(per_tick[:offset + 10]) <= streams / 2  # no tick of the start sends more than half of them
+        by_rate: dict[float, set[int]] = {}
+        for message_id, k in first.items():
+            by_rate.setdefault(table.interval_s[message_id], set()).add(k)
+        assert all(len(ticks) == 1 for ticks in by_rate.values())  # one rate, one first tick
+        assert sorted(t for ticks in by_rate.values() for t in ticks) == list(range(offset, offset + len(by_rate)))
+        for message_id, ticks in sent.items():
+            interval = table.interval_s[message_id]
+            later = [start + k * tick_s for k in ticks[1:]]
+            # every later turn on the vehicle's grid (the offset's ticks past a multiple of the interval)
+            assert all(abs(((t - offset * tick_s) / interval) - round((t - offset * tick_s) / interval)) < 1e-6
+                       for t in later)
+            gaps = {round((b - a) * tick_s / interval, 6) for a, b in zip(ticks[1:], ticks[2:])}
+            assert gaps <= {1.0} and len(ticks) >= 5.0 / interval  # its rate, from the second turn on
+        table.restart()
+        again = table.due(0.5, 0.5)  # vehicle time went back: the first turns again, spread from here
+        if offset:
+            assert not again
+        else:
+            assert mavlink.MAVLINK_MSG_ID_HEARTBEAT in {s.message_id for s in again}
+            assert mavlink.MAVLINK_MSG_ID_ATTITUDE not in {s.message_id for s in again}
+
+
 def test_streams_run_on_vehicle_time_and_with_the_cap_never_faster_than_their_rate_in_wall_time():
     table = StreamTable(wall_cap=True)
     attitude = mavlink.MAVLINK_MSG_ID_ATTITUDE
