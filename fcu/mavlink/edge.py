@@ -83,7 +83,7 @@ from fcu.mavlink.mode_codec import MAV_RESULTS, mode_from_px4
 from fcu.mavlink.offboard import OffboardInputs
 from fcu.mavlink.parameters import ParameterService
 from fcu.mavlink.setpoint_decoding import Here
-from fcu.mavlink.telemetry import Builders, StreamTable, VehicleView, stream_phase_s
+from fcu.mavlink.telemetry import Builders, StreamTable, VehicleView, first_turn_spacing_s, stream_phase_s
 from fcu.mavlink.vocabulary import (
     FORCE_ARM_DISARM_MAGIC,
     GLOBAL_RELATIVE_ALT_FRAMES,
@@ -154,8 +154,9 @@ class MavlinkEdge:
         self.signing_key_path = signing_key_path or (state_dir / "signing.key" if state_dir else None)
         self._signing_saved_wall_s = -math.inf
         self.system_id, self.component_id = links.system_id, links.component_id
-        tick_s = autopilot.rates.attitude_dt_s  # each rate's first turn a tick after the one before
-        self.streams = StreamTable(phase_s=stream_phase_s(self.system_id, tick_s), first_turn_spacing_s=tick_s)
+        tick_s = autopilot.rates.attitude_dt_s
+        self.streams = StreamTable(phase_s=stream_phase_s(self.system_id, tick_s),
+                                   first_turn_spacing_s=first_turn_spacing_s(tick_s))
         self.build = Builders(frame, firmware)
         self.parameters = ParameterService(autopilot, links.send, self.statustext,
                                            state_dir / "params.json" if state_dir else None, forward_to_vehicle)

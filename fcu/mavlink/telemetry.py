@@ -387,12 +387,21 @@ def _default_interval_s(spec: StreamSpec) -> float | None:
     return 1.0 / spec.default_hz if spec.default_hz > 0 else None
 
 
+PHASE_TICKS = 10  # vehicles take turns over this many ticks (the 50 Hz streams' interval at 500 Hz)
+
+
 def stream_phase_s(system_id: int, tick_s: float) -> float:
     """The offset of a vehicle's stream grid: ``(system_id - 1) mod 10`` ticks. The vehicles of a fleet share
     one vehicle clock, so on one grid every vehicle's 50 Hz streams (and at whole seconds all of its streams)
     fell due in the same tick of the process serving them, a burst of 8 x 33 frames that overran the 2 ms tick;
     offset, they take turns. A vehicle's streams keep one grid among themselves (system id 1: the plain grid)."""
-    return ((system_id - 1) % 10) * tick_s
+    return ((system_id - 1) % PHASE_TICKS) * tick_s
+
+
+def first_turn_spacing_s(tick_s: float) -> float:
+    """Between the first turns of two rates (:class:`StreamTable`): ``PHASE_TICKS`` ticks, so that every first
+    turn falls on the vehicle's own ticks (its grid's offset), where no other vehicle's streams go."""
+    return PHASE_TICKS * tick_s
 
 
 class StreamTable:
@@ -403,7 +412,7 @@ class StreamTable:
                  phase_s: float = 0.0, first_turn_spacing_s: float = 0.0) -> None:
         self.wall_cap = wall_cap
         self.phase_s = phase_s  # the grid's offset in vehicle time (see stream_phase_s)
-        # Between the first turns of two rates [s of vehicle time] (see _schedule_first_turns); 0: all at once.
+        # Between the first turns of two rates [s of vehicle time] (_schedule_first_turns); 0: all at the first call
         self.first_turn_spacing_s = first_turn_spacing_s
         self.specs = {s.message_id: s for s in streams}
         self.interval_s: dict[int, float | None] = {s.message_id: _default_interval_s(s) for s in streams}
@@ -416,14 +425,18 @@ class StreamTable:
     def _schedule_first_turns(self, now_s: float) -> None:
         """The first turns from ``now_s`` (the vehicle's first tick, or its first after a restart): the streams of
         one rate together, each rate ``first_turn_spacing_s`` after the one before, in the table's order
-        (HEARTBEAT's first), from the grid's offset on. All at once, a vehicle's first tick sent every stream (17
-        frames, and a fleet's vehicles starting in one tick twice or more that) on top of the tick's first-use work;
-        after its first turn a stream is on its grid, at its rate."""
+        (HEARTBEAT's first), from the first instant at or after ``now_s`` that is the grid's offset plus a multiple
+        of the spacing (with :func:`first_turn_spacing_s`, the vehicle's own ticks). All at once, a vehicle's first
+        tick sent every stream (17 frames, and a fleet's vehicles starting in one tick twice or more that) on top
+        of the tick's first-use work, and off its own ticks, into other vehicles' turns; after its first turn a
+        stream is on its grid, at its rate."""
+        spacing, phase = self.first_turn_spacing_s, self.phase_s
+        first = now_s if spacing <= 0.0 else math.ceil((now_s - phase) / spacing - 1e-9) * spacing + phase
         groups: dict[float | None, int] = {}
         for message_id, interval in self.interval_s.items():
             if self._next_s[message_id] is None:
                 group = groups.setdefault(interval, len(groups)) if interval is not None else 0
-                self._next_s[message_id] = now_s + self.phase_s + group * self.first_turn_spacing_s
+                self._next_s[message_id] = first + group * spacing
         self._unscheduled = False
 
     def knows(self, message_id: int) -> bool:

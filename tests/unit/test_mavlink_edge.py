@@ -18,7 +18,7 @@ from fcu.core.parameters import ParameterTable
 from fcu.firmware import parse_version
 from fcu.mavlink.link import Endpoint, LinkError, parse_endpoint
 from fcu.mavlink.parameters import ParameterService
-from fcu.mavlink.telemetry import Builders, StreamTable, stream_phase_s
+from fcu.mavlink.telemetry import PHASE_TICKS, Builders, StreamTable, first_turn_spacing_s, stream_phase_s
 from fcu.mavlink.vocabulary import Px4MainMode, Px4Mode
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame, attitude_ned, euler_ned, rates_frd
 from quadrotor.rotation import EulerZXY, quat_from_euler_zxy
@@ -108,7 +108,8 @@ def test_the_vehicles_of_a_fleet_take_turns_with_their_streams_at_unchanged_rate
     vehicle's streams of one rate still leave together."""
     tick_s = 0.002
     assert stream_phase_s(1, tick_s) == 0.0
-    tables = {sid: StreamTable(phase_s=stream_phase_s(sid, tick_s)) for sid in range(1, 9)}
+    tables = {sid: StreamTable(phase_s=stream_phase_s(sid, tick_s), first_turn_spacing_s=first_turn_spacing_s(tick_s))
+              for sid in range(1, 9)}
     attitude, position = mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
     ticks_of: dict[int, set[int]] = {sid: set() for sid in tables}
     counts: dict[int, int] = dict.fromkeys(tables, 0)
@@ -127,47 +128,50 @@ def test_the_vehicles_of_a_fleet_take_turns_with_their_streams_at_unchanged_rate
                 assert not ticks_of[a] & ticks_of[b]  # never in the same tick
 
 
-def test_a_vehicles_first_stream_turns_are_spread_one_rate_a_tick_heartbeat_first_then_on_their_grid():
+def test_a_vehicles_first_stream_turns_are_spread_one_rate_at_a_time_on_its_own_ticks_heartbeat_first():
     """GIVEN a vehicle whose first tick comes at some vehicle time (its process started earlier) WHEN its streams
-    take their first turns THEN the streams of one rate go together, each rate a tick after the one before,
-    HEARTBEAT's first (from the grid's offset on), no tick of the start more than half of them; after it each stream
-    is on its grid at its rate; a vehicle restart spreads them again."""
+    take their first turns THEN the streams of one rate go together, HEARTBEAT's rate first, one rate at each of
+    the vehicle's own ticks (its grid's offset, every PHASE_TICKS ticks) from its first tick on; after it each
+    stream is on its grid at its rate; a vehicle restart spreads them again."""
     tick_s = 0.002
-    for system_id in (1, 4):
-        table = StreamTable(phase_s=stream_phase_s(system_id, tick_s), first_turn_spacing_s=tick_s)
-        start = 619 * tick_s  # the vehicle's first tick (its process started earlier), off the 50 Hz grid
-        sent: dict[int, list[int]] = {}
-        per_tick = []
-        for k in range(2500):  # 5 s
-            due = table.due(start + k * tick_s, start + k * tick_s)
-            per_tick.append(len(due))
-            for s in due:
-                sent.setdefault(s.message_id, []).append(k)
-        first = {message_id: ticks[0] for message_id, ticks in sent.items()}
+    for system_id in (1, 4, 8):
+        table = StreamTable(phase_s=stream_phase_s(system_id, tick_s), first_turn_spacing_s=first_turn_spacing_s(tick_s))
+        start = 619  # the vehicle's first tick [ticks of vehicle time], off the 50 Hz grid
         offset = system_id - 1  # the grid's offset in ticks
-        assert first[mavlink.MAVLINK_MSG_ID_HEARTBEAT] == offset == min(first.values())
-        streams = sum(interval is not None for interval in table.interval_s.values())
-        assert max(per_tick[:offset + 10]) <= streams / 2  # no tick of the start sends more than half of them
-        by_rate: dict[float, set[int]] = {}
-        for message_id, k in first.items():
-            by_rate.setdefault(table.interval_s[message_id], set()).add(k)
-        assert all(len(ticks) == 1 for ticks in by_rate.values())  # one rate, one first tick
-        assert sorted(t for ticks in by_rate.values() for t in ticks) == list(range(offset, offset + len(by_rate)))
+        sent: dict[int, list[int]] = {}
+        for k in range(start, start + 2500):  # 5 s
+            for s in table.due(k * tick_s, k * tick_s):
+                sent.setdefault(s.message_id, []).append(k)
+        own = next(k for k in range(start, start + PHASE_TICKS) if k % PHASE_TICKS == offset)  # its first own tick
+        first_by_rate: dict[float, set[int]] = {}
         for message_id, ticks in sent.items():
-            interval = table.interval_s[message_id]
-            later = [start + k * tick_s for k in ticks[1:]]
-            # every later turn on the vehicle's grid (the offset's ticks past a multiple of the interval)
-            assert all(abs(((t - offset * tick_s) / interval) - round((t - offset * tick_s) / interval)) < 1e-6
-                       for t in later)
-            gaps = {round((b - a) * tick_s / interval, 6) for a, b in zip(ticks[1:], ticks[2:])}
-            assert gaps <= {1.0} and len(ticks) >= 5.0 / interval  # its rate, from the second turn on
+            first_by_rate.setdefault(table.interval_s[message_id], set()).add(ticks[0])
+        assert all(len(ticks) == 1 for ticks in first_by_rate.values())  # one rate, one first tick
+        assert sorted(t for ticks in first_by_rate.values() for t in ticks) == \
+            [own + PHASE_TICKS * g for g in range(len(first_by_rate))]
+        assert sent[mavlink.MAVLINK_MSG_ID_HEARTBEAT][0] == own
+        for message_id, ticks in sent.items():
+            interval_ticks = table.interval_s[message_id] / tick_s
+            # every later turn on the vehicle's grid, one interval apart: its rate
+            assert all(round((k - offset) / interval_ticks, 6).is_integer() for k in ticks[1:])
+            assert {round((b - a) / interval_ticks, 6) for a, b in zip(ticks[1:], ticks[2:])} <= {1.0}
         table.restart()
-        again = table.due(0.5, 0.5)  # vehicle time went back: the first turns again, spread from here
-        if offset:
-            assert not again
-        else:
-            assert mavlink.MAVLINK_MSG_ID_HEARTBEAT in {s.message_id for s in again}
-            assert mavlink.MAVLINK_MSG_ID_ATTITUDE not in {s.message_id for s in again}
+        again = {s.message_id for s in table.due(own * tick_s, own * tick_s)}  # vehicle time went back
+        assert mavlink.MAVLINK_MSG_ID_HEARTBEAT in again and mavlink.MAVLINK_MSG_ID_ATTITUDE not in again
+
+
+def test_a_fleet_starting_sends_no_more_frames_in_a_tick_than_it_does_later():
+    """GIVEN 8 vehicles of one autopilot process, their first ticks in the slots of the real-time loop (a
+    position tick apart, two to a slot) WHEN their streams start, at any vehicle time THEN no tick of the first
+    200 carries more frames than the most a tick carries afterwards (all first turns at once: 34 against 18)."""
+    tick_s = 0.002
+    slots = 5
+    for start in range(0, 1000, 37):  # the vehicles' time at the loop's first tick [ticks]
+        tables = [StreamTable(phase_s=stream_phase_s(k + 1, tick_s), first_turn_spacing_s=first_turn_spacing_s(tick_s))
+                  for k in range(8)]
+        per_tick = [sum(len(t.due((start + r) * tick_s, 0.0)) for k, t in enumerate(tables) if r >= k % slots)
+                    for r in range(1200)]
+        assert max(per_tick[:200]) <= max(per_tick[200:])
 
 
 def test_streams_run_on_vehicle_time_and_with_the_cap_never_faster_than_their_rate_in_wall_time():
