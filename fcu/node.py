@@ -78,6 +78,17 @@ class AutopilotNodeSettings:
     local_link: bool = True  # lockstep, one vehicle: hand the ticks over the vehicle's local link (bus/local_link.py)
 
 
+def first_tick_now(index: int, loop_tick: int, slots: int, another_starts: bool) -> bool:
+    """Whether vehicle ``index`` of a process serving several, its state there, takes its first tick in tick
+    ``loop_tick`` of the real-time loop. Its first tick waits for its slot (``index`` mod ``slots``, the position
+    ratio), so that the vehicles' position ticks and the telemetry paced on them fall on different ticks, not all
+    on every 5th (8 vehicles' position ticks at once overran the 2 ms period every 5th tick); and for a tick no
+    other vehicle starts in (``another_starts``): a vehicle's first tick costs 3-10 times a later one (code and
+    data not warm yet; two in one tick made the next start 1-2 ms late on a quiet machine). At most a tick per
+    vehicle: 16 ms for 8."""
+    return not another_starts and loop_tick % slots == index % slots
+
+
 class Decided(NamedTuple):
     """A vehicle's tick up to its rotor command (:meth:`VehicleAutopilot.decide`), before it is put and reported."""
 
@@ -616,11 +627,9 @@ class AutopilotNode(SharesPhases):
         scheduler = self.scheduler = DeadlineScheduler(period)
         timeout = self.settings.state_timeout_s
         idle = self.settings.idle_service_s
-        # Several vehicles: each one's first tick waits for its slot (index mod the position ratio), so that
-        # their position ticks and the telemetry paced on them fall on different ticks, not all on every 5th
-        # (8 vehicles' position ticks at once overran the 2 ms period every 5th tick). At most 4 ticks, 8 ms.
-        slots = self.vehicles[0].autopilot.rates.attitude_ticks_per_position if len(self.vehicles) > 1 else 1
+        slots = self.vehicles[0].autopilot.rates.attitude_ticks_per_position  # several vehicles: first_tick_now
         answering: list[tuple[VehicleAutopilot, wire.StateSample]] = []
+        self._prepare_realtime()
         while not self.stop.is_set():
             if scheduler.wait(self._mavlink_input) is None:  # MAVLink input before the deadline
                 for v in self.vehicles:
@@ -632,6 +641,7 @@ class AutopilotNode(SharesPhases):
                 self._take_sensor_batches()
             now = time.monotonic()
             answering.clear()
+            starting = False  # a vehicle's first tick is in this one
             for k, v in enumerate(self.vehicles):
                 sample = v.last
                 if sample is None:  # not heard yet: the MAVLink side only
@@ -647,10 +657,24 @@ class AutopilotNode(SharesPhases):
                     if now - v.last_serviced >= idle:
                         v.service_without_state()
                     continue
-                if v.ticks == 0 and scheduler.ticks % slots != k % slots:
-                    continue  # its first tick waits for its slot
+                if v.ticks == 0 and len(self.vehicles) > 1:
+                    if not first_tick_now(k, scheduler.ticks, slots, starting):
+                        continue
+                    starting = True
                 answering.append((v, sample))
             self._answer(answering, scheduler.overruns)
+
+    def _prepare_realtime(self) -> None:
+        """Before the first deadline: the states queued since the first one (the vehicle process published while
+        this one started: up to 1.5 ms of them were taken in the first tick), and the rotor batch publisher of
+        every vehicle process heard from (declared in its first tick otherwise)."""
+        self._drain_states()
+        if self._sensor_batches is not None:
+            self._take_sensor_batches()
+        if self._single is None:
+            for v in self.vehicles:
+                if v.fleet_process is not None:
+                    self._rotor_batch(v.fleet_process)
 
     def log_report(self) -> None:
         """The real-time loop's jitter so far, as a log line (from the main thread: bus.process.run_node)."""

@@ -161,3 +161,27 @@ def test_the_lockstep_pairs_of_emulators_side_by_side_are_spread_over_the_cores(
     # THEN a pair of several vehicles is not pinned: its two processes pipeline over both cores
     fleet = Emulator(EmulatorOptions(vehicles=4, lockstep=True, zenoh_base_port=20000))
     assert "--cpu" not in fleet.command("sim", 0) and "--cpu" not in fleet.command("fcu", 0)
+
+
+@pytest.mark.parametrize("vehicles", [2, 8, 16])
+def test_a_fleets_vehicles_start_one_a_tick_each_in_its_position_slot(vehicles: int) -> None:
+    """GIVEN the vehicles of one autopilot process with their states there, some from the loop's first tick on,
+    others later WHEN the real-time loop picks their first ticks (fcu.node.first_tick_now) THEN each starts in
+    its slot (its index mod the position ratio), no two in one tick, and every one within two ticks a vehicle."""
+    from fcu.node import first_tick_now
+
+    slots = 5
+    ready_at = {k: 0 if k % 3 else 7 for k in range(vehicles)}  # the loop tick a vehicle's state is there
+    started: dict[int, int] = {}
+    for tick in range(4 * vehicles + 20):
+        starting = False
+        for k in range(vehicles):
+            if k in started or tick < ready_at[k]:
+                continue
+            if first_tick_now(k, tick, slots, starting):
+                started[k] = tick
+                starting = True
+    assert sorted(started) == list(range(vehicles))
+    assert all(tick % slots == k % slots for k, tick in started.items())
+    assert len(set(started.values())) == vehicles  # one first tick per loop tick
+    assert max(started.values()) < 7 + 2 * vehicles + slots
