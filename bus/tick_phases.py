@@ -7,50 +7,78 @@ the report gives the whole process's CPU time (zenoh's own threads and the other
 and the wall time, from the first tick on. Read together (``bench loop``), the two processes split a
 tick into compute, encoding, the transport and what no thread spends (the hand-overs between them).
 
-Off unless asked for (``--stats``): the nodes start with :data:`NO_PHASES`, whose marks do nothing;
-a thread CPU clock read costs about 0.25 us, a dozen per tick.
+Off unless asked for (``--stats``): the nodes start with :data:`NO_PHASES`, whose marks do nothing.
+A CPU clock read is a system call (``clock_gettime`` of a CPU clock has no vDSO path): 0.8 us each on this
+VM, measured (``timeit time.thread_time()``), and a lockstep tick marked 17 of them on its two sides, 14 us
+of a 115 us tick. So the processes measure a sample of the ticks (:data:`LOCKSTEP_SAMPLE_EVERY`, every 7th:
+coprime with the 5 ticks of the position and sensor rates and the 10-tick stream grid, so the sample meets
+every phase of those cycles equally) and the report scales the sums to every tick; the other ticks' marks
+cost a method call each and no clock read.
 """
 
 from __future__ import annotations
 
 import time
 
+LOCKSTEP_SAMPLE_EVERY = 7  # the nodes' --stats: one tick in this many measured (see above)
+
 
 class TickPhases:
-    """Loop-thread CPU time per named phase [s], summed over ticks; ``ticks`` counts :meth:`start` calls."""
+    """Loop-thread CPU time per named phase [s], summed over ticks; ``ticks`` counts :meth:`start` calls.
 
-    def __init__(self, phases: tuple[str, ...]) -> None:
+    ``every``: only every ``every``-th tick is measured (the first, then one in ``every``); :meth:`report`
+    scales the sample's sums to all the ticks."""
+
+    def __init__(self, phases: tuple[str, ...], every: int = 1) -> None:
+        if every < 1:
+            raise ValueError(f"every must be >= 1, got {every}")
         self.phases = phases
+        self.every = every
         self._index = {name: i for i, name in enumerate(phases)}
         self._totals = [0.0] * len(phases)
         self._last = 0.0
+        self._on = False  # this tick is measured
         self.ticks = 0
-        self._first = self._latest = (0.0, 0.0)  # (wall, process CPU) at the first and the latest start
+        self.measured = 0  # ticks measured
+        # (wall, process CPU, tick index) at the first and the latest measured start
+        self._first = self._latest = (0.0, 0.0, 0)
 
     def fresh(self) -> TickPhases:
         """An empty one for the same phases (counting starts again)."""
-        return TickPhases(self.phases)
+        return TickPhases(self.phases, self.every)
 
     def start(self) -> None:
-        """A tick begins now: the next :meth:`lap` measures from here."""
-        self._latest = (time.perf_counter(), time.process_time())
-        if not self.ticks:
-            self._first = self._latest
+        """A tick begins now: the next :meth:`lap` measures from here (if this tick is one of the sample)."""
+        index = self.ticks
         self.ticks += 1
+        if index % self.every:
+            self._on = False
+            return
+        self._on = True
+        self.measured += 1
+        self._latest = (time.perf_counter(), time.process_time(), index)
+        if not index:
+            self._first = self._latest
         self._last = time.thread_time()
 
     def lap(self, phase: str) -> None:
         """``phase`` ended now: the loop thread's CPU time since the last mark is its."""
-        now = time.thread_time()
-        self._totals[self._index[phase]] += now - self._last
-        self._last = now
+        index = self._index[phase]  # an unknown phase is an error on every tick
+        if self._on:
+            now = time.thread_time()
+            self._totals[index] += now - self._last
+            self._last = now
 
     def report(self) -> dict:
         """Ticks, loop-thread CPU per phase [s], and from the first tick's start to the latest's (``ticks - 1``
-        ticks) the process's CPU time, all threads, and the wall time [s]."""
-        (wall0, cpu0), (wall1, cpu1) = self._first, self._latest
-        return {"ticks": self.ticks, "thread_cpu_s": dict(zip(self.phases, self._totals)),
-                "process_cpu_s": cpu1 - cpu0, "wall_s": wall1 - wall0}
+        ticks) the process's CPU time, all threads, and the wall time [s]; from a sample (``every`` > 1) the
+        sample's sums scaled to all the ticks (``measured`` says how many were measured)."""
+        (wall0, cpu0, i0), (wall1, cpu1, i1) = self._first, self._latest
+        scale = self.ticks / self.measured if self.measured else 0.0
+        span = (self.ticks - 1) / (i1 - i0) if i1 > i0 else 1.0  # the latest measured start to the latest start
+        return {"ticks": self.ticks, "measured": self.measured, "every": self.every,
+                "thread_cpu_s": {name: scale * total for name, total in zip(self.phases, self._totals)},
+                "process_cpu_s": span * (cpu1 - cpu0), "wall_s": span * (wall1 - wall0)}
 
 
 class _NoPhases:

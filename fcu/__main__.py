@@ -26,7 +26,7 @@ from bus.process import (
     stop_on_signals,
 )
 from bus.session import VehicleKeys, client_config, loopback_config, open_session, zenoh_port
-from bus.tick_phases import TickPhases
+from bus.tick_phases import LOCKSTEP_SAMPLE_EVERY, TickPhases
 from fcu import firmware
 from fcu.core.autopilot import Autopilot
 from fcu.core.controllers import CONTROLLER_NAMES, load_gains
@@ -309,7 +309,7 @@ def main(argv: list[str] | None = None) -> int:
                 vehicles.append(served)
             node = AutopilotNode(vehicles, session, settings, stop)
             if args.stats is not None:  # the lockstep tick's phases with the figures (bench loop)
-                node.phases = TickPhases(LOCKSTEP_PHASES)
+                node.phases = TickPhases(LOCKSTEP_PHASES, LOCKSTEP_SAMPLE_EVERY)
             for served in vehicles:
                 served.edge.links.on_receive = functools.partial(node.wake, served)
                 served.edge.links.start(receiver)

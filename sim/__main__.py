@@ -24,7 +24,7 @@ from bus.process import (
     stop_on_signals,
 )
 from bus.session import VehicleKeys, client_config, loopback_config, open_session, zenoh_port
-from bus.tick_phases import TickPhases
+from bus.tick_phases import LOCKSTEP_SAMPLE_EVERY, TickPhases
 from quadrotor.config import ConfigError
 from quadrotor.disturbance import Uncertainty, uniform_disturbance
 from quadrotor.params import load_vehicle
@@ -178,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
                                              sensors=sensors, trace_path=traces[i]))
         node = VehicleNode(vehicles, settings, stop, session)
         if args.stats is not None and args.lockstep:  # the lockstep tick's phases with the figures (bench loop)
-            node.phases = TickPhases(LOCKSTEP_PHASES)
+            node.phases = TickPhases(LOCKSTEP_PHASES, LOCKSTEP_SAMPLE_EVERY)
         log.info("%s: %s", args.disturbance, describe(scenario))
         mode = "lockstep" + (f" x{args.speed:g}" if args.speed else " unpaced") if args.lockstep else "real time"
         listen = f"tcp/127.0.0.1:{ports[0]}" + (f"..{ports[-1]}" if len(ports) > 1 else "")

@@ -70,3 +70,25 @@ def test_the_split_of_a_tick_adds_up_to_the_tick():
     assert split["wake_up_us"] == pytest.approx(200 - 170)
     total = split["compute_us"] + split["encode_decode_us"] + split["transport_us"] + split["wake_up_us"] + split["rest_us"]
     assert total == pytest.approx(split["tick_us"])
+
+
+def test_a_sample_of_the_ticks_is_scaled_to_all_of_them():
+    # GIVEN phases measuring one tick in 3
+    phases = TickPhases(("work", "rest"), every=3)
+    # WHEN 9 ticks each spin 5 ms in one phase and nothing in the other
+    for _ in range(9):
+        phases.start()
+        _spin(0.005)
+        phases.lap("work")
+        phases.lap("rest")
+    phases.start()
+    report = phases.report()
+    # THEN 4 of the 10 starts were measured (0, 3, 6, 9), and the sums are the sample's scaled to every tick
+    assert report["ticks"] == 10 and report["measured"] == 4 and report["every"] == 3
+    assert report["thread_cpu_s"]["work"] == pytest.approx(10 / 4 * 3 * 0.005, abs=0.005)
+    assert report["thread_cpu_s"]["rest"] < 0.002
+    # the process CPU from the first start to the latest (9 intervals, measured over all of them here)
+    assert report["process_cpu_s"] == pytest.approx(9 * 0.005, abs=0.01)
+    with pytest.raises(KeyError):  # an unknown phase is an error on an unmeasured tick too
+        phases.start()
+        phases.lap("wrok")
