@@ -102,6 +102,15 @@ ROTORS_SAFE_OUTPUT = 1
 SENSORS_BATTERY = 1
 
 
+# The hot path's bound methods and constants (a lockstep tick encodes and decodes a state and a command)
+_STATE_PACK, _STATE_UNPACK = _STATE.pack, _STATE.unpack
+_ROTORS_PACK, _ROTORS_UNPACK = _ROTORS.pack, _ROTORS.unpack
+_KIND_STATE, _KIND_ROTORS, _KIND_SENSORS = int(Kind.STATE), int(Kind.ROTORS), int(Kind.SENSORS)  # an IntEnum packs slower
+_STATE_HEAD, _ROTORS_HEAD = (MAGIC, WIRE_VERSION, _KIND_STATE), (MAGIC, WIRE_VERSION, _KIND_ROTORS)
+_new = tuple.__new__
+_isfinite = math.isfinite
+
+
 class WireError(ValueError):
     """A sample that cannot be decoded."""
 
@@ -153,11 +162,11 @@ class FailureSample(NamedTuple):
 def encode_state(seq: int, time_s: float, vehicle: VehicleState, rotors: tuple, on_ground: bool, lockstep: bool) -> bytes:
     p, v, q, w = vehicle
     flags = (STATE_ON_GROUND if on_ground else 0) | (STATE_LOCKSTEP if lockstep else 0)
-    return _STATE.pack(MAGIC, WIRE_VERSION, Kind.STATE, flags, seq & 0xFFFFFFFF, time_s, *p, *v, *q, *w, *rotors)
+    return _STATE_PACK(MAGIC, WIRE_VERSION, _KIND_STATE, flags, seq & 0xFFFFFFFF, time_s, *p, *v, *q, *w, *rotors)
 
 
 def encode_rotors(seq: int, time_s: float, rotors: tuple, safe_output: bool = False) -> bytes:
-    return _ROTORS.pack(MAGIC, WIRE_VERSION, Kind.ROTORS, ROTORS_SAFE_OUTPUT if safe_output else 0,
+    return _ROTORS_PACK(MAGIC, WIRE_VERSION, _KIND_ROTORS, ROTORS_SAFE_OUTPUT if safe_output else 0,
                         seq & 0xFFFFFFFF, time_s, *rotors)
 
 
@@ -180,16 +189,31 @@ def _unpack(layout: struct.Struct, kind: Kind, data: bytes) -> tuple:
 
 
 def decode_state(data: bytes) -> StateSample:
-    # Named, not star-unpacked: a list and 17 indexings fewer, once per lockstep tick.
-    (_, _, _, flags, seq, t, px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz,
-     w1, w2, w3, w4) = _unpack(_STATE, Kind.STATE, data)
-    vehicle = VehicleState(Vec3(px, py, pz), Vec3(vx, vy, vz), Quat(qw, qx, qy, qz), Vec3(wx, wy, wz))
-    return StateSample(seq, t, vehicle, (w1, w2, w3, w4), bool(flags & STATE_ON_GROUND), bool(flags & STATE_LOCKSTEP))
+    # Once per lockstep tick each way: the checks of _unpack inline, and the typed values made from slices of the
+    # unpacked tuple (tuple.__new__: a NamedTuple's own __new__ is a Python function, 0.13 us more each).
+    if len(data) != STATE_SIZE:
+        raise WireError(f"STATE sample of {len(data)} bytes, expected {STATE_SIZE}")
+    values = _STATE_UNPACK(data)
+    if values[:3] != _STATE_HEAD:
+        _unpack(_STATE, Kind.STATE, data)  # raises, saying what is wrong
+    if not _isfinite(sum(values[5:])):
+        raise WireError("STATE sample with a non-finite value")
+    flags = values[3]
+    vehicle = _new(VehicleState, (_new(Vec3, values[6:9]), _new(Vec3, values[9:12]), _new(Quat, values[12:16]),
+                                  _new(Vec3, values[16:19])))
+    return _new(StateSample, (values[4], values[5], vehicle, values[19:23], (flags & STATE_ON_GROUND) != 0,
+                              (flags & STATE_LOCKSTEP) != 0))
 
 
 def decode_rotors(data: bytes) -> RotorSample:
-    _, _, _, flags, seq, t, w1, w2, w3, w4 = _unpack(_ROTORS, Kind.ROTORS, data)
-    return RotorSample(seq, t, (w1, w2, w3, w4), bool(flags & ROTORS_SAFE_OUTPUT))
+    if len(data) != ROTORS_SIZE:
+        raise WireError(f"ROTORS sample of {len(data)} bytes, expected {ROTORS_SIZE}")
+    values = _ROTORS_UNPACK(data)
+    if values[:3] != _ROTORS_HEAD:
+        _unpack(_ROTORS, Kind.ROTORS, data)  # raises, saying what is wrong
+    if not _isfinite(sum(values[5:])):
+        raise WireError("ROTORS sample with a non-finite value")
+    return _new(RotorSample, (values[4], values[5], values[6:10], (values[3] & ROTORS_SAFE_OUTPUT) != 0))
 
 
 def decode_disturbance(data: bytes) -> DisturbanceSample:
@@ -201,7 +225,7 @@ def encode_sensors(seq: int, time_s: float, battery: tuple[float, float, float, 
                    specific_force_m_s2: Vec3, body_rate_rad_s: Vec3, baro_altitude_m: float) -> bytes:
     """``battery``: (voltage [V], current [A], consumed [mAh], state of charge), or None without a battery."""
     flags = SENSORS_BATTERY if battery is not None else 0
-    return _SENSORS.pack(MAGIC, WIRE_VERSION, Kind.SENSORS, flags, seq & 0xFFFFFFFF, time_s,
+    return _SENSORS.pack(MAGIC, WIRE_VERSION, _KIND_SENSORS, flags, seq & 0xFFFFFFFF, time_s,
                          *(battery if battery is not None else (0.0, 0.0, 0.0, 0.0)), *specific_force_m_s2,
                          *body_rate_rad_s, baro_altitude_m)
 

@@ -51,7 +51,6 @@ from fcu.core.autopilot import Autopilot
 from fcu.core.injected_failures import HEALTHY
 from fcu.core.tick import TickInput, TickOutput
 from fcu.mavlink.edge import MAX_MESSAGES_BETWEEN_TICKS, MavlinkEdge
-from quadrotor.backend import SCALAR
 from quadrotor.disturbance import DEFAULT_FREQUENCY_RAD_S, uniform_disturbance
 
 if TYPE_CHECKING:
@@ -86,11 +85,6 @@ class Decided(NamedTuple):
     payload: bytes  # the ROTORS sample
     started: float  # perf_counter at the tick's start
     wall: float  # monotonic time of the tick
-
-
-def _finite(sample: wire.StateSample) -> bool:
-    p, v, q, w = sample.vehicle
-    return SCALAR.all_finite(*p, *v, *q, *w)  # one C-level sum, not a generator (a lockstep hot path)
 
 
 class VehicleAutopilot:
@@ -193,7 +187,7 @@ class VehicleAutopilot:
         self.mavlink_input = False  # served in this tick
         edge = self.edge
         wall = time.monotonic()
-        state, valid = sample.vehicle, _finite(sample)
+        state, valid = sample.vehicle, True  # wire.decode_state refuses a state with a non-finite number
         if edge is not None:
             if self.ticks % self.autopilot.rates.attitude_ticks_per_position == 0:  # health at the position rate
                 self._take_sensors()
@@ -521,6 +515,7 @@ class AutopilotNode(SharesPhases):
         set_log_vehicle(self._single.instance)
         log.warning("local link %s lost (%s): zenoh from now on", self._link.name, why)
         self._link.close()
+        self._link.drop()  # its socket closed now, not when the client is collected (a vehicle restarts often)
         self._link = self._single.reply_link = None
         self._link_pending = False
         self._next_link_try = 0.0  # a restarted vehicle offers a new one at once

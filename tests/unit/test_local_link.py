@@ -7,6 +7,7 @@ out, are woken, closed or lose their peer, THEN each side says so as the nodes r
 from __future__ import annotations
 
 import json
+import os
 import threading
 import time
 
@@ -206,3 +207,45 @@ def test_an_autopilot_finds_the_vehicles_link_over_zenoh_and_none_where_none_is_
             queryable.undeclare()
     finally:
         server.close()
+
+
+def _open_descriptors() -> int:
+    return len(os.listdir("/proc/self/fd"))
+
+
+def test_reconnecting_autopilots_leave_no_descriptor_behind() -> None:
+    # GIVEN a vehicle's link, and the descriptors open before any autopilot connects
+    server = LocalLinkServer()
+    try:
+        before = _open_descriptors()
+        # WHEN 30 autopilots in turn connect, exchange a tick, and lose the link as the autopilot node drops it
+        # (close, then drop: fcu.node's _drop_link) after each vehicle restart
+        for seq in range(30):
+            client = LocalLinkClient.connect(server.name)
+            assert server.accept(1.0)
+            server.send(_state(seq))
+            assert client.recv(1.0) is not None
+            client.close()
+            client.drop()
+            del client
+        server.drop()
+        # THEN the process holds the descriptors it held before (each client's wake eventfd stayed open: 30 more)
+        assert _open_descriptors() == before
+    finally:
+        server.close()
+
+
+def test_a_wake_before_a_read_ends_it_at_once_with_what_is_there(pair) -> None:
+    server, client = pair
+    # GIVEN a wake while nobody reads (MAVLink input between ticks)
+    client.wake()
+    # WHEN the autopilot reads next: THEN it returns at once, with None (nothing there), and the wake is spent
+    t0 = time.monotonic()
+    assert client.recv(30.0) is None
+    assert time.monotonic() - t0 < 1.0
+    server.send(b"tick")
+    assert client.recv(1.0) == b"tick"
+    # AND a wake with a message waiting returns the message
+    server.send(b"tock")
+    client.wake()
+    assert client.recv(1.0) == b"tock"
