@@ -13,7 +13,9 @@ VM, measured (``timeit time.thread_time()``), and a lockstep tick marked 17 of t
 of a 115 us tick. So the processes measure a sample of the ticks (:data:`LOCKSTEP_SAMPLE_EVERY`, every 7th:
 coprime with the 5 ticks of the position and sensor rates and the 10-tick stream grid, so the sample meets
 every phase of those cycles equally) and the report scales the sums to every tick; the other ticks' marks
-cost a method call each and no clock read.
+cost a method call each and no clock read. The split is then that of a measured tick, its ~9 clock reads a
+side included (its process CPU and wall time too, from its start to the next), while the lockstep's wall time
+(x real time) is every tick's.
 """
 
 from __future__ import annotations
@@ -26,8 +28,10 @@ LOCKSTEP_SAMPLE_EVERY = 7  # the nodes' --stats: one tick in this many measured 
 class TickPhases:
     """Loop-thread CPU time per named phase [s], summed over ticks; ``ticks`` counts :meth:`start` calls.
 
-    ``every``: only every ``every``-th tick is measured (the first, then one in ``every``); :meth:`report`
-    scales the sample's sums to all the ticks."""
+    ``every``: only every ``every``-th tick is measured (the first, then one in ``every``): its phases, and its
+    process CPU time and wall time from its start to the next start; :meth:`report` scales the sample's sums to
+    all the ticks. A measured tick is consistent in itself (its phases and its process CPU include its own clock
+    reads), the unmeasured ones pay none."""
 
     def __init__(self, phases: tuple[str, ...], every: int = 1) -> None:
         if every < 1:
@@ -40,26 +44,34 @@ class TickPhases:
         self._on = False  # this tick is measured
         self.ticks = 0
         self.measured = 0  # ticks measured
-        # (wall, process CPU, tick index) at the first and the latest measured start
-        self._first = self._latest = (0.0, 0.0, 0)
+        self._opened = (0.0, 0.0)  # (wall, process CPU) at the measured tick's start
+        self._closed = 0  # measured ticks whose next start came
+        self._wall_s = self._process_cpu_s = 0.0  # summed over those
 
     def fresh(self) -> TickPhases:
         """An empty one for the same phases (counting starts again)."""
         return TickPhases(self.phases, self.every)
 
-    def start(self) -> None:
-        """A tick begins now: the next :meth:`lap` measures from here (if this tick is one of the sample)."""
-        index = self.ticks
+    def start(self, index: int | None = None) -> None:
+        """A tick begins now: the next :meth:`lap` measures from here (if this tick is one of the sample).
+        ``index``: the tick's number, if the caller knows it (the lockstep's tick, so that the vehicle and the
+        autopilot measure the same ticks); else the count of starts."""
+        if index is None:
+            index = self.ticks
         self.ticks += 1
-        if index % self.every:
-            self._on = False
-            return
-        self._on = True
-        self.measured += 1
-        self._latest = (time.perf_counter(), time.process_time(), index)
-        if not index:
-            self._first = self._latest
-        self._last = time.thread_time()
+        measure = not index % self.every
+        if self._on:  # the measured tick before ends here
+            now = (time.perf_counter(), time.process_time())
+            self._wall_s += now[0] - self._opened[0]
+            self._process_cpu_s += now[1] - self._opened[1]
+            self._closed += 1
+            self._opened = now
+        elif measure:
+            self._opened = (time.perf_counter(), time.process_time())
+        self._on = measure
+        if measure:
+            self.measured += 1
+            self._last = time.thread_time()
 
     def lap(self, phase: str) -> None:
         """``phase`` ended now: the loop thread's CPU time since the last mark is its."""
@@ -73,12 +85,11 @@ class TickPhases:
         """Ticks, loop-thread CPU per phase [s], and from the first tick's start to the latest's (``ticks - 1``
         ticks) the process's CPU time, all threads, and the wall time [s]; from a sample (``every`` > 1) the
         sample's sums scaled to all the ticks (``measured`` says how many were measured)."""
-        (wall0, cpu0, i0), (wall1, cpu1, i1) = self._first, self._latest
         scale = self.ticks / self.measured if self.measured else 0.0
-        span = (self.ticks - 1) / (i1 - i0) if i1 > i0 else 1.0  # the latest measured start to the latest start
+        span = (self.ticks - 1) / self._closed if self._closed else 0.0
         return {"ticks": self.ticks, "measured": self.measured, "every": self.every,
                 "thread_cpu_s": {name: scale * total for name, total in zip(self.phases, self._totals)},
-                "process_cpu_s": span * (cpu1 - cpu0), "wall_s": span * (wall1 - wall0)}
+                "process_cpu_s": span * self._process_cpu_s, "wall_s": span * self._wall_s}
 
 
 class _NoPhases:
@@ -87,7 +98,7 @@ class _NoPhases:
     def fresh(self) -> _NoPhases:
         return self
 
-    def start(self) -> None:
+    def start(self, index: int | None = None) -> None:
         pass
 
     def lap(self, phase: str) -> None:

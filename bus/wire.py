@@ -108,6 +108,7 @@ _ROTORS_PACK, _ROTORS_UNPACK = _ROTORS.pack, _ROTORS.unpack
 _KIND_STATE, _KIND_ROTORS, _KIND_SENSORS = int(Kind.STATE), int(Kind.ROTORS), int(Kind.SENSORS)  # an IntEnum packs slower
 _STATE_HEAD, _ROTORS_HEAD = (MAGIC, WIRE_VERSION, _KIND_STATE), (MAGIC, WIRE_VERSION, _KIND_ROTORS)
 _new = tuple.__new__
+_SEQ = struct.Struct("<I")
 _isfinite = math.isfinite
 
 
@@ -173,6 +174,11 @@ def encode_rotors(seq: int, time_s: float, rotors: tuple, safe_output: bool = Fa
 def encode_disturbance(seq: int, time_s: float, linear: Vec3, angular: Vec3, frequency_rad_s: float, phase_rad: float) -> bytes:
     return _DISTURB.pack(MAGIC, WIRE_VERSION, Kind.DISTURB, 0, seq & 0xFFFFFFFF, time_s, *linear, *angular,
                          frequency_rad_s, phase_rad)
+
+
+def sample_seq(data: bytes) -> int | None:
+    """The sequence number in a sample's header (a state's tick), without decoding it; None if it is too short."""
+    return _SEQ.unpack_from(data, 4)[0] if len(data) >= _HEADER.size else None
 
 
 def _unpack(layout: struct.Struct, kind: Kind, data: bytes) -> tuple:

@@ -446,7 +446,9 @@ class AutopilotNode(SharesPhases):
                 received = self._states.try_recv_keyed()
         if received is None:
             return []
-        self._phases.start()
+        phases = self._phases
+        if phases is not NO_PHASES:  # one vehicle: the state's tick, so both processes measure the same ticks
+            phases.start(wire.sample_seq(received[1]) if self._single is not None else None)
         accepted = self._accept(*received)
         if self._single is not None:
             self._single.reply_link = link if on_link else None

@@ -522,13 +522,13 @@ class VehicleNode(SharesPhases):
         answering = True  # some autopilot answers: paced at speed; none: free-running at max(speed, 1)
         pacer = Pacer(s.speed)
         while not self._done():
-            self._phases.start()
+            self._phases.start(self.tick)
             if self.lockstep_started is None:  # tick 0: until every autopilot has answered it
                 self._await_every_autopilot()
                 if self.stop.is_set():
                     return
                 self.phases = self._phases.fresh()  # from every autopilot's first answer on, as lockstep_wall_s
-                self._phases.start()
+                self._phases.start(self.tick)
                 pacer.restart(self.time_s)
                 for v in self.vehicles:
                     v.advance()

@@ -502,7 +502,8 @@ def run_loop(args: argparse.Namespace) -> int:
           f"{ls['bus_cost_ratio_loop_only']:.2f}x the closed loop alone")
     b = result["lockstep_tick"]
     if b is not None:
-        print(f"    per tick {b['tick_us']:.0f} us: compute {b['compute_us']:.0f} (vehicle physics "
+        print(f"    per measured tick (every {ls['vehicle_phases'].get('every', 1)}th, its clock reads included: "
+              f"bus.tick_phases) {b['tick_us']:.0f} us: compute {b['compute_us']:.0f} (vehicle physics "
               f"{b['compute_vehicle_physics_us']:.0f}, vehicle node {b['compute_vehicle_node_us']:.0f}, autopilot "
               f"{b['compute_autopilot_us']:.0f}, MAVLink edge {b['compute_edge_us']:.0f}), encode/decode "
               f"{b['encode_decode_us']:.0f}, transport {b['transport_us']:.0f} (puts {b['transport_puts_us']:.0f}, "

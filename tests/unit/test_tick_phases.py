@@ -92,3 +92,14 @@ def test_a_sample_of_the_ticks_is_scaled_to_all_of_them():
     with pytest.raises(KeyError):  # an unknown phase is an error on an unmeasured tick too
         phases.start()
         phases.lap("wrok")
+
+
+def test_given_the_tick_numbers_both_sides_measure_the_same_ticks():
+    # GIVEN the autopilot's phases started with the vehicle's tick numbers, its first state being tick 5
+    phases = TickPhases(("work",), every=7)
+    # WHEN ticks 5..20 arrive
+    for tick in range(5, 21):
+        phases.start(tick)
+        phases.lap("work")
+    # THEN the ticks measured are the vehicle's 7 and 14 (not the autopilot's own 1st and 8th)
+    assert phases.measured == 2 and phases.ticks == 16
