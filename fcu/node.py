@@ -358,6 +358,7 @@ class AutopilotNode(SharesPhases):
         # One vehicle: its own key; several: every vehicle process's state batches (one channel, one blocking read),
         # the entries of vehicles not served here ignored, and their sensor batches.
         self._single = vehicles[0] if len(vehicles) == 1 else None
+        self._single_state_key = vehicles[0].keys.state  # VehicleKeys formats its keys at each read
         self._states = Receiver(session, vehicles[0].keys.state if self._single else EVERY_STATE_BATCH)
         self._sensor_batches = Receiver(session, EVERY_SENSOR_BATCH) if self._single is None else None
         self._rotor_batches: dict[int, object] = {}  # vehicle process -> its rotor batch publisher
@@ -511,7 +512,7 @@ class AutopilotNode(SharesPhases):
             self._single.link_sensors = payload
         self._link_pending = False
         self.link_ticks += 1
-        return self._single.keys.state, payload
+        return self._single_state_key, payload
 
     def _drop_link(self, why: str) -> None:
         set_log_vehicle(self._single.instance)

@@ -118,6 +118,7 @@ class SimulatedVehicle:
         self.states_put = 0  # state samples put on its own key (while a single-vehicle autopilot listens)
         self.watchdog = RotorWatchdog(settings.command_timeout_s)
         self.tick = 0
+        self._tick_dt_s = settings.rates.attitude_dt_s  # time_s is read a few times a tick
         self.rejected = 0
         self.command_losses = 0  # times the rotor watchdog stopped the rotors (no command for command_timeout_s)
         self.trace_path = trace_path  # write the state at every tick here (npz, TRACE_COLUMNS) on exit
@@ -136,7 +137,7 @@ class SimulatedVehicle:
 
     @property
     def time_s(self) -> float:
-        return self.tick * self.settings.rates.attitude_dt_s
+        return self.tick * self._tick_dt_s
 
     def close(self) -> None:
         """Wake a blocked read at once; the receivers take nothing more."""
