@@ -141,6 +141,11 @@ class VehicleAutopilot:
             log.warning("rejected a state sample (%s); keeping the last good state", exc)
             return None
         previous = self.last
+        if (previous is not None and not self.state_lost
+                and 0.0 <= sample.time_s - previous.time_s <= self.settings.state_timeout_s):
+            self.last = sample  # the next tick of a vehicle heard from: nothing to say or reset (most ticks)
+            self.last_received = time.monotonic()
+            return sample
         if previous is not None and sample.time_s < previous.time_s:
             log.warning("vehicle time went back from %.3f s to %.3f s: vehicle restarted, autopilot reset",
                         previous.time_s, sample.time_s)
@@ -193,7 +198,12 @@ class VehicleAutopilot:
                 self._take_sensors()
                 self._guarded("vehicle health", edge.observe_vehicle, sample.time_s, state, sample.rotor_speed_rad_s)
             state, valid = edge.apply_faults(state, sample.time_s, valid)
-        gcs = self._guarded("MAVLink input", edge.handle_input, sample.time_s, wall) if edge is not None else None
+        gcs = None
+        if edge is not None:
+            try:  # as _guarded does, inline: once a tick
+                gcs = edge.handle_input(sample.time_s, wall)
+            except Exception:
+                self._note_error("MAVLink input")
         inp = TickInput(state, sample.time_s, sample.on_ground, valid,
                         gcs.requests if gcs is not None else (), gcs.gcs_link_lost if gcs is not None else False,
                         gcs.health if gcs is not None else HEALTHY_VEHICLE)
@@ -216,7 +226,10 @@ class VehicleAutopilot:
         edge = self.edge
         self.ticks += 1
         if edge is not None:
-            self._guarded("MAVLink output", edge.handle_output, wall, result, self.loop_load)
+            try:  # as _guarded does, inline: once a tick
+                edge.handle_output(wall, result, self.loop_load)
+            except Exception:
+                self._note_error("MAVLink output")
         recorder = self.recorder
         if recorder is not None:
             if result.events:
