@@ -51,7 +51,6 @@ from fcu.core.autopilot import Autopilot
 from fcu.core.injected_failures import HEALTHY
 from fcu.core.tick import TickInput, TickOutput
 from fcu.mavlink.edge import MAX_MESSAGES_BETWEEN_TICKS, MavlinkEdge
-from quadrotor.backend import SCALAR
 from quadrotor.disturbance import DEFAULT_FREQUENCY_RAD_S, uniform_disturbance
 
 if TYPE_CHECKING:
@@ -97,11 +96,6 @@ class Decided(NamedTuple):
     payload: bytes  # the ROTORS sample
     started: float  # perf_counter at the tick's start
     wall: float  # monotonic time of the tick
-
-
-def _finite(sample: wire.StateSample) -> bool:
-    p, v, q, w = sample.vehicle
-    return SCALAR.all_finite(*p, *v, *q, *w)  # one C-level sum, not a generator (a lockstep hot path)
 
 
 class VehicleAutopilot:
@@ -158,6 +152,11 @@ class VehicleAutopilot:
             log.warning("rejected a state sample (%s); keeping the last good state", exc)
             return None
         previous = self.last
+        if (previous is not None and not self.state_lost
+                and 0.0 <= sample.time_s - previous.time_s <= self.settings.state_timeout_s):
+            self.last = sample  # the next tick of a vehicle heard from: nothing to say or reset (most ticks)
+            self.last_received = time.monotonic()
+            return sample
         if previous is not None and sample.time_s < previous.time_s:
             log.warning("vehicle time went back from %.3f s to %.3f s: vehicle restarted, autopilot reset",
                         previous.time_s, sample.time_s)
@@ -204,13 +203,18 @@ class VehicleAutopilot:
         self.mavlink_input = False  # served in this tick
         edge = self.edge
         wall = time.monotonic()
-        state, valid = sample.vehicle, _finite(sample)
+        state, valid = sample.vehicle, True  # wire.decode_state refuses a state with a non-finite number
         if edge is not None:
             if self.ticks % self.autopilot.rates.attitude_ticks_per_position == 0:  # health at the position rate
                 self._take_sensors()
                 self._guarded("vehicle health", edge.observe_vehicle, sample.time_s, state, sample.rotor_speed_rad_s)
             state, valid = edge.apply_faults(state, sample.time_s, valid)
-        gcs = self._guarded("MAVLink input", edge.handle_input, sample.time_s, wall) if edge is not None else None
+        gcs = None
+        if edge is not None:
+            try:  # as _guarded does, inline: once a tick
+                gcs = edge.handle_input(sample.time_s, wall)
+            except Exception:
+                self._note_error("MAVLink input")
         inp = TickInput(state, sample.time_s, sample.on_ground, valid,
                         gcs.requests if gcs is not None else (), gcs.gcs_link_lost if gcs is not None else False,
                         gcs.health if gcs is not None else HEALTHY_VEHICLE)
@@ -233,7 +237,10 @@ class VehicleAutopilot:
         edge = self.edge
         self.ticks += 1
         if edge is not None:
-            self._guarded("MAVLink output", edge.handle_output, wall, result, self.loop_load)
+            try:  # as _guarded does, inline: once a tick
+                edge.handle_output(wall, result, self.loop_load)
+            except Exception:
+                self._note_error("MAVLink output")
         recorder = self.recorder
         if recorder is not None:
             if result.events:
@@ -375,6 +382,7 @@ class AutopilotNode(SharesPhases):
         # One vehicle: its own key; several: every vehicle process's state batches (one channel, one blocking read),
         # the entries of vehicles not served here ignored, and their sensor batches.
         self._single = vehicles[0] if len(vehicles) == 1 else None
+        self._single_state_key = vehicles[0].keys.state  # VehicleKeys formats its keys at each read
         self._states = Receiver(session, vehicles[0].keys.state if self._single else EVERY_STATE_BATCH)
         self._sensor_batches = Receiver(session, EVERY_SENSOR_BATCH) if self._single is None else None
         self._rotor_batches: dict[int, object] = {}  # vehicle process -> its rotor batch publisher
@@ -463,7 +471,9 @@ class AutopilotNode(SharesPhases):
                 received = self._states.try_recv_keyed()
         if received is None:
             return []
-        self._phases.start()
+        phases = self._phases
+        if phases is not NO_PHASES:  # one vehicle: the state's tick, so both processes measure the same ticks
+            phases.start(wire.sample_seq(received[1]) if self._single is not None else None)
         accepted = self._accept(*received)
         if self._single is not None:
             self._single.reply_link = link if on_link else None
@@ -526,12 +536,13 @@ class AutopilotNode(SharesPhases):
             self._single.link_sensors = payload
         self._link_pending = False
         self.link_ticks += 1
-        return self._single.keys.state, payload
+        return self._single_state_key, payload
 
     def _drop_link(self, why: str) -> None:
         set_log_vehicle(self._single.instance)
         log.warning("local link %s lost (%s): zenoh from now on", self._link.name, why)
         self._link.close()
+        self._link.drop()  # its socket closed now, not when the client is collected (a vehicle restarts often)
         self._link = self._single.reply_link = None
         self._link_pending = False
         self._next_link_try = 0.0  # a restarted vehicle offers a new one at once
