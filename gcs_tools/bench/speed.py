@@ -420,6 +420,9 @@ def tick_breakdown(lockstep: dict, round_trip: dict) -> dict | None:
                                              "compute_autopilot_us", "compute_edge_us"))
     out["transport_us"] = out["transport_puts_us"] + out["transport_receives_and_threads_us"]
     out["wake_up_us"] = tick - out["compute_us"] - out["encode_decode_us"] - out["transport_us"] - out["rest_us"]
+    # The same work without the bus: the in-process runner flies the laws alone (no supervisor, navigator, modes,
+    # MAVLink edge or vehicle node), so its ratio mixes the bus with work the processes do and it does not.
+    out["bus_cost_ratio_same_work"] = tick / out["compute_us"] if out["compute_us"] > 0 else float("nan")
     return out
 
 
@@ -510,6 +513,9 @@ def run_loop(args: argparse.Namespace) -> int:
               f"receives and the transport's threads {b['transport_receives_and_threads_us']:.0f}; the bare round trip "
               f"of that hand-over {b['round_trip_us']:.0f} wall, {b['round_trip_cpu_us']:.0f} CPU), wake-up "
               f"{b['wake_up_us']:.0f}, rest {b['rest_us']:.0f} (CPU time of the loop threads and processes)")
+        print(f"    against the same work without the bus (the tick's compute phases: the in-process runner flies "
+              f"the laws alone, without supervisor, navigator, MAVLink edge or vehicle node): "
+              f"{b['bus_cost_ratio_same_work']:.2f}x")
     print(f"    zenoh round trip ({rtt['bytes_out']} B out, {rtt['bytes_back']} B back, two processes): median "
           f"{rtt['median_us']:.0f} us, p99 {rtt['p99_us']:.0f} us, CPU {rtt['cpu_us_per_round']:.0f} us per round on "
           f"one core (as sitl pins a lockstep pair); unpinned median {rtt_any['median_us']:.0f} us, p99 "

@@ -70,6 +70,8 @@ def test_the_split_of_a_tick_adds_up_to_the_tick():
     assert split["wake_up_us"] == pytest.approx(200 - 170)
     total = split["compute_us"] + split["encode_decode_us"] + split["transport_us"] + split["wake_up_us"] + split["rest_us"]
     assert total == pytest.approx(split["tick_us"])
+    # and the bus against the same work is the tick over its compute
+    assert split["bus_cost_ratio_same_work"] == pytest.approx(200.0 / 72.0)
 
 
 def test_a_sample_of_the_ticks_is_scaled_to_all_of_them():
