@@ -38,7 +38,7 @@ from fcu.core.follow_target import FollowTargetFlight, TargetSample
 from fcu.core.geofence import Breach, FenceArea, FenceBreached, Geofence, first_mission_breach, nearest_point
 from fcu.core.land_detector import LandDetectorState, detect_landed
 from fcu.core.loop import ControlLoop, Reference
-from fcu.core.mission import Mission, PathSettings, leg_points_m
+from fcu.core.mission import Mission, MissionPath, PathSettings, PlanRequest, leg_points_m
 from fcu.core.mixer import Mixer
 from fcu.core.modes import (
     SELECTABLE_MODES,
@@ -181,6 +181,27 @@ class Autopilot:
     def set_current(self, seq: int) -> None:
         self._navigator.set_current(seq)
         self._refresh_status()
+
+    # ---- mission plans made outside the tick (fcu.core.navigator; the node's planner, fcu/planner.py) -----------
+
+    def plan_off_tick(self, on: bool) -> None:
+        """On: a mission's path is asked for (:attr:`pending_plan`) and flown once delivered, the vehicle holding
+        where it starts meanwhile (the autopilot process in real time). Off: planned in the tick (lockstep and
+        in-process flights, bit for bit as ever)."""
+        self._navigator.asynchronous_planning = on
+
+    @property
+    def pending_plan(self) -> PlanRequest | None:
+        """The mission path the navigator waits for, or None."""
+        return self._navigator.pending_plan
+
+    def deliver_plan(self, request: PlanRequest, path: MissionPath) -> bool:
+        """The path planned for ``request``, flown from the next position tick; False if it was stale (dropped)."""
+        return self._navigator.deliver_plan(request, path)
+
+    def plan_failed(self, request: PlanRequest) -> bool:
+        """Planning ``request`` raised: the vehicle keeps holding; False if it was stale."""
+        return self._navigator.plan_failed(request)
 
     @property
     def flight_termination_enabled(self) -> bool:

@@ -82,6 +82,11 @@ _REST_FACTOR = 1.5
 # polyline: on the paper's mission (3.6 s then 30 s for the climb-limited return) 71 m; capped at
 # 2: 13 m; at 1.5: 5.5 m, like the snap-optimal allocation's 6.2 m.
 _MAX_NEIGHBOUR_RATIO = 1.5
+# The snap-optimal split (a BFGS over the segment times, each step a finite-difference gradient of one linear
+# solve per segment) grows steeply with the segments of a piece: CPU here, one BLAS thread, 8 segments 28 ms,
+# 16 107 ms, 20 231 ms, 24 405 ms, 32 4.9 s (gcs_tools bench-planning). A piece of more segments takes the
+# speed-based split scaled to its share of MIS_DURATION instead, and the path says so (MissionPath.notes).
+SNAP_OPTIMAL_MAX_SEGMENTS = 20
 
 
 @dataclass(frozen=True)
@@ -146,7 +151,7 @@ class MissionPath:
     (through the LAND or RETURN that ends the path; the legs after it are not flown).
     """
 
-    __slots__ = ("_elements", "_end", "_start", "_starts_s", "duration_s", "end_kind", "passes")
+    __slots__ = ("_elements", "_end", "_start", "_starts_s", "duration_s", "end_kind", "notes", "passes")
 
     def __init__(
         self,
@@ -156,8 +161,10 @@ class MissionPath:
         duration_s: float,
         passes: tuple[LegPass, ...],
         end_kind: LegKind | None,
+        notes: tuple[str, ...] = (),
     ) -> None:
-        """Use :func:`plan_path`. ``elements``: (start time [s], piece or hold) in time order."""
+        """Use :func:`plan_path`. ``elements``: (start time [s], piece or hold) in time order; ``notes``: what the
+        planner did otherwise than asked (a bound on its work), for a log line."""
         self._starts_s = [t for t, _ in elements]
         self._elements = [e for _, e in elements]
         self._start = start
@@ -165,6 +172,7 @@ class MissionPath:
         self.duration_s = duration_s
         self.passes = passes
         self.end_kind = end_kind  # LAND, RETURN or LOITER when one of them cut the path, else None
+        self.notes = notes
 
     def __repr__(self) -> str:
         return f"MissionPath(legs={len(self.passes)}, duration_s={self.duration_s:.6g}, end_kind={self.end_kind})"
@@ -331,7 +339,8 @@ def plan_path(
     Segment times: ``settings.total_duration_s`` == 0: each from the speeds, x 1.5 where a piece
     starts or stops, neighbours at most 1.5 apart (``_Piece.speed_based_durations_s``); > 0: the
     speed-based piece totals scaled to sum to it, shared within each piece by
-    ``settings.allocation``. Raises ValueError on bad input.
+    ``settings.allocation`` (a snap-optimal piece of more than ``SNAP_OPTIMAL_MAX_SEGMENTS`` segments: by its
+    speed-based times scaled to its total instead, said in the path's ``notes``). Raises ValueError on bad input.
     """
     if not legs:
         raise ValueError("a mission path needs at least one leg")
@@ -385,10 +394,19 @@ def plan_path(
 
     elements: list[tuple[float, MinimumSnapTrajectory | _Hold]] = []
     knot_times_s: list[list[float]] = []
+    notes: list[str] = []
     t = 0.0
     for i, piece in enumerate(pieces):
         if durations[i]:
-            if piece_totals_s is not None:
+            bounded = (TimeAllocation(settings.allocation) is TimeAllocation.SNAP_OPTIMAL
+                       and len(durations[i]) > SNAP_OPTIMAL_MAX_SEGMENTS)
+            if piece_totals_s is not None and bounded:
+                scale = piece_totals_s[i] / math.fsum(durations[i])
+                notes.append(f"piece {i + 1}: {len(durations[i])} segments > {SNAP_OPTIMAL_MAX_SEGMENTS}: "
+                             "speed-based segment times scaled to its share of the duration, not snap-optimal")
+                trajectory = plan_minimum_snap(piece.points, piece.yaws_rad, None,
+                                               segment_durations_s=[d * scale for d in durations[i]])
+            elif piece_totals_s is not None:
                 trajectory = plan_minimum_snap(piece.points, piece.yaws_rad, piece_totals_s[i], settings.allocation)
             else:
                 trajectory = plan_minimum_snap(piece.points, piece.yaws_rad, None, segment_durations_s=durations[i])
@@ -420,7 +438,26 @@ def plan_path(
         duration_s=t,
         passes=passes,
         end_kind=end_kind,
+        notes=tuple(notes),
     )
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """A mission path to be planned: :func:`plan_path`'s arguments as one value, numbered by the navigator that
+    asks (``serial``), so that a plan delivered after a newer request (a mode change, a new mission, a speed
+    change) is known stale and dropped. Pure and picklable: a planner process may run it (fcu/planner.py)."""
+
+    serial: int
+    legs: tuple[MissionLeg, ...]
+    start_position_m: Vec3
+    start_yaw_rad: float
+    home_m: tuple[float, float, float]
+    settings: PathSettings
+
+    def plan(self) -> MissionPath:
+        """The path (raises ValueError on bad input, as :func:`plan_path`)."""
+        return plan_path(self.legs, self.start_position_m, self.start_yaw_rad, self.home_m, self.settings)
 
 
 def leg_points_m(mission: Mission, home_m: Sequence[float]) -> tuple[tuple[int, Vec3], ...]:

@@ -19,6 +19,15 @@ to, and says when the mission is finished and what its end asks for.
 - RTL's CLIMB and RETURN phases: rest-to-rest to the phase's waypoint.
 - MISSION: :func:`fcu.core.mission.plan_path` from the current item, starting at the vehicle.
 
+Planning a mission may take long (the snap-optimal time split: 16 ms for the paper's 8 legs, 0.2 s for a
+piece of 20; gcs_tools bench-planning), too long for a real-time tick. So the navigator asks for the plan
+as a value (:class:`~fcu.core.mission.PlanRequest`) and, with ``asynchronous_planning`` on (the autopilot
+process in real time: fcu/planner.py plans it in a worker process), holds at rest where the path will start
+(a mission is planned from rest) until :meth:`Navigator.deliver_plan` hands the path back; it is taken up
+at the next update, from that time. A request overtaken by a newer one (a mode change, a new mission or
+current item, a speed change) is dropped when its plan comes back. With it off (lockstep, the in-process
+runs, the tests) the plan is made in the same update, as it always was: the same flight, bit for bit.
+
 Frames and units: ENU [m], yaw [rad] counter-clockwise from east, vehicle time [s].
 """
 
@@ -31,7 +40,7 @@ from enum import Enum
 from typing import NamedTuple
 
 from fcu.core.loop import Reference
-from fcu.core.mission import LegKind, Mission, PathSettings, plan_path
+from fcu.core.mission import LegKind, Mission, MissionPath, PathSettings, PlanRequest
 from fcu.core.modes import MissionEnd, Mode, RtlPhase, SupervisorState
 from fcu.core.orbit import OrbitReference
 from fcu.core.trajectory import TimeAllocation, TrajectorySample, plan_minimum_snap
@@ -194,6 +203,15 @@ class _MissionRun:
     passes: tuple = field(default_factory=tuple)
 
 
+@dataclass
+class _PlanWait:
+    """A mission path asked for and not delivered yet: the request, and the progress to go back to if it fails."""
+
+    request: PlanRequest
+    progress_before: MissionProgress
+    delivered: MissionPath | None = None
+
+
 class Navigator:
     """The loop's :class:`~fcu.core.loop.Reference`, planned per mode; mission progress."""
 
@@ -209,6 +227,10 @@ class Navigator:
         self.progress = MissionProgress.NOT_STARTED
         self.scripted_reference: Reference | None = None
         self.cruise_override_m_s: float | None = None  # DO_CHANGE_SPEED in flight (PX4's navigator cruising speed)
+        # Missions planned outside the update (the autopilot process in real time): asked for, delivered later.
+        self.asynchronous_planning = False
+        self._plan_wait: _PlanWait | None = None
+        self._plan_serial = 0
 
     # ---- the Reference protocol ----------------------------------------------------------------
 
@@ -227,12 +249,12 @@ class Navigator:
         self.mission = mission
         self.current_seq = 0
         self.progress = MissionProgress.NOT_STARTED
-        self._activation = None if self._run is not None else self._activation
+        self._activation = None if self._run is not None or self._plan_wait is not None else self._activation
 
     def set_current(self, seq: int) -> None:
         """The ground station chose the item to fly to next (re-planned at the next update if flying)."""
         self.current_seq = seq
-        if self._run is not None:
+        if self._run is not None or self._plan_wait is not None:
             self._activation = None
 
     def set_cruise_speed(self, speed_m_s: float | None) -> None:
@@ -255,6 +277,31 @@ class Navigator:
         return self._source, self._t0_s
 
     @property
+    def pending_plan(self) -> PlanRequest | None:
+        """The mission path asked for and not delivered yet (asynchronous planning), or None."""
+        wait = self._plan_wait
+        return wait.request if wait is not None and wait.delivered is None else None
+
+    def deliver_plan(self, request: PlanRequest, path: MissionPath) -> bool:
+        """The path planned for ``request``: taken up at the next update (from that time). False when the
+        request was overtaken by a newer one (or the mission left): the plan is dropped."""
+        wait = self._plan_wait
+        if wait is None or wait.request.serial != request.serial:
+            return False
+        wait.delivered = path
+        return True
+
+    def plan_failed(self, request: PlanRequest) -> bool:
+        """Planning ``request`` raised (ValueError, said by the planner): the vehicle keeps holding where the
+        path would have started, the progress is what it was before. False when the request was stale."""
+        wait = self._plan_wait
+        if wait is None or wait.request.serial != request.serial:
+            return False
+        self._plan_wait = None
+        self.progress = wait.progress_before
+        return True
+
+    @property
     def mission_finished(self) -> bool:
         return self._run is not None and self._run.finished
 
@@ -267,6 +314,7 @@ class Navigator:
     def restart(self) -> None:
         """Forget the flight (the vehicle restarted); the mission stays, flown from its start next time."""
         self._run = None
+        self._plan_wait = None
         self.progress = MissionProgress.NOT_STARTED
         self._activation = None
         self.current_seq = 0
@@ -289,8 +337,20 @@ class Navigator:
                 if not self._run.finished:
                     self.progress = MissionProgress.PAUSED
                 self._run = None
+            if self._plan_wait is not None:  # overtaken: its plan is dropped when it comes
+                self._plan_wait = None
+                if sup.mode is not Mode.MISSION:
+                    self.progress = MissionProgress.PAUSED
             self._activation = key
             self._activate(sup, state, now_s)
+        wait = self._plan_wait
+        if wait is not None:
+            if wait.delivered is not None:
+                self._plan_wait = None
+                self._fly_mission(wait.request, wait.delivered, now_s)
+            elif not self.asynchronous_planning:  # switched to planning in the update (lockstep) while waiting
+                self._plan_wait = None
+                self._fly_mission(wait.request, wait.request.plan(), now_s)
         if self._run is not None and not self._run.finished:
             events += self._follow_mission(state, now_s)
         return events
@@ -335,12 +395,25 @@ class Navigator:
         if self.cruise_override_m_s is not None:  # timed by the speed asked for, until an item changes it
             settings = PathSettings(**{**settings.__dict__, "total_duration_s": 0.0})
             legs = with_cruise_speed(legs, self.cruise_override_m_s)
-        path = plan_path(legs, position, yaw, sup.home_m, settings)
+        self._plan_serial += 1
+        request = PlanRequest(self._plan_serial, tuple(legs), position, yaw, sup.home_m, settings)
+        if not self.asynchronous_planning:
+            self._fly_mission(request, request.plan(), now_s)
+            return
+        # Hold at rest where the path starts until it is delivered; the mission is under way meanwhile.
+        self._plan_wait = _PlanWait(request, self.progress)
+        self._source = _Rest(position, yaw)
+        self.current_seq = legs[0].seq  # the path's first pass (every path passes its first leg)
+        self.progress = MissionProgress.ACTIVE
+
+    def _fly_mission(self, request: PlanRequest, path: MissionPath, now_s: float) -> None:
+        """Fly the mission path planned for ``request`` from ``now_s``."""
         self._source = path
+        self._t0_s = now_s
         self._run = _MissionRun(path, now_s, passes=tuple(path.passes))
         self.current_seq = path.passes[0].seq
         self.progress = MissionProgress.ACTIVE
-        first = legs[0].seq
+        first = request.legs[0].seq
         before = [leg.seq for leg in self.mission.legs if leg.seq < first]
         self._run.pending_events = [ItemReached(s) for s in range((max(before) + 1) if before else 0, first)]
 

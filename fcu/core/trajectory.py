@@ -23,6 +23,7 @@ conditions. Imposing them directly turns the equality-constrained QP into one li
 from __future__ import annotations
 
 import bisect
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -180,6 +181,10 @@ class MinimumSnapTrajectory:
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(waypoints={len(self._waypoints)}, duration_s={self._duration:.6g})"
+
+    def __reduce__(self):
+        """Pickled as what it was made of (a plan made in a planner process, fcu/planner.py): rebuilt, the same bits."""
+        return type(self), (self._waypoints, self._yaws, self._durations, self._coeffs)
 
     @classmethod
     def plan(
@@ -340,8 +345,31 @@ def _constraint_matrix(durations: NDArray[np.float64]) -> NDArray[np.float64]:
     at the knot between segments i and i + 1, ``d^n p_i(1) / T_i^n = d^n p_{i+1}(0) / T_{i+1}^n``,
     is multiplied by ``(T_i T_{i+1})^(n/2) / n!`` so that both sides carry only a duration ratio
     to the power n/2 and entries stay O(10) (raw 1/T^n rows would span decades).
+
+    The rows that do not depend on the durations come from a cached matrix per segment count, the
+    continuity rows are filled as arrays (the snap-optimal split solves this thousands of times);
+    each entry is the same floating-point operation as row by row, so the same bits.
     """
     n_seg = len(durations)
+    a = _fixed_rows(n_seg).copy()
+    if n_seg > 1:
+        d = durations.tolist()  # Python floats: the same C pow as numpy's scalar one, cheaper to call
+        ratios = [d[i + 1] / d[i] for i in range(n_seg - 1)]
+        up = np.array([[r ** (n / 2) for n in _CONTINUOUS_ORDERS] for r in ratios])  # (n - 1, 6)
+        down = np.array([[-(r ** (-n / 2)) for n in _CONTINUOUS_ORDERS] for r in ratios])
+        rows, left, right = _continuity_indices(n_seg)
+        a[rows[:, :, None], left] = up[:, :, None] * _CONTINUITY_FALLING / _CONTINUITY_FACTORIALS
+        a[rows, right] = down
+    return a
+
+
+_CONTINUITY_FALLING = _FALLING[list(_CONTINUOUS_ORDERS)][None, :, :]  # (1, 6, 8)
+_CONTINUITY_FACTORIALS = np.array([float(math.factorial(n)) for n in _CONTINUOUS_ORDERS])[None, :, None]
+
+
+@functools.cache
+def _fixed_rows(n_seg: int) -> NDArray[np.float64]:
+    """The rows of :func:`_constraint_matrix` that do not depend on the durations (read-only)."""
     size = N_COEFFS * n_seg
     a = np.zeros((size, size))
     row = 0
@@ -351,6 +379,41 @@ def _constraint_matrix(durations: NDArray[np.float64]) -> NDArray[np.float64]:
         a[row + 1, cols] = 1.0  # p_i(1)
         row += 2
     for n in _END_ORDERS:  # rest at both ends; the RHS is 0, so the 1/T^n factor drops out
+        a[row, n] = 1.0
+        a[row + 1, size - N_COEFFS : size] = _FALLING[n] / math.factorial(n)
+        row += 2
+    assert row + len(_CONTINUOUS_ORDERS) * (n_seg - 1) == size
+    a.flags.writeable = False
+    return a
+
+
+@functools.cache
+def _continuity_indices(n_seg: int) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
+    """Row of each (knot, order) continuity condition (n - 1, 6), the columns of the segment before the knot
+    (n - 1, 1, 8) and of the derivative's coefficient in the segment after it (n - 1, 6)."""
+    orders = np.array(list(_CONTINUOUS_ORDERS))
+    knots = np.arange(n_seg - 1)
+    first = 2 * n_seg + 2 * len(_END_ORDERS)
+    rows = first + len(orders) * knots[:, None] + (orders[None, :] - 1)
+    left = (N_COEFFS * knots[:, None] + np.arange(N_COEFFS)[None, :])[:, None, :]
+    right = N_COEFFS * (knots[:, None] + 1) + orders[None, :]
+    for arr in (rows, left, right):
+        arr.flags.writeable = False
+    return rows, left, right
+
+
+def _constraint_matrix_by_rows(durations: NDArray[np.float64]) -> NDArray[np.float64]:
+    """:func:`_constraint_matrix` row by row, as it was written first: the reference its tests compare with."""
+    n_seg = len(durations)
+    size = N_COEFFS * n_seg
+    a = np.zeros((size, size))
+    row = 0
+    for i in range(n_seg):
+        cols = slice(N_COEFFS * i, N_COEFFS * (i + 1))
+        a[row, N_COEFFS * i] = 1.0  # p_i(0)
+        a[row + 1, cols] = 1.0  # p_i(1)
+        row += 2
+    for n in _END_ORDERS:
         a[row, n] = 1.0
         a[row + 1, size - N_COEFFS : size] = _FALLING[n] / math.factorial(n)
         row += 2
