@@ -36,6 +36,7 @@ from fcu.flight_log import FlightLog
 from fcu.mavlink.edge import MavlinkEdge
 from fcu.mavlink.link import Endpoint, LinkError, SharedReceiver, UdpLinks, parse_endpoint
 from fcu.node import LOCKSTEP_PHASES, AutopilotNode, AutopilotNodeSettings, VehicleAutopilot
+from fcu.planner import MissionPlanner, VehiclePlans
 from quadrotor.config import ConfigError
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame, parse_geo_point
 from quadrotor.params import load_vehicle
@@ -94,6 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "present, e.g. set by SETUP_SIGNING); unsigned messages but HEARTBEAT/RADIO_STATUS are dropped")
     p.add_argument("--fly", choices=["paper"], default=None,
                    help="fly the paper's reference from vehicle time 0 at once, no arming (benchmarks, comparisons)")
+    p.add_argument("--mission-planner", choices=["worker", "tick"], default="worker",
+                   help="real time: plan mission paths in a worker process while the vehicle holds (worker, the "
+                        "default), or in the loop's tick (tick: a long plan stalls the loop; for comparison)")
     p.add_argument("--stats", type=Path, default=None, help="write loop figures (ticks, jitter) as JSON here on exit")
     p.add_argument("--rerun", default="off", metavar="SPEC",
                    help="live telemetry: off, save:FILE.rrd, connect:URL (a viewer's gRPC URL on 127.0.0.1), or serve "
@@ -271,6 +275,7 @@ def main(argv: list[str] | None = None) -> int:
         loopback_config([], [f"tcp/127.0.0.1:{port}" for port in ports])
     recorders, flight_logs = [], []
     receiver = SharedReceiver() if len(instances) > 1 else None  # one MAVLink receiver thread for all
+    planner: MissionPlanner | None = None
     with open_session(config, args.zenoh_config) as session:
         vehicles = []
         try:
@@ -308,6 +313,9 @@ def main(argv: list[str] | None = None) -> int:
                         b.autopilot.apply_parameters()
                 vehicles.append(served)
             node = AutopilotNode(vehicles, session, settings, stop)
+            if args.mission_planner == "worker":
+                planner = MissionPlanner()  # its worker started when the loop goes real time
+                node.plans = VehiclePlans(planner, vehicles)
             if args.stats is not None:  # the lockstep tick's phases with the figures (bench loop)
                 node.phases = TickPhases(LOCKSTEP_PHASES)
             for served in vehicles:
@@ -318,6 +326,8 @@ def main(argv: list[str] | None = None) -> int:
             run_node(node.run, node.interrupt, node.ready, stop, lambda: _ready_line(vehicles, where, label),
                      node.log_report)
         finally:
+            if planner is not None:
+                planner.close()
             for served in vehicles:
                 served.edge.save_signing_state(time.monotonic())
             if receiver is not None:

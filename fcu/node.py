@@ -13,7 +13,8 @@ sample carries:
   on; anything amiss with it (not offered, another host, lost) is zenoh as before, said in the log.
 - real time: one deadline scheduler at the attitude rate runs every vehicle's loop on its latest
   state; a state older than ``state_timeout_s`` stops that vehicle's commands (reported) until
-  fresh state returns.
+  fresh state returns. Mission paths are planned off the loop (:attr:`AutopilotNode.plans`, fcu/planner.py:
+  a worker process), each vehicle holding at rest until its path comes; in lockstep, in the tick.
 
 Each tick of a vehicle: MAVLink input (bounded) -> the autopilot's tick (supervisor, navigator,
 loop) -> rotor command on the bus -> MAVLink output (acknowledgements, events, telemetry on vehicle
@@ -56,6 +57,7 @@ from quadrotor.disturbance import DEFAULT_FREQUENCY_RAD_S, uniform_disturbance
 
 if TYPE_CHECKING:
     from fcu.flight_log import FlightLog
+    from fcu.planner import VehiclePlans
     from fcu.rerun.recorder import FlightRecorder
 
 log = logging.getLogger("fcu")
@@ -383,6 +385,7 @@ class AutopilotNode(SharesPhases):
         self._next_link_try = 0.0  # monotonic time the vehicle's link may be looked for again
         self._link_failure: str | None = None  # why the latest look found no link (said once per reason)
         self.link_ticks = 0  # states answered over the local link
+        self.plans: VehiclePlans | None = None  # real time: mission paths planned off the loop (fcu/planner.py)
 
     @property
     def ticks(self) -> int:
@@ -605,11 +608,15 @@ class AutopilotNode(SharesPhases):
         # The tick phases (--stats) split a lockstep tick; in real time their dozen CPU-clock reads a vehicle-tick
         # (0.5-1 us each here, a system call) would only add to the ticks they measure.
         measured, self.phases = self.phases, NO_PHASES
+        if self.plans is not None:
+            self.plans.set_off_tick(True)
         try:
             with realtime_scheduling():  # SCHED_FIFO where permitted (bus.process); lockstep runs without
                 self._realtime_loop()
         finally:
             self.phases = measured
+            if self.plans is not None:
+                self.plans.set_off_tick(False)  # lockstep plans in the tick (a request still waiting too)
 
     def _realtime_loop(self) -> None:
         period = self.vehicles[0].autopilot.rates.attitude_dt_s
@@ -621,6 +628,7 @@ class AutopilotNode(SharesPhases):
         # (8 vehicles' position ticks at once overran the 2 ms period every 5th tick). At most 4 ticks, 8 ms.
         slots = self.vehicles[0].autopilot.rates.attitude_ticks_per_position if len(self.vehicles) > 1 else 1
         answering: list[tuple[VehicleAutopilot, wire.StateSample]] = []
+        plans = self.plans
         while not self.stop.is_set():
             if scheduler.wait(self._mavlink_input) is None:  # MAVLink input before the deadline
                 for v in self.vehicles:
@@ -651,6 +659,8 @@ class AutopilotNode(SharesPhases):
                     continue  # its first tick waits for its slot
                 answering.append((v, sample))
             self._answer(answering, scheduler.overruns)
+            if plans is not None:  # after the commands are out: requests to the planner, its paths delivered
+                plans.service()
 
     def log_report(self) -> None:
         """The real-time loop's jitter so far, as a log line (from the main thread: bus.process.run_node)."""
@@ -668,6 +678,8 @@ class AutopilotNode(SharesPhases):
                             "batches_rejected": self.batches_rejected}
         if self.scheduler is not None:
             out["realtime"] = dataclasses.asdict(self.scheduler.report())
+        if self.plans is not None:
+            out["mission_planner"] = self.plans.stats()
         if any(v.last is not None and v.last.lockstep for v in self.vehicles) and self.phases is not NO_PHASES:
             out["lockstep_phases"] = self.phases.report()
         return out

@@ -17,6 +17,7 @@ COMMANDS = {
     "bench": ("gcs_tools.bench.speed", "benchmarks that print their figures"),
     "sitl": ("gcs_tools.sitl.command", "start emulated vehicles (vehicle + autopilot processes) until Ctrl-C"),
     "bench-handover": ("gcs_tools.bench.handover", "the floor of a lockstep hand-over: zenoh, unix sockets, shared memory (prints figures)"),
+    "bench-planning": ("gcs_tools.bench.planning", "what planning a mission costs, and what it does to a real-time loop (prints figures)"),
     "bench-mavlink": ("gcs_tools.bench.mavlink", "time the autopilot's MAVLink answers in real time (prints figures)"),
     "bench-robustness": ("gcs_tools.bench.robustness", "flood, fuzz and lossy-link figures of the MAVLink edge"),
     "upload": ("gcs_tools.client.cli:upload", "upload a mission (.plan, WPL 110 or local x y z [yaw] lines)"),

@@ -83,10 +83,11 @@ _REST_FACTOR = 1.5
 # 2: 13 m; at 1.5: 5.5 m, like the snap-optimal allocation's 6.2 m.
 _MAX_NEIGHBOUR_RATIO = 1.5
 # The snap-optimal split (a BFGS over the segment times, each step a finite-difference gradient of one linear
-# solve per segment) grows steeply with the segments of a piece: CPU here, one BLAS thread, 8 segments 28 ms,
-# 16 107 ms, 20 231 ms, 24 405 ms, 32 4.9 s (gcs_tools bench-planning). A piece of more segments takes the
-# speed-based split scaled to its share of MIS_DURATION instead, and the path says so (MissionPath.notes).
-SNAP_OPTIMAL_MAX_SEGMENTS = 20
+# solve per segment) grows steeply with the segments of a piece: CPU here (one BLAS thread, load 3), random legs
+# 8 segments 28 ms, 16 107 ms, 20 231 ms, 24 405 ms, 32 4.9 s; a lawnmower's 180-degree turns 8 57 ms, 12 97 ms,
+# 16 269 ms, 20 467 ms. A piece of more segments takes the speed-based split scaled to its share of
+# MIS_DURATION instead, and the path says so (MissionPath.notes). The paper's mission is one piece of 8.
+SNAP_OPTIMAL_MAX_SEGMENTS = 16
 
 
 @dataclass(frozen=True)
