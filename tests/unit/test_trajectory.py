@@ -480,3 +480,18 @@ def test_feasibility_of_a_hover_and_a_level_line() -> None:
         feasibility(still, samples=1)
     with pytest.raises(ValueError):
         feasibility(still, gravity_m_s2=-9.81)
+
+
+# ---- the constraint matrix filled as arrays: the same bits as row by row ----------------------------------------
+
+
+@pytest.mark.parametrize("segments", [1, 2, 3, 8, 17, 40])
+def test_the_constraint_matrix_is_the_row_by_row_one_bit_for_bit(segments):
+    from fcu.core.trajectory import _constraint_matrix, _constraint_matrix_by_rows
+
+    # GIVEN segment times over four decades (the snap-optimal split's floor to long climbs)
+    rng = np.random.default_rng(segments)
+    for _ in range(50):
+        durations = np.exp(rng.uniform(math.log(0.01), math.log(100.0), segments))
+        # THEN every entry is the same floating-point number
+        assert _constraint_matrix(durations).tobytes() == _constraint_matrix_by_rows(durations).tobytes()
