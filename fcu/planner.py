@@ -13,7 +13,8 @@ the plan inline, in a thread and in the worker). The worker runs with one BLAS t
 with more, a 40-leg solve spun 115 ms of CPU against 5 ms with one) at a lower priority (nice 10), so the
 loop's processes come first.
 
-The worker is this process's child, in its process group (a launcher's kill of the group ends it), told to
+The worker is started at the first request (an autopilot that plans no mission in real time never starts
+one: nothing changes for it), niced before its imports. It is this process's child, in its process group (a launcher's kill of the group ends it), told to
 end with it (PR_SET_PDEATHSIG) and ending at the end of its request pipe. One that dies is started again, with
 what it was planning; after ``MAX_RESTARTS`` the plans are made inline on the loop thread, said in the log.
 """
@@ -37,6 +38,9 @@ MAX_RESTARTS = 3  # a worker that died this often: the plans are made inline fro
 WORKER_NICE = 10
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 MAV_SEVERITY_ERROR, MAV_SEVERITY_WARNING, MAV_SEVERITY_INFO = 3, 4, 6
+# The worker's command: niced before it imports numpy and scipy (a second of CPU), then worker_main.
+_WORKER_START = (f"import os, signal, sys; os.nice({WORKER_NICE}); signal.signal(signal.SIGINT, signal.SIG_IGN); "
+                 "from fcu.planner import worker_main; sys.exit(worker_main(int(sys.argv[1]), int(sys.argv[2])))")
 
 
 class Planned(NamedTuple):
@@ -75,7 +79,8 @@ class MissionPlanner:
         self.planned = 0
 
     def start(self) -> MissionPlanner:
-        """Start the worker (it imports the planner meanwhile: its first plan waits for that, the loop does not)."""
+        """Start the worker now (else at the first request): it imports numpy and scipy meanwhile (a second or
+        two of CPU at nice 10), which its first plan waits for, the loop does not."""
         if self.use_worker and self._process is None:
             self._spawn()
         return self
@@ -85,7 +90,7 @@ class MissionPlanner:
         from_worker_r, from_worker_w = os.pipe()
         try:
             self._process = subprocess.Popen(
-                [sys.executable, "-m", "fcu.planner", str(to_worker_r), str(from_worker_w)],
+                [sys.executable, "-c", _WORKER_START, str(to_worker_r), str(from_worker_w)],
                 pass_fds=(to_worker_r, from_worker_w), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                 env={**os.environ, **WORKER_ENV})
         finally:
@@ -105,6 +110,8 @@ class MissionPlanner:
             path, error, cpu_s = plan(request)
             self._done.append(Planned(key, request, path, error, cpu_s, True))
             return
+        if self._process is None:
+            self._spawn()
         self._tickets += 1
         self._in_flight[self._tickets] = (key, request)
         try:
@@ -185,9 +192,7 @@ class VehiclePlans:
         self.failed = 0
 
     def set_off_tick(self, on: bool) -> None:
-        """Real time (on): plans off the tick, the worker started if it is not yet; lockstep (off): in the tick."""
-        if on:
-            self.planner.start()
+        """Real time (on): plans off the tick (the worker started at the first); lockstep (off): in the tick."""
         for v in self._vehicles.values():
             v.autopilot.plan_off_tick(on)
 
@@ -239,10 +244,6 @@ def worker_main(requests_fd: int, results_fd: int) -> int:
     from bus.process import die_with_parent
 
     die_with_parent()
-    try:
-        os.nice(WORKER_NICE)
-    except OSError:
-        pass
     requests = Connection(requests_fd, writable=False)
     results = Connection(results_fd, readable=False)
     while True:
@@ -256,9 +257,3 @@ def worker_main(requests_fd: int, results_fd: int) -> int:
         except OSError:
             return 0
 
-
-if __name__ == "__main__":
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the autopilot's to handle; it ends this one
-    sys.exit(worker_main(int(sys.argv[1]), int(sys.argv[2])))
