@@ -190,6 +190,8 @@ class VehiclePlans:
         self.delivered = 0
         self.dropped = 0  # plans come back for a request overtaken by a newer one
         self.failed = 0
+        self.delivery_max_ms = 0.0  # the longest poll and hand-over of finished plans on the loop thread
+        self.delivered_at_s: list[float] = []  # time.monotonic() of each delivery (the latest few)
 
     def set_off_tick(self, on: bool) -> None:
         """Real time (on): plans off the tick (the worker started at the first); lockstep (off): in the tick."""
@@ -199,8 +201,13 @@ class VehiclePlans:
     def service(self) -> None:
         planner = self.planner
         if planner.busy:
-            for done in planner.poll():
+            started = time.perf_counter()
+            finished = planner.poll()
+            for done in finished:
                 self._deliver(done)
+            if finished:  # timed only when a plan came back: the rest of the ticks pay nothing for it
+                self.delivery_max_ms = max(self.delivery_max_ms, 1e3 * (time.perf_counter() - started))
+                self.delivered_at_s = [*self.delivered_at_s[-9:], time.monotonic()]
         for instance, v in self._vehicles.items():
             request = v.autopilot.pending_plan
             if request is not None and self._submitted.get(instance) is not request:
@@ -236,7 +243,8 @@ class VehiclePlans:
 
     def stats(self) -> dict:
         return {"delivered": self.delivered, "dropped": self.dropped, "failed": self.failed,
-                "restarts": self.planner.restarts, "worker": self.planner.use_worker}
+                "restarts": self.planner.restarts, "worker": self.planner.use_worker,
+                "delivery_max_ms": self.delivery_max_ms, "delivered_at_s": self.delivered_at_s}
 
 
 def worker_main(requests_fd: int, results_fd: int) -> int:

@@ -183,8 +183,9 @@ class MinimumSnapTrajectory:
         return f"{type(self).__name__}(waypoints={len(self._waypoints)}, duration_s={self._duration:.6g})"
 
     def __reduce__(self):
-        """Pickled as what it was made of (a plan made in a planner process, fcu/planner.py): rebuilt, the same bits."""
-        return type(self), (self._waypoints, self._yaws, self._durations, self._coeffs)
+        """Pickled whole (a plan made in a planner process, fcu/planner.py, is taken up on a loop thread: nothing
+        is computed again there), the same bits."""
+        return _restore_trajectory, (tuple(getattr(self, name) for name in self.__slots__),)
 
     @classmethod
     def plan(
@@ -313,6 +314,16 @@ class MinimumSnapTrajectory:
             out[:, 16],
             out[:, 17],
         )
+
+
+def _restore_trajectory(values: tuple) -> MinimumSnapTrajectory:
+    """A pickled :class:`MinimumSnapTrajectory` back from its slots' values (``__slots__`` order)."""
+    trajectory = object.__new__(MinimumSnapTrajectory)
+    for name, value in zip(MinimumSnapTrajectory.__slots__, values, strict=True):
+        if isinstance(value, np.ndarray):
+            value.flags.writeable = False
+        object.__setattr__(trajectory, name, value)
+    return trajectory
 
 
 def _sampling_matrices(coeffs: NDArray[np.float64], durations: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -224,6 +224,10 @@ def sitl_mission(args: argparse.Namespace, planner: str) -> None:
           f"stops {logs.count('rotors stopped')}, stale-state stops {figures.get('state_losses')}; MISSION_CURRENT "
           f"{reached.seq if reached is not None else None} after {args.fly_s:g} s"
           + (f"; planned {planned[0]}" if planned else ""))
+    plans = figures.get("mission_planner")
+    if plans and plans["delivered_at_s"]:
+        print(f"     the plan delivered at {plans['delivered_at_s'][0] - started:+.2f} s from the mission start, "
+              f"{plans['delivery_max_ms']:.2f} ms on the loop thread to take it")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

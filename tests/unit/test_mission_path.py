@@ -350,36 +350,46 @@ def lawnmower(count: int) -> list[MissionLeg]:
     return [wp(k, (8.0 * (k % 10 if (k // 10) % 2 == 0 else 9 - k % 10), 8.0 * (k // 10), 3.0)) for k in range(count)]
 
 
-def test_a_piece_of_up_to_the_bound_is_snap_optimal_and_a_longer_one_speed_based_scaled_and_said():
-    from fcu.core.mission import SNAP_OPTIMAL_MAX_SEGMENTS
+def test_a_piece_of_up_to_the_bound_is_snap_optimal_and_a_longer_one_speed_based_scaled_and_said(monkeypatch):
+    import fcu.core.mission as mission
 
-    # GIVEN MIS_DURATION > 0 and one piece of exactly the bound's segments (the start and 16 legs)
-    legs = lawnmower(SNAP_OPTIMAL_MAX_SEGMENTS)
-    settings = PathSettings(total_duration_s=30.0)
+    monkeypatch.setattr(mission, "SNAP_OPTIMAL_MAX_SEGMENTS", 4)  # the rule at a small bound: fast to plan
+    # GIVEN MIS_DURATION > 0 and one piece of exactly the bound's segments (the start and 4 legs)
+    settings = PathSettings(total_duration_s=12.0)
+    legs = lawnmower(4)
     at_bound = plan_path(legs, ORIGIN, 0.0, ORIGIN, settings)
     # THEN it is the snap-optimal split of its points, and nothing is said
     assert at_bound.notes == ()
     points = [ORIGIN] + [leg.position_m for leg in legs]
-    optimal = plan_minimum_snap(points, [0.0] * len(points), 30.0, TimeAllocation.SNAP_OPTIMAL)
-    assert [p.time_s for p in at_bound.passes] == pytest.approx(list(optimal.waypoint_times_s[1:]), abs=1e-9)
+    optimal = plan_minimum_snap(points, [0.0] * len(points), 12.0, TimeAllocation.SNAP_OPTIMAL)
+    assert [p.time_s for p in at_bound.passes] == list(optimal.waypoint_times_s[1:])
     # WHEN the piece has one segment more
-    longer = plan_path(lawnmower(SNAP_OPTIMAL_MAX_SEGMENTS + 1), ORIGIN, 0.0, ORIGIN, settings)
+    longer = plan_path(lawnmower(5), ORIGIN, 0.0, ORIGIN, settings)
     # THEN its times are the speed-based ones (MIS_DURATION 0) scaled to the duration, and the path says so
-    assert len(longer.notes) == 1 and "speed-based" in longer.notes[0]
-    assert longer.duration_s == pytest.approx(30.0, abs=1e-9)
-    speed_based = plan_path(lawnmower(SNAP_OPTIMAL_MAX_SEGMENTS + 1), ORIGIN, 0.0, ORIGIN)
-    scale = 30.0 / speed_based.duration_s
+    assert len(longer.notes) == 1 and "5 segments > 4" in longer.notes[0] and "speed-based" in longer.notes[0]
+    assert longer.duration_s == pytest.approx(12.0, abs=1e-9)
+    speed_based = plan_path(lawnmower(5), ORIGIN, 0.0, ORIGIN)
+    scale = 12.0 / speed_based.duration_s
     assert [p.time_s for p in longer.passes] == pytest.approx([p.time_s * scale for p in speed_based.passes],
                                                               abs=1e-9)
 
 
-def test_holds_split_a_long_mission_into_pieces_each_snap_optimal():
-    # GIVEN 40 legs with a hold after every 16th: pieces of 16, 16 and 8 segments
-    legs = [dataclasses.replace(leg, hold_s=1.0) if (leg.seq + 1) % 16 == 0 else leg for leg in lawnmower(40)]
-    path = plan_path(legs, ORIGIN, 0.0, ORIGIN, PathSettings(total_duration_s=60.0))
+def test_holds_split_a_long_mission_into_pieces_each_within_the_bound(monkeypatch):
+    import fcu.core.mission as mission
+
+    monkeypatch.setattr(mission, "SNAP_OPTIMAL_MAX_SEGMENTS", 4)
+    # GIVEN 10 legs with a hold after every 4th: pieces of 4, 4 and 2 segments
+    legs = [dataclasses.replace(leg, hold_s=1.0) if (leg.seq + 1) % 4 == 0 else leg for leg in lawnmower(10)]
+    path = plan_path(legs, ORIGIN, 0.0, ORIGIN, PathSettings(total_duration_s=20.0))
     # THEN no piece is over the bound: nothing said, the moving time is MIS_DURATION (holds excluded)
     assert path.notes == ()
-    assert path.duration_s == pytest.approx(60.0 + 2.0, abs=1e-9)
+    assert path.duration_s == pytest.approx(20.0 + 2.0, abs=1e-9)
+
+
+def test_the_paper_s_mission_is_within_the_bound():
+    from fcu.core.mission import SNAP_OPTIMAL_MAX_SEGMENTS
+
+    assert len(PAPER_MISSION.waypoints_m) - 1 <= SNAP_OPTIMAL_MAX_SEGMENTS and paper_path().notes == ()
 
 
 def test_a_path_pickled_and_back_is_the_same_bit_for_bit():
