@@ -21,13 +21,14 @@ what it was planning; after ``MAX_RESTARTS`` the plans are made inline on the lo
 
 from __future__ import annotations
 
+import fcntl
 import logging
 import os
 import pickle
+import struct
 import subprocess
 import sys
 import time
-from multiprocessing.connection import Connection
 from typing import NamedTuple
 
 from fcu.core.mission import MissionPath, PlanRequest
@@ -36,6 +37,8 @@ log = logging.getLogger("fcu")
 
 MAX_RESTARTS = 3  # a worker that died this often: the plans are made inline from then on
 WORKER_NICE = 10
+PIPE_BYTES = 1 << 20  # each pipe's size asked for (/proc/sys/fs/pipe-max-size is 1 MiB by default)
+_HEADER = struct.Struct("<Q")  # a frame: its payload's length, then the pickled payload
 WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 MAV_SEVERITY_ERROR, MAV_SEVERITY_WARNING, MAV_SEVERITY_INFO = 3, 4, 6
 # The worker's command: niced before it imports numpy and scipy (a second of CPU), then worker_main.
@@ -65,13 +68,19 @@ def plan(request: PlanRequest) -> tuple[MissionPath | None, str | None, float]:
 
 
 class MissionPlanner:
-    """Plans requests in a worker process (or inline, ``worker=False``); :meth:`poll` gives what is done."""
+    """Plans requests in a worker process (or inline, ``worker=False``); :meth:`poll` gives what is done.
+
+    Both pipes are non-blocking on this side: a request the pipe cannot take yet waits in a buffer, a result is
+    read as far as it has come. The loop thread never waits for the worker (a blocking read of a result longer
+    than the pipe would wait for the worker, at nice 10, to be scheduled again to write the rest)."""
 
     def __init__(self, worker: bool = True) -> None:
         self.use_worker = worker
         self._process: subprocess.Popen | None = None
-        self._requests: Connection | None = None  # to the worker
-        self._results: Connection | None = None  # from it
+        self._to_worker: int | None = None  # fd, non-blocking
+        self._from_worker: int | None = None  # fd, non-blocking
+        self._outgoing = bytearray()  # request frames not written yet
+        self._incoming = bytearray()  # result bytes read, not a whole frame yet
         self._tickets = 0
         self._in_flight: dict[int, tuple[int, PlanRequest]] = {}  # ticket -> (key, request)
         self._done: list[Planned] = []  # inline plans, handed out at the next poll
@@ -88,16 +97,26 @@ class MissionPlanner:
     def _spawn(self) -> None:
         to_worker_r, to_worker_w = os.pipe()
         from_worker_r, from_worker_w = os.pipe()
+        for fd in (to_worker_w, from_worker_r):
+            try:  # room for a long mission's request or path at once (Linux; the default is 64 KiB)
+                fcntl.fcntl(fd, fcntl.F_SETPIPE_SZ, PIPE_BYTES)
+            except (OSError, AttributeError):
+                pass
         try:
             self._process = subprocess.Popen(
                 [sys.executable, "-c", _WORKER_START, str(to_worker_r), str(from_worker_w)],
                 pass_fds=(to_worker_r, from_worker_w), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                 env={**os.environ, **WORKER_ENV})
+        except BaseException:
+            os.close(to_worker_w)
+            os.close(from_worker_r)
+            raise
         finally:
             os.close(to_worker_r)
             os.close(from_worker_w)
-        self._requests = Connection(to_worker_w, readable=False)
-        self._results = Connection(from_worker_r, writable=False)
+        os.set_blocking(to_worker_w, False)
+        os.set_blocking(from_worker_r, False)
+        self._to_worker, self._from_worker = to_worker_w, from_worker_r
         log.info("mission planner: worker process %d", self._process.pid)
 
     @property
@@ -114,19 +133,42 @@ class MissionPlanner:
             self._spawn()
         self._tickets += 1
         self._in_flight[self._tickets] = (key, request)
+        self._outgoing += _frame(pickle.dumps((self._tickets, request), pickle.HIGHEST_PROTOCOL))
         try:
-            self._requests.send_bytes(pickle.dumps((self._tickets, request), pickle.HIGHEST_PROTOCOL))
+            self._flush()
         except OSError as exc:  # the worker is gone: started again with what it had
             self._worker_lost(f"{type(exc).__name__}: {exc}")
+
+    def _flush(self) -> None:
+        while self._outgoing:
+            try:
+                written = os.write(self._to_worker, self._outgoing)
+            except BlockingIOError:
+                return
+            del self._outgoing[:written]
 
     def poll(self) -> list[Planned]:
         """The plans done since the last poll (never waits for one)."""
         out, self._done = self._done, []
-        if self._results is None or not self._in_flight:
+        if self._from_worker is None or not self._in_flight:
             return out
         try:
-            while self._results.poll(0):
-                ticket, path, error, cpu_s = pickle.loads(self._results.recv_bytes())
+            self._flush()
+            while True:
+                try:
+                    chunk = os.read(self._from_worker, PIPE_BYTES)
+                except BlockingIOError:
+                    break
+                if not chunk:
+                    raise EOFError("the worker's end of the pipe closed")
+                self._incoming += chunk
+            while len(self._incoming) >= _HEADER.size:
+                (size,) = _HEADER.unpack_from(self._incoming)
+                if len(self._incoming) < _HEADER.size + size:
+                    break
+                payload = bytes(self._incoming[_HEADER.size:_HEADER.size + size])
+                del self._incoming[:_HEADER.size + size]
+                ticket, path, error, cpu_s = pickle.loads(payload)
                 key, request = self._in_flight.pop(ticket)
                 out.append(Planned(key, request, path, error, cpu_s, False))
                 self.planned += 1
@@ -154,16 +196,18 @@ class MissionPlanner:
             self.submit(key, request)
 
     def _close_worker(self) -> None:
-        for conn in (self._requests, self._results):
-            if conn is not None:
-                conn.close()
-        self._requests = self._results = None
+        for fd in (self._to_worker, self._from_worker):
+            if fd is not None:
+                os.close(fd)
+        self._to_worker = self._from_worker = None
+        self._outgoing.clear()
+        self._incoming.clear()
         process, self._process = self._process, None
         if process is not None:
             if process.poll() is None:
-                process.terminate()
+                process.terminate()  # the end of its pipe ends it too
             try:
-                process.wait(2.0)
+                process.wait(0.5)
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait(2.0)
@@ -176,6 +220,26 @@ class MissionPlanner:
     @property
     def pid(self) -> int | None:
         return self._process.pid if self._process is not None else None
+
+
+def _frame(payload: bytes) -> bytes:
+    return _HEADER.pack(len(payload)) + payload
+
+
+def _read_exactly(fd: int, size: int) -> bytes:
+    out = bytearray()
+    while len(out) < size:
+        chunk = os.read(fd, size - len(out))
+        if not chunk:
+            raise EOFError
+        out += chunk
+    return bytes(out)
+
+
+def _write_all(fd: int, data: bytes) -> None:
+    view = memoryview(data)
+    while view:
+        view = view[os.write(fd, view):]
 
 
 class VehiclePlans:
@@ -252,16 +316,14 @@ def worker_main(requests_fd: int, results_fd: int) -> int:
     from bus.process import die_with_parent
 
     die_with_parent()
-    requests = Connection(requests_fd, writable=False)
-    results = Connection(results_fd, readable=False)
     while True:
         try:
-            ticket, request = pickle.loads(requests.recv_bytes())
+            (size,) = _HEADER.unpack(_read_exactly(requests_fd, _HEADER.size))
+            ticket, request = pickle.loads(_read_exactly(requests_fd, size))
         except (EOFError, OSError, KeyboardInterrupt):
             return 0
         path, error, cpu_s = plan(request)
         try:
-            results.send_bytes(pickle.dumps((ticket, path, error, cpu_s), pickle.HIGHEST_PROTOCOL))
+            _write_all(results_fd, _frame(pickle.dumps((ticket, path, error, cpu_s), pickle.HIGHEST_PROTOCOL)))
         except OSError:
             return 0
-

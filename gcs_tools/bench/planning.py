@@ -224,6 +224,9 @@ def sitl_mission(args: argparse.Namespace, planner: str) -> None:
           f"stops {logs.count('rotors stopped')}, stale-state stops {figures.get('state_losses')}; MISSION_CURRENT "
           f"{reached.seq if reached is not None else None} after {args.fly_s:g} s"
           + (f"; planned {planned[0]}" if planned else ""))
+    scheduling = [line.split("real-time loop:", 1)[1].strip().split(" (")[0] for line in logs.splitlines()
+                  if "real-time loop:" in line and "priority" in line]
+    print(f"     the autopilot's loop thread: {scheduling[0] if scheduling else 'scheduling not logged'}")
     plans = figures.get("mission_planner")
     if plans and plans["delivered_at_s"]:
         print(f"     the plan delivered at {plans['delivered_at_s'][0] - started:+.2f} s from the mission start, "

@@ -1,7 +1,8 @@
 """The node's mission planner (fcu/planner.py): plans in a worker process, the same bits as inline.
 
 GIVEN a MissionPlanner with its worker (a real child process, ended by each test), WHEN requests are submitted,
-THEN their paths come back equal to the inline plan bit for bit, a ValueError comes back as its text, a worker
+THEN their paths come back equal to the inline plan (the paper's bit for bit; a 100-leg one to rounding: the
+worker solves with one BLAS thread, this process with several), a ValueError comes back as its text, a worker
 that dies is started again with what it was planning, and after MAX_RESTARTS the plans are made inline.
 VehiclePlans hands the navigators' requests over and their paths back, dropping stale ones.
 """
@@ -13,6 +14,7 @@ import os
 import signal
 import time
 
+import numpy as np
 import pytest
 
 from fcu import planner as planner_module
@@ -174,3 +176,32 @@ def test_vehicle_plans_hand_each_request_over_once_and_deliver_only_the_latest()
     plans.service()
     assert plans.delivered == 2 and not plans.planner.busy
     plans.set_off_tick(False)
+
+
+def test_requests_and_paths_longer_than_the_pipe_go_through_in_pieces_without_waiting(monkeypatch):
+    # GIVEN pipes of one page (4 KiB) and reads of that size: a 100-leg request (~10 KiB) and its path
+    # (~200 KiB) take many writes and reads, over many polls
+    monkeypatch.setattr(planner_module, "PIPE_BYTES", 4096)
+    legs = tuple(MissionLeg(k, LegKind.WAYPOINT, (8.0 * (k % 10), 8.0 * (k // 10), 3.0)) for k in range(100))
+    requests = [PlanRequest(serial, legs, Vec3(0.0, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0),
+                            PathSettings(total_duration_s=150.0)) for serial in (1, 2, 3)]
+    p = MissionPlanner().start()
+    try:
+        for request in requests:
+            p.submit(0, request)  # the pipe takes part of them: the rest waits in the planner's buffer
+        assert p._outgoing, "the requests did not wait in the buffer: the test's pipe is too large"
+        done = wait_for(p, 3)
+    finally:
+        pid = p.pid
+        p.close()
+    # THEN each comes back whole, in order: the plan made here to rounding (one BLAS thread there, several here:
+    # an 800 x 800 solve's blocks add up in another order; the paper's 64 x 64 one is the same bits, above)
+    assert [d.request.serial for d in done] == [1, 2, 3]
+    for d in done:
+        here = d.request.plan()
+        assert d.path.passes == here.passes and d.path.duration_s == here.duration_s
+        times = np.linspace(0.0, here.duration_s, 3001)
+        there = np.array([np.concatenate([np.ravel(v) for v in d.path.sample(t)]) for t in times])
+        expected = np.array([np.concatenate([np.ravel(v) for v in here.sample(t)]) for t in times])
+        np.testing.assert_allclose(there, expected, rtol=1e-9, atol=1e-9)
+    assert gone(pid)
