@@ -217,3 +217,18 @@ def test_a_request_still_waiting_when_planning_goes_back_into_the_tick_is_planne
     assert isinstance(f.autopilot.status.plan.source, MissionPath)
     f.run_until(lambda: f.mode is Mode.DISARMED, 40.0)
     assert f.reached() == list(range(9))
+
+
+def test_a_speed_change_while_waiting_asks_again_timed_by_the_speed():
+    f = started(off_tick=True)
+    first = f.autopilot.pending_plan
+    assert first.settings.total_duration_s == PAPER_MISSION.duration_s
+    # WHEN DO_CHANGE_SPEED comes before the plan
+    f.autopilot.change_speed(3.0)
+    f.run_for(RATES.position_dt_s)
+    # THEN a new request, timed by the speed asked for (MIS_DURATION no longer), and the first one is stale
+    second = f.autopilot.pending_plan
+    assert second.serial > first.serial and second.settings.total_duration_s == 0.0
+    assert {leg.cruise_m_s for leg in second.legs} == {3.0}
+    assert not f.autopilot.deliver_plan(first, first.plan())
+    assert f.autopilot.deliver_plan(second, second.plan())
