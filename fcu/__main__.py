@@ -314,7 +314,7 @@ def main(argv: list[str] | None = None) -> int:
                 vehicles.append(served)
             node = AutopilotNode(vehicles, session, settings, stop)
             if args.mission_planner == "worker":
-                planner = MissionPlanner()  # its worker started when the loop goes real time
+                planner = MissionPlanner()  # its worker started at the first mission planned in real time
                 node.plans = VehiclePlans(planner, vehicles)
             if args.stats is not None:  # the lockstep tick's phases with the figures (bench loop)
                 node.phases = TickPhases(LOCKSTEP_PHASES)

@@ -200,8 +200,11 @@ class Autopilot:
         return self._navigator.deliver_plan(request, path)
 
     def plan_failed(self, request: PlanRequest) -> bool:
-        """Planning ``request`` raised: the vehicle keeps holding; False if it was stale."""
-        return self._navigator.plan_failed(request)
+        """Planning ``request`` raised: the vehicle keeps holding; False if it was stale. The status at once."""
+        failed = self._navigator.plan_failed(request)
+        if failed:
+            self._refresh_status()
+        return failed
 
     @property
     def flight_termination_enabled(self) -> bool:

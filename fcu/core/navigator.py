@@ -19,8 +19,8 @@ to, and says when the mission is finished and what its end asks for.
 - RTL's CLIMB and RETURN phases: rest-to-rest to the phase's waypoint.
 - MISSION: :func:`fcu.core.mission.plan_path` from the current item, starting at the vehicle.
 
-Planning a mission may take long (the snap-optimal time split: 16 ms for the paper's 8 legs, 0.2 s for a
-piece of 20; gcs_tools bench-planning), too long for a real-time tick. So the navigator asks for the plan
+Planning a mission may take long (the snap-optimal time split: 14-16 ms of CPU for the paper's 8 legs, up to
+0.3 s for a piece of 16 segments; gcs_tools bench-planning), too long for a real-time tick. So the navigator asks for the plan
 as a value (:class:`~fcu.core.mission.PlanRequest`) and, with ``asynchronous_planning`` on (the autopilot
 process in real time: fcu/planner.py plans it in a worker process), holds at rest where the path will start
 (a mission is planned from rest) until :meth:`Navigator.deliver_plan` hands the path back; it is taken up
@@ -337,12 +337,15 @@ class Navigator:
                 if not self._run.finished:
                     self.progress = MissionProgress.PAUSED
                 self._run = None
-            if self._plan_wait is not None:  # overtaken: its plan is dropped when it comes
+            overtaken = self._plan_wait
+            if overtaken is not None:  # its plan is dropped when it comes
                 self._plan_wait = None
                 if sup.mode is not Mode.MISSION:
                     self.progress = MissionProgress.PAUSED
             self._activation = key
             self._activate(sup, state, now_s)
+            if overtaken is not None and self._plan_wait is not None:  # a failure goes back to before the first
+                self._plan_wait.progress_before = overtaken.progress_before
         wait = self._plan_wait
         if wait is not None:
             if wait.delivered is not None:

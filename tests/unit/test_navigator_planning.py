@@ -232,3 +232,13 @@ def test_a_speed_change_while_waiting_asks_again_timed_by_the_speed():
     assert {leg.cruise_m_s for leg in second.legs} == {3.0}
     assert not f.autopilot.deliver_plan(first, first.plan())
     assert f.autopilot.deliver_plan(second, second.plan())
+
+
+def test_a_failure_after_requests_overtook_each_other_goes_back_to_the_progress_before_the_first():
+    f = started(off_tick=True)
+    f.autopilot.set_current(2)
+    f.run_for(RATES.position_dt_s)
+    request = f.autopilot.pending_plan
+    assert request.legs[0].seq == 2
+    assert f.autopilot.plan_failed(request)
+    assert f.autopilot.status.mission_progress is MissionProgress.NOT_STARTED
