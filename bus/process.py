@@ -152,6 +152,41 @@ def collect_young() -> None:
     gc.collect(0)
 
 
+COLLECT_PERIOD_S = 0.05  # between two young collections
+COLLECT_SLACK_S = 0.0006  # a real-time loop collects only with this much of its slack left
+
+
+class YoungCollections:
+    """Who runs the young collections: the main thread (run_node), or a real-time loop in its slack (:meth:`idle`,
+    a bus.timing.IdleWork) while it has taken them over (:attr:`by_loop`): then no other Python thread takes the GIL
+    for them while the loop ticks."""
+
+    def __init__(self, clock: Callable[[], float] = time.monotonic) -> None:
+        self.clock = clock
+        self.by_loop = False
+        self.last_s = clock()
+        self.collections = 0
+
+    def due(self) -> bool:
+        return self.clock() - self.last_s >= COLLECT_PERIOD_S
+
+    def collect(self) -> None:
+        collect_young()
+        self.collections += 1
+        self.last_s = self.clock()
+
+    def idle(self, until_s: float) -> bool:
+        """One young collection if one is due and ``COLLECT_SLACK_S`` of the slack is left; never more pending."""
+        if self.due() and self.clock() + COLLECT_SLACK_S < until_s:
+            self.collect()
+        return False
+
+
+YOUNG_COLLECTIONS = YoungCollections()
+MAIN_PERIOD_S = 0.02  # the main thread's turns (signals, ready line, collections, watchdog)
+MAIN_PERIOD_LOOP_COLLECTS_S = 0.1  # ... while a real-time loop runs the collections
+
+
 
 GIL_SWITCH_INTERVAL_S = 0.0005
 
@@ -182,21 +217,21 @@ def run_node(run: Callable[[], None], interrupt: Callable[[], None], ready: thre
     runner = threading.Thread(target=named_thread(run), name=LOOP_THREAD_NAME, daemon=True)
     runner.start()
     announced = False
-    last_collect = last_report = time.monotonic()
+    last_report = time.monotonic()
+    young = YOUNG_COLLECTIONS
     while runner.is_alive():
         if stop.is_set():
             interrupt()
         if not announced and ready.is_set():
             announced = True
             announce_ready(ready_line())
-        if time.monotonic() - last_collect > 0.05:
-            collect_young()
-            last_collect = time.monotonic()
+        if not young.by_loop and young.due():
+            young.collect()
         if report is not None and time.monotonic() - last_report >= REPORT_PERIOD_S:
             report()
             last_report = time.monotonic()
         watchdog.check(time.monotonic())
-        runner.join(0.02)
+        runner.join(MAIN_PERIOD_LOOP_COLLECTS_S if young.by_loop else MAIN_PERIOD_S)
 
 
 def named_thread(run: Callable[[], None]) -> Callable[[], None]:

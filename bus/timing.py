@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 
@@ -130,6 +131,28 @@ def _percentiles_ms(counts: list[int], quantiles: tuple[float, ...]) -> list[flo
         if len(found) == len(targets):
             break
     return found
+
+
+# A slice of idle work: given the time [s, time.monotonic] the loop's slack ends, does one small piece of what is
+# pending (a few flight-log samples, a young collection) and says whether more is pending.
+IdleWork = Callable[[float], bool]
+IDLE_MARGIN_S = 0.00025  # slices start only this long before the next deadline (a slice takes tens of us)
+
+
+def run_idle(work: Sequence[IdleWork], until_s: float, clock: Callable[[], float] = time.monotonic) -> int:
+    """A real-time loop's slack, after a tick's work: slices of ``work`` in turn while ``clock()`` is before
+    ``until_s`` (the next deadline minus a margin), until none has more pending. A slice is never started after
+    ``until_s``; each is small, so the next tick starts on time. Returns the slices run."""
+    pending = list(work)
+    slices = k = 0
+    while pending and clock() < until_s:
+        k %= len(pending)
+        if pending[k](until_s):
+            k += 1
+        else:
+            del pending[k]
+        slices += 1
+    return slices
 
 
 class Pacer:

@@ -26,9 +26,13 @@ plus the parameters at the start ('P'), the STATUSTEXTs as logged strings ('L', 
 PX4's log level) and a dropout ('O') wherever samples were lost. About 9 kB per second of flight.
 
 Cost to the control loop: :meth:`FlightLog.record` (the node calls it at the position rate) appends a
-reference to the immutable snapshot to a bounded deque (no copy, no lock, no I/O); a writer thread
-wakes every ``WRITE_PERIOD_S`` of wall time, converts, packs (:mod:`fcu.ulog`) and writes, giving the
-GIL back every few samples. A full deque (a disk slower than the flight) drops the sample and counts
+reference to the immutable snapshot to a bounded deque (no copy, no lock, no I/O). Who converts, packs
+(:mod:`fcu.ulog`) and writes: in lockstep and in-process, a writer thread that wakes every ``WRITE_PERIOD_S``
+of wall time, giving the GIL back every few samples; in real time the loop thread itself, in its slack
+(:meth:`FlightLog.hand_to_loop`, then :meth:`FlightLog.write_some` slices from :func:`bus.timing.run_idle`),
+while the writer thread sleeps without waking: a Python thread that takes the GIL while the SCHED_FIFO loop
+lets it go in a send and is then preempted holding it made the loop's ticks late (docs/field-notes.md,
+"Real-time loops: start-up"). One drain either way, under one lock: the files are the same. A full deque (a disk slower than the flight) drops the sample and counts
 it; the writer notes the gap as a dropout. A log is written in ``<log dir>.writing/`` and moved into the
 log directory when it ends, so log download (LOG_REQUEST_LIST) lists only finished logs; one left there
 by a killed process is moved in at the next start.
@@ -57,6 +61,11 @@ log = logging.getLogger("fcu.flight_log")
 
 WRITE_PERIOD_S = 0.05  # wall time between the writer's turns
 YIELD_EVERY = 16  # samples packed between two yields of the GIL
+SLICE_ITEMS = 2  # queued items converted and written per slice of the loop's slack (about 25 us each)
+# A log's start (header, formats, 100 parameters: 0.4 ms of CPU) and end (sync, fsync, move: 0.2 ms of CPU, 0.5-1.5 ms
+# of wall time on this VM's disk) wait for a slack this long, or at most LONG_SLICE_DEFERRALS slices.
+LONG_SLICE_S = 0.0015
+LONG_SLICE_DEFERRALS = 100
 CAPACITY = 4096  # samples queued at most (41 s of flight at the position rate)
 FLUSH_PERIOD_S = 0.5  # wall time between flushes of the open file
 OUTPUTS = 16  # actuator_outputs.output[16], as PX4's
@@ -170,7 +179,7 @@ _ROWS = (_local_position, _attitude, _angular_velocity, _setpoint, _actuator_out
 # ---- the file ----------------------------------------------------------------------------------------------
 
 class _OpenLog:
-    """One ULog being written (writer thread only): the file, each topic's next due time, what was said."""
+    """One ULog being written (by whoever holds the writing lock): the file, each topic's next due time, what was said."""
 
     def __init__(self, staging: Path, final: Path, file: BinaryIO, start_s: float) -> None:
         self.staging, self.final, self.file = staging, final, file
@@ -191,7 +200,7 @@ class FlightLogStats:
     dropped: int = 0  # not queued: the writer was behind
     logs: int = 0  # finished and moved into the log directory
     errors: int = 0  # exceptions caught (writer side); the open log is closed
-    write_cpu_s: float = 0.0  # the writer thread's CPU time [s]
+    write_cpu_s: float = 0.0  # CPU time converting and writing [s]: the writer thread's and the loop's slices
 
 
 class FlightLog:
@@ -216,6 +225,11 @@ class FlightLog:
         self._at_start = True  # no sample seen yet
         self._started_cpu_s = 0.0
         self._stop = threading.Event()
+        self._threaded = threading.Event()  # set: the writer thread writes; clear: the loop does (real time)
+        self._threaded.set()
+        self._writing = threading.Lock()  # one writer at a time (the thread's turn or a loop slice)
+        self._thread_cpu_s = self._loop_cpu_s = 0.0
+        self._long_deferred = 0  # slices a start or end of a log waited for a long enough slack
         self._thread = threading.Thread(target=self._run, name="flight-log", daemon=True)
         self._log: _OpenLog | None = None
         self._error_logged = False
@@ -264,31 +278,76 @@ class FlightLog:
             self._queue.append(("text", time_s, severity, text))
 
     def close(self, timeout_s: float = 5.0) -> None:
-        """Finish the open log (moved into the log directory) and stop the writer."""
+        """Finish the open log (moved into the log directory) and stop the writer: everything queued is written
+        (by the writer thread, or here if it never started)."""
         if self._open:
             self._queue.append(("stop", self.stats.dropped))
             self._open = self._closing = False
         self._stop.set()
+        self._threaded.set()  # a writer thread parked for the loop wakes to write the rest
         if self._thread.is_alive():
             self._thread.join(timeout_s)
+        elif self._thread.ident is None:  # never started: written by the caller
+            with self._writing:
+                self._guard(self._drain)
+                if self._log is not None:
+                    self._guard(self._finish, self.stats.dropped)
 
-    # ---- writer thread -------------------------------------------------------------------------------------
+    # ---- the loop's slack (real time) ----------------------------------------------------------------------
+
+    def hand_to_loop(self) -> None:
+        """From now on the loop writes (:meth:`write_some` in its slack); the writer thread finishes the turn it
+        may be in and then sleeps until :meth:`hand_to_thread` or :meth:`close`, without waking."""
+        self._threaded.clear()
+
+    def hand_to_thread(self) -> None:
+        """The writer thread writes again (lockstep)."""
+        self._threaded.set()
+
+    def write_some(self, until_s: float = math.inf, items: int = SLICE_ITEMS) -> bool:
+        """One slice of the writing, on the caller's thread (a :data:`bus.timing.IdleWork`): up to ``items`` queued
+        items converted and written, no yield of the GIL. True while more is queued and may go in this slack."""
+        queue = self._queue
+        if queue and not isinstance(queue[0], _Sample) and queue[0][0] in ("start", "stop"):
+            if until_s - time.monotonic() < LONG_SLICE_S and self._long_deferred < LONG_SLICE_DEFERRALS:
+                self._long_deferred += 1
+                return False  # not in this slack
+            self._long_deferred = 0
+            items = 1
+        if not self._writing.acquire(blocking=False):
+            return False  # the writer thread's last turn: the next slack
+        try:
+            started = time.thread_time()
+            self._guard(self._drain, items)
+            self._loop_cpu_s += time.thread_time() - started
+            self.stats.write_cpu_s = self._thread_cpu_s + self._loop_cpu_s
+        finally:
+            self._writing.release()
+        return bool(self._queue)
+
+    # ---- writing (the writer thread, or a slice of the loop's slack) ---------------------------------------
 
     def _run(self) -> None:
         self._started_cpu_s = time.thread_time()
-        self._guard(self._recover)
+        with self._writing:
+            self._guard(self._recover)
         while True:
+            self._threaded.wait()  # parked while the loop writes (no wake-ups)
             stopping = self._stop.wait(WRITE_PERIOD_S)
-            self._guard(self._drain)
+            if stopping or self._threaded.is_set():
+                with self._writing:
+                    self._guard(self._drain, None, YIELD_EVERY)
             if stopping:
                 break
-        if self._log is not None:
-            self._guard(lambda: self._finish(self.stats.dropped))
-        self.stats.write_cpu_s = time.thread_time() - self._started_cpu_s
+        with self._writing:
+            if self._log is not None:
+                self._guard(self._finish, self.stats.dropped)
+        self._thread_cpu_s = time.thread_time() - self._started_cpu_s
+        self.stats.write_cpu_s = self._thread_cpu_s + self._loop_cpu_s
 
-    def _guard(self, work) -> None:
+    def _guard(self, work, *args) -> None:
         try:
-            work()
+            work(*args)
         except Exception:  # a failing disk must not end the writer: the open log is closed, the next may work
             self.stats.errors += 1
             if not self._error_logged:
@@ -296,10 +355,14 @@ class FlightLog:
                 log.exception("flight log: writing failed (later errors are counted, not logged)")
             self._abandon()
 
-    def _drain(self) -> None:
+    def _drain(self, limit: int | None = None, yield_every: int | None = None) -> None:
+        """Up to ``limit`` queued items (None: all), giving the GIL back every ``yield_every`` (None: never); a
+        limited drain stops before a log's start or end that is not its first item."""
         handled = 0
         queue = self._queue
-        while queue:
+        while queue and (limit is None or handled < limit):
+            if limit is not None and handled and not isinstance(queue[0], _Sample) and queue[0][0] in ("start", "stop"):
+                break
             item = queue.popleft()
             if isinstance(item, _Sample):
                 if self._log is not None:
@@ -312,12 +375,14 @@ class FlightLog:
                 _, time_s, severity, text = item
                 self._log.write(ulog.logged_string(_LEVELS.get(severity, "info"), _us(time_s), text))
             handled += 1
-            if handled % YIELD_EVERY == 0:
+            if yield_every is not None and handled % yield_every == 0:
                 time.sleep(0)  # the GIL back to the control loop
         if self._log is not None and time.monotonic() - self._log.flushed_wall_s > FLUSH_PERIOD_S:
             self._log.file.flush()
             self._log.flushed_wall_s = time.monotonic()
-        self.stats.write_cpu_s = time.thread_time() - self._started_cpu_s
+        if threading.current_thread() is self._thread:
+            self._thread_cpu_s = time.thread_time() - self._started_cpu_s
+            self.stats.write_cpu_s = self._thread_cpu_s + self._loop_cpu_s
 
     def _begin(self, start_s: float, dropped_before: int) -> None:
         if self._log is not None:

@@ -42,10 +42,10 @@ from typing import TYPE_CHECKING, NamedTuple
 
 from bus import wire
 from bus.local_link import LinkLostError, LocalLinkClient, discover, reachable_name
-from bus.process import realtime_scheduling, set_log_vehicle
+from bus.process import YOUNG_COLLECTIONS, realtime_scheduling, set_log_vehicle
 from bus.session import EVERY_SENSOR_BATCH, EVERY_STATE_BATCH, FleetKeys, Receiver, VehicleKeys, fleet_process
 from bus.tick_phases import NO_PHASES, SharesPhases
-from bus.timing import DeadlineScheduler
+from bus.timing import IDLE_MARGIN_S, DeadlineScheduler, run_idle
 from fcu.core.arming_checks import HEALTHY_VEHICLE
 from fcu.core.autopilot import Autopilot
 from fcu.core.injected_failures import HEALTHY
@@ -616,13 +616,23 @@ class AutopilotNode(SharesPhases):
         # The tick phases (--stats) split a lockstep tick; in real time their dozen CPU-clock reads a vehicle-tick
         # (0.5-1 us each here, a system call) would only add to the ticks they measure.
         measured, self.phases = self.phases, NO_PHASES
+        # No other Python thread while the loop ticks: the flight logs written and the young collections run in the
+        # loop's slack (a thread that takes the GIL in the loop's sends and is preempted holding it makes ticks
+        # late: docs/field-notes.md, "Real-time loops: start-up").
+        logs = [v.flight_log for v in self.vehicles if v.flight_log is not None]
+        for flight_log in logs:
+            flight_log.hand_to_loop()
+        YOUNG_COLLECTIONS.by_loop = True
         try:
             with realtime_scheduling():  # SCHED_FIFO where permitted (bus.process); lockstep runs without
-                self._realtime_loop()
+                self._realtime_loop([YOUNG_COLLECTIONS.idle, *(flight_log.write_some for flight_log in logs)])
         finally:
+            YOUNG_COLLECTIONS.by_loop = False
+            for flight_log in logs:
+                flight_log.hand_to_thread()
             self.phases = measured
 
-    def _realtime_loop(self) -> None:
+    def _realtime_loop(self, idle_work: list) -> None:
         period = self.vehicles[0].autopilot.rates.attitude_dt_s
         scheduler = self.scheduler = DeadlineScheduler(period)
         timeout = self.settings.state_timeout_s
@@ -663,6 +673,7 @@ class AutopilotNode(SharesPhases):
                     starting = True
                 answering.append((v, sample))
             self._answer(answering, scheduler.overruns)
+            run_idle(idle_work, scheduler.next_deadline - IDLE_MARGIN_S)  # the slack, after the commands are out
 
     def _prepare_realtime(self) -> None:
         """Before the first deadline: the states queued since the first one (the vehicle process published while

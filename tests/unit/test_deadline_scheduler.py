@@ -1,12 +1,13 @@
 """bus.timing.DeadlineScheduler: its figures name the late tick, and may be read from another thread while the
-loop ticks (bus.process.run_node logs them from the main thread, off the loop)."""
+loop ticks (bus.process.run_node logs them from the main thread, off the loop); bus.timing.run_idle: a real-time
+loop's idle work only within its slack (a fake clock)."""
 
 from __future__ import annotations
 
 import threading
 import time
 
-from bus.timing import DeadlineScheduler
+from bus.timing import DeadlineScheduler, run_idle
 
 
 def test_the_report_names_the_tick_that_started_latest():
@@ -97,3 +98,59 @@ def test_a_p99_beyond_20_ms_is_read_to_the_millisecond_not_cut_off(monkeypatch):
     # THEN its p99 is the 35 ms (within the 1 ms bins above 20 ms), not the end of the fine range
     assert 34.0 <= report.period_error_p99_ms <= 36.0
     assert report.late_starts == 50
+
+
+class _FakeClock:
+    """Monotonic time that moves only by what the work says it costs."""
+
+    def __init__(self, now_s: float = 100.0) -> None:
+        self.now_s = now_s
+
+    def __call__(self) -> float:
+        return self.now_s
+
+
+def _slices(clock: _FakeClock, cost_s: float, pending: int, log: list, name: str):
+    left = [pending]
+
+    def work(until_s: float) -> bool:
+        log.append((name, clock.now_s, until_s))
+        clock.now_s += cost_s
+        left[0] -= 1
+        return left[0] > 0
+
+    return work
+
+
+def test_idle_work_runs_only_within_the_slack_and_never_starts_after_its_end():
+    # GIVEN slices of 30 us each, far more pending than fits, and 100 us of slack
+    clock, log = _FakeClock(), []
+    until_s = clock.now_s + 100e-6
+    ran = run_idle([_slices(clock, 30e-6, 1000, log, "a"), _slices(clock, 30e-6, 1000, log, "b")], until_s, clock)
+    # THEN every slice started before the end of the slack, in turn, and the last ran over by less than a slice
+    assert ran == len(log) == 4 and [name for name, _, _ in log] == ["a", "b", "a", "b"]
+    assert all(started < until_s for _, started, _ in log) and all(u == until_s for _, _, u in log)
+    assert clock.now_s - until_s < 30e-6
+
+
+def test_idle_work_stops_when_nothing_is_pending_and_runs_nothing_without_slack():
+    clock, log = _FakeClock(), []
+    ran = run_idle([_slices(clock, 1e-6, 2, log, "a"), _slices(clock, 1e-6, 3, log, "b")], clock.now_s + 1.0, clock)
+    assert ran == 5 and [name for name, _, _ in log] == ["a", "b", "a", "b", "b"]  # each until done
+    assert run_idle([_slices(clock, 1e-6, 9, log, "c")], clock.now_s, clock) == 0  # the deadline is here
+    assert run_idle([], clock.now_s + 1.0, clock) == 0
+
+
+def test_young_collections_in_the_slack_only_when_due_and_with_room_left(monkeypatch):
+    from bus import process
+
+    clock = _FakeClock()
+    collected = []
+    monkeypatch.setattr(process, "collect_young", lambda: collected.append(clock.now_s))
+    young = process.YoungCollections(clock)
+    plenty_s = process.COLLECT_SLACK_S * 2
+    assert young.idle(clock.now_s + plenty_s) is False and collected == []  # not due yet
+    clock.now_s += process.COLLECT_PERIOD_S + 1e-6
+    assert young.idle(clock.now_s + process.COLLECT_SLACK_S / 2) is False and collected == []  # too little slack
+    assert young.idle(clock.now_s + plenty_s) is False and collected == [clock.now_s]
+    assert young.idle(clock.now_s + plenty_s) is False and len(collected) == 1 == young.collections  # not due again

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import re
 import struct
+import time
 
 import numpy as np
 import pytest
@@ -197,3 +198,84 @@ def test_a_log_a_killed_run_left_half_written_is_moved_in_at_the_next_start(tmp_
     FlightLog(tmp_path / "log", flight.autopilot.params).start().close()
     assert (tmp_path / "log" / "2026-01-01" / "10_00_00.ulg").exists()
     assert math.isfinite(ULog(str(tmp_path / "log" / "2026-01-01" / "10_00_00.ulg")).start_timestamp)
+
+
+class LoopLoggedFlight(LoggedFlight):
+    """The same flight, its log written by the loop itself (real time): ``slices`` slices of its slack per tick."""
+
+    def __init__(self, flight_log_dir, slices: int = 1, **params) -> None:
+        super().__init__(flight_log_dir, **params)
+        self.flight_log.hand_to_loop()
+        self.slices = slices
+
+    def step(self, requests=(), gcs_link_lost: bool = False) -> None:
+        super().step(requests, gcs_link_lost)
+        for _ in range(self.slices):
+            self.flight_log.write_some(math.inf)
+
+
+def _content(log_dir) -> list[bytes]:
+    return [path.read_bytes() for path in _logs(log_dir)]
+
+
+def test_a_log_written_by_the_loop_in_its_slack_is_the_threaded_writers_byte_for_byte(tmp_path):
+    # GIVEN the same flight twice (two flights of it: two logs), once written by the thread, once by the loop
+    threaded, looped = LoggedFlight(tmp_path / "thread"), LoopLoggedFlight(tmp_path / "loop")
+    for flight in (threaded, looped):
+        _fly(flight)
+        _fly(flight)
+    queued_at_the_end = len(looped.flight_log._queue)
+    for flight in (threaded, looped):
+        flight.flight_log.close()
+    # THEN the same files: what pyulog reads and every byte
+    assert queued_at_the_end == 0  # the loop kept up: one slice of 2 items per tick against a sample every 5
+    content = _content(tmp_path / "thread")
+    assert len(content) == 2 and _content(tmp_path / "loop") == content
+    assert looped.flight_log.stats.logs == 2 and looped.flight_log.stats.dropped == 0
+    assert looped.flight_log.stats.write_cpu_s > 0.0  # the loop's slices counted
+    parsed = ULog(str(_logs(tmp_path / "loop")[0]))
+    assert [m.message for m in parsed.logged_messages] == ["Armed", "Takeoff complete"]
+
+
+def test_nothing_queued_for_the_loop_is_lost_at_close(tmp_path):
+    # GIVEN a loop with no slack at all: every sample of the flight still queued, the writer thread parked
+    looped = LoopLoggedFlight(tmp_path / "loop", slices=0)
+    _fly(looped)
+    assert looped.flight_log.stats.samples > 100 and len(looped.flight_log._queue) > looped.flight_log.stats.samples
+    # WHEN the process closes the log
+    looped.flight_log.close()
+    # THEN all of it is written, as the threaded writer writes it
+    threaded = LoggedFlight(tmp_path / "thread")
+    _fly(threaded)
+    threaded.flight_log.close()
+    assert _content(tmp_path / "loop") == _content(tmp_path / "thread") and looped.flight_log.stats.logs == 1
+
+
+def test_a_log_never_handed_to_a_thread_is_written_at_close(tmp_path):
+    flight = Flight()
+    flight_log = FlightLog(tmp_path / "log", flight.autopilot.params)  # not started: no writer thread
+    assert flight.request(Arm()) == CommandResult.ACCEPTED
+    for tick in range(100):
+        flight.step()
+        if tick % 5 == 0:
+            flight_log.record(flight.telemetry)
+    flight_log.close()
+    (path,) = _logs(tmp_path / "log")
+    assert len(ULog(str(path)).get_dataset("vehicle_attitude").data["timestamp"]) == 10  # 50 Hz of 20 samples
+
+
+def test_a_slice_of_the_slack_starts_or_ends_a_log_only_with_room_for_it(tmp_path):
+    # GIVEN a log's start queued and a slack shorter than a start takes
+    flight = Flight()
+    flight_log = FlightLog(tmp_path / "log", flight.autopilot.params)
+    flight_log.hand_to_loop()
+    assert flight.request(Arm()) == CommandResult.ACCEPTED
+    flight.step()
+    flight_log.record(flight.telemetry)
+    short_s = time.monotonic() + 1e-4
+    # THEN it waits for a longer slack (nothing written), at most LONG_SLICE_DEFERRALS slices
+    assert flight_log.write_some(short_s) is False and flight_log._log is None
+    flight_log.write_some(math.inf)
+    assert flight_log._log is not None and len(flight_log._queue) == 1  # the start alone, then the sample
+    flight_log.close()
+    assert flight_log.stats.logs == 1
