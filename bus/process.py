@@ -153,7 +153,8 @@ def collect_young() -> None:
 
 
 COLLECT_PERIOD_S = 0.05  # between two young collections
-COLLECT_SLACK_S = 0.0006  # a real-time loop collects only with this much of its slack left
+COLLECT_SLACK_S = 0.0006  # a real-time loop collects only with this much of its slack left,
+COLLECT_OVERDUE_S = 1.0  # or when none ran for this long (a loop without that slack: the garbage not piling up)
 
 
 class YoungCollections:
@@ -176,8 +177,11 @@ class YoungCollections:
         self.last_s = self.clock()
 
     def idle(self, until_s: float) -> bool:
-        """One young collection if one is due and ``COLLECT_SLACK_S`` of the slack is left; never more pending."""
-        if self.due() and self.clock() + COLLECT_SLACK_S < until_s:
+        """One young collection if one is due and ``COLLECT_SLACK_S`` of the slack is left (or it is overdue); never
+        more pending."""
+        now = self.clock()
+        if now - self.last_s >= COLLECT_PERIOD_S and (now + COLLECT_SLACK_S < until_s
+                                                      or now - self.last_s >= COLLECT_OVERDUE_S):
             self.collect()
         return False
 

@@ -308,7 +308,9 @@ class FlightLog:
         """One slice of the writing, on the caller's thread (a :data:`bus.timing.IdleWork`): up to ``items`` queued
         items converted and written, no yield of the GIL. True while more is queued and may go in this slack."""
         queue = self._queue
-        if queue and not isinstance(queue[0], _Sample) and queue[0][0] in ("start", "stop"):
+        if not queue:  # most ticks (a sample every 5): nothing to do, no clock read
+            return False
+        if not isinstance(queue[0], _Sample) and queue[0][0] in ("start", "stop"):
             if until_s - time.monotonic() < LONG_SLICE_S and self._long_deferred < LONG_SLICE_DEFERRALS:
                 self._long_deferred += 1
                 return False  # not in this slack

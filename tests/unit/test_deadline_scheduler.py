@@ -154,3 +154,5 @@ def test_young_collections_in_the_slack_only_when_due_and_with_room_left(monkeyp
     assert young.idle(clock.now_s + process.COLLECT_SLACK_S / 2) is False and collected == []  # too little slack
     assert young.idle(clock.now_s + plenty_s) is False and collected == [clock.now_s]
     assert young.idle(clock.now_s + plenty_s) is False and len(collected) == 1 == young.collections  # not due again
+    clock.now_s += process.COLLECT_OVERDUE_S + 1e-6
+    assert young.idle(clock.now_s) is False and len(collected) == 2  # overdue: collected even without the room
