@@ -32,8 +32,9 @@ of wall time, giving the GIL back every few samples; in real time the loop threa
 (:meth:`FlightLog.hand_to_loop`, then :meth:`FlightLog.write_some` slices from :func:`bus.timing.run_idle`),
 while the writer thread sleeps without waking: a Python thread that takes the GIL while the SCHED_FIFO loop
 lets it go in a send and is then preempted holding it made the loop's ticks late (docs/field-notes.md,
-"Real-time loops: start-up"). One drain either way, under one lock: the files are the same. A full deque (a disk slower than the flight) drops the sample and counts
-it; the writer notes the gap as a dropout. A log is written in ``<log dir>.writing/`` and moved into the
+"Real-time loops: no other Python thread while the loop ticks (issue 15)"). One drain either way, under one
+lock: the files are the same. A full deque (a disk slower than the flight) drops the sample and counts it; the
+writer notes the gap as a dropout. A log is written in ``<log dir>.writing/`` and moved into the
 log directory when it ends, so log download (LOG_REQUEST_LIST) lists only finished logs; one left there
 by a killed process is moved in at the next start.
 """

@@ -618,7 +618,7 @@ class AutopilotNode(SharesPhases):
         measured, self.phases = self.phases, NO_PHASES
         # No other Python thread while the loop ticks: the flight logs written and the young collections run in the
         # loop's slack (a thread that takes the GIL in the loop's sends and is preempted holding it makes ticks
-        # late: docs/field-notes.md, "Real-time loops: start-up").
+        # late: docs/field-notes.md, "Real-time loops: no other Python thread while the loop ticks (issue 15)").
         logs = [v.flight_log for v in self.vehicles if v.flight_log is not None]
         for flight_log in logs:
             flight_log.hand_to_loop()
