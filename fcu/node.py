@@ -43,10 +43,10 @@ from typing import TYPE_CHECKING, NamedTuple
 
 from bus import wire
 from bus.local_link import LinkLostError, LocalLinkClient, discover, reachable_name
-from bus.process import realtime_scheduling, set_log_vehicle
+from bus.process import YOUNG_COLLECTIONS, realtime_scheduling, set_log_vehicle
 from bus.session import EVERY_SENSOR_BATCH, EVERY_STATE_BATCH, FleetKeys, Receiver, VehicleKeys, fleet_process
 from bus.tick_phases import NO_PHASES, SharesPhases
-from bus.timing import DeadlineScheduler
+from bus.timing import IDLE_MARGIN_S, DeadlineScheduler, run_idle
 from fcu.core.arming_checks import HEALTHY_VEHICLE
 from fcu.core.autopilot import Autopilot
 from fcu.core.injected_failures import HEALTHY
@@ -632,15 +632,25 @@ class AutopilotNode(SharesPhases):
         measured, self.phases = self.phases, NO_PHASES
         if self.plans is not None:
             self.plans.set_off_tick(True)
+        # No other Python thread while the loop ticks: the flight logs written and the young collections run in the
+        # loop's slack (a thread that takes the GIL in the loop's sends and is preempted holding it makes ticks
+        # late: docs/field-notes.md, "Real-time loops: no other Python thread while the loop ticks (issue 15)").
+        logs = [v.flight_log for v in self.vehicles if v.flight_log is not None]
+        for flight_log in logs:
+            flight_log.hand_to_loop()
+        YOUNG_COLLECTIONS.by_loop = True
         try:
             with realtime_scheduling():  # SCHED_FIFO where permitted (bus.process); lockstep runs without
-                self._realtime_loop()
+                self._realtime_loop([YOUNG_COLLECTIONS.idle, *(flight_log.write_some for flight_log in logs)])
         finally:
+            YOUNG_COLLECTIONS.by_loop = False
+            for flight_log in logs:
+                flight_log.hand_to_thread()
             self.phases = measured
             if self.plans is not None:
                 self.plans.set_off_tick(False)  # lockstep plans in the tick (a request still waiting too)
 
-    def _realtime_loop(self) -> None:
+    def _realtime_loop(self, idle_work: list) -> None:
         period = self.vehicles[0].autopilot.rates.attitude_dt_s
         scheduler = self.scheduler = DeadlineScheduler(period)
         timeout = self.settings.state_timeout_s
@@ -684,6 +694,7 @@ class AutopilotNode(SharesPhases):
             self._answer(answering, scheduler.overruns)
             if plans is not None:  # after the commands are out: requests to the planner, its paths delivered
                 plans.service()
+            run_idle(idle_work, scheduler.next_deadline - IDLE_MARGIN_S)  # the slack, after the commands are out
 
     def _prepare_realtime(self) -> None:
         """Before the first deadline: the states queued since the first one (the vehicle process published while
