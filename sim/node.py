@@ -46,10 +46,10 @@ import numpy as np
 
 from bus import wire
 from bus.local_link import LinkLostError, LocalLinkServer, announce
-from bus.process import realtime_scheduling, set_log_vehicle
+from bus.process import YOUNG_COLLECTIONS, realtime_scheduling, set_log_vehicle
 from bus.session import FleetKeys, Matched, Receiver, VehicleKeys
 from bus.tick_phases import NO_PHASES, SharesPhases
-from bus.timing import DeadlineScheduler, Pacer
+from bus.timing import IDLE_MARGIN_S, DeadlineScheduler, Pacer, run_idle
 from quadrotor.disturbance import Disturbance
 from quadrotor.flight_sample import STATE_COLUMNS, VECTORS, FlightTable
 from quadrotor.rates import LoopRates
@@ -498,11 +498,18 @@ class VehicleNode(SharesPhases):
         return v.commanded_seq >= seq
 
     def _run_realtime(self) -> None:
-        with realtime_scheduling():  # SCHED_FIFO where permitted (bus.process)
-            self._realtime_loop()
+        # The young collections in the loop's slack, as the autopilot's (no other Python thread while it ticks:
+        # docs/field-notes.md, "Real-time loops: no other Python thread while the loop ticks (issue 15)").
+        YOUNG_COLLECTIONS.by_loop = True
+        try:
+            with realtime_scheduling():  # SCHED_FIFO where permitted (bus.process)
+                self._realtime_loop()
+        finally:
+            YOUNG_COLLECTIONS.by_loop = False
 
     def _realtime_loop(self) -> None:
         scheduler = self.scheduler = DeadlineScheduler(self.settings.rates.attitude_dt_s)
+        idle_work = [YOUNG_COLLECTIONS.idle]
         while not self._done():
             scheduler.wait()
             self._publish_states(self.vehicles)  # all first: the autopilots start on them while we step
@@ -511,6 +518,7 @@ class VehicleNode(SharesPhases):
                 v.take_commands()
                 v.advance()
             self._publish_sensors()
+            run_idle(idle_work, scheduler.next_deadline - IDLE_MARGIN_S)
         log.info("real-time loop: %s", scheduler.report().line())
 
     def log_report(self) -> None:
