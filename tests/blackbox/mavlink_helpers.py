@@ -15,6 +15,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import TypeVar
 
+import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs_tools.client import LinkTimeoutError, Stamped, VehicleLink, connect
@@ -25,6 +26,28 @@ T = TypeVar("T")
 CONNECT_TIMEOUT_S = 15.0
 GCS_HEARTBEAT_PERIOD_S = 0.25
 ALL_MESSAGES = frozenset(cls.msgname for cls in mavlink.mavlink_map.values())
+
+
+# A module-scoped fixture lives until its module's last test, whether that test uses it or not. An emulator in
+# lockstep as fast as it goes keeps ticking on the ground meanwhile, about a core of this 2-core machine, under the
+# module's flights on their own emulators (which then take up to twice as long).
+_stops: dict[tuple[str, str], Callable[[], object]] = {}  # (module node id, fixture name) -> what ends it
+last_users: dict[tuple[str, str], str] = {}  # (module node id, fixture name) -> the run's last test using it (conftest)
+
+
+def stop_after_last_use(request: pytest.FixtureRequest, stop: Callable[[], object]) -> None:
+    """From a module-scoped fixture: call ``stop`` (an emulator's, which also checks for leftovers) in the teardown
+    of the last test of the run, in its order, that uses the fixture; if none does, the scope's end stops it."""
+    assert request.scope == "module", "for module-scoped fixtures"
+    _stops[(request.node.nodeid, request.fixturename)] = stop
+
+
+def end_shared_fixtures_after(item: pytest.Item) -> None:
+    """In ``item``'s teardown (conftest): end the shared fixtures whose last user it is."""
+    module = item.getparent(pytest.Module)
+    for key in [k for k in _stops if k[0] == (module.nodeid if module else "")]:
+        if last_users.get(key) == item.nodeid:
+            _stops.pop(key)()
 
 
 def link_to(vehicle: EmulatedVehicle, url: str | None = None, **options) -> VehicleLink:

@@ -12,7 +12,7 @@ import math
 import time
 
 import pytest
-from mavlink_helpers import Session, link_to, session_with_home, wait_position_ned, wait_until
+from mavlink_helpers import Session, link_to, session_with_home, stop_after_last_use, wait_position_ned, wait_until
 from mavsdk.asyncio.plugins.action import ActionError
 from mavsdk.asyncio.plugins.geofence import Circle, FenceType, GeofenceAsync, GeofenceData, Point, Polygon
 from mavsdk.asyncio.plugins.mission import MissionItem, MissionPlan
@@ -74,8 +74,10 @@ SQUARE = ((-40.0, -40.0), (40.0, -40.0), (40.0, 40.0), (-40.0, 40.0))
 
 
 @pytest.fixture(scope="module")
-def ground(module_emulator_factory) -> Session:
+def ground(module_emulator_factory, request) -> Session:
+    """Lockstep as fast as it goes; ended after its last test (the module's flights need the cores)."""
     with session_with_home(module_emulator_factory(start="0,0,0")) as session:
+        stop_after_last_use(request, session.vehicle.stop)
         yield session
 
 
@@ -212,6 +214,18 @@ def test_arming_inside_an_exclusion_area_is_refused_as_px4s_geofence_check(groun
     link.wait_for("SYS_STATUS", lambda m: m.onboard_control_sensors_health & prearm, 5.0, what="armable again")
 
 
+def test_a_reposition_outside_the_fence_is_refused_as_px4(ground: Session) -> None:
+    link = ground.link
+    link.upload_mission([circle_item(0.0, 0.0, 10.0)], MissionType.FENCE)
+    try:
+        texts_from = len(link.statustexts())
+        target = geo(50.0, 0.0)
+        assert link.reposition(target.lat_deg, target.lon_deg, 4.0) == MavResult.DENIED
+        link.wait_statustext("Reposition is outside geofence", 2.0, after=texts_from)
+    finally:
+        link.clear_mission(MissionType.FENCE)
+
+
 # ---- the legacy form: a pymavlink script that knows only MISSION_REQUEST / MISSION_ITEM ------------------------
 
 
@@ -262,8 +276,10 @@ def test_a_float_only_pymavlink_script_uploads_and_downloads_in_the_legacy_form(
 
 
 @pytest.fixture(scope="module")
-def mavsdk_ground(module_emulator_factory):
-    return with_home(module_emulator_factory(start="0,0,0"))
+def mavsdk_ground(module_emulator_factory, request):
+    vehicle = with_home(module_emulator_factory(start="0,0,0"))
+    stop_after_last_use(request, vehicle.stop)  # as ground's
+    return vehicle
 
 
 def test_mavsdk_geofence_upload_download_clear(mavsdk_ground: Session) -> None:
@@ -426,15 +442,3 @@ def test_rtl_returns_to_the_nearest_rally_point(flight: Session) -> None:
     link.wait_mode(PX4_RTL, 2.0)
     link.wait_landed_state(MavLandedState.ON_GROUND, timeout_s=40.0)
     wait_position_ned(link, (5.0, 25.0, None), 1.0, timeout_s=5.0)
-
-
-def test_a_reposition_outside_the_fence_is_refused_as_px4(ground: Session) -> None:
-    link = ground.link
-    link.upload_mission([circle_item(0.0, 0.0, 10.0)], MissionType.FENCE)
-    try:
-        texts_from = len(link.statustexts())
-        target = geo(50.0, 0.0)
-        assert link.reposition(target.lat_deg, target.lon_deg, 4.0) == MavResult.DENIED
-        link.wait_statustext("Reposition is outside geofence", 2.0, after=texts_from)
-    finally:
-        link.clear_mission(MissionType.FENCE)

@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import pytest
-from mavlink_helpers import link_to, run_with_timeout
+from mavlink_helpers import link_to, run_with_timeout, stop_after_last_use
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.component_metadata import ComponentMetadataAsync, MetadataType
 from mavsdk.asyncio.plugins.ftp import FtpAsync, FtpError, FtpResult
@@ -64,9 +64,12 @@ def started_with_logs(vehicle: EmulatedVehicle, logs: bool = True) -> EmulatedVe
 
 
 @pytest.fixture(scope="module")
-def served(module_emulator_factory) -> EmulatedVehicle:
-    """MAVSDK on the API port; the pymavlink tests on the ground-station port (gcs_link)."""
-    return started_with_logs(module_emulator_factory(start="0,0,0", gcs_link=True, launch=False))
+def served(module_emulator_factory, request) -> EmulatedVehicle:
+    """MAVSDK on the API port; the pymavlink tests on the ground-station port (gcs_link). Ended after its last
+    test (the module's own emulators need the cores)."""
+    vehicle = started_with_logs(module_emulator_factory(start="0,0,0", gcs_link=True, launch=False))
+    stop_after_last_use(request, vehicle.stop)
+    return vehicle
 
 
 def with_mavsdk(session: EmulatedVehicle, body, bound_s: float = BOUND_S):

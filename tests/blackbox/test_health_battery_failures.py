@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from mavlink_helpers import link_to
+from mavlink_helpers import link_to, stop_after_last_use
 from pymavlink.dialects.v20 import common as mavlink
 
 from gcs_tools.client import PX4_LAND, MavResult
@@ -36,8 +36,11 @@ def _fly_up(link, altitude_m: float = 3.0) -> None:
 
 
 @pytest.fixture(scope="module")
-def ground(module_emulator_factory):
-    return module_emulator_factory(start="0,0,0")
+def ground(module_emulator_factory, request):
+    """Lockstep as fast as it goes; ended after its last test (the module's flights need the cores)."""
+    vehicle = module_emulator_factory(start="0,0,0")
+    stop_after_last_use(request, vehicle.stop)
+    return vehicle
 
 
 def test_a_script_waiting_for_the_prearm_bit_can_arm_and_sees_the_sensors_px4_reports(ground):
