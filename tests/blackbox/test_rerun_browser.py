@@ -83,7 +83,10 @@ def test_the_web_viewer_shows_a_live_flight(emulator_factory, tmp_path: Path, mo
 
 
 def _distinct_colours(png: Path) -> int:
+    """Distinct RGB colours among every 7th pixel (each packed into one integer: a set of tuples took 0.3 s of
+    CPU a look, taken from the software renderer drawing the page)."""
     import matplotlib.image
+    import numpy as np
 
-    pixels = (matplotlib.image.imread(png)[..., :3] * 255).astype(int)
-    return len({tuple(p) for p in pixels.reshape(-1, 3)[::7]})
+    rgb = (matplotlib.image.imread(png)[..., :3] * 255).astype(np.int64).reshape(-1, 3)[::7]
+    return len(np.unique((rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]))
