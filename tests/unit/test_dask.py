@@ -136,7 +136,17 @@ def test_tuning_on_a_scheduler_gives_the_search_of_one_process(scheduler: str):
     assert clustered.record()["executor"] == str(executor) and "tcp://127.0.0.1:" in str(executor)
 
 
-def test_an_interrupt_on_a_cluster_keeps_what_finished_and_leaves_no_worker(distributed):
+@pytest.fixture
+def ctrl_c_raises():
+    """SIGINT raises KeyboardInterrupt here, as in a terminal, also when this run inherited it ignored (a job
+    started in the background by a non-interactive shell: Python then leaves SIG_IGN in place, the Ctrl-C below
+    would do nothing and the test would wait HANG_S for the long tasks)."""
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, before)
+
+
+def test_an_interrupt_on_a_cluster_keeps_what_finished_and_leaves_no_worker(distributed, ctrl_c_raises):
     # GIVEN two quick tasks and two that would run for a minute, on a local cluster of 2 workers
     tasks = [0.0, 0.0, HANG_S, HANG_S]  # seconds each task sleeps (a stand-in for a flight)
     arrived = {"n": 0}
