@@ -7,6 +7,7 @@ and a connecting side must retry fast; the json5 examples a deployment copies mu
 from __future__ import annotations
 
 import json
+import signal
 from pathlib import Path
 
 import pytest
@@ -103,7 +104,17 @@ def test_an_endpoint_on_every_interface_or_malformed_is_refused_with_the_reason(
         check_endpoint(endpoint)
 
 
-def test_the_router_refuses_to_listen_on_every_interface_or_nowhere(capsys) -> None:
+@pytest.fixture
+def signal_handlers_kept():
+    """router.main sets its own SIGINT/SIGTERM handlers (it is a process's main): put this process's back, or
+    a Ctrl-C of the rest of the run would only set the router's dead stop event."""
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    yield
+    for sig, handler in before.items():
+        signal.signal(sig, handler)
+
+
+def test_the_router_refuses_to_listen_on_every_interface_or_nowhere(capsys, signal_handlers_kept) -> None:
     # WHEN the router is asked to listen on 0.0.0.0, or given no endpoint at all
     # THEN it exits 2 (a bad argument) before opening anything, saying why in its log
     assert router.main(["--listen", "tcp/0.0.0.0:7447"]) == 2
