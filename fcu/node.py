@@ -369,6 +369,16 @@ class VehicleAutopilot:
         return out
 
 
+def _import_planning() -> bool:
+    """Lockstep plans a mission in the tick (fcu.core.navigator), and a first plan imports scipy.optimize (0.6 s;
+    real time plans in fcu/planner.py's worker and never needs it here). Imported before the first lockstep answer,
+    where the vehicle waits for every autopilot as long as it takes, not in a mission's first tick in flight,
+    which the vehicle waits for at most lockstep_wait_s."""
+    import scipy.optimize  # noqa: F401
+
+    return True
+
+
 class AutopilotNode(SharesPhases):
     """The process's loop: every vehicle's autopilot on one thread, one state subscription for all."""
 
@@ -404,6 +414,7 @@ class AutopilotNode(SharesPhases):
         self._next_link_try = 0.0  # monotonic time the vehicle's link may be looked for again
         self._link_failure: str | None = None  # why the latest look found no link (said once per reason)
         self.link_ticks = 0  # states answered over the local link
+        self._planning_imported = False  # scipy.optimize, before the first lockstep answer (_import_planning)
         self.plans: VehiclePlans | None = None  # real time: mission paths planned off the loop (fcu/planner.py)
 
     @property
@@ -443,6 +454,8 @@ class AutopilotNode(SharesPhases):
                     if not self._lockstep:
                         self._run_realtime()
                         continue
+                    if not self._planning_imported:
+                        self._planning_imported = _import_planning()
                     self._answer(received)
                     if self._link is None and self._single is not None and self.settings.local_link:
                         self._look_for_link()

@@ -44,7 +44,8 @@ WORKER_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THRE
 MAV_SEVERITY_ERROR, MAV_SEVERITY_WARNING, MAV_SEVERITY_INFO = 3, 4, 6
 # The worker's command: niced before it imports numpy and scipy (a second of CPU), then worker_main.
 _WORKER_START = (f"import os, signal, sys; os.nice({WORKER_NICE}); signal.signal(signal.SIGINT, signal.SIG_IGN); "
-                 "from fcu.planner import worker_main; sys.exit(worker_main(int(sys.argv[1]), int(sys.argv[2])))")
+                 "import scipy.optimize; from fcu.planner import worker_main; "
+                 "sys.exit(worker_main(int(sys.argv[1]), int(sys.argv[2])))")
 
 
 class Planned(NamedTuple):

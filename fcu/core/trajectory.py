@@ -31,7 +31,6 @@ from enum import StrEnum
 from typing import NamedTuple
 
 import numpy as np
-import scipy.optimize
 from numpy.typing import ArrayLike, NDArray
 
 from quadrotor.scenario import PAPER_MISSION, PaperMission
@@ -490,6 +489,10 @@ def _snap_optimal_durations(waypoints: NDArray[np.float64], total_duration_s: fl
     # normalising); start those just above it.
     z0 = np.log(np.maximum(share - share_min, 1e-3 * share) / free)
     # gtol 1e-5 (the default): tighter only hits finite-difference noise, same T to 1e-4 s.
+    # Imported here: 0.6 s of an autopilot's 1.3 s start, and in real time the planner's worker does the planning
+    # (fcu/planner.py; it imports this at its start), so the autopilot process never needs it there.
+    import scipy.optimize
+
     result = scipy.optimize.minimize(objective, z0, method="BFGS")
     z = result.x if np.all(np.isfinite(result.x)) and result.fun <= objective(z0) else z0
     return durations_of(z)

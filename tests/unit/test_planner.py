@@ -205,3 +205,18 @@ def test_requests_and_paths_longer_than_the_pipe_go_through_in_pieces_without_wa
         expected = np.array([np.concatenate([np.ravel(v) for v in here.sample(t)]) for t in times])
         np.testing.assert_allclose(there, expected, rtol=1e-9, atol=1e-9)
     assert gone(pid)
+
+
+def test_the_autopilot_starts_without_the_optimiser_and_the_worker_brings_it():
+    # GIVEN a fresh interpreter importing the autopilot process's module, and the worker's start command
+    import subprocess
+    import sys
+
+    from fcu.planner import _WORKER_START
+
+    check = "import sys, fcu.__main__; print('scipy.optimize' in sys.modules)"
+    started = subprocess.run([sys.executable, "-c", check], capture_output=True, text=True, timeout=60)
+    # THEN the autopilot does not import scipy.optimize (0.6 s of its start: real time plans in the worker) ...
+    assert started.returncode == 0 and started.stdout.strip() == "False", started.stderr
+    # ... and the worker imports it before its first request
+    assert "import scipy.optimize" in _WORKER_START.split("worker_main")[0]
