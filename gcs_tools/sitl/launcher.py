@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -38,18 +39,42 @@ _handed_out_lock = threading.Lock()
 _emulators_made = itertools.count()
 
 
+FIXED_PORTS_FROM = 20000  # free_port's ports: from here up to the kernel's ephemeral range (PX4's 14540-14580,
+# 18570 and zenoh's 7447 / 17447 + i lie below)
+
+
+def _ports_the_kernel_never_picks() -> range:
+    """Ports below the kernel's ephemeral range (net.ipv4.ip_local_port_range): a socket bound to port 0, or one
+    that sends or connects unbound (every client socket), is given a port of that range, so a port handed out
+    from it could be taken by any such socket before its listener binds it (a test's ground-station port was
+    once taken so). Empty if the range starts too low."""
+    try:
+        ephemeral_from = int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        ephemeral_from = 32768  # Linux's default
+    return range(FIXED_PORTS_FROM, max(ephemeral_from, FIXED_PORTS_FROM))
+
+
+_port_choice = random.Random()  # its own: a test seeding the random module does not make two runs collide
+
+
 def free_port(protocol: Literal["tcp", "udp"], consecutive: int = 1) -> int:
     """A port of 127.0.0.1 free now for ``protocol``: the first of ``consecutive`` free ports in a row
-    (an emulator's instance i listens on base + i). Never the same port twice in this process: the
-    kernel may hand a port just closed out again, and two emulators (or a vehicle's two MAVLink links)
-    must not get one port. Free *now*: another process may take it before it is bound (rare)."""
+    (an emulator's instance i listens on base + i), below the kernel's ephemeral range where it can
+    (:func:`_ports_the_kernel_never_picks`). Never the same port twice in this process: two emulators (or a
+    vehicle's two MAVLink links) must not get one port. Free *now*: another process may take it before it is
+    bound (rare)."""
     kind = _SOCKET_TYPES[protocol]
+    candidates = _ports_the_kernel_never_picks()
     for _ in range(100):
         sockets: list[socket.socket] = []
         try:
             first = socket.socket(socket.AF_INET, kind)
             sockets.append(first)
-            first.bind((LOOPBACK, 0))
+            if len(candidates) > consecutive:
+                first.bind((LOOPBACK, _port_choice.randrange(candidates.start, candidates.stop - consecutive)))
+            else:
+                first.bind((LOOPBACK, 0))
             base = first.getsockname()[1]
             ports = range(base, base + consecutive)
             if ports[-1] > 65535:
