@@ -63,9 +63,8 @@ log = logging.getLogger("fcu.flight_log")
 WRITE_PERIOD_S = 0.05  # wall time between the writer's turns
 YIELD_EVERY = 16  # samples packed between two yields of the GIL
 SLICE_ITEMS = 2  # queued items converted and written per slice of the loop's slack (about 25 us each)
-# A log's start (header, formats, 100 parameters: 0.4 ms of CPU) and end (sync, then the fsync and move on a thread
-# of their own in real time: 0.5-1.5 ms of wall time on this VM's disk) wait for a slack this long, or at most
-# LONG_SLICE_DEFERRALS slices.
+# A log's start (header, formats, 100 parameters: 0.4 ms of CPU) and end (sync, fsync, move: 0.2 ms of CPU, 0.5-1.5 ms
+# of wall time on this VM's disk) wait for a slack this long, or at most LONG_SLICE_DEFERRALS slices.
 LONG_SLICE_S = 0.0015
 LONG_SLICE_DEFERRALS = 100
 CAPACITY = 4096  # samples queued at most (41 s of flight at the position rate)
@@ -229,7 +228,6 @@ class FlightLog:
         self._stop = threading.Event()
         self._threaded = threading.Event()  # set: the writer thread writes; clear: the loop does (real time)
         self._threaded.set()
-        self._closers: list[threading.Thread] = []  # logs finished by the loop, closed off it (their fsync)
         self._writing = threading.Lock()  # one writer at a time (the thread's turn or a loop slice)
         self._thread_cpu_s = self._loop_cpu_s = 0.0
         self._long_deferred = 0  # slices a start or end of a log waited for a long enough slack
@@ -295,8 +293,6 @@ class FlightLog:
                 self._guard(self._drain)
                 if self._log is not None:
                     self._guard(self._finish, self.stats.dropped)
-        for closer in self._closers:  # logs the loop finished, still being closed
-            closer.join(timeout_s)
 
     # ---- the loop's slack (real time) ----------------------------------------------------------------------
 
@@ -442,26 +438,10 @@ class FlightLog:
             return
         self._note_dropout(open_log, dropped_before)
         open_log.write(ulog.sync())
-        if self._threaded.is_set():
-            self._close_file(open_log)
-            return
-        # The loop's slack: the fsync waits for the disk (0.5-1.5 ms here, far more on a busy one), so the file is
-        # closed on a thread of its own; it lets the GIL go while it waits, the little Python around it is short.
-        closer = threading.Thread(target=self._close_file, args=(open_log,), name="flight-log-close", daemon=True)
-        self._closers = [c for c in self._closers if c.is_alive()] + [closer]
-        closer.start()
-
-    def _close_file(self, open_log: _OpenLog) -> None:
-        """Flush, fsync and close a finished log and move it into the log directory."""
-        try:
-            open_log.file.flush()
-            os.fsync(open_log.file.fileno())
-            open_log.file.close()
-            self._move_in(open_log.staging, open_log.final)
-        except OSError:
-            self.stats.errors += 1
-            log.exception("flight log: closing %s failed", open_log.staging)
-            return
+        open_log.file.flush()
+        os.fsync(open_log.file.fileno())
+        open_log.file.close()
+        self._move_in(open_log.staging, open_log.final)
         self.stats.logs += 1
         log.info("flight log %s written (%d bytes)", open_log.final, open_log.bytes)
 

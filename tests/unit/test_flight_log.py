@@ -8,10 +8,8 @@ WHEN the vehicle arms, flies and disarms THEN one ULog holds the flight, topic b
 from __future__ import annotations
 
 import math
-import os
 import re
 import struct
-import threading
 import time
 
 import numpy as np
@@ -282,18 +280,3 @@ def test_a_slice_of_the_slack_starts_or_ends_a_log_only_with_room_for_it(tmp_pat
     flight_log.close()
     assert flight_log.stats.logs == 1
 
-
-def test_a_log_the_loop_finishes_is_synced_to_disk_off_the_loop_thread(tmp_path, monkeypatch):
-    # GIVEN the loop writing a flight's log, and every fsync's thread noted
-    synced_on = []
-    real_fsync = os.fsync
-    monkeypatch.setattr(os, "fsync", lambda fd: (synced_on.append(threading.current_thread().name), real_fsync(fd)))
-    looped = LoopLoggedFlight(tmp_path / "loop")
-    # WHEN the flight ends (disarmed) and the loop writes the end of its log
-    _fly(looped)
-    for _ in range(20):
-        looped.flight_log.write_some(math.inf)
-    looped.flight_log.close()
-    # THEN the fsync (a wait for the disk) ran on a thread of its own, and the log is in
-    assert synced_on == ["flight-log-close"]
-    assert looped.flight_log.stats.logs == 1 and len(_logs(tmp_path / "loop")) == 1
