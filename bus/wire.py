@@ -18,7 +18,9 @@ then the body of its kind, all f64 (SI units, world ENU / body FLU, as in the pu
 
     STATE    (sim -> fcu, quad/<id>/state)     position (3), velocity (3), attitude quaternion
              w x y z (4), body rates (3), rotor speeds (4) [rad/s];
-             flags: 1 on the ground, 2 lockstep (the sim waits for a command to this tick)
+             flags: 1 on the ground, 2 lockstep (the sim waits for a command to this tick),
+             4 a motor failure applied (a FAILURE sample's factors other than healthy; the autopilot
+             sends its injection again while this differs from it)
     ROTORS   (fcu -> sim, quad/<id>/rotors)    rotor speed commands (4) [rad/s];
              flags: 1 the autopilot's safe output replaced the law's
     DISTURB  (-> sim, quad/<id>/sim/disturbance) Eq. 30: linear amplitude (3) [m/s^2],
@@ -98,6 +100,7 @@ _BATCH_ENTRY_SIZE = {Kind.STATE_BATCH: _INSTANCE.size + _STATE.size,
 
 STATE_ON_GROUND = 1
 STATE_LOCKSTEP = 2
+STATE_MOTOR_FAILURE = 4
 ROTORS_SAFE_OUTPUT = 1
 SENSORS_BATTERY = 1
 
@@ -123,6 +126,7 @@ class StateSample(NamedTuple):
     rotor_speed_rad_s: tuple
     on_ground: bool
     lockstep: bool
+    motor_failure: bool  # the vehicle turns a motor slower than commanded (an injected failure it applies)
 
 
 class RotorSample(NamedTuple):
@@ -160,9 +164,11 @@ class FailureSample(NamedTuple):
     motor_thrust_factor: tuple  # (4) in [0, 1]
 
 
-def encode_state(seq: int, time_s: float, vehicle: VehicleState, rotors: tuple, on_ground: bool, lockstep: bool) -> bytes:
+def encode_state(seq: int, time_s: float, vehicle: VehicleState, rotors: tuple, on_ground: bool, lockstep: bool,
+                 motor_failure: bool = False) -> bytes:
     p, v, q, w = vehicle
-    flags = (STATE_ON_GROUND if on_ground else 0) | (STATE_LOCKSTEP if lockstep else 0)
+    flags = ((STATE_ON_GROUND if on_ground else 0) | (STATE_LOCKSTEP if lockstep else 0)
+             | (STATE_MOTOR_FAILURE if motor_failure else 0))
     return _STATE_PACK(MAGIC, WIRE_VERSION, _KIND_STATE, flags, seq & 0xFFFFFFFF, time_s, *p, *v, *q, *w, *rotors)
 
 
@@ -208,7 +214,7 @@ def decode_state(data: bytes) -> StateSample:
     vehicle = _new(VehicleState, (_new(Vec3, values[6:9]), _new(Vec3, values[9:12]), _new(Quat, values[12:16]),
                                   _new(Vec3, values[16:19])))
     return _new(StateSample, (values[4], values[5], vehicle, values[19:23], (flags & STATE_ON_GROUND) != 0,
-                              (flags & STATE_LOCKSTEP) != 0))
+                              (flags & STATE_LOCKSTEP) != 0, (flags & STATE_MOTOR_FAILURE) != 0))
 
 
 def decode_rotors(data: bytes) -> RotorSample:

@@ -64,6 +64,7 @@ log = logging.getLogger("fcu")
 HOUSEKEEPING_PERIOD_S = 0.01  # lockstep: silence and idle service looked at this often between answers (wall)
 LINK_RETRY_S = 1.0  # lockstep: a vehicle's local link looked for again after this long (wall) without one
 LINK_PENDING_WAIT_S = 0.001  # lockstep, a local link just connected: the wait on it between looks at zenoh
+MOTOR_FAILURE_RESEND_S = 0.5  # an injected motor failure the vehicle's state does not show is sent again this often (wall)
 LINK_PENDING_S = 1.0  # lockstep: a link the vehicle has not used after this long (wall) is given up (zenoh goes on)
 SENSORS_KIND = int(wire.Kind.SENSORS)  # a sample of this kind on the local link is a sensor sample, not a state
 # A lockstep tick's phases on the autopilot's loop thread (bus.tick_phases), from the state's arrival to the wait
@@ -120,6 +121,8 @@ class VehicleAutopilot:
         self.fleet_process: int | None = None  # batched: the vehicle process whose batch carried the latest state
         self._failure_pub = session.declare_publisher(keys.failure)
         self._failure_seq = 0
+        self._failure_sent = -math.inf  # monotonic time of the latest FAILURE sample sent
+        self._failure_resent = False  # said so in the log
         self.ticks = 0
         self.rejected = 0
         self.last: wire.StateSample | None = None
@@ -158,6 +161,8 @@ class VehicleAutopilot:
                 and 0.0 <= sample.time_s - previous.time_s <= self.settings.state_timeout_s):
             self.last = sample  # the next tick of a vehicle heard from: nothing to say or reset (most ticks)
             self.last_received = time.monotonic()
+            if sample.motor_failure is not self._motor_failure_injected:
+                self._send_motor_failure_again()
             return sample
         if previous is not None and sample.time_s < previous.time_s:
             log.warning("vehicle time went back from %.3f s to %.3f s: vehicle restarted, autopilot reset",
@@ -172,12 +177,10 @@ class VehicleAutopilot:
             log.info("vehicle state back at t = %.3f s: commanding", sample.time_s)
         if self.last is None and self.edge is not None:
             self.edge.parameters.forward_disturbance()  # the vehicle listens now
-        restarted = previous is not None and sample.time_s < previous.time_s
-        if (self.last is None or restarted) and self.edge is not None:
-            if self.edge.failures.motor_thrust_factor != HEALTHY:  # a new vehicle process keeps the injection
-                self.send_motor_failure(self.edge.failures.motor_thrust_factor)
         self.last = sample
         self.last_received = time.monotonic()
+        if sample.motor_failure is not self._motor_failure_injected:  # e.g. a new vehicle process
+            self._send_motor_failure_again()
         return sample
 
     def lose_state(self, why: str) -> None:
@@ -343,12 +346,32 @@ class VehicleAutopilot:
 
     # ---- to the vehicle ------------------------------------------------------------------------
 
-    def send_motor_failure(self, thrust_factor: tuple[float, float, float, float]) -> None:
+    @property
+    def _motor_failure_injected(self) -> bool:
+        return self.edge is not None and self.edge.failures.motor_thrust_factor != HEALTHY
+
+    def send_motor_failure(self, thrust_factor: tuple[float, float, float, float], *, again: bool = False) -> None:
         """Injected motor failures (MAV_CMD_INJECT_FAILURE) to the vehicle, which applies them."""
         self._failure_seq += 1
         t = self.last.time_s if self.last is not None else 0.0
         self._failure_pub.put(wire.encode_failure(self._failure_seq, t, thrust_factor))
-        log.warning("motor thrust factors sent to the vehicle: %s", thrust_factor)
+        self._failure_sent = time.monotonic()
+        if not again:
+            self._failure_resent = False
+            log.warning("motor thrust factors sent to the vehicle: %s", thrust_factor)
+
+    def _send_motor_failure_again(self) -> None:
+        """The vehicle's state says it does not apply the injection held here (a restarted vehicle process, a
+        sample lost before its subscriber was up): sent again, at most every MOTOR_FAILURE_RESEND_S of wall time
+        (the states until it arrives still show the old factors), said once per injection."""
+        if time.monotonic() - self._failure_sent < MOTOR_FAILURE_RESEND_S:
+            return
+        factors = self.edge.failures.motor_thrust_factor if self.edge is not None else HEALTHY
+        if not self._failure_resent:
+            log.warning("the vehicle's state says it does not apply the motor thrust factors %s held here: sent again",
+                        factors)
+            self._failure_resent = True
+        self.send_motor_failure(factors, again=True)
 
     def forward_to_vehicle(self, values: dict[str, float]) -> None:
         """SIM_DIST_AMP / SIM_DIST_FREQ -> the vehicle's disturbance (Eq. 30, the same |A| on every axis

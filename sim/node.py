@@ -157,7 +157,7 @@ class SimulatedVehicle:
         ``quad/<i>/state`` if somebody listens there; returned for the batch."""
         st = self.state
         payload = wire.encode_state(self.tick, self.time_s, st.vehicle, st.rotor_speed_rad_s, bool(st.on_ground),
-                                    self.settings.lockstep)
+                                    self.settings.lockstep, self.failures.any)
         self.phases.lap("encode")
         self._state_payload = payload
         self._on_link = self.link is not None and self._send_on_link(payload)

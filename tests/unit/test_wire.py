@@ -32,6 +32,13 @@ def test_a_state_comes_back_bit_for_bit_with_its_flags():
     assert isinstance(sample.vehicle.attitude, Quat) and isinstance(sample.vehicle.position_m, Vec3)
 
 
+def test_a_state_says_whether_its_vehicle_applies_a_motor_failure():
+    # the autopilot sends its injection again while this differs from what it holds (a restarted vehicle process)
+    assert wire.decode_state(wire.encode_state(1, 0.0, STATE, ROTORS, False, True, motor_failure=True)).motor_failure
+    plain = wire.decode_state(wire.encode_state(1, 0.0, STATE, ROTORS, True, True))
+    assert not plain.motor_failure and plain.on_ground and plain.lockstep
+
+
 def test_rotors_come_back_with_the_tick_they_answer():
     sample = wire.decode_rotors(wire.encode_rotors(2**32 + 5, 1.0, ROTORS, safe_output=True))
     assert len(wire.encode_rotors(0, 0.0, ROTORS)) == wire.ROTORS_SIZE
