@@ -18,6 +18,12 @@ Each message is one sample of bus/wire.py (a seqpacket keeps the boundaries; a l
 the caller goes back to zenoh. :meth:`close` (from any thread) ends a blocked :meth:`recv` at once, and
 :meth:`wake` ends it without closing, within :data:`WAKE_SLICE_S` (it returns None, as at a timeout);
 :meth:`drop` closes the socket itself (the reading thread's: an endpoint holds no other descriptor).
+
+A read first spins (non-blocking reads) for up to :data:`SPIN_MAX_S` before it blocks: with the two processes
+on two cores the answer then comes without a wake-up of a sleeping core (tens of microseconds on a VM), and the
+vehicle steps while the autopilot reports. Spinning stops while most spins miss (:class:`SpinBudget`: an
+oversubscribed machine, a peer that is busy for long) and is tried again now and then. A process that may run
+on one core only never spins (the peer could not run meanwhile): :func:`default_spin_s`.
 """
 
 from __future__ import annotations
@@ -37,6 +43,12 @@ MAX_MESSAGE_BYTES = 4096  # the largest sample of bus/wire.py is 104 B of body p
 WAKE_SLICE_S = 0.005  # a blocked read looks at a wake (and its deadline) this often [s]
 _SLICE_TIMEVAL = struct.pack("@ll", 0, round(WAKE_SLICE_S * 1e6))  # struct timeval for SO_RCVTIMEO
 _DONTWAIT = socket.MSG_DONTWAIT
+SPIN_MAX_S = 200e-6  # longest spin of a read before it blocks: a lockstep answer takes ~60-90 us of the peer's CPU
+SPIN_AVERAGE_WEIGHT = 0.1  # of the latest spin in the moving share of misses
+SPIN_STOP_SHARE = 0.5  # spinning stops when more than this share of spins miss
+SPIN_PROBE_EVERY = 256  # reads without a spin before spinning is tried again
+SPIN_PROBE_SHARE = 0.3  # the share of misses a retry starts from: four misses in a row stop it again
+SPIN_ENV = "QUADSITL_LINK_SPIN_US"  # the longest spin [us]; 0: never spin
 
 
 class LinkLostError(ConnectionError):
@@ -77,6 +89,55 @@ def reachable_name(payload: bytes) -> str | None:
     return name
 
 
+def default_spin_s() -> float:
+    """The longest spin of this process's reads: :data:`SPIN_ENV` if set, else :data:`SPIN_MAX_S` where the
+    process may run on two cores or more, else none (pinned to one core, as ``--cpu`` pins it)."""
+    configured = os.environ.get(SPIN_ENV)
+    if configured is not None:
+        try:
+            return max(float(configured), 0.0) * 1e-6
+        except ValueError:
+            raise ValueError(f"{SPIN_ENV}={configured!r}: a number of microseconds, 0 to never spin") from None
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return SPIN_MAX_S if cores >= 2 else 0.0
+
+
+class SpinBudget:
+    """How long the next read spins before it blocks [s]: the whole budget, or none while most spins miss.
+
+    A spin misses when no message came within it (the read then blocks). The share of misses is a moving average
+    over about the last ten spins: above a half, spinning stops (an oversubscribed machine, the peer on this core
+    or busy for long). After SPIN_PROBE_EVERY reads without it, spinning is tried again. A miss now and then (a
+    slow tick, the position-rate work) changes nothing: each one costs at most the budget."""
+
+    __slots__ = ("max_s", "budget_s", "miss_share", "_reads_without")
+
+    def __init__(self, max_s: float) -> None:
+        self.max_s = max_s
+        self.budget_s = max_s
+        self.miss_share = 0.0  # moving average of the spins that missed
+        self._reads_without = 0  # reads since spinning stopped
+
+    def found(self) -> None:
+        """A message came while spinning."""
+        self.miss_share *= 1.0 - SPIN_AVERAGE_WEIGHT
+
+    def missed(self) -> None:
+        """The spin ended without a message."""
+        self.miss_share += SPIN_AVERAGE_WEIGHT * (1.0 - self.miss_share)
+        if self.miss_share > SPIN_STOP_SHARE:
+            self.budget_s = 0.0
+            self._reads_without = 0
+
+    def not_spun(self) -> None:
+        """A read that blocked without a spin (spinning stopped): after SPIN_PROBE_EVERY of them, tried again,
+        a few misses away from stopping again."""
+        self._reads_without += 1
+        if self._reads_without >= SPIN_PROBE_EVERY and self.max_s > 0.0:
+            self.budget_s = self.max_s
+            self.miss_share = SPIN_PROBE_SHARE
+
+
 def _address(name: str) -> str:
     return "\0" + ABSTRACT_PREFIX + name
 
@@ -91,12 +152,16 @@ class _Endpoint:
     ``bench loop --lockstep-only`` shows it in the tick). :meth:`close` ends a blocked read
     at once (the shutdown wakes it); :meth:`wake` within a slice (a flag looked at between slices, no eventfd)."""
 
-    def __init__(self) -> None:
+    def __init__(self, spin_s: float | None = None) -> None:
+        """``spin_s``: the longest spin of a read before it blocks (None: :func:`default_spin_s`; 0: never)."""
         self._sock: socket.socket | None = None
         self._poll = select.poll()  # the socket alone: for a wait shorter than a slice
         self._closed = False
         self._woken = False
+        self.spin = SpinBudget(default_spin_s() if spin_s is None else spin_s)
         self.dropped = 0  # messages not sent: the peer's buffer was full (it does not read)
+        self.spun_reads = 0  # reads answered while spinning
+        self.spin_misses = 0  # spins that ended without a message (the read then blocked)
 
     @property
     def connected(self) -> bool:
@@ -178,6 +243,13 @@ class _Endpoint:
             if timeout_s > 0:
                 self._poll.poll(math.ceil(timeout_s * 1000.0))
             return self._read(sock, _DONTWAIT)
+        spin = self.spin
+        if spin.budget_s > 0.0:
+            data = self._spin(sock, min(spin.budget_s, timeout_s))
+            if data is not None:
+                return data
+        else:
+            spin.not_spun()
         data = self._read(sock, 0)
         if data is not None or self._closed:
             return data
@@ -193,6 +265,28 @@ class _Endpoint:
             data = self._read(sock, 0)
             if data is not None:
                 return data
+
+    def _spin(self, sock: socket.socket, spin_s: float) -> bytes | None:
+        """Non-blocking reads for up to ``spin_s``: the message, or None (the budget told how it went)."""
+        read, clock = self._read, time.perf_counter
+        data = read(sock, _DONTWAIT)
+        if data is not None:
+            return data  # it was there: nothing learnt about spinning
+        end = clock() + spin_s
+        while not (self._closed or self._woken):
+            data = read(sock, _DONTWAIT)
+            if data is not None:
+                self.spin.found()
+                self.spun_reads += 1
+                return data
+            if clock() >= end:
+                break
+        self.spin.missed()
+        self.spin_misses += 1
+        return None
+
+    def spin_figures(self) -> dict:
+        return {"spin_max_us": 1e6 * self.spin.max_s, "spun_reads": self.spun_reads, "spin_misses": self.spin_misses}
 
     def wake(self) -> None:
         """End a blocked :meth:`recv` (it returns None) within a slice; one not yet begun returns at once."""
@@ -212,8 +306,8 @@ class _Endpoint:
 class LocalLinkServer(_Endpoint):
     """The vehicle's side: listens on ``\\0quadsitl/<name>``, one autopilot connected at a time."""
 
-    def __init__(self, name: str | None = None) -> None:
-        super().__init__()
+    def __init__(self, name: str | None = None, spin_s: float | None = None) -> None:
+        super().__init__(spin_s)
         self.name = name or f"{os.getpid()}-{secrets.token_hex(4)}"
         self._listener = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET | socket.SOCK_NONBLOCK | socket.SOCK_CLOEXEC)
         try:
@@ -244,13 +338,13 @@ class LocalLinkServer(_Endpoint):
 class LocalLinkClient(_Endpoint):
     """The autopilot's side: connected to a vehicle's :class:`LocalLinkServer` by its name."""
 
-    def __init__(self, name: str, sock: socket.socket) -> None:
-        super().__init__()
+    def __init__(self, name: str, sock: socket.socket, spin_s: float | None = None) -> None:
+        super().__init__(spin_s)
         self.name = name
         self._attach(sock)
 
     @classmethod
-    def connect(cls, name: str, timeout_s: float = 1.0) -> LocalLinkClient:
+    def connect(cls, name: str, timeout_s: float = 1.0, spin_s: float | None = None) -> LocalLinkClient:
         """Connect to the vehicle's link ``name``; OSError if it is not there (another host, or gone)."""
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET | socket.SOCK_CLOEXEC)
         sock.settimeout(timeout_s)
@@ -259,7 +353,7 @@ class LocalLinkClient(_Endpoint):
         except OSError:
             sock.close()
             raise
-        return cls(name, sock)
+        return cls(name, sock, spin_s)
 
 
 # ---- discovery over zenoh -------------------------------------------------------------------------

@@ -437,6 +437,7 @@ class AutopilotNode(SharesPhases):
         self._next_link_try = 0.0  # monotonic time the vehicle's link may be looked for again
         self._link_failure: str | None = None  # why the latest look found no link (said once per reason)
         self.link_ticks = 0  # states answered over the local link
+        self.link_spin: dict | None = None  # the spin figures of the last local link dropped
         self._planning_imported = False  # scipy.optimize, before the first lockstep answer (_import_planning)
         self.plans: VehiclePlans | None = None  # real time: mission paths planned off the loop (fcu/planner.py)
 
@@ -580,6 +581,7 @@ class AutopilotNode(SharesPhases):
     def _drop_link(self, why: str) -> None:
         set_log_vehicle(self._single.instance)
         log.warning("local link %s lost (%s): zenoh from now on", self._link.name, why)
+        self.link_spin = self._link.spin_figures()
         self._link.close()
         self._link.drop()  # its socket closed now, not when the client is collected (a vehicle restarts often)
         self._link = self._single.reply_link = None
@@ -755,6 +757,9 @@ class AutopilotNode(SharesPhases):
         out = {**self.vehicles[0].stats(), "ticks": self.ticks, "rejected": self.rejected,
                "vehicles": {str(v.instance): v.stats() for v in self.vehicles}, "ignored": self.ignored,
                "lockstep_link": "local" if self.link_ticks else "zenoh", "local_link_ticks": self.link_ticks}
+        spin = self._link.spin_figures() if self._link is not None else self.link_spin
+        if spin is not None:
+            out["local_link_spin"] = spin
         if self._single is None:
             out["fleet"] = {"batches_received": self.batches_received, "batches_sent": self.batches_sent,
                             "batches_rejected": self.batches_rejected}

@@ -336,9 +336,12 @@ class SimulatedVehicle:
         self.phases.lap("node")
 
     def stats(self) -> dict:
-        return {"ticks": self.tick, "time_s": self.time_s, "rejected": self.rejected,
-                "command_losses": self.command_losses, "local_link_ticks": self.link_ticks,
-                "states_put": self.states_put}
+        out = {"ticks": self.tick, "time_s": self.time_s, "rejected": self.rejected,
+               "command_losses": self.command_losses, "local_link_ticks": self.link_ticks,
+               "states_put": self.states_put}
+        if self.link is not None:
+            out["local_link_spin"] = self.link.spin_figures()
+        return out
 
     def write_trace(self) -> None:
         path = self.trace_path

@@ -348,9 +348,10 @@ ONE_WORKER_RUNTIME = ("(rx: (handover: app), net: (handover: app), acc: (handove
                       "tx: (worker_threads: 1))")
 
 
-def lockstep_flight(controller: str, duration_s: float, pinned: bool = True,
+def lockstep_flight(controller: str, duration_s: float, pinned: bool = False,
                     environment: dict[str, str] | None = None, link: str = "local") -> dict:
-    """The mission flown by the two processes in unpaced lockstep (the pair on one core when ``pinned``, with
+    """The mission flown by the two processes in unpaced lockstep (the pair on one core when ``pinned``, else
+    where the OS puts them, spinning on the local link before they block, as sitl runs them; with
     ``environment`` added to theirs, the ticks handed over ``link``: local or zenoh), against the in-process runner (with the online metrics of compare, as
     the issue measures it, and the closed loop alone), with both processes' per-tick phases (bus.tick_phases)."""
     from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
@@ -380,6 +381,8 @@ def lockstep_flight(controller: str, duration_s: float, pinned: bool = True,
             "bus_cost_ratio": wall / in_process, "bus_cost_ratio_loop_only": wall / loop_only,
             "bus_overhead_per_tick_us": 1e6 * (wall - in_process) / ticks,
             "vehicle_phases": vehicle.get("lockstep_phases"), "autopilot_phases": autopilot.get("lockstep_phases"),
+            "vehicle_spin": vehicle.get("vehicles", {}).get("0", {}).get("local_link_spin"),
+            "autopilot_spin": autopilot.get("local_link_spin"),
             "hand_over": autopilot.get("lockstep_link", "zenoh"), "local_link_ticks": autopilot.get("local_link_ticks", 0),
             "ticks": ticks}
 
@@ -471,12 +474,14 @@ def run_loop(args: argparse.Namespace) -> int:
     from gcs_tools.bench.handover import measure
 
     result["local_link_round_trip_same_core"] = measure(("local_link",), 3000, pinned=True)["local_link"]
-    result["lockstep_tick"] = tick_breakdown(result["lockstep"], result["local_link_round_trip_same_core"])
+    result["local_link_round_trip_any_core"] = measure(("local_link",), 3000, pinned=False)["local_link"]
+    result["lockstep_tick"] = tick_breakdown(result["lockstep"], result["local_link_round_trip_any_core"])
     result["lockstep_variants"] = {}
     for name, kwargs, round_trip in (
+            ("the pair pinned to one core (no spin: they take turns, a wake-up per hand-over)", {"pinned": True},
+             result["local_link_round_trip_same_core"]),
             ("the hand-over over zenoh (--lockstep-link zenoh), as before the local link", {"link": "zenoh"},
-             result["zenoh_round_trip_same_core"]),
-            ("unpinned (the pair where the OS puts it)", {"pinned": False}, result["zenoh_round_trip_any_core"]),
+             result["zenoh_round_trip_any_core"]),
             (f"ZENOH_RUNTIME={ONE_WORKER_RUNTIME}", {"environment": {"ZENOH_RUNTIME": ONE_WORKER_RUNTIME}},
              result["zenoh_round_trip_same_core"])):
         flight = lockstep_flight(args.controller, PAPER_MISSION.duration_s, **kwargs)
@@ -495,7 +500,10 @@ def run_loop(args: argparse.Namespace) -> int:
     load = " ".join(f"{x:.2f}" for x in result["loadavg_before"])
     print(f"loop benchmark, controller {args.controller}: vehicle and autopilot processes over zenoh (loopback TCP); "
           f"loadavg {load} (2 cores: figures under load are loaded figures)")
-    print(f"  lockstep, unpaced, the pair pinned to one core: {ls['mission_s']:.0f} s mission in {ls['wall_s']:.2f} s = "
+    spin = ls.get("vehicle_spin") or {}
+    print(f"  lockstep, unpaced, as sitl runs a pair (unpinned; a read spins up to {spin.get('spin_max_us', 0):.0f} us "
+          f"before it blocks, the vehicle's reads answered while spinning: {spin.get('spun_reads', 0)}, spins missed: "
+          f"{spin.get('spin_misses', 0)}): {ls['mission_s']:.0f} s mission in {ls['wall_s']:.2f} s = "
           f"{ls['realtime_factor']:.1f}x real time (target >= 20x; PX4 SITL documents 6-10x); hand-over: "
           f"{ls['hand_over']} ({ls['local_link_ticks']} of {ls['ticks']} ticks on the local link)")
     print(f"    in-process, same run: {ls['in_process_wall_s']:.2f} s = {ls['in_process_realtime_factor']:.1f}x with "
@@ -512,17 +520,19 @@ def run_loop(args: argparse.Namespace) -> int:
               f"{b['encode_decode_us']:.0f}, transport {b['transport_us']:.0f} (puts {b['transport_puts_us']:.0f}, "
               f"receives and the transport's threads {b['transport_receives_and_threads_us']:.0f}; the bare round trip "
               f"of that hand-over {b['round_trip_us']:.0f} wall, {b['round_trip_cpu_us']:.0f} CPU), wake-up "
-              f"{b['wake_up_us']:.0f}, rest {b['rest_us']:.0f} (CPU time of the loop threads and processes)")
+              f"{b['wake_up_us']:.0f}, rest {b['rest_us']:.0f} (CPU time of the loop threads and processes; on two "
+              f"cores they overlap: a negative wake-up is that overlap, the receives include the spins)")
         print(f"    against the same work without the bus (the tick's compute phases: the in-process runner flies "
               f"the laws alone, without supervisor, navigator, MAVLink edge or vehicle node): "
               f"{b['bus_cost_ratio_same_work']:.2f}x")
     print(f"    zenoh round trip ({rtt['bytes_out']} B out, {rtt['bytes_back']} B back, two processes): median "
           f"{rtt['median_us']:.0f} us, p99 {rtt['p99_us']:.0f} us, CPU {rtt['cpu_us_per_round']:.0f} us per round on "
-          f"one core (as sitl pins a lockstep pair); unpinned median {rtt_any['median_us']:.0f} us, p99 "
+          f"one core; unpinned median {rtt_any['median_us']:.0f} us, p99 "
           f"{rtt_any['p99_us']:.0f} us")
-    ll = result["local_link_round_trip_same_core"]
-    print(f"    local link round trip (bus.local_link, same sizes, one core): median {ll['median_us']:.0f} us, p99 "
-          f"{ll['p99_us']:.0f} us, CPU {ll['cpu_us_per_round']:.0f} us per round")
+    for where, ll in (("one core", result["local_link_round_trip_same_core"]),
+                      ("two cores, spinning", result["local_link_round_trip_any_core"])):
+        print(f"    local link round trip (bus.local_link, same sizes, {where}): median {ll['median_us']:.0f} us, p99 "
+              f"{ll['p99_us']:.0f} us, CPU {ll['cpu_us_per_round']:.0f} us per round")
     for name, variant in result["lockstep_variants"].items():
         v, t = variant["lockstep"], variant["tick"]
         figures = (f"; per tick {t['tick_us']:.0f} us: compute {t['compute_us']:.0f}, encode/decode "

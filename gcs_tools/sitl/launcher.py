@@ -110,7 +110,7 @@ class EmulatorOptions:
     sim_args: tuple[str, ...] = ()  # extra arguments; "{instance}" is replaced by the instance
     fcu_args: tuple[str, ...] = ()
     log_dir: Path | None = None  # children's stderr to files here (default: this process's stderr)
-    pin_lockstep_pairs: bool = True  # lockstep, one vehicle per process: the pair shares one core
+    pin_lockstep_pairs: bool = False  # lockstep, one vehicle per process: the pair shares one core (and never spins)
     # Vehicles per process pair (None: DEFAULT_VEHICLES_PER_PROCESS); 1: a vehicle and an autopilot process each.
     vehicles_per_process: int | None = None
     # MAVLink: the autopilot sends to 127.0.0.1:<gcs port> and :<api port> (PX4 SITL: 14550 and 14540 + i)
@@ -215,10 +215,12 @@ class Emulator:
 
         which = ["--vehicles", f"{first}-{group[-1]}"] if several else ["--instance", str(first)]
         cmd = [sys.executable, "-m", module, *which, "--zenoh-port", str(self.port(first))]
-        # A lockstep pair of one vehicle hands each tick back and forth: one core saves the cross-core wake-ups.
-        # Several vehicles pipeline (the vehicle steps one while the autopilot answers the next) over both cores,
-        # and a pinned pair is only as fast as its core is free (bench fleet, N = 16, loaded: unpinned 8.6 and 8.1
-        # vehicle-s per wall s in two runs, pinned 1.8 and 9.5).
+        # A lockstep pair of one vehicle hands each tick back and forth. Unpinned (the default), each side spins a
+        # little on its local link before it blocks (bus.local_link.SpinBudget): no cross-core wake-up, and the
+        # vehicle steps while the autopilot reports. Pinned to one core the two take turns, with a wake-up per
+        # hand-over and no spin. Several vehicles pipeline over both cores, and a pinned pair is only as fast as
+        # its core is free (bench fleet, N = 16, loaded: unpinned 8.6 and 8.1 vehicle-s per wall s, pinned 1.8
+        # and 9.5).
         if o.lockstep and o.pin_lockstep_pairs and not several:
             cmd += ["--cpu", str((self._first_core + o.groups().index(group)) % (os.cpu_count() or 1))]
         if o.zenoh_router is not None:

@@ -17,10 +17,15 @@ import zenoh
 from bus import wire
 from bus.local_link import (
     MAX_MESSAGE_BYTES,
+    SPIN_ENV,
+    SPIN_MAX_S,
+    SPIN_PROBE_EVERY,
     LinkLostError,
     LocalLinkClient,
     LocalLinkServer,
+    SpinBudget,
     announce,
+    default_spin_s,
     discover,
     offer,
     reachable_name,
@@ -249,3 +254,72 @@ def test_a_wake_before_a_read_ends_it_at_once_with_what_is_there(pair) -> None:
     server.send(b"tock")
     client.wake()
     assert client.recv(1.0) == b"tock"
+
+
+# ---- spinning before blocking (SpinBudget) ---------------------------------------------------------------------
+
+def test_a_miss_now_and_then_keeps_the_spin_and_a_run_of_misses_stops_it_until_a_retry() -> None:
+    budget = SpinBudget(200e-6)
+    # GIVEN one spin in twenty missing (a slow tick now and then)
+    for k in range(400):
+        budget.missed() if k % 20 == 0 else budget.found()
+    # THEN the whole budget stays
+    assert budget.budget_s == 200e-6
+    # WHEN every spin misses (the peer cannot run meanwhile)
+    misses = 0
+    while budget.budget_s > 0.0:
+        budget.missed()
+        misses += 1
+    # THEN spinning stops within a few of them, and is tried again only after SPIN_PROBE_EVERY reads without it
+    assert misses <= 8
+    for _ in range(SPIN_PROBE_EVERY - 1):
+        budget.not_spun()
+    assert budget.budget_s == 0.0
+    budget.not_spun()
+    assert budget.budget_s == 200e-6
+    # AND a retry that misses four times in a row stops again
+    for _ in range(4):
+        budget.missed()
+    assert budget.budget_s == 0.0
+
+
+def test_a_message_that_comes_while_the_read_spins_is_taken_without_blocking() -> None:
+    server, client = LocalLinkServer(spin_s=0.05), None
+    try:
+        client = LocalLinkClient.connect(server.name, spin_s=0.0)
+        assert server.accept(1.0)
+        # GIVEN the peer sends 5 ms after the read began (within the 50 ms spin)
+        sender = threading.Timer(0.005, client.send, args=(_state(1),))
+        sender.start()
+        # WHEN the server reads, THEN the message is taken while it spins, and counted so
+        assert server.recv(1.0) == _state(1)
+        sender.join()
+        assert server.spin_figures() == {"spin_max_us": 50000.0, "spun_reads": 1, "spin_misses": 0}
+        # AND a read whose message does not come within the spin blocks until its timeout, a miss
+        assert server.recv(0.1) is None
+        assert server.spin_figures()["spin_misses"] == 1
+        # AND a side that never spins says so
+        assert client.spin_figures()["spin_max_us"] == 0.0
+    finally:
+        if client is not None:
+            client.close()
+        server.close()
+
+
+def test_spinning_is_off_on_one_core_and_as_the_environment_says(monkeypatch) -> None:
+    monkeypatch.delenv(SPIN_ENV, raising=False)
+    cores = os.sched_getaffinity(0)
+    if len(cores) >= 2:
+        assert default_spin_s() == SPIN_MAX_S
+    try:
+        os.sched_setaffinity(0, {min(cores)})  # as --cpu pins a process
+        assert default_spin_s() == 0.0
+    finally:
+        os.sched_setaffinity(0, cores)
+    monkeypatch.setenv(SPIN_ENV, "0")
+    assert default_spin_s() == 0.0
+    monkeypatch.setenv(SPIN_ENV, "75")
+    assert default_spin_s() == pytest.approx(75e-6)
+    monkeypatch.setenv(SPIN_ENV, "fast")
+    with pytest.raises(ValueError, match=SPIN_ENV):
+        default_spin_s()
