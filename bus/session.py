@@ -67,6 +67,11 @@ class VehicleKeys:
         return f"{self.prefix}/sim/failure"
 
     @property
+    def busy(self) -> str:
+        """The lockstep autopilot's BUSY samples (bus/wire.py): still at work, wait for it."""
+        return f"{self.prefix}/busy"
+
+    @property
     def local_link(self) -> str:
         """Queried by the autopilot: the vehicle's lockstep link on this host (bus/local_link.py)."""
         return f"{self.prefix}/local_link"

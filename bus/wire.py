@@ -31,6 +31,10 @@ then the body of its kind, all f64 (SI units, world ENU / body FLU, as in the pu
              flags: 1 battery present (at the position rate: sim/sensors.py, sim/battery.py)
     FAILURE  (fcu -> sim, quad/<id>/sim/failure) motor thrust factors (4) in [0, 1] (1 healthy,
              0 off; sim/failures.py)
+    BUSY     (fcu -> sim, quad/<id>/busy and the local link) no body: a lockstep autopilot still at
+             work (a long tick, a plan in it, a long service between ticks), sent every BUSY_PERIOD_S
+             while it is; seq: the latest state it took. A vehicle waits on for it, where it would
+             free-run after its wall-time bound otherwise (sim/node.py)
 
 A sample that is too short, has another magic or version, or a non-finite number where the
 kind forbids it is rejected with :class:`WireError` (the receiver counts it and keeps its last
@@ -88,6 +92,7 @@ class Kind(enum.IntEnum):
     STATE_BATCH = 6
     ROTOR_BATCH = 7
     SENSOR_BATCH = 8
+    BUSY = 9
 
 
 _BATCH = struct.Struct("<BBBBI")
@@ -246,6 +251,28 @@ def decode_sensors(data: bytes) -> SensorSample:
     _, _, _, flags, seq, t, *f = _unpack(_SENSORS, Kind.SENSORS, data)
     return SensorSample(seq, t, f[0], f[1], f[2], f[3], Vec3(f[4], f[5], f[6]), Vec3(f[7], f[8], f[9]), f[10],
                         bool(flags & SENSORS_BATTERY))
+
+
+class BusySample(NamedTuple):
+    seq: int  # the latest state the autopilot took
+    time_s: float
+
+
+BUSY_KIND = int(Kind.BUSY)
+
+
+def encode_busy(seq: int, time_s: float) -> bytes:
+    return _HEADER.pack(MAGIC, WIRE_VERSION, BUSY_KIND, 0, seq & 0xFFFFFFFF, time_s)
+
+
+def decode_busy(data: bytes) -> BusySample:
+    _, _, _, _, seq, t = _unpack(_HEADER, Kind.BUSY, data)
+    return BusySample(seq, t)
+
+
+def is_busy(data: bytes) -> bool:
+    """Whether a message on the local link (or the command key) is a BUSY, by its kind alone."""
+    return len(data) == _HEADER.size and data[2] == BUSY_KIND
 
 
 def encode_failure(seq: int, time_s: float, motor_thrust_factor: tuple) -> bytes:

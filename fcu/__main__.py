@@ -1,13 +1,21 @@
 """``python -m fcu``: the autopilot process, against the vehicle on the bus, spoken to over MAVLink."""
+# ruff: noqa: E402 (the BLAS threads are set before anything imports numpy)
 
 from __future__ import annotations
+
+import os
+
+# One BLAS thread, set before numpy loads (as the planner's worker runs: fcu/planner.py). The autopilot's
+# matrices are small, and OpenBLAS's own threads spin on a 2-core machine: a 48-waypoint mission planned in a
+# lockstep tick took 16 s of wall time against 1.7 s with one thread (loaded).
+for _blas in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_blas, "1")
 
 import argparse
 import dataclasses
 import functools
 import json
 import logging
-import os
 import sys
 import time
 from pathlib import Path

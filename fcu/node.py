@@ -64,6 +64,8 @@ log = logging.getLogger("fcu")
 HOUSEKEEPING_PERIOD_S = 0.01  # lockstep: silence and idle service looked at this often between answers (wall)
 LINK_RETRY_S = 1.0  # lockstep: a vehicle's local link looked for again after this long (wall) without one
 LINK_PENDING_WAIT_S = 0.001  # lockstep, a local link just connected: the wait on it between looks at zenoh
+BUSY_PERIOD_S = 0.1  # lockstep: a BUSY sent this often while the loop works longer than this (wall)
+BUSY_LONGEST_S = 30.0  # lockstep: no BUSY after this long at one piece of work (a loop stuck in a bug lets go)
 MOTOR_FAILURE_RESEND_S = 0.5  # an injected motor failure the vehicle's state does not show is sent again this often (wall)
 LINK_PENDING_S = 1.0  # lockstep: a link the vehicle has not used after this long (wall) is given up (zenoh goes on)
 SENSORS_KIND = int(wire.Kind.SENSORS)  # a sample of this kind on the local link is a sensor sample, not a state
@@ -127,6 +129,7 @@ class VehicleAutopilot:
         self.rejected = 0
         self.last: wire.StateSample | None = None
         self.last_received = 0.0  # monotonic time of the latest state
+        self.last_answered = 0.0  # monotonic time the latest tick's work ended (a long tick is no silence)
         self.last_serviced = -math.inf  # monotonic time MAVLink was last served without a state
         self.state_lost = False
         self.state_losses = 0  # times the stale-state failsafe stopped the commands
@@ -258,6 +261,7 @@ class VehicleAutopilot:
                           edge.battery.warning if edge is not None else 0)
         busy = (time.perf_counter() - started) / self.autopilot.rates.attitude_dt_s
         self.loop_load += 0.01 * (busy - self.loop_load)
+        self.last_answered = time.monotonic()  # lockstep: the vehicle's next state is due from here, not before
         self.phases.lap("edge_out")
 
     def _put_rotors(self, payload: bytes) -> None:
@@ -402,6 +406,41 @@ def _import_planning() -> bool:
     return True
 
 
+class BusySignal:
+    """Lockstep, one vehicle: a thread that tells the vehicle the loop is still at work (a BUSY sample every
+    ``period_s`` while one piece of work, from the return of a read to the next read, lasts longer than that).
+
+    The vehicle waits a bounded wall time for an answer (sim/node.py ``lockstep_wait_s``), so that a frozen or
+    killed autopilot does not stop it; a tick that is merely long (a mission planned in it, a loaded machine)
+    would then break lockstep's bit-for-bit flight. A frozen process sends nothing (its threads are stopped too),
+    a killed one neither; a loop stuck for ``longest_s`` stops the signal. The thread wakes every ``period_s``
+    only in lockstep (a real-time loop has no other Python thread working beside it)."""
+
+    def __init__(self, send, period_s: float = BUSY_PERIOD_S, longest_s: float = BUSY_LONGEST_S) -> None:
+        """``send()``: sends one BUSY (from this thread)."""
+        self.working_since: float | None = None  # monotonic time the loop's current work began (None: in a read)
+        self.sent = 0
+        self._send = send
+        self._period_s, self._longest_s = period_s, longest_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="lockstep-busy", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._period_s):
+            since = self.working_since
+            if since is not None and self._period_s <= time.monotonic() - since <= self._longest_s:
+                try:
+                    self._send()
+                    self.sent += 1
+                except Exception:  # the link or session is closing: the loop says so itself
+                    pass
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(1.0)
+
+
 class AutopilotNode(SharesPhases):
     """The process's loop: every vehicle's autopilot on one thread, one state subscription for all."""
 
@@ -439,6 +478,8 @@ class AutopilotNode(SharesPhases):
         self.link_ticks = 0  # states answered over the local link
         self.link_spin: dict | None = None  # the spin figures of the last local link dropped
         self._planning_imported = False  # scipy.optimize, before the first lockstep answer (_import_planning)
+        self._busy: BusySignal | None = None  # lockstep, one vehicle: started with the first lockstep state
+        self._busy_pub = session.declare_publisher(vehicles[0].keys.busy) if self._single is not None else None
         self.plans: VehiclePlans | None = None  # real time: mission paths planned off the loop (fcu/planner.py)
 
     @property
@@ -472,12 +513,19 @@ class AutopilotNode(SharesPhases):
         self.ready.set()  # MAVLink is up before the vehicles: a ground station sees the autopilot at once
         try:
             while not self.stop.is_set():
+                busy = self._busy
+                if busy is not None:
+                    busy.working_since = None
                 received = self._next_states(self.settings.idle_service_s)
+                if busy is not None:
+                    busy.working_since = time.monotonic()
                 if received:
                     self._lockstep = received[0][1].lockstep
                     if not self._lockstep:
                         self._run_realtime()
                         continue
+                    if busy is None and self._single is not None:
+                        self._busy = BusySignal(self._send_busy)
                     if not self._planning_imported:
                         self._planning_imported = _import_planning()
                     self._answer(received)
@@ -488,6 +536,8 @@ class AutopilotNode(SharesPhases):
                 self._housekeeping()
         finally:
             self.interrupt()
+            if self._busy is not None:
+                self._busy.close()
             for v in self.vehicles:
                 v.close()
 
@@ -639,6 +689,19 @@ class AutopilotNode(SharesPhases):
         for vehicle, d in decided:
             vehicle.report(d, overruns)
 
+    def _send_busy(self) -> None:
+        """One BUSY to the vehicle (the busy signal's thread): on the local link if one is up, and on zenoh."""
+        vehicle = self._single
+        last = vehicle.last
+        payload = wire.encode_busy(last.seq if last is not None else 0, last.time_s if last is not None else 0.0)
+        link = self._link
+        if link is not None:
+            try:
+                link.send(payload)
+            except LinkLostError:
+                pass  # the loop sees the loss at its next read
+        self._busy_pub.put(payload)
+
     def _rotor_batch(self, process: int):
         publisher = self._rotor_batches.get(process)
         if publisher is None:
@@ -655,8 +718,9 @@ class AutopilotNode(SharesPhases):
             self._mavlink_input.clear()
         idle = self.settings.idle_service_s
         for v in self.vehicles:
-            if v.last is not None and not v.state_lost and now - v.last_received >= self.settings.lockstep_silence_s:
-                v.lose_state(f"no vehicle state for {now - v.last_received:.2f} s")
+            silent_s = now - max(v.last_received, v.last_answered)
+            if v.last is not None and not v.state_lost and silent_s >= self.settings.lockstep_silence_s:
+                v.lose_state(f"no vehicle state for {silent_s:.2f} s")
             if v.state_lost or v.last is None:
                 if v.mavlink_input or now - v.last_serviced >= idle:
                     v.service_without_state()
@@ -756,6 +820,7 @@ class AutopilotNode(SharesPhases):
         them), each vehicle's under ``vehicles``."""
         out = {**self.vehicles[0].stats(), "ticks": self.ticks, "rejected": self.rejected,
                "vehicles": {str(v.instance): v.stats() for v in self.vehicles}, "ignored": self.ignored,
+               "busy_sent": self._busy.sent if self._busy is not None else 0,
                "lockstep_link": "local" if self.link_ticks else "zenoh", "local_link_ticks": self.link_ticks}
         spin = self._link.spin_figures() if self._link is not None else self.link_spin
         if spin is not None:

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -111,6 +112,10 @@ class SimulatedVehicle:
         self._rotors = Receiver(session, keys.rotors)
         self._disturbances = Receiver(session, keys.disturbance)
         self._failure_commands = Receiver(session, keys.failure)
+        self._busy = Receiver(session, keys.busy, capacity=16) if settings.lockstep else None
+        self._busy_seq = -1  # the latest state a BUSY said the autopilot took (bus/wire.py)
+        self._busy_at = -math.inf  # monotonic time it came
+        self.busy_waits = 0  # lockstep ticks waited for past lockstep_wait_s, the autopilot saying it was busy
         self._sensor_pub = session.declare_publisher(keys.sensors) if sensors is not None else None
         self._sensor_matched = Matched(self._sensor_pub) if sensors is not None else None
         self.sensor_payload: bytes | None = None  # this tick's sensor sample, for the node's batch
@@ -209,19 +214,50 @@ class SimulatedVehicle:
         return self._rotors.recv(timeout_s)
 
     def await_command(self, seq: int, timeout_s: float, stop: threading.Event) -> bool:
-        """Wait for the command answering tick ``seq`` (older answers are taken and superseded)."""
+        """Wait for the command answering tick ``seq`` (older answers are taken and superseded), up to
+        ``timeout_s`` of wall time from the start or from the autopilot's latest BUSY about this tick."""
         set_log_vehicle(self.instance)
-        deadline = time.monotonic() + timeout_s
+        started = time.monotonic()
+        deadline = started + timeout_s
         while not stop.is_set():
             payload = self._recv_command(max(deadline - time.monotonic(), 0.0))
             self.phases.lap("exchange")
             if payload is None:
+                self._take_busy()
+                if self._busy_seq >= seq - 1 and self._busy_at + timeout_s > time.monotonic():
+                    deadline = self._busy_at + timeout_s  # still at work on this tick (or just after the last)
+                    continue
+                self._note_busy_wait(seq, started, deadline, timeout_s)
                 return False
             sample = self.take_command(payload)
             self.phases.lap("decode")
             if sample is not None and sample.seq == seq:
+                self._note_busy_wait(seq, started, time.monotonic(), timeout_s)
                 return True
+            if sample is None and wire.is_busy(payload):
+                self._busy_seen(payload)
         return False
+
+    def _take_busy(self) -> None:
+        """The BUSY samples that came on zenoh (the local link's come with the commands)."""
+        while self._busy is not None and (payload := self._busy.try_recv()) is not None:
+            self._busy_seen(payload)
+
+    def _busy_seen(self, payload: bytes) -> None:
+        try:
+            busy = wire.decode_busy(payload)
+        except wire.WireError as exc:
+            self.rejected += 1
+            log.warning("rejected a BUSY sample (%s)", exc)
+            return
+        self._busy_seq, self._busy_at = busy.seq, time.monotonic()
+
+    def _note_busy_wait(self, seq: int, started: float, ended: float, timeout_s: float) -> None:
+        """A wait longer than its bound (the autopilot said it was busy) is counted and said."""
+        if ended - started > timeout_s:
+            self.busy_waits += 1
+            log.info("tick %d waited %.2f s for its command: the autopilot said it was still at work", seq,
+                     ended - started)
 
     def take_commands(self, newer_than: int | None = None) -> bool:
         """Take every command waiting (no wait); True if one was accepted (and newer than ``newer_than``)."""
@@ -258,6 +294,8 @@ class SimulatedVehicle:
         try:
             return wire.decode_rotors(payload)
         except wire.WireError as exc:
+            if wire.is_busy(payload):  # on the local link beside the commands: no command, not malformed
+                return None
             self.rejected += 1
             log.warning("rejected a rotor sample (%s); keeping the last good command", exc)
             return None
@@ -338,6 +376,7 @@ class SimulatedVehicle:
     def stats(self) -> dict:
         out = {"ticks": self.tick, "time_s": self.time_s, "rejected": self.rejected,
                "command_losses": self.command_losses, "local_link_ticks": self.link_ticks,
+               "busy_waits": self.busy_waits,
                "states_put": self.states_put}
         if self.link is not None:
             out["local_link_spin"] = self.link.spin_figures()

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 
 from mavlink_helpers import session_with_home, wait_position_ned
+from pymavlink.dialects.v20 import common as mavlink
 
 from gcs_tools.client import PX4_MISSION, MavResult, PlanItem
 from quadrotor.geodesy import DEFAULT_ORIGIN, LocalFrame
@@ -62,3 +63,32 @@ def test_a_long_mission_in_real_time_is_planned_off_the_loop_and_flown_without_a
     assert sim["vehicles"]["0"]["command_losses"] == 0, "the vehicle's rotor watchdog stopped the rotors"
     assert fcu["state_losses"] == 0, "the autopilot's stale-state failsafe stopped its commands"
     assert fcu["mission_planner"]["delivered"] >= 1 and fcu["mission_planner"]["restarts"] == 0
+
+
+def test_a_long_plan_in_a_lockstep_tick_is_waited_for_as_the_autopilot_says_it_is_busy(emulator_factory, tmp_path):
+    # GIVEN a lockstep emulator (the plan is made in the tick, bit for bit as in-process) and 48 waypoints whose
+    # holds split them into three pieces of 16 segments: about 0.9 s of CPU on a quiet machine here, past the
+    # 0.5 s of wall time a vehicle waits for a silent autopilot before it free-runs (sim/node.py lockstep_wait_s)
+    sim_stats, fcu_stats = tmp_path / "sim.json", tmp_path / "fcu.json"
+    vehicle = emulator_factory(lockstep=True, start="0,0,0", sim_args=("--stats", str(sim_stats)),
+                               fcu_args=("--stats", str(fcu_stats)))
+    with session_with_home(vehicle) as session:
+        link = session.link
+        assert link.param_set("MIS_DURATION", 72.0).accepted
+        link.upload_mission(lawnmower_items(48, hold_every=16))
+        assert link.arm() == MavResult.ACCEPTED
+        # WHEN the mission starts (in lockstep the tick that takes the command plans the path, so its COMMAND_ACK
+        # comes after the plan: a longer wait than a client's default 0.5 s)
+        assert link.command(mavlink.MAV_CMD_MISSION_START, 0.0, 0.0, timeout_s=10.0, retries=1) == MavResult.ACCEPTED
+        link.wait_for("MISSION_CURRENT", lambda m: m.seq >= 1, 60.0, what="item 1 current")
+    logs = vehicle.logs()
+    vehicle.stop()
+    # THEN the autopilot said it was still at work while it planned, the vehicle waited for that tick past its
+    # bound, it never free-ran, and the autopilot did not take its own long tick for the vehicle's silence
+    sim, fcu = json.loads(sim_stats.read_text()), json.loads(fcu_stats.read_text())
+    assert fcu["busy_sent"] >= 1, "no BUSY sent: the plan took less than BUSY_PERIOD_S"
+    assert sim["vehicles"]["0"]["busy_waits"] >= 1, vehicle.log_tail()
+    assert "the autopilot said it was still at work" in logs
+    assert "free-running" not in logs, vehicle.log_tail()
+    assert sim["vehicles"]["0"]["command_losses"] == 0 and fcu["state_losses"] == 0
+    assert "Failsafe" not in logs, vehicle.log_tail()

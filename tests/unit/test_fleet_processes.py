@@ -147,9 +147,11 @@ def test_the_lockstep_pairs_of_emulators_side_by_side_are_spread_over_the_cores(
     import os
 
     monkeypatch.setattr(os, "cpu_count", lambda: 2)
-    # GIVEN two single-vehicle lockstep emulators in one process (two tests of an xdist worker, a factory's two)
-    options = EmulatorOptions(lockstep=True, zenoh_base_port=20000)
+    # GIVEN two single-vehicle lockstep emulators in one process (two tests of an xdist worker, a factory's two),
+    # their pairs pinned (by default they are not: each side spins on the local link instead, bus.local_link)
+    options = EmulatorOptions(lockstep=True, zenoh_base_port=20000, pin_lockstep_pairs=True)
     first, second = Emulator(options), Emulator(options)
+    assert "--cpu" not in Emulator(EmulatorOptions(lockstep=True, zenoh_base_port=20000)).command("sim", 0)
 
     def core(emulator: Emulator, module: str) -> str:
         command = emulator.command(module, 0)
