@@ -522,6 +522,9 @@ class AutopilotNode(SharesPhases):
                 if received:
                     self._lockstep = received[0][1].lockstep
                     if not self._lockstep:
+                        if busy is not None:  # no other Python thread beside a real-time loop
+                            busy.close()
+                            self._busy = None
                         self._run_realtime()
                         continue
                     if busy is None and self._single is not None:
