@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bus.timing import mark_window
+
 log = logging.getLogger(__name__)
 
 
@@ -198,6 +200,13 @@ GIL_SWITCH_INTERVAL_S = 0.0005
 REPORT_PERIOD_S = 10.0
 
 
+MARK_WINDOW_SIGNAL = signal.SIGUSR1  # to a process once its run_node has started: see bus.timing.mark_window
+
+
+def _mark_window(signum, frame) -> None:
+    mark_window()
+
+
 LOOP_THREAD_NAME = "loop"  # the real-time / lockstep loop's thread, by this name in /proc/PID/task/*/comm too
 
 
@@ -208,11 +217,13 @@ def run_node(run: Callable[[], None], interrupt: Callable[[], None], ready: thre
     The main thread stays free for the signal handlers: on ``stop`` it wakes the loop
     (``interrupt``), it prints the ready line once ``ready`` is set, it runs the young
     garbage collections (see :func:`settle_memory`) and, every ``REPORT_PERIOD_S``, ``report`` (the loop's
-    jitter line, off the loop thread). The loop raises its own priority in real time
+    jitter line, off the loop thread). ``MARK_WINDOW_SIGNAL`` opens, then closes, the loops' measuring window
+    (bus.timing.mark_window: ``bench fleet`` judges the seconds it measures apart from the start-up). The loop raises its own priority in real time
     (:func:`realtime_scheduling`); a runaway is put back to normal priority from here (SIGXCPU, and
     :class:`RealtimeWatchdog`).
     """
     settle_memory()
+    signal.signal(MARK_WINDOW_SIGNAL, _mark_window)
     # A thread holding the GIL (the MAVLink receiver under a flood) can delay the loop thread's wake-up
     # by one switch interval: 5 ms by default, more than two attitude periods. 0.5 ms bounds that.
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import threading
 import time
@@ -20,6 +21,15 @@ class JitterReport:
     late_max_tick: int = 0  # which tick that was (0 = the loop's first)
     late_max_at_s: float = 0.0  # when it started (time.monotonic: one clock for every process of the machine)
     late_starts: int = 0  # ticks started more than LATE_BOUND_S after their deadline
+    # The first LATE_LOG_MAX of those: (monotonic start s, ms late, tick); late_starts counts them all.
+    late_start_log: tuple[tuple[float, float, int], ...] = ()
+    first_start_s: float | None = None  # the first tick's (monotonic); None before it
+    # The measuring window (mark_window: a bench's SIGUSR1 to the process, bus.process.run_node): the figures of
+    # the ticks before it (the loop's start-up) and of those in it, each counted on its own. None: not marked.
+    startup: JitterReport | None = None
+    window: JitterReport | None = None
+    window_from_s: float | None = None  # its first tick's start (monotonic)
+    window_to_s: float | None = None  # the first tick's after it; None: still open (the window runs to the end)
 
     def line(self) -> str:
         return (f"{self.ticks} ticks, {self.overruns} overruns, period error p50 {self.period_error_p50_ms:.3f} ms "
@@ -36,6 +46,49 @@ FINE_BINS = round(FINE_RANGE_S / ERROR_BIN_S)
 ERROR_BINS = FINE_BINS + round((1.0 - FINE_RANGE_S) / COARSE_BIN_S)
 
 
+LATE_LOG_MAX = 32  # the starts later than LATE_BOUND_S a report lists (each segment's first ones; all are counted)
+
+_window_marks: list[float] = []  # this process's measuring window: when it was opened and when closed (monotonic)
+
+
+def mark_window(now_s: float | None = None) -> None:
+    """Open this process's measuring window (the first call) or close it (the second; later calls do nothing). Each
+    :class:`DeadlineScheduler` of the process then counts its ticks from its next one on apart: the ticks before
+    the window (the loop's start-up), those in it, those after it; its report gives each. One list append: safe in
+    a signal handler (bus.process.run_node: SIGUSR1, sent by ``bench fleet`` once every loop flies and again at the
+    end of its measured seconds)."""
+    if len(_window_marks) < 2:
+        _window_marks.append(time.monotonic() if now_s is None else now_s)
+
+
+class _Tally:
+    """The figures of one run of a loop's ticks (its start-up, its window, after it): a histogram of the period
+    error, the worst start, the starts later than LATE_BOUND_S (the first LATE_LOG_MAX of them kept)."""
+
+    __slots__ = ("ticks", "overruns", "error_counts", "error_max_s", "late_max_s", "late_max_tick", "late_max_at_s",
+                 "late_starts", "late_log", "first_start_s")
+
+    def __init__(self) -> None:
+        self.ticks = self.overruns = self.late_starts = self.late_max_tick = 0
+        self.error_counts = [0] * ERROR_BINS
+        self.error_max_s = self.late_max_s = self.late_max_at_s = 0.0
+        self.late_log: list[tuple[float, float, int]] = []
+        self.first_start_s: float | None = None
+
+
+def _report_of(tallies: list[_Tally]) -> JitterReport:
+    """The figures of ``tallies`` together (a loop's whole life: all of them). Each histogram copied first (one short
+    C call under the GIL each), the rest a few bytecodes per bin up to the p99."""
+    counts = [list(t.error_counts) for t in tallies]
+    p50, p99 = _percentiles_ms(counts, (0.50, 0.99))
+    worst = max(tallies, key=lambda t: t.late_max_s)
+    late_log = tuple(entry for t in tallies for entry in t.late_log)[:LATE_LOG_MAX]
+    first = next((t.first_start_s for t in tallies if t.first_start_s is not None), None)
+    return JitterReport(sum(t.ticks for t in tallies), sum(t.overruns for t in tallies), p50, p99,
+                        max(t.error_max_s for t in tallies) * 1e3, worst.late_max_s * 1e3, worst.late_max_tick,
+                        worst.late_max_at_s, sum(t.late_starts for t in tallies), late_log, first)
+
+
 class DeadlineScheduler:
     """Wakes at start + k * period. A tick that starts a full period late counts as an overrun
     and the schedule skips the missed deadlines instead of bursting to catch up.
@@ -44,7 +97,9 @@ class DeadlineScheduler:
     1 ms bins to 1 s) and the worst start. They used to be the last 100,000 values, whose percentiles another thread
     computed in numpy: those C calls (the list to an array 2-30 ms, the percentiles 10-100 ms on this loaded
     machine) held the GIL all along and made the loop's tick late every ``REPORT_PERIOD_S`` (docs/field-notes.md,
-    "Real-time loops: stalls and priority").
+    "Real-time loops: stalls and priority"). Once the process's measuring window is marked (:func:`mark_window`),
+    the ticks before it, in it and after it are kept apart (a tally each), so that a report gives the window's
+    figures and the start-up's beside the whole life's.
     """
 
     def __init__(self, period_s: float) -> None:
@@ -53,12 +108,9 @@ class DeadlineScheduler:
         self.last_start: float | None = None
         self.ticks = 0
         self.overruns = 0
-        self._error_counts = [0] * ERROR_BINS
-        self._error_max_s = 0.0
-        self._late_max_s = 0.0
-        self._late_max_tick = 0
-        self._late_max_at_s = 0.0
-        self._late_starts = 0
+        self._tallies = [_Tally()]  # [start-up, window, after]: one per mark seen
+        self._tally = self._tallies[0]
+        self._bounds_s: list[float] = []  # the first tick's start of each tally after the first
 
     def wait(self, wake: threading.Event | None = None, wake_margin_s: float = 0.0007) -> float | None:
         """Sleep until the next deadline; return the monotonic time the tick starts. With ``wake``, return
@@ -75,32 +127,50 @@ class DeadlineScheduler:
                 wake.clear()
                 return None
             now = time.monotonic()
+        t = self._tally
+        if len(self._tallies) <= len(_window_marks):  # the window opened or closed: this tick starts a tally
+            t = self._next_tally(now)
         late = now - self.next_deadline
         if late > self.period:
             self.overruns += 1
+            t.overruns += 1
             self.next_deadline += self.period * int(late / self.period)
-        if late > self._late_max_s:
-            self._late_max_s, self._late_max_tick, self._late_max_at_s = late, self.ticks, now
+        if late > t.late_max_s:
+            t.late_max_s, t.late_max_tick, t.late_max_at_s = late, self.ticks, now
         if late > LATE_BOUND_S:
-            self._late_starts += 1
+            t.late_starts += 1
+            if len(t.late_log) < LATE_LOG_MAX:
+                t.late_log.append((now, late * 1e3, self.ticks))
         if self.last_start is not None:
             error = abs(now - self.last_start - self.period)
-            self._error_counts[_error_bin(error)] += 1
-            if error > self._error_max_s:
-                self._error_max_s = error
+            t.error_counts[_error_bin(error)] += 1
+            if error > t.error_max_s:
+                t.error_max_s = error
+        if t.first_start_s is None:
+            t.first_start_s = now
         self.last_start = now
         self.next_deadline += self.period
         self.ticks += 1
+        t.ticks += 1
         return now
 
+    def _next_tally(self, now: float) -> _Tally:
+        while len(self._tallies) <= len(_window_marks):  # a loop started after the window opened: no start-up
+            self._tallies.append(_Tally())
+            self._bounds_s.append(now)
+        self._tally = self._tallies[-1]
+        return self._tally
+
     def report(self) -> JitterReport:
-        """The figures so far. May be called from another thread than the loop's: the histogram is copied first
-        (one short C call under the GIL), the rest is a few bytecodes per bin, so the loop thread gets the GIL
-        back within a switch interval."""
-        counts = list(self._error_counts)
-        p50, p99 = _percentiles_ms(counts, (0.50, 0.99))
-        return JitterReport(self.ticks, self.overruns, p50, p99, self._error_max_s * 1e3, self._late_max_s * 1e3,
-                            self._late_max_tick, self._late_max_at_s, self._late_starts)
+        """The figures so far; with the window marked, the start-up's and the window's in it too. May be called from
+        another thread than the loop's: the histograms are copied first (one short C call under the GIL each), the
+        rest is a few bytecodes per bin, so the loop thread gets the GIL back within a switch interval."""
+        tallies, bounds = list(self._tallies), list(self._bounds_s)
+        life = _report_of(tallies)
+        if len(tallies) == 1:
+            return life
+        return dataclasses.replace(life, startup=_report_of(tallies[:1]), window=_report_of(tallies[1:2]),
+                                   window_from_s=bounds[0], window_to_s=bounds[1] if len(bounds) > 1 else None)
 
 
 def _error_bin(error_s: float) -> int:
@@ -116,15 +186,16 @@ def _bin_value_ms(index: int) -> float:
     return (FINE_RANGE_S + (index - FINE_BINS + 0.5) * COARSE_BIN_S) * 1e3
 
 
-def _percentiles_ms(counts: list[int], quantiles: tuple[float, ...]) -> list[float]:
-    """The ascending ``quantiles`` of the period error's histogram, each the middle of its bin, in ms (0 if
-    empty). A loop in bytecode that stops at the last quantile (the loop's p99 is within its first few hundred
-    bins): no long C call keeps the GIL from the loop thread."""
-    total = sum(counts)
+def _percentiles_ms(histograms: list[list[int]], quantiles: tuple[float, ...]) -> list[float]:
+    """The ascending ``quantiles`` of the period error's ``histograms`` together, each the middle of its bin, in ms
+    (0 if empty). A loop in bytecode that stops at the last quantile (the loop's p99 is within its first few
+    hundred bins): no long C call keeps the GIL from the loop thread."""
+    total = sum(sum(h) for h in histograms)
     if not total:
         return [0.0 for _ in quantiles]
     targets, found, running = [q * total for q in quantiles], [], 0
-    for index, count in enumerate(counts):
+    columns = histograms[0] if len(histograms) == 1 else map(sum, zip(*histograms))
+    for index, count in enumerate(columns):
         running += count
         while len(found) < len(targets) and running >= targets[len(found)]:
             found.append(_bin_value_ms(index))

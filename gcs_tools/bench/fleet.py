@@ -7,6 +7,10 @@
   the overruns in % of the ticks, the stale-state failsafes (an autopilot stopped commanding) and
   the lost-command stops (a vehicle's rotor watchdog), and the CPU time all processes spent per
   vehicle-tick. N holds when p99 < 1 ms, no tick started more than 5 ms late and no failsafe acted.
+  The loops' figures are those of the measured seconds, the window (each process marks it on a signal once every
+  process is ready and again at its end: bus.timing.mark_window); the start-up before it (the processes starting,
+  the vehicles' first ticks) is printed on a line of its own, not judged, and the whole life's beside it. The
+  failsafes are counted from the start to the window's end.
   Beside them, in the same run: a baseline (``python -m bus.timing``, a bare loop of the same period,
   scheduled as the loops are, that only waits), the machine's steal time and context switches
   (/proc/stat), and the loop threads' run-queue wait (ready, not running) and involuntary switches
@@ -33,7 +37,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bus.process import RT_PRIORITY_ENV, thread_figures
+from bus.process import MARK_WINDOW_SIGNAL, RT_PRIORITY_ENV, thread_figures
 from gcs_tools.sitl.launcher import DEFAULT_VEHICLES_PER_PROCESS, Emulator, EmulatorOptions, free_port
 from gcs_tools.studies.closed_loop import flight_setup, fly
 from quadrotor.rates import LoopRates
@@ -170,7 +174,9 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
             threads_before = {pid: thread_figures(pid) for pid in pids}
             machine_before = machine_counters()
             cpu_before, wall_before = sum(_cpu_seconds(p) for p in pids), time.monotonic()
+            mark_windows(pids)  # the loops' measuring window opens (bus.timing.mark_window)
             time.sleep(seconds)
+            mark_windows(pids)  # and closes
             cpu = sum(_cpu_seconds(p) for p in pids) - cpu_before
             wall = time.monotonic() - wall_before
             machine = machine_figures(machine_before, machine_counters(), wall)
@@ -198,24 +204,53 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
         fifo_loops = _log_lines(directory / "logs", "*.log", "SCHED_FIFO priority", ended)
         demoted_loops = _log_lines(directory / "logs", "*.log", "loop put back to normal priority", ended)
     expected = 2 * len(options.groups())
-    worst_p99 = max((lp["period_error_p99_ms"] for lp in loops), default=float("nan"))
-    latest = max((lp["late_max_ms"] for lp in loops), default=float("nan"))
-    worst_loop = max(loops, key=lambda lp: lp["late_max_ms"], default=None)
-    late_at_s = {"loops": worst_loop["late_max_at_s"] - wall_before if worst_loop else None,
+    window = [window_figures(lp) for lp in loops]
+    startup = [lp["startup"] for lp in loops if lp.get("startup")]
+    worst_p99 = max((w["period_error_p99_ms"] for w in window), default=float("nan"))
+    latest = max((w["late_max_ms"] for w in window), default=float("nan"))
+    worst = max(window, key=lambda w: w["late_max_ms"], default=None)
+    worst_startup = max(startup, key=lambda w: w["late_max_ms"], default=None)
+    late_at_s = {"loops": worst["late_max_at_s"] - wall_before if worst else None,
+                 "startup": worst_startup["late_max_at_s"] - wall_before if worst_startup else None,
                  "bare": bare["late_max_at_s"] - wall_before if bare else None}
-    overruns = max((100.0 * lp["overruns"] / max(lp["ticks"], 1) for lp in loops), default=float("nan"))
+    overruns = max((100.0 * w["overruns"] / max(w["ticks"], 1) for w in window), default=float("nan"))
     holds = (len(loops) == expected and worst_p99 < P99_BOUND_MS and latest <= LATE_BOUND_MS
              and state_losses == 0 and command_losses == 0)
+    first_start = min((lp["first_start_s"] for lp in loops if lp.get("first_start_s") is not None), default=None)
     return {"vehicles": vehicles, "processes": len(emulator.children), "loops_reported": len(loops),
             "worst_p99_ms": worst_p99, "latest_start_ms": latest, "worst_overruns_percent": overruns,
+            "windowed_loops": sum(lp.get("window") is not None for lp in loops),
+            "life_worst_p99_ms": max((lp["period_error_p99_ms"] for lp in loops), default=float("nan")),
+            "life_latest_start_ms": max((lp["late_max_ms"] for lp in loops), default=float("nan")),
+            "startup_latest_start_ms": worst_startup["late_max_ms"] if worst_startup else float("nan"),
+            "startup_worst_p99_ms": max((w["period_error_p99_ms"] for w in startup), default=float("nan")),
+            "startup_late_starts": sum(w["late_starts"] for w in startup),
+            "startup_ticks": sum(w["ticks"] for w in startup),
+            "startup_s": wall_before - first_start if first_start is not None else float("nan"),
             "stale_state_failsafes": state_losses, "lost_command_stops": command_losses,
             "cpu_us_per_vehicle_tick": 1e6 * cpu / (vehicles * wall * 500.0), "cpu_cores_used": cpu / wall,
             "cpu_us_per_stepped_vehicle_tick": 1e6 * children_cpu / max(vehicle_ticks, 1),
             "holds": holds, "loadavg": load, "loops": loops, "baseline": bare, **machine,
-            "late_starts": sum(lp["late_starts"] for lp in loops), "latest_start_at_s": late_at_s,
+            "late_starts": sum(w["late_starts"] for w in window), "latest_start_at_s": late_at_s,
             "fifo_loops": fifo_loops, "demoted_loops": demoted_loops,
             "loop_threads": [t for t in threads if t is not None],
             "sched": environment.get(RT_PRIORITY_ENV, "default")}
+
+
+def mark_windows(pids: list[int]) -> None:
+    """Open (the first call) or close (the second) the measuring window of each process (bus.process.run_node's
+    MARK_WINDOW_SIGNAL; sent once the processes are ready, when their run_node has its handler)."""
+    for pid in pids:
+        try:
+            os.kill(pid, MARK_WINDOW_SIGNAL)
+        except ProcessLookupError:
+            pass
+
+
+def window_figures(loop: dict) -> dict:
+    """A loop's (bus.timing.JitterReport as a dict) figures over the measuring window; its whole life's, the
+    stricter, where it has none (its process never got the mark)."""
+    return loop.get("window") or loop
 
 
 def _log_lines(log_dir: Path, pattern: str, text: str, until: datetime.datetime) -> int:
@@ -396,13 +431,15 @@ def run_fleet(args: argparse.Namespace) -> int:
             result["realtime"].append(row)
             if row["holds"] and n > largest:
                 largest = n
-            print(f"    N = {n:>3} ({row['processes']} processes{_sched_label(environment, row)}): worst loop p99 "
+            print(f"    N = {n:>3} ({row['processes']} processes{_sched_label(environment, row)}), the {args.duration:g} "
+                  f"s window{_windowed(row)}: worst loop p99 "
                   f"{row['worst_p99_ms']:.3f} ms, latest start {row['latest_start_ms']:.1f} ms, overruns "
                   f"{row['worst_overruns_percent']:.2f} %, stale-state failsafes {row['stale_state_failsafes']}, "
                   f"lost-command stops {row['lost_command_stops']}; CPU {row['cpu_us_per_vehicle_tick']:.0f} us per "
                   f"vehicle-tick ({row['cpu_cores_used']:.2f} cores; {row['cpu_us_per_stepped_vehicle_tick']:.0f} us "
                   f"per vehicle-tick stepped, start-up included): {'holds' if row['holds'] else 'does not hold'}; "
                   f"load {_load(row['loadavg'])}", flush=True)
+            print(f"          {startup_line(row)}", flush=True)
             print(f"          {baseline_line(row)}", flush=True)
     print(f"    largest N that holds: {largest if largest else 'none'}")
     print(f"  lockstep, unpaced, N vehicles in one vehicle process and one autopilot process, "
@@ -439,6 +476,21 @@ def _sched_label(environment: dict[str, str], row: dict) -> str:
     return f", {row.get('fifo_loops', 0)} of {row['loops_reported']} loops SCHED_FIFO{demoted}"
 
 
+def _windowed(row: dict) -> str:
+    missing = row["loops_reported"] - row.get("windowed_loops", 0)
+    return f" ({missing} loops without one: their whole life)" if missing else ""
+
+
+def startup_line(row: dict) -> str:
+    """The start-up, before the window (not judged, never hidden): from the first loop's first tick."""
+    at = (row.get("latest_start_at_s") or {}).get("startup")
+    return (f"start-up, the {row['startup_s']:.2f} s before the window (not judged): worst loop p99 "
+            f"{row['startup_worst_p99_ms']:.3f} ms, latest start {row['startup_latest_start_ms']:.1f} ms{_at(at)}, "
+            f"{row['startup_late_starts']} starts later than {LATE_BOUND_MS:g} ms in {row['startup_ticks']} ticks; "
+            f"whole life: worst p99 {row['life_worst_p99_ms']:.3f} ms, latest start "
+            f"{row['life_latest_start_ms']:.1f} ms")
+
+
 def baseline_line(row: dict) -> str:
     """The same run's machine: the bare loop's figures, steal, context switches, the loop threads' waits."""
     bare = row.get("baseline")
@@ -459,7 +511,7 @@ def baseline_line(row: dict) -> str:
 
 
 def _at(seconds: float | None) -> str:
-    """When a worst start was, from the start of the measured seconds (negative: before, at the processes' start)."""
+    """When a worst start was, from the start of the measured seconds (the window; negative: before, at the start-up)."""
     return "" if seconds is None else f" at {seconds:+.3f} s"
 
 

@@ -4,9 +4,12 @@ loop's idle work only within its slack (a fake clock)."""
 
 from __future__ import annotations
 
+import json
+import textwrap
 import threading
 import time
 
+from bus import timing
 from bus.timing import DeadlineScheduler, run_idle
 
 
@@ -156,3 +159,127 @@ def test_young_collections_in_the_slack_only_when_due_and_with_room_left(monkeyp
     assert young.idle(clock.now_s + plenty_s) is False and len(collected) == 1 == young.collections  # not due again
     clock.now_s += process.COLLECT_OVERDUE_S + 1e-6
     assert young.idle(clock.now_s) is False and len(collected) == 2  # overdue: collected even without the room
+
+
+def _fake_loop(monkeypatch) -> FakeClock:
+    clock = FakeClock()
+    monkeypatch.setattr(time, "monotonic", clock.monotonic)
+    monkeypatch.setattr(time, "sleep", clock.sleep)
+    monkeypatch.setattr(timing, "_window_marks", [])  # this process's window: not yet marked
+    return clock
+
+
+def _ticks(scheduler: DeadlineScheduler, clock: FakeClock, count: int, late_s=lambda k: 0.0) -> list[float]:
+    """``count`` ticks, the k-th (of the loop's life) starting ``late_s(k)`` after its deadline; their starts."""
+    starts = []
+    for _ in range(count):
+        if scheduler.next_deadline is not None:  # the first tick does not sleep: its deadline is its start
+            clock.oversleep_s.append(late_s(scheduler.ticks))
+        starts.append(scheduler.wait())
+    return starts
+
+
+def test_the_window_has_figures_of_its_own_and_the_start_up_before_it_is_kept_apart(monkeypatch):
+    # GIVEN a 2 ms loop whose start-up (ticks 0-99) has every 10th tick 0.4 ms late and tick 20 7.3 ms late, then a
+    # window (ticks 100-499) where only tick 300 starts late, 3.3 ms, and after it (ticks 500-599) tick 550 8.3 ms
+    clock = _fake_loop(monkeypatch)
+    scheduler = DeadlineScheduler(0.002)
+    _ticks(scheduler, clock, 100, lambda k: 0.0073 if k == 20 else 0.0004 if k % 10 == 5 else 0.0)
+    timing.mark_window()
+    window_starts = _ticks(scheduler, clock, 400, lambda k: 0.0033 if k == 300 else 0.0)
+    timing.mark_window()
+    after_starts = _ticks(scheduler, clock, 100, lambda k: 0.0083 if k == 550 else 0.0)
+    report = scheduler.report()
+    # THEN the window counts its 400 ticks alone: its latest start the 3.3 ms of tick 300, none later than 5 ms, its
+    # p99 that of its 400 periods (two off, by 3.3 and 1.3 ms: under the p99), not the start-up's 0.4 ms ones
+    window = report.window
+    assert window.ticks == 400 and window.late_starts == 0 and window.late_start_log == () and window.overruns == 1
+    assert abs(window.late_max_ms - 3.3) < 1e-6 and window.late_max_tick == 300
+    assert window.period_error_p99_ms < 0.002 and abs(window.period_error_max_ms - 3.3) < 1e-6
+    assert report.window_from_s == window_starts[0] == window.first_start_s
+    assert report.window_to_s == after_starts[0]
+    # AND the start-up's figures are there beside it: tick 20's 7.3 ms start, counted and listed with its time
+    startup = report.startup
+    assert startup.ticks == 100 and startup.late_starts == 1 and startup.overruns == 1
+    assert abs(startup.late_max_ms - 7.3) < 1e-6 and startup.late_max_tick == 20
+    ((at_s, late_ms, tick),) = startup.late_start_log
+    assert tick == 20 and abs(late_ms - 7.3) < 1e-6 and at_s == startup.late_max_at_s
+    assert abs(startup.period_error_p99_ms - 7.3) < 0.002  # the 7.3 ms one: 1 % of its 99 periods is one
+    # AND the whole life's are all of them together: its latest start tick 550's 8.3 ms, after the window
+    assert report.ticks == 600 and report.late_starts == 2 and report.overruns == 3
+    assert abs(report.late_max_ms - 8.3) < 1e-6 and report.late_max_tick == 550
+    assert [entry[2] for entry in report.late_start_log] == [20, 550]
+    assert 0.39 <= report.period_error_p99_ms <= 0.41  # 5 periods off by 1.3-8.3 ms, 20 by 0.4 ms in 599
+
+
+def test_a_loop_started_after_the_window_opened_has_no_start_up(monkeypatch):
+    clock = _fake_loop(monkeypatch)
+    timing.mark_window()
+    scheduler = DeadlineScheduler(0.002)
+    starts = _ticks(scheduler, clock, 50, lambda k: 0.006 if k == 1 else 0.0)  # its second tick late
+    report = scheduler.report()
+    assert report.startup.ticks == 0 and report.window.ticks == 50 and report.window_to_s is None
+    assert report.window_from_s == starts[0] and report.window.late_starts == 1  # its start is in the window
+
+
+def test_an_unmarked_loop_reports_its_whole_life_alone_and_lists_only_the_first_late_starts(monkeypatch):
+    clock = _fake_loop(monkeypatch)
+    scheduler = DeadlineScheduler(0.002)
+    _ticks(scheduler, clock, 200, lambda k: 0.006 if k % 4 == 1 else 0.0)  # 50 starts 6 ms late
+    report = scheduler.report()
+    assert report.startup is None and report.window is None and report.window_from_s is None
+    assert report.late_starts == 50 and len(report.late_start_log) == timing.LATE_LOG_MAX
+    assert [tick for _, _, tick in report.late_start_log] == [4 * k + 1 for k in range(timing.LATE_LOG_MAX)]
+
+
+def test_the_window_is_opened_once_and_closed_once(monkeypatch):
+    _fake_loop(monkeypatch)
+    for t in (1.0, 2.0, 3.0):
+        timing.mark_window(t)
+    assert timing._window_marks == [1.0, 2.0]
+
+
+def test_a_process_marks_its_loops_window_on_the_signal(tmp_path):
+    # GIVEN a process whose loop runs under bus.process.run_node (as the vehicle and autopilot processes' do)
+    script = textwrap.dedent("""
+        import dataclasses, json, sys, threading
+        from bus.process import run_node, stop_on_signals
+        from bus.timing import DeadlineScheduler
+        stop, ready = stop_on_signals(), threading.Event()
+        scheduler = DeadlineScheduler(0.002)
+        def run():
+            while not stop.is_set():
+                scheduler.wait()
+                ready.set()
+        run_node(run, lambda: None, ready, stop, lambda: "test")
+        print(json.dumps(dataclasses.asdict(scheduler.report())), flush=True)
+    """)
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from bus.process import MARK_WINDOW_SIGNAL
+
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path), "QUADSITL_RT_PRIORITY": "off"}
+    child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True, env=env,
+                             start_new_session=True)
+    try:
+        assert child.stdout.readline().startswith("READY")
+        # WHEN it is signalled twice, 0.3 s apart, then stopped
+        os.kill(child.pid, MARK_WINDOW_SIGNAL)
+        time.sleep(0.3)
+        os.kill(child.pid, MARK_WINDOW_SIGNAL)
+        time.sleep(0.1)
+        os.kill(child.pid, signal.SIGTERM)
+        out, _ = child.communicate(timeout=10.0)
+    finally:
+        if child.poll() is None:
+            os.killpg(child.pid, signal.SIGKILL)
+            child.wait(5.0)
+    # THEN its report has the window between the two marks (about 150 ticks of 2 ms), the start-up before it
+    report = json.loads(out.splitlines()[-1])
+    assert child.returncode == 0
+    assert 0.2 < report["window_to_s"] - report["window_from_s"] < 0.6
+    assert 75 <= report["window"]["ticks"] <= 300 and report["startup"]["ticks"] >= 1
+    assert report["ticks"] > report["window"]["ticks"] + report["startup"]["ticks"]  # and ticks after it
