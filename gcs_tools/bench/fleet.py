@@ -226,6 +226,8 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
             "startup_worst_p99_ms": max((w["period_error_p99_ms"] for w in startup), default=float("nan")),
             "startup_late_starts": sum(w["late_starts"] for w in startup),
             "startup_ticks": sum(w["ticks"] for w in startup),
+            "startup_late_log": late_log(loops, "startup", wall_before),
+            "window_late_log": late_log(loops, "window", wall_before),
             "startup_s": wall_before - first_start if first_start is not None else float("nan"),
             "stale_state_failsafes": state_losses, "lost_command_stops": command_losses,
             "cpu_us_per_vehicle_tick": 1e6 * cpu / (vehicles * wall * 500.0), "cpu_cores_used": cpu / wall,
@@ -439,6 +441,8 @@ def run_fleet(args: argparse.Namespace) -> int:
                   f"vehicle-tick ({row['cpu_cores_used']:.2f} cores; {row['cpu_us_per_stepped_vehicle_tick']:.0f} us "
                   f"per vehicle-tick stepped, start-up included): {'holds' if row['holds'] else 'does not hold'}; "
                   f"load {_load(row['loadavg'])}", flush=True)
+            if row["window_late_log"]:
+                print(f"          in the window:{_listed(row['window_late_log'])[1:]}", flush=True)
             print(f"          {startup_line(row)}", flush=True)
             print(f"          {baseline_line(row)}", flush=True)
     print(f"    largest N that holds: {largest if largest else 'none'}")
@@ -482,13 +486,33 @@ def _windowed(row: dict) -> str:
 
 
 def startup_line(row: dict) -> str:
-    """The start-up, before the window (not judged, never hidden): from the first loop's first tick."""
+    """The start-up, before the window (not judged, never hidden): from the first loop's first tick. Each start
+    later than the bound with its loop, its time from the window's start and where it ended past a 100 ms boundary
+    of CLOCK_MONOTONIC (the machine's pauses end at one such phase: docs/field-notes.md, "Real-time loops: stalls
+    and priority")."""
     at = (row.get("latest_start_at_s") or {}).get("startup")
     return (f"start-up, the {row['startup_s']:.2f} s before the window (not judged): worst loop p99 "
             f"{row['startup_worst_p99_ms']:.3f} ms, latest start {row['startup_latest_start_ms']:.1f} ms{_at(at)}, "
-            f"{row['startup_late_starts']} starts later than {LATE_BOUND_MS:g} ms in {row['startup_ticks']} ticks; "
-            f"whole life: worst p99 {row['life_worst_p99_ms']:.3f} ms, latest start "
-            f"{row['life_latest_start_ms']:.1f} ms")
+            f"{row['startup_late_starts']} starts later than {LATE_BOUND_MS:g} ms in {row['startup_ticks']} "
+            f"ticks{_listed(row.get('startup_late_log') or [])}; whole life: worst p99 {row['life_worst_p99_ms']:.3f} "
+            f"ms, latest start {row['life_latest_start_ms']:.1f} ms")
+
+
+LATE_LISTED = 4  # starts later than the bound listed on a line
+
+
+def _listed(late: list) -> str:
+    listed = "".join(f"; {name} {late_ms:.1f} ms late at {at_s:+.2f} s (tick {tick}, {phase_ms:.0f} ms past 100 ms)"
+                     for name, at_s, late_ms, tick, phase_ms in late[:LATE_LISTED])
+    return listed + (f"; {len(late) - LATE_LISTED} more listed" if len(late) > LATE_LISTED else "")
+
+
+def late_log(loops: list[dict], part: str, origin_s: float) -> list[tuple[str, float, float, int, float]]:
+    """The starts later than the bound that the loops' ``part`` (startup, window) lists, in time order: (process,
+    s from ``origin_s``, ms late, tick, ms past a 100 ms boundary of CLOCK_MONOTONIC)."""
+    out = [(lp["process"], at_s - origin_s, late_ms, tick, 1e3 * (at_s % 0.1))
+           for lp in loops for at_s, late_ms, tick in (lp.get(part) or {}).get("late_start_log", [])]
+    return sorted(out, key=lambda entry: entry[1])
 
 
 def baseline_line(row: dict) -> str:

@@ -1,5 +1,6 @@
 """gcs_tools.bench.fleet's baseline beside the real-time loops: a bare loop in a process of its own (python -m
-bus.timing), the machine's steal time and context switches, the loop threads' run-queue waits; their figures parse."""
+bus.timing), the machine's steal time and context switches, the loop threads' run-queue waits; their figures parse.
+The loops judged over the measuring window, the start-up printed apart."""
 
 from __future__ import annotations
 
@@ -16,10 +17,13 @@ from gcs_tools.bench.fleet import (
     _schedulings,
     baseline_line,
     end_baseline,
+    late_log,
     loop_thread_figures,
     machine_counters,
     machine_figures,
     start_baseline,
+    startup_line,
+    window_figures,
 )
 
 
@@ -89,3 +93,42 @@ def test_the_label_says_how_many_loops_ran_sched_fifo_and_how_many_were_put_back
     assert _sched_label({}, {"fifo_loops": 2, "loops_reported": 2, "demoted_loops": 0}) == ", 2 of 2 loops SCHED_FIFO"
     assert _sched_label({}, {"fifo_loops": 2, "loops_reported": 2, "demoted_loops": 1}) == (
         ", 2 of 2 loops SCHED_FIFO, 1 put back to normal priority")
+
+
+def _loop(name: str, startup: JitterReport, window: JitterReport | None) -> dict:
+    life = dataclasses.replace(startup, ticks=startup.ticks + (window.ticks if window else 0),
+                               late_start_log=startup.late_start_log + (window.late_start_log if window else ()))
+    out = dataclasses.asdict(dataclasses.replace(life, startup=startup, window=window))
+    return {"process": name, **out}
+
+
+def test_a_loop_is_judged_by_its_window_and_by_its_whole_life_without_one():
+    startup = JitterReport(500, 1, 0.01, 2.5, 7.2, 7.0, 40, 1000.08, 1, ((1000.08, 7.0, 40),), 999.0)
+    window = JitterReport(10000, 0, 0.01, 0.09, 0.8, 1.2, 3000, 1006.0, 0, (), 1001.0)
+    loop = _loop("sim-0-7", startup, window)
+    assert window_figures(loop)["late_max_ms"] == 1.2 and window_figures(loop)["period_error_p99_ms"] == 0.09
+    unmarked = {"process": "fcu-0-7", **dataclasses.asdict(startup)}  # a process that never got the mark
+    assert window_figures(unmarked) is unmarked and window_figures(unmarked)["late_max_ms"] == 7.0
+
+
+def test_the_late_starts_are_listed_in_time_order_from_the_window_start_with_their_phase():
+    a = _loop("sim-0-7", JitterReport(1, 0, 0, 0, 0, 6.0, 9, 1000.0471, 1, ((1000.0471, 6.0, 9),)), None)
+    b = _loop("fcu-0-7", JitterReport(1, 0, 0, 0, 0, 5.5, 2, 999.5225, 1, ((999.5225, 5.5, 2),)), None)
+    listed = late_log([a, b], "startup", origin_s=1000.5)
+    assert [(name, tick) for name, _, _, tick, _ in listed] == [("fcu-0-7", 2), ("sim-0-7", 9)]
+    assert listed[0][1] == pytest.approx(-0.9775) and listed[1][4] == pytest.approx(47.1, abs=1e-6)
+    assert late_log([a, b], "window", 1000.5) == []
+
+
+def test_the_start_up_line_says_what_came_before_the_window_and_is_not_judged():
+    row = {"startup_s": 2.31, "startup_worst_p99_ms": 2.5, "startup_latest_start_ms": 8.2, "startup_late_starts": 1,
+           "startup_ticks": 2356, "life_worst_p99_ms": 2.5, "life_latest_start_ms": 8.2,
+           "latest_start_at_s": {"startup": -0.384},
+           "startup_late_log": [("sim-0-7", -0.384, 8.16, 945, 47.1)]}
+    line = startup_line(row)
+    for text in ("the 2.31 s before the window (not judged)", "latest start 8.2 ms at -0.384 s",
+                 "1 starts later than 5 ms in 2356 ticks", "sim-0-7 8.2 ms late at -0.38 s (tick 945, 47 ms past 100 ms)",
+                 "whole life: worst p99 2.500 ms"):
+        assert text in line, text
+    many = startup_line({**row, "startup_late_log": row["startup_late_log"] * 6})
+    assert many.count("ms late at") == 4 and "2 more listed" in many
