@@ -124,6 +124,9 @@ class EmulatorOptions:
     # All share one recording (rerun_recording_id, default: a fresh one per emulator), one subtree per vehicle.
     rerun: str | None = None
     rerun_recording_id: str | None = None
+    # One process at a time, each spawned once the one before it said READY (None: so in real time with several
+    # process pairs; all at once otherwise). See Emulator.start.
+    start_in_turn: bool | None = None
 
     def __post_init__(self) -> None:
         scenario_named(self.disturbance)  # a name no vehicle knows is refused here, not in a child's log
@@ -141,6 +144,11 @@ class EmulatorOptions:
             out.append(tuple(range(first, first + n)))
             first += n
         return out
+
+    def starts_in_turn(self) -> bool:
+        if self.start_in_turn is not None:
+            return self.start_in_turn
+        return not self.lockstep and len(self.groups()) > 1
 
 
 @dataclass
@@ -163,6 +171,9 @@ class Emulator:
         # Lockstep pairs share a core; which one differs between emulators (this process's and others': pids
         # differ), so that the emulators of parallel tests do not all land on core 0.
         self._first_core = os.getpid() + next(_emulators_made)
+        self._starter: threading.Thread | None = None  # start_in_turn: spawns the processes after the first
+        self._stopping = threading.Event()
+        self._start_failed: str | None = None
 
     def __enter__(self) -> Emulator:
         self.start()
@@ -265,13 +276,52 @@ class Emulator:
         return child
 
     def start(self) -> None:
-        for group in self.options.groups():
-            self.spawn("sim", group[0])
-            self.spawn("fcu", group[0])
+        """Spawn every process pair: at once, or (``options.starts_in_turn``: real time, several pairs) the first
+        process now and each next one, from a thread of this object's, once the one before it said READY.
+
+        In turn because a machine whose cores are all busy is paused by its host: on this 2-core VM the real-time
+        loops' starts later than 5 ms end at one phase of CLOCK_MONOTONIC's 100 ms (the bare loop's too), and a bare
+        loop beside two busy processes had them where it had none alone (docs/field-notes.md, "Real-time loops:
+        start-up (issue 15)"). The processes of a fleet importing all at once (0.5-2 s of CPU each) kept both
+        cores busy while the first pairs' loops already flew; one at a time, the loops of the pairs started and one
+        import, not the whole fleet's."""
+        self._stopping.clear()
+        order = [(module, group[0]) for group in self.options.groups() for module in ("sim", "fcu")]
+        if not self.options.starts_in_turn():
+            for module, instance in order:
+                self.spawn(module, instance)
+            return
+        self.spawn(*order[0])
+        self._starter = threading.Thread(target=self._start_in_turn, args=(order[1:],), name="emulator-start",
+                                         daemon=True)
+        self._starter.start()
+
+    def _start_in_turn(self, order: list[tuple[str, int]]) -> None:
+        for module, instance in order:
+            before = self.children[-1]
+            while not before.ready.wait(0.02):
+                if self._stopping.is_set():
+                    return
+                if before.process.poll() is not None:
+                    self._start_failed = (f"{before.name}[{before.instance}] exited (code {before.process.poll()}) "
+                                          f"before it was ready; {len(order)} processes not started after it")
+                    return
+            if self._stopping.is_set():
+                return
+            self.spawn(module, instance)
+            order = order[1:]
 
     def wait_ready(self, timeout_s: float = 10.0) -> float:
         """Seconds until every child said READY; raises TimeoutError naming those that did not."""
         started = time.monotonic()
+        if self._starter is not None:
+            self._starter.join(timeout_s)
+            if self._starter.is_alive():
+                waiting = self.children[-1]
+                raise TimeoutError(f"{waiting.name}[{waiting.instance}] not ready within {timeout_s:g} s (started in "
+                                   "turn: the processes after it not started)")
+            if self._start_failed is not None:
+                raise TimeoutError(self._start_failed)
         for child in self.live():
             left = timeout_s - (time.monotonic() - started)
             if not child.ready.wait(max(left, 0.0)):
@@ -292,6 +342,10 @@ class Emulator:
     def stop(self, grace_s: float = 1.0) -> dict[str, float]:
         """End every child: SIGTERM to each group, SIGKILL after ``grace_s``. Returns exit times."""
         started = time.monotonic()
+        self._stopping.set()  # no more processes started in turn
+        if self._starter is not None:
+            self._starter.join(5.0)
+            self._starter = None
         for c in self.live():
             _signal_group(c.process, signal.SIGTERM)
         exits: dict[str, float] = {}

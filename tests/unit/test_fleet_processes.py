@@ -185,3 +185,87 @@ def test_a_fleets_vehicles_start_one_a_tick_each_in_its_position_slot(vehicles: 
     assert all(tick % slots == k % slots for k, tick in started.items())
     assert len(set(started.values())) == vehicles  # one first tick per loop tick
     assert max(started.values()) < 7 + 2 * vehicles + slots
+
+
+class _FakeProcess:
+    """What Emulator reads of a Popen here: poll() (None while it runs); nothing is started."""
+
+    def __init__(self, pid: int) -> None:
+        self.pid, self.code = pid, None
+
+    def poll(self) -> int | None:
+        return self.code
+
+    def wait(self, timeout: float | None = None) -> int:
+        self.code = -15 if self.code is None else self.code
+        return self.code
+
+
+def _fake_spawns(monkeypatch, emulator: Emulator) -> list[tuple[str, int]]:
+    from gcs_tools.sitl import launcher
+
+    spawned: list[tuple[str, int]] = []
+
+    def spawn(module: str, instance: int) -> launcher.Child:
+        child = launcher.Child(module, instance, _FakeProcess(1000 + len(spawned)), emulator.group_of(instance))
+        spawned.append((module, instance))
+        emulator.children.append(child)
+        return child
+
+    monkeypatch.setattr(emulator, "spawn", spawn)
+    monkeypatch.setattr(launcher, "_signal_group", lambda process, sig: None)
+    return spawned
+
+
+def _until(condition, timeout_s: float = 2.0) -> bool:
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while not condition() and time.monotonic() < deadline:
+        time.sleep(0.005)
+    return condition()
+
+
+def test_a_real_time_fleet_of_several_pairs_starts_one_process_at_a_time_each_once_the_one_before_is_ready(monkeypatch):
+    # GIVEN a real-time fleet of 16 vehicles (two pairs) and a lockstep one and a single pair, which start at once
+    assert EmulatorOptions(vehicles=16).starts_in_turn()
+    assert not EmulatorOptions(vehicles=16, lockstep=True).starts_in_turn()
+    assert not EmulatorOptions(vehicles=8).starts_in_turn()
+    assert not EmulatorOptions(vehicles=16, start_in_turn=False).starts_in_turn()
+    emulator = Emulator(EmulatorOptions(vehicles=16))
+    spawned = _fake_spawns(monkeypatch, emulator)
+    # WHEN it starts THEN only the first vehicle process is spawned, the next process only once it is READY
+    emulator.start()
+    assert spawned == [("sim", 0)]
+    assert not _until(lambda: len(spawned) > 1, 0.1)
+    for k, expected in enumerate([("fcu", 0), ("sim", 8), ("fcu", 8)]):
+        emulator.children[k].ready.set()
+        assert _until(lambda n=k: len(spawned) == n + 2) and spawned[-1] == expected
+    emulator.children[-1].ready.set()
+    assert emulator.wait_ready(1.0) < 1.0
+    emulator.stop(grace_s=0.01)
+
+
+def test_a_fleet_started_in_turn_says_which_process_it_waits_for_and_which_died(monkeypatch):
+    emulator = Emulator(EmulatorOptions(vehicles=16))
+    spawned = _fake_spawns(monkeypatch, emulator)
+    emulator.start()
+    with pytest.raises(TimeoutError, match=r"sim\[0\] not ready within 0.1 s \(started in turn"):
+        emulator.wait_ready(0.1)  # the first never said READY: nothing after it was started
+    assert spawned == [("sim", 0)]
+    emulator.children[0].ready.set()
+    assert _until(lambda: len(spawned) == 2)
+    emulator.children[1].process.code = 1  # the first autopilot process exits before it is ready
+    with pytest.raises(TimeoutError, match=r"fcu\[0\] exited \(code 1\) before it was ready; 2 processes not started"):
+        emulator.wait_ready(1.0)
+    emulator.stop(grace_s=0.01)
+    assert spawned == [("sim", 0), ("fcu", 0)]
+
+
+def test_a_stop_while_starting_in_turn_starts_nothing_more(monkeypatch):
+    emulator = Emulator(EmulatorOptions(vehicles=24))
+    spawned = _fake_spawns(monkeypatch, emulator)
+    emulator.start()
+    emulator.stop(grace_s=0.01)
+    emulator.children[0].ready.set()
+    assert not _until(lambda: len(spawned) > 1, 0.1) and spawned == [("sim", 0)]
