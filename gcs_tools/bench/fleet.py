@@ -7,8 +7,8 @@
   the overruns in % of the ticks, the stale-state failsafes (an autopilot stopped commanding) and
   the lost-command stops (a vehicle's rotor watchdog), and the CPU time all processes spent per
   vehicle-tick. N holds when p99 < 1 ms, no tick started more than 5 ms late and no failsafe acted.
-  The loops' figures are those of the measured seconds, the window (each process marks it on a signal once every
-  process is ready and again at its end: bus.timing.mark_window); the start-up before it (the processes starting,
+  The loops' figures are those of the measured seconds, the window (each process marks it on a signal ``SETTLE_S``
+  after every process is ready, and again at its end: bus.timing.mark_window); the start-up before it (the processes starting,
   the vehicles' first ticks) is printed on a line of its own, not judged, and the whole life's beside it. The
   failsafes are counted from the start to the window's end.
   Beside them, in the same run: a baseline (``python -m bus.timing``, a bare loop of the same period,
@@ -46,6 +46,9 @@ from quadrotor.scenario import CASE_I
 P99_BOUND_MS = 1.0  # issue 15: each loop's p99 period error under 1 ms
 LATE_BOUND_MS = 5.0  # and no tick later than 5 ms
 READY_TIMEOUT_S = 60.0
+# From the last process's READY to the window: an autopilot process says READY before its loop starts, which then
+# takes its vehicles' first ticks one per loop tick and their first stream turns 10 ticks apart (0.1-0.2 s here).
+SETTLE_S = 1.0
 
 
 DEFAULT_SIZES = "1,4,8,16,32"
@@ -169,6 +172,7 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
         try:
             emulator.start()
             emulator.wait_ready(READY_TIMEOUT_S)
+            time.sleep(SETTLE_S)  # every autopilot's loop ticking all its vehicles: then the window opens
             pids = [c.process.pid for c in emulator.children]
             baseline = start_baseline(seconds, period_s, baseline_stats, environment)
             threads_before = {pid: thread_figures(pid) for pid in pids}

@@ -173,6 +173,7 @@ class Emulator:
         self._first_core = os.getpid() + next(_emulators_made)
         self._starter: threading.Thread | None = None  # start_in_turn: spawns the processes after the first
         self._stopping = threading.Event()
+        self._started_all = threading.Event()
         self._start_failed: str | None = None
 
     def __enter__(self) -> Emulator:
@@ -286,6 +287,7 @@ class Emulator:
         cores busy while the first pairs' loops already flew; one at a time, the loops of the pairs started and one
         import, not the whole fleet's."""
         self._stopping.clear()
+        self._started_all.clear()
         order = [(module, group[0]) for group in self.options.groups() for module in ("sim", "fcu")]
         if not self.options.starts_in_turn():
             for module, instance in order:
@@ -297,6 +299,9 @@ class Emulator:
         self._starter.start()
 
     def _start_in_turn(self, order: list[tuple[str, int]]) -> None:
+        """The processes after the first, each once the one before it is ready; then this thread stays until
+        :meth:`stop`: a child's parent-death signal (bus.process.die_with_parent, PR_SET_PDEATHSIG) comes when the
+        *thread* that spawned it ends, not the process (a first version ended here, and its children with it)."""
         for module, instance in order:
             before = self.children[-1]
             while not before.ready.wait(0.02):
@@ -310,13 +315,17 @@ class Emulator:
                 return
             self.spawn(module, instance)
             order = order[1:]
+        self._started_all.set()
+        self._stopping.wait()
 
     def wait_ready(self, timeout_s: float = 10.0) -> float:
         """Seconds until every child said READY; raises TimeoutError naming those that did not."""
         started = time.monotonic()
         if self._starter is not None:
-            self._starter.join(timeout_s)
-            if self._starter.is_alive():
+            while not self._started_all.wait(0.02) and self._starter.is_alive() \
+                    and time.monotonic() - started < timeout_s:
+                pass
+            if self._start_failed is None and not self._started_all.is_set():
                 waiting = self.children[-1]
                 raise TimeoutError(f"{waiting.name}[{waiting.instance}] not ready within {timeout_s:g} s (started in "
                                    "turn: the processes after it not started)")
