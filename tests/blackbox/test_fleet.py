@@ -10,6 +10,7 @@ own mission, lands and disarms; the autopilot heard on a vehicle's port is that 
 from __future__ import annotations
 
 import threading
+import time
 
 import pytest
 
@@ -70,3 +71,18 @@ def test_four_vehicles_of_one_process_pair_each_fly_their_own_mission_to_the_gro
         last = positions[-1]
         assert abs(last.x - (3.0 + instance)) < 0.5 and abs(last.y) < 0.5 and abs(last.z) < 0.2, (instance, last)
         # (and it disarmed: fly_mission returns on the first disarmed heartbeat after the flight)
+
+
+def test_a_real_time_fleet_of_two_process_pairs_starts_one_process_at_a_time_and_keeps_every_one(emulator_factory):
+    # GIVEN two vehicles in real time, a process pair each: started in turn, each process once the one before it
+    # said READY (from a thread of the launcher's, whose end would take its children with it: PR_SET_PDEATHSIG)
+    fleet = emulator_factory(vehicles=2, vehicles_per_process=1, lockstep=False, scripted="paper", mavlink=False)
+    assert fleet.process.options.starts_in_turn()
+    assert [(c.name, c.instances) for c in fleet.process.children] == [("sim", (0,)), ("fcu", (0,)), ("sim", (1,)),
+                                                                      ("fcu", (1,))]
+    assert all(c.ready.is_set() for c in fleet.process.children)
+    # WHEN they fly for a while THEN every process still runs and no vehicle lost its autopilot
+    time.sleep(1.5)
+    assert [c.process.poll() for c in fleet.process.children] == [None] * 4, fleet.log_tail()
+    tail = fleet.log_tail()
+    assert "rotors stopped" not in tail and "not commanding" not in tail, tail
