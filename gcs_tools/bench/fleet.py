@@ -10,7 +10,7 @@
   The loops' figures are those of the measured seconds, the window (each process marks it on a signal ``SETTLE_S``
   after every process is ready, and again at its end: bus.timing.mark_window); the start-up before it (the processes starting,
   the vehicles' first ticks) is printed on a line of its own, not judged, and the whole life's beside it. The
-  failsafes are counted from the start to the window's end.
+  failsafes are counted from the start to the window's end (the start-up's share printed with it).
   Beside them, in the same run: a baseline (``python -m bus.timing``, a bare loop of the same period,
   scheduled as the loops are, that only waits), the machine's steal time and context switches
   (/proc/stat), and the loop threads' run-queue wait (ready, not running) and involuntary switches
@@ -179,6 +179,7 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
             machine_before = machine_counters()
             cpu_before, wall_before = sum(_cpu_seconds(p) for p in pids), time.monotonic()
             mark_windows(pids)  # the loops' measuring window opens (bus.timing.mark_window)
+            opened = datetime.datetime.now()
             time.sleep(seconds)
             mark_windows(pids)  # and closes
             cpu = sum(_cpu_seconds(p) for p in pids) - cpu_before
@@ -204,6 +205,8 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
         # other) would trip them too.
         state_losses = _log_lines(directory / "logs", "fcu-*.log", ": not commanding", ended)
         command_losses = _log_lines(directory / "logs", "sim-*.log", "rotors stopped", ended)
+        startup_failsafes = (_log_lines(directory / "logs", "fcu-*.log", ": not commanding", opened),
+                             _log_lines(directory / "logs", "sim-*.log", "rotors stopped", opened))
         # bus.process.realtime_scheduling's lines: loops running SCHED_FIFO, loops put back to normal priority
         fifo_loops = _log_lines(directory / "logs", "*.log", "SCHED_FIFO priority", ended)
         demoted_loops = _log_lines(directory / "logs", "*.log", "loop put back to normal priority", ended)
@@ -234,6 +237,7 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
             "window_late_log": late_log(loops, "window", wall_before),
             "startup_s": wall_before - first_start if first_start is not None else float("nan"),
             "stale_state_failsafes": state_losses, "lost_command_stops": command_losses,
+            "startup_stale_state_failsafes": startup_failsafes[0], "startup_lost_command_stops": startup_failsafes[1],
             "cpu_us_per_vehicle_tick": 1e6 * cpu / (vehicles * wall * 500.0), "cpu_cores_used": cpu / wall,
             "cpu_us_per_stepped_vehicle_tick": 1e6 * children_cpu / max(vehicle_ticks, 1),
             "holds": holds, "loadavg": load, "loops": loops, "baseline": bare, **machine,
@@ -498,7 +502,9 @@ def startup_line(row: dict) -> str:
     return (f"start-up, the {row['startup_s']:.2f} s before the window (not judged): worst loop p99 "
             f"{row['startup_worst_p99_ms']:.3f} ms, latest start {row['startup_latest_start_ms']:.1f} ms{_at(at)}, "
             f"{row['startup_late_starts']} starts later than {LATE_BOUND_MS:g} ms in {row['startup_ticks']} "
-            f"ticks{_listed(row.get('startup_late_log') or [])}; whole life: worst p99 {row['life_worst_p99_ms']:.3f} "
+            f"ticks{_listed(row.get('startup_late_log') or [])}; of the failsafes above, "
+            f"{row.get('startup_stale_state_failsafes', 0)} stale-state and {row.get('startup_lost_command_stops', 0)} "
+            f"lost-command in it; whole life: worst p99 {row['life_worst_p99_ms']:.3f} "
             f"ms, latest start {row['life_latest_start_ms']:.1f} ms")
 
 

@@ -124,11 +124,12 @@ def test_the_start_up_line_says_what_came_before_the_window_and_is_not_judged():
     row = {"startup_s": 2.31, "startup_worst_p99_ms": 2.5, "startup_latest_start_ms": 8.2, "startup_late_starts": 1,
            "startup_ticks": 2356, "life_worst_p99_ms": 2.5, "life_latest_start_ms": 8.2,
            "latest_start_at_s": {"startup": -0.384},
-           "startup_late_log": [("sim-0-7", -0.384, 8.16, 945, 47.1)]}
+           "startup_late_log": [("sim-0-7", -0.384, 8.16, 945, 47.1)], "startup_stale_state_failsafes": 0,
+           "startup_lost_command_stops": 8}
     line = startup_line(row)
     for text in ("the 2.31 s before the window (not judged)", "latest start 8.2 ms at -0.384 s",
                  "1 starts later than 5 ms in 2356 ticks", "sim-0-7 8.2 ms late at -0.38 s (tick 945, 47 ms past 100 ms)",
-                 "whole life: worst p99 2.500 ms"):
+                 "of the failsafes above, 0 stale-state and 8 lost-command in it", "whole life: worst p99 2.500 ms"):
         assert text in line, text
     many = startup_line({**row, "startup_late_log": row["startup_late_log"] * 6})
     assert many.count("ms late at") == 4 and "2 more listed" in many
