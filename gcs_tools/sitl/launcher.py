@@ -283,9 +283,9 @@ class Emulator:
         In turn because a machine whose cores are all busy is paused by its host: on this 2-core VM the real-time
         loops' starts later than 5 ms end at one phase of CLOCK_MONOTONIC's 100 ms (the bare loop's too), and a bare
         loop beside two busy processes had them where it had none alone (docs/field-notes.md, "Real-time loops:
-        start-up (issue 15)"). The processes of a fleet importing all at once (0.5-2 s of CPU each) kept both
-        cores busy while the first pairs' loops already flew; one at a time, the loops of the pairs started and one
-        import, not the whole fleet's."""
+        start-up (issue 15)"). The processes of a fleet starting all at once (imports, vehicles, sessions: 0.7-2.5 s each from spawn to
+        READY at load 5) kept both cores busy while the first pairs' loops already flew; one at a time, beside the
+        loops already flying there is one process starting, not the whole fleet."""
         self._stopping.clear()
         self._started_all.clear()
         order = [(module, group[0]) for group in self.options.groups() for module in ("sim", "fcu")]
