@@ -76,7 +76,8 @@ def test_four_vehicles_of_one_process_pair_each_fly_their_own_mission_to_the_gro
 def test_a_real_time_fleet_of_two_process_pairs_starts_one_process_at_a_time_and_keeps_every_one(emulator_factory):
     # GIVEN two vehicles in real time, a process pair each: started in turn, each process once the one before it
     # said READY (from a thread of the launcher's, whose end would take its children with it: PR_SET_PDEATHSIG)
-    fleet = emulator_factory(vehicles=2, vehicles_per_process=1, lockstep=False, scripted="paper", mavlink=False)
+    fleet = emulator_factory(vehicles=2, vehicles_per_process=1, lockstep=False, scripted="paper", mavlink=False,
+                             ready_timeout_s=60.0)  # four starts one after another on a loaded machine
     assert fleet.process.options.starts_in_turn()
     assert [(c.name, c.instances) for c in fleet.process.children] == [("sim", (0,)), ("fcu", (0,)), ("sim", (1,)),
                                                                       ("fcu", (1,))]
