@@ -234,7 +234,11 @@ def test_reconnecting_autopilots_leave_no_descriptor_behind() -> None:
             client.drop()
             del client
         server.drop()
-        # THEN the process holds the descriptors it held before (each client's wake eventfd stayed open: 30 more)
+        # THEN the process holds the descriptors it held before (each client's wake eventfd stayed open: 30 more).
+        # Looked at for up to 2 s: an earlier test's zenoh session may still be closing its own in its threads.
+        deadline = time.monotonic() + 2.0
+        while _open_descriptors() != before and time.monotonic() < deadline:
+            time.sleep(0.05)
         assert _open_descriptors() == before
     finally:
         server.close()
