@@ -156,6 +156,11 @@ class VehicleAutopilot:
             self.rejected += 1
             log.warning("rejected a state sample (%s); keeping the last good state", exc)
             return None
+        return self.accept_sample(sample)
+
+    def accept_sample(self, sample: wire.StateSample) -> wire.StateSample:
+        """A decoded state (from :meth:`accept`, or handed over as an object in one process: the same work without
+        the bus, gcs_tools/bench/same_work.py): the vehicle's clock and failures looked at, kept as the latest."""
         previous = self.last
         if (previous is not None and not self.state_lost
                 and 0.0 <= sample.time_s - previous.time_s <= self.settings.state_timeout_s):
@@ -201,8 +206,9 @@ class VehicleAutopilot:
         self.phases.lap("put")
         self.report(decided, overruns)
 
-    def decide(self, sample: wire.StateSample) -> Decided:
-        """The tick up to the rotor command: MAVLink input, the vehicle's health, the autopilot's tick, encoded."""
+    def decide(self, sample: wire.StateSample, encode: bool = True) -> Decided:
+        """The tick up to the rotor command: MAVLink input, the vehicle's health, the autopilot's tick, encoded
+        (``encode`` False: not, the payload empty; the command handed over as an object in one process)."""
         set_log_vehicle(self.instance)
         started = time.perf_counter()
         self.mavlink_input = False  # served in this tick
@@ -231,7 +237,8 @@ class VehicleAutopilot:
             result = self.autopilot.safe_output(inp)
         self._report_safe_output(result, sample.time_s)
         self.phases.lap("autopilot")
-        payload = wire.encode_rotors(sample.seq, sample.time_s, result.rotor_speed_rad_s, result.safe_output)
+        payload = wire.encode_rotors(sample.seq, sample.time_s, result.rotor_speed_rad_s, result.safe_output) \
+            if encode else b""
         self.phases.lap("encode")
         return Decided(sample, result, payload, started, wall)
 

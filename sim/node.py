@@ -152,6 +152,13 @@ class SimulatedVehicle:
         """Its autopilot is a single-vehicle one (on ``quad/<i>/...``), not an autopilot process of several."""
         return self._state_matched.matching
 
+    def state_sample(self) -> wire.StateSample:
+        """This tick's state as :meth:`publish_state` encodes it, as an object (the same work without the bus in
+        one process, gcs_tools/bench/same_work.py)."""
+        st = self.state
+        return wire.StateSample(self.tick, self.time_s, st.vehicle, st.rotor_speed_rad_s, bool(st.on_ground),
+                                self.settings.lockstep, self.failures.any)
+
     def publish_state(self) -> bytes:
         """This tick's state sample: on the local link once its autopilot is connected there, else put on
         ``quad/<i>/state`` if somebody listens there; returned for the batch."""
@@ -246,7 +253,12 @@ class SimulatedVehicle:
     def take_command(self, payload: bytes, newer_than: int | None = None) -> wire.RotorSample | None:
         """Decode a command and hand it to the watchdog; None if rejected or older than ``newer_than``."""
         sample = self._decode_command(payload)
-        if sample is None or (newer_than is not None and sample.seq < newer_than):
+        return self.take_rotor_sample(sample, newer_than) if sample is not None else None
+
+    def take_rotor_sample(self, sample: wire.RotorSample, newer_than: int | None = None) -> wire.RotorSample | None:
+        """A decoded command (from :meth:`take_command`, or handed over as an object in one process:
+        gcs_tools/bench/same_work.py) to the watchdog; None if older than ``newer_than``."""
+        if newer_than is not None and sample.seq < newer_than:
             return None
         self.commanded_seq = max(self.commanded_seq, sample.seq)
         event = self.watchdog.received(sample.rotor_speed_rad_s, self.time_s)

@@ -86,13 +86,26 @@ class ScriptedLinks:
 
 
 class _KeepingPublisher:
-    """Keeps the latest payload put (the rotor command read back), sends nothing."""
+    """Keeps the latest payload put (the rotor command read back) and queues it for a subscriber of its key in the
+    same scripted session (none in ``bench edge``; the vehicle's in ``bench loop``'s same work), sends nothing.
+    Nobody matches it (:class:`bus.session.Matched` sees ``matching`` False: what is put only where somebody
+    listens is not put)."""
 
-    def __init__(self) -> None:
+    matching_status = types.SimpleNamespace(matching=False)
+
+    def __init__(self, key: str = "", subscribers: dict | None = None) -> None:
         self.last: bytes | None = None
+        self._key = key
+        self._subscribers = subscribers if subscribers is not None else {}
 
     def put(self, payload: bytes) -> None:
         self.last = payload
+        subscriber = self._subscribers.get(self._key)
+        if subscriber is not None:
+            subscriber.queue.append(payload)
+
+    def declare_matching_listener(self, handler: Callable[[Any], None]) -> None:
+        return None
 
 
 class _Payload:
@@ -123,16 +136,16 @@ class _QueueSubscriber:
 
 
 class ScriptedSession:
-    """A zenoh session's stand-in for :class:`fcu.node.VehicleAutopilot`: puts are kept, not sent
-    (``publishers[key].last``), and the script puts the vehicle's sensor samples where the node takes them
-    (``subscribers[key].queue``)."""
+    """A zenoh session's stand-in for :class:`fcu.node.VehicleAutopilot` (and :class:`sim.node.SimulatedVehicle`):
+    puts are kept, not sent (``publishers[key].last``), and queued for a subscriber of the same key in this session;
+    the script puts the vehicle's sensor samples where the node takes them (``subscribers[key].queue``)."""
 
     def __init__(self) -> None:
         self.publishers: dict[str, _KeepingPublisher] = {}
         self.subscribers: dict[str, _QueueSubscriber] = {}
 
     def declare_publisher(self, key: str, **_: Any) -> _KeepingPublisher:
-        return self.publishers.setdefault(key, _KeepingPublisher())
+        return self.publishers.setdefault(key, _KeepingPublisher(key, self.subscribers))
 
     def declare_subscriber(self, key: str, *_: Any, **__: Any) -> _QueueSubscriber:
         return self.subscribers.setdefault(key, _QueueSubscriber(key))

@@ -351,8 +351,16 @@ ONE_WORKER_RUNTIME = ("(rx: (handover: app), net: (handover: app), acc: (handove
 def lockstep_flight(controller: str, duration_s: float, pinned: bool = True,
                     environment: dict[str, str] | None = None, link: str = "local") -> dict:
     """The mission flown by the two processes in unpaced lockstep (the pair on one core when ``pinned``, with
-    ``environment`` added to theirs, the ticks handed over ``link``: local or zenoh), against the in-process runner (with the online metrics of compare, as
-    the issue measures it, and the closed loop alone), with both processes' per-tick phases (bus.tick_phases)."""
+    ``environment`` added to theirs, the ticks handed over ``link``: local or zenoh), against, in the same run:
+
+    - the same work in this process (gcs_tools/bench/same_work.py: the vehicle node's and the autopilot process's
+      per-vehicle code, built from the pair's own command lines, one after the other, the samples handed over as
+      objects: no encode/decode, no transport), measured: ``bus_cost_ratio_same_work_measured``;
+    - the in-process runner (``fly``: the control laws alone), with the online metrics of compare, as the issue
+      first measured it, and the closed loop alone: ``bus_cost_ratio`` and ``bus_cost_ratio_loop_only``;
+
+    with both processes' per-tick phases (bus.tick_phases) and the same work's."""
+    from gcs_tools.bench.same_work import same_work_flight
     from gcs_tools.sitl.launcher import Emulator, EmulatorOptions
 
     scenario = dataclasses.replace(flight_setup(CASE_II), duration_s=duration_s)
@@ -365,6 +373,7 @@ def lockstep_flight(controller: str, duration_s: float, pinned: bool = True,
                                   fcu_args=("--stats", str(fcu_stats), "--lockstep-link", link), log_dir=Path(tmp),
                                   scripted="paper",
                                   gcs_base_port=0, api_base_port=0, state_dir=Path(tmp), pin_lockstep_pairs=pinned)
+        same_work = same_work_flight(options)  # its own state directory, not the pair's
         with Emulator(options, environment) as emulator:
             emulator.wait_ready(30.0)
             next(c for c in emulator.children if c.name == "sim").process.wait(600)
@@ -377,8 +386,13 @@ def lockstep_flight(controller: str, duration_s: float, pinned: bool = True,
     return {"mission_s": duration_s, "wall_s": wall, "realtime_factor": duration_s / wall,
             "in_process_wall_s": in_process, "in_process_realtime_factor": duration_s / in_process,
             "in_process_loop_only_wall_s": loop_only, "in_process_loop_only_realtime_factor": duration_s / loop_only,
+            "same_work_wall_s": same_work.wall_s, "same_work_realtime_factor": duration_s / same_work.wall_s,
+            "same_work_thread_cpu_s": same_work.thread_cpu_s, "same_work_process_cpu_s": same_work.process_cpu_s,
+            "same_work_phases": same_work.phases,
+            "bus_cost_ratio_same_work_measured": wall / same_work.wall_s,
             "bus_cost_ratio": wall / in_process, "bus_cost_ratio_loop_only": wall / loop_only,
             "bus_overhead_per_tick_us": 1e6 * (wall - in_process) / ticks,
+            "bus_overhead_per_tick_same_work_us": 1e6 * (wall - same_work.wall_s) / ticks,
             "vehicle_phases": vehicle.get("lockstep_phases"), "autopilot_phases": autopilot.get("lockstep_phases"),
             "hand_over": autopilot.get("lockstep_link", "zenoh"), "local_link_ticks": autopilot.get("local_link_ticks", 0),
             "ticks": ticks}
@@ -420,9 +434,27 @@ def tick_breakdown(lockstep: dict, round_trip: dict) -> dict | None:
                                              "compute_autopilot_us", "compute_edge_us"))
     out["transport_us"] = out["transport_puts_us"] + out["transport_receives_and_threads_us"]
     out["wake_up_us"] = tick - out["compute_us"] - out["encode_decode_us"] - out["transport_us"] - out["rest_us"]
-    # The same work without the bus: the in-process runner flies the laws alone (no supervisor, navigator, modes,
-    # MAVLink edge or vehicle node), so its ratio mixes the bus with work the processes do and it does not.
+    # The same work without the bus, derived from the pair's own phases (a measured tick over its compute phases);
+    # the measured one is lockstep["bus_cost_ratio_same_work_measured"] (the same work flown in one process).
     out["bus_cost_ratio_same_work"] = tick / out["compute_us"] if out["compute_us"] > 0 else float("nan")
+    out["same_work"] = same_work_tick(lockstep)
+    return out
+
+
+def same_work_tick(lockstep: dict) -> dict | None:
+    """The same work in one process (gcs_tools/bench/same_work.py), per tick [us]: the whole flight's wall time
+    over its ticks, and a measured tick's loop-thread CPU split as :func:`tick_breakdown` splits the pair's."""
+    phases = lockstep.get("same_work_phases")
+    if not phases or phases["ticks"] < 2:
+        return None
+    per = {k: 1e6 * x / phases["ticks"] for k, x in phases["thread_cpu_s"].items()}
+    out = {"tick_wall_us": 1e6 * lockstep["same_work_wall_s"] / lockstep["ticks"],
+           "measured_tick_us": 1e6 * phases["wall_s"] / (phases["ticks"] - 1),
+           "compute_vehicle_physics_us": per["physics"], "compute_vehicle_node_us": per["node"],
+           "compute_autopilot_us": per["autopilot"], "compute_edge_us": per["edge_in"] + per["edge_out"],
+           "hand_over_us": per["accept"] + per["take"] + per["encode"]}
+    out["compute_us"] = sum(out[k] for k in ("compute_vehicle_physics_us", "compute_vehicle_node_us",
+                                             "compute_autopilot_us", "compute_edge_us"))
     return out
 
 
@@ -498,11 +530,19 @@ def run_loop(args: argparse.Namespace) -> int:
     print(f"  lockstep, unpaced, the pair pinned to one core: {ls['mission_s']:.0f} s mission in {ls['wall_s']:.2f} s = "
           f"{ls['realtime_factor']:.1f}x real time (target >= 20x; PX4 SITL documents 6-10x); hand-over: "
           f"{ls['hand_over']} ({ls['local_link_ticks']} of {ls['ticks']} ticks on the local link)")
-    print(f"    in-process, same run: {ls['in_process_wall_s']:.2f} s = {ls['in_process_realtime_factor']:.1f}x with "
-          f"compare's metrics, {ls['in_process_loop_only_wall_s']:.2f} s = "
-          f"{ls['in_process_loop_only_realtime_factor']:.1f}x the closed loop alone")
-    print(f"    the bus costs {ls['bus_cost_ratio']:.2f}x the in-process flight (target <= 1.5x, goal 1.25x); "
-          f"{ls['bus_cost_ratio_loop_only']:.2f}x the closed loop alone")
+    print(f"    the same work in one process, same run (the vehicle node's and the autopilot process's per-vehicle "
+          f"code, built from the pair's command lines, the samples handed over as objects: "
+          f"gcs_tools/bench/same_work.py): {ls['same_work_wall_s']:.2f} s = {ls['same_work_realtime_factor']:.1f}x "
+          f"real time (CPU {ls['same_work_thread_cpu_s']:.2f} s loop thread, {ls['same_work_process_cpu_s']:.2f} s "
+          f"process)")
+    print(f"    the bus costs {ls['bus_cost_ratio_same_work_measured']:.2f}x the same work in one process (measured, "
+          f"target <= 1.5x, goal 1.25x): {ls['bus_overhead_per_tick_same_work_us']:.0f} us more per tick")
+    print(f"    in-process runner, same run (fly(): the control laws alone, no supervisor, navigator, MAVLink edge, "
+          f"vehicle node or flight log): {ls['in_process_wall_s']:.2f} s = {ls['in_process_realtime_factor']:.1f}x "
+          f"with compare's metrics, {ls['in_process_loop_only_wall_s']:.2f} s = "
+          f"{ls['in_process_loop_only_realtime_factor']:.1f}x the closed loop alone; the bus and the processes' own "
+          f"work cost {ls['bus_cost_ratio']:.2f}x the in-process runner's flight, "
+          f"{ls['bus_cost_ratio_loop_only']:.2f}x its closed loop alone")
     b = result["lockstep_tick"]
     if b is not None:
         print(f"    per measured tick (every {ls['vehicle_phases'].get('every', 1)}th, its clock reads included: "
@@ -513,9 +553,15 @@ def run_loop(args: argparse.Namespace) -> int:
               f"receives and the transport's threads {b['transport_receives_and_threads_us']:.0f}; the bare round trip "
               f"of that hand-over {b['round_trip_us']:.0f} wall, {b['round_trip_cpu_us']:.0f} CPU), wake-up "
               f"{b['wake_up_us']:.0f}, rest {b['rest_us']:.0f} (CPU time of the loop threads and processes)")
-        print(f"    against the same work without the bus (the tick's compute phases: the in-process runner flies "
-              f"the laws alone, without supervisor, navigator, MAVLink edge or vehicle node): "
+        print(f"    derived from the pair's own phases (a measured tick over its compute phases, not flown): "
               f"{b['bus_cost_ratio_same_work']:.2f}x")
+        w = b["same_work"]
+        if w is not None:
+            print(f"    the same work in one process per tick: {w['tick_wall_us']:.0f} us wall over the flight, a "
+                  f"measured tick {w['measured_tick_us']:.0f} us: compute {w['compute_us']:.0f} (vehicle physics "
+                  f"{w['compute_vehicle_physics_us']:.0f}, vehicle node {w['compute_vehicle_node_us']:.0f}, autopilot "
+                  f"{w['compute_autopilot_us']:.0f}, MAVLink edge {w['compute_edge_us']:.0f}), the objects handed "
+                  f"over {w['hand_over_us']:.0f}")
     print(f"    zenoh round trip ({rtt['bytes_out']} B out, {rtt['bytes_back']} B back, two processes): median "
           f"{rtt['median_us']:.0f} us, p99 {rtt['p99_us']:.0f} us, CPU {rtt['cpu_us_per_round']:.0f} us per round on "
           f"one core (as sitl pins a lockstep pair); unpinned median {rtt_any['median_us']:.0f} us, p99 "
@@ -528,8 +574,9 @@ def run_loop(args: argparse.Namespace) -> int:
         figures = (f"; per tick {t['tick_us']:.0f} us: compute {t['compute_us']:.0f}, encode/decode "
                    f"{t['encode_decode_us']:.0f}, transport {t['transport_us']:.0f}, wake-up {t['wake_up_us']:.0f}"
                    if t is not None else "")
-        print(f"    variant, {name}: {v['realtime_factor']:.1f}x real time, the bus {v['bus_cost_ratio']:.2f}x the "
-              f"in-process flight of its run, hand-over {v['hand_over']}{figures}")
+        print(f"    variant, {name}: {v['realtime_factor']:.1f}x real time, the bus "
+              f"{v['bus_cost_ratio_same_work_measured']:.2f}x the same work in one process of its run "
+              f"({v['bus_cost_ratio']:.2f}x the in-process runner's flight), hand-over {v['hand_over']}{figures}")
     print(f"    loadavg after the lockstep figures: {' '.join(f'{x:.2f}' for x in result['loadavg_after_lockstep'])}")
     if rt:
         print(f"  real time, {args.realtime_seconds:g} s at 500 Hz (autopilot loop): period error p50 "
