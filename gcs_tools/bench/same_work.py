@@ -26,7 +26,9 @@ objects (``SimulatedVehicle.state_sample`` -> ``VehicleAutopilot.accept_sample``
 (100 Hz) goes as the bytes the vehicle encodes, to the autopilot's ``sensor_payload`` (as an autopilot process of
 several takes it from a batch), decoded at its position tick: one encode and one decode every 5th tick. The two
 nodes' own loops (the vehicle node's lockstep wait and pacing, the autopilot node's housekeeping every 10 ms of
-wall time and its look for the local link) are not flown: they are the bus's side of the tick.
+wall time and its look for the local link) are not flown: they are the bus's side of the tick. The process's
+memory is as ``bus.process.run_node`` sets it up (``settle_memory``: frozen, no automatic collections; young
+collections every 50 ms of wall time, here on the flight's own thread) and put back after the flight.
 
 The flight is the lockstep pair's bit for bit (tests/unit/test_same_work.py against the in-process runner,
 tests/blackbox/test_same_work.py against the pair's trace). The wall time is counted as the vehicle process
@@ -38,6 +40,8 @@ ticks are measured as the processes measure theirs with ``--stats`` (bus.tick_ph
 from __future__ import annotations
 
 import dataclasses
+import gc
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -45,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from bus import wire
+from bus.process import GIL_SWITCH_INTERVAL_S, YoungCollections, settle_memory
 from bus.session import VehicleKeys
 from bus.tick_phases import LOCKSTEP_SAMPLE_EVERY, NO_PHASES, TickPhases
 
@@ -148,10 +153,20 @@ def same_work_flight(options, *, state_dir: Path | None = None, trace_path: Path
             raise ValueError(f"a fresh state directory starts on {built.params.controller_name}, "
                              f"not --controller {fcu_args.controller}")
         built.links.start()
+        collector_was_on, switch_interval = gc.isenabled(), sys.getswitchinterval()
+        # The memory and threads as bus.process.run_node sets them up before a process's loop starts: everything so
+        # far frozen out of the collector's reach, no automatic collections (a full one stalls tens of ms; it fell
+        # on a measured tick and made the autopilot's phase 100 us), the GIL's switch interval 0.5 ms.
+        settle_memory()
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         try:
             return _fly(vehicle, served, TickPhases(SAME_WORK_PHASES, LOCKSTEP_SAMPLE_EVERY) if measure_phases
                         else NO_PHASES, _import_planning)
         finally:
+            sys.setswitchinterval(switch_interval)
+            gc.unfreeze()
+            if collector_was_on:
+                gc.enable()
             served.close()
             vehicle.close()
             vehicle.write_trace()
@@ -183,11 +198,16 @@ def _fly(vehicle, served, phases, import_planning) -> SameWorkRun:
     import_planning()
     hand_over(0, NO_PHASES)
     served.phases = vehicle.phases = phases
+    # The young collections every COLLECT_PERIOD_S of wall time, as each process's main thread runs them in lockstep
+    # (bus.process.run_node); here on the one thread, the clock looked at every 8th tick.
+    young = YoungCollections()
     started = (time.perf_counter(), time.thread_time(), time.process_time())
     vehicle.advance()
     while not (duration is not None and vehicle.time_s >= duration - 1e-12):
         hand_over(vehicle.tick, phases)
         vehicle.advance()
+        if not vehicle.tick & 7 and young.due():
+            young.collect()
     wall, thread_cpu, process_cpu = (now - then for now, then in
                                      zip((time.perf_counter(), time.thread_time(), time.process_time()), started))
     served.phases = vehicle.phases = NO_PHASES

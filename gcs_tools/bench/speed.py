@@ -383,6 +383,10 @@ def lockstep_flight(controller: str, duration_s: float, pinned: bool = True,
     # From the autopilot's first answer (the vehicle waits at t = 0 until then) to the end.
     wall = vehicle["lockstep_wall_s"]
     ticks = round(duration_s * 500.0)
+    # CPU time, less loaded than wall time on a shared machine: both processes' (every thread), from their measured
+    # ticks (bus.tick_phases, scaled to all), against the same work's process (measured over the whole flight).
+    phases = [vehicle.get("lockstep_phases"), autopilot.get("lockstep_phases")]
+    pair_cpu = sum(ph["process_cpu_s"] for ph in phases) if all(phases) else float("nan")
     return {"mission_s": duration_s, "wall_s": wall, "realtime_factor": duration_s / wall,
             "in_process_wall_s": in_process, "in_process_realtime_factor": duration_s / in_process,
             "in_process_loop_only_wall_s": loop_only, "in_process_loop_only_realtime_factor": duration_s / loop_only,
@@ -390,6 +394,7 @@ def lockstep_flight(controller: str, duration_s: float, pinned: bool = True,
             "same_work_thread_cpu_s": same_work.thread_cpu_s, "same_work_process_cpu_s": same_work.process_cpu_s,
             "same_work_phases": same_work.phases,
             "bus_cost_ratio_same_work_measured": wall / same_work.wall_s,
+            "pair_process_cpu_s": pair_cpu, "bus_cost_ratio_same_work_cpu": pair_cpu / same_work.process_cpu_s,
             "bus_cost_ratio": wall / in_process, "bus_cost_ratio_loop_only": wall / loop_only,
             "bus_overhead_per_tick_us": 1e6 * (wall - in_process) / ticks,
             "bus_overhead_per_tick_same_work_us": 1e6 * (wall - same_work.wall_s) / ticks,
@@ -536,7 +541,9 @@ def run_loop(args: argparse.Namespace) -> int:
           f"real time (CPU {ls['same_work_thread_cpu_s']:.2f} s loop thread, {ls['same_work_process_cpu_s']:.2f} s "
           f"process)")
     print(f"    the bus costs {ls['bus_cost_ratio_same_work_measured']:.2f}x the same work in one process (measured, "
-          f"target <= 1.5x, goal 1.25x): {ls['bus_overhead_per_tick_same_work_us']:.0f} us more per tick")
+          f"target <= 1.5x, goal 1.25x): {ls['bus_overhead_per_tick_same_work_us']:.0f} us more per tick; in CPU "
+          f"time {ls['bus_cost_ratio_same_work_cpu']:.2f}x (the pair's two processes {ls['pair_process_cpu_s']:.2f} s, "
+          f"from their measured ticks, against {ls['same_work_process_cpu_s']:.2f} s)")
     print(f"    in-process runner, same run (fly(): the control laws alone, no supervisor, navigator, MAVLink edge, "
           f"vehicle node or flight log): {ls['in_process_wall_s']:.2f} s = {ls['in_process_realtime_factor']:.1f}x "
           f"with compare's metrics, {ls['in_process_loop_only_wall_s']:.2f} s = "
