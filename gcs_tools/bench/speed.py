@@ -355,7 +355,8 @@ def lockstep_flight(controller: str, duration_s: float, pinned: bool = True,
 
     - the same work in this process (gcs_tools/bench/same_work.py: the vehicle node's and the autopilot process's
       per-vehicle code, built from the pair's own command lines, one after the other, the samples handed over as
-      objects: no encode/decode, no transport), measured: ``bus_cost_ratio_same_work_measured``;
+      objects: no encode/decode, no transport), flown just before and just after the pair, the faster of the two:
+      ``bus_cost_ratio_same_work_measured`` (wall time), ``bus_cost_ratio_same_work_cpu`` (CPU time);
     - the in-process runner (``fly``: the control laws alone), with the online metrics of compare, as the issue
       first measured it, and the closed loop alone: ``bus_cost_ratio`` and ``bus_cost_ratio_loop_only``;
 
@@ -373,28 +374,35 @@ def lockstep_flight(controller: str, duration_s: float, pinned: bool = True,
                                   fcu_args=("--stats", str(fcu_stats), "--lockstep-link", link), log_dir=Path(tmp),
                                   scripted="paper",
                                   gcs_base_port=0, api_base_port=0, state_dir=Path(tmp), pin_lockstep_pairs=pinned)
-        same_work = same_work_flight(options)  # its own state directory, not the pair's
+        # Flown just before the pair and just after (each with its own state directory, not the pair's); the faster of
+        # the two is the baseline: on a shared machine a slice of other sessions' load falls on one flight or another.
+        same_works = [same_work_flight(options)]
         with Emulator(options, environment) as emulator:
             emulator.wait_ready(30.0)
             next(c for c in emulator.children if c.name == "sim").process.wait(600)
             emulator.stop(grace_s=20.0)  # the autopilot writes its figures on the way out
+        same_works.append(same_work_flight(options))
+        same_work = min(same_works, key=lambda run: run.wall_s)
         vehicle = json.loads(sim_stats.read_text())
         autopilot = json.loads(fcu_stats.read_text()) if fcu_stats.exists() else {}
     # From the autopilot's first answer (the vehicle waits at t = 0 until then) to the end.
     wall = vehicle["lockstep_wall_s"]
     ticks = round(duration_s * 500.0)
-    # CPU time, less loaded than wall time on a shared machine: both processes' (every thread), from their measured
-    # ticks (bus.tick_phases, scaled to all), against the same work's process (measured over the whole flight).
+    # CPU time, less loaded than wall time on a shared machine: both processes' (every thread) against the same work's
+    # process, each from its measured ticks (bus.tick_phases, every 7th, scaled to all): a measured tick carries its
+    # clock reads (about 20 on the pair's two sides, 12 in the same work: 0.8 us each), so like is set against like.
     phases = [vehicle.get("lockstep_phases"), autopilot.get("lockstep_phases")]
     pair_cpu = sum(ph["process_cpu_s"] for ph in phases) if all(phases) else float("nan")
+    same_work_cpu = same_work.phases["process_cpu_s"] if same_work.phases else float("nan")
     return {"mission_s": duration_s, "wall_s": wall, "realtime_factor": duration_s / wall,
             "in_process_wall_s": in_process, "in_process_realtime_factor": duration_s / in_process,
             "in_process_loop_only_wall_s": loop_only, "in_process_loop_only_realtime_factor": duration_s / loop_only,
             "same_work_wall_s": same_work.wall_s, "same_work_realtime_factor": duration_s / same_work.wall_s,
             "same_work_thread_cpu_s": same_work.thread_cpu_s, "same_work_process_cpu_s": same_work.process_cpu_s,
-            "same_work_phases": same_work.phases,
+            "same_work_phases": same_work.phases, "same_work_walls_s": [run.wall_s for run in same_works],
             "bus_cost_ratio_same_work_measured": wall / same_work.wall_s,
-            "pair_process_cpu_s": pair_cpu, "bus_cost_ratio_same_work_cpu": pair_cpu / same_work.process_cpu_s,
+            "pair_process_cpu_s": pair_cpu, "same_work_measured_process_cpu_s": same_work_cpu,
+            "bus_cost_ratio_same_work_cpu": pair_cpu / same_work_cpu,
             "bus_cost_ratio": wall / in_process, "bus_cost_ratio_loop_only": wall / loop_only,
             "bus_overhead_per_tick_us": 1e6 * (wall - in_process) / ticks,
             "bus_overhead_per_tick_same_work_us": 1e6 * (wall - same_work.wall_s) / ticks,
@@ -539,11 +547,12 @@ def run_loop(args: argparse.Namespace) -> int:
           f"code, built from the pair's command lines, the samples handed over as objects: "
           f"gcs_tools/bench/same_work.py): {ls['same_work_wall_s']:.2f} s = {ls['same_work_realtime_factor']:.1f}x "
           f"real time (CPU {ls['same_work_thread_cpu_s']:.2f} s loop thread, {ls['same_work_process_cpu_s']:.2f} s "
-          f"process)")
+          f"process), the faster of two flown just before and after the pair ("
+          f"{' s, '.join(f'{w:.2f}' for w in ls['same_work_walls_s'])} s)")
     print(f"    the bus costs {ls['bus_cost_ratio_same_work_measured']:.2f}x the same work in one process (measured, "
           f"target <= 1.5x, goal 1.25x): {ls['bus_overhead_per_tick_same_work_us']:.0f} us more per tick; in CPU "
-          f"time {ls['bus_cost_ratio_same_work_cpu']:.2f}x (the pair's two processes {ls['pair_process_cpu_s']:.2f} s, "
-          f"from their measured ticks, against {ls['same_work_process_cpu_s']:.2f} s)")
+          f"time {ls['bus_cost_ratio_same_work_cpu']:.2f}x (the pair's two processes {ls['pair_process_cpu_s']:.2f} s "
+          f"against {ls['same_work_measured_process_cpu_s']:.2f} s, each from its measured ticks)")
     print(f"    in-process runner, same run (fly(): the control laws alone, no supervisor, navigator, MAVLink edge, "
           f"vehicle node or flight log): {ls['in_process_wall_s']:.2f} s = {ls['in_process_realtime_factor']:.1f}x "
           f"with compare's metrics, {ls['in_process_loop_only_wall_s']:.2f} s = "

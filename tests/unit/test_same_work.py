@@ -8,6 +8,7 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from gcs_tools.bench.same_work import SAME_WORK_PHASES, same_work_flight
 from gcs_tools.sitl.launcher import EmulatorOptions
@@ -70,3 +71,20 @@ def test_a_vehicles_state_as_an_object_is_its_state_sample_decoded() -> None:
     # THEN they are the same, field by field (the hand-over in one process skips only the encoding)
     assert vehicle.state_sample() == wire.decode_state(vehicle.publish_state())
     assert vehicle.state_sample().seq == 3 and vehicle.state_sample().vehicle.position_m != (1.0, 2.0, 0.0)
+
+
+def test_bench_loop_splits_the_same_works_tick_as_the_pairs() -> None:
+    # GIVEN the same work's phases over 101 ticks (every tick measured) and its whole flight's wall time
+    from gcs_tools.bench.speed import same_work_tick
+
+    us = 1e-6 * 101
+    phases = {"ticks": 101, "measured": 101, "every": 1, "wall_s": 100 * 80e-6, "process_cpu_s": 100 * 78e-6,
+              "thread_cpu_s": {"accept": 2 * us, "edge_in": 6 * us, "autopilot": 30 * us, "encode": 1 * us,
+                               "take": 3 * us, "edge_out": 9 * us, "node": 12 * us, "physics": 3 * us}}
+    # WHEN bench loop splits it
+    split = same_work_tick({"same_work_phases": phases, "same_work_wall_s": 0.9, "ticks": 12500})
+    # THEN compute is the vehicle's and the autopilot's work, the hand-over apart, the tick the flight's average
+    assert split["compute_us"] == pytest.approx(3 + 12 + 30 + 15)
+    assert split["compute_edge_us"] == pytest.approx(15) and split["hand_over_us"] == pytest.approx(6)
+    assert split["tick_wall_us"] == pytest.approx(72.0) and split["measured_tick_us"] == pytest.approx(80.0)
+    assert same_work_tick({}) is None
