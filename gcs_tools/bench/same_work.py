@@ -26,15 +26,19 @@ objects (``SimulatedVehicle.state_sample`` -> ``VehicleAutopilot.accept_sample``
 (100 Hz) goes as the bytes the vehicle encodes, to the autopilot's ``sensor_payload`` (as an autopilot process of
 several takes it from a batch), decoded at its position tick: one encode and one decode every 5th tick. The two
 nodes' own loops (the vehicle node's lockstep wait and pacing, the autopilot node's housekeeping every 10 ms of
-wall time and its look for the local link) are not flown: they are the bus's side of the tick. The process's
+wall time, its look for the local link and its busy signal's thread) are not flown: they are the bus's side of
+the tick. The autopilot process runs one BLAS thread (fcu/__main__.py sets it before numpy loads); this process
+has numpy's default, whatever it was started with (not measured to matter: a scripted flight plans nothing). The
+process's
 memory is as ``bus.process.run_node`` sets it up (``settle_memory``: frozen, no automatic collections; young
 collections every 50 ms of wall time, here on the flight's own thread) and put back after the flight.
 
 The flight is the lockstep pair's bit for bit (tests/unit/test_same_work.py against the in-process runner,
-tests/blackbox/test_same_work.py against the pair's trace). The wall time is counted as the vehicle process
-counts ``lockstep_wall_s``: from the autopilot's first answer (tick 0 answered) to the vehicle's last tick. The
-ticks are measured as the processes measure theirs with ``--stats`` (bus.tick_phases, every 7th tick), one
-:class:`bus.tick_phases.TickPhases` for both sides: the same clock reads on the same ticks.
+tests/blackbox/test_same_work_against_the_pair.py against the pair's trace). The wall time is counted as the
+vehicle process counts ``lockstep_wall_s``: from the autopilot's first answer (tick 0 answered) to the vehicle's
+last tick. The ticks are measured as the processes measure theirs with ``--stats`` (bus.tick_phases, every 7th
+tick), one :class:`bus.tick_phases.TickPhases` for both sides (12 clock reads a measured tick, the pair's two
+sides about 20).
 """
 
 from __future__ import annotations

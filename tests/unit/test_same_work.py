@@ -1,6 +1,6 @@
 """bench loop's baseline: the lockstep pair's per-vehicle code flown in one process (gcs_tools/bench/same_work.py)
 flies the in-process runner's flight bit for bit, as the pair does (tests/blackbox/test_two_process.py), and so the
-pair's (tests/blackbox/test_same_work.py compares it with the pair's own trace)."""
+pair's (tests/blackbox/test_same_work_against_the_pair.py compares it with the pair's own trace)."""
 
 from __future__ import annotations
 
