@@ -560,7 +560,8 @@ def run_loop(args: argparse.Namespace) -> int:
     print(f"    the bus costs {ls['bus_cost_ratio_same_work_measured']:.2f}x the same work in one process (measured, "
           f"target <= 1.5x, goal 1.25x): {ls['bus_overhead_per_tick_same_work_us']:.0f} us more per tick; in CPU "
           f"time {ls['bus_cost_ratio_same_work_cpu']:.2f}x (the pair's two processes {ls['pair_process_cpu_s']:.2f} s "
-          f"against {ls['same_work_measured_process_cpu_s']:.2f} s, each from its measured ticks)")
+          f"against {ls['same_work_measured_process_cpu_s']:.2f} s, each from its measured ticks; the pair's spins on "
+          f"the local link included)")
     print(f"    in-process runner, same run (fly(): the control laws alone, no supervisor, navigator, MAVLink edge, "
           f"vehicle node or flight log): {ls['in_process_wall_s']:.2f} s = {ls['in_process_realtime_factor']:.1f}x "
           f"with compare's metrics, {ls['in_process_loop_only_wall_s']:.2f} s = "
