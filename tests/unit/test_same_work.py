@@ -48,7 +48,8 @@ def test_the_same_work_in_one_process_flies_the_in_process_flight_bit_for_bit(tm
     assert run.phases["ticks"] == run.ticks - 1  # tick 0, the first answer, not counted (as lockstep_wall_s)
     assert set(run.phases["thread_cpu_s"]) == set(SAME_WORK_PHASES)
     assert run.phases["thread_cpu_s"]["autopilot"] > 0.0 and run.phases["thread_cpu_s"]["physics"] > 0.0
-    assert 0.0 < run.thread_cpu_s <= run.process_cpu_s
+    # the process's CPU time has the loop thread's (the two clocks are read one after the other, microseconds apart)
+    assert 0.0 < run.thread_cpu_s <= run.process_cpu_s + 1e-4
 
 
 def test_a_vehicles_state_as_an_object_is_its_state_sample_decoded() -> None:
