@@ -7,6 +7,10 @@
   the overruns in % of the ticks, the stale-state failsafes (an autopilot stopped commanding) and
   the lost-command stops (a vehicle's rotor watchdog), and the CPU time all processes spent per
   vehicle-tick. N holds when p99 < 1 ms, no tick started more than 5 ms late and no failsafe acted.
+  The loops' figures are those of the measured seconds, the window (each process marks it on a signal ``SETTLE_S``
+  after every process is ready, and again at its end: bus.timing.mark_window); the start-up before it (the processes starting,
+  the vehicles' first ticks) is printed on a line of its own, not judged, and the whole life's beside it. The
+  failsafes are counted from the start to the window's end (the start-up's share printed with it).
   Beside them, in the same run: a baseline (``python -m bus.timing``, a bare loop of the same period,
   scheduled as the loops are, that only waits), the machine's steal time and context switches
   (/proc/stat), and the loop threads' run-queue wait (ready, not running) and involuntary switches
@@ -33,7 +37,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bus.process import RT_PRIORITY_ENV, thread_figures
+from bus.process import MARK_WINDOW_SIGNAL, RT_PRIORITY_ENV, thread_figures
 from gcs_tools.sitl.launcher import DEFAULT_VEHICLES_PER_PROCESS, Emulator, EmulatorOptions, free_port
 from gcs_tools.studies.closed_loop import flight_setup, fly
 from quadrotor.rates import LoopRates
@@ -42,6 +46,9 @@ from quadrotor.scenario import CASE_I
 P99_BOUND_MS = 1.0  # issue 15: each loop's p99 period error under 1 ms
 LATE_BOUND_MS = 5.0  # and no tick later than 5 ms
 READY_TIMEOUT_S = 60.0
+# From the last process's READY to the window: an autopilot process says READY before its loop starts, which then
+# takes its vehicles' first ticks one per loop tick and their first stream turns 10 ticks apart (0.1-0.2 s here).
+SETTLE_S = 1.0
 
 
 DEFAULT_SIZES = "1,4,8,16,32"
@@ -165,12 +172,16 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
         try:
             emulator.start()
             emulator.wait_ready(READY_TIMEOUT_S)
+            time.sleep(SETTLE_S)  # every autopilot's loop ticking all its vehicles: then the window opens
             pids = [c.process.pid for c in emulator.children]
             baseline = start_baseline(seconds, period_s, baseline_stats, environment)
             threads_before = {pid: thread_figures(pid) for pid in pids}
             machine_before = machine_counters()
             cpu_before, wall_before = sum(_cpu_seconds(p) for p in pids), time.monotonic()
+            mark_windows(pids)  # the loops' measuring window opens (bus.timing.mark_window)
+            opened = datetime.datetime.now()
             time.sleep(seconds)
+            mark_windows(pids)  # and closes
             cpu = sum(_cpu_seconds(p) for p in pids) - cpu_before
             wall = time.monotonic() - wall_before
             machine = machine_figures(machine_before, machine_counters(), wall)
@@ -194,28 +205,62 @@ def realtime_fleet(vehicles: int, seconds: float, per_process: int | None, contr
         # other) would trip them too.
         state_losses = _log_lines(directory / "logs", "fcu-*.log", ": not commanding", ended)
         command_losses = _log_lines(directory / "logs", "sim-*.log", "rotors stopped", ended)
+        startup_failsafes = (_log_lines(directory / "logs", "fcu-*.log", ": not commanding", opened),
+                             _log_lines(directory / "logs", "sim-*.log", "rotors stopped", opened))
         # bus.process.realtime_scheduling's lines: loops running SCHED_FIFO, loops put back to normal priority
         fifo_loops = _log_lines(directory / "logs", "*.log", "SCHED_FIFO priority", ended)
         demoted_loops = _log_lines(directory / "logs", "*.log", "loop put back to normal priority", ended)
     expected = 2 * len(options.groups())
-    worst_p99 = max((lp["period_error_p99_ms"] for lp in loops), default=float("nan"))
-    latest = max((lp["late_max_ms"] for lp in loops), default=float("nan"))
-    worst_loop = max(loops, key=lambda lp: lp["late_max_ms"], default=None)
-    late_at_s = {"loops": worst_loop["late_max_at_s"] - wall_before if worst_loop else None,
+    window = [window_figures(lp) for lp in loops]
+    startup = [lp["startup"] for lp in loops if lp.get("startup")]
+    worst_p99 = max((w["period_error_p99_ms"] for w in window), default=float("nan"))
+    latest = max((w["late_max_ms"] for w in window), default=float("nan"))
+    worst = max(window, key=lambda w: w["late_max_ms"], default=None)
+    worst_startup = max(startup, key=lambda w: w["late_max_ms"], default=None)
+    late_at_s = {"loops": worst["late_max_at_s"] - wall_before if worst else None,
+                 "startup": worst_startup["late_max_at_s"] - wall_before if worst_startup else None,
                  "bare": bare["late_max_at_s"] - wall_before if bare else None}
-    overruns = max((100.0 * lp["overruns"] / max(lp["ticks"], 1) for lp in loops), default=float("nan"))
+    overruns = max((100.0 * w["overruns"] / max(w["ticks"], 1) for w in window), default=float("nan"))
     holds = (len(loops) == expected and worst_p99 < P99_BOUND_MS and latest <= LATE_BOUND_MS
              and state_losses == 0 and command_losses == 0)
+    first_start = min((lp["first_start_s"] for lp in loops if lp.get("first_start_s") is not None), default=None)
     return {"vehicles": vehicles, "processes": len(emulator.children), "loops_reported": len(loops),
             "worst_p99_ms": worst_p99, "latest_start_ms": latest, "worst_overruns_percent": overruns,
+            "windowed_loops": sum(lp.get("window") is not None for lp in loops),
+            "life_worst_p99_ms": max((lp["period_error_p99_ms"] for lp in loops), default=float("nan")),
+            "life_latest_start_ms": max((lp["late_max_ms"] for lp in loops), default=float("nan")),
+            "startup_latest_start_ms": worst_startup["late_max_ms"] if worst_startup else float("nan"),
+            "startup_worst_p99_ms": max((w["period_error_p99_ms"] for w in startup), default=float("nan")),
+            "startup_late_starts": sum(w["late_starts"] for w in startup),
+            "startup_ticks": sum(w["ticks"] for w in startup),
+            "startup_late_log": late_log(loops, "startup", wall_before),
+            "window_late_log": late_log(loops, "window", wall_before),
+            "startup_s": wall_before - first_start if first_start is not None else float("nan"),
             "stale_state_failsafes": state_losses, "lost_command_stops": command_losses,
+            "startup_stale_state_failsafes": startup_failsafes[0], "startup_lost_command_stops": startup_failsafes[1],
             "cpu_us_per_vehicle_tick": 1e6 * cpu / (vehicles * wall * 500.0), "cpu_cores_used": cpu / wall,
             "cpu_us_per_stepped_vehicle_tick": 1e6 * children_cpu / max(vehicle_ticks, 1),
             "holds": holds, "loadavg": load, "loops": loops, "baseline": bare, **machine,
-            "late_starts": sum(lp["late_starts"] for lp in loops), "latest_start_at_s": late_at_s,
+            "late_starts": sum(w["late_starts"] for w in window), "latest_start_at_s": late_at_s,
             "fifo_loops": fifo_loops, "demoted_loops": demoted_loops,
             "loop_threads": [t for t in threads if t is not None],
             "sched": environment.get(RT_PRIORITY_ENV, "default")}
+
+
+def mark_windows(pids: list[int]) -> None:
+    """Open (the first call) or close (the second) the measuring window of each process (bus.process.run_node's
+    MARK_WINDOW_SIGNAL; sent once the processes are ready, when their run_node has its handler)."""
+    for pid in pids:
+        try:
+            os.kill(pid, MARK_WINDOW_SIGNAL)
+        except ProcessLookupError:
+            pass
+
+
+def window_figures(loop: dict) -> dict:
+    """A loop's (bus.timing.JitterReport as a dict) figures over the measuring window; its whole life's, the
+    stricter, where it has none (its process never got the mark)."""
+    return loop.get("window") or loop
 
 
 def _log_lines(log_dir: Path, pattern: str, text: str, until: datetime.datetime) -> int:
@@ -396,13 +441,17 @@ def run_fleet(args: argparse.Namespace) -> int:
             result["realtime"].append(row)
             if row["holds"] and n > largest:
                 largest = n
-            print(f"    N = {n:>3} ({row['processes']} processes{_sched_label(environment, row)}): worst loop p99 "
+            print(f"    N = {n:>3} ({row['processes']} processes{_sched_label(environment, row)}), the {args.duration:g} "
+                  f"s window{_windowed(row)}: worst loop p99 "
                   f"{row['worst_p99_ms']:.3f} ms, latest start {row['latest_start_ms']:.1f} ms, overruns "
                   f"{row['worst_overruns_percent']:.2f} %, stale-state failsafes {row['stale_state_failsafes']}, "
                   f"lost-command stops {row['lost_command_stops']}; CPU {row['cpu_us_per_vehicle_tick']:.0f} us per "
                   f"vehicle-tick ({row['cpu_cores_used']:.2f} cores; {row['cpu_us_per_stepped_vehicle_tick']:.0f} us "
                   f"per vehicle-tick stepped, start-up included): {'holds' if row['holds'] else 'does not hold'}; "
                   f"load {_load(row['loadavg'])}", flush=True)
+            if row["window_late_log"]:
+                print(f"          in the window:{_listed(row['window_late_log'])[1:]}", flush=True)
+            print(f"          {startup_line(row)}", flush=True)
             print(f"          {baseline_line(row)}", flush=True)
     print(f"    largest N that holds: {largest if largest else 'none'}")
     print(f"  lockstep, unpaced, N vehicles in one vehicle process and one autopilot process, "
@@ -439,6 +488,43 @@ def _sched_label(environment: dict[str, str], row: dict) -> str:
     return f", {row.get('fifo_loops', 0)} of {row['loops_reported']} loops SCHED_FIFO{demoted}"
 
 
+def _windowed(row: dict) -> str:
+    missing = row["loops_reported"] - row.get("windowed_loops", 0)
+    return f" ({missing} loops without one: their whole life)" if missing else ""
+
+
+def startup_line(row: dict) -> str:
+    """The start-up, before the window (not judged, never hidden): from the first loop's first tick. Each start
+    later than the bound with its loop, its time from the window's start and where it ended past a 100 ms boundary
+    of CLOCK_MONOTONIC (the machine's pauses end at one such phase: docs/field-notes.md, "Real-time loops: stalls
+    and priority")."""
+    at = (row.get("latest_start_at_s") or {}).get("startup")
+    return (f"start-up, the {row['startup_s']:.2f} s before the window (not judged): worst loop p99 "
+            f"{row['startup_worst_p99_ms']:.3f} ms, latest start {row['startup_latest_start_ms']:.1f} ms{_at(at)}, "
+            f"{row['startup_late_starts']} starts later than {LATE_BOUND_MS:g} ms in {row['startup_ticks']} "
+            f"ticks{_listed(row.get('startup_late_log') or [])}; of the failsafes above, "
+            f"{row.get('startup_stale_state_failsafes', 0)} stale-state and {row.get('startup_lost_command_stops', 0)} "
+            f"lost-command in it; whole life: worst p99 {row['life_worst_p99_ms']:.3f} "
+            f"ms, latest start {row['life_latest_start_ms']:.1f} ms")
+
+
+LATE_LISTED = 4  # starts later than the bound listed on a line
+
+
+def _listed(late: list) -> str:
+    listed = "".join(f"; {name} {late_ms:.1f} ms late at {at_s:+.2f} s (tick {tick}, {phase_ms:.0f} ms past 100 ms)"
+                     for name, at_s, late_ms, tick, phase_ms in late[:LATE_LISTED])
+    return listed + (f"; {len(late) - LATE_LISTED} more listed" if len(late) > LATE_LISTED else "")
+
+
+def late_log(loops: list[dict], part: str, origin_s: float) -> list[tuple[str, float, float, int, float]]:
+    """The starts later than the bound that the loops' ``part`` (startup, window) lists, in time order: (process,
+    s from ``origin_s``, ms late, tick, ms past a 100 ms boundary of CLOCK_MONOTONIC)."""
+    out = [(lp["process"], at_s - origin_s, late_ms, tick, 1e3 * (at_s % 0.1))
+           for lp in loops for at_s, late_ms, tick in (lp.get(part) or {}).get("late_start_log", [])]
+    return sorted(out, key=lambda entry: entry[1])
+
+
 def baseline_line(row: dict) -> str:
     """The same run's machine: the bare loop's figures, steal, context switches, the loop threads' waits."""
     bare = row.get("baseline")
@@ -459,7 +545,7 @@ def baseline_line(row: dict) -> str:
 
 
 def _at(seconds: float | None) -> str:
-    """When a worst start was, from the start of the measured seconds (negative: before, at the processes' start)."""
+    """When a worst start was, from the start of the measured seconds (the window; negative: before, at the start-up)."""
     return "" if seconds is None else f" at {seconds:+.3f} s"
 
 
