@@ -47,7 +47,6 @@ SPIN_MAX_S = 200e-6  # longest spin of a read before it blocks: a lockstep answe
 SPIN_AVERAGE_WEIGHT = 0.1  # of the latest spin in the moving share of misses
 SPIN_STOP_SHARE = 0.5  # spinning stops when more than this share of spins miss
 SPIN_PROBE_EVERY = 256  # reads without a spin before spinning is tried again
-SPIN_PROBE_SHARE = 0.3  # the share of misses a retry starts from: four misses in a row stop it again
 SPIN_ENV = "QUADSITL_LINK_SPIN_US"  # the longest spin [us]; 0: never spin
 
 
@@ -130,12 +129,12 @@ class SpinBudget:
             self._reads_without = 0
 
     def not_spun(self) -> None:
-        """A read that blocked without a spin (spinning stopped): after SPIN_PROBE_EVERY of them, tried again,
-        a few misses away from stopping again."""
+        """A read that blocked without a spin (spinning stopped): after SPIN_PROBE_EVERY of them, tried again
+        afresh (seven misses in a row stop it again)."""
         self._reads_without += 1
         if self._reads_without >= SPIN_PROBE_EVERY and self.max_s > 0.0:
             self.budget_s = self.max_s
-            self.miss_share = SPIN_PROBE_SHARE
+            self.miss_share = 0.0
 
 
 def _address(name: str) -> str:

@@ -281,10 +281,12 @@ def test_a_miss_now_and_then_keeps_the_spin_and_a_run_of_misses_stops_it_until_a
     assert budget.budget_s == 0.0
     budget.not_spun()
     assert budget.budget_s == 200e-6
-    # AND a retry that misses four times in a row stops again
-    for _ in range(4):
+    # AND a retry that misses every time stops again as soon
+    retry_misses = 0
+    while budget.budget_s > 0.0:
         budget.missed()
-    assert budget.budget_s == 0.0
+        retry_misses += 1
+    assert retry_misses == misses
 
 
 def test_a_message_that_comes_while_the_read_spins_is_taken_without_blocking() -> None:
