@@ -55,6 +55,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-seconds", type=float, default=2.0, help="simulated seconds per batch run")
     parser.add_argument("--memory-vehicles", type=int, default=10_000)
     parser.add_argument("--lockstep-only", action="store_true", help="loop: the lockstep figures only (no real-time runs)")
+    parser.add_argument("--lockstep-runs", type=int, default=5,
+                        help="loop: flights of the pair as sitl runs it, each against the same work in one process "
+                             "flown beside it (the first also split per tick); every one printed, and the median")
     parser.add_argument("--json", action="store_true", help="print one JSON document")
     hosts.add_arguments(parser)
     orbit.add_arguments(parser)
@@ -514,6 +517,13 @@ def bare_scheduler(seconds: float) -> dict:
 def run_loop(args: argparse.Namespace) -> int:
     result = {"controller": args.controller, "loadavg_before": os.getloadavg()}
     result["lockstep"] = lockstep_flight(args.controller, PAPER_MISSION.duration_s)
+    # This VM's own speed moves by half from one flight to the next: the main line's figures are flown again
+    # and each is printed with its own baseline, and the median of them (the first split above).
+    more = [lockstep_flight(args.controller, PAPER_MISSION.duration_s) for _ in range(max(args.lockstep_runs, 1) - 1)]
+    result["lockstep_runs"] = [{k: run[k] for k in ("realtime_factor", "same_work_realtime_factor",
+                                                    "bus_cost_ratio_same_work_measured", "bus_cost_ratio")}
+                               for run in (result["lockstep"], *more)]
+    result["lockstep_runs_loadavg"] = os.getloadavg()
     result["zenoh_round_trip_same_core"] = zenoh_round_trip(same_core=True)
     result["zenoh_round_trip_any_core"] = zenoh_round_trip(same_core=False)
     from gcs_tools.bench.handover import measure
@@ -568,6 +578,16 @@ def run_loop(args: argparse.Namespace) -> int:
           f"{ls['in_process_loop_only_realtime_factor']:.1f}x the closed loop alone; the bus and the processes' own "
           f"work cost {ls['bus_cost_ratio']:.2f}x the in-process runner's flight, "
           f"{ls['bus_cost_ratio_loop_only']:.2f}x its closed loop alone")
+    runs = result["lockstep_runs"]
+    if len(runs) > 1:
+        def column(key: str, unit: str = "x") -> str:
+            values = [r[key] for r in runs]
+            return f"{', '.join(f'{v:.2f}' if unit == 'x ratio' else f'{v:.1f}' for v in values)} (median " \
+                   f"{statistics.median(values):{'.2f' if unit == 'x ratio' else '.1f'}}x)"
+        print(f"    {len(runs)} flights of the pair, this one first, each with the same work beside it (load after "
+              f"{result['lockstep_runs_loadavg'][0]:.2f}): x real time {column('realtime_factor')}; the same work "
+              f"{column('same_work_realtime_factor')}; the bus against it {column('bus_cost_ratio_same_work_measured', 'x ratio')}"
+              f"; against the in-process runner {column('bus_cost_ratio', 'x ratio')}")
     b = result["lockstep_tick"]
     if b is not None:
         print(f"    per measured tick (every {ls['vehicle_phases'].get('every', 1)}th, its clock reads included: "
