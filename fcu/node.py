@@ -414,7 +414,7 @@ def _import_planning() -> bool:
 
 
 class BusySignal:
-    """Lockstep, one vehicle: a thread that tells the vehicle the loop is still at work (a BUSY sample every
+    """Lockstep: a thread that tells the vehicles the loop is still at work (a BUSY sample every
     ``period_s`` while one piece of work, from the return of a read to the next read, lasts longer than that).
 
     The vehicle waits a bounded wall time for an answer (sim/node.py ``lockstep_wait_s``), so that a frozen or
@@ -485,8 +485,8 @@ class AutopilotNode(SharesPhases):
         self.link_ticks = 0  # states answered over the local link
         self.link_spin: dict | None = None  # the spin figures of the last local link dropped
         self._planning_imported = False  # scipy.optimize, before the first lockstep answer (_import_planning)
-        self._busy: BusySignal | None = None  # lockstep, one vehicle: started with the first lockstep state
-        self._busy_pub = session.declare_publisher(vehicles[0].keys.busy) if self._single is not None else None
+        self._busy: BusySignal | None = None  # lockstep: started with the first lockstep state
+        self._busy_pubs = [session.declare_publisher(v.keys.busy) for v in vehicles]  # each vehicle's quad/<i>/busy
         self.plans: VehiclePlans | None = None  # real time: mission paths planned off the loop (fcu/planner.py)
 
     @property
@@ -534,7 +534,7 @@ class AutopilotNode(SharesPhases):
                             self._busy = None
                         self._run_realtime()
                         continue
-                    if busy is None and self._single is not None:
+                    if busy is None:
                         self._busy = BusySignal(self._send_busy)
                     if not self._planning_imported:
                         self._planning_imported = _import_planning()
@@ -700,17 +700,20 @@ class AutopilotNode(SharesPhases):
             vehicle.report(d, overruns)
 
     def _send_busy(self) -> None:
-        """One BUSY to the vehicle (the busy signal's thread): on the local link if one is up, and on zenoh."""
-        vehicle = self._single
-        last = vehicle.last
-        payload = wire.encode_busy(last.seq if last is not None else 0, last.time_s if last is not None else 0.0)
-        link = self._link
-        if link is not None:
-            try:
-                link.send(payload)
-            except LinkLostError:
-                pass  # the loop sees the loss at its next read
-        self._busy_pub.put(payload)
+        """One BUSY to each vehicle served (the busy signal's thread): on zenoh, and on the local link if one is
+        up (one vehicle)."""
+        for vehicle, publisher in zip(self.vehicles, self._busy_pubs, strict=True):
+            last = vehicle.last
+            if last is None:
+                continue  # not heard from yet: nothing to say it is busy with
+            payload = wire.encode_busy(last.seq, last.time_s)
+            link = self._link
+            if link is not None:
+                try:
+                    link.send(payload)
+                except LinkLostError:
+                    pass  # the loop sees the loss at its next read
+            publisher.put(payload)
 
     def _rotor_batch(self, process: int):
         publisher = self._rotor_batches.get(process)

@@ -225,30 +225,33 @@ class SimulatedVehicle:
         ``timeout_s`` of wall time from the start or from the autopilot's latest BUSY about this tick."""
         set_log_vehicle(self.instance)
         started = time.monotonic()
-        deadline = started + timeout_s
+        deadline, extended = started + timeout_s, False
         while not stop.is_set():
             payload = self._recv_command(max(deadline - time.monotonic(), 0.0))
             self.phases.lap("exchange")
             if payload is None:
-                self._take_busy()
-                if self._busy_seq >= seq - 1 and self._busy_at + timeout_s > time.monotonic():
-                    deadline = self._busy_at + timeout_s  # still at work on this tick (or just after the last)
-                    continue
-                self._note_busy_wait(seq, started, deadline, timeout_s)
-                return False
+                busy_until = self.busy_until(seq)
+                if busy_until is None:
+                    self.note_busy_wait(seq, started, extended, answered=False)
+                    return False
+                deadline, extended = busy_until, True
+                continue
             sample = self.take_command(payload)
             self.phases.lap("decode")
             if sample is not None and sample.seq == seq:
-                self._note_busy_wait(seq, started, time.monotonic(), timeout_s)
+                self.note_busy_wait(seq, started, extended, answered=True)
                 return True
             if sample is None and wire.is_busy(payload):
                 self._busy_seen(payload)
         return False
 
-    def _take_busy(self) -> None:
-        """The BUSY samples that came on zenoh (the local link's come with the commands)."""
-        while self._busy is not None and (payload := self._busy.try_recv()) is not None:
-            self._busy_seen(payload)
+    def busy_until(self, seq: int) -> float | None:
+        """A wait for tick ``seq`` that reached its deadline: the new deadline (``lockstep_wait_s`` after the
+        latest BUSY about this tick or the one before) if the autopilot said it was still at work, else None."""
+        while self._busy is not None and (payload := self._busy.try_recv()) is not None:  # the local link's come
+            self._busy_seen(payload)  # with the commands
+        until = self._busy_at + self.settings.lockstep_wait_s
+        return until if self._busy_seq >= seq - 1 and until > time.monotonic() else None
 
     def _busy_seen(self, payload: bytes) -> None:
         try:
@@ -259,12 +262,13 @@ class SimulatedVehicle:
             return
         self._busy_seq, self._busy_at = busy.seq, time.monotonic()
 
-    def _note_busy_wait(self, seq: int, started: float, ended: float, timeout_s: float) -> None:
-        """A wait longer than its bound (the autopilot said it was busy) is counted and said."""
-        if ended - started > timeout_s:
+    def note_busy_wait(self, seq: int, started: float, extended: bool, answered: bool) -> None:
+        """A wait made longer than its bound (the autopilot said it was busy) is counted and said."""
+        if extended:
+            set_log_vehicle(self.instance)
             self.busy_waits += 1
-            log.info("tick %d waited %.2f s for its command: the autopilot said it was still at work", seq,
-                     ended - started)
+            log.info("tick %d waited %.2f s for its command, the autopilot saying it was still at work%s", seq,
+                     time.monotonic() - started, "" if answered else ", and then no more: not waited for")
 
     def take_commands(self, newer_than: int | None = None) -> bool:
         """Take every command waiting (no wait); True if one was accepted (and newer than ``newer_than``)."""
@@ -541,14 +545,21 @@ class VehicleNode(SharesPhases):
         several, in a rotor batch (which answers the others of the batch too)."""
         if v.single_route or self.fleet is None:
             return v.await_command(seq, timeout_s, self.stop)
-        deadline = time.monotonic() + timeout_s
+        started = time.monotonic()
+        deadline, extended = started + timeout_s, False
         while v.commanded_seq < seq and not self.stop.is_set():
             payload = self.fleet.rotors.recv(max(deadline - time.monotonic(), 0.0))
             self.phases.lap("exchange")
             if payload is None:
-                return False
+                busy_until = v.busy_until(seq)  # its autopilot process said it is still at work
+                if busy_until is None:
+                    v.note_busy_wait(seq, started, extended, answered=False)
+                    return False
+                deadline, extended = busy_until, True
+                continue
             self._deliver(payload)
             self.phases.lap("decode")
+        v.note_busy_wait(seq, started, extended, answered=v.commanded_seq >= seq)
         return v.commanded_seq >= seq
 
     def _run_realtime(self) -> None:

@@ -88,7 +88,33 @@ def test_a_long_plan_in_a_lockstep_tick_is_waited_for_as_the_autopilot_says_it_i
     sim, fcu = json.loads(sim_stats.read_text()), json.loads(fcu_stats.read_text())
     assert fcu["busy_sent"] >= 1, "no BUSY sent: the plan took less than BUSY_PERIOD_S"
     assert sim["vehicles"]["0"]["busy_waits"] >= 1, vehicle.log_tail()
-    assert "the autopilot said it was still at work" in logs
+    assert "the autopilot saying it was still at work" in logs
     assert "free-running" not in logs, vehicle.log_tail()
     assert sim["vehicles"]["0"]["command_losses"] == 0 and fcu["state_losses"] == 0
     assert "Failsafe" not in logs, vehicle.log_tail()
+
+
+def test_a_long_plan_in_a_lockstep_fleet_autopilot_is_waited_for_too(emulator_factory, tmp_path):
+    # GIVEN two vehicles in lockstep in one process pair (one vehicle process stepping both, one autopilot process
+    # answering both with one rotor batch), and vehicle 0's long mission planned in its tick as above
+    vehicle = emulator_factory(lockstep=True, vehicles=2, vehicles_per_process=2, start="0,0,0",
+                               sim_args=("--stats", str(tmp_path / "sim-{instance}.json")),
+                               fcu_args=("--stats", str(tmp_path / "fcu-{instance}.json")))
+    with session_with_home(vehicle) as session:
+        link = session.link
+        assert link.param_set("MIS_DURATION", 72.0).accepted
+        link.upload_mission(lawnmower_items(48, hold_every=16))
+        assert link.arm() == MavResult.ACCEPTED
+        # WHEN its mission starts (the COMMAND_ACK after the plan, as above)
+        assert link.command(mavlink.MAV_CMD_MISSION_START, 0.0, 0.0, timeout_s=10.0, retries=1) == MavResult.ACCEPTED
+        link.wait_for("MISSION_CURRENT", lambda m: m.seq >= 1, 60.0, what="item 1 current")
+    logs = vehicle.logs()
+    vehicle.stop()
+    # THEN the autopilot process said it was busy, the vehicle process waited for both vehicles' tick past its
+    # bound, and neither vehicle free-ran
+    (sim_path,), (fcu_path,) = sorted(tmp_path.glob("sim-*.json")), sorted(tmp_path.glob("fcu-*.json"))
+    sim, fcu = json.loads(sim_path.read_text()), json.loads(fcu_path.read_text())
+    assert fcu["busy_sent"] >= 1, "no BUSY sent: the plan took less than BUSY_PERIOD_S"
+    assert sim["vehicles"]["0"]["busy_waits"] >= 1, vehicle.log_tail()
+    assert "free-running" not in logs, vehicle.log_tail()
+    assert all(v["command_losses"] == 0 for v in sim["vehicles"].values())
