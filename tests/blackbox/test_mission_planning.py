@@ -65,6 +65,19 @@ def test_a_long_mission_in_real_time_is_planned_off_the_loop_and_flown_without_a
     assert fcu["mission_planner"]["delivered"] >= 1 and fcu["mission_planner"]["restarts"] == 0
 
 
+def _start_the_long_mission_in_lockstep(vehicle) -> None:
+    """48 waypoints in pieces of 16 with MIS_DURATION set, armed and started, flown to item 1. In lockstep the
+    tick that takes MISSION_START plans the path, so its COMMAND_ACK comes after the plan: a longer wait than a
+    client's default 0.5 s."""
+    with session_with_home(vehicle) as session:
+        link = session.link
+        assert link.param_set("MIS_DURATION", 72.0).accepted
+        link.upload_mission(lawnmower_items(48, hold_every=16))
+        assert link.arm() == MavResult.ACCEPTED
+        assert link.command(mavlink.MAV_CMD_MISSION_START, 0.0, 0.0, timeout_s=10.0, retries=1) == MavResult.ACCEPTED
+        link.wait_for("MISSION_CURRENT", lambda m: m.seq >= 1, 60.0, what="item 1 current")
+
+
 def test_a_long_plan_in_a_lockstep_tick_is_waited_for_as_the_autopilot_says_it_is_busy(emulator_factory, tmp_path):
     # GIVEN a lockstep emulator (the plan is made in the tick, bit for bit as in-process) and 48 waypoints whose
     # holds split them into three pieces of 16 segments: about 0.9 s of CPU on a quiet machine here, past the
@@ -72,15 +85,8 @@ def test_a_long_plan_in_a_lockstep_tick_is_waited_for_as_the_autopilot_says_it_i
     sim_stats, fcu_stats = tmp_path / "sim.json", tmp_path / "fcu.json"
     vehicle = emulator_factory(lockstep=True, start="0,0,0", sim_args=("--stats", str(sim_stats)),
                                fcu_args=("--stats", str(fcu_stats)))
-    with session_with_home(vehicle) as session:
-        link = session.link
-        assert link.param_set("MIS_DURATION", 72.0).accepted
-        link.upload_mission(lawnmower_items(48, hold_every=16))
-        assert link.arm() == MavResult.ACCEPTED
-        # WHEN the mission starts (in lockstep the tick that takes the command plans the path, so its COMMAND_ACK
-        # comes after the plan: a longer wait than a client's default 0.5 s)
-        assert link.command(mavlink.MAV_CMD_MISSION_START, 0.0, 0.0, timeout_s=10.0, retries=1) == MavResult.ACCEPTED
-        link.wait_for("MISSION_CURRENT", lambda m: m.seq >= 1, 60.0, what="item 1 current")
+    # WHEN the mission starts
+    _start_the_long_mission_in_lockstep(vehicle)
     logs = vehicle.logs()
     vehicle.stop()
     # THEN the autopilot said it was still at work while it planned, the vehicle waited for that tick past its
@@ -100,14 +106,8 @@ def test_a_long_plan_in_a_lockstep_fleet_autopilot_is_waited_for_too(emulator_fa
     vehicle = emulator_factory(lockstep=True, vehicles=2, vehicles_per_process=2, start="0,0,0",
                                sim_args=("--stats", str(tmp_path / "sim-{instance}.json")),
                                fcu_args=("--stats", str(tmp_path / "fcu-{instance}.json")))
-    with session_with_home(vehicle) as session:
-        link = session.link
-        assert link.param_set("MIS_DURATION", 72.0).accepted
-        link.upload_mission(lawnmower_items(48, hold_every=16))
-        assert link.arm() == MavResult.ACCEPTED
-        # WHEN its mission starts (the COMMAND_ACK after the plan, as above)
-        assert link.command(mavlink.MAV_CMD_MISSION_START, 0.0, 0.0, timeout_s=10.0, retries=1) == MavResult.ACCEPTED
-        link.wait_for("MISSION_CURRENT", lambda m: m.seq >= 1, 60.0, what="item 1 current")
+    # WHEN its mission starts
+    _start_the_long_mission_in_lockstep(vehicle)
     logs = vehicle.logs()
     vehicle.stop()
     # THEN the autopilot process said it was busy, the vehicle process waited for both vehicles' tick past its
