@@ -272,16 +272,16 @@ class _Endpoint:
         if data is not None:
             return data  # it was there: nothing learnt about spinning
         end = clock() + spin_s
-        while not (self._closed or self._woken):
+        while not (self._closed or self._woken):  # a wake or a close ends the spin: no miss (nothing was late)
             data = read(sock, _DONTWAIT)
             if data is not None:
                 self.spin.found()
                 self.spun_reads += 1
                 return data
             if clock() >= end:
-                break
-        self.spin.missed()
-        self.spin_misses += 1
+                self.spin.missed()
+                self.spin_misses += 1
+                return None
         return None
 
     def spin_figures(self) -> dict:
