@@ -24,12 +24,21 @@ on two cores the answer then comes without a wake-up of a sleeping core (tens of
 vehicle steps while the autopilot reports. Spinning stops while most spins miss (:class:`SpinBudget`: an
 oversubscribed machine, a peer that is busy for long) and is tried again now and then. A process that may run
 on one core only never spins (the peer could not run meanwhile): :func:`default_spin_s`.
+
+Where both sides spin and the compiled rings (``bus._cring``, bus/_cring.c) are built, the messages themselves go
+through shared memory: two one-way rings in a memfd the vehicle makes and hands over the socket at connection
+(``SCM_RIGHTS``: no file, gone with both processes). A send is then a copy into the ring, no system call, and a
+spinning read sees it in well under a microsecond; the socket stays the connection (the peer's loss is its end of
+file), the blocked read's wait (a one-byte doorbell, rung only while the reader sleeps) and the handshake. At
+connection the autopilot says whether it can use rings (:data:`HELLO`), the vehicle answers with the rings or
+with the socket alone; ``QUADSITL_LINK_RING=0`` keeps a process to the socket.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import mmap
 import os
 import secrets
 import select
@@ -37,6 +46,10 @@ import socket
 import struct
 import time
 from pathlib import Path
+
+from quadrotor.compiled import load_extension
+
+_cring = load_extension("bus._cring")  # None: not built, or QUADSITL_PURE_PYTHON set (the socket alone)
 
 ABSTRACT_PREFIX = "quadsitl/"
 MAX_MESSAGE_BYTES = 4096  # the largest sample of bus/wire.py is 104 B of body plus 16 of header
@@ -48,6 +61,14 @@ SPIN_AVERAGE_WEIGHT = 0.1  # of the latest spin in the moving share of misses
 SPIN_STOP_SHARE = 0.5  # spinning stops when more than this share of spins miss
 SPIN_PROBE_EVERY = 256  # reads without a spin before spinning is tried again
 SPIN_ENV = "QUADSITL_LINK_SPIN_US"  # the longest spin [us]; 0: never spin
+RING_ENV = "QUADSITL_LINK_RING"  # 0: the messages go on the socket even where rings could carry them
+HELLO = b"quadsitl-link/1 hello"  # the autopilot's first message, with b" rings" where it can use them
+ANSWER_RINGS = b"quadsitl-link/1 rings"  # the vehicle's answer, with the memfd of the rings
+ANSWER_SOCKET = b"quadsitl-link/1 socket"  # the vehicle's answer: the messages go on the socket
+HELLO_WAIT_S = 0.1  # the vehicle waits this long for an accepted autopilot's hello (it sends it right after connect)
+DOORBELL = b"\x00"  # on the socket: a message is in the ring (a wire sample is never one byte long)
+RING_STRIDE = 36864  # bytes from one ring to the next in the memfd (its _cring.RING_BYTES rounded up to pages)
+RINGS_BYTES = 2 * RING_STRIDE  # vehicle -> autopilot at 0, autopilot -> vehicle at RING_STRIDE
 
 
 class LinkLostError(ConnectionError):
@@ -86,6 +107,14 @@ def reachable_name(payload: bytes) -> str | None:
     if not boot or boot != here["boot_id"] or netns != here["netns"]:
         return None
     return name
+
+
+def rings_available(spin_s: float) -> bool:
+    """This process can carry the link's messages in shared-memory rings: they are built, not switched off
+    (:data:`RING_ENV`), and its reads spin (a ring read that never spins is a doorbell on the socket each time:
+    the socket alone is as fast)."""
+    return (_cring is not None and spin_s > 0.0 and hasattr(os, "memfd_create")
+            and os.environ.get(RING_ENV, "1") not in ("0", ""))
 
 
 def default_spin_s() -> float:
@@ -149,7 +178,11 @@ class _Endpoint:
     ping-pong of two processes on one core, a socketpair, 20,000 rounds: 25 us a round against 32, 5.3 us CPU a
     side against 6.8 at load 1.7;
     ``bench loop --lockstep-only`` shows it in the tick). :meth:`close` ends a blocked read
-    at once (the shutdown wakes it); :meth:`wake` within a slice (a flag looked at between slices, no eventfd)."""
+    at once (the shutdown wakes it); :meth:`wake` within a slice (a flag looked at between slices, no eventfd).
+
+    With rings (:meth:`_attach` given the memfd's map) a message is posted to the outgoing ring and read from the
+    incoming one; the socket then carries only doorbells, and the messages one side sent there before the rings
+    were known to it (the autopilot's busy signal may send one before the vehicle's answer is read)."""
 
     def __init__(self, spin_s: float | None = None) -> None:
         """``spin_s``: the longest spin of a read before it blocks (None: :func:`default_spin_s`; 0: never)."""
@@ -157,7 +190,10 @@ class _Endpoint:
         self._poll = select.poll()  # the socket alone: for a wait shorter than a slice
         self._closed = False
         self._woken = False
+        self._stop = bytearray(1)  # set by wake and close: ends a spin in the rings (read there without the GIL)
         self.spin = SpinBudget(default_spin_s() if spin_s is None else spin_s)
+        self._rings: mmap.mmap | None = None
+        self._ring_in = self._ring_out = 0  # their offsets in the map
         self.dropped = 0  # messages not sent: the peer's buffer was full (it does not read)
         self.spun_reads = 0  # reads answered while spinning
         self.spin_misses = 0  # spins that ended without a message (the read then blocked)
@@ -166,15 +202,26 @@ class _Endpoint:
     def connected(self) -> bool:
         return self._sock is not None
 
-    def _attach(self, sock: socket.socket) -> None:
+    @property
+    def rings(self) -> bool:
+        """The messages go through the shared-memory rings (else on the socket)."""
+        return self._rings is not None
+
+    def _attach(self, sock: socket.socket, rings: mmap.mmap | None = None, ring_in: int = 0, ring_out: int = 0) -> None:
         self._detach()
         sock.setblocking(True)
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, _SLICE_TIMEVAL)
         self._sock = sock
         self._poll.register(sock.fileno(), select.POLLIN)
+        self._use_rings(rings, ring_in, ring_out)
+
+    def _use_rings(self, rings: mmap.mmap | None, ring_in: int, ring_out: int) -> None:
+        self._ring_in, self._ring_out = ring_in, ring_out
+        self._rings = rings
 
     def _detach(self) -> None:
         sock, self._sock = self._sock, None
+        self._rings = None  # unmapped once no spin holds it (a spin in another thread may still)
         if sock is not None:
             try:
                 self._poll.unregister(sock.fileno())
@@ -192,14 +239,27 @@ class _Endpoint:
         return LinkLostError(why)
 
     def send(self, payload: bytes) -> None:
-        """Send one message (never blocks: if the peer's buffer is full it is dropped and counted)."""
+        """Send one message (never blocks: if the peer's buffer or ring is full it is dropped and counted)."""
         sock = self._sock
         if sock is None:
             raise LinkLostError("not connected")
+        rings = self._rings
+        if rings is not None:  # posted with the GIL held: the process's threads post one at a time
+            # cut as the socket's reader cuts it, for the decoder to reject
+            posted = _cring.post(rings, self._ring_out, payload[:MAX_MESSAGE_BYTES])
+            if posted < 0:
+                self.dropped += 1
+            elif posted:
+                self._send_on_socket(sock, DOORBELL)  # the reader sleeps on the socket
+            return
+        self._send_on_socket(sock, payload)
+
+    def _send_on_socket(self, sock: socket.socket, payload: bytes) -> None:
         try:
             sock.send(payload, _DONTWAIT)
         except BlockingIOError:
-            self.dropped += 1
+            if payload is not DOORBELL:  # a doorbell that finds the buffer full: the reader has one to wake it
+                self.dropped += 1
         except OSError as exc:
             raise self._lost(f"send: {exc.strerror or exc}") from None
 
@@ -208,7 +268,21 @@ class _Endpoint:
         sock = self._sock
         if sock is None:
             raise LinkLostError("not connected")
-        return self._read(sock, _DONTWAIT)
+        if self._rings is None:
+            return self._read(sock, _DONTWAIT)
+        while True:  # the ring, then the socket: the peer's end, a doorbell (look again), a message sent there
+            data = self._take()  # before the rings
+            if data is not None:
+                return data
+            data = self._read(sock, _DONTWAIT)
+            if data != DOORBELL:
+                return data
+
+    def _take(self) -> bytes | None:
+        try:
+            return _cring.take(self._rings, self._ring_in)
+        except ValueError as exc:
+            raise self._lost(str(exc)) from None
 
     def _read(self, sock: socket.socket, flags: int) -> bytes | None:
         """One read: the message, or None if none came (at once with MSG_DONTWAIT, else within a slice) or our
@@ -235,8 +309,10 @@ class _Endpoint:
             return None
         if sock is None:
             raise LinkLostError("not connected")
+        if self._rings is not None:
+            return self._recv_rings(sock, timeout_s)
         if self._woken:  # a wake is for this read only: what is there, no wait
-            self._woken = False
+            self._unwake()
             return self._read(sock, _DONTWAIT)
         if timeout_s < WAKE_SLICE_S:  # shorter than a slice: a poll of the socket alone, then a read
             if timeout_s > 0:
@@ -257,11 +333,66 @@ class _Endpoint:
             if self._closed:
                 return None
             if self._woken:
-                self._woken = False
+                self._unwake()
                 return None
             if time.monotonic() >= deadline:
                 return None
             data = self._read(sock, 0)
+            if data is not None:
+                return data
+
+    def _recv_rings(self, sock: socket.socket, timeout_s: float) -> bytes | None:
+        """:meth:`recv` with rings: the incoming ring, spun on; then asleep on the socket until a doorbell (or a
+        message sent there, or the peer's end), the ring looked at again after each slice."""
+        data = self._take()
+        if data is not None:
+            return data
+        if self._woken:
+            self._unwake()
+            return None
+        spin = self.spin
+        if spin.budget_s > 0.0 and timeout_s > 0.0:
+            try:
+                data = _cring.spin(self._rings, self._ring_in, self._stop, min(spin.budget_s, timeout_s))
+            except ValueError as exc:
+                raise self._lost(str(exc)) from None
+            if data is not None:
+                spin.found()
+                self.spun_reads += 1
+                return data
+            if not self._stop[0]:  # a wake or a close ended it: no miss (nothing was late)
+                spin.missed()
+                self.spin_misses += 1
+        elif timeout_s > 0.0:
+            spin.not_spun()
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if self._closed:
+                return None
+            if self._woken:
+                self._unwake()
+                return self._take()
+            rings = self._rings
+            if rings is None:  # lost meanwhile (a ring found corrupt)
+                raise LinkLostError("not connected")
+            data = _cring.sleep(rings, self._ring_in)  # a message that came meanwhile; else a doorbell is rung
+            if data is not None:
+                return data
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                _cring.awake(rings, self._ring_in)
+                return None
+            try:
+                if remaining < WAKE_SLICE_S:
+                    self._poll.poll(math.ceil(remaining * 1000.0))
+                    got = self._read(sock, _DONTWAIT)
+                else:
+                    got = self._read(sock, 0)
+            finally:
+                _cring.awake(rings, self._ring_in)
+            if got is not None and got != DOORBELL:
+                return got  # sent on the socket before the peer knew the rings
+            data = self._take()
             if data is not None:
                 return data
 
@@ -285,15 +416,23 @@ class _Endpoint:
         return None
 
     def spin_figures(self) -> dict:
-        return {"spin_max_us": 1e6 * self.spin.max_s, "spun_reads": self.spun_reads, "spin_misses": self.spin_misses}
+        return {"spin_max_us": 1e6 * self.spin.max_s, "spun_reads": self.spun_reads, "spin_misses": self.spin_misses,
+                "rings": self.rings}
 
     def wake(self) -> None:
         """End a blocked :meth:`recv` (it returns None) within a slice; one not yet begun returns at once."""
+        self._stop[0] = 1  # first: a spin that sees it and not the wake counts no miss
         self._woken = True
+
+    def _unwake(self) -> None:
+        self._woken = False
+        if not self._closed:
+            self._stop[0] = 0
 
     def close(self) -> None:
         """The peer sees the link closed; a blocked :meth:`recv` returns None at once (any thread)."""
         self._closed = True
+        self._stop[0] = 1
         sock = self._sock
         if sock is not None:
             try:
@@ -302,12 +441,24 @@ class _Endpoint:
                 pass
 
 
+def _new_rings() -> tuple[mmap.mmap, int]:
+    """The two rings in a fresh memfd (zeroed: both empty, nobody asleep): the map and the descriptor."""
+    fd = os.memfd_create("quadsitl-link", os.MFD_CLOEXEC)
+    try:
+        os.ftruncate(fd, RINGS_BYTES)
+        return mmap.mmap(fd, RINGS_BYTES), fd
+    except OSError:
+        os.close(fd)
+        raise
+
+
 class LocalLinkServer(_Endpoint):
     """The vehicle's side: listens on ``\\0quadsitl/<name>``, one autopilot connected at a time."""
 
     def __init__(self, name: str | None = None, spin_s: float | None = None) -> None:
         super().__init__(spin_s)
         self.name = name or f"{os.getpid()}-{secrets.token_hex(4)}"
+        self.refused = 0  # connections closed at once: no hello within HELLO_WAIT_S, or not a quadsitl link's
         self._listener = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET | socket.SOCK_NONBLOCK | socket.SOCK_CLOEXEC)
         try:
             self._listener.bind(_address(self.name))
@@ -317,7 +468,7 @@ class LocalLinkServer(_Endpoint):
             raise
 
     def accept(self, timeout_s: float = 0.0) -> bool:
-        """Take a waiting connection (replacing the current one); True if one was taken."""
+        """Take a waiting connection (replacing the current one) and answer its hello; True if one was taken."""
         if self._closed:
             return False
         if timeout_s > 0 and not select.select([self._listener], [], [], timeout_s)[0]:
@@ -326,7 +477,25 @@ class LocalLinkServer(_Endpoint):
             sock, _ = self._listener.accept()
         except (BlockingIOError, OSError):
             return False
-        self._attach(sock)
+        try:
+            hello = sock.recv(MAX_MESSAGE_BYTES) if select.select([sock], [], [], HELLO_WAIT_S)[0] else None
+            if not hello or not hello.startswith(HELLO):
+                self.refused += 1
+                sock.close()
+                return False
+            if hello == HELLO + b" rings" and rings_available(self.spin.max_s):
+                rings, fd = _new_rings()
+                try:
+                    socket.send_fds(sock, [ANSWER_RINGS], [fd])
+                finally:
+                    os.close(fd)
+                self._attach(sock, rings, ring_in=RING_STRIDE, ring_out=0)
+            else:
+                sock.send(ANSWER_SOCKET)
+                self._attach(sock)
+        except OSError:
+            sock.close()
+            return False
         return True
 
     def close(self) -> None:
@@ -335,24 +504,72 @@ class LocalLinkServer(_Endpoint):
 
 
 class LocalLinkClient(_Endpoint):
-    """The autopilot's side: connected to a vehicle's :class:`LocalLinkServer` by its name."""
+    """The autopilot's side: connected to a vehicle's :class:`LocalLinkServer` by its name.
+
+    It says hello at once and reads the vehicle's answer (the rings or the socket) with its first read: the
+    vehicle answers when it next looks for a connection, between two of its ticks, and meanwhile it may wait for
+    this autopilot's answer on zenoh."""
 
     def __init__(self, name: str, sock: socket.socket, spin_s: float | None = None) -> None:
         super().__init__(spin_s)
         self.name = name
+        self._answered = False  # the vehicle's answer to the hello has been read
         self._attach(sock)
 
     @classmethod
     def connect(cls, name: str, timeout_s: float = 1.0, spin_s: float | None = None) -> LocalLinkClient:
-        """Connect to the vehicle's link ``name``; OSError if it is not there (another host, or gone)."""
+        """Connect to the vehicle's link ``name`` and say hello; OSError if it is not there (another host, or
+        gone)."""
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET | socket.SOCK_CLOEXEC)
         sock.settimeout(timeout_s)
         try:
             sock.connect(_address(name))
+            client = cls(name, sock, spin_s)
+            sock.send(HELLO + (b" rings" if rings_available(client.spin.max_s) else b""), _DONTWAIT)
         except OSError:
             sock.close()
             raise
-        return cls(name, sock, spin_s)
+        return client
+
+    def recv(self, timeout_s: float) -> bytes | None:
+        if not self._answered:
+            deadline = time.monotonic() + timeout_s
+            if not self._read_answer(timeout_s):
+                return None
+            timeout_s = max(deadline - time.monotonic(), 0.0)
+        return super().recv(timeout_s)
+
+    def try_recv(self) -> bytes | None:
+        if not self._answered and not self._read_answer(0.0):
+            return None
+        return super().try_recv()
+
+    def _read_answer(self, timeout_s: float) -> bool:
+        """The vehicle's answer to the hello, waited for up to ``timeout_s``: True once read (the rings mapped if it
+        sent them); LinkLostError if the peer is gone or sent something else."""
+        sock = self._sock
+        if sock is None:
+            raise LinkLostError("not connected")
+        if self._closed or (timeout_s > 0 and not self._poll.poll(math.ceil(timeout_s * 1000.0))):
+            return False
+        try:
+            data, fds, _, _ = socket.recv_fds(sock, MAX_MESSAGE_BYTES, 1, _DONTWAIT)
+        except BlockingIOError:
+            return False
+        except OSError as exc:
+            raise self._lost(f"receive: {exc.strerror or exc}") from None
+        try:
+            if not data:
+                raise self._lost("closed by the peer")
+            if data == ANSWER_RINGS and len(fds) == 1 and os.fstat(fds[0]).st_size == RINGS_BYTES:
+                self._use_rings(mmap.mmap(fds[0], RINGS_BYTES), ring_in=0, ring_out=RING_STRIDE)
+            elif data != ANSWER_SOCKET:
+                raise self._lost(f"not a quadsitl link's answer: {data[:40]!r}")
+        finally:
+            for fd in fds:
+                os.close(fd)
+        self._answered = True
+        return True
 
 
 # ---- discovery over zenoh -------------------------------------------------------------------------

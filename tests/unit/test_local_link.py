@@ -14,9 +14,10 @@ import time
 import pytest
 import zenoh
 
-from bus import wire
+from bus import local_link, wire
 from bus.local_link import (
     MAX_MESSAGE_BYTES,
+    RING_ENV,
     SPIN_ENV,
     SPIN_MAX_S,
     SPIN_PROBE_EVERY,
@@ -35,11 +36,18 @@ from quadrotor.state import at_rest
 from quadrotor.vec import Vec3
 
 
-@pytest.fixture
-def pair():
-    server = LocalLinkServer()
-    client = LocalLinkClient.connect(server.name)
+@pytest.fixture(params=["rings", "socket"])
+def pair(request, monkeypatch):
+    """A connected server and client, both spinning, their messages in the shared-memory rings or on the socket
+    (QUADSITL_LINK_RING=0), the hello answered (the client reads the answer with its first read)."""
+    if request.param == "rings" and local_link._cring is None:
+        pytest.skip("bus._cring is not built (or QUADSITL_PURE_PYTHON is set)")
+    monkeypatch.setenv(RING_ENV, "1" if request.param == "rings" else "0")
+    server = LocalLinkServer(spin_s=SPIN_MAX_S)
+    client = LocalLinkClient.connect(server.name, spin_s=SPIN_MAX_S)
     assert server.accept(1.0)
+    assert client.try_recv() is None  # reads the answer
+    assert server.rings == client.rings == (request.param == "rings")
     yield server, client
     client.close()
     server.close()
@@ -300,7 +308,7 @@ def test_a_message_that_comes_while_the_read_spins_is_taken_without_blocking() -
         # WHEN the server reads, THEN the message is taken while it spins, and counted so
         assert server.recv(1.0) == _state(1)
         sender.join()
-        assert server.spin_figures() == {"spin_max_us": 50000.0, "spun_reads": 1, "spin_misses": 0}
+        assert server.spin_figures() == {"spin_max_us": 50000.0, "spun_reads": 1, "spin_misses": 0, "rings": False}
         # AND a read whose message does not come within the spin blocks until its timeout, a miss
         assert server.recv(0.1) is None
         assert server.spin_figures()["spin_misses"] == 1
@@ -329,3 +337,136 @@ def test_spinning_is_off_on_one_core_and_as_the_environment_says(monkeypatch) ->
     monkeypatch.setenv(SPIN_ENV, "fast")
     with pytest.raises(ValueError, match=SPIN_ENV):
         default_spin_s()
+
+
+# ---- the shared-memory rings (bus/_cring.c) --------------------------------------------------------------------
+
+needs_rings = pytest.mark.skipif(local_link._cring is None, reason="bus._cring is not built (or pure Python)")
+
+
+@pytest.fixture
+def rings_pair(monkeypatch):
+    monkeypatch.setenv(RING_ENV, "1")
+    server = LocalLinkServer(spin_s=SPIN_MAX_S)
+    client = LocalLinkClient.connect(server.name, spin_s=SPIN_MAX_S)
+    assert server.accept(1.0)
+    yield server, client
+    client.close()
+    server.close()
+
+
+@needs_rings
+def test_many_more_messages_than_slots_go_through_the_rings_in_order(rings_pair) -> None:
+    server, client = rings_pair
+    assert client.recv(0.0) is None and client.rings  # the answer read: rings both ways
+    # WHEN 40 ticks hand over a sensor sample and a state each way round (80 messages through 8 slots)
+    for seq in range(40):
+        server.send(b"sensors %d" % seq)
+        server.send(_state(seq))
+        assert client.recv(1.0) == b"sensors %d" % seq
+        assert wire.decode_state(client.recv(1.0)).seq == seq
+        client.send(wire.encode_rotors(seq, 0.002 * seq, (1.0, 2.0, 3.0, 4.0)))
+        # THEN each arrives whole, in order, and nothing is dropped
+        assert wire.decode_rotors(server.recv(1.0)).seq == seq
+    assert server.dropped == client.dropped == 0
+
+
+@needs_rings
+def test_a_full_ring_drops_and_counts_and_takes_again_once_read(rings_pair) -> None:
+    server, client = rings_pair
+    client.recv(0.0)
+    slots = local_link._cring.SLOTS
+    for seq in range(slots + 3):  # the autopilot reads nothing meanwhile
+        server.send(_state(seq))
+    assert server.dropped == 3
+    assert wire.decode_state(client.recv(1.0)).seq == 0
+    server.send(_state(99))  # a slot free again
+    assert server.dropped == 3
+    assert [wire.decode_state(client.recv(1.0)).seq for _ in range(slots)] == [*range(1, slots), 99]
+
+
+@needs_rings
+def test_a_reader_about_to_sleep_is_rung_for_and_no_message_is_lost_between() -> None:
+    rings, fd = local_link._new_rings()
+    os.close(fd)
+    ring = local_link._cring
+    # GIVEN a reader awake (spinning): a post needs no doorbell
+    assert ring.post(rings, 0, b"one") == 0
+    # WHEN the reader goes to sleep with a message there, THEN sleep hands it over (and the reader stays awake)
+    assert ring.sleep(rings, 0) == b"one"
+    assert ring.post(rings, 0, b"two") == 0
+    assert ring.take(rings, 0) == b"two"
+    # WHEN it goes to sleep with none there, THEN the next post says to ring its doorbell, until it is awake again
+    assert ring.sleep(rings, 0) is None
+    assert ring.post(rings, 0, b"three") == 1
+    ring.awake(rings, 0)
+    assert ring.post(rings, 0, b"four") == 0
+    assert [ring.take(rings, 0), ring.take(rings, 0), ring.take(rings, 0)] == [b"three", b"four", None]
+    # AND the other ring of the map is apart
+    assert ring.take(rings, local_link.RING_STRIDE) is None
+    with pytest.raises(ValueError):
+        ring.post(rings, 0, bytes(ring.MESSAGE_MAX + 1))
+    with pytest.raises(ValueError):  # no ring fits there
+        ring.take(rings, local_link.RINGS_BYTES - 64)
+
+
+@needs_rings
+def test_a_corrupt_ring_is_a_lost_link_not_a_read_outside_it(rings_pair) -> None:
+    server, client = rings_pair
+    client.recv(0.0)
+    server.send(_state(1))
+    # GIVEN the vehicle's ring to the autopilot overwritten (a count of 1,000 messages waiting in 8 slots)
+    client._rings[0:8] = (1000).to_bytes(8, "little")
+    # THEN the autopilot's read says the link is lost (it goes back to zenoh)
+    with pytest.raises(LinkLostError, match="corrupt ring"):
+        client.recv(1.0)
+    assert not client.connected
+
+
+@needs_rings
+def test_the_rings_are_used_only_where_both_sides_can_and_a_silent_connection_is_refused(monkeypatch) -> None:
+    monkeypatch.setenv(RING_ENV, "1")
+    server = LocalLinkServer(spin_s=SPIN_MAX_S)
+    try:
+        for client_spin_s, env, built, rings in ((SPIN_MAX_S, "1", True, True), (0.0, "1", True, False),
+                                                 (SPIN_MAX_S, "0", True, False), (SPIN_MAX_S, "1", False, False)):
+            monkeypatch.setenv(RING_ENV, env)
+            if not built:
+                monkeypatch.setattr(local_link, "_cring", None)
+            client = LocalLinkClient.connect(server.name, spin_s=client_spin_s)
+            assert server.accept(1.0)
+            server.send(_state(5))
+            # THEN the state comes either way, and the rings are used only where both sides can
+            assert wire.decode_state(client.recv(1.0)).seq == 5
+            assert client.rings == server.rings == rings
+            client.close()
+            monkeypatch.undo()
+        # AND a connection that says no hello is closed at once, counted, and the next autopilot is taken
+        import socket as socket_module
+        silent = socket_module.socket(socket_module.AF_UNIX, socket_module.SOCK_SEQPACKET)
+        silent.connect("\0" + local_link.ABSTRACT_PREFIX + server.name)
+        t0 = time.monotonic()
+        assert not server.accept(1.0)
+        assert server.refused == 1 and time.monotonic() - t0 < 1.0
+        assert silent.recv(100) == b""  # closed
+        silent.close()
+        client = LocalLinkClient.connect(server.name, spin_s=SPIN_MAX_S)
+        assert server.accept(1.0)
+        server.send(_state(6))
+        assert wire.decode_state(client.recv(1.0)).seq == 6
+        client.close()
+    finally:
+        server.close()
+
+
+@needs_rings
+def test_a_message_sent_before_the_answer_was_read_still_arrives(rings_pair) -> None:
+    server, client = rings_pair
+    # GIVEN the autopilot's busy signal sends before its loop read the vehicle's answer (on the socket, then)
+    client.send(wire.encode_busy(3, 0.006))
+    server.send(_state(4))
+    # WHEN both read, THEN each gets the other's message, and from then on the rings carry them
+    assert wire.decode_busy(server.recv(1.0)).seq == 3
+    assert wire.decode_state(client.recv(1.0)).seq == 4
+    client.send(wire.encode_rotors(4, 0.008, (1.0, 2.0, 3.0, 4.0)))
+    assert wire.decode_rotors(server.recv(1.0)).seq == 4 and client.rings
