@@ -194,6 +194,7 @@ class _Endpoint:
         self.spin = SpinBudget(default_spin_s() if spin_s is None else spin_s)
         self._rings: mmap.mmap | None = None
         self._ring_in = self._ring_out = 0  # their offsets in the map
+        self.ring_connections = 0  # connections whose messages went through the rings (figures: kept after a close)
         self.dropped = 0  # messages not sent: the peer's buffer was full (it does not read)
         self.spun_reads = 0  # reads answered while spinning
         self.spin_misses = 0  # spins that ended without a message (the read then blocked)
@@ -218,6 +219,7 @@ class _Endpoint:
     def _use_rings(self, rings: mmap.mmap | None, ring_in: int, ring_out: int) -> None:
         self._ring_in, self._ring_out = ring_in, ring_out
         self._rings = rings
+        self.ring_connections += rings is not None
 
     def _detach(self) -> None:
         sock, self._sock = self._sock, None
@@ -417,7 +419,7 @@ class _Endpoint:
 
     def spin_figures(self) -> dict:
         return {"spin_max_us": 1e6 * self.spin.max_s, "spun_reads": self.spun_reads, "spin_misses": self.spin_misses,
-                "rings": self.rings}
+                "ring_connections": self.ring_connections}
 
     def wake(self) -> None:
         """End a blocked :meth:`recv` (it returns None) within a slice; one not yet begun returns at once."""

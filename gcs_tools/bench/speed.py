@@ -560,7 +560,8 @@ def run_loop(args: argparse.Namespace) -> int:
           f"before it blocks, the vehicle's reads answered while spinning: {spin.get('spun_reads', 0)}, spins missed: "
           f"{spin.get('spin_misses', 0)}): {ls['mission_s']:.0f} s mission in {ls['wall_s']:.2f} s = "
           f"{ls['realtime_factor']:.1f}x real time (target >= 20x; PX4 SITL documents 6-10x); hand-over: "
-          f"{ls['hand_over']} ({ls['local_link_ticks']} of {ls['ticks']} ticks on the local link)")
+          f"{ls['hand_over']} ({ls['local_link_ticks']} of {ls['ticks']} ticks on the local link, "
+          f"{'in its shared-memory rings' if spin.get('ring_connections') else 'on its socket'})")
     print(f"    the same work in one process, same run (the vehicle node's and the autopilot process's per-vehicle "
           f"code, built from the pair's command lines, the samples handed over as objects: "
           f"gcs_tools/bench/same_work.py): {ls['same_work_wall_s']:.2f} s = {ls['same_work_realtime_factor']:.1f}x "

@@ -308,7 +308,8 @@ def test_a_message_that_comes_while_the_read_spins_is_taken_without_blocking() -
         # WHEN the server reads, THEN the message is taken while it spins, and counted so
         assert server.recv(1.0) == _state(1)
         sender.join()
-        assert server.spin_figures() == {"spin_max_us": 50000.0, "spun_reads": 1, "spin_misses": 0, "rings": False}
+        assert server.spin_figures() == {"spin_max_us": 50000.0, "spun_reads": 1, "spin_misses": 0,
+                                          "ring_connections": 0}
         # AND a read whose message does not come within the spin blocks until its timeout, a miss
         assert server.recv(0.1) is None
         assert server.spin_figures()["spin_misses"] == 1
