@@ -192,8 +192,8 @@ class SimulatedVehicle:
             if not link.accept():
                 return False
             self._accept_ticks = 0
-            log.info("autopilot connected on the local link %s at t = %.3f s: lockstep hand-over on it",
-                     link.name, self.time_s)
+            log.info("autopilot connected on the local link %s at t = %.3f s: lockstep hand-over on it (%s)",
+                     link.name, self.time_s, "in its shared-memory rings" if link.rings else "on its socket")
         try:
             link.send(payload)
             return True

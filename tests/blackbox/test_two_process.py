@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 from mavlink_helpers import link_to, wait_vehicle_time, wait_vehicle_time_reaches
 
+from bus import local_link
 from gcs_tools.sitl.launcher import Emulator
 from gcs_tools.sitl.pytest_plugin import EmulatedVehicle
 from gcs_tools.studies.closed_loop import flight_setup, fly
@@ -83,6 +84,9 @@ def test_lockstep_over_the_bus_equals_the_in_process_flight(scripted, tmp_path: 
     if link == "local":
         assert round(SHORT_S * 500) - 5 <= on_link <= round(SHORT_S * 500)
         assert "lockstep hand-over on the local link" in fcu_log
+        # in its shared-memory rings where both processes spin (two cores) and bus._cring is built
+        rings = local_link.rings_available(local_link.default_spin_s())
+        assert ("in its shared-memory rings" if rings else "on its socket") in (vehicle.log_dir / "sim-0.log").read_text()
     else:
         assert on_link == 0 and "local link" not in fcu_log
 
