@@ -26,8 +26,10 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from unittest import mock
 
 from bus import wire
+from bus.local_link import RING_ENV
 from fcu.core.controllers.base import Wrench
 from gcs_tools.bench import hosts, orbit
 from gcs_tools.bench import montecarlo as montecarlo_bench
@@ -530,9 +532,13 @@ def run_loop(args: argparse.Namespace) -> int:
 
     result["local_link_round_trip_same_core"] = measure(("local_link",), 3000, pinned=True)["local_link"]
     result["local_link_round_trip_any_core"] = measure(("local_link",), 3000, pinned=False)["local_link"]
+    with mock.patch.dict(os.environ, {RING_ENV: "0"}):  # this process's server and its child client alike
+        result["local_link_socket_round_trip_any_core"] = measure(("local_link",), 3000, pinned=False)["local_link"]
     result["lockstep_tick"] = tick_breakdown(result["lockstep"], result["local_link_round_trip_any_core"])
     result["lockstep_variants"] = {}
     for name, kwargs, round_trip in (
+            (f"the local link's messages on its socket ({RING_ENV}=0: spinning, no shared-memory rings)",
+             {"environment": {RING_ENV: "0"}}, result["local_link_socket_round_trip_any_core"]),
             ("the pair pinned to one core (no spin: they take turns, a wake-up per hand-over)", {"pinned": True},
              result["local_link_round_trip_same_core"]),
             ("the hand-over over zenoh (--lockstep-link zenoh), as before the local link", {"link": "zenoh"},
@@ -614,7 +620,8 @@ def run_loop(args: argparse.Namespace) -> int:
           f"one core; unpinned median {rtt_any['median_us']:.0f} us, p99 "
           f"{rtt_any['p99_us']:.0f} us")
     for where, ll in (("one core", result["local_link_round_trip_same_core"]),
-                      ("two cores, spinning", result["local_link_round_trip_any_core"])):
+                      ("two cores, spinning, in its rings", result["local_link_round_trip_any_core"]),
+                      ("two cores, spinning, on its socket", result["local_link_socket_round_trip_any_core"])):
         print(f"    local link round trip (bus.local_link, same sizes, {where}): median {ll['median_us']:.0f} us, p99 "
               f"{ll['p99_us']:.0f} us, CPU {ll['cpu_us_per_round']:.0f} us per round")
     for name, variant in result["lockstep_variants"].items():
