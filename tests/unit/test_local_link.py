@@ -471,3 +471,26 @@ def test_a_message_sent_before_the_answer_was_read_still_arrives(rings_pair) -> 
     assert wire.decode_state(client.recv(1.0)).seq == 4
     client.send(wire.encode_rotors(4, 0.008, (1.0, 2.0, 3.0, 4.0)))
     assert wire.decode_rotors(server.recv(1.0)).seq == 4 and client.rings
+
+
+@needs_rings
+def test_a_wake_or_a_close_ends_a_long_spin_in_the_rings_at_once_and_is_no_miss(monkeypatch) -> None:
+    monkeypatch.setenv(RING_ENV, "1")
+    server = LocalLinkServer(spin_s=SPIN_MAX_S)
+    client = LocalLinkClient.connect(server.name, spin_s=30.0)  # a spin as long as the read
+    try:
+        assert server.accept(1.0)
+        assert client.recv(0.0) is None and client.rings
+        for end in (client.wake, client.close):
+            # GIVEN the autopilot spinning in its ring (the wait runs without the GIL), WHEN woken or closed
+            ender = threading.Timer(0.05, end)
+            ender.start()
+            t0 = time.monotonic()
+            assert client.recv(30.0) is None
+            ender.join()
+            # THEN the read ends at once, and its spin is no miss (nothing was late)
+            assert time.monotonic() - t0 < 5.0
+            assert client.spin_misses == 0
+    finally:
+        client.close()
+        server.close()
