@@ -16,9 +16,13 @@ sample carries:
   fresh state returns. Mission paths are planned off the loop (:attr:`AutopilotNode.plans`, fcu/planner.py:
   a worker process), each vehicle holding at rest until its path comes; in lockstep, in the tick.
 
-Each tick of a vehicle: MAVLink input (bounded) -> the autopilot's tick (supervisor, navigator,
-loop) -> rotor command on the bus -> MAVLink output (acknowledgements, events, telemetry on vehicle
-time). With no vehicle state the MAVLink side keeps going every ``idle_service_s`` of wall time:
+Each tick of a vehicle: the autopilot's tick (supervisor, navigator, loop) on the state and on the
+MAVLink input served after the previous tick -> rotor command on the bus -> then, off the vehicle's
+wait (in lockstep it steps meanwhile): the vehicle's health at the position rate (sensors, rotor
+speeds, attitude, battery failsafe), MAVLink output (acknowledgements, events, telemetry on vehicle
+time) and the next tick's MAVLink input (bounded). So a request or a failsafe reaches the core one
+tick (2 ms) after it was served, and a sensor sample is observed at the first position tick after
+the state it was sent behind (:meth:`VehicleAutopilot._take_sensors`). With no vehicle state the MAVLink side keeps going every ``idle_service_s`` of wall time:
 heartbeats say CRITICAL, commands are answered TEMPORARILY_REJECTED, the supervisor runs its failsafe.
 
 An autopilot process of one vehicle talks on the vehicle's own keys (``quad/<i>/state``, ``quad/<i>/rotors``,
@@ -51,7 +55,7 @@ from fcu.core.arming_checks import HEALTHY_VEHICLE
 from fcu.core.autopilot import Autopilot
 from fcu.core.injected_failures import HEALTHY
 from fcu.core.tick import TickInput, TickOutput
-from fcu.mavlink.edge import MAX_MESSAGES_BETWEEN_TICKS, MavlinkEdge
+from fcu.mavlink.edge import MAX_MESSAGES_BETWEEN_TICKS, GcsInput, MavlinkEdge
 from quadrotor.disturbance import DEFAULT_FREQUENCY_RAD_S, uniform_disturbance
 
 if TYPE_CHECKING:
@@ -70,8 +74,11 @@ MOTOR_FAILURE_RESEND_S = 0.5  # an injected motor failure the vehicle's state do
 LINK_PENDING_S = 1.0  # lockstep: a link the vehicle has not used after this long (wall) is given up (zenoh goes on)
 SENSORS_KIND = int(wire.Kind.SENSORS)  # a sample of this kind on the local link is a sensor sample, not a state
 # A lockstep tick's phases on the autopilot's loop thread (bus.tick_phases), from the state's arrival to the wait
-# for the next: edge_in is the MAVLink input and the vehicle's health, edge_out the MAVLink output after the answer.
+# for the next: edge_in is the injected sensor failures applied to the state (and, in a tick with nothing prepared,
+# the MAVLink input), edge_out everything after the answer: the vehicle's health, the MAVLink output, the recorder,
+# the flight log and the next tick's MAVLink input (VehicleAutopilot.report).
 LOCKSTEP_PHASES = ("decode", "edge_in", "autopilot", "encode", "put", "edge_out")
+NO_GCS_INPUT = GcsInput((), False, HEALTHY_VEHICLE)  # a tick's input when the MAVLink input failed (a bug)
 
 
 @dataclass(frozen=True)
@@ -109,7 +116,7 @@ class VehicleAutopilot:
     def __init__(self, autopilot: Autopilot, edge: MavlinkEdge | None, session, keys: VehicleKeys,
                  settings: AutopilotNodeSettings, *, batched: bool = False) -> None:
         """``batched``: in an autopilot process of several vehicles, whose node hands it its sensor samples
-        (:attr:`sensor_payload`) from the batches rather than its own key."""
+        (:meth:`sensors_arrived`) from the batches rather than its own key."""
         self.autopilot = autopilot
         self.edge = edge
         self.keys = keys
@@ -117,9 +124,10 @@ class VehicleAutopilot:
         self.settings = settings
         self._rotors_pub = session.declare_publisher(keys.rotors, express=True)
         self._disturbance_pub = session.declare_publisher(keys.disturbance)
-        # battery, IMU, barometer (kept: the latest); from the node's batches when batched
+        # battery, IMU, barometer; from the node's batches when batched, from the local link once it is up
         self._sensors = Receiver(session, keys.sensors) if not batched else None
-        self.sensor_payload: bytes | None = None
+        self._sensor_samples: list[bytes] = []  # arrived, not observed yet (_take_sensors)
+        self._next_input: GcsInput | None = None  # the next tick's MAVLink input, served after this one (report)
         self.fleet_process: int | None = None  # batched: the vehicle process whose batch carried the latest state
         self._failure_pub = session.declare_publisher(keys.failure)
         self._failure_seq = 0
@@ -143,7 +151,6 @@ class VehicleAutopilot:
         self.flight_log: FlightLog | None = None  # the ULog per flight (SDLOG_MODE), fed at the position rate
         self.phases = NO_PHASES  # or a bus.tick_phases.TickPhases(LOCKSTEP_PHASES) (--stats)
         self.reply_link: LocalLinkClient | None = None  # the local link the state being answered came on (or zenoh)
-        self.link_sensors: bytes | None = None  # the latest sensor sample that came on the local link
 
     def close(self) -> None:
         if self._sensors is not None:
@@ -176,6 +183,7 @@ class VehicleAutopilot:
             log.warning("vehicle time went back from %.3f s to %.3f s: vehicle restarted, autopilot reset",
                         previous.time_s, sample.time_s)
             self.autopilot.vehicle_restarted()
+            self._sensor_samples.clear()  # the old run's (its ticks are later than the new run's first)
             if self.edge is not None:
                 self.edge.streams.restart()
         elif previous is not None and sample.time_s - previous.time_s > self.settings.state_timeout_s:
@@ -210,25 +218,22 @@ class VehicleAutopilot:
         self.report(decided, overruns)
 
     def decide(self, sample: wire.StateSample, encode: bool = True) -> Decided:
-        """The tick up to the rotor command: MAVLink input, the vehicle's health, the autopilot's tick, encoded
+        """The tick up to the rotor command, all that the vehicle waits for: the injected sensor failures applied to
+        the state, the autopilot's tick on it with the MAVLink input served after the previous tick (:meth:`report`;
+        in a tick with none prepared, the first or the first after ticks without a state, served here), encoded
         (``encode`` False: not, the payload empty; the command handed over as an object in one process)."""
         set_log_vehicle(self.instance)
         started = time.perf_counter()
-        self.mavlink_input = False  # served in this tick
         edge = self.edge
         wall = time.monotonic()
         state, valid = sample.vehicle, True  # wire.decode_state refuses a state with a non-finite number
-        if edge is not None:
-            if self.ticks % self.autopilot.rates.attitude_ticks_per_position == 0:  # health at the position rate
-                self._take_sensors()
-                self._guarded("vehicle health", edge.observe_vehicle, sample.time_s, state, sample.rotor_speed_rad_s)
-            state, valid = edge.apply_faults(state, sample.time_s, valid)
         gcs = None
         if edge is not None:
-            try:  # as _guarded does, inline: once a tick
-                gcs = edge.handle_input(sample.time_s, wall)
-            except Exception:
-                self._note_error("MAVLink input")
+            state, valid = edge.apply_faults(state, sample.time_s, valid)  # it needs this state: in the tick
+            gcs = self._next_input
+            if gcs is None:
+                gcs = self._serve_input(sample.time_s, wall)
+            self._next_input = None
         inp = TickInput(state, sample.time_s, sample.on_ground, valid,
                         gcs.requests if gcs is not None else (), gcs.gcs_link_lost if gcs is not None else False,
                         gcs.health if gcs is not None else HEALTHY_VEHICLE)
@@ -246,10 +251,21 @@ class VehicleAutopilot:
         return Decided(sample, result, payload, started, wall)
 
     def report(self, decided: Decided, overruns: int = 0) -> None:
-        """The tick after its command is on its way: MAVLink output, the recorder, the flight log, the loop load."""
+        """The tick after its command is on its way (in lockstep the vehicle steps meanwhile): at the position rate
+        the vehicle observed (its sensors, rotor speeds, attitude and battery: health and failsafes, against the
+        command before this one, which these rotor speeds answer); the MAVLink output; the recorder; the flight
+        log; then the next tick's MAVLink input (:meth:`_serve_input`); the loop load.
+
+        What the observation and the input decide (a failsafe's request, the health, a ground station's request
+        or lost link) feeds the next tick: 2 ms after the state they were served at, on that state's time, the
+        latest vehicle time there is (in real time the next state's is not known yet)."""
         set_log_vehicle(self.instance)
         sample, result, _, started, wall = decided
         edge = self.edge
+        if edge is not None and self.ticks % self.autopilot.rates.attitude_ticks_per_position == 0:
+            self._take_sensors(sample.seq)  # health at the position rate
+            self._guarded("vehicle health", edge.observe_vehicle, sample.time_s, sample.vehicle,
+                          sample.rotor_speed_rad_s)
         self.ticks += 1
         if edge is not None:
             try:  # as _guarded does, inline: once a tick
@@ -266,10 +282,21 @@ class VehicleAutopilot:
         if flight_log is not None and self.ticks % self.autopilot.rates.attitude_ticks_per_position == 0:
             self._guarded("flight log", flight_log.record, result.telemetry, edge.sensors if edge is not None else None,
                           edge.battery.warning if edge is not None else 0)
+        if edge is not None:
+            self._next_input = self._serve_input(sample.time_s, time.monotonic())
         busy = (time.perf_counter() - started) / self.autopilot.rates.attitude_dt_s
         self.loop_load += 0.01 * (busy - self.loop_load)
         self.last_answered = time.monotonic()  # lockstep: the vehicle's next state is due from here, not before
         self.phases.lap("edge_out")
+
+    def _serve_input(self, now_s: float, wall_s: float) -> GcsInput:
+        """The MAVLink input for the next tick (``edge.handle_input``), at vehicle time ``now_s``."""
+        self.mavlink_input = False  # served now
+        try:  # as _guarded does, inline: once a tick
+            return self.edge.handle_input(now_s, wall_s)
+        except Exception:
+            self._note_error("MAVLink input")
+            return NO_GCS_INPUT
 
     def _put_rotors(self, payload: bytes) -> None:
         """The command back where its state came from: the local link, or zenoh (also if the link is lost: the
@@ -321,6 +348,7 @@ class VehicleAutopilot:
         set_log_vehicle(self.instance)
         self.mavlink_input = False
         self.last_serviced = time.monotonic()
+        self._next_input = None  # its requests are answered here: the next tick serves the input afresh
         self._guarded("MAVLink without vehicle state", self._service_without_state)
 
     def _service_without_state(self) -> None:
@@ -341,16 +369,46 @@ class VehicleAutopilot:
         edge.handle_output(wall, result, self.loop_load)
         edge.service_without_vehicle(wall)
 
-    def _take_sensors(self) -> None:
-        latest, self.sensor_payload = self.sensor_payload, None
+    def sensors_arrived(self, payload: bytes) -> None:
+        """A sensor sample of the vehicle's (from a sensor batch, the local link or, in one process, the same work),
+        kept until a position tick observes it (:meth:`_take_sensors`)."""
+        self._sensor_samples.append(payload)
+
+    def _take_sensors(self, seq: int) -> None:
+        """The newest sensor sample of a vehicle tick before ``seq`` (the tick of the state observed) to the edge;
+        those of ``seq`` or later kept for the next position tick.
+
+        The vehicle sends a sensor tick's sample after that tick's state (sim/node.py ``publish_sensors``), while
+        the autopilot decides: it arrives in front of the next state on the local link, by chance before or after
+        this observation on zenoh. Observing only earlier ticks' makes it the same on every path (local link,
+        zenoh, sensor batches, real time, the same work): at a position tick, the sample of the vehicle's previous
+        sensor tick (with both at 100 Hz in lockstep: the one sent a period ago)."""
+        samples = self._sensor_samples
         while self._sensors is not None and (payload := self._sensors.try_recv()) is not None:
-            latest = payload
-        if self.link_sensors is not None:  # newer than zenoh's: the vehicle sends them on the link once it is up
-            latest, self.link_sensors = self.link_sensors, None
-        if latest is None:
+            samples.append(payload)
+        if not samples:
+            return
+        newest, newest_seq, kept = None, -1, []
+        for payload in samples:
+            at = wire.sample_seq(payload)
+            if at is None:  # too short to have a tick
+                self._reject_sensors(payload)
+            elif at >= seq:
+                kept.append(payload)
+            elif at >= newest_seq:
+                newest, newest_seq = payload, at
+        self._sensor_samples = kept
+        if newest is None:
             return
         try:
-            self.edge.sensors = wire.decode_sensors(latest)
+            self.edge.sensors = wire.decode_sensors(newest)
+        except wire.WireError as exc:
+            self.rejected += 1
+            log.warning("rejected a sensor sample (%s); keeping the last good one", exc)
+
+    def _reject_sensors(self, payload: bytes) -> None:
+        try:
+            wire.decode_sensors(payload)
         except wire.WireError as exc:
             self.rejected += 1
             log.warning("rejected a sensor sample (%s); keeping the last good one", exc)
@@ -617,12 +675,13 @@ class AutopilotNode(SharesPhases):
             for instance, sensors in entries:
                 vehicle = self._by_instance.get(instance)
                 if vehicle is not None:
-                    vehicle.sensor_payload = sensors  # the latest; decoded at its next position tick
+                    vehicle.sensors_arrived(sensors)  # observed at a later position tick (_take_sensors)
 
     # ---- the local link (lockstep, one vehicle) ------------------------------------------------
 
     def _link_state(self, timeout_s: float) -> tuple[str, bytes] | None:
-        """The next state on the link; a sensor sample before it is kept for the vehicle (read at its tick)."""
+        """The next state on the link; a sensor sample before it is kept for the vehicle (observed at a position
+        tick after this state's: VehicleAutopilot._take_sensors)."""
         while True:
             try:
                 payload = self._link.recv(timeout_s)
@@ -633,7 +692,7 @@ class AutopilotNode(SharesPhases):
                 return None
             if len(payload) < 3 or payload[2] != SENSORS_KIND:
                 break
-            self._single.link_sensors = payload
+            self._single.sensors_arrived(payload)
         self._link_pending = False
         self.link_ticks += 1
         return self._single_state_key, payload

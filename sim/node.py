@@ -119,6 +119,7 @@ class SimulatedVehicle:
         self._sensor_pub = session.declare_publisher(keys.sensors) if sensors is not None else None
         self._sensor_matched = Matched(self._sensor_pub) if sensors is not None else None
         self.sensor_payload: bytes | None = None  # this tick's sensor sample, for the node's batch
+        self._sensors_due: object | None = None  # the vehicle state before the step that ended on a sensor tick
         self.commanded_seq = -1  # the tick the latest command accepted answered
         self.states_put = 0  # state samples put on its own key (while a single-vehicle autopilot listens)
         self.watchdog = RotorWatchdog(settings.command_timeout_s)
@@ -339,23 +340,43 @@ class SimulatedVehicle:
             self.failures = MotorFailures(f.motor_thrust_factor)
             log.warning("motor thrust factors set at t = %.3f s: %s", self.time_s, f.motor_thrust_factor)
 
-    def _publish_sensors(self, before, dt_s: float) -> None:
+    def publish_sensors(self) -> None:
+        """On a sensor tick (every ``sensor_period_ticks``), after this tick's state is out (:meth:`publish_state`):
+        the battery stepped and the sensors read over the step that ended on it, the sample sent after the state
+        (on the local link the state went on, else on ``quad/<i>/sensors`` if somebody listens there; kept in
+        :attr:`sensor_payload` for the node's batch). So it is computed while the autopilot decides on the state
+        (the vehicle waits then), and reaches the autopilot in front of the next state: the autopilot observes it
+        at its first position tick after the state of its own tick (fcu/node.py ``VehicleAutopilot._take_sensors``),
+        the same on every path. Nothing to do on the other ticks."""
+        before, self._sensors_due = self._sensors_due, None
+        if before is None:
+            return
+        every = self.settings.sensor_period_ticks
+        dt_s = self.settings.rates.attitude_dt_s
+        if self.battery is not None:  # the power of the last sensor period's ticks (advance sums their energy)
+            period_s = every * dt_s
+            self.battery_state = self.battery.step_power(self.battery_state, self._shaft_energy_j / period_s, period_s)
+            self._shaft_energy_j = 0.0
+        if self.sensors is None:
+            return
         reading = self.sensors.read(before, self.state.vehicle, dt_s)
         b = self.battery_state
         battery = (b.voltage_v, b.current_a, b.consumed_mah, b.soc) if b is not None else None
         payload = wire.encode_sensors(self.tick, self.time_s, battery, reading.specific_force_m_s2,
                                       reading.body_rate_rad_s, reading.baro_altitude_m)
         self.sensor_payload = payload  # for the node's sensor batch (put if an autopilot process of several listens)
-        if self._on_link:  # before the next state, on the link it goes on (as on zenoh: one link, in order)
+        if self._on_link:  # after this tick's state, on the link it went on (as on zenoh: put after it, in order)
             try:
                 self.link.send(payload)
-                return
             except LinkLostError as exc:
                 self._link_lost(exc)
-        if self._sensor_matched.matching:
+        if not self._on_link and self._sensor_matched.matching:
             self._sensor_pub.put(payload)
+        self.phases.lap("node")  # the sensor tick's work (its send included, as before)
 
     def advance(self) -> None:
+        """One tick: the command applied (watchdog, motor failures), the physics stepped. A step that ends on a
+        sensor tick leaves its sensors to :meth:`publish_sensors`, called after the next state is out."""
         set_log_vehicle(self.instance)
         self._take_disturbances()
         if self.tick % self.settings.sensor_period_ticks == 0:  # injected failures at the sensor rate
@@ -375,18 +396,13 @@ class SimulatedVehicle:
         self.state = self.model.advance(self.state, command, t, rates.physics_steps_per_attitude, rates.physics_dt_s)
         self.phases.lap("physics")
         self.tick += 1
-        every = self.settings.sensor_period_ticks
         if self.battery is not None:  # the power of every tick, the battery stepped at the sensor rate
             k_m = self.battery.torque_coefficient
             w1, w2, w3, w4 = self.state.rotor_speed_rad_s
             shaft_w = w1 * w1 * abs(w1) + w2 * w2 * abs(w2) + w3 * w3 * abs(w3) + w4 * w4 * abs(w4)
             self._shaft_energy_j += k_m * shaft_w * rates.attitude_dt_s
-            if self.tick % every == 0:
-                dt = every * rates.attitude_dt_s
-                self.battery_state = self.battery.step_power(self.battery_state, self._shaft_energy_j / dt, dt)
-                self._shaft_energy_j = 0.0
-        if self._sensor_pub is not None and self.tick % every == 0:
-            self._publish_sensors(before, rates.attitude_dt_s)
+        if (self.battery is not None or self.sensors is not None) and self.tick % self.settings.sensor_period_ticks == 0:
+            self._sensors_due = before  # read after the next state is out (publish_sensors)
         self.phases.lap("node")
 
     def stats(self) -> dict:
@@ -505,6 +521,12 @@ class VehicleNode(SharesPhases):
         d = self.settings.duration_s
         return self.stop.is_set() or (d is not None and self.time_s >= d - 1e-12)
 
+    def _publish(self, vehicles: list[SimulatedVehicle]) -> None:
+        """This tick's states, then the sensors of those on a sensor tick: each vehicle's sample after its state,
+        the batched route's sensor batch after the state batch (the autopilots decide meanwhile)."""
+        self._publish_states(vehicles)
+        self._publish_sensors(vehicles)
+
     def _publish_states(self, vehicles: list[SimulatedVehicle]) -> None:
         fleet = self.fleet
         if fleet is not None and fleet.listened_to:
@@ -516,10 +538,12 @@ class VehicleNode(SharesPhases):
         if not self.ready.is_set():
             self.ready.set()
 
-    def _publish_sensors(self) -> None:
-        """The sensor samples of the vehicles that read theirs this tick, as one batch."""
+    def _publish_sensors(self, vehicles: list[SimulatedVehicle]) -> None:
+        """The sensors of the vehicles on a sensor tick, each sent after its state (SimulatedVehicle.publish_sensors);
+        those for an autopilot process of several as one batch."""
         entries = []
-        for v in self.vehicles:
+        for v in vehicles:
+            v.publish_sensors()
             if v.sensor_payload is not None:
                 entries.append((v.instance, v.sensor_payload))
                 v.sensor_payload = None
@@ -577,12 +601,11 @@ class VehicleNode(SharesPhases):
         idle_work = [YOUNG_COLLECTIONS.idle]
         while not self._done():
             scheduler.wait()
-            self._publish_states(self.vehicles)  # all first: the autopilots start on them while we step
+            self._publish(self.vehicles)  # all first: the autopilots start on them while we step
             self._take_batches()
             for v in self.vehicles:
                 v.take_commands()
                 v.advance()
-            self._publish_sensors()
             run_idle(idle_work, scheduler.next_deadline - IDLE_MARGIN_S)
         log.info("real-time loop: %s", scheduler.report().line())
 
@@ -606,7 +629,6 @@ class VehicleNode(SharesPhases):
                 pacer.restart(self.time_s)
                 for v in self.vehicles:
                     v.advance()
-                self._publish_sensors()
             else:
                 self._lockstep_tick()
                 now_answering = any(v.present for v in self.vehicles)
@@ -627,7 +649,7 @@ class VehicleNode(SharesPhases):
         are independent, so the order changes no flight)."""
         s = self.settings
         tick = self.tick
-        self._publish_states(self.vehicles)
+        self._publish(self.vehicles)  # the sensors after the states: read while the autopilots decide
         deadline = time.monotonic() + s.lockstep_wait_s  # one wait per tick, however many are silent
         for v in self.vehicles:
             if v.present:
@@ -644,7 +666,6 @@ class VehicleNode(SharesPhases):
                     v.present = True
                     log.info("autopilot answering again at t = %.3f s: lockstep resumed", v.time_s)
             v.advance()
-        self._publish_sensors()
 
     def _await_every_autopilot(self) -> None:
         """At t = 0, until each vehicle's autopilot has answered the first tick (states published again
@@ -652,7 +673,7 @@ class VehicleNode(SharesPhases):
         s = self.settings
         waiting = [v for v in self.vehicles if not v.seen]
         while waiting and not self.stop.is_set():
-            self._publish_states(waiting)  # again only after a whole wait: an answered state is never repeated
+            self._publish(waiting)  # again only after a whole wait: an answered state is never repeated
             deadline = time.monotonic() + s.lockstep_wait_s
             for v in waiting:
                 if self._await_answer(v, v.tick, max(deadline - time.monotonic(), 0.0)):

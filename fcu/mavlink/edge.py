@@ -6,9 +6,14 @@ drive the pure mission protocol machine; supervisor requests (arm, takeoff, mode
 queued for the autopilot's next tick and acknowledged with its replies. Everything a person should
 see becomes a STATUSTEXT (and a log line). Called on the control thread only::
 
-    gcs = edge.handle_input(now_s, wall_s)            # before the autopilot's tick: requests, link status
+    gcs = edge.handle_input(now_s, wall_s)            # for the autopilot's next tick: requests, link status
     out = autopilot.tick(TickInput(..., gcs.requests, gcs.gcs_link_lost))
     edge.handle_output(wall_s, out, loop_load)        # after it: ACKs, events, telemetry
+
+The node (fcu/node.py) calls ``handle_input`` after the previous tick's ``handle_output``, once its command is
+out (so in lockstep it runs while the vehicle steps), for the next tick. The requests it hands over are the
+tick's to answer: they stay handed (and are handed again by another ``handle_input`` before that tick, never
+twice answered) until ``handle_output`` acknowledges them with the tick's replies.
 
 What the edge knows of the autopilot is the tick's telemetry snapshot and ``autopilot.status``
 between ticks (:mod:`fcu.core.tick`); it changes the autopilot only through its inputs: the tick's
@@ -177,7 +182,9 @@ class MavlinkEdge:
         self.gcs_link_lost = False  # decided in handle_input (COM_DL_LOSS_T on vehicle and wall time)
         self._last_gcs_heartbeat_wall_s = 0.0
         self._wall_s = 0.0  # the wall time of the input being served
-        self._pending: list[tuple[Command, Request]] = []  # handed to the autopilot, waiting for its reply
+        self._pending: list[tuple[Command, Request]] = []  # queued for the autopilot, not handed to a tick yet
+        self._handed: list[tuple[Command, Request]] = []  # handed to a tick (handle_input), waiting for its reply
+        self._handed_failsafe: list[Request] = []  # the failsafes' requests handed to it (not acknowledged)
         self._statustext_id = 0
         self._texts_sent: dict[str, tuple[float, int]] = {}  # text -> (wall time sent, repeats held back)
         # Also given every STATUSTEXT as (vehicle time [s], MAV_SEVERITY, text), e.g. the Rerun log.
@@ -251,15 +258,18 @@ class MavlinkEdge:
 
     def handle_input(self, now_s: float, wall_s: float) -> GcsInput:
         """Handle what arrived (at most ``MAX_MESSAGES_PER_TICK``) and the mission timeouts; the supervisor
-        requests that arrived since the last tick and the ground-station link status, for this tick."""
+        requests that arrived since the last tick and the ground-station link status, for the next tick (with
+        the requests handed before and not yet answered: a tick answers each once)."""
         self.service_input(now_s, wall_s)
         self._update_link(now_s, wall_s)
         self.missions.poll(now_s)
         requests: tuple[Request, ...] = ()
-        if self._pending or self._failsafe_requests:  # most ticks have none
+        if self._pending or self._failsafe_requests or self._handed or self._handed_failsafe:  # most ticks: none
             # acknowledged in handle_output, in this order; the failsafes' requests after them (not acknowledged)
-            failsafe, self._failsafe_requests = tuple(self._failsafe_requests), []
-            requests = tuple(request for _, request in self._pending) + failsafe
+            self._handed += self._pending
+            self._handed_failsafe += self._failsafe_requests
+            self._pending, self._failsafe_requests = [], []
+            requests = tuple(request for _, request in self._handed) + tuple(self._handed_failsafe)
         return GcsInput(requests, self.gcs_link_lost, self.vehicle_health())
 
     def service_input(self, now_s: float, wall_s: float, max_messages: int = MAX_MESSAGES_PER_TICK,
@@ -296,7 +306,7 @@ class MavlinkEdge:
         telemetry = result.telemetry
         now_s = self._now_s = telemetry.time_s
         self._state = telemetry.state
-        if self._pending or result.replies:  # most ticks: nothing to acknowledge
+        if self._handed or self._handed_failsafe or result.replies:  # most ticks: nothing to acknowledge
             self._acknowledge(result)
         self._last_command_rad_s = result.rotor_speed_rad_s
         status = telemetry.status
@@ -335,7 +345,7 @@ class MavlinkEdge:
 
     def _acknowledge(self, result: TickOutput) -> None:
         """The tick's replies to the requests handed to it (COMMAND_ACK, and what a refusal says)."""
-        pending, self._pending = self._pending, []
+        pending, self._handed, self._handed_failsafe = self._handed, [], []
         for (command, _), reply in zip(pending, result.replies):
             self._ack(command, MAV_RESULTS[reply.result])
             if reply.arming_failures:  # the core's pre-arm checks, worded as PX4 words them
@@ -432,12 +442,14 @@ class MavlinkEdge:
         return True
 
     def reject_requests(self, reason: str) -> None:
-        """No vehicle state to tick the autopilot with: every queued request is answered at once."""
-        for command, _ in self._pending:
+        """No vehicle state to tick the autopilot with: every queued or handed request is answered at once (the
+        failsafes' dropped)."""
+        refused = self._handed + self._pending
+        for command, _ in refused:
             self._ack(command, MavResult.TEMPORARILY_REJECTED)
-        if self._pending:
+        if refused:
             self.statustext(mavlink.MAV_SEVERITY_WARNING, reason)
-        self._pending = []
+        self._handed, self._handed_failsafe, self._pending = [], [], []
 
     # ==== STATUSTEXT ==============================================================================
 
@@ -723,7 +735,7 @@ class MavlinkEdge:
         self.statustext(mavlink.MAV_SEVERITY_WARNING, outcome.text)
         return MavResult.ACCEPTED
 
-    # ==== the vehicle's samples (called by the node before each tick) ==============================
+    # ==== the vehicle's samples (called by the node: apply_faults in the tick, observe_vehicle after it) ======
 
     def apply_faults(self, state: VehicleState, now_s: float, valid: bool) -> tuple[VehicleState, bool]:
         """The state the autopilot is given under the injected sensor failures (as it is when none; a delayed

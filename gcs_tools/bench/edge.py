@@ -11,9 +11,10 @@ link is a stand-in too (:class:`ScriptedLinks`): what the edge sends is packed a
 (the node's wall clock made vehicle time: :func:`scripted_clock`; the benchmark runs on the real clocks).
 
 The figures are the loop thread's CPU time per tick and phase, measured by the node's own marks
-(bus.tick_phases, as ``bench loop --lockstep-only`` splits a lockstep tick): edge_in (the vehicle's health
-and MAVLink input), autopilot (the core's tick), edge_out (MAVLink output and the node's work after the
-put), and the rotor command's encode + put between them; the load average is printed beside them.
+(bus.tick_phases, as ``bench loop --lockstep-only`` splits a lockstep tick): edge_in (the injected sensor
+failures applied to the state), autopilot (the core's tick), edge_out (the work after the put: the vehicle's
+health, MAVLink output, the next tick's MAVLink input), and the rotor command's encode + put between them; the
+load average is printed beside them.
 ``--edge-profile N`` prints cProfile's top N functions of one more run.
 
 tests/unit/test_edge_replay.py flies :func:`scripted_flight` and compares every frame sent and every
@@ -299,8 +300,6 @@ def scripted_flight(seconds: float = 20.0, controller: str = "hybrid", *,
                 tick[0] = k
                 t = k * dt
                 gcs[0].tick(t)
-                if k % rates.attitude_ticks_per_position == 0:
-                    sensors.append(_sensor_payload(k, t, state.vehicle))
                 payload = wire.encode_state(k, t, state.vehicle, state.rotor_speed_rad_s, bool(state.on_ground), True)
                 sample = served.accept(payload)
                 if profile is not None:
@@ -309,6 +308,8 @@ def scripted_flight(seconds: float = 20.0, controller: str = "hybrid", *,
                 served.answer(sample)
                 if profile is not None:
                     profile.disable()
+                if k % rates.attitude_ticks_per_position == 0:  # sent after its tick's state, as the vehicle sends it
+                    sensors.append(_sensor_payload(k, t, state.vehicle))
                 command = wire.decode_rotors(rotors.last).rotor_speed_rad_s
                 if on_rotors is not None:
                     on_rotors(k, command)

@@ -23,8 +23,10 @@ Stand-ins, and what is not the processes' work: the zenoh session is :class:`gcs
 samples reach the vehicle, rarely, as bytes); the tick's state and rotor command are handed over as Python
 objects (``SimulatedVehicle.state_sample`` -> ``VehicleAutopilot.accept_sample``, ``decide(..., encode=False)``
 -> ``SimulatedVehicle.take_rotor_sample``): no encode, decode, put, receive or wake-up per tick. The sensor sample
-(100 Hz) goes as the bytes the vehicle encodes, to the autopilot's ``sensor_payload`` (as an autopilot process of
-several takes it from a batch), decoded at its position tick: one encode and one decode every 5th tick. The two
+(100 Hz) is read by the vehicle after its tick's state (``SimulatedVehicle.publish_sensors``, as the vehicle process
+sends it after the state) and goes as the bytes the vehicle encodes to the autopilot in front of the next state
+(``VehicleAutopilot.sensors_arrived``, as an autopilot process of several takes it from a batch), decoded at the
+position tick that observes it: one encode and one decode every 5th tick. The two
 nodes' own loops (the vehicle node's lockstep wait and pacing, the autopilot node's housekeeping every 10 ms of
 wall time, its look for the local link and its busy signal's thread) are not flown: they are the bus's side of
 the tick. The autopilot process runs one BLAS thread (fcu/__main__.py sets it before numpy loads); this process
@@ -57,9 +59,10 @@ from bus.process import GIL_SWITCH_INTERVAL_S, YoungCollections, settle_memory
 from bus.session import VehicleKeys
 from bus.tick_phases import LOCKSTEP_SAMPLE_EVERY, NO_PHASES, TickPhases
 
-# One tick of the flight in one process, in its order: the state accepted, the autopilot's decide (edge_in,
-# autopilot, encode: nothing encoded), the command taken by the vehicle, the autopilot's report (edge_out),
-# the vehicle's advance (node, physics, node).
+# One tick of the flight in one process, in its order: the state accepted (and on a sensor tick the vehicle's
+# sensors read after it: node), the autopilot's decide (edge_in, autopilot, encode: nothing encoded), the command
+# taken by the vehicle, the autopilot's report (edge_out: the vehicle's health, the MAVLink output and the next
+# tick's input), the vehicle's advance (node, physics, node).
 SAME_WORK_PHASES = ("accept", "edge_in", "autopilot", "encode", "take", "edge_out", "node", "physics")
 
 
@@ -184,11 +187,13 @@ def _fly(vehicle, served, phases, import_planning) -> SameWorkRun:
     duration = vehicle.settings.duration_s
 
     def hand_over(tick: int, phases) -> None:
-        payload, vehicle.sensor_payload = vehicle.sensor_payload, None  # the vehicle's latest sensor sample
+        payload, vehicle.sensor_payload = vehicle.sensor_payload, None  # sent after the last state: before this one
         if payload is not None:
-            served.sensor_payload = payload
+            served.sensors_arrived(payload)
         phases.start(tick)
-        sample = served.accept_sample(vehicle.state_sample())
+        state = vehicle.state_sample()
+        vehicle.publish_sensors()  # on a sensor tick, after the state (in the pair: while the autopilot decides)
+        sample = served.accept_sample(state)
         phases.lap("accept")
         decided = served.decide(sample, encode=False)
         result = decided.result
