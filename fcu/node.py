@@ -378,7 +378,7 @@ class VehicleAutopilot:
         """The newest sensor sample of a vehicle tick before ``seq`` (the tick of the state observed) to the edge;
         those of ``seq`` or later kept for the next position tick.
 
-        The vehicle sends a sensor tick's sample after that tick's state (sim/node.py ``publish_sensors``), while
+        The vehicle sends a sensor tick's sample after that tick's state (sim/node.py ``SimulatedVehicle.before_command``), while
         the autopilot decides: it arrives in front of the next state on the local link, by chance before or after
         this observation on zenoh. Observing only earlier ticks' makes it the same on every path (local link,
         zenoh, sensor batches, real time, the same work): at a position tick, the sample of the vehicle's previous

@@ -119,7 +119,7 @@ class SimulatedVehicle:
         self._sensor_pub = session.declare_publisher(keys.sensors) if sensors is not None else None
         self._sensor_matched = Matched(self._sensor_pub) if sensors is not None else None
         self.sensor_payload: bytes | None = None  # this tick's sensor sample, for the node's batch
-        self._sensors_due: object | None = None  # the vehicle state before the step that ended on a sensor tick
+        self._stepped_from: object | None = None  # the vehicle state before the latest step, until before_command
         self.commanded_seq = -1  # the tick the latest command accepted answered
         self.states_put = 0  # state samples put on its own key (while a single-vehicle autopilot listens)
         self.watchdog = RotorWatchdog(settings.command_timeout_s)
@@ -340,25 +340,39 @@ class SimulatedVehicle:
             self.failures = MotorFailures(f.motor_thrust_factor)
             log.warning("motor thrust factors set at t = %.3f s: %s", self.time_s, f.motor_thrust_factor)
 
-    def publish_sensors(self) -> None:
-        """On a sensor tick (every ``sensor_period_ticks``), after this tick's state is out (:meth:`publish_state`):
-        the battery stepped and the sensors read over the step that ended on it, the sample sent after the state
-        (on the local link the state went on, else on ``quad/<i>/sensors`` if somebody listens there; kept in
-        :attr:`sensor_payload` for the node's batch). So it is computed while the autopilot decides on the state
-        (the vehicle waits then), and reaches the autopilot in front of the next state: the autopilot observes it
-        at its first position tick after the state of its own tick (fcu/node.py ``VehicleAutopilot._take_sensors``),
-        the same on every path. Nothing to do on the other ticks."""
-        before, self._sensors_due = self._sensors_due, None
-        if before is None:
-            return
+    def before_command(self) -> None:
+        """This tick's work that needs no command, once its state is out (:meth:`publish_state`), so that it runs
+        while the autopilot decides (the vehicle would only wait then): the rotors' energy of the step that led
+        here; on a sensor tick (every ``sensor_period_ticks``) the battery stepped and the sensors read over that
+        step and sent (:meth:`_publish_sensors`); the disturbance and motor failure samples waiting taken, for this
+        tick's step (the failures at the sensor rate)."""
+        before, self._stepped_from = self._stepped_from, None
         every = self.settings.sensor_period_ticks
-        dt_s = self.settings.rates.attitude_dt_s
-        if self.battery is not None:  # the power of the last sensor period's ticks (advance sums their energy)
-            period_s = every * dt_s
-            self.battery_state = self.battery.step_power(self.battery_state, self._shaft_energy_j / period_s, period_s)
-            self._shaft_energy_j = 0.0
-        if self.sensors is None:
-            return
+        if before is not None:
+            dt_s = self.settings.rates.attitude_dt_s
+            if self.battery is not None:  # the power of every tick, the battery stepped at the sensor rate
+                k_m = self.battery.torque_coefficient
+                w1, w2, w3, w4 = self.state.rotor_speed_rad_s
+                shaft_w = w1 * w1 * abs(w1) + w2 * w2 * abs(w2) + w3 * w3 * abs(w3) + w4 * w4 * abs(w4)
+                self._shaft_energy_j += k_m * shaft_w * dt_s
+                if self.tick % every == 0:
+                    period_s = every * dt_s
+                    self.battery_state = self.battery.step_power(self.battery_state, self._shaft_energy_j / period_s,
+                                                                 period_s)
+                    self._shaft_energy_j = 0.0
+            if self._sensor_pub is not None and self.tick % every == 0:
+                self._publish_sensors(before, dt_s)
+        self._take_disturbances()
+        if self.tick % every == 0:  # injected failures at the sensor rate
+            self._take_failures()
+        self.phases.lap("node")
+
+    def _publish_sensors(self, before, dt_s: float) -> None:
+        """The sensors read over the step from ``before`` to this tick, sent after this tick's state (on the local
+        link the state went on, else on ``quad/<i>/sensors`` if somebody listens there; kept in
+        :attr:`sensor_payload` for the node's batch). It reaches the autopilot in front of the next state: the
+        autopilot observes it at its first position tick after this state's (fcu/node.py
+        ``VehicleAutopilot._take_sensors``), the same on every path."""
         reading = self.sensors.read(before, self.state.vehicle, dt_s)
         b = self.battery_state
         battery = (b.voltage_v, b.current_a, b.consumed_mah, b.soc) if b is not None else None
@@ -372,15 +386,12 @@ class SimulatedVehicle:
                 self._link_lost(exc)
         if not self._on_link and self._sensor_matched.matching:
             self._sensor_pub.put(payload)
-        self.phases.lap("node")  # the sensor tick's work (its send included, as before)
 
     def advance(self) -> None:
-        """One tick: the command applied (watchdog, motor failures), the physics stepped. A step that ends on a
-        sensor tick leaves its sensors to :meth:`publish_sensors`, called after the next state is out."""
+        """One tick on its command: the watchdog and the motor failures applied, the physics stepped. What needs
+        no command (the battery, the sensors, the samples that change the model) is :meth:`before_command`'s,
+        called once the next state is out."""
         set_log_vehicle(self.instance)
-        self._take_disturbances()
-        if self.tick % self.settings.sensor_period_ticks == 0:  # injected failures at the sensor rate
-            self._take_failures()
         rates = self.settings.rates
         t = self.time_s
         command, event = self.watchdog.output(t)
@@ -396,13 +407,7 @@ class SimulatedVehicle:
         self.state = self.model.advance(self.state, command, t, rates.physics_steps_per_attitude, rates.physics_dt_s)
         self.phases.lap("physics")
         self.tick += 1
-        if self.battery is not None:  # the power of every tick, the battery stepped at the sensor rate
-            k_m = self.battery.torque_coefficient
-            w1, w2, w3, w4 = self.state.rotor_speed_rad_s
-            shaft_w = w1 * w1 * abs(w1) + w2 * w2 * abs(w2) + w3 * w3 * abs(w3) + w4 * w4 * abs(w4)
-            self._shaft_energy_j += k_m * shaft_w * rates.attitude_dt_s
-        if (self.battery is not None or self.sensors is not None) and self.tick % self.settings.sensor_period_ticks == 0:
-            self._sensors_due = before  # read after the next state is out (publish_sensors)
+        self._stepped_from = before  # its energy, battery and sensors: before_command, once the next state is out
         self.phases.lap("node")
 
     def stats(self) -> dict:
@@ -522,10 +527,11 @@ class VehicleNode(SharesPhases):
         return self.stop.is_set() or (d is not None and self.time_s >= d - 1e-12)
 
     def _publish(self, vehicles: list[SimulatedVehicle]) -> None:
-        """This tick's states, then the sensors of those on a sensor tick: each vehicle's sample after its state,
-        the batched route's sensor batch after the state batch (the autopilots decide meanwhile)."""
+        """This tick's states, then what each vehicle does before its command (SimulatedVehicle.before_command:
+        its sensors on a sensor tick, each sample after its state; the batched route's sensor batch after the state
+        batch), while the autopilots decide."""
         self._publish_states(vehicles)
-        self._publish_sensors(vehicles)
+        self._before_commands(vehicles)
 
     def _publish_states(self, vehicles: list[SimulatedVehicle]) -> None:
         fleet = self.fleet
@@ -538,12 +544,12 @@ class VehicleNode(SharesPhases):
         if not self.ready.is_set():
             self.ready.set()
 
-    def _publish_sensors(self, vehicles: list[SimulatedVehicle]) -> None:
-        """The sensors of the vehicles on a sensor tick, each sent after its state (SimulatedVehicle.publish_sensors);
-        those for an autopilot process of several as one batch."""
+    def _before_commands(self, vehicles: list[SimulatedVehicle]) -> None:
+        """Each vehicle's work before its command (its sensors on a sensor tick, sent after its state); the sensors
+        for an autopilot process of several as one batch."""
         entries = []
         for v in vehicles:
-            v.publish_sensors()
+            v.before_command()
             if v.sensor_payload is not None:
                 entries.append((v.instance, v.sensor_payload))
                 v.sensor_payload = None

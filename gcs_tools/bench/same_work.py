@@ -23,7 +23,7 @@ Stand-ins, and what is not the processes' work: the zenoh session is :class:`gcs
 samples reach the vehicle, rarely, as bytes); the tick's state and rotor command are handed over as Python
 objects (``SimulatedVehicle.state_sample`` -> ``VehicleAutopilot.accept_sample``, ``decide(..., encode=False)``
 -> ``SimulatedVehicle.take_rotor_sample``): no encode, decode, put, receive or wake-up per tick. The sensor sample
-(100 Hz) is read by the vehicle after its tick's state (``SimulatedVehicle.publish_sensors``, as the vehicle process
+(100 Hz) is read by the vehicle after its tick's state (``SimulatedVehicle.before_command``, as the vehicle process
 sends it after the state) and goes as the bytes the vehicle encodes to the autopilot in front of the next state
 (``VehicleAutopilot.sensors_arrived``, as an autopilot process of several takes it from a batch), decoded at the
 position tick that observes it: one encode and one decode every 5th tick. The two
@@ -59,8 +59,8 @@ from bus.process import GIL_SWITCH_INTERVAL_S, YoungCollections, settle_memory
 from bus.session import VehicleKeys
 from bus.tick_phases import LOCKSTEP_SAMPLE_EVERY, NO_PHASES, TickPhases
 
-# One tick of the flight in one process, in its order: the state accepted (and on a sensor tick the vehicle's
-# sensors read after it: node), the autopilot's decide (edge_in, autopilot, encode: nothing encoded), the command
+# One tick of the flight in one process, in its order: the state accepted (and the vehicle's work before its
+# command after it: node, its sensors on a sensor tick), the autopilot's decide (edge_in, autopilot, encode: nothing encoded), the command
 # taken by the vehicle, the autopilot's report (edge_out: the vehicle's health, the MAVLink output and the next
 # tick's input), the vehicle's advance (node, physics, node).
 SAME_WORK_PHASES = ("accept", "edge_in", "autopilot", "encode", "take", "edge_out", "node", "physics")
@@ -192,7 +192,7 @@ def _fly(vehicle, served, phases, import_planning) -> SameWorkRun:
             served.sensors_arrived(payload)
         phases.start(tick)
         state = vehicle.state_sample()
-        vehicle.publish_sensors()  # on a sensor tick, after the state (in the pair: while the autopilot decides)
+        vehicle.before_command()  # its sensors on a sensor tick, after the state (the pair: while the autopilot decides)
         sample = served.accept_sample(state)
         phases.lap("accept")
         decided = served.decide(sample, encode=False)
