@@ -66,8 +66,10 @@ log = logging.getLogger("sim")
 # columns of the flight sample schema (read it with read_trace). "final" is the state after the last step.
 TRACE_COLUMNS = (*STATE_COLUMNS, *VECTORS["rotor_speed_rad_s"])
 # A lockstep tick's phases on the vehicle's loop thread (bus.tick_phases): "exchange" is the wait for the answer,
-# the autopilot's whole tick and the transport both ways inside it.
-LOCKSTEP_PHASES = ("encode", "put", "exchange", "decode", "physics", "node", "pace")
+# the autopilot's whole tick and the transport both ways inside it; "before_command" is the vehicle's work while the
+# autopilot decides (SimulatedVehicle.before_command: battery, sensors, the samples that change the model), off the
+# tick's critical path; "node" the rest of its work (the command taken, applied, the state's bookkeeping), on it.
+LOCKSTEP_PHASES = ("encode", "put", "before_command", "exchange", "decode", "physics", "node", "pace")
 ACCEPT_TICKS = 500  # ticks a vehicle looks for the connection of an autopilot that asked for its local link
 
 
@@ -365,7 +367,7 @@ class SimulatedVehicle:
         self._take_disturbances()
         if self.tick % every == 0:  # injected failures at the sensor rate
             self._take_failures()
-        self.phases.lap("node")
+        self.phases.lap("before_command")
 
     def _publish_sensors(self, before, dt_s: float) -> None:
         """The sensors read over the step from ``before`` to this tick, sent after this tick's state (on the local

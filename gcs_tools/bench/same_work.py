@@ -60,10 +60,11 @@ from bus.session import VehicleKeys
 from bus.tick_phases import LOCKSTEP_SAMPLE_EVERY, NO_PHASES, TickPhases
 
 # One tick of the flight in one process, in its order: the state accepted (and the vehicle's work before its
-# command after it: node, its sensors on a sensor tick), the autopilot's decide (edge_in, autopilot, encode: nothing encoded), the command
+# command after it: before_command, its sensors on a sensor tick), the autopilot's decide (edge_in, autopilot, encode: nothing encoded), the command
 # taken by the vehicle, the autopilot's report (edge_out: the vehicle's health, the MAVLink output and the next
 # tick's input), the vehicle's advance (node, physics, node).
-SAME_WORK_PHASES = ("accept", "edge_in", "autopilot", "encode", "take", "edge_out", "node", "physics")
+SAME_WORK_PHASES = ("accept", "before_command", "edge_in", "autopilot", "encode", "take", "edge_out", "node",
+                    "physics")
 
 
 @dataclasses.dataclass

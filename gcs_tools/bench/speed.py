@@ -442,9 +442,16 @@ def tick_breakdown(lockstep: dict, round_trip: dict) -> dict | None:
     tick = 1e6 * v["wall_s"] / (v["ticks"] - 1)
     out = {
         "tick_us": tick,
-        "compute_vehicle_physics_us": vl["physics"], "compute_vehicle_node_us": vl["node"],
+        "compute_vehicle_physics_us": vl["physics"], "compute_vehicle_node_us": vl["node"] + vl.get("before_command", 0.0),
         "compute_autopilot_us": al["autopilot"], "compute_edge_us": al["edge_in"] + al["edge_out"],
         "encode_decode_us": vl["encode"] + vl["decode"] + al["decode"] + al["encode"],
+        # The tick's critical path runs through each side's chain from the sample's arrival to its answer's put; what
+        # each does after its put runs beside the other's chain (the vehicle's before_command, the autopilot's
+        # report: edge_out). Loop-thread CPU per tick, a lower bound of that path (the hand-overs come on top).
+        "vehicle_chain_us": vl["decode"] + vl["node"] + vl["physics"] + vl["encode"] + vl["put"],
+        "vehicle_beside_us": vl.get("before_command", 0.0),
+        "autopilot_chain_us": al["decode"] + al["edge_in"] + al["autopilot"] + al["encode"] + al["put"],
+        "autopilot_beside_us": al["edge_out"],
         "transport_puts_us": vl["put"] + al["put"], "transport_receives_and_threads_us": vl["exchange"] + v_other + a_other,
         "rest_us": vl["pace"],
         "round_trip_us": round_trip["mean_us"], "round_trip_cpu_us": round_trip["cpu_us_per_round"],
@@ -469,7 +476,8 @@ def same_work_tick(lockstep: dict) -> dict | None:
     per = {k: 1e6 * x / phases["ticks"] for k, x in phases["thread_cpu_s"].items()}
     out = {"tick_wall_us": 1e6 * lockstep["same_work_wall_s"] / lockstep["ticks"],
            "measured_tick_us": 1e6 * phases["wall_s"] / (phases["ticks"] - 1),
-           "compute_vehicle_physics_us": per["physics"], "compute_vehicle_node_us": per["node"],
+           "compute_vehicle_physics_us": per["physics"],
+           "compute_vehicle_node_us": per["node"] + per.get("before_command", 0.0),
            "compute_autopilot_us": per["autopilot"], "compute_edge_us": per["edge_in"] + per["edge_out"],
            "hand_over_us": per["accept"] + per["take"] + per["encode"]}
     out["compute_us"] = sum(out[k] for k in ("compute_vehicle_physics_us", "compute_vehicle_node_us",
@@ -601,6 +609,10 @@ def run_loop(args: argparse.Namespace) -> int:
               f"cores they overlap: a negative wake-up is that overlap, the receives include the spins)")
         print(f"    derived from the pair's own phases (a measured tick over its compute phases, not flown): "
               f"{b['bus_cost_ratio_same_work']:.2f}x")
+        print(f"    the tick's critical path, loop-thread CPU: the vehicle's chain {b['vehicle_chain_us']:.0f} us (decode, "
+              f"node, physics, encode, put) and the autopilot's {b['autopilot_chain_us']:.0f} (decode, edge_in, autopilot, "
+              f"encode, put), the hand-overs between them; beside the other's chain: the vehicle's work before its "
+              f"command {b['vehicle_beside_us']:.0f}, the autopilot's report {b['autopilot_beside_us']:.0f} (edge_out)")
         w = b["same_work"]
         if w is not None:
             print(f"    the same work in one process per tick: {w['tick_wall_us']:.0f} us wall over the flight, a "
