@@ -22,8 +22,9 @@ wait (in lockstep it steps meanwhile): the vehicle's health at the position rate
 speeds, attitude, battery failsafe), MAVLink output (acknowledgements, events, telemetry on vehicle
 time) and the next tick's MAVLink input (bounded). So a request or a failsafe reaches the core one
 tick (2 ms) after it was served, and a sensor sample is observed at the first position tick after
-the state it was sent behind (:meth:`VehicleAutopilot._take_sensors`). With no vehicle state the MAVLink side keeps going every ``idle_service_s`` of wall time:
-heartbeats say CRITICAL, commands are answered TEMPORARILY_REJECTED, the supervisor runs its failsafe.
+the state it was sent behind (:meth:`VehicleAutopilot._take_sensors`). With no vehicle state the
+MAVLink side keeps going every ``idle_service_s`` of wall time: heartbeats say CRITICAL, commands
+are answered TEMPORARILY_REJECTED, the supervisor runs its failsafe.
 
 An autopilot process of one vehicle talks on the vehicle's own keys (``quad/<i>/state``, ``quad/<i>/rotors``,
 ``quad/<i>/sensors``); one of several talks in batches (bus/session.py): it takes every vehicle process's state
@@ -79,6 +80,7 @@ SENSORS_KIND = int(wire.Kind.SENSORS)  # a sample of this kind on the local link
 # the flight log and the next tick's MAVLink input (VehicleAutopilot.report).
 LOCKSTEP_PHASES = ("decode", "edge_in", "autopilot", "encode", "put", "edge_out")
 NO_GCS_INPUT = GcsInput((), False, HEALTHY_VEHICLE)  # a tick's input when the MAVLink input failed (a bug)
+SENSOR_SAMPLES_KEPT = 8  # sensor samples kept for the next observation (2 in lockstep; more while none is observed)
 
 
 @dataclass(frozen=True)
@@ -371,21 +373,26 @@ class VehicleAutopilot:
 
     def sensors_arrived(self, payload: bytes) -> None:
         """A sensor sample of the vehicle's (from a sensor batch, the local link or, in one process, the same work),
-        kept until a position tick observes it (:meth:`_take_sensors`)."""
-        self._sensor_samples.append(payload)
+        kept until a position tick observes it (:meth:`_take_sensors`; the oldest dropped beyond
+        ``SENSOR_SAMPLES_KEPT``, while no tick observes them)."""
+        samples = self._sensor_samples
+        if len(samples) >= SENSOR_SAMPLES_KEPT:
+            del samples[0]
+        samples.append(payload)
 
     def _take_sensors(self, seq: int) -> None:
         """The newest sensor sample of a vehicle tick before ``seq`` (the tick of the state observed) to the edge;
         those of ``seq`` or later kept for the next position tick.
 
-        The vehicle sends a sensor tick's sample after that tick's state (sim/node.py ``SimulatedVehicle.before_command``), while
-        the autopilot decides: it arrives in front of the next state on the local link, by chance before or after
-        this observation on zenoh. Observing only earlier ticks' makes it the same on every path (local link,
-        zenoh, sensor batches, real time, the same work): at a position tick, the sample of the vehicle's previous
-        sensor tick (with both at 100 Hz in lockstep: the one sent a period ago)."""
-        samples = self._sensor_samples
+        The vehicle sends a sensor tick's sample after that tick's state (sim/node.py
+        ``SimulatedVehicle.before_command``), while the autopilot decides: it arrives in front of the next state on
+        the local link, by chance before or after this observation on zenoh. Observing only earlier ticks' makes it
+        the same on every path (local link, zenoh, sensor batches, real time, the same work): at a position tick,
+        the sample of the vehicle's previous sensor tick (with both at 100 Hz in lockstep: the one sent a period
+        ago)."""
         while self._sensors is not None and (payload := self._sensors.try_recv()) is not None:
-            samples.append(payload)
+            self.sensors_arrived(payload)
+        samples = self._sensor_samples
         if not samples:
             return
         newest, newest_seq, kept = None, -1, []

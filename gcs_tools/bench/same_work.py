@@ -59,10 +59,10 @@ from bus.process import GIL_SWITCH_INTERVAL_S, YoungCollections, settle_memory
 from bus.session import VehicleKeys
 from bus.tick_phases import LOCKSTEP_SAMPLE_EVERY, NO_PHASES, TickPhases
 
-# One tick of the flight in one process, in its order: the state accepted (and the vehicle's work before its
-# command after it: before_command, its sensors on a sensor tick), the autopilot's decide (edge_in, autopilot, encode: nothing encoded), the command
-# taken by the vehicle, the autopilot's report (edge_out: the vehicle's health, the MAVLink output and the next
-# tick's input), the vehicle's advance (node, physics, node).
+# One tick of the flight in one process, in its order: the state taken and the vehicle's work before its command
+# (before_command: its sensors on a sensor tick), the state accepted (accept), the autopilot's decide (edge_in,
+# autopilot, encode: nothing encoded), the command taken by the vehicle, the autopilot's report (edge_out: the
+# vehicle's health, the MAVLink output and the next tick's input), the vehicle's advance (node, physics, node).
 SAME_WORK_PHASES = ("accept", "before_command", "edge_in", "autopilot", "encode", "take", "edge_out", "node",
                     "physics")
 
@@ -193,7 +193,7 @@ def _fly(vehicle, served, phases, import_planning) -> SameWorkRun:
             served.sensors_arrived(payload)
         phases.start(tick)
         state = vehicle.state_sample()
-        vehicle.before_command()  # its sensors on a sensor tick, after the state (the pair: while the autopilot decides)
+        vehicle.before_command()  # its sensors on a sensor tick, after the state (the pair: as the autopilot decides)
         sample = served.accept_sample(state)
         phases.lap("accept")
         decided = served.decide(sample, encode=False)

@@ -442,7 +442,8 @@ def tick_breakdown(lockstep: dict, round_trip: dict) -> dict | None:
     tick = 1e6 * v["wall_s"] / (v["ticks"] - 1)
     out = {
         "tick_us": tick,
-        "compute_vehicle_physics_us": vl["physics"], "compute_vehicle_node_us": vl["node"] + vl.get("before_command", 0.0),
+        "compute_vehicle_physics_us": vl["physics"],
+        "compute_vehicle_node_us": vl["node"] + vl.get("before_command", 0.0),
         "compute_autopilot_us": al["autopilot"], "compute_edge_us": al["edge_in"] + al["edge_out"],
         "encode_decode_us": vl["encode"] + vl["decode"] + al["decode"] + al["encode"],
         # The tick's critical path runs through each side's chain from the sample's arrival to its answer's put; what
