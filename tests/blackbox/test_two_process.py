@@ -152,7 +152,10 @@ def test_a_fleet_of_four_in_lockstep_on_one_clock_equals_the_in_process_flights(
     sim, fcu = stats_of(tmp_path / "sim.json"), stats_of(tmp_path / "fcu.json")
     assert all(v["states_put"] == 0 for v in sim["vehicles"].values()), sim["vehicles"]
     assert TICKS_SHORT <= sim["fleet"]["batches_received"] <= TICKS_SHORT + 10, sim["fleet"]
-    assert TICKS_SHORT * 6 // 5 <= sim["fleet"]["batches_sent"] <= TICKS_SHORT * 6 // 5 + 10, sim["fleet"]
+    # (the sensors of a sensor tick go after its state: the flight ends before the state, and so the sensors, of the
+    # last tick, 1000)
+    sent = TICKS_SHORT + TICKS_SHORT // 5 - 1
+    assert sent <= sim["fleet"]["batches_sent"] <= sent + 10, sim["fleet"]
     assert fcu["fleet"]["batches_sent"] == sim["fleet"]["batches_received"], (fcu["fleet"], sim["fleet"])
     assert fcu["fleet"]["batches_rejected"] == 0 and fcu["ignored"] == 0 and fcu["rejected"] == 0
 
