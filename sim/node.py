@@ -31,6 +31,10 @@ Besides the state it publishes, every ``sensor_period_ticks``, the battery (sim/
 drained by the actual rotor speeds) and the sensors (sim/sensors.py: specific force, gyroscope,
 barometer with seeded noise), and it applies the motor failures the autopilot injects
 (sim/failures.py). None of these feeds back into the dynamics but the motor failures.
+
+A tick's order: the state sent; then what needs no command (:meth:`SimulatedVehicle.before_command`: the
+battery and sensors of a sensor tick, sent after the state; the disturbance and failure samples taken), while
+the autopilot decides; then the command taken and the step (:meth:`SimulatedVehicle.advance`).
 """
 
 from __future__ import annotations
