@@ -31,7 +31,8 @@ through shared memory: two one-way rings in a memfd the vehicle makes and hands 
 spinning read sees it in well under a microsecond; the socket stays the connection (the peer's loss is its end of
 file), the blocked read's wait (a one-byte doorbell, rung only while the reader sleeps) and the handshake. At
 connection the autopilot says whether it can use rings (:data:`HELLO`), the vehicle answers with the rings or
-with the socket alone; ``QUADSITL_LINK_RING=0`` keeps a process to the socket.
+with the socket alone; ``QUADSITL_LINK_RING=0`` keeps a process to the socket. Measured: docs/field-notes.md,
+"The local link's shared-memory rings (issue 15, session 8)".
 """
 
 from __future__ import annotations
