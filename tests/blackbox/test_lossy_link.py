@@ -136,7 +136,8 @@ def clean_download(proxy: UdpProxy, link: VehicleLink) -> list[PlanItem]:
         proxy.set_impairments(to_client=LOSSY, to_vehicle=LOSSY)
 
 
-@pytest.mark.parametrize("seed", [1, 2, 3])
+# One loss pattern in the default run, two more in the slow one (./run test-all): 12 s of the default run's ~10 min.
+@pytest.mark.parametrize("seed", [1, pytest.param(2, marks=pytest.mark.slow), pytest.param(3, marks=pytest.mark.slow)])
 def test_missions_through_20_percent_loss_are_whole_or_not_at_all(proxied, seed):
     proxy, link = proxied
     proxy.reseed(seed)  # this run's loss pattern
