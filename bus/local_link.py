@@ -348,13 +348,13 @@ class _Endpoint:
         """:meth:`recv` with rings: the incoming ring, spun on; then asleep on the socket until a doorbell (or a
         message sent there, or the peer's end), the ring looked at again after each slice."""
         data = self._take()
-        if data is not None:
-            return data
-        if self._woken:
+        if self._woken:  # a wake is for this read only: what is there, no wait
             self._unwake()
-            return None
+            return data
+        if data is not None or timeout_s <= 0.0:
+            return data
         spin = self.spin
-        if spin.budget_s > 0.0 and timeout_s > 0.0:
+        if spin.budget_s > 0.0:
             try:
                 data = _cring.spin(self._rings, self._ring_in, self._stop, min(spin.budget_s, timeout_s))
             except ValueError as exc:
@@ -366,7 +366,7 @@ class _Endpoint:
             if not self._stop[0]:  # a wake or a close ended it: no miss (nothing was late)
                 spin.missed()
                 self.spin_misses += 1
-        elif timeout_s > 0.0:
+        else:
             spin.not_spun()
         deadline = time.monotonic() + timeout_s
         while True:
@@ -378,7 +378,10 @@ class _Endpoint:
             rings = self._rings
             if rings is None:  # lost meanwhile (a ring found corrupt)
                 raise LinkLostError("not connected")
-            data = _cring.sleep(rings, self._ring_in)  # a message that came meanwhile; else a doorbell is rung
+            try:
+                data = _cring.sleep(rings, self._ring_in)  # a message that came meanwhile; else a doorbell is rung
+            except ValueError as exc:
+                raise self._lost(str(exc)) from None
             if data is not None:
                 return data
             remaining = deadline - time.monotonic()
