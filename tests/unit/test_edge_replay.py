@@ -7,8 +7,9 @@ time) WHEN it is flown THEN every MAVLink frame the edge sends (its bytes: type,
 number, in the tick it went out in) and every rotor command are those recorded in
 ``edge_replay_reference.json`` from the code before the edge's per-tick work was cut (commit 1434397 of main),
 regenerated once since, when the node moved the vehicle's health and the MAVLink input after the tick's command
-(branch offpath): a supervisor request (arm, mission start) reaches the core a tick later, a stream asked for
-starts a tick later, the sensors observed are those of the previous sensor tick (none at tick 0).
+(docs/field-notes.md, "Off the lockstep tick's critical path (issue 15, session 8)"): a supervisor request (arm,
+mission start) reaches the core a tick later, a stream asked for starts a tick later, the sensors observed are
+those of the previous sensor tick (none at tick 0).
 
 The reference holds one CRC-32 per frame (of the tick and the frame's bytes), the counts per message type
 and a SHA-256 of the rotor commands; regenerate it only for a change meant to change what goes out:
