@@ -166,7 +166,8 @@ class MavlinkEdge:
         self.parameters = ParameterService(autopilot, links.send, self.statustext,
                                            state_dir / "params.json" if state_dir else None, forward_to_vehicle)
         self.missions = MissionService(autopilot, frame, links.send, self.statustext, self._send_mission_current,
-                                       state_dir / "mission.json" if state_dir else None)
+                                       state_dir / "mission.json" if state_dir else None,
+                                       wall_s=lambda: self._wall_s)
         # Files and logs (read-only FTP over the state dir's files, log download from log_dir), paced per tick.
         self.component_metadata = ComponentMetadata(autopilot.params)
         self.files = FtpService(autopilot_files(state_dir, log_dir, self.component_metadata.files()), links.send,

@@ -1,10 +1,11 @@
 """Vehicle side of the MAVLink mission protocol, as a pure state machine (PX4's MavlinkMissionManager).
 
 No sockets, clocks, logging or pymavlink messages: the mission service (:mod:`fcu.mavlink.missions`)
-decodes a message, calls the matching ``on_*`` method with the vehicle time ``now_s`` [s] and the
+decodes a message, calls the matching ``on_*`` method with the time ``now_s`` [s] and the
 sender's ``Peer``, and packs the returned ``Send*`` values; the ``MissionReplaced`` / ``MissionCleared`` / ``CurrentChanged`` / ``Rejected`` /
 ``Ignored`` values are events for the flying side, the STATUSTEXT stream and a debug log. The caller
-ticks ``poll(now_s)`` for the upload timeouts (vehicle time, so lockstep speed-ups scale them).
+ticks ``poll(now_s)`` for the upload timeouts (on the time it is given: the edge's
+``ProtocolClock``, fcu/mavlink/missions.py, no faster than vehicle time nor wall time).
 
 Protocol (docs/field-notes.md "Mission protocol (MAVLink spec)"):
 - Upload: MISSION_COUNT -> MISSION_REQUEST_INT(0) -> ITEM 0 -> REQUEST(1) ... -> MISSION_ACK. The new

@@ -39,10 +39,41 @@ def _peer(message: Any) -> mp.Peer:
     return mp.Peer(message.get_srcSystem(), message.get_srcComponent())
 
 
+class ProtocolClock:
+    """The mission protocol's clock: it runs no faster than vehicle time nor wall time (the less of the two elapsed
+    since it started), so that each timeout (an item re-requested after 250 ms, an upload cancelled after 1.5 s)
+    lasts at least its length on both. A ground station answers in wall time: in unpaced lockstep at 30x real time
+    250 ms of vehicle time is 8 ms of wall time, and a client on a loaded machine was asked for one item six
+    times and gave up. In real time it is vehicle time; in lockstep slower than real time, vehicle time too.
+    A vehicle restart (its time going back) continues it from where it was."""
+
+    def __init__(self) -> None:
+        self._base_s = 0.0
+        self._start: tuple[float, float] | None = None  # (vehicle, wall) time it counts from
+        self._last_vehicle_s = -float("inf")
+
+    def now(self, vehicle_s: float, wall_s: float) -> float:
+        if self._start is None:
+            self._start = (vehicle_s, wall_s)
+        elif vehicle_s < self._last_vehicle_s:  # a vehicle restart: on from where it was
+            self._base_s = self._elapsed(self._last_vehicle_s, wall_s)
+            self._start = (vehicle_s, wall_s)
+        self._last_vehicle_s = vehicle_s
+        return self._elapsed(vehicle_s, wall_s)
+
+    def _elapsed(self, vehicle_s: float, wall_s: float) -> float:
+        v0, w0 = self._start
+        return self._base_s + max(min(vehicle_s - v0, wall_s - w0), 0.0)
+
+
 class MissionService:
     def __init__(self, autopilot: Autopilot, frame: LocalFrame, send: Callable[[Any], None],
                  statustext: Callable[[int, str], None], send_current: Callable[[], None],
-                 path: Path | None = None) -> None:
+                 path: Path | None = None, wall_s: Callable[[], float] | None = None) -> None:
+        """``wall_s``: the wall time of what is being served (the edge's); the protocol's timeouts then run on
+        :class:`ProtocolClock` (without it, on vehicle time alone)."""
+        self._wall_s = wall_s
+        self._clock = ProtocolClock()
         self.autopilot = autopilot
         self.frame = frame
         self.send = send
@@ -73,47 +104,47 @@ class MissionService:
     # ---- inbound -----------------------------------------------------------------------------------
 
     def on_count(self, m: Any, now_s: float) -> None:
-        self._outputs(self.protocol.on_count(now_s, _peer(m), m.count, m.mission_type))
+        self._outputs(self.protocol.on_count(self._protocol_s(now_s), _peer(m), m.count, m.mission_type))
 
     def on_item(self, m: Any, now_s: float) -> None:
         item = mp.MissionItem(seq=m.seq, frame=m.frame, command=m.command, current=m.current,
                               autocontinue=m.autocontinue, param1=m.param1, param2=m.param2, param3=m.param3,
                               param4=m.param4, x=m.x, y=m.y, z=m.z, mission_type=m.mission_type,
                               int_form=m.get_type() == "MISSION_ITEM_INT")
-        self._outputs(self.protocol.on_item(now_s, _peer(m), item))
+        self._outputs(self.protocol.on_item(self._protocol_s(now_s), _peer(m), item))
 
     def on_request_list(self, m: Any, now_s: float) -> None:
-        self._outputs(self.protocol.on_request_list(now_s, _peer(m), m.mission_type))
+        self._outputs(self.protocol.on_request_list(self._protocol_s(now_s), _peer(m), m.mission_type))
 
     def on_request(self, m: Any, now_s: float) -> None:
         int_form = m.get_type() == "MISSION_REQUEST_INT"
-        self._outputs(self.protocol.on_request(now_s, _peer(m), m.seq, m.mission_type, int_form))
+        self._outputs(self.protocol.on_request(self._protocol_s(now_s), _peer(m), m.seq, m.mission_type, int_form))
 
     def on_ack(self, m: Any, now_s: float) -> None:
-        self._outputs(self.protocol.on_ack(now_s, _peer(m), m.type, m.mission_type))
+        self._outputs(self.protocol.on_ack(self._protocol_s(now_s), _peer(m), m.type, m.mission_type))
 
     def on_clear_all(self, m: Any, now_s: float) -> None:
-        self._outputs(self.protocol.on_clear_all(now_s, _peer(m), m.mission_type))
+        self._outputs(self.protocol.on_clear_all(self._protocol_s(now_s), _peer(m), m.mission_type))
 
     def on_set_current(self, m: Any, now_s: float) -> None:
-        self._outputs(self.protocol.on_set_current(now_s, m.seq))
+        self._outputs(self.protocol.on_set_current(self._protocol_s(now_s), m.seq))
 
     # ---- from the edge -----------------------------------------------------------------------------
 
     def poll(self, now_s: float) -> None:
-        """The protocol's timeouts (vehicle time)."""
-        self._outputs(self.protocol.poll(now_s))
+        """The protocol's timeouts (on :class:`ProtocolClock`: no faster than vehicle time nor wall time)."""
+        self._outputs(self.protocol.poll(self._protocol_s(now_s)))
 
     def set_current(self, now_s: float, seq: int) -> bool:
         """DO_SET_MISSION_CURRENT / MISSION_START's first item: True when ``seq`` is now the current item."""
-        outputs = self.protocol.set_current(now_s, seq)
+        outputs = self.protocol.set_current(self._protocol_s(now_s), seq)
         self._outputs(outputs)
         return any(isinstance(o, mp.CurrentChanged) for o in outputs)
 
     def follow_navigator(self, now_s: float, seq: int) -> None:
         """The navigator moved on to item ``seq``: the protocol's current item (and MISSION_CURRENT) follow,
         without telling the navigator back."""
-        for out in self.protocol.set_current(now_s, seq):
+        for out in self.protocol.set_current(self._protocol_s(now_s), seq):
             if isinstance(out, mp.SendCurrent):
                 self.send_current()
 
@@ -131,6 +162,10 @@ class MissionService:
             if of_type:
                 self._outputs(self.protocol.restore(of_type, mission_type), saving=False)
         self._saved = items
+
+    def _protocol_s(self, now_s: float) -> float:
+        """The protocol's time for vehicle time ``now_s`` (:class:`ProtocolClock`)."""
+        return now_s if self._wall_s is None else self._clock.now(now_s, self._wall_s())
 
     def _save(self) -> None:
         if self.path is None:

@@ -493,3 +493,21 @@ def test_legacy_download_is_served_in_the_legacy_form(m: MissionProtocol) -> Non
     assert of(m.on_request_list(1.0, GCS), SendCount)[0].count == 2
     (sent,) = of(m.on_request(1.1, GCS, 1, int_form=False), SendItem)
     assert sent.int_form is False and sent.item.x == pytest.approx(47.4001, abs=1e-7)
+
+
+def test_the_protocol_clock_runs_no_faster_than_vehicle_time_nor_wall_time() -> None:
+    from fcu.mavlink.missions import ProtocolClock
+
+    clock = ProtocolClock()
+    assert clock.now(100.0, 5000.0) == 0.0
+    # unpaced lockstep, 30x real time: 0.3 s of vehicle time in 10 ms of wall time is 10 ms of the protocol's
+    assert clock.now(100.3, 5000.01) == pytest.approx(0.01)
+    # then a wall second with the vehicle paused (a long tick): the vehicle's 0.3 s bounds it
+    assert clock.now(100.3, 5001.01) == pytest.approx(0.3)
+    # a vehicle restart (its time back to 0): on from where it was, never back
+    assert clock.now(0.0, 5001.02) == pytest.approx(0.3)
+    assert clock.now(0.25, 5002.0) == pytest.approx(0.55)
+    # real time: both alike
+    real = ProtocolClock()
+    real.now(0.0, 0.0)
+    assert real.now(0.25, 0.25) == pytest.approx(0.25)
